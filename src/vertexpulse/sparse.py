@@ -1,0 +1,61 @@
+"""Assembly of sparse matrices straight into CSC order, with the pattern built once.
+
+A Jacobian is a sum of many small contributions whose (row, column) positions depend only on the
+topology. :class:`CSCAssembler` takes those positions once, builds the CSC pattern (what CVODE's
+sparse solver wants, ``JJ`` in CSC order) and a map from every contribution to its slot; each
+evaluation then only sums values into slots with one ``numpy.bincount``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+__all__ = ["CSCAssembler"]
+
+
+class CSCAssembler:
+    """Sum contributions at fixed positions into the data array of a CSC matrix.
+
+    Parameters
+    ----------
+    rows, cols : ndarray of int, shape (M,)
+        Position of every contribution; entries with a negative row or column are dropped
+        (contributions to prescribed degrees of freedom).
+    shape : (int, int)
+
+    Attributes
+    ----------
+    pattern : scipy.sparse.csc_matrix
+        The sparsity pattern (ones), sorted indices, no duplicates.
+    nnz : int
+    """
+
+    def __init__(self, rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]):
+        rows = np.asarray(rows, dtype=np.int64)
+        cols = np.asarray(cols, dtype=np.int64)
+        keep = (rows >= 0) & (cols >= 0)
+        n_rows, n_cols = shape
+        key = cols[keep] * n_rows + rows[keep]          # column-major order = CSC order
+        uniq, inverse = np.unique(key, return_inverse=True)
+        self.shape = shape
+        self.nnz = len(uniq)
+        slot = np.full(len(rows), self.nnz, dtype=np.int64)   # dropped -> dump slot
+        slot[keep] = inverse.ravel()
+        self.slot = slot
+        self.indices = (uniq % n_rows).astype(np.int32)
+        col_of = uniq // n_rows
+        self.indptr = np.searchsorted(col_of, np.arange(n_cols + 1)).astype(np.int32)
+        self.pattern = sp.csc_matrix((np.ones(self.nnz), self.indices, self.indptr), shape=shape)
+
+    def data(self, values: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """CSC data array (nnz,) from the contribution values (M,)."""
+        summed = np.bincount(self.slot, weights=values, minlength=self.nnz + 1)[: self.nnz]
+        if out is None:
+            return summed
+        out[:] = summed
+        return out
+
+    def matrix(self, values: np.ndarray) -> sp.csc_matrix:
+        """The assembled matrix as ``scipy.sparse.csc_matrix``."""
+        return sp.csc_matrix((self.data(values), self.indices, self.indptr), shape=self.shape)
