@@ -1,0 +1,261 @@
+"""The right-hand side of the vertex-model ODE and its exact sparse Jacobian.
+
+.. math::
+
+    \\dot r_v = -\\partial E / \\partial r_v                                   \\quad (\\text{paper Eq. 2}),\\\\
+    \\dot A_{0c} = -\\nu_A (A_{0c} - A_c) + f_{A,c}(t) + m_A A_{0c}(0)         \\quad (\\text{Eqs. 4, 6}),\\\\
+    \\dot P_{0c} = -\\nu_P (P_{0c} - P_c) + f_{P,c}(t) + m_P P_{0c}(0)         \\quad (\\text{Eqs. 5, 7}).
+
+Plasticity and expansion act from ``t_relax`` on; the step activity sets ``A0``/``P0`` of the target
+cells at ``t_relax``. The model is smooth inside a *segment* between breakpoints; the driver calls
+:meth:`VertexModel.begin_segment` at the start of each one (see :mod:`vertexpulse.driver`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .activity import PrescribedMotion, Protocol, pulse_shape
+from .energy import VertexEnergy
+from .layout import StateLayout
+from .sparse import CSCAssembler
+from .tissue import Tissue
+
+__all__ = ["VertexModel"]
+
+
+class VertexModel:
+    """Right-hand side ``f(t, y)`` and Jacobian ``df/dy`` on one tissue and protocol.
+
+    Parameters
+    ----------
+    tissue : Tissue
+        Topology, space, initial positions and prescribed vertices. ``A0(0)`` and ``P0(0)`` are
+        its areas and perimeters (model note), unless given.
+    energy : VertexEnergy
+    protocol : Protocol
+    motion : PrescribedMotion, optional
+        Trajectories of ``tissue.prescribed`` (they stay at their initial positions without it).
+    A0_init, P0_init : ndarray of shape (C,), optional
+        Initial reference values.
+    """
+
+    def __init__(self, tissue: Tissue, energy: VertexEnergy, protocol: Protocol,
+                 motion: PrescribedMotion | None = None, A0_init=None, P0_init=None):
+        from .geometry import polygon_geometry
+
+        self.tissue = tissue
+        self.energy = energy
+        self.protocol = protocol
+        self.motion = motion
+        topo = tissue.topology
+        self.topology = topo
+        g0 = polygon_geometry(tissue.corner_positions(), topo)
+        self.A0_init = g0.area.copy() if A0_init is None else np.asarray(A0_init, float).copy()
+        self.P0_init = g0.perimeter.copy() if P0_init is None else np.asarray(P0_init, float).copy()
+        self.layout = StateLayout(tissue.n_vertices, tissue.free, tissue.n_cells,
+                                  protocol.evolve_A0, protocol.evolve_P0, tissue.space.dim)
+        self._r = np.array(tissue.vertices, dtype=float)
+        self._targets = np.asarray(protocol.target_cells, dtype=np.int64)
+        self._pulses = {q: [p for p in protocol.pulses if p.quantity == q] for q in "AP"}
+        self._active = False
+        self._A0_const = self.A0_init.copy()
+        self._P0_const = self.P0_init.copy()
+        self._build_jacobian_pattern()
+        self.n_rhs = 0
+        self.n_jac = 0
+
+    # ------------------------------------------------------------------ segments
+    def breakpoints(self, t_start: float, t_final: float) -> np.ndarray:
+        """Every discontinuity of the right-hand side or its derivative in ``(t_start, t_final)``."""
+        pts = [self.protocol.breakpoints(t_start)]
+        if self.motion is not None:
+            pts.append(self.motion.breakpoints())
+        pts = np.unique(np.concatenate(pts))
+        return pts[(pts > t_start) & (pts < t_final)]
+
+    def begin_segment(self, t_start: float, t_end: float, y: np.ndarray) -> np.ndarray:
+        """Set the segment's switches and apply the jumps that happen at ``t_start``.
+
+        Returns
+        -------
+        ndarray
+            The state after the jump (a copy).
+        """
+        pr = self.protocol
+        self._active = 0.5 * (t_start + t_end) >= pr.t_relax
+        y = np.array(y, dtype=float)
+        tg = self._targets
+        step_now = self._active and pr.has_step
+        A0, P0 = self.constant_references(np.inf if self._active else -np.inf)
+        self._A0_const, self._P0_const = A0, P0
+        lay = self.layout
+        if step_now and np.isclose(t_start, pr.t_relax, rtol=0, atol=1e-12):
+            if lay.evolve_A0 and pr.alpha_A:
+                y[lay.A0][tg] = A0[tg]
+            if lay.evolve_P0 and pr.alpha_P:
+                y[lay.P0][tg] = P0[tg]
+        return y
+
+    def constant_references(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """``A0`` and ``P0`` at time ``t`` when they are not states: the initial values, with the
+        step activity applied on the target cells after ``t_relax``."""
+        pr = self.protocol
+        A0 = self.A0_init.copy()
+        P0 = self.P0_init.copy()
+        if pr.has_step and t > pr.t_relax:
+            tg = self._targets
+            A0[tg] = (1.0 - pr.alpha_A) * self.A0_init[tg]
+            P0[tg] = (1.0 - pr.alpha_P) * self.P0_init[tg]
+        return A0, P0
+
+    def shape(self, r: np.ndarray, method: str = "area") -> np.ndarray:
+        """Anisotropy ``b/a`` of every cell for vertex positions ``r`` (V, dim), shape (C,)."""
+        from .shape import anisotropy
+
+        return anisotropy(self.tissue.corner_positions(r), self.topology, method)
+
+    def initial_state(self) -> np.ndarray:
+        """``y(0)``: the tissue's free vertices, ``A0(0)`` and ``P0(0)``."""
+        return self.layout.pack(self.tissue.vertices[self.tissue.free], self.A0_init, self.P0_init)
+
+    # ------------------------------------------------------------------ unpacking
+    def positions(self, t: float, y: np.ndarray) -> np.ndarray:
+        """All vertex positions at ``(t, y)``, shape (V, dim)."""
+        r = self._r
+        r[self.tissue.free] = self.layout.free_positions(y)
+        if self.motion is not None:
+            r[self.tissue.prescribed] = self.motion(t)
+        return r
+
+    def references(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``A0`` and ``P0`` in force for state ``y`` in the current segment, shape (C,) each."""
+        lay = self.layout
+        A0 = y[lay.A0] if lay.evolve_A0 else self._A0_const
+        P0 = y[lay.P0] if lay.evolve_P0 else self._P0_const
+        return A0, P0
+
+    def _pulse_rates(self, t, q, x0):
+        rate = np.zeros(self.topology.n_cells)
+        for p in self._pulses[q]:
+            rate[p.cell] += p.amplitude * x0[p.cell] * float(
+                pulse_shape(t, p.t0, p.duration, p.fraction))
+        return rate
+
+    # ------------------------------------------------------------------ right-hand side
+    def rhs(self, t: float, y: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """``dy/dt``, shape (size,)."""
+        self.n_rhs += 1
+        lay = self.layout
+        A0, P0 = self.references(y)
+        st = self.energy.evaluate(self.positions(t, y), A0, P0)
+        if out is None:
+            out = np.empty(lay.size)
+        out[lay.positions] = -st.gradient[self.tissue.free].ravel()
+        pr = self.protocol
+        act = 1.0 if self._active else 0.0
+        if lay.evolve_A0:
+            out[lay.A0] = (act * pr.nu_A * st.area_residual
+                           + self._pulse_rates(t, "A", self.A0_init)
+                           + act * pr.m_A * self.A0_init)
+        if lay.evolve_P0:
+            out[lay.P0] = (act * pr.nu_P * st.perimeter_residual
+                           + self._pulse_rates(t, "P", self.P0_init)
+                           + act * pr.m_P * self.P0_init)
+        self._last = st
+        return out
+
+    def energy_value(self, t: float, y: np.ndarray) -> float:
+        A0, P0 = self.references(y)
+        return self.energy.evaluate(self.positions(t, y), A0, P0).energy
+
+    # ------------------------------------------------------------------ Jacobian
+    def _build_jacobian_pattern(self):
+        lay = self.layout
+        topo = self.topology
+        dof = lay.vertex_dof
+        hr, hc = self.energy.hessian_positions()
+        rows, cols = [dof[hr]], [dof[hc]]
+        cv = topo.corner_vertex
+        cdof = np.stack([dof[2 * cv], dof[2 * cv + 1]], axis=1).ravel()      # (2K,)
+        ccell = np.repeat(topo.corner_cell, 2)
+        self._n_hess = len(hr)
+        for evolve, blk in ((lay.evolve_A0, lay.A0), (lay.evolve_P0, lay.P0)):
+            if not evolve:
+                continue
+            # d rdot / d X0  (column X0_c, rows of the cell's corner dofs)
+            rows.append(cdof)
+            cols.append(blk.start + ccell)
+            # d X0dot / d r  (row X0_c)
+            rows.append(blk.start + ccell)
+            cols.append(cdof)
+            # d X0dot / d X0 (diagonal)
+            d = blk.start + np.arange(topo.n_cells)
+            rows.append(d)
+            cols.append(d)
+        self.assembler = CSCAssembler(np.concatenate(rows), np.concatenate(cols),
+                                      (lay.size, lay.size))
+
+    @property
+    def jacobian_pattern(self):
+        """Sparsity pattern of ``df/dy`` (scipy CSC)."""
+        return self.assembler.pattern
+
+    def jacobian_values(self, t: float, y: np.ndarray) -> np.ndarray:
+        """Values of the Jacobian contributions (before summation into CSC slots).
+
+        Notes
+        -----
+        ``d rdot/dr = -H``; ``d rdot_v/dA0_c = K_A dA_c/dr_v``; ``d rdot_v/dP0_c = K_P dP_c/dr_v``;
+        ``d A0dot_c/dr_v = nu_A dA_c/dr_v``; ``d A0dot_c/dA0_c = -nu_A`` (and the same for P0).
+        """
+        self.n_jac += 1
+        lay = self.layout
+        pr = self.protocol
+        A0, P0 = self.references(y)
+        st = self.energy.evaluate(self.positions(t, y), A0, P0)
+        vals = [-self.energy.hessian_values(st)]
+        act = 1.0 if self._active else 0.0
+        cell = self.topology.corner_cell
+        g = st.geometry
+        for evolve, grad, k, nu in ((lay.evolve_A0, g.grad_area, self.energy.K_A, pr.nu_A),
+                                    (lay.evolve_P0, g.grad_perimeter, self.energy.K_P, pr.nu_P)):
+            if not evolve:
+                continue
+            vals.append((k[cell][:, None] * grad).ravel())
+            vals.append((act * nu * grad).ravel())
+            vals.append(np.full(self.topology.n_cells, -act * nu))
+        return np.concatenate(vals)
+
+    def jacobian(self, t: float, y: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """CSC data of ``df/dy`` in the order of :attr:`jacobian_pattern`, shape (nnz,)."""
+        return self.assembler.data(self.jacobian_values(t, y), out)
+
+    def jacobian_matrix(self, t: float, y: np.ndarray):
+        """``df/dy`` as ``scipy.sparse.csc_matrix``."""
+        return self.assembler.matrix(self.jacobian_values(t, y))
+
+    # ------------------------------------------------------------------ health
+    def check_state(self, t: float, y: np.ndarray, min_edge: float) -> str | None:
+        """A message naming what broke at ``(t, y)``, or None when the tissue is healthy.
+
+        Checks, in order: non-finite state; a cell whose signed area is not positive (inverted);
+        an edge shorter than ``min_edge`` (collapsing).
+        """
+        if not np.all(np.isfinite(y)):
+            i = int(np.flatnonzero(~np.isfinite(y))[0])
+            return f"state entry {i} became NaN or infinite at t = {t:.6g}"
+        from .geometry import polygon_geometry
+
+        g = polygon_geometry(self.tissue.corner_positions(self.positions(t, y)), self.topology)
+        if (g.area <= 0).any():
+            c = int(np.argmin(g.area))
+            return f"cell {c} inverted (area {g.area[c]:.3g}) at t = {t:.6g}"
+        k = int(np.argmin(g.length))
+        if g.length[k] < min_edge:
+            a = int(self.topology.corner_vertex[k])
+            b = int(self.topology.corner_vertex[self.topology.corner_next[k]])
+            return (f"edge between vertices {a} and {b} of cell "
+                    f"{int(self.topology.corner_cell[k])} shrank to {g.length[k]:.3g} at "
+                    f"t = {t:.6g}; the vertex model has no T1 transitions")
+        return None

@@ -1,0 +1,300 @@
+"""Time integrators behind one small interface.
+
+Contract of a :class:`Solver` (the driver in :mod:`vertexpulse.driver` owns the loop):
+
+1. ``start(model, t0, y0, t_stop)`` prepares a smooth segment ``[t0, t_stop]``;
+2. ``step()`` advances one internal step, never past ``t_stop``, and returns the new time;
+3. ``interpolate(t)`` gives the state at any ``t`` inside the last step;
+4. ``y`` and ``t`` are the state and time after the last step; ``counters`` accumulate over
+   segments; ``error`` holds an exception caught inside a callback (the driver raises it).
+
+Implementations: fixed-step explicit Euler (the paper's scheme) and SUNDIALS CVODE (BDF or
+Adams) through scikit-sundae with a sparse direct, GMRES or dense linear solver.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import SolverError
+
+__all__ = ["Solver", "EulerSolver", "CVODESolver", "SolverOptions", "make_solver"]
+
+METHODS = ("euler", "cvode-bdf", "cvode-adams")
+LINEAR_SOLVERS = ("sparse", "gmres", "dense")
+PRECONDITIONERS = ("ilu", "lu", "none")
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """Solver settings (the ``[solver]`` table of a scene).
+
+    Parameters
+    ----------
+    method : {"euler", "cvode-bdf", "cvode-adams"}
+    linear_solver : {"sparse", "gmres", "dense"}
+        CVODE's linear solver; "sparse" is SuperLU_MT with the analytic Jacobian.
+    preconditioner : {"ilu", "lu", "none"}
+        For GMRES: incomplete or complete LU of ``I - gamma J`` (refactored when CVODE asks), or
+        none (difference-quotient Jacobian-vector products, unpreconditioned).
+    rtol, atol : float
+        CVODE tolerances (atol on positions; ``A0``/``P0`` get ``atol`` scaled by their size).
+    dt : float
+        Euler step.
+    max_steps : int
+        Total internal steps allowed before the run stops with "too much work".
+    krylov_dim : int
+        GMRES basis size.
+    """
+
+    method: str = "cvode-bdf"
+    linear_solver: str = "sparse"
+    preconditioner: str = "ilu"
+    rtol: float = 1e-6
+    atol: float = 1e-8
+    dt: float = 0.01
+    max_steps: int = 1_000_000
+    krylov_dim: int = 20
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise ValueError(f"solver.method must be one of {METHODS}, got {self.method!r}")
+        if self.linear_solver not in LINEAR_SOLVERS:
+            raise ValueError(f"solver.linear_solver must be one of {LINEAR_SOLVERS}, got "
+                             f"{self.linear_solver!r}")
+        if self.preconditioner not in PRECONDITIONERS:
+            raise ValueError(f"solver.preconditioner must be one of {PRECONDITIONERS}, got "
+                             f"{self.preconditioner!r}")
+        for name in ("rtol", "atol", "dt"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"solver.{name} must be positive, got {v}")
+
+    @property
+    def label(self) -> str:
+        if self.method == "euler":
+            return f"euler(dt={self.dt:g})"
+        ls = self.linear_solver
+        if ls == "gmres":
+            ls += f"+{self.preconditioner}"
+        return f"{self.method}/{ls}"
+
+
+class Solver:
+    """Base class; see the module docstring for the contract."""
+
+    def __init__(self, options: SolverOptions):
+        self.options = options
+        self.counters: dict[str, int] = {"steps": 0, "rhs_evals": 0, "jac_evals": 0}
+        self.error: BaseException | None = None
+        self.t = math.nan
+        self.y: np.ndarray | None = None
+
+    def start(self, model, t0: float, y0: np.ndarray, t_stop: float) -> None:
+        raise NotImplementedError
+
+    def step(self) -> float:
+        raise NotImplementedError
+
+    def interpolate(self, t: float) -> np.ndarray:
+        raise NotImplementedError
+
+
+class EulerSolver(Solver):
+    """Fixed-step explicit Euler, ``y_{n+1} = y_n + h f(t_n, y_n)`` (the paper's scheme).
+
+    Each segment ``[t0, t_stop]`` is cut into ``n = ceil((t_stop - t0) / dt)`` equal steps and
+    time is ``t0 + k h`` from the integer step count ``k`` (no accumulated round-off). Output
+    between steps is linear interpolation (consistent with first order).
+    """
+
+    def start(self, model, t0, y0, t_stop):
+        self.model = model
+        n = max(1, math.ceil((t_stop - t0) / self.options.dt - 1e-9))
+        self._t0, self._n, self._k = t0, n, 0
+        self._h = (t_stop - t0) / n
+        self._t_stop = t_stop
+        self.t = t0
+        self.y = np.array(y0, dtype=float)
+        self._y_prev, self._t_prev = self.y.copy(), t0
+        self._f = np.empty_like(self.y)
+
+    def step(self):
+        self._y_prev[:] = self.y
+        self._t_prev = self.t
+        self.model.rhs(self.t, self.y, self._f)
+        self.counters["rhs_evals"] += 1
+        self.y += self._h * self._f
+        self._k += 1
+        self.t = self._t_stop if self._k == self._n else self._t0 + self._k * self._h
+        self.counters["steps"] += 1
+        return self.t
+
+    def interpolate(self, t):
+        if self.t == self._t_prev:
+            return self.y.copy()
+        w = (t - self._t_prev) / (self.t - self._t_prev)
+        return (1.0 - w) * self._y_prev + w * self.y
+
+
+class _Guard:
+    """Runs a callback; an exception is stored (never raised into SUNDIALS) and the output is
+    filled with finite zeros (scikit-sundae note: exceptions under the sparse solver can kill the
+    process, NaN can stall CVODE)."""
+
+    def __init__(self, solver: Solver):
+        self.solver = solver
+
+    def __call__(self, fn, out, *args):
+        if self.solver.error is not None:
+            out[...] = 0.0
+            return
+        try:
+            fn(*args, out)
+        except Exception as exc:  # noqa: BLE001 - re-raised by the driver outside the solver
+            self.solver.error = exc
+            out[...] = 0.0
+
+
+class CVODESolver(Solver):
+    """SUNDIALS CVODE (variable order, variable step BDF or Adams) via scikit-sundae.
+
+    The solver is rebuilt at every segment start (``init_step``) so that it never steps across a
+    breakpoint; ``tstop`` stops it exactly at the segment's end.
+    """
+
+    def __init__(self, options: SolverOptions):
+        super().__init__(options)
+        self.counters.update({"prec_setups": 0, "prec_solves": 0})
+        self._cvode = None
+        self._model = None
+
+    def _build(self, model):
+        import sksundae
+
+        opt = self.options
+        guard = _Guard(self)
+        lay = model.layout
+
+        def rhsfn(t, y, yp):
+            guard(lambda out: model.rhs(t, y, out), yp)
+
+        kw = dict(method="BDF" if opt.method == "cvode-bdf" else "Adams",
+                  rtol=opt.rtol, atol=self._atol(model), max_num_steps=100_000,
+                  linsolver=opt.linear_solver)
+        if opt.linear_solver == "sparse":
+            def jacfn(t, y, yp, JJ):
+                guard(lambda out: model.jacobian(t, y, out), JJ)
+            kw.update(sparsity=model.jacobian_pattern, jacfn=jacfn)
+        elif opt.linear_solver == "dense":
+            def jacfn(t, y, yp, JJ):
+                guard(lambda out: out.__setitem__(Ellipsis, model.jacobian_matrix(t, y).toarray()),
+                      JJ)
+            kw.update(jacfn=jacfn)
+        else:
+            kw.update(krylov_dim=opt.krylov_dim)
+            if opt.preconditioner != "none":
+                kw.update(precond=self._preconditioner(model, guard))
+        self._lay = lay
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="Custom sparse Jacobian approximation")
+            return sksundae.cvode.CVODE(rhsfn, **kw)
+
+    def _atol(self, model):
+        lay = model.layout
+        scale_a = float(np.mean(np.abs(model.A0_init))) if lay.evolve_A0 else 1.0
+        scale_p = float(np.mean(np.abs(model.P0_init))) if lay.evolve_P0 else 1.0
+        return lay.atol(self.options.atol, self.options.atol * scale_a,
+                        self.options.atol * scale_p)
+
+    def _preconditioner(self, model, guard):
+        import scipy.sparse as sp
+        import scipy.sparse.linalg as sla
+        from sksundae.cvode import CVODEPrecond
+
+        state = {"J": None, "solve": None}
+        eye = sp.identity(model.layout.size, format="csc")
+        kind = self.options.preconditioner
+        counters = self.counters
+
+        def setup(t, y, yp, jok, jnew, gamma):
+            def work(out):
+                if not jok or state["J"] is None:
+                    state["J"] = model.jacobian_matrix(t, y)
+                    counters["jac_evals"] += 1
+                    jnew[0] = 1
+                else:
+                    jnew[0] = 0
+                m = (eye - gamma * state["J"]).tocsc()
+                if kind == "lu":
+                    state["solve"] = sla.splu(m).solve
+                else:
+                    state["solve"] = sla.spilu(m, drop_tol=1e-4, fill_factor=4).solve
+                counters["prec_setups"] += 1
+            guard(lambda out: work(out), np.zeros(1))
+
+        def solve(t, y, yp, rvec, zvec, gamma, delta, lr):
+            def work(out):
+                out[:] = state["solve"](np.asarray(rvec))
+                counters["prec_solves"] += 1
+            guard(work, zvec)
+
+        return CVODEPrecond(setup, solve, side="left")
+
+    def start(self, model, t0, y0, t_stop):
+        if self._cvode is None or model is not self._model:
+            self._cvode = self._build(model)
+            self._model = model
+        self._nfev0 = self.counters["rhs_evals"]
+        self._njev0 = self.counters["jac_evals"] if self.options.linear_solver != "gmres" else None
+        res = self._cvode.init_step(t0, np.asarray(y0, dtype=float))
+        self._check(res, t0)
+        self._t_stop = t_stop
+        self.t = t0
+        self.y = np.array(y0, dtype=float)
+
+    def _check(self, res, t):
+        if not res.success:
+            raise SolverError(f"CVODE failed at t = {t:.6g}: {res.message} (status "
+                              f"{res.status})", time=t)
+
+    def _sync_counters(self, res):
+        self.counters["rhs_evals"] = self._nfev0 + int(res.nfev)
+        if self._njev0 is not None:
+            self.counters["jac_evals"] = self._njev0 + int(res.njev)
+
+    def step(self):
+        for _ in range(2):
+            # After an interpolating call, CVODE's first one-step call returns the time it had
+            # already reached without stepping; the second call takes the step.
+            res = self._cvode.step(self._t_stop, method="onestep", tstop=self._t_stop)
+            self._sync_counters(res)
+            if self.error is None:
+                self._check(res, self.t)
+            t_new = float(np.ravel(res.t)[0])
+            if t_new > self.t or self.error is not None:
+                break
+        self.t = t_new
+        if self.t > self._t_stop or math.isclose(self.t, self._t_stop, rel_tol=1e-14,
+                                                   abs_tol=1e-14):
+            self.t = self._t_stop
+        self.y = np.array(res.y[0] if np.ndim(res.y) > 1 else res.y)
+        self.counters["steps"] += 1
+        return self.t
+
+    def interpolate(self, t):
+        if t == self.t:
+            return self.y.copy()
+        res = self._cvode.step(t, method="normal", tstop=self._t_stop)
+        self._sync_counters(res)
+        self._check(res, t)
+        return np.array(res.y[0] if np.ndim(res.y) > 1 else res.y)
+
+
+def make_solver(options: SolverOptions) -> Solver:
+    """The solver named by ``options.method``."""
+    return EulerSolver(options) if options.method == "euler" else CVODESolver(options)
