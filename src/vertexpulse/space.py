@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import TissueError
+
 __all__ = ["Space", "Plane", "PeriodicBox"]
 
 
@@ -84,7 +86,7 @@ class PeriodicBox(Space):
     def __post_init__(self):
         lx, ly = (float(v) for v in self.lengths)
         if not (np.isfinite(lx) and np.isfinite(ly) and lx > 0 and ly > 0):
-            raise ValueError(f"periodic box lengths must be positive and finite, got {self.lengths}")
+            raise TissueError(f"periodic box lengths must be positive and finite, got {self.lengths}")
         object.__setattr__(self, "lengths", (lx, ly))
 
     @property

@@ -286,8 +286,9 @@ class Tissue:
         v.setflags(write=False)
         object.__setattr__(self, "vertices", v)
         p = np.unique(np.asarray(self.prescribed, dtype=np.int64))
-        if p.size and (p[0] < 0 or p[-1] >= v.shape[0]):
-            raise TissueError(f"prescribed vertex {int(p[p.size - 1])} out of range")
+        bad = p[(p < 0) | (p >= v.shape[0])]
+        if bad.size:
+            raise TissueError(f"prescribed vertex {int(bad[0])} out of range 0..{v.shape[0] - 1}")
         object.__setattr__(self, "prescribed", p)
 
     @classmethod

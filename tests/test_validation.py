@@ -1,0 +1,223 @@
+"""Tests of vertexpulse.validation.check_tissue: each check names the offending cell or vertex."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from vertexpulse import builders
+from vertexpulse.errors import TissueError
+from vertexpulse.geometry import cell_areas
+from vertexpulse.space import PeriodicBox
+from vertexpulse.tissue import Tissue, Topology
+from vertexpulse.validation import check_tissue
+
+HEX_AREA = 1.5 * np.sqrt(3.0)
+
+
+def unchecked(vertices, cells, cell_shifts=None, box=None):
+    """A tissue built without validation, to be checked explicitly."""
+    return Tissue.from_cells(vertices, cells, cell_shifts, box=box, validate=False)
+
+
+def fresh(tissue):
+    """The same tissue with a new topology object (no cached edges), for timing."""
+    t = tissue.topology
+    topo = Topology(t.n_vertices, t.cell_offsets, t.corner_vertex, t.corner_shift)
+    return Tissue(topo, tissue.vertices, tissue.space, tissue.prescribed)
+
+
+def double_cover(tissue):
+    """Two copies of a periodic tiling with distinct vertex ids: every edge borders two cells,
+    but the cells cover the box twice."""
+    topo = tissue.topology
+    n = tissue.n_vertices
+    cells = [c.tolist() for c in topo.cells()]
+    cells += [(c + n).tolist() for c in topo.cells()]
+    shifts = topo.cell_shifts() * 2
+    vertices = np.concatenate([tissue.vertices, tissue.vertices + 0.01])
+    return unchecked(vertices, cells, shifts, box=tissue.box)
+
+
+TWO_SQUARES = dict(vertices=[[0, 0], [1, 0], [2, 0], [2, 1], [1, 1], [0, 1]],
+                   cells=[[0, 1, 4, 5], [1, 2, 3, 4]])
+
+
+# -- well-formed tissues pass ---------------------------------------------------------------------
+def test_regular_periodic_tissue_passes_with_threefold():
+    tissue = builders.regular_tissue(6, 8, seed=1)
+    check_tissue(tissue, require_threefold=True)
+    assert tissue.n_cells == 48
+    areas = cell_areas(tissue.corner_positions(), tissue.topology)
+    assert areas.sum() == pytest.approx(6 * np.sqrt(3.0) * 12, rel=1e-12)
+
+
+def test_open_patch_passes():
+    check_tissue(unchecked(**TWO_SQUARES))
+    check_tissue(builders.hexagon(2.0))
+
+
+def test_collinear_vertices_on_one_side_are_simple():
+    # a square with two extra vertices on its bottom side: edges 0 and 2 are collinear, disjoint
+    t = unchecked([[0, 0], [1, 0], [2, 0], [3, 0], [3, 3], [0, 3]], [[0, 1, 2, 3, 4, 5]])
+    check_tissue(t)
+    assert cell_areas(t.corner_positions(), t.topology)[0] == 9.0
+
+
+def test_far_from_origin_is_fine():
+    v = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], dtype=float) + 1e7
+    check_tissue(unchecked(v, [[0, 1, 2, 3]]))
+
+
+# -- orientation ----------------------------------------------------------------------------------
+def test_clockwise_cell_is_named_with_its_signed_area():
+    hexa = builders.hexagon()
+    verts = hexa.vertices
+    t = unchecked(verts, [[5, 4, 3, 2, 1, 0]])
+    with pytest.raises(TissueError, match=r"cell 0 is clockwise \(signed area -2\.59808\); "
+                                          r"cells must list their vertices counter-clockwise"):
+        check_tissue(t)
+
+
+def test_second_cell_clockwise_in_a_patch():
+    # cell 1 reversed: also shares edge 1-4 in the same direction as cell 0
+    t = unchecked(TWO_SQUARES["vertices"], [[0, 1, 4, 5], [4, 3, 2, 1]])
+    with pytest.raises(TissueError, match=r"cell 1 is clockwise \(signed area -1\)"):
+        check_tissue(t)
+
+
+def test_degenerate_cell():
+    t = unchecked([[0, 0], [1, 0], [2, 0]], [[0, 1, 2]])
+    with pytest.raises(TissueError, match=r"cell 0 is degenerate \(signed area 0\)"):
+        check_tissue(t)
+
+
+# -- simplicity -----------------------------------------------------------------------------------
+def test_bow_tie_is_self_intersecting():
+    t = unchecked([[0, 0], [1, 1], [1, 0], [0, 1]], [[0, 1, 2, 3]])
+    with pytest.raises(TissueError, match=r"cell 0 is self-intersecting: its edge from vertex 0 "
+                                          r"to 1 meets its edge from vertex 2 to 3"):
+        check_tissue(t)
+
+
+def test_bow_tie_with_positive_area_is_caught():
+    # a bow-tie whose lobes differ: positive signed area, so only the simplicity test sees it
+    v = [[0, 0], [3, 0], [3, 3], [1, -1]]        # edge 2 -> 3 crosses edge 0 -> 1 at (1.5, 0)
+    t = unchecked(v, [[0, 1, 2, 3]])
+    assert cell_areas(t.corner_positions(), t.topology)[0] > 0
+    with pytest.raises(TissueError, match=r"cell 0 is self-intersecting: its edge from vertex 0 "
+                                          r"to 1 meets its edge from vertex 2 to 3"):
+        check_tissue(t)
+
+
+def test_vertex_touching_another_edge_is_self_intersecting():
+    t = unchecked([[0, 0], [2, 0], [2, 2], [1, 0], [0, 2]], [[0, 1, 2, 3, 4]])
+    with pytest.raises(TissueError, match=r"cell 0 is self-intersecting: its edge from vertex 0 "
+                                          r"to 1 meets its edge from vertex 2 to 3"):
+        check_tissue(t)
+
+
+def test_self_intersection_names_the_right_cell_among_many():
+    tissue = builders.regular_tissue(6, 8, seed=1)
+    topo = tissue.topology
+    cells = [c.tolist() for c in topo.cells()]
+    c = 17
+    cells[c][1], cells[c][2] = cells[c][2], cells[c][1]   # swap two corners: a bow-tie
+    shifts = topo.cell_shifts()
+    shifts[c] = shifts[c][[0, 2, 1, 3, 4, 5]]
+    t = unchecked(tissue.vertices, cells, shifts, box=tissue.box)
+    with pytest.raises(TissueError, match=rf"cell {c} is self-intersecting"):
+        check_tissue(t)
+
+
+# -- topology -------------------------------------------------------------------------------------
+def test_overlapping_cells_same_direction():
+    t = unchecked([[0, 0], [1, 0], [1, 1], [0, 1]], [[0, 1, 2, 3], [0, 1, 2, 3]])
+    with pytest.raises(TissueError, match=r"cells 0 and 1 both run along the edge from vertex 0 "
+                                          r"to 1 in the same direction"):
+        check_tissue(t)
+
+
+def test_edge_shared_by_three_cells():
+    v = [[0, 0], [1, 0], [0.5, 1], [0.5, -1], [0.5, 2]]
+    t = unchecked(v, [[0, 1, 2], [1, 0, 3], [0, 1, 4]])
+    with pytest.raises(TissueError, match=r"edge between vertices 0 and 1 borders 3 cells"):
+        check_tissue(t)
+
+
+def test_vertex_in_no_cell():
+    v = TWO_SQUARES["vertices"] + [[5.0, 5.0]]
+    with pytest.raises(TissueError, match=r"^vertex 6 belongs to no cell$"):
+        check_tissue(unchecked(v, TWO_SQUARES["cells"]))
+
+
+def test_threefold_required():
+    t = unchecked(**TWO_SQUARES)
+    check_tissue(t)
+    with pytest.raises(TissueError, match=r"vertex 0 belongs to 1 cells; three-fold"):
+        check_tissue(t, require_threefold=True)
+
+
+# -- periodic box ---------------------------------------------------------------------------------
+def test_hole_in_periodic_tissue_names_the_edge():
+    tissue = builders.regular_tissue(6, 8, seed=1)
+    topo = tissue.topology
+    removed = set(topo.cells()[0].tolist())
+    t = unchecked(tissue.vertices, topo.cells()[1:], topo.cell_shifts()[1:], box=tissue.box)
+    with pytest.raises(TissueError, match=r"edge between vertices (\d+) and (\d+) borders only "
+                                          r"cell \d+: .*hole") as info:
+        check_tissue(t)
+    a, b = (int(x) for x in info.value.args[0].split("vertices ")[1].split(" borders")[0]
+            .split(" and "))
+    assert {a, b} <= removed
+
+
+def test_double_cover_does_not_tile():
+    tissue = builders.regular_tissue(6, 8, seed=1)
+    t = double_cover(tissue)
+    box_area = tissue.box[0] * tissue.box[1]
+    with pytest.raises(TissueError, match=r"cell areas sum to (\S+) but the periodic box has "
+                                          r"area (\S+): the cells do not tile the box") as info:
+        check_tissue(t)
+    msg = info.value.args[0]
+    total = float(msg.split("sum to ")[1].split(" ")[0])
+    assert total == pytest.approx(2 * box_area, rel=1e-12)
+    assert float(msg.split("has area ")[1].split(":")[0]) == pytest.approx(box_area, rel=1e-15)
+
+
+def test_area_rtol_is_relative():
+    tissue = builders.regular_tissue(6, 8, seed=1)
+    # the tiling sum is exact up to rounding: a tolerance of 1e-13 still passes
+    check_tissue(tissue, area_rtol=1e-13)
+    # a box whose area is off by 1e-6 relative fails at the default 1e-9 (a real box change would
+    # move the shifted corners too, so only the reported area is scaled here)
+    big = Tissue(tissue.topology, tissue.vertices, _AreaBox(tissue.box, factor=1 + 1e-6))
+    with pytest.raises(TissueError, match="do not tile"):
+        check_tissue(big)
+    check_tissue(big, area_rtol=1e-5)
+
+
+class _AreaBox(PeriodicBox):
+    """A periodic box that reports a scaled area (to test the tolerance in isolation)."""
+
+    def __init__(self, lengths, factor):
+        super().__init__(tuple(lengths))
+        object.__setattr__(self, "_factor", factor)
+
+    def area(self):
+        return super().area() * self._factor
+
+
+# -- performance ----------------------------------------------------------------------------------
+def test_fifty_thousand_cells_under_a_second():
+    big = builders.regular_tissue(250, 200, seed=3)
+    assert big.n_cells == 50_000
+    best = np.inf
+    for _ in range(3):
+        t = fresh(big)
+        t0 = time.perf_counter()
+        check_tissue(t, require_threefold=True)
+        best = min(best, time.perf_counter() - t0)
+    assert best < 1.0
