@@ -110,6 +110,8 @@ alpha_P = 0.5
 
 
 def _type_name(types) -> str:
+    if types == _NUM:
+        return "a number"
     types = types if isinstance(types, tuple) else (types,)
     names = {int: "an integer", float: "a number", str: "a string", list: "a list"}
     return " or ".join(names.get(t, t.__name__) for t in types)

@@ -1,0 +1,129 @@
+"""The command line: runs write the dataset described in the README; bad input exits 2 and
+writes nothing."""
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from vertexpulse.cli import main
+
+SMALL = """
+[tissue]
+kind = "hexagonal"
+cells = 48
+seed = 2
+[mechanics]
+K_A = 1.0
+K_P = 0.5
+J = 0.1
+[protocol]
+t_relax = 1.0
+t_final = 2.0
+output_dt = 0.25
+[activity]
+cells = [5]
+alpha_P = 0.5
+[solver]
+rtol = 1e-8
+atol = 1e-8
+"""
+
+
+def _scene(tmp_path, text=SMALL, name="scene.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def test_run_writes_the_dataset(tmp_path, capsys):
+    out = tmp_path / "run.nc"
+    assert main(["run", str(_scene(tmp_path)), "-o", str(out)]) == 0
+    assert str(out) in capsys.readouterr().out
+    with xr.open_dataset(out) as ds:
+        assert ds.sizes["time"] == 9 and ds.sizes["cell"] == 48 and ds.sizes["vertex"] == 96
+        for name in ("position", "cell_area", "cell_perimeter", "cell_anisotropy", "A0", "P0",
+                     "energy", "mesh", "cell_vertices", "box_size"):
+            assert name in ds, name
+            assert "units" in ds[name].attrs and "long_name" in ds[name].attrs
+        assert ds.position.dims == ("time", "vertex", "spatial")
+        assert ds.cell_area.dims == ("time", "cell")
+        assert ds.attrs["status"] == "success"
+        assert "[mechanics]" in ds.attrs["scene"] and ds.attrs["sundials_version"]
+        assert ds.attrs["n_steps"] > 0
+        # the step activity is visible in P0 of the target only
+        p0 = ds.P0.values
+        assert np.allclose(p0[-1, 5], 0.5 * p0[0, 5])
+        assert np.allclose(np.delete(p0[-1], 5), np.delete(p0[0], 5))
+        assert ds.cell_area.values[-1, 5] < ds.cell_area.values[4, 5]
+
+
+def test_set_overrides_a_key(tmp_path):
+    out = tmp_path / "euler.nc"
+    assert main(["run", str(_scene(tmp_path)), "-o", str(out), "--set",
+                 "solver.method='euler'", "--set", "activity.alpha_A=0.5"]) == 0
+    with xr.open_dataset(out) as ds:
+        assert ds.attrs["solver_method"] == "euler"
+        assert np.isclose(ds.A0.values[-1, 5], 0.5 * ds.A0.values[0, 5])
+
+
+@pytest.mark.parametrize("patch, needle", [
+    (("[mechanics]", "[mechanics]\nK_Q = 1.0"), "unknown key 'mechanics.K_Q'"),
+    (("[tissue]", "[tisue]"), "unknown table [tisue]"),
+    (("K_A = 1.0", "K_A = -1.0"), "mechanics.K_A must be > 0"),
+    (("K_P = 0.5", "K_P = 'half'"), "mechanics.K_P must be a number"),
+    (("rtol = 1e-8", "rtol = -1e-8"), "solver.rtol must be > 0"),
+    (("atol = 1e-8", "atol = 0"), "solver.atol must be > 0"),
+    (("cells = [5]", "cells = [48]"), "cell 48 is out of range"),
+    (("cells = 48", "cells = 48.5"), "tissue.cells must be an integer"),
+    (("[solver]", "[solver]\nmethod = 'rk4'"), "solver.method must be one of"),
+    (("t_final = 2.0", "t_final = 0.5"), "t_relax (1.0) is after protocol.t_final"),
+    (("[activity]", "[activity"), "not valid TOML"),
+])
+def test_bad_scene_exits_2_and_writes_nothing(tmp_path, capsys, patch, needle):
+    scene = _scene(tmp_path, SMALL.replace(*patch, 1))
+    out = tmp_path / "out.nc"
+    assert main(["run", str(scene), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and err.count("\n") == 1
+    assert not out.exists() and list(tmp_path.iterdir()) == [scene]
+
+
+def test_missing_scene_file_and_missing_output_folder(tmp_path, capsys):
+    assert main(["run", str(tmp_path / "nope.toml")]) == 2
+    assert "nope.toml: cannot read the scene" in capsys.readouterr().err
+    assert main(["run", str(_scene(tmp_path)), "-o", str(tmp_path / "no" / "x.nc")]) == 2
+
+
+def test_bad_tissue_file_is_named(tmp_path, capsys):
+    (tmp_path / "t.json").write_text('{"box": null, "vertices": [[0,0],[1,0],[0,1]], '
+                                     '"cells": [[0, 2, 1]]}')
+    scene = _scene(tmp_path, SMALL.replace('kind = "hexagonal"', 'kind = "file"\nfile = "t.json"')
+                   .replace("cells = [5]", "cells = [0]"))
+    assert main(["run", str(scene), "-o", str(tmp_path / "o.nc")]) == 2
+    err = capsys.readouterr().err
+    assert "t.json" in err and "cell 0 is clockwise" in err
+    assert not (tmp_path / "o.nc").exists()
+
+
+def test_failed_run_exits_1_and_keeps_what_it_computed(tmp_path, capsys):
+    out = tmp_path / "fail.nc"
+    code = main(["run", str(_scene(tmp_path)), "-o", str(out), "--set", "solver.method='euler'",
+                 "--set", "solver.max_steps=120"])
+    assert code == 1
+    assert "too much work" in capsys.readouterr().err
+    with xr.open_dataset(out) as ds:
+        assert ds.attrs["status"] == "failed" and "too much work" in ds.attrs["message"]
+        assert ds.time.values[-1] == pytest.approx(1.2)
+        assert ds.sizes["time"] == 6
+
+
+def test_plot_and_animate(tmp_path):
+    out = tmp_path / "run.nc"
+    assert main(["run", str(_scene(tmp_path)), "-o", str(out)]) == 0
+    assert main(["plot", str(out), "-o", str(tmp_path / "run.png")]) == 0
+    assert (tmp_path / "run.png").stat().st_size > 1000
+    assert main(["animate", str(out), "-o", str(tmp_path / "run.gif")]) == 0
+    from PIL import Image
+    with Image.open(tmp_path / "run.gif") as im:
+        assert im.n_frames == 9
+    assert main(["plot", str(tmp_path / "missing.nc")]) == 2
