@@ -238,3 +238,50 @@ def test_jacobian_of_full_rhs_against_finite_differences():
         fd[:, i] = (m.rhs(0.3, yp) - m.rhs(0.3, ym)) / (2 * h)
     assert np.abs(fd - jac).max() / np.abs(jac).max() < 1e-6
     assert np.count_nonzero(jac[m.jacobian_pattern.toarray() == 0]) == 0
+
+
+def _flower():
+    """Seven hexagons on the open plane: a central cell and its six neighbours."""
+    from vertexpulse.builders import from_polygons
+
+    ang = np.pi / 2 + np.arange(6) * np.pi / 3
+    hexa = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    centres = [np.zeros(2)] + [np.sqrt(3) * np.array([np.cos(a), np.sin(a)])
+                               for a in np.arange(6) * np.pi / 3]
+    return from_polygons([c + hexa for c in centres])
+
+
+def test_prescribed_vertices_follow_their_frames_and_free_ones_match_an_independent_integrator():
+    from vertexpulse import PrescribedMotion
+    from vertexpulse.validation import check_tissue
+
+    base = _flower()
+    border = np.flatnonzero(base.topology.vertex_valence < 3)
+    tissue = type(base)(base.topology, base.vertices, base.space, border)
+    check_tissue(tissue)
+    frames = np.array([0.0, 1.0, 2.5])
+    scale = np.array([1.0, 1.1, 1.05])
+    motion = PrescribedMotion(frames, scale[:, None, None] * base.vertices[border][None])
+    pr = Protocol(t_final=2.5, t_relax=0.5, target_cells=(0,), alpha_P=0.3)
+    m = VertexModel(tissue, VertexEnergy(tissue, 1.0, 0.4, 0.05), pr, motion=motion)
+    assert m.layout.size == 2 * len(tissue.free) == 12
+    assert np.allclose(m.breakpoints(0.0, 2.5), [0.5, 1.0])
+    times = np.linspace(0, 2.5, 11)
+    tr = integrate(m, TIGHT, times)
+    assert tr.success
+    pos = tr.positions
+    s = np.interp(times, frames, scale)
+    assert np.allclose(pos[:, border], s[:, None, None] * base.vertices[border][None], atol=1e-14)
+    # independent integrator on the same right-hand side, segment by segment
+    y = m.initial_state()
+    ref = [y[:12].copy()]
+    for a, b in zip([0.0, 0.5, 1.0], [0.5, 1.0, 2.5]):
+        y = m.begin_segment(a, b, y)
+        ts = times[(times > a) & (times <= b)]
+        sol = solve_ivp(lambda t, z: m.rhs(t, z), (a, b), y, method="DOP853", rtol=1e-12,
+                        atol=1e-12, t_eval=ts)
+        ref.extend(sol.y.T)
+        y = sol.y[:, -1]
+    assert np.allclose(tr.states, np.array(ref), rtol=0, atol=1e-8)
+    area = tr.cell_measures()["area"][:, 0]
+    assert area[-1] < 0.95 * area[0]       # the perimeter step contracts the central cell
