@@ -127,3 +127,18 @@ def test_plot_and_animate(tmp_path):
     with Image.open(tmp_path / "run.gif") as im:
         assert im.n_frames == 9
     assert main(["plot", str(tmp_path / "missing.nc")]) == 2
+
+
+@pytest.mark.parametrize("name, quantity", [("perimeter", "P0"), ("medial", "A0")])
+def test_example_scenes_run_to_t10(tmp_path, name, quantity):
+    from pathlib import Path
+
+    scene = Path(__file__).resolve().parents[1] / "studies" / "examples" / f"{name}.toml"
+    out = tmp_path / f"{name}.nc"
+    assert main(["run", str(scene), "-o", str(out)]) == 0
+    with xr.open_dataset(out) as ds:
+        assert ds.time.values[-1] == 10.0 and ds.sizes["cell"] == 494
+        ref = ds[quantity].values
+        assert np.isclose(ref[-1, 255], 0.5 * ref[0, 255])
+        r = 1 - ds.cell_area.values[-1, 255] / ds.cell_area.sel(time=5.0).values[255]
+        assert 0.05 < r < 0.6      # the target contracts
