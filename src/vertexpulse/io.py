@@ -38,7 +38,7 @@ from .validation import check_tissue
 __all__ = [
     "read_tissue_json", "write_tissue_json", "tissue_from_dict", "tissue_to_dict",
     "mesh_dataset", "tissue_from_dataset", "read_tissue_netcdf", "write_tissue_netcdf",
-    "write_dataset", "read_dataset",
+    "write_dataset", "read_dataset", "atomic_path",
 ]
 
 JSON_KEYS = ("box", "vertices", "cells", "cell_shifts", "prescribed")
@@ -51,10 +51,12 @@ MESH_CONVENTIONS = "CF-1.10 UGRID-1.0"
 # atomic writes
 # ================================================================================================
 @contextmanager
-def _atomic_path(path):
-    """Yield a temporary path next to ``path``; move it onto ``path`` only on success."""
+def atomic_path(path):
+    """Yield a temporary path next to ``path`` (same suffix, so writers that look at it pick
+    the right format); move it onto ``path`` only on success, delete it on any failure."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.",
+                               suffix=f".tmp{path.suffix}")
     os.close(fd)
     try:
         yield tmp
@@ -268,7 +270,7 @@ def write_tissue_json(tissue: Tissue, path) -> None:
     """
     check_tissue(tissue)
     text = _format_json(tissue_to_dict(tissue))
-    with _atomic_path(path) as tmp:
+    with atomic_path(path) as tmp:
         with open(tmp, "w", encoding="utf-8") as fh:
             fh.write(text)
             fh.flush()
@@ -519,7 +521,7 @@ def write_tissue_netcdf(tissue: Tissue, path) -> None:
     """
     check_tissue(tissue)
     ds = mesh_dataset(tissue)
-    with _atomic_path(path) as tmp:
+    with atomic_path(path) as tmp:
         ds.to_netcdf(tmp, mode="w", engine="netcdf4", format="NETCDF4")
 
 
@@ -540,7 +542,7 @@ def write_dataset(ds: xr.Dataset, path) -> Path:
         The path written.
     """
     path = Path(path)
-    with _atomic_path(path) as tmp:
+    with atomic_path(path) as tmp:
         ds.to_netcdf(tmp, mode="w", engine="netcdf4", format="NETCDF4")
     return path
 

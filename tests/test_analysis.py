@@ -1,0 +1,178 @@
+"""Tests of vertexpulse.analysis: R and Q against hand computation, the exponential fit."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from vertexpulse import Protocol, SolverOptions, VertexEnergy, VertexModel, integrate
+from vertexpulse.analysis import exponential_fit, relax_index, response
+from vertexpulse.builders import regular_tissue
+
+TARGET = 20
+
+
+@pytest.fixture(scope="module")
+def run():
+    """A 48-cell periodic run: relaxation to t = 5, perimeter contraction of cell 20 to 10."""
+    t = regular_tissue(6, 8, seed=1)
+    m = VertexModel(t, VertexEnergy(t, 1.0, 0.5, 0.1),
+                    Protocol(t_final=10, t_relax=5, target_cells=(TARGET,), alpha_P=0.5))
+    ds = integrate(m, SolverOptions(rtol=1e-8, atol=1e-8), np.linspace(0, 10, 101)).to_xarray()
+    ds.attrs.update(t_relax=5.0, t_final=10.0)
+    return ds
+
+
+# -- response -------------------------------------------------------------------------------------
+@pytest.mark.parametrize("cell, time", [(TARGET, 7.0), (TARGET, 10.0), (3, 2.0), (41, 5.5)])
+def test_response_matches_hand_computation(run, cell, time):
+    times = run["time"].values
+    k = int(np.flatnonzero(np.isclose(times, time, rtol=0, atol=1e-12))[0])
+    kr = int(np.flatnonzero(np.isclose(times, 5.0, rtol=0, atol=1e-12))[0])
+    area = run["cell_area"].values            # (time, cell)
+    q = run["cell_anisotropy"].values
+    r_hand = (area[kr, cell] - area[k, cell]) / area[kr, cell]
+    q_hand = q[kr, cell] - q[k, cell]
+
+    resp = response(run)
+    assert resp["R"].dims == ("time", "cell") and resp["Q"].dims == ("time", "cell")
+    assert float(resp["R"].values[k, cell]) == pytest.approx(r_hand, rel=1e-14, abs=1e-16)
+    assert float(resp["Q"].values[k, cell]) == pytest.approx(q_hand, rel=1e-14, abs=1e-16)
+
+
+def test_response_values_of_the_target(run):
+    """The contracted target has R > 0 (it shrank) and Q < 0 (perimeter activity makes it more
+    isotropic, paper Sec. IV) at the end; both are exactly 0 at t_relax."""
+    resp = response(run)
+    kr = relax_index(run["time"].values, 5.0)
+    assert np.all(resp["R"].values[kr] == 0.0) and np.all(resp["Q"].values[kr] == 0.0)
+    r_end = float(resp["R"].isel(time=-1, cell=TARGET))
+    q_end = float(resp["Q"].isel(time=-1, cell=TARGET))
+    a = run["cell_area"].isel(cell=TARGET).values
+    assert r_end == pytest.approx(1 - a[-1] / a[kr], rel=1e-13)
+    assert 0.3 < r_end < 0.6 and q_end < -0.05
+
+
+def test_response_attributes(run):
+    resp = response(run)
+    for name in ("R", "Q"):
+        assert resp[name].attrs["units"] == "1"
+        assert resp[name].attrs["long_name"]
+        assert resp[name].attrs["location"] == "face"
+    assert resp.attrs["t_relax"] == 5.0
+    np.testing.assert_array_equal(resp["time"].values, run["time"].values)
+    np.testing.assert_array_equal(resp["target"].values, run["target"].values)
+
+
+def test_response_explicit_t_relax(run):
+    resp = response(run, t_relax=3.0)
+    k3 = relax_index(run["time"].values, 3.0)
+    a = run["cell_area"].values
+    np.testing.assert_allclose(resp["R"].values[-1], (a[k3] - a[-1]) / a[k3], rtol=1e-14)
+    assert resp.attrs["t_relax"] == pytest.approx(3.0, abs=1e-12)
+
+
+def test_response_t_relax_tolerance(run):
+    # the nearest output time is accepted within 1e-9 ...
+    assert response(run, t_relax=5.0 + 5e-10).attrs["t_relax"] == 5.0
+    # ... and refused beyond, naming the time
+    with pytest.raises(ValueError, match=r"t_relax = 5\.05.*nearest is t = 5\.0"):
+        response(run, t_relax=5.05)
+    with pytest.raises(ValueError, match="t_relax = 12"):
+        response(run, t_relax=12.0)
+
+
+def test_response_needs_t_relax(run):
+    ds = run.copy()
+    del ds.attrs["t_relax"]
+    with pytest.raises(ValueError, match="t_relax"):
+        response(ds)
+    assert response(ds, t_relax=5.0).attrs["t_relax"] == 5.0
+
+
+# -- exponential fit ------------------------------------------------------------------------------
+@pytest.mark.parametrize("tau, amplitude, offset", [(0.7, 0.35, 0.01), (0.15, -0.08, 0.0),
+                                                    (2.5, 1.2, -0.3)])
+def test_exponential_fit_recovers_synthetic(tau, amplitude, offset):
+    t = np.linspace(5.0, 10.0, 51)
+    x = offset + amplitude * (1 - np.exp(-(t - 5.0) / tau))
+    fit = exponential_fit(t, x)
+    assert fit["success"] is True
+    assert fit["tau"] == pytest.approx(tau, abs=1e-6)
+    assert fit["amplitude"] == pytest.approx(amplitude, abs=1e-6)
+    assert fit["offset"] == pytest.approx(offset, abs=1e-6)
+    assert fit["t0"] == 5.0
+    assert fit["rmse"] < 1e-10
+    assert fit["r2"] == pytest.approx(1.0, abs=1e-12)
+
+
+def test_exponential_fit_without_offset():
+    t = np.linspace(0.0, 4.0, 41)
+    x = 0.4 * (1 - np.exp(-t / 0.6))
+    fit = exponential_fit(t, x, fit_offset=False)
+    assert fit["success"] is True and fit["offset"] == 0.0
+    assert fit["tau"] == pytest.approx(0.6, abs=1e-6)
+    assert fit["amplitude"] == pytest.approx(0.4, abs=1e-6)
+
+
+def test_exponential_fit_noisy_data():
+    rng = np.random.default_rng(3)
+    t = np.linspace(0.0, 5.0, 101)
+    x = 0.3 * (1 - np.exp(-t / 0.8)) + 0.003 * rng.standard_normal(t.size)
+    fit = exponential_fit(t, x)
+    assert fit["success"] is True
+    assert fit["tau"] == pytest.approx(0.8, rel=0.05)
+    assert fit["amplitude"] == pytest.approx(0.3, rel=0.02)
+    assert 0 < fit["tau_stderr"] < 0.05
+    assert fit["rmse"] == pytest.approx(0.003, rel=0.2)
+
+
+@pytest.mark.parametrize("x", [np.full(21, 0.3), np.zeros(21)], ids=["constant", "zero"])
+def test_exponential_fit_constant_data_fails_softly(x):
+    fit = exponential_fit(np.linspace(0.0, 2.0, 21), x)
+    assert fit["success"] is False
+    assert math.isnan(fit["tau"]) and math.isnan(fit["amplitude"])
+    assert set(fit) >= {"amplitude", "tau", "offset", "rmse", "r2", "success"}
+
+
+@pytest.mark.parametrize("case", ["step", "linear", "few_points", "all_nan", "noise", "empty"])
+def test_exponential_fit_unidentifiable_tau(case):
+    t = np.linspace(0.0, 5.0, 51)
+    rng = np.random.default_rng(0)
+    x = {"step": np.where(t > 0, 1.0, 0.0),                      # faster than the sampling
+         "linear": 0.01 * t,                                      # far slower than the window
+         "few_points": np.array([0.0, 0.5, 0.7]),
+         "all_nan": np.full(t.size, np.nan),
+         "noise": rng.standard_normal(t.size),
+         "empty": np.zeros(0)}[case]
+    tt = t[: x.size]
+    fit = exponential_fit(tt, x)
+    assert fit["success"] is False
+    assert fit["message"] != "ok"
+
+
+def test_exponential_fit_ignores_nan_points():
+    t = np.linspace(0.0, 3.0, 31)
+    x = 0.2 * (1 - np.exp(-t / 0.5))
+    x[[4, 17]] = np.nan
+    fit = exponential_fit(t, x)
+    assert fit["success"] is True and fit["tau"] == pytest.approx(0.5, abs=1e-6)
+
+
+def test_exponential_fit_shape_mismatch_raises():
+    with pytest.raises(ValueError, match="equal length"):
+        exponential_fit(np.arange(5.0), np.arange(4.0))
+
+
+def test_exponential_fit_of_the_run(run):
+    """tau_R of the target after the contraction starts: a few tenths, and the fit reaches the
+    final contraction."""
+    resp = response(run).sel(time=slice(5.0, None))
+    r = resp["R"].isel(cell=TARGET).values
+    fit = exponential_fit(resp["time"].values, r)
+    assert fit["success"] is True
+    assert 0.05 < fit["tau"] < 1.0
+    assert fit["offset"] + fit["amplitude"] == pytest.approx(r[-1], abs=0.02)
+    assert fit["r2"] > 0.98

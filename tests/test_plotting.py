@@ -1,0 +1,290 @@
+"""Tests of vertexpulse.plotting: the drawn polygons are the cells, and files are written whole."""
+
+from __future__ import annotations
+
+import os
+
+import matplotlib
+import numpy as np
+import pytest
+import xarray as xr
+from matplotlib.collections import PolyCollection
+from matplotlib.lines import Line2D
+from PIL import Image
+
+from vertexpulse import Protocol, SolverOptions, VertexEnergy, VertexModel, integrate, io
+from vertexpulse import plotting
+from vertexpulse.analysis import response
+from vertexpulse.builders import from_polygons, regular_tissue
+
+matplotlib.use("Agg")
+
+TARGET = 20
+SQRT3 = np.sqrt(3.0)
+
+
+@pytest.fixture(scope="module")
+def run():
+    t = regular_tissue(6, 8, seed=1)
+    m = VertexModel(t, VertexEnergy(t, 1.0, 0.5, 0.1),
+                    Protocol(t_final=10, t_relax=5, target_cells=(TARGET,), alpha_P=0.5))
+    ds = integrate(m, SolverOptions(rtol=1e-8, atol=1e-8), np.linspace(0, 10, 101)).to_xarray()
+    ds.attrs.update(t_relax=5.0, t_final=10.0)
+    return ds
+
+
+def shoelace(xy: np.ndarray) -> float:
+    x, y = xy[:, 0], xy[:, 1]
+    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+
+
+def path_corners(path) -> np.ndarray:
+    """Corners of a closed path without the repeated closing point."""
+    v = np.asarray(path.vertices)
+    return v[:-1] if len(v) > 1 and np.allclose(v[0], v[-1]) else v
+
+
+def open_patch_dataset() -> xr.Dataset:
+    """Seven hexagons on the open plane, one output time, built by hand."""
+    ang = np.pi / 2 + np.arange(6) * np.pi / 3
+    hexa = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    centres = [(0.0, 0.0)] + [(SQRT3 * np.cos(a), SQRT3 * np.sin(a))
+                              for a in np.arange(6) * np.pi / 3]
+    tissue = from_polygons([np.asarray(c) + hexa for c in centres])
+    ds = io.mesh_dataset(tissue)
+    pos = tissue.vertices + 0.05 * np.random.default_rng(2).standard_normal(tissue.vertices.shape)
+    cells = tissue.topology.cells()
+    area = np.array([shoelace(pos[list(c)]) for c in cells])
+    ds = ds.assign_coords(time=("time", [0.0]))
+    ds["position"] = (("time", "vertex", "spatial"), pos[None])
+    ds["cell_area"] = (("time", "cell"), area[None])
+    ds["target"] = ("cell", np.array([1, 0, 0, 0, 0, 0, 0], dtype=np.int8))
+    return ds
+
+
+# -- plot_tissue ----------------------------------------------------------------------------------
+@pytest.mark.parametrize("time", [0.0, 5.0, 7.3, 10.0])
+def test_plot_tissue_polygons_are_the_cells(run, time):
+    pc = plotting.plot_tissue(run, time)
+    assert isinstance(pc, PolyCollection)
+    k = int(np.argmin(np.abs(run["time"].values - time)))
+    paths = pc.get_paths()
+    assert len(paths) == run.sizes["cell"]
+    areas = np.array([shoelace(path_corners(p)) for p in paths])
+    np.testing.assert_allclose(areas, run["cell_area"].values[k], rtol=0, atol=1e-9)
+    a = run["cell_area"].values
+    np.testing.assert_allclose(pc.get_array(), a[k] / a[0] - 1.0, rtol=0, atol=1e-15)
+    # the right number of corners per cell
+    n_corners = (run["cell_vertices"].values >= 0).sum(axis=1)
+    assert [len(path_corners(p)) for p in paths] == list(n_corners)
+
+
+def test_plot_tissue_wraps_whole_cells_into_the_box(run):
+    """Each cell is contiguous (no edge spans the box: no slivers across the border) and its
+    vertex centroid lies in the box."""
+    box = run["box_size"].values
+    pc = plotting.plot_tissue(run, 10.0)
+    for p in pc.get_paths():
+        xy = path_corners(p)
+        edges = np.linalg.norm(np.roll(xy, -1, axis=0) - xy, axis=1)
+        assert edges.max() < 3.0                        # unit hexagons; the box is 10 x 12
+        c = xy.mean(axis=0)
+        assert np.all(c >= 0) and np.all(c < box)
+
+
+def test_plot_tissue_box_shift_changes_nothing(run):
+    """Unwrapped positions moved by box vectors draw the same picture."""
+    box = run["box_size"].values
+    moved = run.copy()
+    moved["position"] = run["position"] + xr.DataArray(np.array([2.0, -3.0]) * box,
+                                                       dims="spatial")
+    a = plotting.plot_tissue(run, 5.0).get_paths()
+    b = plotting.plot_tissue(moved, 5.0).get_paths()
+    for pa, pb in zip(a, b):
+        np.testing.assert_allclose(pa.vertices, pb.vertices, rtol=0, atol=1e-9)
+
+
+def test_plot_tissue_colour_scale_targets_box_and_colorbar(run):
+    pc = plotting.plot_tissue(run, 10.0)
+    ax = pc.axes
+    values = run["cell_area"].values / run["cell_area"].values[0] - 1.0
+    half = np.abs(values).max()
+    assert pc.norm.vmin == pytest.approx(-half) and pc.norm.vmax == pytest.approx(half)
+    assert pc.norm(0.0) == pytest.approx(0.5)                      # diverging, centred at 0
+    outline = [c for c in ax.collections if c.get_gid() == "vertexpulse-targets"]
+    assert len(outline) == 1 and len(outline[0].get_paths()) == 1
+    np.testing.assert_allclose(outline[0].get_paths()[0].vertices,
+                               pc.get_paths()[TARGET].vertices)
+    assert outline[0].get_linewidths()[0] > 2 * pc.get_linewidths()[0]
+    boxes = [p for p in ax.patches if p.get_gid() == "vertexpulse-box"]
+    assert len(boxes) == 1
+    assert (boxes[0].get_width(), boxes[0].get_height()) == tuple(run["box_size"].values)
+    assert len(ax.figure.axes) == 2                                # the axes and its colour bar
+
+
+def test_plot_tissue_on_given_axes_and_other_colours(run):
+    from matplotlib.figure import Figure
+
+    fig = Figure()
+    ax = fig.add_subplot()
+    pc = plotting.plot_tissue(run, 7.0, ax=ax, color="area_strain", colorbar=False,
+                              show_targets=False, vlim=0.5)
+    assert pc.axes is ax and len(fig.axes) == 1
+    assert [c for c in ax.collections if c.get_gid() == "vertexpulse-targets"] == []
+    k = 70
+    np.testing.assert_allclose(pc.get_array(),
+                               run["cell_area"].values[k] / run["A0"].values[k] - 1, atol=1e-15)
+    assert pc.norm.vmax == 0.5
+    r = plotting.plot_tissue(run, 7.0, color="R")
+    np.testing.assert_allclose(r.get_array(), response(run)["R"].values[k], atol=1e-15)
+    vals = np.arange(run.sizes["cell"], dtype=float) - 10
+    pc = plotting.plot_tissue(run, 7.0, color=vals)
+    np.testing.assert_array_equal(pc.get_array(), vals)
+    with pytest.raises(ValueError, match="shape"):
+        plotting.plot_tissue(run, 7.0, color=vals[:-1])
+    with pytest.raises(ValueError, match="unknown colour quantity"):
+        plotting.plot_tissue(run, 7.0, color="pressure")
+
+
+def test_plot_tissue_open_plane():
+    ds = open_patch_dataset()
+    pc = plotting.plot_tissue(ds, 0.0)
+    pos = ds["position"].values[0]
+    cv = ds["cell_vertices"].values
+    for p, row in zip(pc.get_paths(), cv):
+        np.testing.assert_array_equal(path_corners(p), pos[row[row >= 0]])   # not moved
+    areas = [shoelace(path_corners(p)) for p in pc.get_paths()]
+    np.testing.assert_allclose(areas, ds["cell_area"].values[0], atol=1e-12)
+    assert [p for p in pc.axes.patches if p.get_gid() == "vertexpulse-box"] == []
+    np.testing.assert_array_equal(pc.get_array(), np.zeros(7))
+
+
+def test_plot_tissue_reads_decoded_connectivity(run):
+    """A run read back from netCDF with masking has NaN-padded float connectivity."""
+    ds = run.copy()
+    cv = ds["cell_vertices"].values.astype(float)
+    cv[cv < 0] = np.nan
+    ds["cell_vertices"] = (("cell", "max_cell_vertices"), cv)
+    a = plotting.plot_tissue(run, 5.0).get_paths()
+    b = plotting.plot_tissue(ds, 5.0).get_paths()
+    for pa, pb in zip(a, b):
+        np.testing.assert_array_equal(pa.vertices, pb.vertices)
+
+
+# -- plot_response --------------------------------------------------------------------------------
+@pytest.mark.parametrize("quantity", ["R", "Q"])
+def test_plot_response_lines(run, quantity):
+    lines = plotting.plot_response(run, quantity=quantity)
+    assert isinstance(lines, list) and len(lines) == 1 and isinstance(lines[0], Line2D)
+    resp = response(run)
+    np.testing.assert_array_equal(lines[0].get_xdata(), run["time"].values)
+    np.testing.assert_array_equal(lines[0].get_ydata(), resp[quantity].values[:, TARGET])
+    ax = lines[0].axes
+    marks = [ln for ln in ax.lines if ln is not lines[0]
+             and np.allclose(ln.get_xdata(), 5.0)]
+    assert len(marks) == 1                                            # t_relax marked
+
+
+def test_plot_response_cells_and_bad_quantity(run):
+    lines = plotting.plot_response(run, quantity="R", cells=[0, 3, 5])
+    assert [ln.get_label() for ln in lines] == ["cell 0", "cell 3", "cell 5"]
+    with pytest.raises(ValueError, match="'R' or 'Q'"):
+        plotting.plot_response(run, quantity="A")
+
+
+# -- files ----------------------------------------------------------------------------------------
+def test_save_run_figure_png(run, tmp_path):
+    out = tmp_path / "run.png"
+    plotting.save_run_figure(run, out, dpi=60)
+    with Image.open(out) as im:
+        assert im.format == "PNG"
+        assert getattr(im, "n_frames", 1) == 1
+        assert im.size == (round(13.0 * 60), round(8.5 * 60))
+    assert os.listdir(tmp_path) == ["run.png"]
+
+
+def test_save_run_figure_of_a_run_stopped_before_t_relax(run, tmp_path):
+    out = tmp_path / "stopped.png"
+    plotting.save_run_figure(run.isel(time=slice(0, 30)), out, dpi=40)
+    with Image.open(out) as im:
+        assert im.format == "PNG" and im.size == (round(13.0 * 40), round(8.5 * 40))
+
+
+def test_save_run_figure_format_from_suffix(run, tmp_path):
+    out = tmp_path / "run.pdf"
+    plotting.save_run_figure(run, out, times=[0.0, 10.0])
+    assert out.read_bytes()[:5] == b"%PDF-"
+    with pytest.raises(ValueError, match="suffix"):
+        plotting.save_run_figure(run, tmp_path / "run.nope")
+    with pytest.raises(ValueError, match="suffix"):
+        plotting.save_run_figure(run, tmp_path / "run")
+    assert sorted(os.listdir(tmp_path)) == ["run.pdf"]
+
+
+def test_save_animation_frames(run, tmp_path):
+    out = tmp_path / "run.gif"
+    n = plotting.save_animation(run, out, fps=20, max_frames=7, dpi=40)
+    assert n == 7
+    with Image.open(out) as im:
+        assert im.format == "GIF"
+        assert im.n_frames == 7
+        assert im.info["duration"] == 50
+    assert os.listdir(tmp_path) == ["run.gif"]
+
+
+def test_save_animation_fewer_times_than_frames(run, tmp_path):
+    out = tmp_path / "short.gif"
+    assert plotting.save_animation(run.isel(time=slice(0, 5)), out, max_frames=200, dpi=40) == 5
+    with Image.open(out) as im:
+        assert im.n_frames == 5
+    with pytest.raises(ValueError, match=".gif"):
+        plotting.save_animation(run, tmp_path / "run.mp4")
+    with pytest.raises(ValueError, match="fps"):
+        plotting.save_animation(run, tmp_path / "run.gif", fps=0)
+    assert os.listdir(tmp_path) == ["short.gif"]
+
+
+def test_failed_writes_leave_nothing(run, tmp_path):
+    missing = tmp_path / "no" / "such" / "folder"
+    with pytest.raises(OSError):
+        plotting.save_run_figure(run, missing / "run.png")
+    with pytest.raises(OSError):
+        plotting.save_animation(run, missing / "run.gif", max_frames=3)
+    assert not (tmp_path / "no").exists()
+    assert os.listdir(tmp_path) == []
+
+
+def test_failure_while_writing_keeps_the_old_file(run, tmp_path, monkeypatch):
+    from matplotlib.animation import PillowWriter
+    from matplotlib.figure import Figure
+
+    png, gif = tmp_path / "run.png", tmp_path / "run.gif"
+    png.write_bytes(b"old png")
+    gif.write_bytes(b"old gif")
+
+    def broken_savefig(self, fname, *args, **kwargs):
+        with open(fname, "wb") as fh:
+            fh.write(b"partial")
+        raise RuntimeError("disk full")
+
+    with monkeypatch.context() as mp:
+        mp.setattr(Figure, "savefig", broken_savefig)
+        with pytest.raises(RuntimeError, match="disk full"):
+            plotting.save_run_figure(run, png)
+
+    calls = []
+    original = PillowWriter.grab_frame
+
+    def broken_grab(self, **kwargs):
+        calls.append(1)
+        if len(calls) > 2:
+            raise RuntimeError("out of memory")
+        return original(self, **kwargs)
+
+    with monkeypatch.context() as mp:
+        mp.setattr(PillowWriter, "grab_frame", broken_grab)
+        with pytest.raises(RuntimeError, match="out of memory"):
+            plotting.save_animation(run, gif, max_frames=5, dpi=40)
+
+    assert png.read_bytes() == b"old png" and gif.read_bytes() == b"old gif"
+    assert sorted(os.listdir(tmp_path)) == ["run.gif", "run.png"]
