@@ -59,6 +59,7 @@ class VertexModel:
         self._targets = np.asarray(protocol.target_cells, dtype=np.int64)
         self._pulses = {q: [p for p in protocol.pulses if p.quantity == q] for q in "AP"}
         self._active = False
+        self.gradient_flow = True
         self._A0_const = self.A0_init.copy()
         self._P0_const = self.P0_init.copy()
         self._build_jacobian_pattern()
@@ -89,6 +90,9 @@ class VertexModel:
         step_now = self._active and pr.has_step
         A0, P0 = self.constant_references(np.inf if self._active else -np.inf)
         self._A0_const, self._P0_const = A0, P0
+        evolving = self._active and bool(pr.nu_A or pr.nu_P or pr.m_A or pr.m_P)
+        pulsing = any(p.t0 < t_end and p.t0 + p.duration > t_start for p in pr.pulses)
+        self.gradient_flow = not (evolving or pulsing or self.motion is not None)
         lay = self.layout
         if step_now and np.isclose(t_start, pr.t_relax, rtol=0, atol=1e-12):
             if lay.evolve_A0 and pr.alpha_A:
@@ -114,6 +118,23 @@ class VertexModel:
         from .shape import anisotropy
 
         return anisotropy(self.tissue.corner_positions(r), self.topology, method)
+
+    def max_hessian_eigenvalue(self, t: float, y: np.ndarray, tol: float = 1e-3) -> float:
+        """Largest eigenvalue of the Hessian of E over the free positions at ``(t, y)``.
+
+        A few Lanczos iterations (``scipy.sparse.linalg.eigsh``); explicit Euler on the gradient
+        flow is stable for ``dt < 2 / lambda_max``.
+        """
+        import scipy.sparse.linalg as sla
+
+        n = self.layout.positions.stop
+        hess = -self.jacobian_matrix(t, y)[:n, :n]
+        if n <= 2:
+            return float(np.max(np.linalg.eigvalsh(hess.toarray())))
+        v0 = np.random.default_rng(0).standard_normal(n)
+        val = sla.eigsh(hess, k=1, which="LA", tol=tol, v0=v0, ncv=min(n, 20),
+                        maxiter=max(200, n), return_eigenvectors=False)
+        return float(val[0])
 
     def initial_state(self) -> np.ndarray:
         """``y(0)``: the tissue's free vertices, ``A0(0)`` and ``P0(0)``."""
@@ -162,7 +183,7 @@ class VertexModel:
             out[lay.P0] = (act * pr.nu_P * st.perimeter_residual
                            + self._pulse_rates(t, "P", self.P0_init)
                            + act * pr.m_P * self.P0_init)
-        self._last = st
+        self.last_energy = st.energy
         return out
 
     def energy_value(self, t: float, y: np.ndarray) -> float:

@@ -49,6 +49,9 @@ class SolverOptions:
         Total internal steps allowed before the run stops with "too much work".
     krylov_dim : int
         GMRES basis size.
+    euler_guard : bool
+        Euler only: warn before running when ``dt > 2 / lambda_max`` and stop when the energy
+        rises in a segment where the dynamics is a pure gradient flow (see :class:`EulerSolver`).
     """
 
     method: str = "cvode-bdf"
@@ -59,6 +62,7 @@ class SolverOptions:
     dt: float = 0.01
     max_steps: int = 1_000_000
     krylov_dim: int = 20
+    euler_guard: bool = True
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -112,8 +116,15 @@ class EulerSolver(Solver):
     between steps is linear interpolation (consistent with first order).
     """
 
+    #: relative energy rise tolerated per step before the guard stops the run
+    ENERGY_RTOL = 1e-10
+
     def start(self, model, t0, y0, t_stop):
         self.model = model
+        if self.options.euler_guard and not getattr(self, "_stability_checked", False):
+            self._stability_checked = True
+            self._warn_if_unstable(model, t0, y0)
+        self._e_prev = math.inf
         n = max(1, math.ceil((t_stop - t0) / self.options.dt - 1e-9))
         self._t0, self._n, self._k = t0, n, 0
         self._h = (t_stop - t0) / n
@@ -123,11 +134,30 @@ class EulerSolver(Solver):
         self._y_prev, self._t_prev = self.y.copy(), t0
         self._f = np.empty_like(self.y)
 
+    def _warn_if_unstable(self, model, t0, y0):
+        lam = model.max_hessian_eigenvalue(t0, y0)
+        self.dt_max = 2.0 / lam if lam > 0 else math.inf
+        if self.options.dt > self.dt_max:
+            warnings.warn(
+                f"Euler dt = {self.options.dt:g} exceeds the stability limit 2/lambda_max = "
+                f"{self.dt_max:.4g} (lambda_max = {lam:.4g} of the Hessian at t = {t0:g}): the "
+                "run may blow up or settle into a bounded, wrong oscillation; use a smaller dt or "
+                "an adaptive CVODE method", RuntimeWarning, stacklevel=4)
+
     def step(self):
         self._y_prev[:] = self.y
         self._t_prev = self.t
         self.model.rhs(self.t, self.y, self._f)
         self.counters["rhs_evals"] += 1
+        if self.options.euler_guard and self.model.gradient_flow:
+            e = self.model.last_energy
+            if e > self._e_prev + self.ENERGY_RTOL * abs(self._e_prev):
+                raise SolverError(
+                    f"Euler: the energy rose from {self._e_prev:.12g} to {e:.12g} at "
+                    f"t = {self.t:.6g} without any activity: dt = {self.options.dt:g} is above "
+                    f"the stability limit (2/lambda_max = {getattr(self, 'dt_max', math.nan):.4g})",
+                    time=self.t)
+            self._e_prev = e
         self.y += self._h * self._f
         self._k += 1
         self.t = self._t_stop if self._k == self._n else self._t0 + self._k * self._h

@@ -1,0 +1,56 @@
+"""Euler's guard: a warning before running above 2/lambda_max, and a clear stop when the energy
+rises without activity."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+from vertexpulse import Protocol, SolverOptions, VertexEnergy, VertexModel, integrate
+from vertexpulse.builders import regular_tissue
+
+
+@pytest.fixture(scope="module")
+def stiff():
+    t = regular_tissue(6, 8, seed=1)
+    return VertexModel(t, VertexEnergy(t, 1.0, 8.0, 0.1), Protocol(t_final=5.0))
+
+
+def test_lanczos_estimate_matches_the_dense_spectrum(stiff):
+    y = stiff.initial_state()
+    dense = np.linalg.eigvalsh((-stiff.jacobian_matrix(0.0, y)).toarray()).max()
+    assert stiff.max_hessian_eigenvalue(0.0, y) == pytest.approx(dense, rel=1e-4)
+
+
+def test_no_warning_below_the_limit(stiff):
+    lam = stiff.max_hessian_eigenvalue(0.0, stiff.initial_state())
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        tr = integrate(stiff, SolverOptions(method="euler", dt=0.9 * 2 / lam), [5.0])
+    assert tr.success
+
+
+def test_warns_above_the_limit_and_stops_when_energy_rises(stiff):
+    lam = stiff.max_hessian_eigenvalue(0.0, stiff.initial_state())
+    dt = 1.05 * 2 / lam
+    with pytest.warns(RuntimeWarning, match=r"exceeds the stability limit 2/lambda_max = 0\.02"):
+        tr = integrate(stiff, SolverOptions(method="euler", dt=dt), np.linspace(0, 5, 11))
+    assert tr.status == "failed"
+    assert "energy rose" in tr.message and "without any activity" in tr.message
+    assert 0 < tr.times[-1] < 5.0                       # kept what it computed
+    # with the guard off the same run "succeeds": bounded, finite, and wrong, with forces far
+    # from equilibrium -- the failure users do not notice
+    off = integrate(stiff, SolverOptions(method="euler", dt=dt, euler_guard=False), [5.0])
+    ref = integrate(stiff, SolverOptions(rtol=1e-9, atol=1e-9), [5.0])
+    assert off.success and np.all(np.isfinite(off.states))
+    assert np.abs(off.states[-1] - ref.states[-1]).max() > 0.1
+    assert np.abs(stiff.rhs(5.0, off.states[-1])).max() > 1.0
+    assert np.abs(stiff.rhs(5.0, ref.states[-1])).max() < 0.05
+
+
+def test_guard_ignores_energy_changes_from_activity():
+    t = regular_tissue(6, 8, seed=1)
+    m = VertexModel(t, VertexEnergy(t, 1.0, 0.5, 0.1),
+                    Protocol(t_final=3.0, t_relax=1.0, target_cells=(3,), alpha_P=0.5, nu_A=1.0))
+    tr = integrate(m, SolverOptions(method="euler", dt=0.01), [3.0])
+    assert tr.success
