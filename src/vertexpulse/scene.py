@@ -267,17 +267,6 @@ class BuiltScene:
     output_times: np.ndarray
 
 
-def _central_cell(tissue) -> int:
-    from .geometry import cell_centroids
-
-    c = cell_centroids(tissue.corner_positions(), tissue.topology)
-    box = tissue.box
-    mid = c.mean(axis=0) if box is None else 0.5 * np.asarray(box)
-    if box is not None:
-        c = np.mod(c, box)
-    return int(np.argmin(np.linalg.norm(c - mid, axis=1)))
-
-
 def build_tissue(spec: dict):
     """The tissue of a resolved ``[tissue]`` table."""
     from . import builders
@@ -322,7 +311,7 @@ def build(scene: dict, tissue=None) -> BuiltScene:
             raise SceneError(f"tissue: {exc}") from None
     act = scene["activity"]
     if act["cells"] == "central":
-        act["cells"] = [_central_cell(tissue)]
+        act["cells"] = [tissue.central_cell()]
     C = tissue.n_cells
     for c in act["cells"]:
         if c >= C:

@@ -22,9 +22,9 @@ import numpy as np
 
 from .errors import SolverError
 
-__all__ = ["Solver", "EulerSolver", "CVODESolver", "SolverOptions", "make_solver"]
+__all__ = ["Solver", "EulerSolver", "CVODESolver", "ScipySolver", "SolverOptions", "make_solver"]
 
-METHODS = ("euler", "cvode-bdf", "cvode-adams")
+METHODS = ("euler", "cvode-bdf", "cvode-adams", "scipy-dop853")
 LINEAR_SOLVERS = ("sparse", "gmres", "dense")
 PRECONDITIONERS = ("ilu", "lu", "none")
 
@@ -35,7 +35,9 @@ class SolverOptions:
 
     Parameters
     ----------
-    method : {"euler", "cvode-bdf", "cvode-adams"}
+    method : {"euler", "cvode-bdf", "cvode-adams", "scipy-dop853"}
+        ``scipy-dop853`` is SciPy's explicit 8th-order Runge-Kutta, an integrator independent of
+        SUNDIALS used to cross-check references.
     linear_solver : {"sparse", "gmres", "dense"}
         CVODE's linear solver; "sparse" is SuperLU_MT with the analytic Jacobian.
     preconditioner : {"ilu", "lu", "none"}
@@ -82,6 +84,8 @@ class SolverOptions:
     def label(self) -> str:
         if self.method == "euler":
             return f"euler(dt={self.dt:g})"
+        if self.method.startswith("scipy"):
+            return self.method
         ls = self.linear_solver
         if ls == "gmres":
             ls += f"+{self.preconditioner}"
@@ -169,6 +173,34 @@ class EulerSolver(Solver):
             return self.y.copy()
         w = (t - self._t_prev) / (self.t - self._t_prev)
         return (1.0 - w) * self._y_prev + w * self.y
+
+
+class ScipySolver(Solver):
+    """SciPy's ``DOP853`` (explicit Runge-Kutta of order 8 with dense output), used as an
+    integrator independent of SUNDIALS to cross-check tight references."""
+
+    def start(self, model, t0, y0, t_stop):
+        from scipy.integrate import DOP853
+
+        self.model = model
+        self._solver = DOP853(lambda t, y: model.rhs(t, y), t0, np.array(y0, dtype=float),
+                              t_stop, rtol=self.options.rtol, atol=self.options.atol)
+        self._nfev0 = self.counters["rhs_evals"]
+        self.t, self.y = t0, np.array(y0, dtype=float)
+
+    def step(self):
+        msg = self._solver.step()
+        if self._solver.status == "failed":
+            raise SolverError(f"DOP853 failed at t = {self.t:.6g}: {msg}", time=self.t)
+        self.t, self.y = float(self._solver.t), self._solver.y.copy()
+        self.counters["steps"] += 1
+        self.counters["rhs_evals"] = self._nfev0 + self._solver.nfev
+        return self.t
+
+    def interpolate(self, t):
+        if t == self.t:
+            return self.y.copy()
+        return self._solver.dense_output()(t)
 
 
 class _Guard:
@@ -327,4 +359,8 @@ class CVODESolver(Solver):
 
 def make_solver(options: SolverOptions) -> Solver:
     """The solver named by ``options.method``."""
-    return EulerSolver(options) if options.method == "euler" else CVODESolver(options)
+    if options.method == "euler":
+        return EulerSolver(options)
+    if options.method == "scipy-dop853":
+        return ScipySolver(options)
+    return CVODESolver(options)

@@ -357,3 +357,18 @@ class Tissue:
         mask = np.ones(self.n_vertices, dtype=bool)
         mask[self.prescribed] = False
         return np.flatnonzero(mask)
+
+    def central_cell(self) -> int:
+        """The cell whose area centroid lies nearest the box centre (periodic tissues, centroids
+        wrapped into the box) or the patch's mean centroid (open plane)."""
+        from .geometry import cell_centroids
+
+        c = cell_centroids(self.corner_positions(), self.topology)
+        box = self.box
+        if box is None:
+            mid = c.mean(axis=0)
+        else:
+            c = np.mod(c, box)
+            mid = 0.5 * np.asarray(box)
+        return int(np.argmin(np.linalg.norm(c - mid, axis=1)))
+
