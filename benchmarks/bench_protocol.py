@@ -1,0 +1,122 @@
+"""Whole-protocol benchmarks, measured side by side in one run (never a timed test).
+
+    python benchmarks/bench_protocol.py [--sizes 494 5000 50000] [--repeats 3]
+
+(a) The default adaptive solver (the embedded scene's ``[solver]``) against explicit Euler at the
+    paper's dt = 0.01 on the 494-cell irregular tissue, relax to 5, step alpha = 0.5 on the
+    central cell to 10, both activities: wall-time ratio and the error of each against a tight
+    CVODE reference (final positions and the target's R and Q); the ratio counts only where the
+    default's error is equal or smaller.
+(c) The same protocol (perimeter activity) with the default solver on noisy regular tissues of
+    494, 5 000 and 50 000 cells: wall time, steps, and the fitted cost exponent N^k.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import tomllib
+
+import numpy as np
+
+from vertexpulse import Protocol, SolverOptions, VertexEnergy, VertexModel, integrate
+from vertexpulse.builders import regular_tissue, voronoi_tissue
+from vertexpulse.geometry import cell_areas
+from vertexpulse.scene import DEFAULT_SCENE, parse_scene
+
+SIZES = {494: (19, 26), 5000: (50, 100), 50000: (200, 250)}
+
+
+def default_options() -> SolverOptions:
+    scene = parse_scene(tomllib.loads(DEFAULT_SCENE))
+    s = scene["solver"]
+    return SolverOptions(method=s["method"], linear_solver=s["linear_solver"],
+                         preconditioner=s["preconditioner"], rtol=s["rtol"], atol=s["atol"])
+
+
+def best_of(fn, repeats):
+    best, out = np.inf, None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def response(model, traj, target):
+    pos = traj.positions
+    a = [cell_areas(model.tissue.corner_positions(pos[k]), model.topology)[target] for k in (0, 1)]
+    q = [model.shape(pos[k])[target] for k in (0, 1)]
+    return (a[0] - a[1]) / a[0], q[0] - q[1]
+
+
+def part_a(repeats):
+    tissue = voronoi_tissue(494, seed=1)
+    target = tissue.central_cell()
+    energy = VertexEnergy(tissue, 1.0, 0.5, 0.1)
+    dflt = default_options()
+    print(f"(a) default solver {dflt.label} rtol={dflt.rtol:g} atol={dflt.atol:g} vs Euler "
+          f"dt=0.01, 494-cell irregular tissue, target {target}")
+    print(f"{'activity':10s} {'solver':24s} {'wall [s]':>9s} {'pos err':>9s} {'R err':>9s} "
+          f"{'Q err':>9s} {'steps':>6s}")
+    ratios = {}
+    for activity, key in (("perimeter", "alpha_P"), ("medial", "alpha_A")):
+        m = VertexModel(tissue, energy, Protocol(t_final=10.0, t_relax=5.0,
+                                                 target_cells=(target,), **{key: 0.5}))
+        outs = [5.0, 10.0]
+        ref = integrate(m, SolverOptions(linear_solver="sparse", rtol=1e-11, atol=1e-11), outs)
+        r_ref, q_ref = response(m, ref, target)
+        res = {}
+        for name, opt in (("euler", SolverOptions(method="euler", dt=0.01)), ("default", dflt)):
+            wall, tr = best_of(lambda opt=opt: integrate(m, opt, outs), repeats)
+            r, q = response(m, tr, target)
+            res[name] = (wall, np.abs(tr.states[-1] - ref.states[-1]).max(), abs(r - r_ref),
+                         abs(q - q_ref), tr.counters["steps"])
+            print(f"{activity:10s} {opt.label:24s} {wall:9.3f} {res[name][1]:9.2e} "
+                  f"{res[name][2]:9.2e} {res[name][3]:9.2e} {res[name][4]:6d}")
+        better = all(res["default"][i] <= res["euler"][i] for i in (1, 2, 3))
+        ratios[activity] = (res["euler"][0] / res["default"][0], better)
+    for activity, (ratio, better) in ratios.items():
+        print(f"    {activity}: default is {ratio:.1f}x faster than Euler dt=0.01; "
+              f"errors {'equal or smaller in all three' if better else 'NOT all smaller'}")
+    return ratios
+
+
+def part_c(sizes, repeats):
+    dflt = default_options()
+    print(f"\n(c) whole protocol (perimeter step, relax to 5, run to 10) with {dflt.label}, "
+          "noisy regular tissues")
+    print(f"{'cells':>7s} {'vertices':>9s} {'build [s]':>9s} {'wall [s]':>9s} {'steps':>6s} "
+          f"{'RHS':>6s} {'us/vertex/RHS':>14s}")
+    walls = []
+    for n in sizes:
+        t0 = time.perf_counter()
+        tissue = regular_tissue(*SIZES[n], seed=1)
+        build_s = time.perf_counter() - t0
+        m = VertexModel(tissue, VertexEnergy(tissue, 1.0, 0.5, 0.1),
+                        Protocol(t_final=10.0, t_relax=5.0, target_cells=(tissue.central_cell(),),
+                                 alpha_P=0.5))
+        wall, tr = best_of(lambda: integrate(m, dflt, [5.0, 10.0]), repeats if n < 10000 else 1)
+        walls.append(wall)
+        per = wall / tr.counters["rhs_evals"] / tissue.n_vertices * 1e6
+        print(f"{n:7d} {tissue.n_vertices:9d} {build_s:9.2f} {wall:9.3f} "
+              f"{tr.counters['steps']:6d} {tr.counters['rhs_evals']:6d} {per:14.3f}")
+    if len(sizes) > 1:
+        k = np.polyfit(np.log(sizes), np.log(walls), 1)[0]
+        k_end = np.log(walls[-1] / walls[0]) / np.log(sizes[-1] / sizes[0])
+        print(f"    cost exponent: fitted N^{k:.2f}; end to end N^{k_end:.2f} (target <= 1.2)")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", type=int, nargs="+", default=list(SIZES))
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--skip-a", action="store_true")
+    args = ap.parse_args(argv)
+    if not args.skip_a:
+        part_a(args.repeats)
+    part_c(args.sizes, args.repeats)
+
+
+if __name__ == "__main__":
+    main()
