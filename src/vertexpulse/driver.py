@@ -3,7 +3,8 @@
 :func:`integrate` cuts ``[t_start, t_final]`` into smooth segments at every breakpoint of the
 model (activity switch, pulse start/kink/end, prescribed-motion frame), restarts the solver at
 each, steps it internally, samples the requested output times by interpolation inside the last
-step, checks the tissue's health after every accepted step, and keeps counters. A failure of any
+step, checks the tissue's health after every accepted step (cheaply, from the last right-hand
+side evaluation) and fully at every output, and keeps counters. A failure of any
 kind stops the run with a message naming the time and the cell or vertex; what was computed up to
 then is returned in the :class:`~vertexpulse.result.Trajectory` (status ``"failed"``).
 """
@@ -82,13 +83,17 @@ def integrate(model, options: SolverOptions, output_times, *, t_start: float = 0
                 _raise_callback_error(solver, t)
                 if not t_new > t:
                     raise SolverError(f"time stopped advancing at t = {t:.6g}", time=t)
-                msg = model.check_state(t_new, solver.y, min_edge)
+                msg = model.quick_check(t_new, solver.y, min_edge)
                 if msg is not None:
                     raise SolverError(msg, time=t_new)
                 while k < outs.size and outs[k] <= t_new:
-                    rec_t.append(float(outs[k]))
-                    rec_y.append(solver.interpolate(float(outs[k])))
+                    y_out = solver.interpolate(float(outs[k]))
                     _raise_callback_error(solver, t_new)
+                    msg = model.check_state(float(outs[k]), y_out, min_edge)
+                    if msg is not None:
+                        raise SolverError(msg, time=float(outs[k]))
+                    rec_t.append(float(outs[k]))
+                    rec_y.append(y_out)
                     k += 1
                 if bar is not None:
                     bar.update(t_new - t)

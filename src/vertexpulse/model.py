@@ -60,6 +60,9 @@ class VertexModel:
         self._pulses = {q: [p for p in protocol.pulses if p.quantity == q] for q in "AP"}
         self._active = False
         self.gradient_flow = True
+        self.last_energy = np.nan
+        self.last_min_area = np.inf
+        self.last_min_edge = np.inf
         self._A0_const = self.A0_init.copy()
         self._P0_const = self.P0_init.copy()
         self._build_jacobian_pattern()
@@ -184,6 +187,8 @@ class VertexModel:
                            + self._pulse_rates(t, "P", self.P0_init)
                            + act * pr.m_P * self.P0_init)
         self.last_energy = st.energy
+        self.last_min_area = float(st.geometry.area.min())
+        self.last_min_edge = float(st.geometry.length.min())
         return out
 
     def energy_value(self, t: float, y: np.ndarray) -> float:
@@ -257,6 +262,17 @@ class VertexModel:
         return self.assembler.matrix(self.jacobian_values(t, y))
 
     # ------------------------------------------------------------------ health
+    def quick_check(self, t: float, y: np.ndarray, min_edge: float) -> str | None:
+        """Cheap health check after an accepted step: non-finite state, or the last right-hand
+        side evaluation (at a state within one step of ``y``) saw an inverted cell or a
+        collapsing edge; then :meth:`check_state` names the cell or edge at ``(t, y)``."""
+        if not np.all(np.isfinite(y)) or self.last_min_area <= 0 or \
+                self.last_min_edge < min_edge:
+            return self.check_state(t, y, min_edge) or (
+                f"the tissue broke between two steps near t = {t:.6g} (an inverted cell or a "
+                "collapsing edge at a trial state)")
+        return None
+
     def check_state(self, t: float, y: np.ndarray, min_edge: float) -> str | None:
         """A message naming what broke at ``(t, y)``, or None when the tissue is healthy.
 
