@@ -32,8 +32,7 @@ def _want_progress() -> bool:
 
 def cmd_run(args) -> int:
     from . import io
-    from .driver import integrate
-    from .scene import build, load_scene, set_key, to_toml
+    from .scene import load_scene, set_key
 
     scene = load_scene(args.scene)
     for item in args.set or []:
@@ -45,17 +44,16 @@ def cmd_run(args) -> int:
         (Path(args.scene).stem if args.scene else "vertexpulse_default") + ".nc")
     if not out.parent.exists():
         raise SceneError(f"-o {out}: the folder {out.parent} does not exist")
+    from .runner import run_built
+    from .scene import build
+
     built = build(scene)
-    where = "default scene" if args.scene is None else args.scene
     t = built.tissue
+    where = "default scene" if args.scene is None else args.scene
     print(f"vertexpulse: {where}: {t.n_cells} cells, {t.n_vertices} vertices, "
           f"targets {built.scene['activity']['cells']}, solver {built.options.label}, "
           f"state {built.model.layout.describe()}", file=sys.stderr)
-    traj = integrate(built.model, built.options, built.output_times, progress=_want_progress())
-    ds = traj.to_xarray(scene_toml=to_toml(built.scene), seed=built.scene["tissue"]["seed"],
-                        shape_method=built.scene["output"]["shape"])
-    ds.attrs.update(t_relax=built.scene["protocol"]["t_relax"],
-                    t_final=built.scene["protocol"]["t_final"])
+    traj, ds = run_built(built, progress=_want_progress())
     io.write_dataset(ds, out)
     c = traj.counters
     print(f"vertexpulse: {traj.status}: {traj.message}; {c['steps']} steps, {c['rhs_evals']} "
