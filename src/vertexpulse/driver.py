@@ -69,10 +69,11 @@ def integrate(model, options: SolverOptions, output_times, *, t_start: float = 0
     status, message = "success", "reached the final time"
     wall0 = _time.perf_counter()
     t = t_start
+    seg_start, steps0 = t_start, 0
     try:
         for a, b in zip(bounds[:-1], bounds[1:]):
             y = model.begin_segment(a, b, y)
-            steps0 = solver.counters["steps"]
+            seg_start, steps0 = float(a), solver.counters["steps"]
             solver.start(model, a, y, b)
             t = a
             while t < b:
@@ -104,13 +105,14 @@ def integrate(model, options: SolverOptions, output_times, *, t_start: float = 0
     except SolverError as exc:
         status, message = "failed", str(exc)
         t_fail = exc.time if exc.time is not None else t
-        segments.append(Segment(float(bounds[0] if not segments else segments[-1].t_end),
-                                float(t_fail), 0, "failed"))
-        if solver.y is not None and np.all(np.isfinite(solver.y)) and (not rec_t or t > rec_t[-1]):
-            last = solver.y.copy()
-            if model.check_state(t, last, min_edge) is None:
-                rec_t.append(float(t))
-                rec_y.append(last)
+        segments.append(Segment(seg_start, float(t_fail), solver.counters["steps"] - steps0,
+                                "failed"))
+        # keep the solver's last state too when it is later than the last output and healthy
+        t_last = solver.t
+        if solver.y is not None and np.isfinite(t_last) and (not rec_t or t_last > rec_t[-1]) \
+                and model.check_state(t_last, solver.y, min_edge) is None:
+            rec_t.append(float(t_last))
+            rec_y.append(solver.y.copy())
     finally:
         if bar is not None:
             bar.close()
