@@ -1,0 +1,48 @@
+"""Responses of many targets from one relaxed tissue equal separate full runs."""
+
+import numpy as np
+
+from vertexpulse import Protocol, SolverOptions, VertexEnergy, VertexModel, integrate
+from vertexpulse.analysis import response
+from vertexpulse.builders import regular_tissue
+from vertexpulse.responses import ResponseSetup, choose_targets, degeneracy, target_responses
+
+OPT = SolverOptions(linear_solver="gmres", preconditioner="none", rtol=1e-9, atol=1e-10)
+
+
+def test_shared_relaxation_matches_full_runs():
+    tissue = regular_tissue(6, 8, seed=4)
+    setup = ResponseSetup(t_relax=1.0, t_final=2.0, output_dt=0.25, cases=("none", "nu_A"),
+                          options=OPT)
+    targets = choose_targets(tissue.n_cells, 3, seed=2)
+    assert len(set(targets)) == 3 and np.array_equal(targets, choose_targets(48, 3, 2))
+    ds = target_responses(tissue, 1.0, 0.6, 0.1, targets, setup)
+    assert (ds.status.values == "success").all()
+    assert ds.R.sizes == {"case": 2, "activity": 2, "target": 3, "time": 5}
+    assert np.allclose(ds.R.isel(time=0), 0.0) and np.allclose(ds.Q.isel(time=0), 0.0)
+    energy = VertexEnergy(tissue, 1.0, 0.6, 0.1)
+    for ic, (case, nu_a) in enumerate((("none", 0.0), ("nu_A", 1.0))):
+        for ia, key in enumerate(("alpha_A", "alpha_P")):
+            c = int(targets[1])
+            m = VertexModel(tissue, energy, Protocol(t_final=2.0, t_relax=1.0, target_cells=(c,),
+                                                     nu_A=nu_a, **{key: 0.5}))
+            full = response(integrate(m, OPT, np.linspace(0, 2, 9)).to_xarray(), t_relax=1.0)
+            np.testing.assert_allclose(ds.R.values[ic, ia, 1], full.R.values[4:, c], atol=1e-7)
+            np.testing.assert_allclose(ds.Q.values[ic, ia, 1], full.Q.values[4:, c], atol=1e-7)
+
+
+def test_failures_are_kept_and_marked():
+    tissue = regular_tissue(6, 8, seed=4)
+    setup = ResponseSetup(t_relax=0.5, t_final=1.5, output_dt=0.25, activities=("perimeter",),
+                          options=SolverOptions(method="euler", dt=0.01, max_steps=80))
+    ds = target_responses(tissue, 1.0, 0.6, 0.1, [5], setup)
+    assert ds.status.values.ravel().tolist() == ["failed"]
+    assert "too much work" in str(ds.message.values.ravel()[0])
+    R = ds.R.values.ravel()
+    assert np.isfinite(R[:4]).all() and np.isnan(R[4:]).all()   # 80 steps: kept to t = 1.25
+
+
+def test_zero_line_tension_is_flagged_degenerate():
+    tissue = regular_tissue(6, 8, seed=4)
+    assert degeneracy(tissue, VertexEnergy(tissue, 1.0, 0.5, 0.0)) != ""
+    assert degeneracy(tissue, VertexEnergy(tissue, 1.0, 0.5, 0.1)) == ""
