@@ -1,4 +1,4 @@
-"""Command-line interface: ``vertexpulse run | plot | animate``.
+"""Command-line interface: ``vertexpulse run | plot | animate | sweep``.
 
 Exit codes: 0 success; 1 the run failed part-way (what was computed is still written, and the
 message names the time and the cell or vertex); 2 bad input (scene, tissue or file), with one
@@ -111,6 +111,9 @@ def make_parser() -> argparse.ArgumentParser:
     an.add_argument("-o", "--output", help="GIF (default: <run>.gif)")
     an.add_argument("--fps", type=int, default=10)
     an.set_defaults(func=cmd_animate)
+    from .sweep import add_sweep_parser
+
+    add_sweep_parser(sub)
     return p
 
 
