@@ -10,6 +10,7 @@ series is NaN from the failure on. Nothing here reads or writes files.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -23,7 +24,7 @@ from .model import VertexModel
 from .solvers import SolverOptions
 
 __all__ = ["ResponseSetup", "PLASTICITY_CASES", "relaxed_state", "target_responses",
-           "choose_targets", "degeneracy"]
+           "choose_targets", "degeneracy", "pj_point_task", "summarise"]
 
 #: Plasticity cases of Sec. IV C: name -> (nu_A, nu_P).
 PLASTICITY_CASES = {"none": (0.0, 0.0), "nu_A": (1.0, 0.0), "nu_P": (0.0, 1.0)}
@@ -133,8 +134,8 @@ def target_responses(tissue, K_A: float, K_P: float, J: float, targets, setup: R
     -------
     xarray.Dataset
         ``R(case, activity, target, time)``, ``Q(...)``, ``status(case, activity, target)``
-        (``"success"``/``"failed"``), ``message(...)``, ``steps(...)``, and attributes
-        ``relax_status``, ``degenerate`` (a reason or ``""``).
+        (``"success"``/``"failed"``), ``message(...)``, ``steps(...)``, ``degenerate`` (a
+        reason or ``""``) and attributes ``relax_status``, ``relax_message``.
     """
     targets = np.asarray(targets, dtype=np.int64)
     energy = VertexEnergy(tissue, K_A, K_P, J)
@@ -175,7 +176,119 @@ def target_responses(tissue, K_A: float, K_P: float, J: float, targets, setup: R
         coords={"case": list(setup.cases), "activity": list(setup.activities),
                 "target": np.arange(targets.size), "time": ("time", times, {"units": "1"}),
                 "target_cell": ("target", targets, {"long_name": "target cell id"})})
-    ds.attrs.update(relax_status=relax.status, relax_message=relax.message,
-                    degenerate=degenerate, K_A=K_A, K_P=K_P, J=J, alpha=setup.alpha,
+    ds["degenerate"] = ((), degenerate, {"long_name": "why the point is degenerate ('' if not)"})
+    ds.attrs.update(relax_status=relax.status, relax_message=relax.message, K_A=K_A, K_P=K_P, J=J, alpha=setup.alpha,
                     solver=setup.options.label, rtol=setup.options.rtol, atol=setup.options.atol)
     return ds
+
+
+@functools.lru_cache(maxsize=4)
+def _cached_tissue(kind: str, n_cells: int, seed: int):
+    from . import builders
+
+    if kind == "voronoi":
+        return builders.voronoi_tissue(n_cells, seed=seed)
+    cols_rows = {48: (6, 8), 494: (19, 26)}[n_cells]
+    return builders.regular_tissue(*cols_rows, seed=seed)
+
+
+def pj_point_task(point, spec: dict):
+    """Sweep task of the nonlinear and plasticity studies: one ``(p, j)`` point.
+
+    Parameters
+    ----------
+    point : vertexpulse.sweep.Point
+        ``params`` holds ``p``, ``j`` and optionally ``tissue`` (``"voronoi"``/``"hexagonal"``).
+    spec : dict
+        ``cells``, ``seed`` (tissue), ``K_A``, ``targets`` (number), ``target_seed``,
+        ``t_relax``, ``t_final``, ``output_dt``, ``alpha``, ``activities``, ``cases``, ``rtol``,
+        ``atol`` (CVODE BDF/GMRES), ``tissue`` (default kind).
+
+    Returns
+    -------
+    xarray.Dataset
+        :func:`target_responses` of the point; the tissue is built once per worker process.
+    """
+    prm = point.params
+    kind = prm.get("tissue", spec.get("tissue", "voronoi"))
+    tissue = _cached_tissue(kind, int(spec["cells"]), int(spec["seed"]))
+    targets = choose_targets(tissue.n_cells, int(spec["targets"]), int(spec["target_seed"]))
+    setup = ResponseSetup(
+        t_relax=spec["t_relax"], t_final=spec["t_final"], output_dt=spec["output_dt"],
+        alpha=spec["alpha"], activities=tuple(spec["activities"]), cases=tuple(spec["cases"]),
+        options=SolverOptions(method="cvode-bdf", linear_solver="gmres", preconditioner="none",
+                              rtol=spec["rtol"], atol=spec["atol"]))
+    ds = target_responses(tissue, spec["K_A"], float(prm["p"]) * spec["K_A"],
+                          float(prm["j"]) * spec["K_A"], targets, setup)
+    n_fail = int((ds.status.values != "success").sum())
+    ds.attrs["status"] = "success" if ds.attrs["relax_status"] == "success" else "failed"
+    ds.attrs["message"] = (f"{n_fail} of {ds.status.size} target runs failed" if n_fail
+                           else ds.attrs["relax_message"] if ds.attrs["status"] == "failed"
+                           else "")
+    return ds
+
+
+def summarise(ds: xr.Dataset) -> xr.Dataset:
+    """Per-target and averaged observables of response series (paper Sec. IV B, C).
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        ``R`` and ``Q`` with dims ``(..., target, time)``, time from ``t_relax`` (e.g. the combined
+        dataset of a sweep of :func:`pj_point_task`), and ``status(..., target)``.
+
+    Returns
+    -------
+    xarray.Dataset
+        Per target: ``R_final``, ``Q_final``, ``R_max``, ``Q_max``, ``t_R_max``, ``t_Q_max``
+        (time after ``t_relax`` at which the maximum is reached), ``tau_R``, ``tau_Q`` (from
+        :func:`~vertexpulse.analysis.exponential_fit` of ``x_inf (1 - exp(-(t - t_relax)/tau))``,
+        NaN where the fit fails), ``fit_R_ok``, ``fit_Q_ok``, ``fit_R_r2``, ``fit_Q_r2``; means
+        and standard deviations over the targets that ran to the end (``mean_*``, ``std_*``),
+        ``n_ok`` and ``n_failed``.
+    """
+    from .analysis import exponential_fit
+
+    t = ds.time.values - ds.time.values[0]
+    ok = (ds.status == "success") & np.isfinite(ds.R.isel(time=-1))
+    out = xr.Dataset(coords={k: v for k, v in ds.coords.items() if "time" not in v.dims})
+    out["R_final"] = ds.R.isel(time=-1, drop=True)
+    out["Q_final"] = ds.Q.isel(time=-1, drop=True)
+    for name in ("R", "Q"):
+        x = ds[name].fillna(-np.inf)
+        out[f"{name}_max"] = ds[name].max("time")
+        out[f"t_{name}_max"] = xr.DataArray(t[x.argmax("time").values], dims=x.isel(time=0).dims)
+        flat = ds[name].values.reshape(-1, t.size)
+        tau = np.full(flat.shape[0], np.nan)
+        r2 = np.full(flat.shape[0], np.nan)
+        good = np.zeros(flat.shape[0], dtype=bool)
+        for i, series in enumerate(flat):
+            if np.isfinite(series).all():
+                fit = exponential_fit(t, series, fit_offset=False)
+                good[i] = fit["success"]
+                r2[i] = fit["r2"]
+                if fit["success"]:
+                    tau[i] = fit["tau"]
+        dims = out["R_final"].dims
+        shape = out["R_final"].shape
+        out[f"tau_{name}"] = (dims, tau.reshape(shape))
+        out[f"fit_{name}_ok"] = (dims, good.reshape(shape))
+        out[f"fit_{name}_r2"] = (dims, r2.reshape(shape))
+    per_target = [v for v in out.data_vars]
+    for v in per_target:
+        if v.startswith("fit_"):
+            continue
+        masked = out[v].where(ok)
+        out[f"mean_{v}"] = masked.mean("target")
+        out[f"std_{v}"] = masked.std("target")
+    if "degenerate" in ds:
+        out["degenerate"] = ds.degenerate
+    out["n_ok"] = ok.sum("target")
+    out["n_failed"] = (~ok).sum("target")
+    out["fit_failed_R"] = (ok & ~out.fit_R_ok).sum("target")
+    out["fit_failed_Q"] = (ok & ~out.fit_Q_ok).sum("target")
+    for v in out.data_vars:
+        if out[v].dtype.kind not in "US":
+            out[v].attrs.setdefault("units", "1")
+        out[v].attrs.setdefault("long_name", v.replace("_", " "))
+    return out
