@@ -1,0 +1,137 @@
+"""Maps of the nonlinear study (paper Sec. IV B, Figs. 6-7 A).
+
+    python studies/nonlinear/plot.py [maps.nc] [--out DIR]
+
+For each tissue: rows = medial and perimeter activity, columns = <R>, std R, <tau_R>, <Q>,
+std Q, <tau_Q> over the 25 targets at t_final, no plasticity. Degenerate points (j = 0, the
+initial tissue is an exact minimum) are hatched; points where target runs failed (an edge
+collapsed: no T1 transitions) show the number of failed runs; points where exponential fits
+failed show it after a slash. Also writes ``tables.md`` with the claim-by-claim numbers.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+from matplotlib.figure import Figure
+
+from vertexpulse.io import atomic_path
+
+HERE = Path(__file__).resolve().parent
+COLUMNS = [("mean_R_final", "⟨R⟩"), ("std_R_final", "std R"), ("mean_tau_R", "⟨τ_R⟩"),
+           ("mean_Q_final", "⟨Q⟩"), ("std_Q_final", "std Q"), ("mean_tau_Q", "⟨τ_Q⟩")]
+
+
+def pj_map(ax, da, *, cmap="viridis", center=None, marks=None, hatch=None):
+    """Draw one (p, j) map on ``ax`` and return the QuadMesh; p on a log axis."""
+    p, j = da.p.values, da.j.values
+    lp = np.log10(p)
+    edges_p = 10 ** np.concatenate([[lp[0] - (lp[1] - lp[0]) / 2], (lp[1:] + lp[:-1]) / 2,
+                                    [lp[-1] + (lp[-1] - lp[-2]) / 2]])
+    edges_j = np.concatenate([[j[0] - (j[1] - j[0]) / 2], (j[1:] + j[:-1]) / 2,
+                              [j[-1] + (j[-1] - j[-2]) / 2]])
+    vals = da.transpose("j", "p").values.astype(float)
+    kw = {}
+    if center is not None:
+        lim = np.nanmax(np.abs(vals - center)) if np.isfinite(vals).any() else 1.0
+        kw = dict(vmin=center - lim, vmax=center + lim)
+    mesh = ax.pcolormesh(edges_p, edges_j, vals, cmap=cmap, shading="flat", **kw)
+    ax.set_xscale("log")
+    if hatch is not None:
+        hj, hp = np.nonzero(hatch.transpose("j", "p").values)
+        for a, b in zip(hj, hp):
+            ax.fill_between([edges_p[b], edges_p[b + 1]], edges_j[a], edges_j[a + 1],
+                            hatch="///", facecolor="none", edgecolor="0.3", lw=0)
+    if marks is not None:
+        for (a, b), text in np.ndenumerate(marks.transpose("j", "p").values):
+            if text:
+                ax.text(p[b], j[a], text, ha="center", va="center", fontsize=6, color="w")
+    ax.set_xlabel("p")
+    ax.set_ylabel("j")
+    return mesh
+
+
+def _marks(m):
+    failed = np.nan_to_num(m.n_failed.values.astype(float)).astype(int)
+    fits = np.nan_to_num((m.fit_failed_R + m.fit_failed_Q).values.astype(float)).astype(int)
+    text = np.where(failed > 0, failed.astype(str), "")
+    text = np.where(fits > 0, np.char.add(np.char.add(text, "/"), fits.astype(str)), text)
+    return xr.DataArray(text, dims=m.n_failed.dims, coords=m.n_failed.coords)
+
+
+def figure(maps, tissue, case="none"):
+    m = maps.sel(tissue=tissue, case=case)
+    fig = Figure(figsize=(22, 7), layout="constrained")
+    axes = fig.subplots(2, len(COLUMNS))
+    for row, activity in zip(axes, m.activity.values):
+        ma = m.sel(activity=activity)
+        degenerate = ma.degenerate.astype(str) != ""
+        for ax, (var, label) in zip(row, COLUMNS):
+            center = 0.0 if var == "mean_Q_final" else None
+            mesh = pj_map(ax, ma[var], cmap="RdBu_r" if center is not None else "viridis",
+                          center=center, hatch=degenerate, marks=_marks(ma))
+            fig.colorbar(mesh, ax=ax, shrink=0.8)
+            ax.set_title(f"{activity}: {label}", fontsize=10)
+    fig.suptitle(f"{tissue} tissue, α = 0.5, no plasticity, t_final = 10 (hatched: degenerate "
+                 "j = 0; numbers: failed runs / failed fits)", fontsize=11)
+    return fig
+
+
+def tables(maps) -> str:
+    lines = []
+    for tissue in maps.tissue.values:
+        m = maps.sel(tissue=tissue, case="none")
+        ok = m.degenerate.astype(str) == ""
+        med, per = m.sel(activity="medial"), m.sel(activity="perimeter")
+        ratio = (per.mean_R_final / med.mean_R_final).where(ok)
+        lines += [f"## {tissue} tissue (no plasticity), over the non-degenerate points", "",
+                  "| quantity | min | median | max |", "|---|---|---|---|"]
+        rows = {
+            "⟨R⟩ perimeter / ⟨R⟩ medial": ratio,
+            "⟨Q⟩ medial": med.mean_Q_final.where(ok),
+            "⟨Q⟩ perimeter": per.mean_Q_final.where(ok),
+            "⟨τ_R⟩ medial": med.mean_tau_R.where(ok),
+            "⟨τ_R⟩ perimeter": per.mean_tau_R.where(ok),
+            "⟨τ_Q⟩ / ⟨τ_R⟩ medial": (med.mean_tau_Q / med.mean_tau_R).where(ok),
+            "⟨τ_Q⟩ / ⟨τ_R⟩ perimeter": (per.mean_tau_Q / per.mean_tau_R).where(ok),
+        }
+        for name, da in rows.items():
+            v = da.values[np.isfinite(da.values)]
+            if v.size:
+                lines.append(f"| {name} | {v.min():.3g} | {np.median(v):.3g} | {v.max():.3g} |")
+        n_pts = int(ok.sum())
+        frac = lambda cond: f"{int((cond & ok).sum())}/{n_pts}"  # noqa: E731
+        lines += ["", f"- points with ⟨R⟩ perimeter > ⟨R⟩ medial: {frac(ratio > 1)}",
+                  f"- points with ⟨Q⟩ medial > 0: {frac(med.mean_Q_final > 0)}; "
+                  f"⟨Q⟩ perimeter < 0: {frac(per.mean_Q_final < 0)}",
+                  f"- points with ⟨τ_R⟩ perimeter < ⟨τ_R⟩ medial: "
+                  f"{frac(per.mean_tau_R < med.mean_tau_R)}",
+                  f"- points with ⟨τ_Q⟩ > ⟨τ_R⟩: medial {frac(med.mean_tau_Q > med.mean_tau_R)}, "
+                  f"perimeter {frac(per.mean_tau_Q > per.mean_tau_R)}",
+                  f"- failed target runs: {int(m.n_failed.sum())} of "
+                  f"{int((m.n_failed + m.n_ok).sum())}; failed fits (R, Q): "
+                  f"{int(m.fit_failed_R.sum())}, {int(m.fit_failed_Q.sum())}", ""]
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("maps", nargs="?", type=Path, default=HERE / "output" / "maps.nc")
+    ap.add_argument("--out", type=Path, default=None)
+    args = ap.parse_args(argv)
+    out = args.out or HERE
+    with xr.open_dataset(args.maps) as ds:
+        maps = ds.load()
+    for tissue in maps.tissue.values:
+        with atomic_path(out / f"nonlinear_{tissue}.png") as tmp:
+            figure(maps, str(tissue)).savefig(tmp, dpi=100)
+    with atomic_path(out / "tables.md") as tmp:
+        Path(tmp).write_text(tables(maps))
+    print(f"wrote {out}/nonlinear_*.png and tables.md")
+
+
+if __name__ == "__main__":
+    main()
