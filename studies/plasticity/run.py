@@ -1,0 +1,89 @@
+"""Plasticity study (paper Sec. IV C): the sweep's plastic cases and two time evolutions.
+
+    python studies/plasticity/run.py [--quick] [--workers N] [--out DIR]
+
+1. Runs (or resumes — nothing is recomputed when it is on disk) the p-j sweep of
+   ``studies/nonlinear`` whose irregular-tissue points carry the three plasticity cases.
+2. At two (p, j) points, follows one target cell through the whole protocol with no plasticity,
+   nu_A = 1 and nu_P = 1, for both activities, and keeps the runs (``evolution.nc``) so that the
+   cell's outline at t_relax and t_final can be drawn (the paper's Figs. 8-9).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from vertexpulse import Protocol, SolverOptions, VertexEnergy, VertexModel, integrate, io
+from vertexpulse.analysis import response
+from vertexpulse.builders import voronoi_tissue
+from vertexpulse.responses import ACTIVITY_KEYS, PLASTICITY_CASES
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent / "nonlinear"))
+import run as nonlinear  # noqa: E402  (the sibling study's runner)
+
+
+def evolutions(cfg, spec, points):
+    tissue = voronoi_tissue(spec["cells"], seed=spec["seed"])
+    ev = cfg["evolution"]
+    cell = tissue.central_cell() if ev["cell"] == "central" else int(ev["cell"])
+    n = int(round(spec["t_final"] / ev["output_dt"]))
+    times = np.linspace(0, spec["t_final"], n + 1)
+    opt = SolverOptions(method="cvode-bdf", linear_solver="gmres", preconditioner="none",
+                        rtol=spec["rtol"], atol=spec["atol"])
+    runs = []
+    for p, j in points:
+        energy = VertexEnergy(tissue, spec["K_A"], p * spec["K_A"], j * spec["K_A"])
+        for case, (nu_a, nu_p) in PLASTICITY_CASES.items():
+            for activity, key in ACTIVITY_KEYS.items():
+                model = VertexModel(tissue, energy, Protocol(
+                    t_final=spec["t_final"], t_relax=spec["t_relax"], target_cells=(cell,),
+                    nu_A=nu_a, nu_P=nu_p, **{key: spec["alpha"]}))
+                ds = integrate(model, opt, times).to_xarray()
+                resp = response(ds, spec["t_relax"]).isel(cell=cell)
+                keep = xr.Dataset({
+                    "R": resp.R, "Q": resp.Q,
+                    "target_A0": ds.A0.isel(cell=cell), "target_P0": ds.P0.isel(cell=cell),
+                    "snapshot_position": ds.position.sel(time=[spec["t_relax"],
+                                                               spec["t_final"]]).rename(
+                        time="snapshot_time"),
+                    "status": ((), ds.attrs["status"])}).drop_attrs(deep=False)
+                runs.append(keep.expand_dims(point=[f"p={p:g}, j={j:g}"], case=[case],
+                                             activity=[activity]))
+                print(f"  p = {p:g}, j = {j:g}, {case:4s} {activity:9s}: {ds.attrs['status']}",
+                      flush=True)
+    out = xr.combine_by_coords(runs)
+    out = xr.merge([out, io.mesh_dataset(tissue)], combine_attrs="override")
+    out.attrs.update(cell=cell, t_relax=spec["t_relax"], t_final=spec["t_final"])
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--out", type=Path, default=None)
+    args = ap.parse_args(argv)
+    cfg = tomllib.loads((HERE / "config.toml").read_text())
+    sweep_out = (args.out / "sweep") if args.out else None
+    nonlinear.main((["--quick"] if args.quick else []) + ["--workers", str(args.workers)]
+                   + (["--out", str(sweep_out)] if sweep_out else []))
+    _, spec, _ = nonlinear.load_config(args.quick)
+    points = cfg["evolution"]["points"]
+    if args.quick:
+        points = cfg["quick"]["points"]
+        spec["cells"] = cfg["quick"]["cells"]
+    out = args.out or (HERE / ("quick" if args.quick else "output"))
+    out.mkdir(parents=True, exist_ok=True)
+    path = io.write_dataset(evolutions(cfg, spec, points), out / "evolution.nc")
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
