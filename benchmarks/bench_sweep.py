@@ -1,0 +1,51 @@
+"""Sweep scaling: the same p-j sweep on a LocalCluster of 1 and of 2 workers, side by side.
+
+    python benchmarks/bench_sweep.py [--points 8] [--cells 48] [--targets 8]
+
+Each point is the nonlinear study's task (relax once, then every target and activity) on a
+fresh output folder, so nothing is skipped. Prints the wall time of each and the speed-up
+(target: 2 workers >= 1.8x faster than 1). Cluster start-up is excluded (the cluster is started
+before the clock), the first task's import warm-up on each worker is included.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from vertexpulse.responses import pj_point_task
+from vertexpulse.sweep import expand_grid, open_client, run_points
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--points", type=int, default=8)
+    ap.add_argument("--cells", type=int, default=48, choices=(48, 494))
+    ap.add_argument("--targets", type=int, default=8)
+    args = ap.parse_args(argv)
+    spec = dict(cells=args.cells, seed=1, K_A=1.0, targets=args.targets, target_seed=7,
+                t_relax=5.0, t_final=10.0, output_dt=0.1, alpha=0.5,
+                activities=["medial", "perimeter"], cases=["none"], rtol=1e-6, atol=1e-8,
+                tissue="voronoi")
+    points = expand_grid({"p": list(np.geomspace(0.1, 1.0, args.points)), "j": [0.1]})
+    task = functools.partial(pj_point_task, spec=spec)
+    walls = {}
+    for n in (1, 2):
+        with open_client(n_workers=n) as client:
+            client.run(lambda: __import__("vertexpulse.responses"))       # warm imports
+            with tempfile.TemporaryDirectory() as tmp:
+                t0 = time.perf_counter()
+                run_points(points, task, Path(tmp), client=client, progress=False)
+                walls[n] = time.perf_counter() - t0
+        print(f"{n} worker(s): {walls[n]:.2f} s for {len(points)} points "
+              f"({args.cells} cells, {args.targets} targets x 2 activities)", flush=True)
+    print(f"speed-up 2 vs 1 workers: {walls[1] / walls[2]:.2f}x (target >= 1.8x)")
+
+
+if __name__ == "__main__":
+    main()
