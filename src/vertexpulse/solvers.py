@@ -80,6 +80,16 @@ class SolverOptions:
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"solver.{name} must be positive, got {v}")
 
+    @classmethod
+    def from_label(cls, label: str, rtol: float, atol: float | None = None) -> "SolverOptions":
+        """Options from a label ``"method/linear_solver[+preconditioner]"`` (the inverse of
+        :attr:`label` for CVODE, e.g. ``"cvode-bdf/gmres+ilu"``) at tolerance ``rtol``
+        (``atol`` defaults to ``rtol``: lengths are of order one)."""
+        method, _, ls = label.partition("/")
+        ls, _, pc = ls.partition("+")
+        return cls(method=method, linear_solver=ls or "sparse", preconditioner=pc or "none",
+                   rtol=rtol, atol=rtol if atol is None else atol)
+
     @property
     def label(self) -> str:
         if self.method == "euler":

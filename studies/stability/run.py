@@ -28,13 +28,6 @@ from vertexpulse.builders import voronoi_tissue
 HERE = Path(__file__).resolve().parent
 
 
-def _options(spec, rtol):
-    method, _, ls = spec.partition("/")
-    ls, _, pc = ls.partition("+")
-    return SolverOptions(method=method, linear_solver=ls, preconditioner=pc or "none",
-                         rtol=rtol, atol=rtol)
-
-
 def classify(model, dt, ref, tol):
     """"correct", "wrong" (finished, far from the reference) or "failed"."""
     with warnings.catch_warnings():
@@ -123,7 +116,8 @@ def main(argv=None):
         m = model_for(p)
         for spec in cv["methods"]:
             t0 = time.perf_counter()
-            tr = integrate(m, _options(spec, cv["rtol"]), [pr["t_relax"], pr["t_final"]])
+            tr = integrate(m, SolverOptions.from_label(spec, cv["rtol"]),
+                           [pr["t_relax"], pr["t_final"]])
             wall = time.perf_counter() - t0
             crow.append(dict(p=p, method=spec, status=tr.status, wall=wall,
                              steps=tr.counters["steps"], rhs_evals=tr.counters["rhs_evals"],

@@ -27,14 +27,6 @@ HERE = Path(__file__).resolve().parent
 ACTIVITIES = {"medial": "alpha_A", "perimeter": "alpha_P"}
 
 
-def solver_options(spec: str, rtol: float) -> SolverOptions:
-    """``"cvode-bdf/gmres+ilu"`` at ``rtol`` (atol = rtol, lengths are O(1))."""
-    method, _, ls = spec.partition("/")
-    ls, _, pc = ls.partition("+")
-    return SolverOptions(method=method, linear_solver=ls or "sparse", preconditioner=pc or "none",
-                         rtol=rtol, atol=rtol)
-
-
 def target_response(model, traj, target):
     """Net contraction R and change of anisotropy Q of the target at the final time."""
     (k_relax,) = np.flatnonzero(np.isclose(traj.times, model.protocol.t_relax))
@@ -79,7 +71,8 @@ def main(argv=None):
                                 target_cells=(target,), **{key: pr["alpha"]})
             model = VertexModel(tissue, energy, protocol)
             rtol_ref = cfg["reference"]["rtol"]
-            ref, ref_wall = timed(model, solver_options("cvode-bdf/sparse", rtol_ref), outs, 1)
+            ref, ref_wall = timed(model, SolverOptions.from_label("cvode-bdf/sparse", rtol_ref),
+                                  outs, 1)
             chk, chk_wall = timed(model, SolverOptions(method="scipy-dop853", rtol=rtol_ref,
                                                        atol=rtol_ref), outs, 1)
             r_ref, q_ref = target_response(model, ref, target)
@@ -95,7 +88,7 @@ def main(argv=None):
             for spec in meth["cvode"]:
                 if spec.endswith("/dense") and n_cells > meth["dense_max_cells"]:
                     continue
-                runs += [solver_options(spec, r) for r in meth["rtol"]]
+                runs += [SolverOptions.from_label(spec, r) for r in meth["rtol"]]
             runs += [SolverOptions(method="scipy-dop853", rtol=r, atol=r) for r in meth["rtol"]]
             for opt in runs:
                 traj, wall = timed(model, opt, outs, meth["repeats"])
