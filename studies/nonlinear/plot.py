@@ -5,8 +5,8 @@
 For each tissue: rows = medial and perimeter activity, columns = <R>, std R, <tau_R>, <Q>,
 std Q, <tau_Q> over the 25 targets at t_final, no plasticity. Degenerate points (j = 0, the
 initial tissue is an exact minimum) are hatched; points where target runs failed (an edge
-collapsed: no T1 transitions) show the number of failed runs; points where exponential fits
-failed show it after a slash. Also writes ``tables.md`` with the claim-by-claim numbers.
+collapsed: no T1 transitions) show the number of failed runs; on the tau maps, the number of
+targets whose exponential fit failed follows a slash. Also writes ``tables.md`` with the claim-by-claim numbers.
 """
 
 from __future__ import annotations
@@ -54,11 +54,14 @@ def pj_map(ax, da, *, cmap="viridis", center=None, marks=None, hatch=None):
     return mesh
 
 
-def _marks(m):
+def _marks(m, fit=None):
+    """Per-point text: the number of failed runs, and with ``fit`` ("R" or "Q") "/" and the
+    number of failed exponential fits of that quantity."""
     failed = np.nan_to_num(m.n_failed.values.astype(float)).astype(int)
-    fits = np.nan_to_num((m.fit_failed_R + m.fit_failed_Q).values.astype(float)).astype(int)
     text = np.where(failed > 0, failed.astype(str), "")
-    text = np.where(fits > 0, np.char.add(np.char.add(text, "/"), fits.astype(str)), text)
+    if fit is not None:
+        fits = np.nan_to_num(m[f"fit_failed_{fit}"].values.astype(float)).astype(int)
+        text = np.where(fits > 0, np.char.add(np.char.add(text, "/"), fits.astype(str)), text)
     return xr.DataArray(text, dims=m.n_failed.dims, coords=m.n_failed.coords)
 
 
@@ -72,11 +75,12 @@ def figure(maps, tissue, case="none"):
         for ax, (var, label) in zip(row, COLUMNS):
             center = 0.0 if var == "mean_Q_final" else None
             mesh = pj_map(ax, ma[var], cmap="RdBu_r" if center is not None else "viridis",
-                          center=center, hatch=degenerate, marks=_marks(ma))
+                          center=center, hatch=degenerate,
+                          marks=_marks(ma, var[-1] if var.startswith("mean_tau") else None))
             fig.colorbar(mesh, ax=ax, shrink=0.8)
             ax.set_title(f"{activity}: {label}", fontsize=10)
     fig.suptitle(f"{tissue} tissue, α = 0.5, no plasticity, t_final = 10 (hatched: degenerate "
-                 "j = 0; numbers: failed runs / failed fits)", fontsize=11)
+                 "j = 0; numbers: failed runs, on τ maps / failed exponential fits of the 25)", fontsize=11)
     return fig
 
 
