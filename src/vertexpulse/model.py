@@ -219,8 +219,9 @@ class VertexModel:
             d = blk.start + np.arange(topo.n_cells)
             rows.append(d)
             cols.append(d)
-        self.assembler = CSCAssembler(np.concatenate(rows), np.concatenate(cols),
-                                      (lay.size, lay.size))
+        rows, cols = np.concatenate(rows), np.concatenate(cols)
+        self.assembler = CSCAssembler(rows, cols, (lay.size, lay.size))
+        self._jac_buffer = np.empty(len(rows))
 
     @property
     def jacobian_pattern(self):
@@ -234,24 +235,31 @@ class VertexModel:
         -----
         ``d rdot/dr = -H``; ``d rdot_v/dA0_c = K_A dA_c/dr_v``; ``d rdot_v/dP0_c = K_P dP_c/dr_v``;
         ``d A0dot_c/dr_v = nu_A dA_c/dr_v``; ``d A0dot_c/dA0_c = -nu_A`` (and the same for P0).
+        The contributions are written into one buffer kept between calls (the assembler copies
+        them into the CSC data), ``-H`` straight from the energy.
         """
         self.n_jac += 1
         lay = self.layout
         pr = self.protocol
         A0, P0 = self.references(y)
         st = self.energy.evaluate(self.positions(t, y), A0, P0)
-        vals = [-self.energy.hessian_values(st)]
+        buf = self._jac_buffer
+        n_h = self._n_hess
+        self.energy.hessian_values(st, out=buf[:n_h], scale=-1.0)
         act = 1.0 if self._active else 0.0
         cell = self.topology.corner_cell
         g = st.geometry
+        i = n_h
+        K2, C = 2 * self.topology.n_corners, self.topology.n_cells
         for evolve, grad, k, nu in ((lay.evolve_A0, g.grad_area, self.energy.K_A, pr.nu_A),
                                     (lay.evolve_P0, g.grad_perimeter, self.energy.K_P, pr.nu_P)):
             if not evolve:
                 continue
-            vals.append((k[cell][:, None] * grad).ravel())
-            vals.append((act * nu * grad).ravel())
-            vals.append(np.full(self.topology.n_cells, -act * nu))
-        return np.concatenate(vals)
+            buf[i:i + K2].reshape(-1, 2)[:] = k[cell][:, None] * grad
+            buf[i + K2:i + 2 * K2] = (act * nu) * grad.ravel()
+            buf[i + 2 * K2:i + 2 * K2 + C] = -act * nu
+            i += 2 * K2 + C
+        return buf
 
     def jacobian(self, t: float, y: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """CSC data of ``df/dy`` in the order of :attr:`jacobian_pattern`, shape (nnz,)."""
