@@ -56,6 +56,7 @@ class VertexModel:
         self.layout = StateLayout(tissue.n_vertices, tissue.free, tissue.n_cells,
                                   protocol.evolve_A0, protocol.evolve_P0, tissue.space.dim)
         self._r = np.array(tissue.vertices, dtype=float)
+        self._all_free = len(tissue.free) == tissue.n_vertices
         self._targets = np.asarray(protocol.target_cells, dtype=np.int64)
         self._pulses = {q: [p for p in protocol.pulses if p.quantity == q] for q in "AP"}
         self._active = False
@@ -145,7 +146,10 @@ class VertexModel:
 
     # ------------------------------------------------------------------ unpacking
     def positions(self, t: float, y: np.ndarray) -> np.ndarray:
-        """All vertex positions at ``(t, y)``, shape (V, dim)."""
+        """All vertex positions at ``(t, y)``, shape (V, dim) (a view of ``y`` when every vertex
+        is free, else a buffer reused by the next call: copy it to keep it)."""
+        if self._all_free:
+            return self.layout.free_positions(y)
         r = self._r
         r[self.tissue.free] = self.layout.free_positions(y)
         if self.motion is not None:
@@ -175,7 +179,8 @@ class VertexModel:
         st = self.energy.evaluate(self.positions(t, y), A0, P0)
         if out is None:
             out = np.empty(lay.size)
-        out[lay.positions] = -st.gradient[self.tissue.free].ravel()
+        grad = st.gradient if self._all_free else st.gradient[self.tissue.free]
+        np.negative(grad.reshape(-1), out=out[lay.positions])
         pr = self.protocol
         act = 1.0 if self._active else 0.0
         if lay.evolve_A0:
