@@ -285,3 +285,33 @@ def test_prescribed_vertices_follow_their_frames_and_free_ones_match_an_independ
     assert np.allclose(tr.states, np.array(ref), rtol=0, atol=1e-8)
     area = tr.cell_measures()["area"][:, 0]
     assert area[-1] < 0.95 * area[0]       # the perimeter step contracts the central cell
+
+
+@pytest.mark.parametrize("with_refs", [False, True])
+def test_matrix_free_jtimes_equals_the_assembled_jacobian(with_refs):
+    from vertexpulse import PrescribedMotion
+
+    base = _flower()
+    border = np.flatnonzero(base.topology.vertex_valence < 3)[:5]     # some prescribed
+    tissue = type(base)(base.topology, base.vertices, base.space, border)
+    pr = (Protocol(t_final=2.0, t_relax=0.0, nu_A=0.7, nu_P=0.4, m_A=0.1,
+                   pulses=(Pulse(2, "P", 0.0, 1.0, 0.3),)) if with_refs
+          else Protocol(t_final=2.0))
+    motion = PrescribedMotion(np.array([0.0, 2.0]),
+                              np.stack([base.vertices[border], 1.1 * base.vertices[border]]))
+    m = VertexModel(tissue, VertexEnergy(tissue, 1.0, 0.6, 0.08), pr, motion=motion)
+    rng = np.random.default_rng(3)
+    y = m.begin_segment(0.0, 1.0, m.initial_state()) + 0.03 * rng.standard_normal(m.layout.size)
+    jac = m.jacobian_matrix(0.4, y)
+    for _ in range(3):
+        v = rng.standard_normal(y.size)
+        m.jtimes_setup(0.4, y)
+        np.testing.assert_allclose(m.jtimes(v), jac @ v, rtol=0, atol=1e-13 * np.abs(jac @ v).max())
+
+
+def test_exact_and_difference_quotient_jtimes_agree(small):
+    opts = [SolverOptions(linear_solver="gmres", jtimes=jt, rtol=1e-9, atol=1e-9)
+            for jt in ("exact", "dq")]
+    a, b = (integrate(small, o, [2.0]) for o in opts)
+    assert a.counters["jtimes"] > 0 and b.counters["jtimes"] == 0
+    assert np.abs(a.states[-1] - b.states[-1]).max() < 1e-7

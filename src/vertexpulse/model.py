@@ -61,6 +61,8 @@ class VertexModel:
         self._pulses = {q: [p for p in protocol.pulses if p.quantity == q] for q in "AP"}
         self._active = False
         self.gradient_flow = True
+        #: keep the last RHS state for :meth:`jtimes_setup` (the solver switches it on)
+        self.keep_last_state = False
         self.last_energy = np.nan
         self.last_min_area = np.inf
         self.last_min_edge = np.inf
@@ -192,6 +194,8 @@ class VertexModel:
                            + self._pulse_rates(t, "P", self.P0_init)
                            + act * pr.m_P * self.P0_init)
         self.last_energy = st.energy
+        if self.keep_last_state:
+            self._last = (t, y.copy(), st)
         self.last_min_area = float(st.geometry.area.min())
         self.last_min_edge = float(st.geometry.length.min())
         return out
@@ -273,6 +277,83 @@ class VertexModel:
     def jacobian_matrix(self, t: float, y: np.ndarray):
         """``df/dy`` as ``scipy.sparse.csc_matrix``."""
         return self.assembler.matrix(self.jacobian_values(t, y))
+
+    def jtimes_setup(self, t: float, y: np.ndarray) -> None:
+        """Prepare :meth:`jtimes` at ``(t, y)``: the geometry and per-corner coefficients of the
+        Jacobian there (reused from the last right-hand side when it was at the same state)."""
+        last = getattr(self, "_last", None)
+        if last is not None and last[0] == t and np.array_equal(last[1], y):
+            st = last[2]
+        else:
+            A0, P0 = self.references(y)
+            st = self.energy.evaluate(self.positions(t, y), A0, P0)
+        g = st.geometry
+        topo = self.topology
+        cell = topo.corner_cell
+        tension = np.take(self.energy.K_P * st.perimeter_residual, cell) \
+            + self.energy.line_tension
+        u = g.unit
+        c = tension / g.length
+        K_A = self.energy.K_A
+        # per-corner coefficients; planar vectors as complex numbers x + iy
+        self._jv = dict(
+            ga=g.grad_area[:, 0] + 1j * g.grad_area[:, 1],
+            gp=g.grad_perimeter[:, 0] + 1j * g.grad_perimeter[:, 1],
+            sa=-0.5j * np.take(K_A * st.area_residual, cell),       # (K_A (A - A0) / 2) R
+            mxx=c * (1 - u[:, 0] ** 2), mxy=-c * u[:, 0] * u[:, 1], myy=c * (1 - u[:, 1] ** 2))
+
+    def jtimes(self, v: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Exact Jacobian-vector product ``(df/dy) v`` at the state of :meth:`jtimes_setup`,
+        without assembling the Jacobian.
+
+        Notes
+        -----
+        With corner displacements ``d_i`` (``v`` at each corner's vertex), ``dA_c = sum g_A.d``,
+        ``dP_c = sum g_P.d``: ``(H v)_i = K_A g_A dA_c + K_P g_P dP_c + (K_A (A - A0) / 2)
+        R(d_{i+1} - d_{i-1}) + M_i (d_i - d_{i+1}) + M_{i-1} (d_i - d_{i-1})``, with
+        ``M_i = t_i (I - u_i u_i^T) / l_i`` and ``R(x, y) = (y, -x)``; ``rdot`` gets ``-H v``
+        plus ``K_A g_A vA0_c + K_P g_P vP0_c``, and ``X0dot`` gets ``nu (dX_c - vX0_c)``
+        (see :meth:`jacobian_values`). Vectors are complex numbers ``x + iy``.
+        """
+        jv = self._jv
+        lay, topo, en = self.layout, self.topology, self.energy
+        if out is None:
+            out = np.empty(lay.size)
+        cv, nxt, prv, cell = topo.corner_vertex, topo.corner_next, topo.corner_prev, \
+            topo.corner_cell
+        vp = np.ascontiguousarray(v[lay.positions])
+        if self._all_free:
+            vz = vp.view(complex)
+        else:
+            vz = np.zeros(topo.n_vertices, complex)
+            vz[self.tissue.free] = vp.view(complex)
+        d = np.take(vz, cv)
+        dn, dp = np.take(d, nxt), np.take(d, prv)
+        ga, gp = jv["ga"], jv["gp"]
+        starts = topo.cell_offsets[:-1]
+        dA = np.add.reduceat((ga.conj() * d).real, starts)
+        dP = np.add.reduceat((gp.conj() * d).real, starts)
+        dd = d - dn
+        m_dd = (jv["mxx"] * dd.real + jv["mxy"] * dd.imag) \
+            + 1j * (jv["mxy"] * dd.real + jv["myy"] * dd.imag)
+        coef_a = en.K_A * dA
+        coef_p = en.K_P * dP
+        pr = self.protocol
+        act = 1.0 if self._active else 0.0
+        if lay.evolve_A0:
+            coef_a = coef_a - en.K_A * v[lay.A0]
+            out[lay.A0] = act * pr.nu_A * (dA - v[lay.A0])
+        if lay.evolve_P0:
+            coef_p = coef_p - en.K_P * v[lay.P0]
+            out[lay.P0] = act * pr.nu_P * (dP - v[lay.P0])
+        hv = (np.take(coef_a, cell) * ga + np.take(coef_p, cell) * gp + jv["sa"] * (dn - dp)
+              + m_dd - np.take(m_dd, prv))
+        V = topo.n_vertices
+        res = np.empty((V, 2))
+        res[:, 0] = np.bincount(cv, weights=-hv.real, minlength=V)
+        res[:, 1] = np.bincount(cv, weights=-hv.imag, minlength=V)
+        out[lay.positions] = (res if self._all_free else res[self.tissue.free]).ravel()
+        return out
 
     # ------------------------------------------------------------------ health
     def quick_check(self, t: float, y: np.ndarray, min_edge: float) -> str | None:

@@ -51,6 +51,9 @@ class SolverOptions:
         Total internal steps allowed before the run stops with "too much work".
     krylov_dim : int
         GMRES basis size.
+    jtimes : {"exact", "dq"}
+        GMRES Jacobian-vector products: exact and matrix-free from the state's geometry
+        (:meth:`VertexModel.jtimes`), or SUNDIALS' difference quotients (one RHS each).
     euler_guard : bool
         Euler only: warn before running when ``dt > 2 / lambda_max`` and stop when the energy
         rises in a segment where the dynamics is a pure gradient flow (see :class:`EulerSolver`).
@@ -64,6 +67,7 @@ class SolverOptions:
     dt: float = 0.01
     max_steps: int = 1_000_000
     krylov_dim: int = 20
+    jtimes: str = "exact"
     euler_guard: bool = True
 
     def __post_init__(self):
@@ -75,6 +79,8 @@ class SolverOptions:
         if self.preconditioner not in PRECONDITIONERS:
             raise ValueError(f"solver.preconditioner must be one of {PRECONDITIONERS}, got "
                              f"{self.preconditioner!r}")
+        if self.jtimes not in ("exact", "dq"):
+            raise ValueError(f"solver.jtimes must be 'exact' or 'dq', got {self.jtimes!r}")
         for name in ("rtol", "atol", "dt"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -82,13 +88,14 @@ class SolverOptions:
 
     @classmethod
     def from_label(cls, label: str, rtol: float, atol: float | None = None) -> "SolverOptions":
-        """Options from a label ``"method/linear_solver[+preconditioner]"`` (the inverse of
+        """Options from a label ``"method/linear_solver[+preconditioner][/dq]"`` (the inverse of
         :attr:`label` for CVODE, e.g. ``"cvode-bdf/gmres+ilu"``) at tolerance ``rtol``
         (``atol`` defaults to ``rtol``: lengths are of order one)."""
         method, _, ls = label.partition("/")
+        ls, _, jt = ls.partition("/")
         ls, _, pc = ls.partition("+")
         return cls(method=method, linear_solver=ls or "sparse", preconditioner=pc or "none",
-                   rtol=rtol, atol=rtol if atol is None else atol)
+                   jtimes=jt or "exact", rtol=rtol, atol=rtol if atol is None else atol)
 
     @property
     def label(self) -> str:
@@ -98,7 +105,7 @@ class SolverOptions:
             return self.method
         ls = self.linear_solver
         if ls == "gmres":
-            ls += f"+{self.preconditioner}"
+            ls += f"+{self.preconditioner}" + ("/dq" if self.jtimes == "dq" else "")
         return f"{self.method}/{ls}"
 
 
@@ -241,7 +248,7 @@ class CVODESolver(Solver):
 
     def __init__(self, options: SolverOptions):
         super().__init__(options)
-        self.counters.update({"prec_setups": 0, "prec_solves": 0})
+        self.counters.update({"prec_setups": 0, "prec_solves": 0, "jtimes": 0})
         self._cvode = None
         self._model = None
 
@@ -271,6 +278,8 @@ class CVODESolver(Solver):
             kw.update(krylov_dim=opt.krylov_dim)
             if opt.preconditioner != "none":
                 kw.update(precond=self._preconditioner(model, guard))
+            if opt.jtimes == "exact":
+                kw.update(jactimes=self._jactimes(model, guard))
         self._lay = lay
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message="Custom sparse Jacobian approximation")
@@ -317,11 +326,28 @@ class CVODESolver(Solver):
 
         return CVODEPrecond(setup, solve, side="left")
 
+    def _jactimes(self, model, guard):
+        from sksundae.cvode import CVODEJacTimes
+
+        counters = self.counters
+        model.keep_last_state = True
+
+        def setup(t, y, yp):
+            guard(lambda out: model.jtimes_setup(t, y), np.zeros(1))
+
+        def solve(t, y, yp, v, Jv):
+            def work(out):
+                model.jtimes(np.asarray(v), out)
+                counters["jtimes"] += 1
+            guard(work, Jv)
+
+        return CVODEJacTimes(setup, solve)
+
     def start(self, model, t0, y0, t_stop):
         if self._cvode is None or model is not self._model:
             self._cvode = self._build(model)
             self._model = model
-        self._nfev0 = self.counters["rhs_evals"]
+        self._nfev0 = self.counters["rhs_evals"] - model.n_rhs
         self._njev0 = self.counters["jac_evals"] if self.options.linear_solver != "gmres" else None
         res = self._cvode.init_step(t0, np.asarray(y0, dtype=float))
         self._check(res, t0)
@@ -335,7 +361,9 @@ class CVODESolver(Solver):
                               f"{res.status})", time=t)
 
     def _sync_counters(self, res):
-        self.counters["rhs_evals"] = self._nfev0 + int(res.nfev)
+        # every call of the model's RHS, difference-quotient Jacobian products included (CVODE's
+        # own nfev leaves those out)
+        self.counters["rhs_evals"] = self._nfev0 + self._model.n_rhs
         if self._njev0 is not None:
             self.counters["jac_evals"] = self._njev0 + int(res.njev)
 
