@@ -123,7 +123,7 @@ def tables(maps) -> str:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("maps", nargs="?", type=Path, default=HERE / "output" / "maps.nc")
+    ap.add_argument("maps", nargs="?", type=Path, default=HERE / "maps.nc")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args(argv)
     out = args.out or HERE

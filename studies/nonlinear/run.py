@@ -4,8 +4,10 @@
 
 Every (p, j) point is one dask task (vertexpulse.responses.pj_point_task): the tissue is relaxed
 once to t_relax, then every target, activity and plasticity case runs from that relaxed state.
-Point files go to ``<out>/points_<tissue>/`` (rerun to resume); the combined sweeps to
-``<out>/sweep_<tissue>.nc`` and the summary maps to ``<out>/maps.nc``.
+Point files go to ``<out>/points_<tissue>/`` (rerun to resume) and the combined sweeps to
+``<out>/sweep_<tissue>.nc`` (``<out>`` is ``output/``, or ``quick/`` with --quick; neither is
+kept in git); the summary maps to ``maps.nc`` in this folder (``quick/maps.nc``, or ``<out>``
+when given).
 """
 
 from __future__ import annotations
@@ -58,7 +60,8 @@ def main(argv=None):
         maps.append(summarise(ds).expand_dims(tissue=[kind]))
     summary = xr.concat(maps, dim="tissue", join="outer")
     summary.attrs.update(config=(HERE / "config.toml").read_text(), quick=int(args.quick))
-    path = io.write_dataset(summary, out / "maps.nc")
+    maps_dir = args.out or (HERE / "quick" if args.quick else HERE)
+    path = io.write_dataset(summary, maps_dir / "maps.nc")
     print(f"wrote {path}")
 
 

@@ -151,16 +151,23 @@ def tables(maps, fits) -> str:
         f"ν_P at {frac(nup.sel(activity=med).mean_Q_final < none.sel(activity=med).mean_Q_final)};"
         f" negative ⟨Q⟩ at {frac(nua.sel(activity=med).mean_Q_final < 0)} (ν_A), "
         f"{frac(nup.sel(activity=med).mean_Q_final < 0)} (ν_P)",
+        f"- perimeter activity: ⟨Q⟩ above the non-plastic ⟨Q⟩ with ν_A at "
+        f"{frac(nua.sel(activity=per).mean_Q_final > none.sel(activity=per).mean_Q_final)}, "
+        f"with ν_P at "
+        f"{frac(nup.sel(activity=per).mean_Q_final > none.sel(activity=per).mean_Q_final)}",
         f"- perimeter activity: ⟨Q⟩ > 0 with ν_A at {frac(nua.sel(activity=per).mean_Q_final > 0)}"
         f"; ⟨Q⟩ < 0 with ν_P at {frac(nup.sel(activity=per).mean_Q_final < 0)}",
+        f"- monotonic contraction when the non-active parameter is plastic (⟨τ_Rmax⟩ within 0.1 "
+        f"of t_final - t_relax): medial/ν_P at {frac(nup.sel(activity=med).mean_t_R_max > 4.9)}, "
+        f"perimeter/ν_A at {frac(nua.sel(activity=per).mean_t_R_max > 4.9)}",
         f"- failed target runs: ν_A {int(nua.n_failed.sum())}, ν_P {int(nup.n_failed.sum())}", ""]
     return "\n".join(lines)
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--maps", type=Path, default=HERE.parent / "nonlinear" / "output" / "maps.nc")
-    ap.add_argument("--evolution", type=Path, default=HERE / "output" / "evolution.nc")
+    ap.add_argument("--maps", type=Path, default=HERE.parent / "nonlinear" / "maps.nc")
+    ap.add_argument("--evolution", type=Path, default=HERE / "evolution.nc")
     ap.add_argument("--out", type=Path, default=HERE)
     args = ap.parse_args(argv)
     with xr.open_dataset(args.maps) as ds:

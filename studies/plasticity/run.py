@@ -79,7 +79,7 @@ def main(argv=None):
     if args.quick:
         points = cfg["quick"]["points"]
         spec["cells"] = cfg["quick"]["cells"]
-    out = args.out or (HERE / ("quick" if args.quick else "output"))
+    out = args.out or (HERE / "quick" if args.quick else HERE)
     out.mkdir(parents=True, exist_ok=True)
     path = io.write_dataset(evolutions(cfg, spec, points), out / "evolution.nc")
     print(f"wrote {path}")
