@@ -27,7 +27,8 @@ tyssue conventions used (checked in its source, ``tyssue/dynamics/effectors.py``
 and ``LineTension`` is ``line_tension * length / 2`` *per half-edge* (it already halves), so
 ``line_tension = J`` counts each (two half-edge) edge once. ``nrj_norm_factor`` is 1.
 
-Stale lengths: tyssue 1.1.0's ``PlanarGeometry.update_all`` calls ``update_ucoords`` (``d / length``)
+Stale lengths: tyssue 1.1.0's ``PlanarGeometry.update_all`` calls ``update_ucoords``
+(``d / length``)
 *before* ``update_length``, so after the vertices move the unit vectors, and with them the perimeter
 and line-tension forces, use the previous step's lengths. The correct evaluation timed here runs
 the same ``PlanarGeometry`` steps with ``update_length`` moved before ``update_ucoords`` (the same

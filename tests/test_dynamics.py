@@ -6,7 +6,6 @@ from scipy.integrate import quad, solve_ivp
 
 from vertexpulse import Protocol, Pulse, SolverOptions, VertexEnergy, VertexModel, integrate
 from vertexpulse.builders import hexagon, regular_tissue
-from vertexpulse.errors import SolverError
 
 TIGHT = SolverOptions(method="cvode-bdf", linear_solver="sparse", rtol=1e-11, atol=1e-11)
 

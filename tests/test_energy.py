@@ -209,7 +209,7 @@ def test_box_vector_shift_of_one_vertex_changes_nothing(tissues, name, vertex):
     r = perturbed(t)
     topo = t.topology
     lx, ly = t.space.lengths
-    for k, (dx, dy) in enumerate([(1, 0), (0, -1), (2, 1)]):
+    for dx, dy in [(1, 0), (0, -1), (2, 1)]:
         r2 = r.copy()
         r2[vertex] += [dx * lx, dy * ly]
         shift = topo.corner_shift.copy()

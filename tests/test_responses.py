@@ -21,7 +21,7 @@ def test_shared_relaxation_matches_full_runs():
     assert ds.R.sizes == {"case": 2, "activity": 2, "target": 3, "time": 5}
     assert np.allclose(ds.R.isel(time=0), 0.0) and np.allclose(ds.Q.isel(time=0), 0.0)
     energy = VertexEnergy(tissue, 1.0, 0.6, 0.1)
-    for ic, (case, nu_a) in enumerate((("none", 0.0), ("nu_A", 1.0))):
+    for ic, nu_a in enumerate((0.0, 1.0)):
         for ia, key in enumerate(("alpha_A", "alpha_P")):
             c = int(targets[1])
             m = VertexModel(tissue, energy, Protocol(t_final=2.0, t_relax=1.0, target_cells=(c,),

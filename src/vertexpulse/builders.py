@@ -1,7 +1,8 @@
 """Tissue builders: a single hexagon, the (noisy) regular tissue, the irregular Voronoi tissue.
 
 Every builder that uses randomness takes an explicit ``seed`` (an int or a numpy ``Generator``)
-and is reproducible. Every builder validates what it makes (:func:`~vertexpulse.validation.check_tissue`
+and is reproducible. Every builder validates what it makes
+(:func:`~vertexpulse.validation.check_tissue`
 with three-fold vertices required for the periodic tissues).
 """
 

@@ -120,7 +120,8 @@ def integrate(model, options: SolverOptions, output_times, *, t_start: float = 0
     counters = dict(solver.counters)
     counters["segments"] = len(segments)
     return Trajectory(model=model, options=options, times=np.asarray(rec_t),
-                      states=np.asarray(rec_y).reshape(len(rec_t), model.layout.size), status=status,
+                      states=np.asarray(rec_y).reshape(len(rec_t), model.layout.size),
+                      status=status,
                       message=message, counters=counters, segments=segments, wall_time=wall)
 
 

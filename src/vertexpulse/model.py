@@ -2,9 +2,10 @@
 
 .. math::
 
-    \\dot r_v = -\\partial E / \\partial r_v                                   \\quad (\\text{paper Eq. 2}),\\\\
-    \\dot A_{0c} = -\\nu_A (A_{0c} - A_c) + f_{A,c}(t) + m_A A_{0c}(0)         \\quad (\\text{Eqs. 4, 6}),\\\\
-    \\dot P_{0c} = -\\nu_P (P_{0c} - P_c) + f_{P,c}(t) + m_P P_{0c}(0)         \\quad (\\text{Eqs. 5, 7}).
+    \\dot r_v = -\\partial E / \\partial r_v \\quad (\\text{paper Eq. 2}),\\\\
+    \\dot A_{0c} = -\\nu_A (A_{0c} - A_c) + f_{A,c}(t) + m_A A_{0c}(0)
+        \\quad (\\text{Eqs. 4, 6}),\\\\
+    \\dot P_{0c} = -\\nu_P (P_{0c} - P_c) + f_{P,c}(t) + m_P P_{0c}(0) \\quad (\\text{Eqs. 5, 7}).
 
 Plasticity and expansion act from ``t_relax`` on; the step activity sets ``A0``/``P0`` of the target
 cells at ``t_relax``. The model is smooth inside a *segment* between breakpoints; the driver calls
@@ -74,7 +75,8 @@ class VertexModel:
 
     # ------------------------------------------------------------------ segments
     def breakpoints(self, t_start: float, t_final: float) -> np.ndarray:
-        """Every discontinuity of the right-hand side or its derivative in ``(t_start, t_final)``."""
+        """Every discontinuity of the right-hand side or its derivative in
+        ``(t_start, t_final)``."""
         pts = [self.protocol.breakpoints(t_start)]
         if self.motion is not None:
             pts.append(self.motion.breakpoints())

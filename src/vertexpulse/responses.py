@@ -177,7 +177,8 @@ def target_responses(tissue, K_A: float, K_P: float, J: float, targets, setup: R
                 "target": np.arange(targets.size), "time": ("time", times, {"units": "1"}),
                 "target_cell": ("target", targets, {"long_name": "target cell id"})})
     ds["degenerate"] = ((), degenerate, {"long_name": "why the point is degenerate ('' if not)"})
-    ds.attrs.update(relax_status=relax.status, relax_message=relax.message, K_A=K_A, K_P=K_P, J=J, alpha=setup.alpha,
+    ds.attrs.update(relax_status=relax.status, relax_message=relax.message, K_A=K_A, K_P=K_P,
+                    J=J, alpha=setup.alpha,
                     solver=setup.options.label, rtol=setup.options.rtol, atol=setup.options.atol)
     return ds
 

@@ -113,7 +113,6 @@ class Trajectory:
         shape_method : {"area", "vertex", "edge"}
             Ellipse fit used for ``cell_anisotropy``.
         """
-        import xarray as xr
 
         from . import __version__
         from .io import mesh_dataset

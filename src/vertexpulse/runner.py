@@ -19,7 +19,8 @@ def run_scene(scene: dict, *, progress: bool = False, tissue=None):
     Parameters
     ----------
     scene : dict
-        A resolved scene (:func:`vertexpulse.scene.load_scene` or :func:`~vertexpulse.scene.resolve`).
+        A resolved scene (:func:`vertexpulse.scene.load_scene` or
+        :func:`~vertexpulse.scene.resolve`).
     progress : bool
         Show a progress bar.
     tissue : Tissue, optional

@@ -86,7 +86,8 @@ class PeriodicBox(Space):
     def __post_init__(self):
         lx, ly = (float(v) for v in self.lengths)
         if not (np.isfinite(lx) and np.isfinite(ly) and lx > 0 and ly > 0):
-            raise TissueError(f"periodic box lengths must be positive and finite, got {self.lengths}")
+            raise TissueError(f"periodic box lengths must be positive and finite, got "
+                              f"{self.lengths}")
         object.__setattr__(self, "lengths", (lx, ly))
 
     @property

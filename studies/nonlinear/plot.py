@@ -6,7 +6,8 @@ For each tissue: rows = medial and perimeter activity, columns = <R>, std R, <ta
 std Q, <tau_Q> over the 25 targets at t_final, no plasticity. Degenerate points (j = 0, the
 initial tissue is an exact minimum) are hatched; points where target runs failed (an edge
 collapsed: no T1 transitions) show the number of failed runs; on the tau maps, the number of
-targets whose exponential fit failed follows a slash. Also writes ``tables.md`` with the claim-by-claim numbers.
+targets whose exponential fit failed follows a slash. Also writes ``tables.md`` with the
+claim-by-claim numbers.
 """
 
 from __future__ import annotations
@@ -80,7 +81,8 @@ def figure(maps, tissue, case="none"):
             fig.colorbar(mesh, ax=ax, shrink=0.8)
             ax.set_title(f"{activity}: {label}", fontsize=10)
     fig.suptitle(f"{tissue} tissue, α = 0.5, no plasticity, t_final = 10 (hatched: degenerate "
-                 "j = 0; numbers: failed runs, on τ maps / failed exponential fits of the 25)", fontsize=11)
+                 "j = 0; numbers: failed runs, on τ maps / failed exponential fits of the 25)",
+                 fontsize=11)
     return fig
 
 

@@ -131,8 +131,7 @@ def regimes_figure(ds):
                      f"{int(bad.sum())} of {bad.size} points disagree", fontsize=9)
         ax.set_xlabel("p")
         ax.set_ylabel("j")
-        for k, (lab, col) in enumerate(zip(("isotropic", "anisotropic", "collapsed"),
-                                           KIND_COLOURS)):
+        for lab, col in zip(("isotropic", "anisotropic", "collapsed"), KIND_COLOURS):
             ax.plot([], [], "s", color=col, label=lab)
         ax.plot([], [], "k--", label="closed-form collapse boundary")
         ax.legend(fontsize=6.5, loc="upper left", framealpha=0.9)
@@ -291,13 +290,15 @@ def tables(ds) -> str:
         an = a.anisotropic.values == 1
         iso = ok & ~an
         agree = np.where(a.collapsed.values == 1, 2, a.anisotropic.values) == a.kind_closed.values
+        lam_err = np.nanmax(np.where(iso, np.abs(a.lam - a.lambda_iso).values, np.nan))
         out.append(f"- **{act}**: {int(an.sum())} anisotropic, {int(iso.sum())} isotropic, "
                    f"{int((~ok).sum())} collapsed of {an.size}; minimiser and closed-form kind "
                    f"agree at {int(agree.sum())}/{agree.size}; max s where isotropic "
                    f"{np.nanmax(np.where(iso, a.s.values, np.nan)):.1e}; max |λ − λ_iso| where "
-                   f"isotropic {np.nanmax(np.where(iso, np.abs(a.lam - a.lambda_iso).values, np.nan)):.1e}; "
+                   f"isotropic {lam_err:.1e}; "
                    f"max |e − e_closed| {np.nanmax(np.abs(a.e - a.e_closed).values):.1e}.")
         if an.any():
+            fixed = a.orientation_variation_fixed.values[an]
             out.append(f"  Anisotropic: R = {np.nanmin(a.R.values[an]):.12f} … "
                        f"{np.nanmax(a.R.values[an]):.12f}; s = {np.nanmin(a.s.values[an]):.3g} … "
                        f"{np.nanmax(a.s.values[an]):.3g}; v4 = {np.nanmin(a.v4.values[an]):.3f} … "
@@ -305,8 +306,8 @@ def tables(ds) -> str:
                        f" … {np.nanmax(a.Q_c.values[an]):.3f}; relaxed orientation variation ≤ "
                        f"{np.nanmax(a.orientation_variation_relaxed.values[an]):.1e} "
                        f"(all degenerate: {bool((a.orientation_degenerate.values[an] == 1).all())}"
-                       f"); fixed-stretch variation {np.nanmin(a.orientation_variation_fixed.values[an]):.1e}"
-                       f" … {np.nanmax(a.orientation_variation_fixed.values[an]):.1e}.")
+                       f"); fixed-stretch variation {np.nanmin(fixed):.1e}"
+                       f" … {np.nanmax(fixed):.1e}.")
         if iso.any():
             out.append(f"  Isotropic: v4 = {np.nanmin(a.v4.values[iso]):.3f} … "
                        f"{np.nanmax(a.v4.values[iso]):.3f}; R = {np.nanmin(a.R.values[iso]):.3f} … "

@@ -65,7 +65,8 @@ def tables(ds) -> str:
                      f"{g['Q']:.6f} | {g['dop853_position']:.1e} | {g['dop853_R']:.1e} | "
                      f"{g['dop853_Q']:.1e} | {g['wall']:.2f} | {g['dop853_wall']:.2f} |")
     lines += ["", "## Runs whose position error exceeds 10 x rtol", "",
-              "| cells | activity | method | rtol | error | error / rtol |", "|---|---|---|---|---|---|"]
+              "| cells | activity | method | rtol | error | error / rtol |",
+              "|---|---|---|---|---|---|"]
     for i in range(ds.sizes["run"]):
         m = str(ds.method.values[i])
         if m.startswith("euler"):
