@@ -64,11 +64,13 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "m_P": (_NUM, 0.0, None, "perimeter expansion rate"),
     },
     "solver": {
-        "method": (str, "cvode-bdf", ("cvode-bdf", "cvode-adams", "euler"), "integrator"),
+        "method": (str, "cvode-adams", ("cvode-bdf", "cvode-adams", "euler", "scipy-dop853"),
+                   "integrator"),
         "linear_solver": (str, "gmres", ("sparse", "gmres", "dense"), "CVODE linear solver"),
         "preconditioner": (str, "none", ("ilu", "lu", "none"), "GMRES preconditioner"),
+        "jtimes": (str, "exact", ("exact", "dq"), "GMRES Jacobian-vector products"),
         "rtol": (_NUM, 1e-6, "positive", "relative tolerance"),
-        "atol": (_NUM, 1e-8, "positive", "absolute tolerance"),
+        "atol": (_NUM, 1e-6, "positive", "absolute tolerance"),
         "dt": (_NUM, 0.01, "positive", "Euler step"),
         "max_steps": (int, 1_000_000, "positive", "step budget"),
     },
@@ -332,7 +334,8 @@ def build(scene: dict, tissue=None) -> BuiltScene:
     model = VertexModel(tissue, energy, protocol)
     s = scene["solver"]
     options = SolverOptions(method=s["method"], linear_solver=s["linear_solver"],
-                            preconditioner=s["preconditioner"], rtol=s["rtol"], atol=s["atol"],
+                            preconditioner=s["preconditioner"], jtimes=s["jtimes"],
+                            rtol=s["rtol"], atol=s["atol"],
                             dt=s["dt"], max_steps=s["max_steps"])
     n = max(1, int(round(pr["t_final"] / pr["output_dt"])))
     times = np.linspace(0.0, pr["t_final"], n + 1)

@@ -33,6 +33,11 @@ PRECONDITIONERS = ("ilu", "lu", "none")
 class SolverOptions:
     """Solver settings (the ``[solver]`` table of a scene).
 
+    The defaults (CVODE Adams, unpreconditioned GMRES with exact Jacobian products, rtol = atol =
+    1e-6) are the cheapest CVODE setting that is at least as accurate as the paper's Euler
+    dt = 0.01 on the 494-cell protocol (``studies/work_precision``, ``benchmarks``); for stiff
+    tissues (p >> 1) BDF takes about half the steps (``studies/stability``).
+
     Parameters
     ----------
     method : {"euler", "cvode-bdf", "cvode-adams", "scipy-dop853"}
@@ -59,11 +64,11 @@ class SolverOptions:
         rises in a segment where the dynamics is a pure gradient flow (see :class:`EulerSolver`).
     """
 
-    method: str = "cvode-bdf"
-    linear_solver: str = "sparse"
-    preconditioner: str = "ilu"
+    method: str = "cvode-adams"
+    linear_solver: str = "gmres"
+    preconditioner: str = "none"
     rtol: float = 1e-6
-    atol: float = 1e-8
+    atol: float = 1e-6
     dt: float = 0.01
     max_steps: int = 1_000_000
     krylov_dim: int = 20

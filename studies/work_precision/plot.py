@@ -3,7 +3,8 @@
     python studies/work_precision/plot.py [results.nc] [--out DIR]
 
 Writes ``wp_medial.png`` and ``wp_perimeter.png`` (error against wall time, log-log, one line per
-method, one row per tissue, columns: final positions, target's R, target's Q) and ``tables.md``
+method joining its settings from loose to tight, one row per tissue, columns: final positions,
+target's R, target's Q) and ``tables.md``
 (counters of every run, the reference cross-check, and the runs whose error exceeds ten times
 their tolerance).
 """
@@ -42,7 +43,7 @@ def chart(ds, activity):
                     continue
                 wall = cs.wall.values[mask]
                 e = cs[err].values[mask]
-                order = np.argsort(wall)
+                order = np.argsort(-cs.setting.values[mask])      # loose to tight
                 col.loglog(wall[order], np.maximum(e[order], 1e-16), "o-", ms=3,
                            color=colors[m], label=m)
             col.xaxis.set_minor_formatter(NullFormatter())
