@@ -172,7 +172,7 @@ def test_sweep_on_two_workers(client, points, reference):
     assert (ds.message.values == "reached the final time").all()
     assert ds.attrs["sweep_product"] == '["mechanics.K_P", "mechanics.J"]'
     assert ds.attrs["sweep_zip"] == '["activity.cells"]' and ds.attrs["sweep_points"] == 8
-    assert ds.attrs["solver"] == "cvode-adams/gmres+none" and "scene" not in ds.attrs
+    assert ds.attrs["solver"] == "cvode-adams/gmres+none/dq" and "scene" not in ds.attrs
     for p in points:
         sel = {"mechanics.K_P": p.params["mechanics.K_P"], "mechanics.J": p.params["mechanics.J"],
                "zip": ZIP["activity.cells"].index(p.params["activity.cells"])}

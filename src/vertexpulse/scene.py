@@ -68,7 +68,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
                    "integrator"),
         "linear_solver": (str, "gmres", ("sparse", "gmres", "dense"), "CVODE linear solver"),
         "preconditioner": (str, "none", ("ilu", "lu", "none"), "GMRES preconditioner"),
-        "jtimes": (str, "exact", ("exact", "dq"), "GMRES Jacobian-vector products"),
+        "jtimes": (str, "dq", ("exact", "dq"), "GMRES Jacobian-vector products"),
         "rtol": (_NUM, 1e-6, "positive", "relative tolerance"),
         "atol": (_NUM, 1e-6, "positive", "absolute tolerance"),
         "dt": (_NUM, 0.01, "positive", "Euler step"),

@@ -33,8 +33,8 @@ PRECONDITIONERS = ("ilu", "lu", "none")
 class SolverOptions:
     """Solver settings (the ``[solver]`` table of a scene).
 
-    The defaults (CVODE Adams, unpreconditioned GMRES with exact Jacobian products, rtol = atol =
-    1e-6) are the cheapest CVODE setting that is at least as accurate as the paper's Euler
+    The defaults (CVODE Adams, unpreconditioned GMRES with difference-quotient Jacobian
+    products, rtol = atol = 1e-6) are the cheapest CVODE setting that is at least as accurate as the paper's Euler
     dt = 0.01 on the 494-cell protocol (``studies/work_precision``, ``benchmarks``); for stiff
     tissues (p >> 1) BDF takes about half the steps (``studies/stability``).
 
@@ -72,7 +72,7 @@ class SolverOptions:
     dt: float = 0.01
     max_steps: int = 1_000_000
     krylov_dim: int = 20
-    jtimes: str = "exact"
+    jtimes: str = "dq"
     euler_guard: bool = True
 
     def __post_init__(self):
