@@ -241,13 +241,9 @@ def test_jacobian_of_full_rhs_against_finite_differences():
 
 def _flower():
     """Seven hexagons on the open plane: a central cell and its six neighbours."""
-    from vertexpulse.builders import from_polygons
+    from vertexpulse.builders import flower
 
-    ang = np.pi / 2 + np.arange(6) * np.pi / 3
-    hexa = np.stack([np.cos(ang), np.sin(ang)], axis=1)
-    centres = [np.zeros(2)] + [np.sqrt(3) * np.array([np.cos(a), np.sin(a)])
-                               for a in np.arange(6) * np.pi / 3]
-    return from_polygons([c + hexa for c in centres])
+    return flower()
 
 
 def test_prescribed_vertices_follow_their_frames_and_free_ones_match_an_independent_integrator():

@@ -20,14 +20,7 @@ SQRT3 = np.sqrt(3.0)
 # -- tissues --------------------------------------------------------------------------------------
 def flower(noise: float = 0.05, seed: int = 5) -> Tissue:
     """Seven noisy pointy-top hexagons (a centre and its ring) on the open plane."""
-    ang = np.pi / 2 + np.arange(6) * np.pi / 3
-    hexa = np.stack([np.cos(ang), np.sin(ang)], axis=1)
-    centres = [(0.0, 0.0)] + [(SQRT3 * np.cos(a), SQRT3 * np.sin(a))
-                              for a in np.arange(6) * np.pi / 3]
-    t = builders.from_polygons([np.asarray(c) + hexa for c in centres])
-    rng = np.random.default_rng(seed)
-    verts = t.vertices + noise * rng.standard_normal(t.vertices.shape)
-    return Tissue.from_cells(verts, t.topology.cells())
+    return builders.flower(noise, seed)
 
 
 @pytest.fixture(scope="module")

@@ -18,7 +18,8 @@ from .space import PeriodicBox, Plane
 from .tissue import Tissue, Topology
 from .validation import check_tissue
 
-__all__ = ["hexagon", "regular_tissue", "regular_box", "from_polygons", "voronoi_tissue"]
+__all__ = ["hexagon", "flower", "regular_tissue", "regular_box", "from_polygons",
+           "voronoi_tissue"]
 
 SQRT3 = np.sqrt(3.0)
 
@@ -31,6 +32,26 @@ def hexagon(side: float = 1.0) -> Tissue:
     ang = np.pi / 2 + np.arange(6) * np.pi / 3          # counter-clockwise from the top vertex
     verts = side * np.stack([np.cos(ang), np.sin(ang)], axis=1)
     return Tissue.from_cells(verts, [list(range(6))])
+
+
+def flower(noise: float = 0.0, seed=0) -> Tissue:
+    """Seven pointy-top hexagons of side 1 on the open plane: a centre cell and its ring.
+
+    Parameters
+    ----------
+    noise : float
+        Standard deviation of Gaussian noise on both coordinates of every vertex.
+    seed : int or numpy.random.Generator
+    """
+    ang = np.pi / 2 + np.arange(6) * np.pi / 3
+    hexa = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    centres = [np.zeros(2)] + [SQRT3 * np.array([np.cos(a), np.sin(a)])
+                               for a in np.arange(6) * np.pi / 3]
+    t = from_polygons([c + hexa for c in centres])
+    verts = t.vertices + noise * np.random.default_rng(seed).standard_normal(t.vertices.shape)
+    tissue = t.with_vertices(verts)
+    check_tissue(tissue)
+    return tissue
 
 
 def from_polygons(polygons, box=None, tol: float = 1e-7) -> Tissue:

@@ -34,9 +34,10 @@ class SolverOptions:
     """Solver settings (the ``[solver]`` table of a scene).
 
     The defaults (CVODE Adams, unpreconditioned GMRES with difference-quotient Jacobian
-    products, rtol = atol = 1e-6) are the cheapest CVODE setting that is at least as accurate as the paper's Euler
-    dt = 0.01 on the 494-cell protocol (``studies/work_precision``, ``benchmarks``); for stiff
-    tissues (p >> 1) BDF takes about half the steps (``studies/stability``).
+    products, rtol = atol = 1e-6) are the cheapest CVODE setting that is at least as accurate
+    as the paper's Euler dt = 0.01 on the 494-cell protocol (``studies/work_precision``,
+    ``benchmarks``); for stiff tissues (p >> 1) BDF takes about half the steps
+    (``studies/stability``).
 
     Parameters
     ----------
