@@ -64,7 +64,8 @@ def part_a(repeats):
         m = VertexModel(tissue, energy, Protocol(t_final=10.0, t_relax=5.0,
                                                  target_cells=(target,), **{key: 0.5}))
         outs = [5.0, 10.0]
-        ref = integrate(m, SolverOptions(linear_solver="sparse", rtol=1e-11, atol=1e-11), outs)
+        ref = integrate(m, SolverOptions(method="cvode-bdf", linear_solver="sparse", rtol=1e-11,
+                                          atol=1e-11), outs)
         r_ref, q_ref = response(m, ref, target)
         res = {}
         for name, opt in (("euler", SolverOptions(method="euler", dt=0.01)), ("default", dflt)):

@@ -192,7 +192,8 @@ def test_exception_inside_rhs_under_sparse_solver_stops_cleanly(small, monkeypat
         return real(r, A0, P0)
     broken.calls = 0
     monkeypatch.setattr(m.energy, "evaluate", broken)
-    tr = integrate(m, SolverOptions(linear_solver="sparse", rtol=1e-8, atol=1e-8),
+    tr = integrate(m, SolverOptions(method="cvode-bdf", linear_solver="sparse", rtol=1e-8,
+                                 atol=1e-8),
                    np.linspace(0, 2, 21))
     assert tr.status == "failed"
     assert "injected" in tr.message and "t = " in tr.message

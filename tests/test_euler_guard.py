@@ -41,7 +41,7 @@ def test_warns_above_the_limit_and_stops_when_energy_rises(stiff):
     # with the guard off the same run "succeeds": bounded, finite, and wrong, with forces far
     # from equilibrium -- the failure users do not notice
     off = integrate(stiff, SolverOptions(method="euler", dt=dt, euler_guard=False), [5.0])
-    ref = integrate(stiff, SolverOptions(rtol=1e-9, atol=1e-9), [5.0])
+    ref = integrate(stiff, SolverOptions(method="cvode-bdf", rtol=1e-9, atol=1e-9), [5.0])
     assert off.success and np.all(np.isfinite(off.states))
     assert np.abs(off.states[-1] - ref.states[-1]).max() > 0.1
     assert np.abs(stiff.rhs(5.0, off.states[-1])).max() > 1.0

@@ -29,7 +29,8 @@ ALPHA = 0.1
 def _relax(tissue, p, j, t=1.0):
     energy = VertexEnergy(tissue, 1.0, p, j)
     model = VertexModel(tissue, energy, Protocol(t_final=t))
-    traj = integrate(model, SolverOptions(rtol=1e-10, atol=1e-12), [t])
+    traj = integrate(model, SolverOptions(method="cvode-bdf", linear_solver="sparse", rtol=1e-10,
+                                           atol=1e-12), [t])
     assert traj.success, traj.message
     return energy, model, traj.states[-1]
 
@@ -175,7 +176,7 @@ def test_linear_answer_matches_small_alpha_dynamics(irregular):
     energy, model, y1 = _relax(irregular, 0.5, 0.1)
     A0, P0 = model.A0_init, model.P0_init
     topo = energy.topology
-    opts = SolverOptions(rtol=1e-11, atol=1e-11)
+    opts = SolverOptions(method="cvode-bdf", linear_solver="sparse", rtol=1e-11, atol=1e-11)
     T = 1e4
     r_eq, tr = nonlinear_response(irregular, energy, y1, 0, "A", 0.0, t_final=T, options=opts)
     assert tr.success

@@ -28,7 +28,8 @@ def run():
     t = regular_tissue(6, 8, seed=1)
     m = VertexModel(t, VertexEnergy(t, 1.0, 0.5, 0.1),
                     Protocol(t_final=10, t_relax=5, target_cells=(TARGET,), alpha_P=0.5))
-    ds = integrate(m, SolverOptions(rtol=1e-8, atol=1e-8), np.linspace(0, 10, 101)).to_xarray()
+    opt = SolverOptions(method="cvode-bdf", rtol=1e-8, atol=1e-8)
+    ds = integrate(m, opt, np.linspace(0, 10, 101)).to_xarray()
     ds.attrs.update(t_relax=5.0, t_final=10.0)
     return ds
 

@@ -7,7 +7,8 @@ from vertexpulse.analysis import response
 from vertexpulse.builders import regular_tissue
 from vertexpulse.responses import ResponseSetup, choose_targets, degeneracy, target_responses
 
-OPT = SolverOptions(linear_solver="gmres", preconditioner="none", rtol=1e-9, atol=1e-10)
+OPT = SolverOptions(method="cvode-bdf", linear_solver="gmres", preconditioner="none",
+                    rtol=1e-9, atol=1e-10)
 
 
 def test_shared_relaxation_matches_full_runs():

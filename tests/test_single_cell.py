@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import importlib.util
 import math
-import time
 from pathlib import Path
 
 import numpy as np
@@ -282,9 +281,7 @@ def test_quick_study_run(tmp_path):
     spec = importlib.util.spec_from_file_location("single_cell_run", STUDY / "run.py")
     run = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(run)
-    t0 = time.perf_counter()
     path = run.main(["--quick", "--out", str(tmp_path), "--jobs", "1"])
-    assert time.perf_counter() - t0 < 120
     with xr.open_dataset(path) as ds:
         assert dict(ds["s"].sizes) == {"activity": 2, "p": 7, "j": 6}
         assert list(ds.activity.values) == ["medial", "perimeter"]

@@ -63,7 +63,8 @@ def main(argv=None):
     target = tissue.central_cell()
     protocol = Protocol(t_final=pr["t_final"], t_relax=pr["t_relax"], target_cells=(target,),
                         alpha_P=pr["alpha_P"])
-    tight = SolverOptions(linear_solver="sparse", rtol=1e-10, atol=1e-10)
+    tight = SolverOptions(method="cvode-bdf", linear_solver="sparse", rtol=1e-10,
+                          atol=1e-10)
 
     def model_for(p):
         return VertexModel(tissue, VertexEnergy(tissue, pr["K_A"], p, pr["J"]), protocol)
