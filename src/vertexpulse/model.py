@@ -202,10 +202,6 @@ class VertexModel:
         self.last_min_edge = float(st.geometry.length.min())
         return out
 
-    def energy_value(self, t: float, y: np.ndarray) -> float:
-        A0, P0 = self.references(y)
-        return self.energy.evaluate(self.positions(t, y), A0, P0).energy
-
     # ------------------------------------------------------------------ Jacobian
     def _build_jacobian_pattern(self):
         lay = self.layout
