@@ -7,23 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from vertexpulse import Protocol, SolverOptions, VertexEnergy, VertexModel, integrate
 from vertexpulse.analysis import exponential_fit, relax_index, response
-from vertexpulse.builders import regular_tissue
 
 TARGET = 20
 
 
 @pytest.fixture(scope="module")
-def run():
-    """A 48-cell periodic run: relaxation to t = 5, perimeter contraction of cell 20 to 10."""
-    t = regular_tissue(6, 8, seed=1)
-    m = VertexModel(t, VertexEnergy(t, 1.0, 0.5, 0.1),
-                    Protocol(t_final=10, t_relax=5, target_cells=(TARGET,), alpha_P=0.5))
-    opt = SolverOptions(method="cvode-bdf", rtol=1e-8, atol=1e-8)
-    ds = integrate(m, opt, np.linspace(0, 10, 101)).to_xarray()
-    ds.attrs.update(t_relax=5.0, t_final=10.0)
-    return ds
+def run(run48):
+    return run48
 
 
 # -- response -------------------------------------------------------------------------------------

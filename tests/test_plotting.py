@@ -12,10 +12,10 @@ from matplotlib.collections import PolyCollection
 from matplotlib.lines import Line2D
 from PIL import Image
 
-from vertexpulse import Protocol, SolverOptions, VertexEnergy, VertexModel, integrate, io
+from vertexpulse import io
 from vertexpulse import plotting
 from vertexpulse.analysis import response
-from vertexpulse.builders import from_polygons, regular_tissue
+from vertexpulse.builders import from_polygons
 
 matplotlib.use("Agg")
 
@@ -24,14 +24,8 @@ SQRT3 = np.sqrt(3.0)
 
 
 @pytest.fixture(scope="module")
-def run():
-    t = regular_tissue(6, 8, seed=1)
-    m = VertexModel(t, VertexEnergy(t, 1.0, 0.5, 0.1),
-                    Protocol(t_final=10, t_relax=5, target_cells=(TARGET,), alpha_P=0.5))
-    opt = SolverOptions(method="cvode-bdf", rtol=1e-8, atol=1e-8)
-    ds = integrate(m, opt, np.linspace(0, 10, 101)).to_xarray()
-    ds.attrs.update(t_relax=5.0, t_final=10.0)
-    return ds
+def run(run48):
+    return run48
 
 
 def shoelace(xy: np.ndarray) -> float:

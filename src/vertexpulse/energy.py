@@ -33,7 +33,31 @@ from .geometry import (
 from .sparse import CSCAssembler
 from .tissue import Tissue
 
-__all__ = ["VertexEnergy", "EnergyState"]
+__all__ = ["VertexEnergy", "EnergyState", "cell_moduli"]
+
+
+def cell_moduli(topology, K_A, K_P, J):
+    """Per-cell moduli and per-corner line tension of the energy (paper Eq. 1).
+
+    Parameters
+    ----------
+    topology : Topology
+    K_A, K_P : float or array_like of shape (C,)
+    J : float
+        Line tension; each edge counts once, so it is carried per corner as ``J / n`` with ``n``
+        the number of cells (1 on a border, 2 inside) sharing the corner's edge.
+
+    Returns
+    -------
+    K_A, K_P : ndarray of shape (C,)
+    J : float
+    line_tension : ndarray of shape (K,)
+    """
+    C = topology.n_cells
+    K_A = np.broadcast_to(np.asarray(K_A, dtype=float), (C,)).copy()
+    K_P = np.broadcast_to(np.asarray(K_P, dtype=float), (C,)).copy()
+    J = float(J)
+    return K_A, K_P, J, J / topology.edges.corner_multiplicity
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,11 +113,7 @@ class VertexEnergy:
         topo = tissue.topology
         self.tissue = tissue
         self.topology = topo
-        C = topo.n_cells
-        self.K_A = np.broadcast_to(np.asarray(K_A, dtype=float), (C,)).copy()
-        self.K_P = np.broadcast_to(np.asarray(K_P, dtype=float), (C,)).copy()
-        self.J = float(J)
-        self.line_tension = self.J / topo.edges.corner_multiplicity      # (K,)
+        self.K_A, self.K_P, self.J, self.line_tension = cell_moduli(topo, K_A, K_P, J)
         self._lambda_key = None
         plan = self._plan = corner_plan(topo)
         self._cv = np.ascontiguousarray(topo.corner_vertex, dtype=np.intp)

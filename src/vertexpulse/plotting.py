@@ -21,7 +21,7 @@ import numpy as np
 
 from .io import atomic_path
 
-__all__ = ["cell_polygons", "cell_color_values", "plot_tissue", "plot_response",
+__all__ = ["cell_polygons", "cell_color_values", "plot_tissue", "plot_response", "plot_pj_map",
            "save_run_figure", "save_animation", "COLOR_QUANTITIES"]
 
 #: Cell quantities that :func:`plot_tissue` can colour by, with their colour-bar labels.
@@ -228,6 +228,54 @@ def plot_tissue(ds, time, ax=None, color="area_change", cmap=_DEFAULT_CMAP,
     if colorbar:
         ax.figure.colorbar(pc, ax=ax, label=label)
     return pc
+
+
+def plot_pj_map(da, ax=None, *, cmap="viridis", center=None, marks=None, hatch=None):
+    """Draw a map over the p-j plane, p on a log axis (the studies' parameter maps).
+
+    Parameters
+    ----------
+    da : xarray.DataArray
+        With dims ``p`` and ``j`` (at least two values each).
+    ax : matplotlib Axes, optional
+    cmap : str
+    center : float, optional
+        Centre a diverging colour scale on this value.
+    marks : xarray.DataArray of str, optional
+        Text drawn on each point (empty strings draw nothing).
+    hatch : xarray.DataArray of bool, optional
+        Points hatched (e.g. degenerate parameters).
+
+    Returns
+    -------
+    matplotlib.collections.QuadMesh
+    """
+    ax = _new_axes() if ax is None else ax
+    p, j = da.p.values, da.j.values
+    lp = np.log10(p)
+    edges_p = 10 ** np.concatenate([[lp[0] - (lp[1] - lp[0]) / 2], (lp[1:] + lp[:-1]) / 2,
+                                    [lp[-1] + (lp[-1] - lp[-2]) / 2]])
+    edges_j = np.concatenate([[j[0] - (j[1] - j[0]) / 2], (j[1:] + j[:-1]) / 2,
+                              [j[-1] + (j[-1] - j[-2]) / 2]])
+    vals = da.transpose("j", "p").values.astype(float)
+    kw = {}
+    if center is not None:
+        lim = np.nanmax(np.abs(vals - center)) if np.isfinite(vals).any() else 1.0
+        kw = dict(vmin=center - lim, vmax=center + lim)
+    mesh = ax.pcolormesh(edges_p, edges_j, vals, cmap=cmap, shading="flat", **kw)
+    ax.set_xscale("log")
+    if hatch is not None:
+        hj, hp = np.nonzero(hatch.transpose("j", "p").values)
+        for a, b in zip(hj, hp):
+            ax.fill_between([edges_p[b], edges_p[b + 1]], edges_j[a], edges_j[a + 1],
+                            hatch="///", facecolor="none", edgecolor="0.3", lw=0)
+    if marks is not None:
+        for (a, b), text in np.ndenumerate(marks.transpose("j", "p").values):
+            if text:
+                ax.text(p[b], j[a], text, ha="center", va="center", fontsize=6, color="w")
+    ax.set_xlabel("p")
+    ax.set_ylabel("j")
+    return mesh
 
 
 def _target_cells(ds) -> np.ndarray:

@@ -24,7 +24,7 @@ from .model import VertexModel
 from .solvers import SolverOptions
 
 __all__ = ["ResponseSetup", "PLASTICITY_CASES", "relaxed_state", "target_responses",
-           "choose_targets", "degeneracy", "pj_point_task", "summarise"]
+           "choose_targets", "degeneracy", "pj_point_task", "summarise", "failure_marks"]
 
 #: Plasticity cases of Sec. IV C: name -> (nu_A, nu_P).
 PLASTICITY_CASES = {"none": (0.0, 0.0), "nu_A": (1.0, 0.0), "nu_P": (0.0, 1.0)}
@@ -293,3 +293,15 @@ def summarise(ds: xr.Dataset) -> xr.Dataset:
             out[v].attrs.setdefault("units", "1")
         out[v].attrs.setdefault("long_name", v.replace("_", " "))
     return out
+
+
+def failure_marks(m, fit=None):
+    """Per-point text for maps of a :func:`summarise` dataset: the number of failed runs, and
+    with ``fit`` ("R" or "Q") "/" and the number of failed exponential fits of that quantity
+    (empty where there is nothing to report)."""
+    failed = np.nan_to_num(m.n_failed.values.astype(float)).astype(int)
+    text = np.where(failed > 0, failed.astype(str), "")
+    if fit is not None:
+        fits = np.nan_to_num(m[f"fit_failed_{fit}"].values.astype(float)).astype(int)
+        text = np.where(fits > 0, np.char.add(np.char.add(text, "/"), fits.astype(str)), text)
+    return xr.DataArray(text, dims=m.n_failed.dims, coords=m.n_failed.coords)

@@ -175,7 +175,7 @@ def resolve(data: dict) -> dict:
             if key in given:
                 val = given[key]
                 _check_value(f"{table}.{key}", val, spec)
-                if spec[0] is _NUM or spec[0] == _NUM:
+                if spec[0] == _NUM:
                     val = float(val)
             else:
                 val = copy.deepcopy(spec[1])

@@ -45,7 +45,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .energy import EnergyState
+from .energy import EnergyState, cell_moduli
 from .errors import TissueError
 from .shape import Ellipse, fit_ellipse
 from .space import Space
@@ -222,11 +222,7 @@ class SphereEnergy:
         topo = tissue.topology
         self.tissue = tissue
         self.topology = topo
-        C = topo.n_cells
-        self.K_A = np.broadcast_to(np.asarray(K_A, dtype=float), (C,)).copy()
-        self.K_P = np.broadcast_to(np.asarray(K_P, dtype=float), (C,)).copy()
-        self.J = float(J)
-        self.line_tension = self.J / topo.edges.corner_multiplicity      # (K,)
+        self.K_A, self.K_P, self.J, self.line_tension = cell_moduli(topo, K_A, K_P, J)
         self._cv = np.asarray(topo.corner_vertex, dtype=np.intp)
         self._n_dof = 3 * topo.n_vertices
         self._dof = (3 * self._cv[:, None] + np.arange(3)).ravel()

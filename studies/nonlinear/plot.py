@@ -20,50 +20,12 @@ import xarray as xr
 from matplotlib.figure import Figure
 
 from vertexpulse.io import atomic_path
+from vertexpulse.plotting import plot_pj_map
+from vertexpulse.responses import failure_marks
 
 HERE = Path(__file__).resolve().parent
 COLUMNS = [("mean_R_final", "⟨R⟩"), ("std_R_final", "std R"), ("mean_tau_R", "⟨τ_R⟩"),
            ("mean_Q_final", "⟨Q⟩"), ("std_Q_final", "std Q"), ("mean_tau_Q", "⟨τ_Q⟩")]
-
-
-def pj_map(ax, da, *, cmap="viridis", center=None, marks=None, hatch=None):
-    """Draw one (p, j) map on ``ax`` and return the QuadMesh; p on a log axis."""
-    p, j = da.p.values, da.j.values
-    lp = np.log10(p)
-    edges_p = 10 ** np.concatenate([[lp[0] - (lp[1] - lp[0]) / 2], (lp[1:] + lp[:-1]) / 2,
-                                    [lp[-1] + (lp[-1] - lp[-2]) / 2]])
-    edges_j = np.concatenate([[j[0] - (j[1] - j[0]) / 2], (j[1:] + j[:-1]) / 2,
-                              [j[-1] + (j[-1] - j[-2]) / 2]])
-    vals = da.transpose("j", "p").values.astype(float)
-    kw = {}
-    if center is not None:
-        lim = np.nanmax(np.abs(vals - center)) if np.isfinite(vals).any() else 1.0
-        kw = dict(vmin=center - lim, vmax=center + lim)
-    mesh = ax.pcolormesh(edges_p, edges_j, vals, cmap=cmap, shading="flat", **kw)
-    ax.set_xscale("log")
-    if hatch is not None:
-        hj, hp = np.nonzero(hatch.transpose("j", "p").values)
-        for a, b in zip(hj, hp):
-            ax.fill_between([edges_p[b], edges_p[b + 1]], edges_j[a], edges_j[a + 1],
-                            hatch="///", facecolor="none", edgecolor="0.3", lw=0)
-    if marks is not None:
-        for (a, b), text in np.ndenumerate(marks.transpose("j", "p").values):
-            if text:
-                ax.text(p[b], j[a], text, ha="center", va="center", fontsize=6, color="w")
-    ax.set_xlabel("p")
-    ax.set_ylabel("j")
-    return mesh
-
-
-def _marks(m, fit=None):
-    """Per-point text: the number of failed runs, and with ``fit`` ("R" or "Q") "/" and the
-    number of failed exponential fits of that quantity."""
-    failed = np.nan_to_num(m.n_failed.values.astype(float)).astype(int)
-    text = np.where(failed > 0, failed.astype(str), "")
-    if fit is not None:
-        fits = np.nan_to_num(m[f"fit_failed_{fit}"].values.astype(float)).astype(int)
-        text = np.where(fits > 0, np.char.add(np.char.add(text, "/"), fits.astype(str)), text)
-    return xr.DataArray(text, dims=m.n_failed.dims, coords=m.n_failed.coords)
 
 
 def figure(maps, tissue, case="none"):
@@ -75,9 +37,9 @@ def figure(maps, tissue, case="none"):
         degenerate = ma.degenerate.astype(str) != ""
         for ax, (var, label) in zip(row, COLUMNS):
             center = 0.0 if var == "mean_Q_final" else None
-            mesh = pj_map(ax, ma[var], cmap="RdBu_r" if center is not None else "viridis",
+            mesh = plot_pj_map(ma[var], ax, cmap="RdBu_r" if center is not None else "viridis",
                           center=center, hatch=degenerate,
-                          marks=_marks(ma, var[-1] if var.startswith("mean_tau") else None))
+                          marks=failure_marks(ma, var[-1] if var.startswith("mean_tau") else None))
             fig.colorbar(mesh, ax=ax, shrink=0.8)
             ax.set_title(f"{activity}: {label}", fontsize=10)
     fig.suptitle(f"{tissue} tissue, α = 0.5, no plasticity, t_final = 10 (hatched: degenerate "

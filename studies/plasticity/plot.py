@@ -12,7 +12,6 @@ and t_final. ``tables.md``: the contour fits and the claim-by-claim numbers.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -20,10 +19,10 @@ import xarray as xr
 from matplotlib.figure import Figure
 
 from vertexpulse.io import atomic_path
+from vertexpulse.plotting import plot_pj_map
+from vertexpulse.responses import failure_marks
 
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parent / "nonlinear"))
-from plot import _marks, pj_map  # noqa: E402  (the sibling study's map drawing)
 
 COLUMNS = [("mean_R_final", "⟨R⟩"), ("mean_Q_final", "⟨Q⟩"), ("mean_R_max", "⟨R_max⟩"),
            ("mean_Q_max", "⟨Q_max⟩"), ("mean_t_R_max", "⟨τ_Rmax⟩"), ("mean_t_Q_max", "⟨τ_Qmax⟩")]
@@ -59,8 +58,8 @@ def maps_figure(maps, tissue="voronoi"):
         degenerate = ma.degenerate.astype(str) != ""
         for ax, (var, label) in zip(row, COLUMNS):
             center = 0.0 if var in ("mean_Q_final", "mean_Q_max") else None
-            mesh = pj_map(ax, ma[var], cmap="RdBu_r" if center is not None else "viridis",
-                          center=center, hatch=degenerate, marks=_marks(ma))
+            mesh = plot_pj_map(ma[var], ax, cmap="RdBu_r" if center is not None else "viridis",
+                          center=center, hatch=degenerate, marks=failure_marks(ma))
             fig.colorbar(mesh, ax=ax, shrink=0.8)
             ax.set_title(f"{CASE_LABEL[case]}, {activity}: {label}", fontsize=9)
             if var == "mean_Q_final":
