@@ -105,6 +105,15 @@ def test_bad_tissue_file_is_named(tmp_path, capsys):
     assert not (tmp_path / "o.nc").exists()
 
 
+def test_missing_tissue_file_is_named(tmp_path, capsys):
+    text = SMALL.replace('kind = "hexagonal"', 'kind = "file"\nfile = "gone.json"')
+    scene = _scene(tmp_path, text)
+    assert main(["run", str(scene), "-o", str(tmp_path / "o.nc")]) == 2
+    err = capsys.readouterr().err
+    assert "tissue.file" in err and "gone.json does not exist" in err and err.count("\n") == 1
+    assert not (tmp_path / "o.nc").exists()
+
+
 def test_failed_run_exits_1_and_keeps_what_it_computed(tmp_path, capsys):
     out = tmp_path / "fail.nc"
     code = main(["run", str(_scene(tmp_path)), "-o", str(out), "--set", "solver.method='euler'",

@@ -291,6 +291,8 @@ def build_tissue(spec: dict):
     from . import io
 
     path = spec["file"]
+    if not Path(path).is_file():
+        raise SceneError(f"tissue.file: {path} does not exist or is not a file")
     return io.read_tissue_netcdf(path) if path.endswith(".nc") else io.read_tissue_json(path)
 
 
