@@ -32,14 +32,16 @@ def _want_progress() -> bool:
 
 def cmd_run(args) -> int:
     from . import io
-    from .scene import load_scene, set_key
+    from .scene import load_scene, set_keys
 
     scene = load_scene(args.scene)
+    overrides = {}
     for item in args.set or []:
         key, sep, value = item.partition("=")
         if not sep or "." not in key:
             raise SceneError(f"--set {item!r}: expected TABLE.KEY=VALUE")
-        scene = set_key(scene, key.strip(), _parse_value(value.strip()))
+        overrides[key.strip()] = _parse_value(value.strip())
+    scene = set_keys(scene, overrides, what="--set")
     out = Path(args.output) if args.output else Path(
         (Path(args.scene).stem if args.scene else "vertexpulse_default") + ".nc")
     if not out.parent.exists():

@@ -23,7 +23,7 @@ import numpy as np
 from .errors import SceneError, TissueError
 
 __all__ = ["SCHEMA", "DEFAULT_SCENE", "load_scene", "parse_scene", "resolve", "to_toml",
-           "BuiltScene", "build", "set_key"]
+           "BuiltScene", "build", "set_key", "set_keys"]
 
 _NUM = (int, float)
 # table -> key -> (types, default, check, description)
@@ -242,12 +242,30 @@ def load_scene(path: str | Path | None) -> dict:
     return scene
 
 
+def set_keys(scene: dict, values: dict, what: str = "key") -> dict:
+    """A copy of a resolved scene with dotted keys set (``{"mechanics.K_P": 1.0}``), checked
+    once: all keys are set before the scene is resolved, so that keys checked together
+    (``t_relax`` and ``t_final``) can change together.
+
+    Raises
+    ------
+    SceneError
+        A key not of the form TABLE.KEY (``what`` names where it came from), an unknown table or
+        key, a wrong type or a value out of range.
+    """
+    data = copy.deepcopy(scene)
+    for dotted, value in values.items():
+        table, _, key = dotted.partition(".")
+        if table not in SCHEMA or not key or "." in key:
+            raise SceneError(f"{what} {dotted!r}: expected TABLE.KEY with TABLE one of "
+                             f"{', '.join(SCHEMA)}")
+        data[table][key] = copy.deepcopy(value)
+    return resolve(data)
+
+
 def set_key(scene: dict, dotted: str, value) -> dict:
     """A copy of a resolved scene with ``table.key`` set to ``value`` (checked again)."""
-    table, _, key = dotted.partition(".")
-    data = copy.deepcopy(scene)
-    data.setdefault(table, {})[key] = value
-    return resolve(data)
+    return set_keys(scene, {dotted: value})
 
 
 def to_toml(scene: dict) -> str:

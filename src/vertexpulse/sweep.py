@@ -566,16 +566,13 @@ def apply_params(scene: dict, params: dict) -> dict:
     SceneError
         An unknown table or key, a wrong type or a value out of range.
     """
-    from .scene import SCHEMA, resolve
+    from .scene import set_keys
 
-    data = copy.deepcopy(scene)
+    values = {}
     for dotted, value in params.items():
         table, _, key = dotted.partition(".")
-        if table not in SCHEMA or not key or "." in key:
-            raise SceneError(f"sweep key {dotted!r}: expected TABLE.KEY with TABLE one of "
-                             f"{', '.join(SCHEMA)}")
-        data[table][key] = _scene_value(table, key, copy.deepcopy(value))
-    return resolve(data)
+        values[dotted] = _scene_value(table, key, value)
+    return set_keys(scene, values, what="sweep key")
 
 
 def scene_task(point: Point, base_scene: dict):
