@@ -52,8 +52,7 @@ def integrate(model, options: SolverOptions, output_times, *, t_start: float = 0
     t_final = float(outs[-1])
     y = model.initial_state() if y0 is None else np.array(y0, dtype=float)
     if min_edge is None:
-        from .geometry import polygon_geometry
-        g = polygon_geometry(model.tissue.corner_positions(), model.topology)
+        g = model.geometry(model.tissue.vertices)
         min_edge = 1e-6 * float(np.mean(g.length))
     solver = make_solver(options)
     bounds = np.concatenate([[t_start], model.breakpoints(t_start, t_final), [t_final]])
@@ -122,7 +121,8 @@ def integrate(model, options: SolverOptions, output_times, *, t_start: float = 0
     return Trajectory(model=model, options=options, times=np.asarray(rec_t),
                       states=np.asarray(rec_y).reshape(len(rec_t), model.layout.size),
                       status=status,
-                      message=message, counters=counters, segments=segments, wall_time=wall)
+                      message=message, counters=counters, segments=segments, wall_time=wall,
+                      max_drift=float(solver.max_drift))
 
 
 def _raise_callback_error(solver, t):

@@ -295,7 +295,8 @@ def _padded(tissue: Tissue) -> tuple[np.ndarray, np.ndarray]:
     vertices = np.full((topo.n_cells, kmax), FILL, dtype=np.int32)
     vertices[row, col] = topo.corner_vertex
     shifts = np.zeros((topo.n_cells, kmax, 2), dtype=np.int32)
-    shifts[row, col] = topo.corner_shift
+    if tissue.space.dim == 2:
+        shifts[row, col] = topo.corner_shift
     return vertices, shifts
 
 
@@ -305,64 +306,74 @@ def mesh_dataset(tissue: Tissue) -> xr.Dataset:
     Parameters
     ----------
     tissue : Tissue
-        A planar tissue (open plane or periodic box).
+        A planar tissue (open plane or periodic box) or a tissue on a sphere.
 
     Returns
     -------
     xarray.Dataset
         Dimensions ``vertex`` (V), ``cell`` (C), ``max_cell_vertices`` (kmax) and ``spatial``
-        (coordinate ``["x", "y"]``), with variables
+        (coordinate ``["x", "y"]``, or ``["x", "y", "z"]`` on the sphere), with variables
 
         - ``mesh`` () : int32 topology container, ``cf_role = "mesh_topology"``;
-        - ``node_x``, ``node_y`` (vertex) : float64 vertex positions (never wrapped);
-        - ``cell_vertices`` (cell, max_cell_vertices) : int32 counter-clockwise vertex ids,
-          padded with ``_FillValue = -1``;
+        - ``node_x``, ``node_y`` (and ``node_z`` on the sphere) (vertex) : float64 vertex
+          positions (never wrapped);
+        - ``cell_vertices`` (cell, max_cell_vertices) : int32 counter-clockwise vertex ids
+          (seen from outside on the sphere), padded with ``_FillValue = -1``;
         - ``cell_shifts`` (cell, max_cell_vertices, spatial) : int32 periodic image shift of each
-          corner, padded with 0 (``cell_vertices`` tells the padding);
+          corner, padded with 0 (``cell_vertices`` tells the padding); planar tissues only;
         - ``box_size`` (spatial) : float64, periodic tissues only;
         - ``prescribed`` (vertex) : int8 flag, 1 for a prescribed vertex.
 
-        ``_FillValue`` is kept in ``attrs`` (the undecoded form), so the dataset is written as is
-        and read back as integers with ``mask_and_scale=False``.
+        On the sphere the attribute ``sphere_radius`` holds the radius. ``_FillValue`` is kept in
+        ``attrs`` (the undecoded form), so the dataset is written as is and read back as integers
+        with ``mask_and_scale=False``.
     """
-    _require_planar(tissue)
+    dim = tissue.space.dim
+    sphere = dim == 3
+    if dim not in (2, 3):
+        raise TissueError(f"a mesh has 2 or 3 coordinates per vertex, got {dim}")
     cell_vertices, cell_shifts = _padded(tissue)
     prescribed = np.zeros(tissue.n_vertices, dtype=np.int8)
     prescribed[tissue.prescribed] = 1
+    axes = ["x", "y", "z"][:dim]
     mesh_attrs = {
-        "cf_role": "mesh_topology", "long_name": "topology of the 2D tissue mesh",
-        "topology_dimension": np.int32(2), "node_coordinates": "node_x node_y",
+        "cf_role": "mesh_topology",
+        "long_name": "topology of the tissue mesh on a sphere" if sphere
+        else "topology of the 2D tissue mesh",
+        "topology_dimension": np.int32(2),
+        "node_coordinates": " ".join(f"node_{a}" for a in axes),
         "face_node_connectivity": "cell_vertices", "node_dimension": "vertex",
         "face_dimension": "cell", "start_index": np.int32(0), "units": "1",
     }
-    data_vars = {
-        "mesh": ((), np.int32(0), mesh_attrs),
-        "node_x": ("vertex", tissue.vertices[:, 0].copy(),
-                   {"long_name": "x-coordinate of mesh nodes (cell vertices)", "units": "1"}),
-        "node_y": ("vertex", tissue.vertices[:, 1].copy(),
-                   {"long_name": "y-coordinate of mesh nodes (cell vertices)", "units": "1"}),
-        "cell_vertices": (("cell", "max_cell_vertices"), cell_vertices, {
-            "cf_role": "face_node_connectivity", "start_index": np.int32(0),
-            "_FillValue": np.int32(FILL), "units": "1",
-            "long_name": "vertices of each cell, counter-clockwise"}),
-        "cell_shifts": (("cell", "max_cell_vertices", "spatial"), cell_shifts, {
+    data_vars = {"mesh": ((), np.int32(0), mesh_attrs)}
+    for k, a in enumerate(axes):
+        data_vars[f"node_{a}"] = ("vertex", tissue.vertices[:, k].copy(), {
+            "long_name": f"{a}-coordinate of mesh nodes (cell vertices)", "units": "1"})
+    data_vars["cell_vertices"] = (("cell", "max_cell_vertices"), cell_vertices, {
+        "cf_role": "face_node_connectivity", "start_index": np.int32(0),
+        "_FillValue": np.int32(FILL), "units": "1",
+        "long_name": "vertices of each cell, counter-clockwise"
+                     + (" seen from outside the sphere" if sphere else "")})
+    if not sphere:
+        data_vars["cell_shifts"] = (("cell", "max_cell_vertices", "spatial"), cell_shifts, {
             "units": "1",
             "long_name": "periodic image shift of each cell corner "
-                         "(corner = vertex + shift * box_size), 0 in padding"}),
-        "prescribed": ("vertex", prescribed, {
-            "flag_values": np.array([0, 1], dtype=np.int8), "flag_meanings": "free prescribed",
-            "mesh": "mesh", "location": "node", "units": "1",
-            "long_name": "whether the vertex trajectory is prescribed"}),
-    }
+                         "(corner = vertex + shift * box_size), 0 in padding"})
+    data_vars["prescribed"] = ("vertex", prescribed, {
+        "flag_values": np.array([0, 1], dtype=np.int8), "flag_meanings": "free prescribed",
+        "mesh": "mesh", "location": "node", "units": "1",
+        "long_name": "whether the vertex trajectory is prescribed"})
     if tissue.space.periodic:
         data_vars["box_size"] = ("spatial", np.asarray(tissue.box, dtype=float),
                                  {"long_name": "periodic box size", "units": "1"})
     ds = xr.Dataset(data_vars, coords={
-        "spatial": ("spatial", ["x", "y"], {"long_name": "spatial component", "units": "1"})})
-    for name in ("node_x", "node_y", "box_size"):
+        "spatial": ("spatial", axes, {"long_name": "spatial component", "units": "1"})})
+    for name in ("node_x", "node_y", "node_z", "box_size"):
         if name in ds:
             ds[name].encoding["_FillValue"] = None
     ds.attrs["Conventions"] = MESH_CONVENTIONS
+    if sphere:
+        ds.attrs["sphere_radius"] = float(tissue.space.radius)
     return ds
 
 

@@ -43,15 +43,13 @@ class VertexModel:
 
     def __init__(self, tissue: Tissue, energy: VertexEnergy, protocol: Protocol,
                  motion: PrescribedMotion | None = None, A0_init=None, P0_init=None):
-        from .geometry import polygon_geometry
-
         self.tissue = tissue
         self.energy = energy
         self.protocol = protocol
         self.motion = motion
         topo = tissue.topology
         self.topology = topo
-        g0 = polygon_geometry(tissue.corner_positions(), topo)
+        g0 = self.geometry(tissue.vertices)
         self.A0_init = g0.area.copy() if A0_init is None else np.asarray(A0_init, float).copy()
         self.P0_init = g0.perimeter.copy() if P0_init is None else np.asarray(P0_init, float).copy()
         self.layout = StateLayout(tissue.n_vertices, tissue.free, tissue.n_cells,
@@ -72,6 +70,21 @@ class VertexModel:
         self._build_jacobian_pattern()
         self.n_rhs = 0
         self.n_jac = 0
+
+    #: whether the positions are held to a manifold (see :meth:`project`)
+    constrained = False
+
+    def geometry(self, r: np.ndarray):
+        """Cell geometry (areas, perimeters, edge lengths, ...) for all vertex positions ``r``
+        (V, dim)."""
+        from .geometry import polygon_geometry
+
+        return polygon_geometry(self.tissue.corner_positions(r), self.topology)
+
+    def project(self, y: np.ndarray) -> np.ndarray:
+        """The state ``y`` moved onto the model's constraint manifold (a copy); the plane has
+        none, so this is a copy of ``y``."""
+        return np.array(y, dtype=float)
 
     # ------------------------------------------------------------------ segments
     def breakpoints(self, t_start: float, t_final: float) -> np.ndarray:
@@ -210,8 +223,9 @@ class VertexModel:
         hr, hc = self.energy.hessian_positions()
         rows, cols = [dof[hr]], [dof[hc]]
         cv = topo.corner_vertex
-        cdof = np.stack([dof[2 * cv], dof[2 * cv + 1]], axis=1).ravel()      # (2K,)
-        ccell = np.repeat(topo.corner_cell, 2)
+        dim = lay.dim
+        cdof = dof[(dim * cv[:, None] + np.arange(dim)).ravel()]             # (dim K,)
+        ccell = np.repeat(topo.corner_cell, dim)
         self._n_hess = len(hr)
         for evolve, blk in ((lay.evolve_A0, lay.A0), (lay.evolve_P0, lay.P0)):
             if not evolve:
@@ -227,6 +241,7 @@ class VertexModel:
             rows.append(d)
             cols.append(d)
         rows, cols = np.concatenate(rows), np.concatenate(cols)
+        self._jac_rows, self._jac_cols = rows, cols
         self.assembler = CSCAssembler(rows, cols, (lay.size, lay.size))
         self._jac_buffer = np.empty(len(rows))
 
@@ -257,12 +272,13 @@ class VertexModel:
         cell = self.topology.corner_cell
         g = st.geometry
         i = n_h
-        K2, C = 2 * self.topology.n_corners, self.topology.n_cells
+        dim = lay.dim
+        K2, C = dim * self.topology.n_corners, self.topology.n_cells
         for evolve, grad, k, nu in ((lay.evolve_A0, g.grad_area, self.energy.K_A, pr.nu_A),
                                     (lay.evolve_P0, g.grad_perimeter, self.energy.K_P, pr.nu_P)):
             if not evolve:
                 continue
-            buf[i:i + K2].reshape(-1, 2)[:] = k[cell][:, None] * grad
+            buf[i:i + K2].reshape(-1, dim)[:] = k[cell][:, None] * grad
             buf[i + K2:i + 2 * K2] = (act * nu) * grad.ravel()
             buf[i + 2 * K2:i + 2 * K2 + C] = -act * nu
             i += 2 * K2 + C
@@ -374,9 +390,7 @@ class VertexModel:
         if not np.all(np.isfinite(y)):
             i = int(np.flatnonzero(~np.isfinite(y))[0])
             return f"state entry {i} became NaN or infinite at t = {t:.6g}"
-        from .geometry import polygon_geometry
-
-        g = polygon_geometry(self.tissue.corner_positions(self.positions(t, y)), self.topology)
+        g = self.geometry(self.positions(t, y))
         if (g.area <= 0).any():
             c = int(np.argmin(g.area))
             return f"cell {c} inverted (area {g.area[c]:.3g}) at t = {t:.6g}"

@@ -43,6 +43,9 @@ class Trajectory:
     segments : list of Segment
     wall_time : float
         Seconds spent in the time loop.
+    max_drift : float
+        Constrained models (the sphere): the largest ``| |r_i| - R | / R`` of a free vertex at
+        the solver's accepted steps, before any projection (0 in the plane).
     """
 
     model: object
@@ -54,6 +57,7 @@ class Trajectory:
     counters: dict
     segments: list = field(default_factory=list)
     wall_time: float = 0.0
+    max_drift: float = 0.0
 
     @property
     def success(self) -> bool:
@@ -178,6 +182,15 @@ class Trajectory:
         }
         for k, v in self.counters.items():
             attrs[f"n_{k}"] = int(v)
+        if getattr(m, "constrained", False):
+            attrs["drift_control"] = opt.drift_control
+            attrs["max_constraint_drift"] = float(self.max_drift)
+            if opt.drift_control == "stabilise":
+                attrs["stabilisation"] = float(opt.stabilisation)
+            ds["constraint_drift"] = (("time",), np.array(
+                [m.drift(y) for y in self.states]).reshape(len(self.times)), {
+                "units": "1", "long_name": "largest | |r_i| - R | / R of a free vertex at the "
+                                           "output (after any projection)"})
         if seed is not None:
             attrs["seed"] = int(seed)
         if scene_toml is not None:

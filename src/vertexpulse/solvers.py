@@ -9,7 +9,15 @@ Contract of a :class:`Solver` (the driver in :mod:`vertexpulse.driver` owns the 
    segments; ``error`` holds an exception caught inside a callback (the driver raises it).
 
 Implementations: fixed-step explicit Euler (the paper's scheme) and SUNDIALS CVODE (BDF or
-Adams) through scikit-sundae with a sparse direct, GMRES or dense linear solver.
+Adams) through scikit-sundae with a sparse direct, GMRES or dense linear solver; on the sphere
+(:mod:`vertexpulse.sphere_model`) also SUNDIALS IDA on the differential-algebraic form.
+
+Constrained models (``model.constrained``, the sphere) are held to their manifold by each solver
+in its own way (``SolverOptions.constraint``): Euler projects after every step (the paper's
+scheme); CVODE and DOP853 integrate the constrained ODE and project at segment restarts and at
+outputs; IDA solves the DAE with Baumgarte stabilisation (``"stabilise"``) or with the plain
+velocity-level constraint and projection at restarts (``"project"``). Every solver records the
+largest drift off the manifold seen at its accepted steps before any projection (``max_drift``).
 """
 
 from __future__ import annotations
@@ -22,9 +30,11 @@ import numpy as np
 
 from .errors import SolverError
 
-__all__ = ["Solver", "EulerSolver", "CVODESolver", "ScipySolver", "SolverOptions", "make_solver"]
+__all__ = ["Solver", "EulerSolver", "CVODESolver", "IDASolver", "ScipySolver", "SolverOptions",
+           "make_solver"]
 
-METHODS = ("euler", "cvode-bdf", "cvode-adams", "scipy-dop853")
+METHODS = ("euler", "cvode-bdf", "cvode-adams", "scipy-dop853", "ida")
+CONSTRAINTS = ("auto", "project", "stabilise")
 LINEAR_SOLVERS = ("sparse", "gmres", "dense")
 PRECONDITIONERS = ("ilu", "lu", "none")
 
@@ -63,6 +73,13 @@ class SolverOptions:
     euler_guard : bool
         Euler only: warn before running when ``dt > 2 / lambda_max`` and stop when the energy
         rises in a segment where the dynamics is a pure gradient flow (see :class:`EulerSolver`).
+    constraint : {"auto", "project", "stabilise"}
+        Constrained models only (the sphere): "project" moves the state back onto the manifold
+        at segment restarts and outputs (Euler: after every step, always); "stabilise" adds the
+        Baumgarte term of rate ``stabilisation`` and never projects (CVODE, DOP853, IDA).
+        "auto": stabilise with IDA, project otherwise.
+    stabilisation : float
+        Baumgarte rate ``gamma`` (1/time) of :mod:`vertexpulse.sphere_model`.
     """
 
     method: str = "cvode-adams"
@@ -75,6 +92,8 @@ class SolverOptions:
     krylov_dim: int = 20
     jtimes: str = "dq"
     euler_guard: bool = True
+    constraint: str = "auto"
+    stabilisation: float = 100.0
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -85,6 +104,11 @@ class SolverOptions:
         if self.preconditioner not in PRECONDITIONERS:
             raise ValueError(f"solver.preconditioner must be one of {PRECONDITIONERS}, got "
                              f"{self.preconditioner!r}")
+        if self.constraint not in CONSTRAINTS:
+            raise ValueError(f"solver.constraint must be one of {CONSTRAINTS}, got "
+                             f"{self.constraint!r}")
+        if not (math.isfinite(self.stabilisation) and self.stabilisation >= 0):
+            raise ValueError(f"solver.stabilisation must be >= 0, got {self.stabilisation}")
         if self.jtimes not in ("exact", "dq"):
             raise ValueError(f"solver.jtimes must be 'exact' or 'dq', got {self.jtimes!r}")
         for name in ("rtol", "atol", "dt"):
@@ -102,6 +126,16 @@ class SolverOptions:
         ls, _, pc = ls.partition("+")
         return cls(method=method, linear_solver=ls or "sparse", preconditioner=pc or "none",
                    jtimes=jt or "exact", rtol=rtol, atol=rtol if atol is None else atol)
+
+    @property
+    def drift_control(self) -> str:
+        """How a constrained model is held on its manifold: "project-every-step" (Euler),
+        "project" or "stabilise" (see ``constraint``)."""
+        if self.method == "euler":
+            return "project-every-step"
+        if self.constraint == "auto":
+            return "stabilise" if self.method == "ida" else "project"
+        return self.constraint
 
     @property
     def label(self) -> str:
@@ -124,6 +158,27 @@ class Solver:
         self.error: BaseException | None = None
         self.t = math.nan
         self.y: np.ndarray | None = None
+        #: largest drift off the manifold at accepted steps, before projection (constrained)
+        self.max_drift = 0.0
+
+    def _prepare_constraint(self, model, y0):
+        """Set the model's stabilisation and project ``y0`` as the options ask; returns the
+        state to start from."""
+        if not getattr(model, "constrained", False):
+            return np.array(y0, dtype=float)
+        mode = self.options.drift_control
+        model.stabilisation = self.options.stabilisation if mode == "stabilise" else 0.0
+        return np.array(y0, dtype=float) if mode == "stabilise" else model.project(y0)
+
+    def _record_drift(self, model, y):
+        if getattr(model, "constrained", False):
+            self.max_drift = max(self.max_drift, model.drift(y))
+
+    def _output(self, model, y):
+        """An output state: projected when the options project."""
+        if getattr(model, "constrained", False) and self.options.drift_control != "stabilise":
+            return model.project(y)
+        return y
 
     def start(self, model, t0: float, y0: np.ndarray, t_stop: float) -> None:
         raise NotImplementedError
@@ -140,7 +195,10 @@ class EulerSolver(Solver):
 
     Each segment ``[t0, t_stop]`` is cut into ``n = ceil((t_stop - t0) / dt)`` equal steps and
     time is ``t0 + k h`` from the integer step count ``k`` (no accumulated round-off). Output
-    between steps is linear interpolation (consistent with first order).
+    between steps is linear interpolation (consistent with first order). On a constrained model
+    (the sphere) every step is followed by the radial projection ``r <- R r / |r|`` (the paper's
+    scheme; the constrained right-hand side is tangential, so this equals projecting the plain
+    gradient step up to O(h^2)).
     """
 
     #: relative energy rise tolerated per step before the guard stops the run
@@ -157,7 +215,8 @@ class EulerSolver(Solver):
         self._h = (t_stop - t0) / n
         self._t_stop = t_stop
         self.t = t0
-        self.y = np.array(y0, dtype=float)
+        self.y = self._prepare_constraint(model, y0)
+        self._constrained = getattr(model, "constrained", False)
         self._y_prev, self._t_prev = self.y.copy(), t0
         self._f = np.empty_like(self.y)
 
@@ -186,6 +245,9 @@ class EulerSolver(Solver):
                     time=self.t)
             self._e_prev = e
         self.y += self._h * self._f
+        if self._constrained:
+            self._record_drift(self.model, self.y)
+            self.y = self.model.project(self.y)
         self._k += 1
         self.t = self._t_stop if self._k == self._n else self._t0 + self._k * self._h
         self.counters["steps"] += 1
@@ -195,7 +257,8 @@ class EulerSolver(Solver):
         if self.t == self._t_prev:
             return self.y.copy()
         w = (t - self._t_prev) / (self.t - self._t_prev)
-        return (1.0 - w) * self._y_prev + w * self.y
+        y = (1.0 - w) * self._y_prev + w * self.y
+        return self._output(self.model, y) if self._constrained else y
 
 
 class ScipySolver(Solver):
@@ -206,10 +269,11 @@ class ScipySolver(Solver):
         from scipy.integrate import DOP853
 
         self.model = model
-        self._solver = DOP853(lambda t, y: model.rhs(t, y), t0, np.array(y0, dtype=float),
+        y0 = self._prepare_constraint(model, y0)
+        self._solver = DOP853(lambda t, y: model.rhs(t, y), t0, y0,
                               t_stop, rtol=self.options.rtol, atol=self.options.atol)
         self._nfev0 = self.counters["rhs_evals"]
-        self.t, self.y = t0, np.array(y0, dtype=float)
+        self.t, self.y = t0, y0.copy()
 
     def step(self):
         msg = self._solver.step()
@@ -218,12 +282,12 @@ class ScipySolver(Solver):
         self.t, self.y = float(self._solver.t), self._solver.y.copy()
         self.counters["steps"] += 1
         self.counters["rhs_evals"] = self._nfev0 + self._solver.nfev
+        self._record_drift(self.model, self.y)
         return self.t
 
     def interpolate(self, t):
-        if t == self.t:
-            return self.y.copy()
-        return self._solver.dense_output()(t)
+        y = self.y.copy() if t == self.t else self._solver.dense_output()(t)
+        return self._output(self.model, y)
 
 
 class _Guard:
@@ -264,6 +328,11 @@ class CVODESolver(Solver):
         opt = self.options
         guard = _Guard(self)
         lay = model.layout
+        if getattr(model, "constrained", False) and (
+                opt.linear_solver != "gmres" or opt.jtimes == "exact"):
+            raise SolverError(f"{type(model).__name__}: CVODE on a constrained model needs "
+                              "linear_solver = 'gmres' with jtimes = 'dq' (its Jacobian is not "
+                              f"assembled), got {opt.label}; or use method = 'ida'")
 
         def rhsfn(t, y, yp):
             guard(lambda out: model.rhs(t, y, out), yp)
@@ -355,15 +424,18 @@ class CVODESolver(Solver):
             self._model = model
         self._nfev0 = self.counters["rhs_evals"] - model.n_rhs
         self._njev0 = self.counters["jac_evals"] if self.options.linear_solver != "gmres" else None
-        res = self._cvode.init_step(t0, np.asarray(y0, dtype=float))
+        y0 = self._prepare_constraint(model, y0)
+        res = self._cvode.init_step(t0, y0)
         self._check(res, t0)
         self._t_stop = t_stop
         self.t = t0
-        self.y = np.array(y0, dtype=float)
+        self.y = y0
+
+    _name = "CVODE"
 
     def _check(self, res, t):
         if not res.success:
-            raise SolverError(f"CVODE failed at t = {t:.6g}: {res.message} (status "
+            raise SolverError(f"{self._name} failed at t = {t:.6g}: {res.message} (status "
                               f"{res.status})", time=t)
 
     def _sync_counters(self, res):
@@ -390,15 +462,123 @@ class CVODESolver(Solver):
             self.t = self._t_stop
         self.y = np.array(res.y[0] if np.ndim(res.y) > 1 else res.y)
         self.counters["steps"] += 1
+        self._record_drift(self._model, self.y)
         return self.t
 
     def interpolate(self, t):
         if t == self.t:
-            return self.y.copy()
+            return self._output(self._model, self.y.copy())
         res = self._cvode.step(t, method="normal", tstop=self._t_stop)
         self._sync_counters(res)
         self._check(res, t)
-        return np.array(res.y[0] if np.ndim(res.y) > 1 else res.y)
+        return self._output(self._model, np.array(res.y[0] if np.ndim(res.y) > 1 else res.y))
+
+
+class IDASolver(Solver):
+    """SUNDIALS IDA (variable-order BDF for DAEs) via scikit-sundae, on the differential-algebraic
+    form of a constrained model (:class:`~vertexpulse.sphere_model.SphereModel`).
+
+    The unknowns are the model's ``dae_layout`` (the ODE state plus one multiplier per free
+    vertex, marked algebraic); ``y`` and :meth:`interpolate` return the ODE part, so the driver
+    and the results see the same state as with any other solver. At every segment start the
+    initial values are made consistent analytically (:meth:`SphereModel.consistent_state`), so
+    IDA's own initial-condition correction is not needed. Linear solvers: "sparse" (SuperLU_MT
+    with the exact iteration matrix ``dF/dY + c_j dF/dY'``), "dense" (the same, dense), or
+    "gmres" (difference-quotient products, unpreconditioned).
+    """
+
+    #: absolute tolerance of the multipliers, relative to ``atol / R`` (a multiplier error
+    #: ``d lambda`` moves a vertex at ``R d lambda``)
+    MULTIPLIER_ATOL = 1.0
+
+    def __init__(self, options: SolverOptions):
+        super().__init__(options)
+        self._ida = None
+        self._model = None
+
+    def _build(self, model):
+        import sksundae
+
+        if not getattr(model, "constrained", False):
+            raise SolverError("method = 'ida' solves the differential-algebraic form of a "
+                              "constrained model (a tissue on a sphere); use CVODE in the plane")
+        opt = self.options
+        guard = _Guard(self)
+        dl = model.dae_layout
+
+        def resfn(t, y, yp, res):
+            guard(lambda out: model.residual(t, y, yp, out), res)
+
+        scale_a = float(np.mean(np.abs(model.A0_init))) if dl.evolve_A0 else 1.0
+        scale_p = float(np.mean(np.abs(model.P0_init))) if dl.evolve_P0 else 1.0
+        atol = dl.atol(opt.atol, opt.atol * scale_a, opt.atol * scale_p,
+                       self.MULTIPLIER_ATOL * opt.atol / model.radius)
+        kw = dict(rtol=opt.rtol, atol=atol, max_num_steps=100_000, linsolver=opt.linear_solver,
+                  algebraic_idx=np.arange(dl.multipliers.start, dl.multipliers.stop))
+        if opt.linear_solver == "sparse":
+            def jacfn(t, y, yp, res, cj, JJ):
+                guard(lambda out: model.residual_jacobian(t, y, yp, cj, out), JJ)
+            kw.update(sparsity=model.residual_pattern, jacfn=jacfn)
+        elif opt.linear_solver == "dense":
+            def jacfn(t, y, yp, res, cj, JJ):
+                guard(lambda out: out.__setitem__(
+                    Ellipsis, model.residual_jacobian_matrix(t, y, yp, cj).toarray()), JJ)
+            kw.update(jacfn=jacfn)
+        else:
+            kw.update(krylov_dim=opt.krylov_dim)
+        self._n = model.layout.size
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="Custom sparse Jacobian approximation")
+            return sksundae.ida.IDA(resfn, **kw)
+
+    def start(self, model, t0, y0, t_stop):
+        if self._ida is None or model is not self._model:
+            self._ida = self._build(model)
+            self._model = model
+        self._nfev0 = self.counters["rhs_evals"] - model.n_rhs
+        self._njev0 = self.counters["jac_evals"] if self.options.linear_solver != "gmres" else None
+        y0 = self._prepare_constraint(model, y0)
+        Y0, Yp0 = model.consistent_state(t0, y0)
+        res = self._ida.init_step(t0, Y0, Yp0)
+        self._check(res, t0)
+        self._t_stop = t_stop
+        self.t = t0
+        self.y = y0
+
+    _name = "IDA"
+    _check = CVODESolver._check
+    _sync_counters = CVODESolver._sync_counters
+
+    def _state(self, res):
+        Y = np.array(res.y[0] if np.ndim(res.y) > 1 else res.y)
+        return Y[: self._n]
+
+    def step(self):
+        for _ in range(2):
+            # as for CVODE: after an interpolating call the first one-step call may not step
+            res = self._ida.step(self._t_stop, method="onestep", tstop=self._t_stop)
+            self._sync_counters(res)
+            if self.error is None:
+                self._check(res, self.t)
+            t_new = float(np.ravel(res.t)[0])
+            if t_new > self.t or self.error is not None:
+                break
+        self.t = t_new
+        if self.t > self._t_stop or math.isclose(self.t, self._t_stop, rel_tol=1e-14,
+                                                   abs_tol=1e-14):
+            self.t = self._t_stop
+        self.y = self._state(res)
+        self.counters["steps"] += 1
+        self._record_drift(self._model, self.y)
+        return self.t
+
+    def interpolate(self, t):
+        if t == self.t:
+            return self._output(self._model, self.y.copy())
+        res = self._ida.step(t, method="normal", tstop=self._t_stop)
+        self._sync_counters(res)
+        self._check(res, t)
+        return self._output(self._model, self._state(res))
 
 
 def make_solver(options: SolverOptions) -> Solver:
@@ -407,4 +587,6 @@ def make_solver(options: SolverOptions) -> Solver:
         return EulerSolver(options)
     if options.method == "scipy-dop853":
         return ScipySolver(options)
+    if options.method == "ida":
+        return IDASolver(options)
     return CVODESolver(options)
