@@ -1,4 +1,4 @@
-"""Command-line interface: ``vertexpulse run | plot | animate | sweep``.
+"""Command-line interface: ``vertexpulse run | plot | animate | sweep | killifish``.
 
 Exit codes: 0 success; 1 the run failed part-way (what was computed is still written, and the
 message names the time and the cell or vertex); 2 bad input (scene, tissue or file), with one
@@ -94,6 +94,105 @@ def cmd_animate(args) -> int:
     return 0
 
 
+def _load_tracked(data):
+    """The killifish directory, or a tracked-tissue netCDF file (vertexpulse.tracks format)."""
+    from .tracks import load_killifish, read_tracks
+
+    path = Path(data)
+    if path.is_dir():
+        return load_killifish(path)
+    if path.is_file():
+        return read_tracks(path)
+    raise TissueError(f"--data {data}: no such directory or file (the killifish data directory, "
+                      "e.g. ../shared/data/killifish, or a tracked-tissue netCDF file)")
+
+
+def cmd_killifish_replay(args) -> int:
+    from dataclasses import replace
+
+    from . import io
+    from .replay import PAPER_PARAMETERS, REPLAY_OPTIONS, build_replay, replay
+    from .tracks import read_pulse_table
+
+    tracked = _load_tracked(args.data)
+    out = Path(args.output) if args.output else Path("killifish_replay.nc")
+    if not out.parent.exists():
+        raise SceneError(f"-o {out}: the folder {out.parent} does not exist")
+    table = read_pulse_table(args.pulses, tracked.n_cells) if args.pulses else None
+    if table is None and "perimeter" not in tracked.pulses:
+        print("vertexpulse: no pulse table (give --pulses FILE): replaying without pulses",
+              file=sys.stderr)
+    params = replace(PAPER_PARAMETERS, activity=args.activity)
+    rep = build_replay(tracked, params, t_final=args.t_final, only_cell=args.only_cell,
+                       free=args.free, pulse_table=table)
+    options = replace(REPLAY_OPTIONS, method=args.method, rtol=args.rtol, atol=args.rtol)
+    lay = rep.model.layout
+    print(f"vertexpulse: replay of {args.data}: {len(rep.free)} free vertices, "
+          f"{len(rep.cells)} modelled cells, {len(rep.pulses)} pulses ({args.activity}), "
+          f"0..{args.t_final:g} h, solver {options.label}, state {lay.describe()}",
+          file=sys.stderr)
+    traj, ds = replay(rep, options, progress=_want_progress())
+    io.write_dataset(ds, out)
+    c = traj.counters
+    print(f"vertexpulse: {traj.status}: {traj.message}; {c['steps']} steps in "
+          f"{traj.wall_time:.2f} s; drift off the sphere {traj.max_drift:.2g} R",
+          file=sys.stderr)
+    print(f"E1 = {ds.attrs['E1']:.6g}  E2 = {ds.attrs['E2']:.6g}  (frames "
+          f"{ds.attrs['E_frames']})")
+    print(f"wrote {out.resolve()}")
+    return 0 if traj.success else 1
+
+
+def cmd_killifish_plot(args) -> int:
+    from .plotting import save_replay_figure
+
+    ds = _open_run(args.replay)
+    for var in ("area", "perimeter", "position", "cell_vertices"):
+        if var not in ds:
+            raise SceneError(f"{args.replay}: not a replay (no variable {var!r}; write one with "
+                             "'vertexpulse killifish replay')")
+    out = Path(args.output) if args.output else Path(args.replay).with_suffix(".png")
+    save_replay_figure(ds, out)
+    print(f"wrote {out.resolve()}")
+    return 0
+
+
+def _add_killifish_parser(sub):
+    k = sub.add_parser("killifish", help="replay tracked killifish (or your own) tissue on "
+                       "the sphere, and draw it")
+    ksub = k.add_subparsers(dest="killifish_command", required=True)
+    r = ksub.add_parser("replay", help="run the paper's final model against the tracks and "
+                        "print E1, E2")
+    r.add_argument("--data", required=True,
+                   help="killifish data directory, or a tracked-tissue netCDF file")
+    r.add_argument("-o", "--output", help="netCDF output (default: killifish_replay.nc)")
+    r.add_argument("--only-cell", type=int, metavar="N",
+                   help="free only the vertices of cell N (0-based); all else follows the data")
+    r.add_argument("--free", choices=("inner", "passive"), default="inner",
+                   help="which vertices move: every vertex the data do not prescribe (inner, "
+                        "default), or only those of no pulsing cell (passive: the paper's "
+                        "first-stage fit)")
+    r.add_argument("--activity", choices=("perimeter", "medial"), default="perimeter",
+                   help="the pulses drive P0 (perimeter, the paper's final model) or A0")
+    r.add_argument("--pulses", metavar="FILE",
+                   help="pulse table (pulsoPer.txt format); default: the data's own")
+    r.add_argument("--t-final", type=float, default=11.0, help="end time [h] (default 11)")
+    r.add_argument("--method", default="ida", choices=("ida", "cvode-bdf", "cvode-adams",
+                                                       "euler"),
+                   help="integrator (default: IDA on the DAE)")
+    r.add_argument("--rtol", type=float, default=REPLAY_RTOL,
+                   help=f"relative = absolute tolerance (default {REPLAY_RTOL:g})")
+    r.set_defaults(func=cmd_killifish_replay)
+    pl = ksub.add_parser("plot", help="draw a replay: 15 pulsing cells and the tissue")
+    pl.add_argument("replay", help="netCDF written by 'vertexpulse killifish replay'")
+    pl.add_argument("-o", "--output", help="PNG (default: <replay>.png)")
+    pl.set_defaults(func=cmd_killifish_plot)
+
+
+#: default tolerance of ``vertexpulse killifish replay`` (mirrors replay.REPLAY_OPTIONS)
+REPLAY_RTOL = 1e-5
+
+
 def make_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="vertexpulse", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -116,6 +215,7 @@ def make_parser() -> argparse.ArgumentParser:
     from .sweep import add_sweep_parser
 
     add_sweep_parser(sub)
+    _add_killifish_parser(sub)
     return p
 
 

@@ -57,9 +57,19 @@ class VertexModel:
         self._r = np.array(tissue.vertices, dtype=float)
         self._all_free = len(tissue.free) == tissue.n_vertices
         self._targets = np.asarray(protocol.target_cells, dtype=np.int64)
-        self._pulses = {q: [p for p in protocol.pulses if p.quantity == q] for q in "AP"}
+        # per quantity: cells, start, duration, fraction, amplitude of its pulses, as arrays
+        self._pulses = {}
+        for q in "AP":
+            ps = [p for p in protocol.pulses if p.quantity == q]
+            self._pulses[q] = (np.array([p.cell for p in ps], dtype=np.int64),
+                               *(np.array([getattr(p, a) for p in ps], dtype=float)
+                                 for a in ("t0", "duration", "fraction", "amplitude")))
         self._active = False
         self.gradient_flow = True
+        #: ids that error messages use for the model's cells and vertices (a model built on
+        #: part of a bigger tissue names them as that tissue does); None: the model's own
+        self.cell_ids: np.ndarray | None = None
+        self.vertex_ids: np.ndarray | None = None
         #: keep the last RHS state for :meth:`jtimes_setup` (the solver switches it on)
         self.keep_last_state = False
         self.last_energy = np.nan
@@ -94,7 +104,12 @@ class VertexModel:
         if self.motion is not None:
             pts.append(self.motion.breakpoints())
         pts = np.unique(np.concatenate(pts))
-        return pts[(pts > t_start) & (pts < t_final)]
+        # times that differ by round-off (a frame at 18 * 0.2 and a pulse at 3.6) are one
+        # breakpoint: a segment of length 1e-16 cannot be integrated
+        tol = 1e-9 * max(1.0, abs(t_start), abs(t_final))
+        if pts.size:
+            pts = pts[np.concatenate([[True], np.diff(pts) > tol])]
+        return pts[(pts > t_start + tol) & (pts < t_final - tol)]
 
     def begin_segment(self, t_start: float, t_end: float, y: np.ndarray) -> np.ndarray:
         """Set the segment's switches and apply the jumps that happen at ``t_start``.
@@ -181,11 +196,12 @@ class VertexModel:
         return A0, P0
 
     def _pulse_rates(self, t, q, x0):
-        rate = np.zeros(self.topology.n_cells)
-        for p in self._pulses[q]:
-            rate[p.cell] += p.amplitude * x0[p.cell] * float(
-                pulse_shape(t, p.t0, p.duration, p.fraction))
-        return rate
+        """``f_q(t) = sum over pulses of C1 X0 s(t)`` per cell (paper Eqs. 6-7), shape (C,)."""
+        cells, t0, dur, frac, amp = self._pulses[q]
+        if not len(cells):
+            return np.zeros(self.topology.n_cells)
+        w = amp * x0[cells] * pulse_shape(t, t0, dur, frac)
+        return np.bincount(cells, weights=w, minlength=self.topology.n_cells)
 
     # ------------------------------------------------------------------ right-hand side
     def rhs(self, t: float, y: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
@@ -221,7 +237,9 @@ class VertexModel:
         topo = self.topology
         dof = lay.vertex_dof
         hr, hc = self.energy.hessian_positions()
-        rows, cols = [dof[hr]], [dof[hc]]
+        # a negative position is a dropped contribution (and must not index dof from the end)
+        rows = [np.where(hr >= 0, dof[np.maximum(hr, 0)], -1)]
+        cols = [np.where(hc >= 0, dof[np.maximum(hc, 0)], -1)]
         cv = topo.corner_vertex
         dim = lay.dim
         cdof = dof[(dim * cv[:, None] + np.arange(dim)).ravel()]             # (dim K,)
@@ -391,14 +409,21 @@ class VertexModel:
             i = int(np.flatnonzero(~np.isfinite(y))[0])
             return f"state entry {i} became NaN or infinite at t = {t:.6g}"
         g = self.geometry(self.positions(t, y))
+
+        def cid(c):
+            return int(c if self.cell_ids is None else self.cell_ids[c])
+
+        def vid(v):
+            return int(v if self.vertex_ids is None else self.vertex_ids[v])
+
         if (g.area <= 0).any():
             c = int(np.argmin(g.area))
-            return f"cell {c} inverted (area {g.area[c]:.3g}) at t = {t:.6g}"
+            return f"cell {cid(c)} inverted (area {g.area[c]:.3g}) at t = {t:.6g}"
         k = int(np.argmin(g.length))
         if g.length[k] < min_edge:
-            a = int(self.topology.corner_vertex[k])
-            b = int(self.topology.corner_vertex[self.topology.corner_next[k]])
+            a = vid(self.topology.corner_vertex[k])
+            b = vid(self.topology.corner_vertex[self.topology.corner_next[k]])
             return (f"edge between vertices {a} and {b} of cell "
-                    f"{int(self.topology.corner_cell[k])} shrank to {g.length[k]:.3g} at "
+                    f"{cid(self.topology.corner_cell[k])} shrank to {g.length[k]:.3g} at "
                     f"t = {t:.6g}; the vertex model has no T1 transitions")
         return None

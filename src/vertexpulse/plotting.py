@@ -22,7 +22,8 @@ import numpy as np
 from .io import atomic_path
 
 __all__ = ["cell_polygons", "cell_color_values", "plot_tissue", "plot_response", "plot_pj_map",
-           "save_run_figure", "save_animation", "COLOR_QUANTITIES"]
+           "save_run_figure", "save_animation", "plot_tracked_cell", "plot_sphere_tissue",
+           "save_replay_figure", "COLOR_QUANTITIES"]
 
 #: Cell quantities that :func:`plot_tissue` can colour by, with their colour-bar labels.
 COLOR_QUANTITIES = {
@@ -496,3 +497,160 @@ def save_animation(ds, path, fps: float = 10, max_frames: int = 200, *,
                 ax.set_title(_time_label(float(times[k])))
                 writer.grab_frame()
     return len(frames)
+
+
+# ================================================================================================
+# replays of tracked tissues (vertexpulse.replay)
+# ================================================================================================
+def _new_3d_axes():
+    fig = _new_figure(figsize=(5, 5))
+    return fig.add_subplot(projection="3d")
+
+
+def plot_tracked_cell(ds, cell: int, ax=None, *, legend: bool = False):
+    """Normalised area and perimeter of one cell of a replay, simulated against measured.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        Written by :func:`vertexpulse.replay.replay` (``area``, ``perimeter``,
+        ``measured_area``, ``measured_perimeter``, optional ``pulse_*``).
+    cell : int
+        Tracked cell id.
+    ax : matplotlib Axes, optional
+    legend : bool
+
+    Returns
+    -------
+    list of Line2D
+        Simulated area, measured area, simulated perimeter, measured perimeter (the measured
+        lines only where the data have measurements). The pulse window is shaded.
+    """
+    if ax is None:
+        ax = _new_figure(figsize=(4, 3)).add_subplot()
+    t = np.asarray(ds["time"].values, dtype=float)
+    lines = []
+    for q, color_sim, color_exp, label in (("area", "tab:red", "tab:orange", "A"),
+                                           ("perimeter", "tab:blue", "tab:cyan", "P")):
+        sim = np.asarray(ds[q].values[:, cell], dtype=float)
+        lines += ax.plot(t, sim / sim[0], color=color_sim, lw=1.5, label=f"{label} simulated")
+        name = f"measured_{q}"
+        if name in ds:
+            exp = np.asarray(ds[name].values[:, cell], dtype=float)
+            ok = np.isfinite(exp)
+            if ok.any():
+                lines += ax.plot(t[ok], exp[ok] / exp[ok][0], color=color_exp, lw=0, marker="o",
+                                 ms=2.5, label=f"{label} measured")
+    if "pulse_cell" in ds:
+        for k in np.flatnonzero(np.asarray(ds["pulse_cell"].values) == cell):
+            t0 = float(ds["pulse_t0"].values[k])
+            ax.axvspan(t0, t0 + float(ds["pulse_duration"].values[k]), color="0.9", zorder=0)
+    ax.set_title(f"cell {cell}", fontsize=9)
+    ax.tick_params(labelsize=7)
+    if legend:
+        ax.legend(fontsize=6, loc="best")
+    return lines
+
+
+def plot_sphere_tissue(ds, time: float = 0.0, ax=None, *, elev: float | None = None,
+                       azim: float | None = None):
+    """The tissue of a replay on its sphere at ``time``, in 3-D: border cells grey, modelled
+    cells light green, pulsing cells red, other cells white (following the data).
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        With ``position`` (time, vertex, spatial), ``cell_vertices`` and the flags
+        ``modelled``, ``border``, ``pulsing`` (any may be missing).
+    time : float
+        Nearest output time is drawn.
+    ax : mpl_toolkits.mplot3d Axes3D, optional
+    elev, azim : float, optional
+        View; default: looking down the tissue's mean direction.
+
+    Returns
+    -------
+    mpl_toolkits.mplot3d.art3d.Poly3DCollection
+    """
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    if ax is None:
+        ax = _new_3d_axes()
+    k = _time_index(ds, time)
+    pos = np.asarray(ds["position"].values[k], dtype=float)
+    vid, valid, _, _ = _mesh(ds)
+    polys = [pos[row[ok]] for row, ok in zip(vid, valid)]
+    n_c = len(polys)
+
+    def flag(name):
+        return np.asarray(ds[name].values, dtype=bool) if name in ds else np.zeros(n_c, bool)
+
+    colors = np.where(flag("modelled"), "#c7e9c0", "white").astype(object)
+    colors[flag("border")] = "0.75"
+    colors[flag("pulsing")] = "#ef3b2c"
+    coll = Poly3DCollection(polys, facecolors=list(colors), edgecolors="k", linewidths=0.4)
+    ax.add_collection3d(coll)
+    # frame the cells that are not border cells at the first output (the same box at every
+    # time; tracked border vertices can stray far off the sphere)
+    first = np.asarray(ds["position"].values[0], dtype=float)
+    inner = ~flag("border") if flag("border").any() and not flag("border").all() \
+        else np.ones(n_c, bool)
+    ref = np.concatenate([first[row[ok]] for row, ok, keep in zip(vid, valid, inner) if keep])
+    c, half = ref.mean(axis=0), 0.75 * np.ptp(ref, axis=0).max()
+    for setter, x in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), c):
+        setter(x - half, x + half)
+    ax.set_box_aspect((1, 1, 1))
+    ax.set_clip_on(True)
+    if elev is None or azim is None:
+        d = c / np.linalg.norm(c)
+        elev = float(np.degrees(np.arcsin(d[2]))) if elev is None else elev
+        azim = float(np.degrees(np.arctan2(d[1], d[0]))) if azim is None else azim
+    ax.view_init(elev=elev, azim=azim)
+    ax.set_axis_off()
+    ax.set_title(f"t = {float(ds['time'].values[k]):.3g} h", fontsize=9)
+    return coll
+
+
+def save_replay_figure(ds, path, *, cells=None, dpi: int = 150) -> None:
+    """One figure of a replay: normalised area and perimeter, simulated against measured, of the
+    pulsing cells (3 x 5 panels for the killifish's 15 pulses; more rows when there are more),
+    and the tissue on the sphere at the first and last output. Written atomically (PNG, or any
+    format matplotlib infers from the suffix).
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        From :func:`vertexpulse.replay.replay`.
+    path : str or Path
+    cells : sequence of int, optional
+        Default: the cells of the pulse table, in table order (each once).
+    """
+    if cells is None:
+        if "pulse_cell" in ds:
+            cells = list(dict.fromkeys(int(c) for c in ds["pulse_cell"].values))
+        else:
+            cells = [int(c) for c in np.flatnonzero(np.asarray(ds["modelled"].values))][:15]
+    ncol = 5
+    nrow = max(1, -(-len(cells) // ncol))
+    fig = _new_figure(figsize=(3.0 * ncol + 5.0, 2.2 * nrow + 0.6))
+    grid = fig.add_gridspec(nrow, ncol + 2)
+    for i, c in enumerate(cells):
+        ax = fig.add_subplot(grid[i // ncol, i % ncol])
+        plot_tracked_cell(ds, c, ax, legend=(i == 0))
+        if i // ncol == nrow - 1:
+            ax.set_xlabel("t [h]", fontsize=8)
+        if i % ncol == 0:
+            ax.set_ylabel("X(t) / X(0)", fontsize=8)
+    times = np.asarray(ds["time"].values, dtype=float)
+    side = grid[:, ncol:].subgridspec(2, 1)
+    for j, t in enumerate((times[0], times[-1])):
+        plot_sphere_tissue(ds, t, fig.add_subplot(side[j], projection="3d"))
+    e1, e2 = ds.attrs.get("E1", np.nan), ds.attrs.get("E2", np.nan)
+    status = ds.attrs.get("status", "")
+    fig.suptitle(f"replay ({ds.attrs.get('source', '')}, {ds.attrs.get('solver', '')}): "
+                 f"E1 = {e1:.4g}, E2 = {e2:.4g} over frames {ds.attrs.get('E_frames', '')}"
+                 + ("" if status in ("", "success") else f" — run {status} at "
+                    f"t = {times[-1]:.3g} h"), fontsize=10)
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".") or "png")

@@ -556,7 +556,12 @@ class IDASolver(Solver):
     def step(self):
         for _ in range(2):
             # as for CVODE: after an interpolating call the first one-step call may not step
-            res = self._ida.step(self._t_stop, method="onestep", tstop=self._t_stop)
+            try:
+                res = self._ida.step(self._t_stop, method="onestep", tstop=self._t_stop)
+            except (KeyError, RuntimeError, ValueError) as exc:
+                # scikit-sundae 1.2 raises KeyError for IDA return codes it does not name
+                raise SolverError(f"IDA failed at t = {self.t:.6g} ({type(exc).__name__}: "
+                                  f"{exc}; see SUNDIALS' message above)", time=self.t) from exc
             self._sync_counters(res)
             if self.error is None:
                 self._check(res, self.t)

@@ -86,6 +86,18 @@ def _cell_sum(x, topo):
     return np.add.reduceat(x, topo.cell_offsets[:-1], axis=0)
 
 
+def _cross(a, b):
+    """``a x b`` over the last axis (length 3); ``numpy.cross`` costs ~25 us of axis handling
+    per call, which dominates on the small arrays of a tissue."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a1 * b2 - a2 * b1
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
+    return out
+
+
 def _skew(v):
     """Cross-product matrices ``[v]_x`` (``[v]_x u = v x u``), shape (..., 3, 3)."""
     out = np.zeros(v.shape[:-1] + (3, 3))
@@ -148,14 +160,14 @@ def sphere_geometry(p: np.ndarray, topo: Topology) -> SphereGeometry:
     unit = edge / length[:, None]
     perimeter = _cell_sum(length, topo)
     q = p - p[topo.corner_first]
-    S = 0.5 * _cell_sum(np.cross(q, q[nxt]), topo)               # (C, 3)
+    S = 0.5 * _cell_sum(_cross(q, q[nxt]), topo)                 # (C, 3)
     m = _cell_sum(p, topo) / k[:, None]
     rho = np.sqrt(np.einsum("ca,ca->c", m, m))
     n = m / rho[:, None]
     area = np.einsum("ca,ca->c", n, S)
     NS = (S - area[:, None] * n) / (rho * k)[:, None]           # N S / k
     w = p[nxt] - p[prv]
-    grad_area = 0.5 * np.cross(w, n[cell]) + NS[cell]
+    grad_area = 0.5 * _cross(w, n[cell]) + NS[cell]
     grad_perimeter = unit[prv] - unit
     return SphereGeometry(edge, length, unit, area, perimeter, grad_area, grad_perimeter,
                           n, m, S, p)
@@ -175,26 +187,72 @@ def area_hessian_blocks(P: np.ndarray) -> np.ndarray:
         ``B[c, a, b, alpha, beta] = d^2 A_c / dp_{a alpha} dp_{b beta}`` (module docstring).
     """
     n_c, k, _ = P.shape
+    a = np.arange(k)
+    nxt, prv = (a + 1) % k, (a - 1) % k
     m = P.mean(axis=1)
-    rho = np.linalg.norm(m, axis=1)
+    rho = np.sqrt(np.einsum("ca,ca->c", m, m))
     nv = m / rho[:, None]
     q = P - P[:, :1]
-    S = 0.5 * np.cross(q, np.roll(q, -1, axis=1)).sum(axis=1)
+    S = 0.5 * _cross(q, q[:, nxt]).sum(axis=1)
     sn = np.einsum("ca,ca->c", S, nv)
     eye = np.eye(3)
     nn = nv[:, :, None] * nv[:, None, :]
     Hn = -(S[:, :, None] * nv[:, None, :] + nv[:, :, None] * S[:, None, :]
            + sn[:, None, None] * (eye - 3 * nn)) / (rho ** 2)[:, None, None]
     N = (eye - nn) / rho[:, None, None]
-    w = np.roll(P, -1, axis=1) - np.roll(P, 1, axis=1)
-    D = -0.5 * _skew(w)                                          # (n, k, 3, 3)
-    ND = np.einsum("cij,cbjl->cbil", N, D) / k                   # N D_b / k
-    B = (Hn / k ** 2)[:, None, None] + ND[:, None, :] + ND.transpose(0, 1, 3, 2)[:, :, None]
+    w = P[:, nxt] - P[:, prv]
+    # N D_b / k with D_b = -1/2 [w_b]_x:  N [w]_x has columns N (w x e_j)
+    ND = -0.5 / k * np.matmul(N[:, None], _skew(w))             # (n, k, 3, 3)
+    B = np.empty((n_c, k, k, 3, 3))
+    B[...] = (Hn / k ** 2)[:, None, None]
+    B += ND[:, None, :]
+    B += ND.transpose(0, 1, 3, 2)[:, :, None]
     sk = 0.5 * _skew(nv)                                         # (n, 3, 3)
-    a = np.arange(k)
-    b = (a + 1) % k
-    B[:, a, b] -= sk[:, None]
-    B[:, b, a] += sk[:, None]
+    B[:, a, nxt] -= sk[:, None]
+    B[:, nxt, a] += sk[:, None]
+    return B
+
+
+def _padded_area_hessian(P, mask, nxt, prv):
+    """:func:`area_hessian_blocks` for cells padded to ``kmax`` corners.
+
+    Parameters
+    ----------
+    P : ndarray of shape (C, kmax, 3)
+        Corner positions; padded slots hold any finite position.
+    mask : ndarray of bool, shape (C, kmax)
+    nxt, prv : ndarray of int, shape (C, kmax)
+        Next / previous corner within each cell (padded slots: themselves).
+
+    Returns
+    -------
+    ndarray of shape (C, kmax, kmax, 3, 3)
+        Exact for the real corners; padded rows/columns arbitrary.
+    """
+    C, kmax, _ = P.shape
+    ci = np.arange(C)[:, None]
+    k = mask.sum(axis=1).astype(float)
+    m = (P * mask[:, :, None]).sum(axis=1) / k[:, None]
+    rho = np.sqrt(np.einsum("ca,ca->c", m, m))
+    nv = m / rho[:, None]
+    q = (P - P[:, :1]) * mask[:, :, None]
+    S = 0.5 * _cross(q, q[ci, nxt]).sum(axis=1)
+    sn = np.einsum("ca,ca->c", S, nv)
+    eye = np.eye(3)
+    nn = nv[:, :, None] * nv[:, None, :]
+    Hn = -(S[:, :, None] * nv[:, None, :] + nv[:, :, None] * S[:, None, :]
+           + sn[:, None, None] * (eye - 3 * nn)) / (rho ** 2)[:, None, None]
+    N = (eye - nn) / rho[:, None, None]
+    w = P[ci, nxt] - P[ci, prv]
+    ND = (-0.5 / k)[:, None, None, None] * np.matmul(N[:, None], _skew(w))   # N D_b / k
+    B = np.empty((C, kmax, kmax, 3, 3))
+    B[...] = (Hn / (k ** 2)[:, None, None])[:, None, None]
+    B += ND[:, None, :]
+    B += ND.transpose(0, 1, 3, 2)[:, :, None]
+    sk = 0.5 * _skew(nv)[:, None]                                    # (C, 1, 3, 3)
+    ai = np.arange(kmax)[None, :]
+    B[ci, ai, nxt] -= sk
+    B[ci, nxt, ai] += sk
     return B
 
 
@@ -226,20 +284,24 @@ class SphereEnergy:
         self._cv = np.asarray(topo.corner_vertex, dtype=np.intp)
         self._n_dof = 3 * topo.n_vertices
         self._dof = (3 * self._cv[:, None] + np.arange(3)).ravel()
+        # every cell padded to kmax corners (one batch: a tissue on a sphere is small, and one
+        # batch of numpy calls costs less than one per cell size); padded slots repeat the
+        # cell's first corner, point to themselves as next/previous, and their Hessian
+        # contributions sit at row -1 (dropped by the assembler)
         sizes = topo.cell_sizes
-        self._groups = []
-        for k in np.unique(sizes):
-            cells = np.flatnonzero(sizes == k)
-            corners = topo.cell_offsets[cells][:, None] + np.arange(k)[None, :]
-            self._groups.append((int(k), cells, corners))
-        rows, cols = [], []
-        for k, cells, corners in self._groups:
-            d = (3 * self._cv[corners][:, :, None] + np.arange(3)).reshape(len(cells), 3 * k)
-            r, c = np.broadcast_arrays(d[:, :, None], d[:, None, :])
-            rows.append(r.ravel())
-            cols.append(c.ravel())
-        self._hess_rows = np.concatenate(rows)
-        self._hess_cols = np.concatenate(cols)
+        kmax = int(sizes.max())
+        a = np.arange(kmax)[None, :]
+        k = sizes[:, None]
+        self._mask = a < k                                            # (C, kmax)
+        self._pad = topo.cell_offsets[:-1, None] + np.where(self._mask, a, 0)
+        self._pnext = np.where(self._mask, (a + 1) % k, a)
+        self._pprev = np.where(self._mask, (a - 1) % k, a)
+        d = 3 * self._cv[self._pad][:, :, None] + np.arange(3)        # (C, kmax, 3)
+        d = np.where(self._mask[:, :, None], d, -1).reshape(topo.n_cells, 3 * kmax)
+        r, c = np.broadcast_arrays(d[:, :, None], d[:, None, :])
+        drop = (r < 0) | (c < 0)
+        self._hess_rows = np.where(drop, -1, r).ravel()
+        self._hess_cols = np.where(drop, -1, c).ravel()
         self._assembler: CSCAssembler | None = None
 
     def corner_positions(self, r: np.ndarray) -> np.ndarray:
@@ -281,8 +343,9 @@ class SphereEnergy:
 
     def hessian_positions(self) -> tuple[np.ndarray, np.ndarray]:
         """Positions ``(rows, cols)`` (dof ``3 v + alpha``) of the values of
-        :meth:`hessian_values`, in the same order: per cell-size group, cell by cell, the
-        ``(3k, 3k)`` block ``B[3 a + alpha, 3 b + beta]`` in row-major order."""
+        :meth:`hessian_values`, in the same order: cell by cell, the ``(3 kmax, 3 kmax)`` block
+        ``B[3 a + alpha, 3 b + beta]`` in row-major order, every cell padded to the largest cell
+        size ``kmax``; padding sits at row and column -1 (to be dropped)."""
         return self._hess_rows, self._hess_cols
 
     def hessian_values(self, state: EnergyState, out: np.ndarray | None = None,
@@ -292,6 +355,7 @@ class SphereEnergy:
         Per cell: ``K_A g_A g_A^T + K_P g_P g_P^T + K_A (A - A0) nabla^2 A + sum_i t_i
         nabla^2 l_i`` with the exact ``nabla^2 A`` of :func:`area_hessian_blocks` (couples every
         pair of corners through the normal) and ``nabla^2 l_i = +-(I - u_i u_i^T) / l_i``.
+        Values at padded positions are arbitrary.
         """
         topo = self.topology
         g = state.geometry
@@ -300,30 +364,27 @@ class SphereEnergy:
             out = np.empty(M)
         elif out.shape != (M,) or out.dtype != np.float64 or not out.flags.c_contiguous:
             raise ValueError(f"out must be a contiguous float64 array of shape ({M},)")
-        p = g.corners
         cell = topo.corner_cell
         t = (self.K_P * state.perimeter_residual)[cell] + self.line_tension
         s = t / g.length
         Mi = s[:, None, None] * (np.eye(3) - g.unit[:, :, None] * g.unit[:, None, :])  # (K,3,3)
-        hA = self.K_A * state.area_residual
-        pos = 0
-        for k, cells, corners in self._groups:
-            n = len(cells)
-            blocks = area_hessian_blocks(p[corners]) * hA[cells][:, None, None, None, None]
-            Mc = Mi[corners]                                          # (n, k, 3, 3)
-            a = np.arange(k)
-            b = (a + 1) % k
-            blocks[:, a, a] += Mc + Mc[:, (a - 1) % k]
-            blocks[:, a, b] -= Mc
-            blocks[:, b, a] -= Mc
-            H = blocks.transpose(0, 1, 3, 2, 4).reshape(n, 3 * k, 3 * k)
-            G = np.stack([g.grad_area[corners].reshape(n, 3 * k),
-                          g.grad_perimeter[corners].reshape(n, 3 * k)], axis=1)   # (n,2,3k)
-            KG = G * np.stack([self.K_A[cells], self.K_P[cells]], axis=1)[:, :, None]
-            H += np.matmul(G.transpose(0, 2, 1), KG)
-            size = n * 9 * k * k
-            np.multiply(H.reshape(-1), scale, out=out[pos:pos + size])
-            pos += size
+        pad, mask, nxt, prv = self._pad, self._mask, self._pnext, self._pprev
+        C, kmax = pad.shape
+        blocks = _padded_area_hessian(g.corners[pad], mask, nxt, prv)
+        blocks *= (self.K_A * state.area_residual)[:, None, None, None, None]
+        Mc = Mi[pad] * mask[:, :, None, None]                         # (C, kmax, 3, 3)
+        ci = np.arange(C)[:, None]
+        ai = np.arange(kmax)[None, :]
+        blocks[ci, ai, ai] += Mc + Mc[ci, prv]
+        blocks[ci, ai, nxt] -= Mc
+        blocks[ci, nxt, ai] -= Mc
+        H = blocks.transpose(0, 1, 3, 2, 4).reshape(C, 3 * kmax, 3 * kmax)
+        m3 = mask[:, :, None]
+        G = np.stack([(g.grad_area[pad] * m3).reshape(C, 3 * kmax),
+                      (g.grad_perimeter[pad] * m3).reshape(C, 3 * kmax)], axis=1)  # (C,2,3k)
+        KG = G * np.stack([self.K_A, self.K_P], axis=1)[:, :, None]
+        H += np.matmul(G.transpose(0, 2, 1), KG)
+        np.multiply(H.reshape(-1), scale, out=out)
         return out
 
     def hessian(self, r, A0, P0):

@@ -63,7 +63,8 @@ from .errors import TissueError
 from .io import atomic_path
 
 __all__ = [
-    "TrackedTissue", "load_killifish", "read_tracks", "write_tracks", "validate_tracks",
+    "TrackedTissue", "load_killifish", "read_pulse_table", "read_tracks", "write_tracks",
+    "validate_tracks",
     "goodness_of_fit", "fan_areas_perimeters", "border_cells_from_edges",
     "KILLIFISH_BORDER_CELLS", "KILLIFISH_A_BAR", "KILLIFISH_P_BAR", "KILLIFISH_RADIUS",
     "PULSE_DTYPE",
@@ -524,6 +525,19 @@ def _read_pulses(path: Path, n_c: int):
                               f"duration <= 0")
         out[i] = (int(row[0]), row[1], row[2], bool(row[3]), row[4], row[5])
     return out
+
+
+def read_pulse_table(path, n_cells: int) -> np.ndarray:
+    """A pulse table in the killifish text format (one pulse per line: cell id (0-based),
+    t0 [h], dT [h], on (1) / off (0), C1 [1/h], fraction of dT contracting), as a structured
+    array of :data:`PULSE_DTYPE`.
+
+    Raises
+    ------
+    TissueError
+        Naming the file and line: a missing file, a malformed row, an unknown cell.
+    """
+    return _read_pulses(Path(path), int(n_cells))
 
 
 def load_killifish(path, *, radius_rtol=RADIUS_RTOL, dt=KILLIFISH_DT) -> TrackedTissue:
