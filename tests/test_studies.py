@@ -76,3 +76,18 @@ def test_plasticity_quick(pj_quick, tmp_path):
             r.sel(case="nu_P").values[-1]
     for name in ("plasticity_maps.png", "plasticity_evolution.png", "tables.md"):
         assert (tmp_path / name).stat().st_size > 0
+
+
+def test_sphere_quick(tmp_path):
+    _run("sphere/run.py", "--quick", "--out", tmp_path)
+    _run("sphere/plot.py", tmp_path / "results_quick.nc")
+    with xr.open_dataset(tmp_path / "results_quick.nc") as ds:
+        assert (ds.status.values == "success").all()
+        # projecting methods return outputs on the sphere to round-off
+        for m in ("ida-project", "cvode-bdf", "euler"):
+            if m in ds.method.values:
+                assert float(ds.drift_out.sel({"method": m}).max()) < 1e-12
+        # every adaptive method keeps the drift before projection near its tolerance
+        assert float(ds.max_drift.sel({"method": "ida-stabilise"}).max()) < 1e-5
+    for name in ("sphere_work_precision_quick.png", "sphere_time_quick.png"):
+        assert (tmp_path / name).stat().st_size > 0
