@@ -32,7 +32,7 @@ from .tissue import Tissue, Topology
 from .tracks import TrackedTissue, fan_areas_perimeters, goodness_of_fit
 
 __all__ = ["ReplayParameters", "Replay", "build_replay", "replay", "PAPER_PARAMETERS",
-           "PAPER_FIRST_STAGE", "REPLAY_OPTIONS"]
+           "PAPER_FIRST_STAGE", "REPLAY_OPTIONS", "synthetic_tracks"]
 
 
 @dataclass(frozen=True)
@@ -349,3 +349,89 @@ def replay(rep: Replay, options: SolverOptions = REPLAY_OPTIONS, *, progress: bo
     for k, v in asdict(rep.parameters).items():
         ds.attrs[f"param_{k}"] = v
     return traj, ds
+
+
+def synthetic_tracks(parameters: ReplayParameters = PAPER_PARAMETERS, *, n_cells: int = 60,
+                     radius: float = 600.0, cap_angle: float = 0.45, seed=0, pulse_table=None,
+                     n_pulses: int = 3, t_final: float = 4.0, frame_dt: float = 0.2,
+                     spread: float = 0.02, noise: float = 0.0,
+                     options: SolverOptions = REPLAY_OPTIONS) -> TrackedTissue:
+    """Tracks made by the model itself on a generated spherical cap (tests and twin experiments,
+    no data needed).
+
+    The cap (:func:`~vertexpulse.sphere.spherical_cap_tissue`) has its border cells' vertices
+    prescribed; they spread over the sphere as ``theta(t) = theta(0) (1 + spread t)`` (polar
+    angle about the cap's axis), sampled at frames ``frame_dt`` apart. The other vertices are
+    moved by :func:`replay` with ``parameters`` and the pulses, and the measured areas and
+    perimeters are the simulated ones times ``1 + noise * N(0, 1)`` (independent per frame and
+    cell).
+
+    Parameters
+    ----------
+    parameters : ReplayParameters
+    n_cells, radius, cap_angle, seed
+        Of the cap (radius in µm; ``seed`` also draws the pulses and the noise).
+    pulse_table : structured ndarray of :data:`~vertexpulse.tracks.PULSE_DTYPE`, optional
+        Default: ``n_pulses`` pulses on distinct inner cells, ``t0`` uniform in
+        ``[0.2, t_final - 2]`` h, ``dT = 1.6`` h, ``C1 = 0.4`` /h, fraction 0.5.
+    t_final, frame_dt : float
+        Hours.
+    spread : float
+        Rate [1/h] of the border's polar spreading.
+    noise : float
+        Relative measurement noise of areas and perimeters.
+    options : SolverOptions
+        Of the generating run.
+
+    Returns
+    -------
+    TrackedTissue
+        ``source = "synthetic"``, with ``pulses["perimeter"]`` (or ``["area"]`` for medial
+        activity, the table either way under ``"perimeter"`` too, as the loader's default).
+
+    Raises
+    ------
+    SolverError
+        If the generating run fails.
+    """
+    from .errors import SolverError
+    from .sphere import spherical_cap_tissue
+    from .tracks import PULSE_DTYPE, validate_tracks
+
+    rng = np.random.default_rng(seed)
+    tissue = spherical_cap_tissue(n_cells, radius=radius, cap_angle=cap_angle, seed=rng)
+    topo = tissue.topology
+    cells = topo.cells()
+    times = np.arange(0.0, t_final + 0.5 * frame_dt, frame_dt)
+    r0 = tissue.vertices
+    pos = np.repeat(r0[None], len(times), axis=0)
+    pv = tissue.prescribed
+    theta0 = np.arccos(np.clip(r0[pv, 2] / radius, -1, 1))
+    phi = np.arctan2(r0[pv, 1], r0[pv, 0])
+    for k, t in enumerate(times):
+        th = theta0 * (1.0 + spread * t)
+        pos[k, pv] = radius * np.stack([np.sin(th) * np.cos(phi), np.sin(th) * np.sin(phi),
+                                        np.cos(th)], axis=1)
+    pre = validate_tracks(times, pos, cells, pv, source="synthetic")
+    if pulse_table is None:
+        inner = pre.inner_cells
+        n = min(int(n_pulses), len(inner))
+        chosen = rng.choice(inner, size=n, replace=False)
+        pulse_table = np.zeros(n, dtype=PULSE_DTYPE)
+        for i, c in enumerate(chosen):
+            pulse_table[i] = (int(c), float(rng.uniform(0.2, max(0.2, t_final - 2.0))), 1.6,
+                              True, 0.4, 0.5)
+    rep = build_replay(pre, parameters, t_final=float(times[-1]), pulse_table=pulse_table)
+    traj, ds = replay(rep, options)
+    if not traj.success:
+        raise SolverError(f"synthetic tracks: the generating run failed: {traj.message}")
+    areas = np.asarray(ds["area"].values, dtype=float)
+    perims = np.asarray(ds["perimeter"].values, dtype=float)
+    if noise:
+        areas = areas * (1.0 + noise * rng.standard_normal(areas.shape))
+        perims = perims * (1.0 + noise * rng.standard_normal(perims.shape))
+    key = "perimeter" if parameters.activity == "perimeter" else "area"
+    pulses = {"perimeter": pulse_table, key: pulse_table}
+    return validate_tracks(times, np.asarray(ds["position"].values, dtype=float), cells, pv,
+                           border_cells=pre.border_cells, areas=areas, perimeters=perims,
+                           pulses=pulses, source="synthetic")

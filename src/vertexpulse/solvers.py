@@ -511,8 +511,13 @@ class IDASolver(Solver):
 
         scale_a = float(np.mean(np.abs(model.A0_init))) if dl.evolve_A0 else 1.0
         scale_p = float(np.mean(np.abs(model.P0_init))) if dl.evolve_P0 else 1.0
-        atol = dl.atol(opt.atol, opt.atol * scale_a, opt.atol * scale_p,
-                       self.MULTIPLIER_ATOL * opt.atol / model.radius)
+        # the stabilisation term gamma (|r|^2 - R^2) / 2 carries round-off ~ gamma R^2 eps, i.e.
+        # ~ gamma eps / 2 in the multipliers whatever R is: below that floor IDA's error test
+        # (which includes algebraic variables) fails on noise (R = 1e4, rtol 1e-10: 96 011
+        # steps instead of 854)
+        lam_atol = max(self.MULTIPLIER_ATOL * opt.atol / model.radius,
+                       10.0 * model.stabilisation * np.finfo(float).eps)
+        atol = dl.atol(opt.atol, opt.atol * scale_a, opt.atol * scale_p, lam_atol)
         kw = dict(rtol=opt.rtol, atol=atol, max_num_steps=100_000, linsolver=opt.linear_solver,
                   algebraic_idx=np.arange(dl.multipliers.start, dl.multipliers.stop))
         if opt.linear_solver == "sparse":
@@ -532,12 +537,12 @@ class IDASolver(Solver):
             return sksundae.ida.IDA(resfn, **kw)
 
     def start(self, model, t0, y0, t_stop):
+        y0 = self._prepare_constraint(model, y0)       # sets the stabilisation _build reads
         if self._ida is None or model is not self._model:
             self._ida = self._build(model)
             self._model = model
         self._nfev0 = self.counters["rhs_evals"] - model.n_rhs
         self._njev0 = self.counters["jac_evals"] if self.options.linear_solver != "gmres" else None
-        y0 = self._prepare_constraint(model, y0)
         Y0, Yp0 = model.consistent_state(t0, y0)
         res = self._ida.init_step(t0, Y0, Yp0)
         self._check(res, t0)

@@ -148,6 +148,10 @@ class SphereModel(VertexModel):
         Eq. (1) (``lambda' = 0``), so that ``F(t, Y, Y') = 0``."""
         dl = self.dae_layout
         n = self.layout.size
+        y = np.asarray(y, dtype=float)
+        if y.shape != (n,):
+            raise ValueError(f"state of shape {y.shape} does not match the layout "
+                             f"{self.layout.describe()} (size {n})")
         Y = np.zeros(dl.size)
         Y[:n] = y
         Yp = np.zeros(dl.size)
