@@ -190,7 +190,7 @@ def _add_killifish_parser(sub):
 
 
 #: default tolerance of ``vertexpulse killifish replay`` (mirrors replay.REPLAY_OPTIONS)
-REPLAY_RTOL = 1e-5
+REPLAY_RTOL = 1e-6
 
 
 def make_parser() -> argparse.ArgumentParser:

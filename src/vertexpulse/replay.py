@@ -81,9 +81,11 @@ PAPER_PARAMETERS = ReplayParameters()
 PAPER_FIRST_STAGE = ReplayParameters(K_A_l0sq=5.75, K_P=5.16, nu_A=0.72, nu_P=1.14, m_A=0.05,
                                      m_P=0.01)
 #: Solver of a replay: IDA on the DAE with the exact iteration matrix, dense (a few hundred
-#: unknowns: SuperLU_MT through scikit-sundae costs ~2 ms a step more), rtol = atol = 1e-5
-#: (positions in µm: 6e-3 µm on |r| = 594 µm; drift ~1e-8 R).
-REPLAY_OPTIONS = SolverOptions(method="ida", linear_solver="dense", rtol=1e-5, atol=1e-5)
+#: unknowns: SuperLU_MT through scikit-sundae costs ~2 ms a step more), Baumgarte
+#: stabilisation gamma = 100 /h, rtol = atol = 1e-6 (positions in µm: 6e-4 µm on |r| = 594 µm;
+#: drift off the sphere ~1e-9 R on the killifish replay, 1e-8 R at rtol 1e-5).
+REPLAY_OPTIONS = SolverOptions(method="ida", linear_solver="dense", rtol=1e-6, atol=1e-6,
+                               constraint="stabilise", stabilisation=100.0)
 
 
 @dataclass(eq=False)
