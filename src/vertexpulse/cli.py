@@ -1,4 +1,4 @@
-"""Command-line interface: ``vertexpulse run | plot | animate | sweep | killifish``.
+"""Command-line interface: ``vertexpulse run | plot | animate | sweep | killifish | fit``.
 
 Exit codes: 0 success; 1 the run failed part-way (what was computed is still written, and the
 message names the time and the cell or vertex); 2 bad input (scene, tissue or file), with one
@@ -189,6 +189,100 @@ def _add_killifish_parser(sub):
     pl.set_defaults(func=cmd_killifish_plot)
 
 
+def cmd_fit(args) -> int:
+    import json
+    from dataclasses import replace
+
+    from . import io
+    from .fit import FitProblem, compare_activities, fit, fit_cells, fit_dataset
+    from .replay import PAPER_FIRST_STAGE, PAPER_PARAMETERS, REPLAY_OPTIONS
+    from .sweep import open_client
+
+    from .tracks import read_pulse_table
+
+    tracked = _load_tracked(args.data)
+    if args.pulses:
+        tracked = replace(tracked, pulses={**tracked.pulses, "perimeter": read_pulse_table(
+            args.pulses, tracked.n_cells)})
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    base = PAPER_FIRST_STAGE if args.start == "first-stage" else PAPER_PARAMETERS
+    base = replace(base, activity=args.activity)
+    options = replace(REPLAY_OPTIONS, rtol=args.rtol, atol=args.rtol)
+    names = tuple(n for n in (args.globals or "").split(",") if n)
+    pulse_names = tuple(n for n in (args.pulse_params or "").split(",") if n)
+    if not (names or args.compare or pulse_names):
+        raise SceneError("nothing to fit: give --global NAMES, --pulse-params NAMES or "
+                         "--compare")
+    g = cells = None
+    progress = _want_progress()
+    with open_client(args.workers, args.scheduler) as client:
+        if names:
+            prob = FitProblem(tracked, base, global_names=names, free=args.free,
+                              t_final=args.t_final, options=options)
+            print(f"vertexpulse: global fit of {list(names)} on {len(prob.cells)} cells x "
+                  f"{len(prob.frames)} frames ({args.free} vertices free)", file=sys.stderr)
+            g = fit(prob, client=client, cache=out / "global_cache.npz", progress=progress,
+                    max_nfev=args.max_nfev)
+            (out / "global.json").write_text(json.dumps(g.to_dict(), indent=1))
+            print(f"E1 + E2: start {g.cost0:.6g} -> fit {g.cost:.6g} ({g.n_evaluations} "
+                  f"replays; {g.message})")
+            for row in g.table():
+                print(f"  {row['name']:>10s} = {row['fit']:.4g}  [{row['ci_low']:.4g}, "
+                      f"{row['ci_high']:.4g}]  (start {row['start']:.4g})")
+            base = replace(g.problem.unpack(g.x)[0], activity=args.activity)
+        if args.compare or pulse_names:
+            kw = dict(pulse_names=pulse_names or ("amplitude",), t_final=args.t_final,
+                      options=options, client=client, out_dir=out / "cells", progress=progress)
+            cells = compare_activities(tracked, base, **kw) if args.compare else \
+                fit_cells(tracked, base, activities=(args.activity,), **kw)
+            for r in cells:
+                line = "  ".join(f"{a}: E1+E2 {r[a]['cost']:.4g} AIC {r[a]['aic']:.1f}"
+                                 for a in ("perimeter", "medial") if a in r)
+                print(f"cell {r['cell']:3d}  {line}" + (f"  -> {r['best']}" if "best" in r
+                                                        else ""))
+            if args.compare:
+                n_p = sum(r["best"] == "perimeter" for r in cells)
+                tot = {a: sum(float(r[a]["aic"]) for r in cells) for a in ("perimeter",
+                                                                          "medial")}
+                print(f"perimeter activity better in {n_p} of {len(cells)} cells; summed AIC "
+                      f"perimeter {tot['perimeter']:.1f}, medial {tot['medial']:.1f}")
+    io.write_dataset(fit_dataset(g, cells), out / "fit.nc")
+    print(f"wrote {(out / 'fit.nc').resolve()}")
+    return 0
+
+
+def _add_fit_parser(sub):
+    f = sub.add_parser("fit", help="fit global and per-pulse parameters to tracked cells; "
+                       "medial against perimeter activity")
+    f.add_argument("--data", required=True,
+                   help="killifish data directory, or a tracked-tissue netCDF file")
+    f.add_argument("--global", dest="globals", metavar="NAMES",
+                   help="comma-separated globals to fit, e.g. K_A_l0sq,K_P,nu_A,m_A "
+                        "(of K_A_l0sq, K_P, nu_A, nu_P, m_A, m_P, J)")
+    f.add_argument("--pulse-params", metavar="NAMES",
+                   help="per-pulse parameters fitted cell by cell (--only-cell fits): "
+                        "amplitude, optionally t0,duration,fraction")
+    f.add_argument("--compare", action="store_true",
+                   help="fit every pulsing cell with perimeter and with medial activity and "
+                        "compare (residuals, AIC, BIC)")
+    f.add_argument("--pulses", metavar="FILE",
+                   help="pulse table (pulsoPer.txt format); default: the data's own")
+    f.add_argument("--activity", choices=("perimeter", "medial"), default="perimeter")
+    f.add_argument("--start", choices=("paper", "first-stage"), default="paper",
+                   help="starting globals: the paper's final or first-stage values")
+    f.add_argument("--free", choices=("inner", "passive"), default="inner")
+    f.add_argument("--t-final", type=float, default=11.0)
+    f.add_argument("--rtol", type=float, default=REPLAY_RTOL)
+    f.add_argument("--max-nfev", type=int, default=50, help="optimiser evaluations at most")
+    f.add_argument("--workers", type=int, default=2, help="local dask workers")
+    f.add_argument("--scheduler", help="address of a running dask scheduler")
+    f.add_argument("--out", default="fit_out",
+                   help="output folder: fit.nc, global.json, cells/*.json, the evaluation "
+                        "cache (a rerun with the same folder resumes)")
+    f.set_defaults(func=cmd_fit)
+
+
 #: default tolerance of ``vertexpulse killifish replay`` (mirrors replay.REPLAY_OPTIONS)
 REPLAY_RTOL = 1e-6
 
@@ -216,6 +310,7 @@ def make_parser() -> argparse.ArgumentParser:
 
     add_sweep_parser(sub)
     _add_killifish_parser(sub)
+    _add_fit_parser(sub)
     return p
 
 

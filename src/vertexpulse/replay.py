@@ -380,8 +380,10 @@ def synthetic_tracks(parameters: ReplayParameters = PAPER_PARAMETERS, *, n_cells
         Hours.
     spread : float
         Rate [1/h] of the border's polar spreading.
-    noise : float
-        Relative measurement noise of areas and perimeters.
+    noise : float or (float, float)
+        Relative measurement noise of areas and perimeters (one value for both, or a pair;
+        the killifish data scatter by about 2.4 % in area and 1.1 % in perimeter about a
+        smooth curve, see ``studies/killifish_fit``).
     options : SolverOptions
         Of the generating run.
 
@@ -429,9 +431,11 @@ def synthetic_tracks(parameters: ReplayParameters = PAPER_PARAMETERS, *, n_cells
         raise SolverError(f"synthetic tracks: the generating run failed: {traj.message}")
     areas = np.asarray(ds["area"].values, dtype=float)
     perims = np.asarray(ds["perimeter"].values, dtype=float)
-    if noise:
-        areas = areas * (1.0 + noise * rng.standard_normal(areas.shape))
-        perims = perims * (1.0 + noise * rng.standard_normal(perims.shape))
+    noise_a, noise_p = (noise, noise) if np.ndim(noise) == 0 else noise
+    if noise_a:
+        areas = areas * (1.0 + noise_a * rng.standard_normal(areas.shape))
+    if noise_p:
+        perims = perims * (1.0 + noise_p * rng.standard_normal(perims.shape))
     key = "perimeter" if parameters.activity == "perimeter" else "area"
     pulses = {"perimeter": pulse_table, key: pulse_table}
     return validate_tracks(times, np.asarray(ds["position"].values, dtype=float), cells, pv,

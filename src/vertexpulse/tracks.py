@@ -33,6 +33,10 @@ Dimensions ``time`` (F), ``vertex`` (V), ``cell`` (C), ``max_cell_vertices`` (km
 ``measured_area(time, cell)``, ``measured_perimeter(time, cell)`` : float64, optional,
     ``units = "um2"`` / ``"um"``; NaN where a frame has no measurement.
 ``mesh`` () : int32 UGRID ``mesh_topology`` container naming ``cell_vertices``.
+``pulse_cell``, ``pulse_t0``, ``pulse_duration``, ``pulse_on``, ``pulse_amplitude``,
+``pulse_fraction`` (pulse) : optional pulse table (cell id, start [h], duration dT [h], on flag,
+    C1 [1/h], contracting fraction of dT), the columns of the killifish ``pulsoPer.txt``; read
+    back as ``pulses["perimeter"]``.
 
 Global attributes: ``Conventions = "CF-1.10 UGRID-1.0"``, ``radius`` (fitted sphere radius in µm,
 informational: it is refitted and checked on reading), ``source`` (free text; ``"killifish"`` for
@@ -684,6 +688,16 @@ def tracks_dataset(tracked: TrackedTissue) -> xr.Dataset:
         data_vars["measured_perimeter"] = (("time", "cell"), np.asarray(tracked.perimeters, float),
                                            {"long_name": "measured cell perimeter", "units": "um",
                                             "mesh": "mesh", "location": "face"})
+    table = tracked.pulses.get("perimeter")
+    if table is not None and len(table):
+        for name, unit, long in (("cell", "1", "cell of the pulse"), ("t0", "h", "pulse start"),
+                                 ("duration", "h", "pulse duration dT"),
+                                 ("on", "1", "pulse switched on"),
+                                 ("amplitude", "1/h", "pulse amplitude C1"),
+                                 ("fraction", "1", "contracting fraction of dT")):
+            vals = np.asarray(table[name])
+            vals = vals.astype(np.int8) if name == "on" else vals
+            data_vars[f"pulse_{name}"] = ("pulse", vals, {"units": unit, "long_name": long})
     ds = xr.Dataset(data_vars, coords={
         "time": ("time", np.asarray(tracked.times, float),
                  {"long_name": "time of the tracked frame", "units": "h"}),
@@ -699,7 +713,7 @@ def tracks_dataset(tracked: TrackedTissue) -> xr.Dataset:
 def write_tracks(tracked: TrackedTissue, path) -> Path:
     """Validate and write a tracked tissue, atomically, as netCDF4 (format: module docstring).
 
-    Pulse tables are not part of the format and are not written.
+    The perimeter pulse table (``pulses["perimeter"]``), if any, is written with it.
     """
     validate_tracks(tracked.times, tracked.positions, tracked.cells, tracked.prescribed,
                     border_cells=tracked.border_cells, areas=tracked.areas,
@@ -757,9 +771,25 @@ def read_tracks(path, *, radius_rtol=RADIUS_RTOL) -> TrackedTissue:
     def get(v):
         return np.asarray(ds[v].values, dtype=float) if v in ds.variables else None
 
+    pulses = {}
+    if "pulse_cell" in ds.variables:
+        cols = {}
+        for k in PULSE_DTYPE.names:
+            if f"pulse_{k}" not in ds.variables:
+                raise TissueError(f"{name}: pulse table without 'pulse_{k}'")
+            cols[k] = np.asarray(ds[f"pulse_{k}"].values)
+        table = np.zeros(len(cols["cell"]), dtype=PULSE_DTYPE)
+        for k, v in cols.items():
+            table[k] = v
+        bad = table["cell"][(table["cell"] < 0) | (table["cell"] >= len(cells))]
+        if bad.size:
+            raise TissueError(f"{name}: pulse on unknown cell {int(bad[0])}")
+        pulses["perimeter"] = table
+
     return validate_tracks(np.asarray(ds["time"].values, dtype=float), position, cells,
                            np.flatnonzero(flag != 0), border_cells=border,
                            areas=get("measured_area"), perimeters=get("measured_perimeter"),
+                           pulses=pulses,
                            source=str(ds.attrs.get("source", "")), radius_rtol=radius_rtol,
                            where=name)
 
