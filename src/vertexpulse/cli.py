@@ -111,7 +111,7 @@ def cmd_killifish_replay(args) -> int:
     from dataclasses import replace
 
     from . import io
-    from .replay import PAPER_PARAMETERS, REPLAY_OPTIONS, build_replay, replay
+    from .replay import PAPER_PARAMETERS, build_replay, replay
     from .tracks import read_pulse_table
 
     tracked = _load_tracked(args.data)
@@ -125,7 +125,7 @@ def cmd_killifish_replay(args) -> int:
     params = replace(PAPER_PARAMETERS, activity=args.activity)
     rep = build_replay(tracked, params, t_final=args.t_final, only_cell=args.only_cell,
                        free=args.free, pulse_table=table)
-    options = replace(REPLAY_OPTIONS, method=args.method, rtol=args.rtol, atol=args.rtol)
+    options = _replay_options(args.method, args.rtol, args.dt)
     lay = rep.model.layout
     print(f"vertexpulse: replay of {args.data}: {len(rep.free)} free vertices, "
           f"{len(rep.cells)} modelled cells, {len(rep.pulses)} pulses ({args.activity}), "
@@ -141,6 +141,20 @@ def cmd_killifish_replay(args) -> int:
           f"{ds.attrs['E_frames']})")
     print(f"wrote {out.resolve()}")
     return 0 if traj.success else 1
+
+
+def _replay_options(method: str, rtol: float, dt: float):
+    """Solver options of a replay: IDA as :data:`~vertexpulse.replay.REPLAY_OPTIONS`; CVODE on
+    the constrained ODE needs GMRES with difference-quotient products; Euler uses ``dt``."""
+    from dataclasses import replace
+
+    from .replay import REPLAY_OPTIONS
+
+    kw = dict(method=method, rtol=rtol, atol=rtol, dt=dt)
+    if method.startswith("cvode"):
+        kw.update(linear_solver="gmres", preconditioner="none", jtimes="dq",
+                  constraint="project")
+    return replace(REPLAY_OPTIONS, **kw)
 
 
 def cmd_killifish_plot(args) -> int:
@@ -182,6 +196,7 @@ def _add_killifish_parser(sub):
                    help="integrator (default: IDA on the DAE)")
     r.add_argument("--rtol", type=float, default=REPLAY_RTOL,
                    help=f"relative = absolute tolerance (default {REPLAY_RTOL:g})")
+    r.add_argument("--dt", type=float, default=0.01, help="Euler step [h] (default 0.01)")
     r.set_defaults(func=cmd_killifish_replay)
     pl = ksub.add_parser("plot", help="draw a replay: 15 pulsing cells and the tissue")
     pl.add_argument("replay", help="netCDF written by 'vertexpulse killifish replay'")
@@ -195,7 +210,7 @@ def cmd_fit(args) -> int:
 
     from . import io
     from .fit import FitProblem, compare_activities, fit, fit_cells, fit_dataset
-    from .replay import PAPER_FIRST_STAGE, PAPER_PARAMETERS, REPLAY_OPTIONS
+    from .replay import PAPER_FIRST_STAGE, PAPER_PARAMETERS
     from .sweep import open_client
 
     from .tracks import read_pulse_table
@@ -208,7 +223,7 @@ def cmd_fit(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     base = PAPER_FIRST_STAGE if args.start == "first-stage" else PAPER_PARAMETERS
     base = replace(base, activity=args.activity)
-    options = replace(REPLAY_OPTIONS, rtol=args.rtol, atol=args.rtol)
+    options = _replay_options("ida", args.rtol, 0.01)
     names = tuple(n for n in (args.globals or "").split(",") if n)
     pulse_names = tuple(n for n in (args.pulse_params or "").split(",") if n)
     if not (names or args.compare or pulse_names):

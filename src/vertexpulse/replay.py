@@ -284,6 +284,8 @@ def replay(rep: Replay, options: SolverOptions = REPLAY_OPTIONS, *, progress: bo
         frames = range(1, len(times))
     # a run that stopped early is scored on the frames it reached (E_frames says which)
     frames = [f for f in frames if f <= nt]
+    if len(frames) < 2:          # stopped before the second frame: nothing worth a score
+        frames = []
     e1 = e2 = float("nan")
     if tracked.areas is not None and tracked.perimeters is not None and frames:
         e1, e2 = goodness_of_fit(areas, perims, tracked, frames)
