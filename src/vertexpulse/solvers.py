@@ -309,17 +309,78 @@ class _Guard:
             out[...] = 0.0
 
 
-class CVODESolver(Solver):
+class _SundialsSolver(Solver):
+    """One-step stepping of a scikit-sundae solver (CVODE or IDA) held in ``self._sun``, with
+    ``tstop`` at the segment's end; subclasses build it and map its results to the ODE state
+    (:meth:`_state`)."""
+
+    _name = "SUNDIALS"
+
+    def _check(self, res, t):
+        if not res.success:
+            raise SolverError(f"{self._name} failed at t = {t:.6g}: {res.message} (status "
+                              f"{res.status})", time=t)
+
+    def _sync_counters(self, res):
+        # every call of the model's RHS, difference-quotient Jacobian products included (CVODE's
+        # own nfev leaves those out)
+        self.counters["rhs_evals"] = self._nfev0 + self._model.n_rhs
+        if self._njev0 is not None:
+            self.counters["jac_evals"] = self._njev0 + int(res.njev)
+
+    def _state(self, res):
+        return np.array(res.y[0] if np.ndim(res.y) > 1 else res.y)
+
+    def _call(self, t, method):
+        try:
+            return self._sun.step(t, method=method, tstop=self._t_stop)
+        except (KeyError, RuntimeError, ValueError) as exc:
+            # scikit-sundae 1.2 raises KeyError for return codes it does not name
+            raise SolverError(f"{self._name} failed at t = {self.t:.6g} ({type(exc).__name__}: "
+                              f"{exc}; see SUNDIALS' message above)", time=self.t) from exc
+
+    def step(self):
+        for _ in range(2):
+            # After an interpolating call, the first one-step call returns the time already
+            # reached without stepping; the second call takes the step.
+            res = self._call(self._t_stop, "onestep")
+            self._sync_counters(res)
+            if self.error is None:
+                self._check(res, self.t)
+            t_new = float(np.ravel(res.t)[0])
+            if t_new > self.t or self.error is not None:
+                break
+        self.t = t_new
+        if self.t > self._t_stop or math.isclose(self.t, self._t_stop, rel_tol=1e-14,
+                                                   abs_tol=1e-14):
+            self.t = self._t_stop
+        self.y = self._state(res)
+        self.counters["steps"] += 1
+        self._record_drift(self._model, self.y)
+        return self.t
+
+    def interpolate(self, t):
+        if t == self.t:
+            return self._output(self._model, self.y.copy())
+        res = self._call(t, "normal")
+        self._sync_counters(res)
+        self._check(res, t)
+        return self._output(self._model, self._state(res))
+
+
+class CVODESolver(_SundialsSolver):
     """SUNDIALS CVODE (variable order, variable step BDF or Adams) via scikit-sundae.
 
     The solver is rebuilt at every segment start (``init_step``) so that it never steps across a
     breakpoint; ``tstop`` stops it exactly at the segment's end.
     """
 
+    _name = "CVODE"
+
     def __init__(self, options: SolverOptions):
         super().__init__(options)
         self.counters.update({"prec_setups": 0, "prec_solves": 0, "jtimes": 0})
-        self._cvode = None
+        self._sun = None
         self._model = None
 
     def _build(self, model):
@@ -419,62 +480,19 @@ class CVODESolver(Solver):
         return CVODEJacTimes(setup, solve)
 
     def start(self, model, t0, y0, t_stop):
-        if self._cvode is None or model is not self._model:
-            self._cvode = self._build(model)
+        if self._sun is None or model is not self._model:
+            self._sun = self._build(model)
             self._model = model
         self._nfev0 = self.counters["rhs_evals"] - model.n_rhs
         self._njev0 = self.counters["jac_evals"] if self.options.linear_solver != "gmres" else None
         y0 = self._prepare_constraint(model, y0)
-        res = self._cvode.init_step(t0, y0)
+        res = self._sun.init_step(t0, y0)
         self._check(res, t0)
         self._t_stop = t_stop
         self.t = t0
         self.y = y0
 
-    _name = "CVODE"
-
-    def _check(self, res, t):
-        if not res.success:
-            raise SolverError(f"{self._name} failed at t = {t:.6g}: {res.message} (status "
-                              f"{res.status})", time=t)
-
-    def _sync_counters(self, res):
-        # every call of the model's RHS, difference-quotient Jacobian products included (CVODE's
-        # own nfev leaves those out)
-        self.counters["rhs_evals"] = self._nfev0 + self._model.n_rhs
-        if self._njev0 is not None:
-            self.counters["jac_evals"] = self._njev0 + int(res.njev)
-
-    def step(self):
-        for _ in range(2):
-            # After an interpolating call, CVODE's first one-step call returns the time it had
-            # already reached without stepping; the second call takes the step.
-            res = self._cvode.step(self._t_stop, method="onestep", tstop=self._t_stop)
-            self._sync_counters(res)
-            if self.error is None:
-                self._check(res, self.t)
-            t_new = float(np.ravel(res.t)[0])
-            if t_new > self.t or self.error is not None:
-                break
-        self.t = t_new
-        if self.t > self._t_stop or math.isclose(self.t, self._t_stop, rel_tol=1e-14,
-                                                   abs_tol=1e-14):
-            self.t = self._t_stop
-        self.y = np.array(res.y[0] if np.ndim(res.y) > 1 else res.y)
-        self.counters["steps"] += 1
-        self._record_drift(self._model, self.y)
-        return self.t
-
-    def interpolate(self, t):
-        if t == self.t:
-            return self._output(self._model, self.y.copy())
-        res = self._cvode.step(t, method="normal", tstop=self._t_stop)
-        self._sync_counters(res)
-        self._check(res, t)
-        return self._output(self._model, np.array(res.y[0] if np.ndim(res.y) > 1 else res.y))
-
-
-class IDASolver(Solver):
+class IDASolver(_SundialsSolver):
     """SUNDIALS IDA (variable-order BDF for DAEs) via scikit-sundae, on the differential-algebraic
     form of a constrained model (:class:`~vertexpulse.sphere_model.SphereModel`).
 
@@ -493,7 +511,7 @@ class IDASolver(Solver):
 
     def __init__(self, options: SolverOptions):
         super().__init__(options)
-        self._ida = None
+        self._sun = None
         self._model = None
 
     def _build(self, model):
@@ -538,57 +556,22 @@ class IDASolver(Solver):
 
     def start(self, model, t0, y0, t_stop):
         y0 = self._prepare_constraint(model, y0)       # sets the stabilisation _build reads
-        if self._ida is None or model is not self._model:
-            self._ida = self._build(model)
+        if self._sun is None or model is not self._model:
+            self._sun = self._build(model)
             self._model = model
         self._nfev0 = self.counters["rhs_evals"] - model.n_rhs
         self._njev0 = self.counters["jac_evals"] if self.options.linear_solver != "gmres" else None
         Y0, Yp0 = model.consistent_state(t0, y0)
-        res = self._ida.init_step(t0, Y0, Yp0)
+        res = self._sun.init_step(t0, Y0, Yp0)
         self._check(res, t0)
         self._t_stop = t_stop
         self.t = t0
         self.y = y0
 
     _name = "IDA"
-    _check = CVODESolver._check
-    _sync_counters = CVODESolver._sync_counters
 
     def _state(self, res):
-        Y = np.array(res.y[0] if np.ndim(res.y) > 1 else res.y)
-        return Y[: self._n]
-
-    def step(self):
-        for _ in range(2):
-            # as for CVODE: after an interpolating call the first one-step call may not step
-            try:
-                res = self._ida.step(self._t_stop, method="onestep", tstop=self._t_stop)
-            except (KeyError, RuntimeError, ValueError) as exc:
-                # scikit-sundae 1.2 raises KeyError for IDA return codes it does not name
-                raise SolverError(f"IDA failed at t = {self.t:.6g} ({type(exc).__name__}: "
-                                  f"{exc}; see SUNDIALS' message above)", time=self.t) from exc
-            self._sync_counters(res)
-            if self.error is None:
-                self._check(res, self.t)
-            t_new = float(np.ravel(res.t)[0])
-            if t_new > self.t or self.error is not None:
-                break
-        self.t = t_new
-        if self.t > self._t_stop or math.isclose(self.t, self._t_stop, rel_tol=1e-14,
-                                                   abs_tol=1e-14):
-            self.t = self._t_stop
-        self.y = self._state(res)
-        self.counters["steps"] += 1
-        self._record_drift(self._model, self.y)
-        return self.t
-
-    def interpolate(self, t):
-        if t == self.t:
-            return self._output(self._model, self.y.copy())
-        res = self._ida.step(t, method="normal", tstop=self._t_stop)
-        self._sync_counters(res)
-        self._check(res, t)
-        return self._output(self._model, self._state(res))
+        return super()._state(res)[: self._n]
 
 
 def make_solver(options: SolverOptions) -> Solver:

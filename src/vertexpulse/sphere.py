@@ -188,29 +188,10 @@ def area_hessian_blocks(P: np.ndarray) -> np.ndarray:
     """
     n_c, k, _ = P.shape
     a = np.arange(k)
-    nxt, prv = (a + 1) % k, (a - 1) % k
-    m = P.mean(axis=1)
-    rho = np.sqrt(np.einsum("ca,ca->c", m, m))
-    nv = m / rho[:, None]
-    q = P - P[:, :1]
-    S = 0.5 * _cross(q, q[:, nxt]).sum(axis=1)
-    sn = np.einsum("ca,ca->c", S, nv)
-    eye = np.eye(3)
-    nn = nv[:, :, None] * nv[:, None, :]
-    Hn = -(S[:, :, None] * nv[:, None, :] + nv[:, :, None] * S[:, None, :]
-           + sn[:, None, None] * (eye - 3 * nn)) / (rho ** 2)[:, None, None]
-    N = (eye - nn) / rho[:, None, None]
-    w = P[:, nxt] - P[:, prv]
-    # N D_b / k with D_b = -1/2 [w_b]_x:  N [w]_x has columns N (w x e_j)
-    ND = -0.5 / k * np.matmul(N[:, None], _skew(w))             # (n, k, 3, 3)
-    B = np.empty((n_c, k, k, 3, 3))
-    B[...] = (Hn / k ** 2)[:, None, None]
-    B += ND[:, None, :]
-    B += ND.transpose(0, 1, 3, 2)[:, :, None]
-    sk = 0.5 * _skew(nv)                                         # (n, 3, 3)
-    B[:, a, nxt] -= sk[:, None]
-    B[:, nxt, a] += sk[:, None]
-    return B
+    mask = np.ones((n_c, k), dtype=bool)
+    nxt = np.broadcast_to((a + 1) % k, (n_c, k))
+    prv = np.broadcast_to((a - 1) % k, (n_c, k))
+    return _padded_area_hessian(P, mask, nxt, prv)
 
 
 def _padded_area_hessian(P, mask, nxt, prv):
