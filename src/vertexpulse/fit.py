@@ -50,7 +50,7 @@ GLOBAL_NAMES = ("K_A_l0sq", "K_P", "nu_A", "nu_P", "m_A", "m_P", "J")
 PULSE_NAMES = ("amplitude", "t0", "duration", "fraction")
 #: Bounds of each parameter (rates in 1/h, times in h, J in um/h).
 DEFAULT_BOUNDS = {"K_A_l0sq": (0.0, 100.0), "K_P": (0.0, 100.0), "nu_A": (0.0, 50.0),
-                  "nu_P": (0.0, 50.0), "m_A": (-1.0, 1.0), "m_P": (-1.0, 1.0), "J": (0.0, 1e3),
+                  "nu_P": (0.0, 50.0), "m_A": (0.0, 1.0), "m_P": (0.0, 1.0), "J": (0.0, 1e3),
                   "amplitude": (0.0, 5.0), "t0": (-1e3, 1e3), "duration": (0.05, 1e3),
                   "fraction": (0.05, 0.95)}
 
