@@ -238,7 +238,7 @@ def cmd_fit(args) -> int:
             print(f"vertexpulse: global fit of {list(names)} on {len(prob.cells)} cells x "
                   f"{len(prob.frames)} frames ({args.free} vertices free)", file=sys.stderr)
             g = fit(prob, client=client, cache=out / "global_cache.npz", progress=progress,
-                    max_nfev=args.max_nfev)
+                    max_nfev=args.max_nfev, gradient=args.gradient)
             (out / "global.json").write_text(json.dumps(g.to_dict(), indent=1))
             print(f"E1 + E2: start {g.cost0:.6g} -> fit {g.cost:.6g} ({g.n_evaluations} "
                   f"replays; {g.message})")
@@ -290,6 +290,10 @@ def _add_fit_parser(sub):
     f.add_argument("--t-final", type=float, default=11.0)
     f.add_argument("--rtol", type=float, default=REPLAY_RTOL)
     f.add_argument("--max-nfev", type=int, default=50, help="optimiser evaluations at most")
+    f.add_argument("--gradient", choices=("fd", "sensitivity"), default="fd",
+                   help="Jacobian of the global fit: forward differences on the workers "
+                        "(default, faster here: benchmarks/bench_gradients.py) or forward "
+                        "sensitivities through the exact Jacobian")
     f.add_argument("--workers", type=int, default=2, help="local dask workers")
     f.add_argument("--scheduler", help="address of a running dask scheduler")
     f.add_argument("--out", default="fit_out",

@@ -329,7 +329,7 @@ class FitResult:
 
 def fit(problem: FitProblem, x0=None, *, client=None, cache=None, diff_step: float = 1e-3,
         max_nfev: int = 50, ftol: float = 1e-6, xtol: float = 1e-6,
-        progress: bool = False) -> FitResult:
+        progress: bool = False, gradient: str = "fd") -> FitResult:
     """Fit ``problem`` by bounded least squares (module docstring).
 
     Parameters
@@ -347,6 +347,11 @@ def fit(problem: FitProblem, x0=None, *, client=None, cache=None, diff_step: flo
         Of ``scipy.optimize.least_squares``.
     progress : bool
         tqdm bar over replays.
+    gradient : {"fd", "sensitivity"}
+        Jacobian by forward differences (``k`` extra replays, in parallel on ``client``) or by
+        forward sensitivities through the exact Jacobian (one augmented integration,
+        :mod:`vertexpulse.sensitivity`; globals and pulse amplitudes only).
+        ``benchmarks/bench_gradients.py`` measures which is faster.
     """
     from scipy.optimize import least_squares
 
@@ -379,8 +384,17 @@ def fit(problem: FitProblem, x0=None, *, client=None, cache=None, diff_step: flo
     def fun(x):
         return batch([np.array(x, dtype=float)])[0]
 
+    if gradient not in ("fd", "sensitivity"):
+        raise SceneError(f"gradient must be 'fd' or 'sensitivity', got {gradient!r}")
+
     def jac(x):
         x = np.array(x, dtype=float)
+        if gradient == "sensitivity":
+            from .sensitivity import sensitivity_jacobian
+
+            _, J, _ = sensitivity_jacobian(problem, x)
+            count["runs"] += 1
+            return J
         f0 = fun(x)
         h = diff_step * np.maximum(np.abs(x), 1e-2)
         xs = []
