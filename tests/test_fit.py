@@ -334,3 +334,27 @@ def test_cli_fit_and_resume(tmp_path, capsys):
     assert "(0 replays" in text2
     assert (out / "global_cache.npz").stat().st_mtime_ns == stamp
     assert float(re.search(r"K_P = ([0-9.eE+-]+)", text2).group(1)) == k_p
+
+
+def test_sensitivity_jacobian_matches_central_differences(one_pulse):
+    """Forward sensitivities through the exact DAE Jacobian (globals and a pulse amplitude)
+    agree with central differences of whole replays (measured: 1.5e-4 relative per column on
+    the 48-cell cap; tolerance 1e-2, the central differences' own error at step 1e-4 with the
+    replays' rtol 1e-6 being ~1e-3)."""
+    from vertexpulse.sensitivity import sensitivity_jacobian
+
+    tracks = one_pulse
+    prob = FitProblem(tracks, PAPER_PARAMETERS, global_names=("K_P", "nu_A"),
+                      pulse_names=("amplitude",), t_final=2.0)
+    x = prob.x0()
+    r, J, info = sensitivity_jacobian(prob, x)
+    assert info["status"] == "success"
+    np.testing.assert_allclose(r, prob.residuals(x), rtol=0, atol=1e-3 * np.abs(r).max())
+    for j in range(len(x)):
+        h = 1e-4 * max(abs(x[j]), 1e-2)
+        e = np.eye(len(x))[j] * h
+        col = (prob.residuals(x + e) - prob.residuals(x - e)) / (2 * h)
+        assert np.abs(J[:, j] - col).max() < 1e-2 * np.abs(col).max()
+    with pytest.raises(SceneError, match="moves breakpoints"):
+        sensitivity_jacobian(FitProblem(tracks, PAPER_PARAMETERS, pulse_names=("t0",),
+                                        t_final=2.0), np.array([0.5]))
