@@ -285,8 +285,10 @@ class FitResult:
         return len(self.x)
 
     def covariance(self) -> np.ndarray:
-        """``s^2 (J^T J)^+`` with ``s^2 = |r|^2 / (n - k)`` (pseudo-inverse: unidentifiable
-        directions get infinite variance... reported as NaN)."""
+        """``s^2 (J^T J)^{-1}`` with ``s^2 = |r|^2 / (n - k)``, shape (k, k); NaN when
+        ``J^T J`` is singular (a parameter the data do not determine). It assumes independent
+        residuals of one variance: tracked areas are correlated in time, so the intervals it
+        gives are optimistic (``studies/killifish_fit``)."""
         J = self.jac
         s2 = self.cost / max(1, self.n - self.k)
         jtj = J.T @ J

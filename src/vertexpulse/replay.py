@@ -107,6 +107,8 @@ class Replay:
         In tracked cell ids.
     parameters : ReplayParameters
     t_final : float
+    only_cell : int or None
+    free_mode : {"inner", "passive"}
     """
 
     tracked: TrackedTissue
@@ -117,6 +119,8 @@ class Replay:
     pulses: tuple
     parameters: ReplayParameters
     t_final: float
+    only_cell: int | None = None
+    free_mode: str = "inner"
 
     @property
     def frame_times(self) -> np.ndarray:
@@ -232,7 +236,8 @@ def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = PAPER_PA
     g0 = sphere_geometry(tracked.positions[0][vertices][topo.corner_vertex], topo)
     model = SphereModel(tissue, energy, protocol, motion, A0_init=g0.area, P0_init=g0.perimeter)
     model.cell_ids, model.vertex_ids = cells, vertices
-    return Replay(tracked, model, cells, vertices, free, tuple(pulses), p, float(t_final))
+    return Replay(tracked, model, cells, vertices, free, tuple(pulses), p, float(t_final),
+                  None if only_cell is None else int(only_cell), free)
 
 
 def replay(rep: Replay, options: SolverOptions = REPLAY_OPTIONS, *, progress: bool = False,
@@ -347,9 +352,9 @@ def replay(rep: Replay, options: SolverOptions = REPLAY_OPTIONS, *, progress: bo
                      "Conventions": "CF-1.8 UGRID-1.0", "source": tracked.source,
                      "E1": e1, "E2": e2, "E_frames": f"{frames[0]}..{frames[-1]}" if frames
                      else "", "t_final_h": rep.t_final, "sphere_radius_um": float(tracked.radius),
-                     "only_cell": -1 if len(rep.free) == len(np.setdiff1d(
-                         np.arange(tracked.n_vertices), tracked.prescribed))
-                     else int(rep.cells[0]) if len(rep.cells) == 1 else -2})
+                     "only_cell": -1 if rep.only_cell is None else rep.only_cell,
+                     "free_vertices": "only_cell" if rep.only_cell is not None
+                     else rep.free_mode})
     for k, v in asdict(rep.parameters).items():
         ds.attrs[f"param_{k}"] = v
     return traj, ds
