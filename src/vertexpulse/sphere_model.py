@@ -164,10 +164,10 @@ class SphereModel(VertexModel):
 
         ``F_r = r' - f - lambda r`` with ``f = -grad E``; ``F_X0 = X0' - (rate of X0)``;
         ``F_lambda = r . (f + lambda r) + gamma (|r|^2 - R^2) / 2``: Eq. (2) with ``r'`` taken
-        from Eq. (1), the semi-explicit index-1 form. Writing ``r . r'`` with IDA's ``r'``
-        instead ties the multipliers to ``c_j r'``, whose round-off grows like ``eps / h``
-        and drove IDA to thousands of steps per segment at rtol = 1e-10 (measured on the 99-cell
-        cap); this form keeps ``lambda`` a function of the positions alone.
+        from Eq. (1), the semi-explicit index-1 form, so that ``lambda`` is a function of the
+        positions alone (with IDA's ``r'`` instead it would carry ``c_j`` times its round-off).
+        Large ``gamma`` still makes tight tolerances expensive (``studies/sphere``: ``gamma =
+        1e4`` at rtol 1e-10 stalls).
         """
         dl = self.dae_layout
         n = self.layout.size
