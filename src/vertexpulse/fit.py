@@ -189,19 +189,30 @@ class FitProblem:
         return self.residuals_of(ds)
 
     def residuals_of(self, ds) -> np.ndarray:
+        """Residuals of a replay dataset (its ``area`` and ``perimeter``)."""
+        return self.residuals_from(ds["area"].values, ds["perimeter"].values)
+
+    def scales(self) -> tuple[np.ndarray, np.ndarray, float, float]:
+        """0-based scored frames, scored cells, and the divisors ``A_bar sqrt(N)``,
+        ``P_bar sqrt(N)`` of the area and perimeter residuals."""
         tr = self.tracked
         f = np.asarray(self.frames) - 1
         c = np.asarray(self.cells)
-        n = len(f) * len(c)
-        a_bar = float(np.mean(tr.areas[0]))
-        p_bar = float(np.mean(tr.perimeters[0]))
+        root_n = np.sqrt(len(f) * len(c))
+        return (f, c, float(np.mean(tr.areas[0])) * root_n,
+                float(np.mean(tr.perimeters[0])) * root_n)
+
+    def residuals_from(self, areas, perimeters) -> np.ndarray:
+        """Residuals of simulated areas and perimeters (frames, cells) of the tracked tissue; a
+        run that stopped early holds its last frame."""
+        tr = self.tracked
+        f, c, sa, sp = self.scales()
         out = []
-        for sim, exp, bar in ((ds["area"].values, tr.areas, a_bar),
-                              (ds["perimeter"].values, tr.perimeters, p_bar)):
+        for sim, exp, scale in ((areas, tr.areas, sa), (perimeters, tr.perimeters, sp)):
             sim = np.asarray(sim, dtype=float)
             if sim.shape[0] < f.max() + 1:          # stopped early: hold the last frame
                 sim = np.concatenate([sim, np.repeat(sim[-1:], f.max() + 1 - sim.shape[0], 0)])
-            d = (sim[np.ix_(f, c)] - exp[np.ix_(f, c)]) / (bar * np.sqrt(n))
+            d = (sim[np.ix_(f, c)] - exp[np.ix_(f, c)]) / scale
             out.append(np.nan_to_num(d.ravel(), nan=0.0))
         return np.concatenate(out)
 

@@ -197,13 +197,6 @@ def sensitivity_jacobian(problem, x):
     wall = time.perf_counter() - wall0
     # residuals and their derivatives at the frames reached
     tr = problem.tracked
-    frames = np.asarray(problem.frames) - 1
-    cells = np.asarray(problem.cells)
-    n = len(frames) * len(cells)
-    a_bar = float(np.mean(tr.areas[0]))
-    p_bar = float(np.mean(tr.perimeters[0]))
-    local = -np.ones(tr.n_cells, dtype=np.int64)
-    local[rep.cells] = np.arange(len(rep.cells))
     from .tracks import fan_areas_perimeters
 
     nrec = len(rec)
@@ -234,11 +227,9 @@ def sensitivity_jacobian(problem, x):
                                                  topo.cell_offsets[:-1])
             dP[f, rep.cells, j] = np.add.reduceat(np.einsum("ka,ka->k", geo.grad_perimeter, sc),
                                                  topo.cell_offsets[:-1])
-    r = np.concatenate([((sim_a[np.ix_(frames, cells)] - tr.areas[np.ix_(frames, cells)])
-                         / (a_bar * np.sqrt(n))).ravel(),
-                        ((sim_p[np.ix_(frames, cells)] - tr.perimeters[np.ix_(frames, cells)])
-                         / (p_bar * np.sqrt(n))).ravel()])
-    J = np.concatenate([(dA[np.ix_(frames, cells)] / (a_bar * np.sqrt(n))).reshape(-1, k),
-                        (dP[np.ix_(frames, cells)] / (p_bar * np.sqrt(n))).reshape(-1, k)])
-    return np.nan_to_num(r), J, {"wall": wall, "status": status, "frames_reached": nrec}
+    r = problem.residuals_from(sim_a, sim_p)
+    frames, cells, sa, sp_ = problem.scales()
+    J = np.concatenate([(dA[np.ix_(frames, cells)] / sa).reshape(-1, k),
+                        (dP[np.ix_(frames, cells)] / sp_).reshape(-1, k)])
+    return r, J, {"wall": wall, "status": status, "frames_reached": nrec}
 
