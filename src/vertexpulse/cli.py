@@ -143,13 +143,16 @@ def cmd_killifish_replay(args) -> int:
     return 0 if traj.success else 1
 
 
-def _replay_options(method: str, rtol: float, dt: float):
-    """Solver options of a replay: IDA as :data:`~vertexpulse.replay.REPLAY_OPTIONS`; CVODE on
-    the constrained ODE needs GMRES with difference-quotient products; Euler uses ``dt``."""
+def _replay_options(method: str, rtol: float | None, dt: float):
+    """Solver options of a replay: IDA as :data:`~vertexpulse.replay.REPLAY_OPTIONS` (its rtol
+    when ``rtol`` is None); CVODE on the constrained ODE needs GMRES with difference-quotient
+    products; Euler uses ``dt``."""
     from dataclasses import replace
 
     from .replay import REPLAY_OPTIONS
 
+    if rtol is None:
+        rtol = REPLAY_OPTIONS.rtol
     kw = dict(method=method, rtol=rtol, atol=rtol, dt=dt)
     if method.startswith("cvode"):
         kw.update(linear_solver="gmres", preconditioner="none", jtimes="dq",
@@ -194,8 +197,9 @@ def _add_killifish_parser(sub):
     r.add_argument("--method", default="ida", choices=("ida", "cvode-bdf", "cvode-adams",
                                                        "euler"),
                    help="integrator (default: IDA on the DAE)")
-    r.add_argument("--rtol", type=float, default=REPLAY_RTOL,
-                   help=f"relative = absolute tolerance (default {REPLAY_RTOL:g})")
+    r.add_argument("--rtol", type=float,
+                   help="relative = absolute tolerance (default: that of "
+                        "vertexpulse.replay.REPLAY_OPTIONS)")
     r.add_argument("--dt", type=float, default=0.01, help="Euler step [h] (default 0.01)")
     r.set_defaults(func=cmd_killifish_replay)
     pl = ksub.add_parser("plot", help="draw a replay: 15 pulsing cells and the tissue")
@@ -210,9 +214,9 @@ def cmd_fit(args) -> int:
 
     from . import io
     from .fit import FitProblem, compare_activities, fit, fit_cells, fit_dataset
+    from .io import atomic_path
     from .replay import PAPER_FIRST_STAGE, PAPER_PARAMETERS
     from .sweep import open_client
-
     from .tracks import read_pulse_table
 
     tracked = _load_tracked(args.data)
@@ -239,7 +243,8 @@ def cmd_fit(args) -> int:
                   f"{len(prob.frames)} frames ({args.free} vertices free)", file=sys.stderr)
             g = fit(prob, client=client, cache=out / "global_cache.npz", progress=progress,
                     max_nfev=args.max_nfev, gradient=args.gradient)
-            (out / "global.json").write_text(json.dumps(g.to_dict(), indent=1))
+            with atomic_path(out / "global.json") as tmp:
+                Path(tmp).write_text(json.dumps(g.to_dict(), indent=1))
             print(f"E1 + E2: start {g.cost0:.6g} -> fit {g.cost:.6g} ({g.n_evaluations} "
                   f"replays; {g.message})")
             for row in g.table():
@@ -288,7 +293,8 @@ def _add_fit_parser(sub):
                    help="starting globals: the paper's final or first-stage values")
     f.add_argument("--free", choices=("inner", "passive"), default="inner")
     f.add_argument("--t-final", type=float, default=11.0)
-    f.add_argument("--rtol", type=float, default=REPLAY_RTOL)
+    f.add_argument("--rtol", type=float,
+                   help="tolerance of every replay (default: the replay's own)")
     f.add_argument("--max-nfev", type=int, default=50, help="optimiser evaluations at most")
     f.add_argument("--gradient", choices=("fd", "sensitivity"), default="fd",
                    help="Jacobian of the global fit: forward differences on the workers "
@@ -300,10 +306,6 @@ def _add_fit_parser(sub):
                    help="output folder: fit.nc, global.json, cells/*.json, the evaluation "
                         "cache (a rerun with the same folder resumes)")
     f.set_defaults(func=cmd_fit)
-
-
-#: default tolerance of ``vertexpulse killifish replay`` (mirrors replay.REPLAY_OPTIONS)
-REPLAY_RTOL = 1e-6
 
 
 def make_parser() -> argparse.ArgumentParser:

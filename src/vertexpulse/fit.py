@@ -368,6 +368,8 @@ def fit(problem: FitProblem, x0=None, *, client=None, cache=None, diff_step: flo
     """
     from scipy.optimize import least_squares
 
+    if gradient not in ("fd", "sensitivity"):
+        raise SceneError(f"gradient must be 'fd' or 'sensitivity', got {gradient!r}")
     lo, hi = problem.bounds_arrays()
     x0 = problem.x0() if x0 is None else np.asarray(x0, dtype=float)
     x0 = np.clip(x0, lo, hi)
@@ -378,11 +380,14 @@ def fit(problem: FitProblem, x0=None, *, client=None, cache=None, diff_step: flo
         from tqdm.auto import tqdm
         bar = tqdm(desc="replays", unit="run")
 
+    # the problem (with its tracked tissue) goes to the workers once, not with every task
+    shipped = client.scatter(problem, broadcast=True) if client is not None else None
+
     def batch(xs):
         todo = [x for x in xs if store.get(x) is None]
         if todo:
             if client is not None and len(todo) > 1:
-                futs = client.map(_evaluate, [problem] * len(todo), todo, pure=False)
+                futs = client.map(_evaluate, [shipped] * len(todo), todo, pure=False)
                 res = client.gather(futs)
             else:
                 res = [problem.residuals(x) for x in todo]
@@ -396,9 +401,6 @@ def fit(problem: FitProblem, x0=None, *, client=None, cache=None, diff_step: flo
 
     def fun(x):
         return batch([np.array(x, dtype=float)])[0]
-
-    if gradient not in ("fd", "sensitivity"):
-        raise SceneError(f"gradient must be 'fd' or 'sensitivity', got {gradient!r}")
 
     def jac(x):
         x = np.array(x, dtype=float)

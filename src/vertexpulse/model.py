@@ -278,6 +278,10 @@ class VertexModel:
         The contributions are written into one buffer kept between calls (the assembler copies
         them into the CSC data), ``-H`` straight from the energy.
         """
+        return self._jacobian_values(t, y)[0]
+
+    def _jacobian_values(self, t: float, y: np.ndarray):
+        """:meth:`jacobian_values` and the energy state it was computed from."""
         self.n_jac += 1
         lay = self.layout
         pr = self.protocol
@@ -300,7 +304,7 @@ class VertexModel:
             buf[i + K2:i + 2 * K2] = (act * nu) * grad.ravel()
             buf[i + 2 * K2:i + 2 * K2 + C] = -act * nu
             i += 2 * K2 + C
-        return buf
+        return buf, st
 
     def jacobian(self, t: float, y: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """CSC data of ``df/dy`` in the order of :attr:`jacobian_pattern`, shape (nnz,)."""

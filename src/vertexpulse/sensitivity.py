@@ -34,6 +34,7 @@ import scipy.sparse as sp
 
 from .errors import SceneError, SolverError
 from .replay import build_replay
+from .solvers import IDASolver, prepare_start, state_atol
 
 __all__ = ["sensitivity_jacobian"]
 
@@ -91,11 +92,9 @@ def sensitivity_jacobian(problem, x):
     sizes = pat.nnz
     err = {}
 
-    def set_gamma(model):
-        model.stabilisation = opt.stabilisation if opt.drift_control == "stabilise" else 0.0
-
-    for mm in [m] + others:
-        set_gamma(mm)
+    y = m.initial_state()
+    for mo in others:                       # same stabilisation on every model
+        prepare_start(opt, mo, y)
 
     def f_theta(t, Y, Yp):
         base = m.residual(t, Y, Yp)
@@ -124,10 +123,8 @@ def sensitivity_jacobian(problem, x):
             err.setdefault("e", exc)
             JJ[:] = 0.0
 
-    scale_a = float(np.mean(np.abs(m.A0_init))) if dl.evolve_A0 else 1.0
-    scale_p = float(np.mean(np.abs(m.P0_init))) if dl.evolve_P0 else 1.0
-    atol1 = dl.atol(opt.atol, opt.atol * scale_a, opt.atol * scale_p,
-                    max(opt.atol / m.radius, 10 * m.stabilisation * np.finfo(float).eps))
+    y = prepare_start(opt, m, y)
+    atol1 = state_atol(opt, m, dl, IDASolver.multiplier_atol(opt, m))
     atol = np.concatenate([atol1] + [atol1 * 1e3] * k)      # sensitivities: looser, no control
     alg = np.concatenate([mult + j * N for j in range(k + 1)])
     with warnings.catch_warnings():
@@ -136,7 +133,7 @@ def sensitivity_jacobian(problem, x):
                                sparsity=big, jacfn=jacfn, algebraic_idx=alg,
                                max_num_steps=5_000)
     wall0 = time.perf_counter()
-    y = m.initial_state()
+    min_edge = 1e-6 * float(np.mean(m.geometry(m.tissue.vertices).length))
     S = np.zeros((k, N))
     rec = {}
     status = "success"
@@ -145,7 +142,7 @@ def sensitivity_jacobian(problem, x):
         y = m.begin_segment(a, b, y)
         for mo in others:
             mo.begin_segment(a, b, y)
-        y = m.project(y) if opt.drift_control != "stabilise" else y
+        y = prepare_start(opt, m, y)
         Y, Yp = m.consistent_state(a, y)
         # sensitivities: differential part carried, multipliers from the algebraic rows
         J0 = m.residual_jacobian_matrix(a, Y, Yp, 0.0).tocsr()
@@ -190,7 +187,7 @@ def sensitivity_jacobian(problem, x):
             yend = rec[kk - 1]
         y = yend[:n_ode].copy()
         S = yend[N:].reshape(k, N).copy()
-        msg = m.check_state(b, y, 1e-6 * float(np.mean(m.geometry(m.tissue.vertices).length)))
+        msg = m.check_state(b, y, min_edge)
         if msg is not None:
             status = msg
             break
@@ -206,7 +203,7 @@ def sensitivity_jacobian(problem, x):
     dP = np.zeros_like(dA)
     topo = m.topology
     cv = topo.corner_vertex
-    free_local = np.flatnonzero(np.isin(np.arange(m.tissue.n_vertices), m.tissue.free))
+    free = m.tissue.free                     # in the order of the state's position block
     for f in range(len(outs)):
         g = rec[min(f, nrec - 1)]
         yf = g[:n_ode]
@@ -221,7 +218,7 @@ def sensitivity_jacobian(problem, x):
         geo = m.geometry(rloc)
         for j in range(k):
             sv = np.zeros((m.tissue.n_vertices, 3))
-            sv[free_local] = g[(j + 1) * N:(j + 1) * N + dl.positions.stop].reshape(-1, 3)
+            sv[free] = g[(j + 1) * N:(j + 1) * N + dl.positions.stop].reshape(-1, 3)
             sc = sv[cv]
             dA[f, rep.cells, j] = np.add.reduceat(np.einsum("ka,ka->k", geo.grad_area, sc),
                                                  topo.cell_offsets[:-1])

@@ -149,6 +149,27 @@ class SolverOptions:
         return f"{self.method}/{ls}"
 
 
+def state_atol(options: SolverOptions, model, layout=None, multipliers: float | None = None):
+    """Per-unknown absolute tolerances: ``atol`` on positions, scaled by the mean initial
+    ``A0`` / ``P0`` on those blocks, ``multipliers`` on a DAE's multipliers; shape
+    (layout.size,) (default layout: the model's)."""
+    lay = model.layout if layout is None else layout
+    scale_a = float(np.mean(np.abs(model.A0_init))) if lay.evolve_A0 else 1.0
+    scale_p = float(np.mean(np.abs(model.P0_init))) if lay.evolve_P0 else 1.0
+    return lay.atol(options.atol, options.atol * scale_a, options.atol * scale_p, multipliers)
+
+
+def prepare_start(options: SolverOptions, model, y0) -> np.ndarray:
+    """The state a segment starts from, as ``options`` hold a constrained model on its manifold:
+    sets ``model.stabilisation`` (``gamma`` when stabilising, else 0) and projects ``y0``
+    unless stabilising. A copy of ``y0`` for an unconstrained model."""
+    if not model.constrained:
+        return np.array(y0, dtype=float)
+    mode = options.drift_control
+    model.stabilisation = options.stabilisation if mode == "stabilise" else 0.0
+    return np.array(y0, dtype=float) if mode == "stabilise" else model.project(y0)
+
+
 class Solver:
     """Base class; see the module docstring for the contract."""
 
@@ -162,21 +183,15 @@ class Solver:
         self.max_drift = 0.0
 
     def _prepare_constraint(self, model, y0):
-        """Set the model's stabilisation and project ``y0`` as the options ask; returns the
-        state to start from."""
-        if not getattr(model, "constrained", False):
-            return np.array(y0, dtype=float)
-        mode = self.options.drift_control
-        model.stabilisation = self.options.stabilisation if mode == "stabilise" else 0.0
-        return np.array(y0, dtype=float) if mode == "stabilise" else model.project(y0)
+        return prepare_start(self.options, model, y0)
 
     def _record_drift(self, model, y):
-        if getattr(model, "constrained", False):
+        if model.constrained:
             self.max_drift = max(self.max_drift, model.drift(y))
 
     def _output(self, model, y):
         """An output state: projected when the options project."""
-        if getattr(model, "constrained", False) and self.options.drift_control != "stabilise":
+        if model.constrained and self.options.drift_control != "stabilise":
             return model.project(y)
         return y
 
@@ -216,7 +231,7 @@ class EulerSolver(Solver):
         self._t_stop = t_stop
         self.t = t0
         self.y = self._prepare_constraint(model, y0)
-        self._constrained = getattr(model, "constrained", False)
+        self._constrained = model.constrained
         self._y_prev, self._t_prev = self.y.copy(), t0
         self._f = np.empty_like(self.y)
 
@@ -258,7 +273,7 @@ class EulerSolver(Solver):
             return self.y.copy()
         w = (t - self._t_prev) / (self.t - self._t_prev)
         y = (1.0 - w) * self._y_prev + w * self.y
-        return self._output(self.model, y) if self._constrained else y
+        return self._output(self.model, y)
 
 
 class ScipySolver(Solver):
@@ -315,6 +330,11 @@ class _SundialsSolver(Solver):
     (:meth:`_state`)."""
 
     _name = "SUNDIALS"
+
+    def __init__(self, options: SolverOptions):
+        super().__init__(options)
+        self._sun = None
+        self._model = None
 
     def _check(self, res, t):
         if not res.success:
@@ -380,8 +400,6 @@ class CVODESolver(_SundialsSolver):
     def __init__(self, options: SolverOptions):
         super().__init__(options)
         self.counters.update({"prec_setups": 0, "prec_solves": 0, "jtimes": 0})
-        self._sun = None
-        self._model = None
 
     def _build(self, model):
         import sksundae
@@ -389,7 +407,7 @@ class CVODESolver(_SundialsSolver):
         opt = self.options
         guard = _Guard(self)
         lay = model.layout
-        if getattr(model, "constrained", False) and (
+        if model.constrained and (
                 opt.linear_solver != "gmres" or opt.jtimes == "exact"):
             raise SolverError(f"{type(model).__name__}: CVODE on a constrained model needs "
                               "linear_solver = 'gmres' with jtimes = 'dq' (its Jacobian is not "
@@ -399,7 +417,7 @@ class CVODESolver(_SundialsSolver):
             guard(lambda out: model.rhs(t, y, out), yp)
 
         kw = dict(method="BDF" if opt.method == "cvode-bdf" else "Adams",
-                  rtol=opt.rtol, atol=self._atol(model), max_num_steps=100_000,
+                  rtol=opt.rtol, atol=state_atol(opt, model), max_num_steps=100_000,
                   linsolver=opt.linear_solver)
         if opt.linear_solver == "sparse":
             def jacfn(t, y, yp, JJ):
@@ -420,13 +438,6 @@ class CVODESolver(_SundialsSolver):
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message="Custom sparse Jacobian approximation")
             return sksundae.cvode.CVODE(rhsfn, **kw)
-
-    def _atol(self, model):
-        lay = model.layout
-        scale_a = float(np.mean(np.abs(model.A0_init))) if lay.evolve_A0 else 1.0
-        scale_p = float(np.mean(np.abs(model.P0_init))) if lay.evolve_P0 else 1.0
-        return lay.atol(self.options.atol, self.options.atol * scale_a,
-                        self.options.atol * scale_p)
 
     def _preconditioner(self, model, guard):
         import scipy.sparse as sp
@@ -492,6 +503,7 @@ class CVODESolver(_SundialsSolver):
         self.t = t0
         self.y = y0
 
+
 class IDASolver(_SundialsSolver):
     """SUNDIALS IDA (variable-order BDF for DAEs) via scikit-sundae, on the differential-algebraic
     form of a constrained model (:class:`~vertexpulse.sphere_model.SphereModel`).
@@ -509,15 +521,20 @@ class IDASolver(_SundialsSolver):
     #: ``d lambda`` moves a vertex at ``R d lambda``)
     MULTIPLIER_ATOL = 1.0
 
-    def __init__(self, options: SolverOptions):
-        super().__init__(options)
-        self._sun = None
-        self._model = None
+    @classmethod
+    def multiplier_atol(cls, options: SolverOptions, model) -> float:
+        """Absolute tolerance of the multipliers: ``MULTIPLIER_ATOL * atol / R``, floored at the
+        stabilisation term's round-off. That term, ``gamma (|r|^2 - R^2) / 2``, carries
+        round-off ~ ``gamma R^2 eps``, i.e. ~ ``gamma eps / 2`` in the multipliers whatever R
+        is; below it IDA's error test (which includes algebraic variables) fails on noise
+        (R = 1e4, rtol 1e-10: 96 011 steps instead of 854)."""
+        return max(cls.MULTIPLIER_ATOL * options.atol / model.radius,
+                   10.0 * model.stabilisation * np.finfo(float).eps)
 
     def _build(self, model):
         import sksundae
 
-        if not getattr(model, "constrained", False):
+        if not model.constrained:
             raise SolverError("method = 'ida' solves the differential-algebraic form of a "
                               "constrained model (a tissue on a sphere); use CVODE in the plane")
         opt = self.options
@@ -527,15 +544,7 @@ class IDASolver(_SundialsSolver):
         def resfn(t, y, yp, res):
             guard(lambda out: model.residual(t, y, yp, out), res)
 
-        scale_a = float(np.mean(np.abs(model.A0_init))) if dl.evolve_A0 else 1.0
-        scale_p = float(np.mean(np.abs(model.P0_init))) if dl.evolve_P0 else 1.0
-        # the stabilisation term gamma (|r|^2 - R^2) / 2 carries round-off ~ gamma R^2 eps, i.e.
-        # ~ gamma eps / 2 in the multipliers whatever R is: below that floor IDA's error test
-        # (which includes algebraic variables) fails on noise (R = 1e4, rtol 1e-10: 96 011
-        # steps instead of 854)
-        lam_atol = max(self.MULTIPLIER_ATOL * opt.atol / model.radius,
-                       10.0 * model.stabilisation * np.finfo(float).eps)
-        atol = dl.atol(opt.atol, opt.atol * scale_a, opt.atol * scale_p, lam_atol)
+        atol = state_atol(opt, model, dl, self.multiplier_atol(opt, model))
         kw = dict(rtol=opt.rtol, atol=atol, max_num_steps=100_000, linsolver=opt.linear_solver,
                   algebraic_idx=np.arange(dl.multipliers.start, dl.multipliers.stop))
         if opt.linear_solver == "sparse":

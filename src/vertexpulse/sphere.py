@@ -47,6 +47,7 @@ import numpy as np
 
 from .energy import EnergyState, cell_moduli
 from .errors import TissueError
+from .geometry import PolygonGeometry
 from .shape import Ellipse, fit_ellipse
 from .space import Space
 from .sparse import CSCAssembler
@@ -111,18 +112,13 @@ def _skew(v):
 
 
 @dataclass(frozen=True, eq=False)
-class SphereGeometry:
-    """Areas, perimeters and their first derivatives on the sphere (field names as
-    :class:`~vertexpulse.geometry.PolygonGeometry`, vectors 3-D).
+class SphereGeometry(PolygonGeometry):
+    """Areas, perimeters and their first derivatives on the sphere: the fields of
+    :class:`~vertexpulse.geometry.PolygonGeometry` with 3-D vectors (``grad_area`` exact,
+    including the dependence of the normal on the positions), plus:
 
     Attributes
     ----------
-    edge, unit : ndarray of shape (K, 3)
-    length : ndarray of shape (K,)
-    area, perimeter : ndarray of shape (C,)
-    grad_area, grad_perimeter : ndarray of shape (K, 3)
-        Exact ``dA/dp_i`` (including the dependence of the normal on the positions) and
-        ``dP/dp_i``.
     normal : ndarray of shape (C, 3)
         ``n = m / |m|`` at the vertex centroid ``m``.
     centroid : ndarray of shape (C, 3)
@@ -133,13 +129,6 @@ class SphereGeometry:
         The corner positions it was computed from (the Hessian needs them).
     """
 
-    edge: np.ndarray
-    length: np.ndarray
-    unit: np.ndarray
-    area: np.ndarray
-    perimeter: np.ndarray
-    grad_area: np.ndarray
-    grad_perimeter: np.ndarray
     normal: np.ndarray
     centroid: np.ndarray
     vector_area: np.ndarray

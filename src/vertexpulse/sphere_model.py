@@ -220,10 +220,10 @@ class SphereModel(VertexModel):
         dl = self.dae_layout
         n = self.layout.size
         y = Y[:n]
-        jf = self.jacobian_values(t, y)
+        jf, st = self._jacobian_values(t, y)
         lam = Y[dl.multipliers]
         r = y[dl.positions].reshape(-1, 3)
-        f = VertexModel.rhs(self, t, y)[dl.positions].reshape(-1, 3)
+        f = -(st.gradient if self._all_free else st.gradient[self.tissue.free])   # (Vf, 3)
         d = np.full(n, float(cj))
         d[dl.positions] -= np.repeat(lam, 3)
         rflat = r.ravel()
