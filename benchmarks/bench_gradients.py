@@ -29,9 +29,10 @@ from pathlib import Path
 
 import numpy as np
 
-from vertexpulse.fit import FitProblem, _evaluate
-from vertexpulse.replay import PAPER_FIRST_STAGE, PAPER_PARAMETERS, synthetic_tracks
-from vertexpulse.sensitivity import sensitivity_jacobian
+from vertexpulse.paper import FitProblem
+from vertexpulse.paper.fit import _evaluate
+from vertexpulse.paper import PAPER_FIRST_STAGE, PAPER_PARAMETERS, synthetic_tracks
+from vertexpulse.paper import sensitivity_jacobian
 
 GLOBALS6 = ("K_A_l0sq", "K_P", "nu_A", "nu_P", "m_A", "m_P")
 
@@ -77,7 +78,7 @@ def main():
                     default=Path(__file__).resolve().parents[2] / "shared" / "data" / "killifish")
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args()
-    from vertexpulse.sweep import open_client
+    from vertexpulse.app import open_client
 
     synth = synthetic_tracks(PAPER_FIRST_STAGE, t_final=3.0, noise=0.005, seed=2)
     with open_client(args.workers) as client:
@@ -86,7 +87,7 @@ def main():
             measure(FitProblem(synth, PAPER_FIRST_STAGE, global_names=names, t_final=3.0),
                     client, "synthetic 48 cells, 3 h")
         if args.data.is_dir():
-            from vertexpulse.tracks import load_killifish
+            from vertexpulse.paper import load_killifish
 
             from dataclasses import replace
 

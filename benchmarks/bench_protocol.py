@@ -20,9 +20,9 @@ import tomllib
 import numpy as np
 
 from vertexpulse import Protocol, SolverOptions, VertexEnergy, VertexModel, integrate
-from vertexpulse.builders import regular_tissue, voronoi_tissue
-from vertexpulse.geometry import cell_areas
-from vertexpulse.scene import DEFAULT_SCENE, parse_scene
+from vertexpulse.tissue import regular_tissue, voronoi_tissue
+from vertexpulse.space import cell_areas
+from vertexpulse.app import DEFAULT_SCENE, parse_scene
 
 SIZES = {494: (19, 26), 5000: (50, 100), 50000: (200, 250)}
 

@@ -34,10 +34,15 @@ from pathlib import Path
 
 import numpy as np
 
-from vertexpulse.replay import (PAPER_PARAMETERS, REPLAY_OPTIONS, build_replay, replay,
-                                synthetic_tracks)
-from vertexpulse.solvers import SolverOptions
-from vertexpulse.tracks import load_killifish
+from vertexpulse.paper import (
+    PAPER_PARAMETERS,
+    REPLAY_OPTIONS,
+    build_replay,
+    replay,
+    synthetic_tracks,
+)
+from vertexpulse.solve import SolverOptions
+from vertexpulse.paper import load_killifish
 
 DEFAULT_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "killifish"
 

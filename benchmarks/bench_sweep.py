@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from vertexpulse.responses import pj_point_task
-from vertexpulse.sweep import expand_grid, open_client, run_points
+from vertexpulse.paper import pj_point_task
+from vertexpulse.app import expand_grid, open_client, run_points
 
 
 def main(argv=None):

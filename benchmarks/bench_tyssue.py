@@ -77,7 +77,7 @@ def best_time(fn, min_time: float, repeats: int) -> float:
 
 # --------------------------------------------------------------------------- tissues, our side
 def make_tissues():
-    from vertexpulse import builders
+    from vertexpulse.tissue import builders
 
     return {"voronoi_tissue(494, seed=1)": builders.voronoi_tissue(494, seed=1),
             "regular_tissue(19, 26, seed=1)": builders.regular_tissue(19, 26, seed=1)}
@@ -86,7 +86,7 @@ def make_tissues():
 def our_side(tissue):
     """Energy, references and positions for one tissue."""
     from vertexpulse import VertexEnergy
-    from vertexpulse.geometry import polygon_geometry
+    from vertexpulse.space import polygon_geometry
 
     en = VertexEnergy(tissue, K_A, K_P, J)
     g0 = polygon_geometry(tissue.corner_positions(), tissue.topology)

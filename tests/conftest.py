@@ -19,7 +19,7 @@ def run48():
     import numpy as np
 
     from vertexpulse import Protocol, SolverOptions, VertexEnergy, VertexModel, integrate
-    from vertexpulse.builders import regular_tissue
+    from vertexpulse.tissue import regular_tissue
 
     t = regular_tissue(6, 8, seed=1)
     m = VertexModel(t, VertexEnergy(t, 1.0, 0.5, 0.1),

@@ -5,7 +5,7 @@ import pytest
 from scipy.integrate import quad, solve_ivp
 
 from vertexpulse import Protocol, Pulse, SolverOptions, VertexEnergy, VertexModel, integrate
-from vertexpulse.builders import hexagon, regular_tissue
+from vertexpulse.tissue import hexagon, regular_tissue
 
 TIGHT = SolverOptions(method="cvode-bdf", linear_solver="sparse", rtol=1e-11, atol=1e-11)
 
@@ -80,7 +80,7 @@ def _hexagon_scalar_rhs(k_a, k_p, j, pr, a0_init, p0_init):
         da = act * (pr.nu_A * (area - a0) + pr.m_A * a0_init)
         dp = act * (pr.nu_P * (perim - p0) + pr.m_P * p0_init)
         for pu in pr.pulses:
-            from vertexpulse.activity import pulse_shape
+            from vertexpulse.physics import pulse_shape
             rate = pu.amplitude * float(pulse_shape(t, pu.t0, pu.duration, pu.fraction))
             if pu.quantity == "A":
                 da += rate * a0_init
@@ -144,7 +144,7 @@ def test_reference_dynamics_of_a_clamped_cell_against_closed_form_and_quadrature
                        area + ((0.5 * area - area) - m_a * area / nu_a) * np.exp(-nu_a * tau)
                        + m_a * area / nu_a)
     assert np.allclose(A0[:, 0], a_exact, rtol=0, atol=1e-8)
-    from vertexpulse.activity import pulse_shape
+    from vertexpulse.physics import pulse_shape
 
     def p_exact(t):
         if t <= 1.0:
@@ -242,14 +242,14 @@ def test_jacobian_of_full_rhs_against_finite_differences():
 
 def _flower():
     """Seven hexagons on the open plane: a central cell and its six neighbours."""
-    from vertexpulse.builders import flower
+    from vertexpulse.tissue import flower
 
     return flower()
 
 
 def test_prescribed_vertices_follow_their_frames_and_free_ones_match_an_independent_integrator():
     from vertexpulse import PrescribedMotion
-    from vertexpulse.validation import check_tissue
+    from vertexpulse.tissue import check_tissue
 
     base = _flower()
     border = np.flatnonzero(base.topology.vertex_valence < 3)

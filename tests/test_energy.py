@@ -7,12 +7,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vertexpulse import Protocol, VertexModel, builders
-from vertexpulse.energy import VertexEnergy
-from vertexpulse.geometry import polygon_geometry
+from vertexpulse import Protocol, VertexModel
+from vertexpulse.tissue import builders
+from vertexpulse.physics import VertexEnergy
+from vertexpulse.space import polygon_geometry
 from vertexpulse.space import Plane
-from vertexpulse.sparse import CSCAssembler
-from vertexpulse.tissue import Tissue, Topology
+from vertexpulse.physics import CSCAssembler
+from vertexpulse.tissue import Tissue
+from vertexpulse.mesh import Topology
 
 SQRT3 = np.sqrt(3.0)
 TISSUES = ["regular", "voronoi", "flower"]
@@ -298,7 +300,7 @@ def fresh_topology(tissue) -> Tissue:
 @pytest.mark.parametrize("name", TISSUES + ["house"])
 def test_small_chunks_give_the_same_numbers(tissues, name, chunk, monkeypatch):
     """The hot paths work chunk by chunk of whole cells; any chunking gives the same result."""
-    from vertexpulse import geometry
+    from vertexpulse.space import polygon as geometry
 
     t = house() if name == "house" else tissues[name]
     A0, P0 = references(t)

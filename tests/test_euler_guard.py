@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from vertexpulse import Protocol, SolverOptions, VertexEnergy, VertexModel, integrate
-from vertexpulse.builders import regular_tissue
+from vertexpulse.tissue import regular_tissue
 
 
 @pytest.fixture(scope="module")

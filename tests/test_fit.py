@@ -13,9 +13,9 @@ import pytest
 from vertexpulse import io
 from vertexpulse.cli import main
 from vertexpulse.errors import SceneError
-from vertexpulse.fit import FitProblem, compare_activities, fit, fit_cells, fit_dataset, profile
-from vertexpulse.replay import PAPER_FIRST_STAGE, PAPER_PARAMETERS, synthetic_tracks
-from vertexpulse.tracks import PULSE_DTYPE, write_tracks
+from vertexpulse.paper import FitProblem, compare_activities, fit, fit_cells, fit_dataset, profile
+from vertexpulse.paper import PAPER_FIRST_STAGE, PAPER_PARAMETERS, synthetic_tracks
+from vertexpulse.paper import PULSE_DTYPE, write_tracks
 
 T_FINAL = 3.0
 TWIN_NAMES = ("K_P", "nu_A", "m_A")
@@ -341,7 +341,7 @@ def test_sensitivity_jacobian_matches_central_differences(one_pulse):
     agree with central differences of whole replays (measured: 1.5e-4 relative per column on
     the 48-cell cap; tolerance 1e-2, the central differences' own error at step 1e-4 with the
     replays' rtol 1e-6 being ~1e-3)."""
-    from vertexpulse.sensitivity import sensitivity_jacobian
+    from vertexpulse.paper import sensitivity_jacobian
 
     tracks = one_pulse
     prob = FitProblem(tracks, PAPER_PARAMETERS, global_names=("K_P", "nu_A"),

@@ -6,12 +6,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vertexpulse import builders
-from vertexpulse.geometry import (
-    cell_areas, cell_centroids, cell_perimeters, centroid_jacobian, edge_vectors, polygon_geometry,
-    second_moments, vertex_centroids,
+from vertexpulse.tissue import builders
+from vertexpulse.space import (
+    cell_areas,
+    cell_centroids,
+    cell_perimeters,
+    centroid_jacobian,
+    edge_vectors,
+    polygon_geometry,
+    second_moments,
+    vertex_centroids,
 )
-from vertexpulse.shape import METHODS, fit_ellipse
+from vertexpulse.physics import METHODS, fit_ellipse
 from vertexpulse.tissue import Tissue
 
 SQRT3 = np.sqrt(3.0)
@@ -123,7 +129,7 @@ def test_rectangle_second_moments(angle):
 def test_clockwise_cell_has_negative_area():
     ang = -2 * np.pi * np.arange(5) / 5          # clockwise pentagon
     pts = np.stack([np.cos(ang), np.sin(ang)], axis=1)
-    from vertexpulse.tissue import Topology
+    from vertexpulse.mesh import Topology
     topo = Topology.from_cells(5, [list(range(5))])
     area = cell_areas(pts, topo)
     np.testing.assert_allclose(area, [-2.5 * np.sin(2 * np.pi / 5)], rtol=1e-14)

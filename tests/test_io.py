@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from vertexpulse import builders, io
+from vertexpulse.tissue import builders
+from vertexpulse import io
 from vertexpulse.errors import TissueError
-from vertexpulse.geometry import cell_areas, cell_perimeters
+from vertexpulse.space import cell_areas, cell_perimeters
 from vertexpulse.tissue import Tissue
 
 SQRT3 = np.sqrt(3.0)

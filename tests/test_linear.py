@@ -13,13 +13,17 @@ import pytest
 import xarray as xr
 
 from vertexpulse import Protocol, SolverOptions, VertexEnergy, VertexModel, integrate
-from vertexpulse.builders import regular_tissue, voronoi_tissue
-from vertexpulse.geometry import cell_areas
-from vertexpulse.linear import (
-    activity_rhs, linear_response, nonlinear_response, pseudo_inverse, tissue_linear_response,
+from vertexpulse.tissue import regular_tissue, voronoi_tissue
+from vertexpulse.space import cell_areas
+from vertexpulse.paper import (
+    activity_rhs,
+    linear_response,
+    nonlinear_response,
+    pseudo_inverse,
+    tissue_linear_response,
     translation_modes,
 )
-from vertexpulse.shape import anisotropy
+from vertexpulse.physics import anisotropy
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDY = ROOT / "studies" / "linear_response"

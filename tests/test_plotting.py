@@ -13,9 +13,9 @@ from matplotlib.lines import Line2D
 from PIL import Image
 
 from vertexpulse import io
-from vertexpulse import plotting
+from vertexpulse.plot import figures as plotting
 from vertexpulse.analysis import response
-from vertexpulse.builders import from_polygons
+from vertexpulse.tissue import from_polygons
 
 matplotlib.use("Agg")
 

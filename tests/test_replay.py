@@ -10,9 +10,15 @@ import xarray as xr
 
 from vertexpulse.cli import main
 from vertexpulse.errors import SceneError
-from vertexpulse.replay import (PAPER_PARAMETERS, REPLAY_OPTIONS, ReplayParameters, build_replay,
-                                replay, synthetic_tracks)
-from vertexpulse.tracks import load_killifish, read_tracks, write_tracks
+from vertexpulse.paper import (
+    PAPER_PARAMETERS,
+    REPLAY_OPTIONS,
+    ReplayParameters,
+    build_replay,
+    replay,
+    synthetic_tracks,
+)
+from vertexpulse.paper import load_killifish, read_tracks, write_tracks
 
 from conftest import KILLIFISH
 

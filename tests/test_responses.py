@@ -4,8 +4,8 @@ import numpy as np
 
 from vertexpulse import Protocol, SolverOptions, VertexEnergy, VertexModel, integrate
 from vertexpulse.analysis import response
-from vertexpulse.builders import regular_tissue
-from vertexpulse.responses import ResponseSetup, choose_targets, degeneracy, target_responses
+from vertexpulse.tissue import regular_tissue
+from vertexpulse.paper import ResponseSetup, choose_targets, degeneracy, target_responses
 
 OPT = SolverOptions(method="cvode-bdf", linear_solver="gmres", preconditioner="none",
                     rtol=1e-9, atol=1e-10)

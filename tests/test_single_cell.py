@@ -13,12 +13,24 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from vertexpulse import builders
-from vertexpulse.energy import VertexEnergy
-from vertexpulse.single_cell import (
-    MODES, SingleCell, anisotropic_branch, closed_form_minimum, deformation_gradient,
-    instability_threshold, isotropic_branch, isotropic_cubic, minimise, minimise_all_modes,
-    mode_amplitudes, orientation_scan, polar_gauge, principal_stretches, right_polar,
+from vertexpulse.tissue import builders
+from vertexpulse.physics import VertexEnergy
+from vertexpulse.paper import (
+    MODES,
+    SingleCell,
+    anisotropic_branch,
+    closed_form_minimum,
+    deformation_gradient,
+    instability_threshold,
+    isotropic_branch,
+    isotropic_cubic,
+    minimise,
+    minimise_all_modes,
+    mode_amplitudes,
+    orientation_scan,
+    polar_gauge,
+    principal_stretches,
+    right_polar,
     stretch_matrix,
 )
 

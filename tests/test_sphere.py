@@ -7,14 +7,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vertexpulse import builders
-from vertexpulse.energy import VertexEnergy
+from vertexpulse.tissue import builders
+from vertexpulse.physics import VertexEnergy
 from vertexpulse.errors import TissueError
-from vertexpulse.sphere import (
-    Sphere, SphereEnergy, area_hessian_blocks, sphere_anisotropy, sphere_geometry,
-    spherical_cap_tissue, tangent_plane_corners,
-)
-from vertexpulse.tissue import Tissue, Topology
+from vertexpulse.space import Sphere, area_hessian_blocks, sphere_geometry, tangent_plane_corners
+from vertexpulse.physics import SphereEnergy, sphere_anisotropy
+from vertexpulse.tissue import spherical_cap_tissue
+from vertexpulse.tissue import Tissue
+from vertexpulse.mesh import Topology
 
 SQRT3 = np.sqrt(3.0)
 

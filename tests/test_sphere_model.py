@@ -14,15 +14,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vertexpulse import builders
-from vertexpulse.activity import Protocol, Pulse
-from vertexpulse.driver import integrate
-from vertexpulse.energy import VertexEnergy
+from vertexpulse.tissue import builders
+from vertexpulse.physics import Protocol, Pulse
+from vertexpulse.solve import integrate
+from vertexpulse.physics import VertexEnergy
 from vertexpulse.io import read_dataset, write_dataset
 from vertexpulse.model import VertexModel
-from vertexpulse.solvers import SolverOptions
-from vertexpulse.sphere import Sphere, SphereEnergy, spherical_cap_tissue
-from vertexpulse.sphere_model import SphereModel
+from vertexpulse.solve import SolverOptions
+from vertexpulse.space import Sphere
+from vertexpulse.physics import SphereEnergy
+from vertexpulse.tissue import spherical_cap_tissue
+from vertexpulse.model import SphereModel
 from vertexpulse.tissue import Tissue
 
 SQRT3 = np.sqrt(3.0)

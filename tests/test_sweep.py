@@ -20,10 +20,19 @@ import pytest
 import xarray as xr
 
 from vertexpulse.errors import SceneError
-from vertexpulse.runner import run_scene
-from vertexpulse.scene import resolve
-from vertexpulse.sweep import (Point, _execute, add_sweep_parser, apply_params, combine,
-                               expand_grid, load_sweep, run_points, scene_task)
+from vertexpulse.app import run_scene
+from vertexpulse.app import resolve
+from vertexpulse.app import (
+    Point,
+    add_sweep_parser,
+    apply_params,
+    combine,
+    expand_grid,
+    load_sweep,
+    run_points,
+    scene_task,
+)
+from vertexpulse.app.sweep import _execute
 
 HERE = Path(__file__).resolve().parent
 BASE = resolve({"tissue": {"kind": "hexagonal", "cells": 48},

@@ -7,10 +7,20 @@ import pytest
 import xarray as xr
 
 from vertexpulse.errors import TissueError
-from vertexpulse.tracks import (KILLIFISH_A_BAR, KILLIFISH_BORDER_CELLS, KILLIFISH_P_BAR,
-                                KILLIFISH_RADIUS, TrackedTissue, border_cells_from_edges,
-                                fan_areas_perimeters, goodness_of_fit, load_killifish,
-                                read_tracks, validate_tracks, write_tracks)
+from vertexpulse.paper import (
+    KILLIFISH_A_BAR,
+    KILLIFISH_BORDER_CELLS,
+    KILLIFISH_P_BAR,
+    KILLIFISH_RADIUS,
+    TrackedTissue,
+    border_cells_from_edges,
+    fan_areas_perimeters,
+    goodness_of_fit,
+    load_killifish,
+    read_tracks,
+    validate_tracks,
+    write_tracks,
+)
 
 KILLIFISH = Path(__file__).resolve().parents[2] / "shared" / "data" / "killifish"
 needs_data = pytest.mark.skipif(not KILLIFISH.is_dir(), reason="killifish data absent")

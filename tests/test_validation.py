@@ -6,12 +6,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vertexpulse import builders
+from vertexpulse.tissue import builders
 from vertexpulse.errors import TissueError
-from vertexpulse.geometry import cell_areas
+from vertexpulse.space import cell_areas
 from vertexpulse.space import PeriodicBox
-from vertexpulse.tissue import Tissue, Topology
-from vertexpulse.validation import check_tissue
+from vertexpulse.tissue import Tissue
+from vertexpulse.mesh import Topology
+from vertexpulse.tissue import check_tissue
 
 HEX_AREA = 1.5 * np.sqrt(3.0)
 

@@ -8,10 +8,10 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from vertexpulse.builders import from_polygons, regular_box, voronoi_tissue
-from vertexpulse.geometry import cell_areas
-from vertexpulse.voronoi import (
-    PHI_CLOSE_PACKED,
+from vertexpulse.tissue import from_polygons, regular_box, voronoi_tissue
+from vertexpulse.space import cell_areas
+from vertexpulse.tissue.voronoi import PHI_CLOSE_PACKED
+from vertexpulse.tissue import (
     disk_diameter,
     hard_disk_centres,
     min_pair_distance,

@@ -4,22 +4,17 @@ Reproduces and extends Pérez-Verdugo, Reig, Cerda, Concha & Soto, "Modelling of
 contraction pulses in epithelial cells using the vertex model" (arXiv 2106.00824).
 """
 
-from importlib.metadata import PackageNotFoundError, version
-
-try:
-    __version__ = version("vertexpulse")
-except PackageNotFoundError:  # pragma: no cover - running from a source tree
-    __version__ = "0+unknown"
-
-from .activity import PrescribedMotion, Protocol, Pulse
-from .driver import integrate
-from .energy import VertexEnergy
-from .errors import SceneError, SolverError, TissueError, VertexPulseError
-from .model import VertexModel
-from .result import Trajectory
-from .solvers import SolverOptions
-from .space import PeriodicBox, Plane
-from .tissue import Tissue, Topology
+from vertexpulse._meta import __version__
+from vertexpulse.physics.activity import PrescribedMotion, Protocol, Pulse
+from vertexpulse.solve.driver import integrate
+from vertexpulse.physics.energy import VertexEnergy
+from vertexpulse.errors import SceneError, SolverError, TissueError, VertexPulseError
+from vertexpulse.model.model import VertexModel
+from vertexpulse.solve.result import Trajectory
+from vertexpulse.solve.options import SolverOptions
+from vertexpulse.space.plane import PeriodicBox, Plane
+from vertexpulse.tissue.tissue import Tissue
+from vertexpulse.mesh.topology import Topology
 
 __all__ = [
     "__version__", "Tissue", "Topology", "Plane", "PeriodicBox", "VertexEnergy", "VertexModel",

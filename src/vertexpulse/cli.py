@@ -13,7 +13,7 @@ import sys
 import tomllib
 from pathlib import Path
 
-from .errors import SceneError, TissueError, VertexPulseError
+from vertexpulse.errors import SceneError, TissueError, VertexPulseError
 
 __all__ = ["main"]
 
@@ -31,8 +31,8 @@ def _want_progress() -> bool:
 
 
 def cmd_run(args) -> int:
-    from . import io
-    from .scene import load_scene, set_keys
+    from vertexpulse import io
+    from vertexpulse.app.scene import load_scene, set_keys
 
     scene = load_scene(args.scene)
     overrides = {}
@@ -46,8 +46,8 @@ def cmd_run(args) -> int:
         (Path(args.scene).stem if args.scene else "vertexpulse_default") + ".nc")
     if not out.parent.exists():
         raise SceneError(f"-o {out}: the folder {out.parent} does not exist")
-    from .runner import run_built
-    from .scene import build
+    from vertexpulse.app.runner import run_built
+    from vertexpulse.app.scene import build
 
     built = build(scene)
     t = built.tissue
@@ -66,7 +66,7 @@ def cmd_run(args) -> int:
 
 
 def _open_run(path):
-    from . import io
+    from vertexpulse import io
 
     try:
         return io.read_dataset(path)
@@ -75,7 +75,7 @@ def _open_run(path):
 
 
 def cmd_plot(args) -> int:
-    from .plotting import save_run_figure
+    from vertexpulse.plot.figures import save_run_figure
 
     ds = _open_run(args.run)
     out = Path(args.output) if args.output else Path(args.run).with_suffix(".png")
@@ -85,7 +85,7 @@ def cmd_plot(args) -> int:
 
 
 def cmd_animate(args) -> int:
-    from .plotting import save_animation
+    from vertexpulse.plot.figures import save_animation
 
     ds = _open_run(args.run)
     out = Path(args.output) if args.output else Path(args.run).with_suffix(".gif")
@@ -96,7 +96,7 @@ def cmd_animate(args) -> int:
 
 def _load_tracked(data):
     """The killifish directory, or a tracked-tissue netCDF file (vertexpulse.tracks format)."""
-    from .tracks import load_killifish, read_tracks
+    from vertexpulse.paper.tracks import load_killifish, read_tracks
 
     path = Path(data)
     if path.is_dir():
@@ -110,9 +110,9 @@ def _load_tracked(data):
 def cmd_killifish_replay(args) -> int:
     from dataclasses import replace
 
-    from . import io
-    from .replay import PAPER_PARAMETERS, build_replay, replay
-    from .tracks import read_pulse_table
+    from vertexpulse import io
+    from vertexpulse.paper.replay import PAPER_PARAMETERS, build_replay, replay
+    from vertexpulse.paper.tracks import read_pulse_table
 
     tracked = _load_tracked(args.data)
     out = Path(args.output) if args.output else Path("killifish_replay.nc")
@@ -149,7 +149,7 @@ def _replay_options(method: str, rtol: float | None, dt: float):
     products; Euler uses ``dt``."""
     from dataclasses import replace
 
-    from .replay import REPLAY_OPTIONS
+    from vertexpulse.paper.replay import REPLAY_OPTIONS
 
     if rtol is None:
         rtol = REPLAY_OPTIONS.rtol
@@ -161,7 +161,7 @@ def _replay_options(method: str, rtol: float | None, dt: float):
 
 
 def cmd_killifish_plot(args) -> int:
-    from .plotting import save_replay_figure
+    from vertexpulse.plot.figures import save_replay_figure
 
     ds = _open_run(args.replay)
     for var in ("area", "perimeter", "position", "cell_vertices"):
@@ -212,12 +212,12 @@ def cmd_fit(args) -> int:
     import json
     from dataclasses import replace
 
-    from . import io
-    from .fit import FitProblem, compare_activities, fit, fit_cells, fit_dataset
-    from .io import atomic_path
-    from .replay import PAPER_FIRST_STAGE, PAPER_PARAMETERS
-    from .sweep import open_client
-    from .tracks import read_pulse_table
+    from vertexpulse import io
+    from vertexpulse.paper.fit import FitProblem, compare_activities, fit, fit_cells, fit_dataset
+    from vertexpulse.io.formats import atomic_path
+    from vertexpulse.paper.replay import PAPER_FIRST_STAGE, PAPER_PARAMETERS
+    from vertexpulse.app.sweep import open_client
+    from vertexpulse.paper.tracks import read_pulse_table
 
     tracked = _load_tracked(args.data)
     if args.pulses:
@@ -327,7 +327,7 @@ def make_parser() -> argparse.ArgumentParser:
     an.add_argument("-o", "--output", help="GIF (default: <run>.gif)")
     an.add_argument("--fps", type=int, default=10)
     an.set_defaults(func=cmd_animate)
-    from .sweep import add_sweep_parser
+    from vertexpulse.app.sweep import add_sweep_parser
 
     add_sweep_parser(sub)
     _add_killifish_parser(sub)

@@ -31,12 +31,17 @@ from pathlib import Path
 import numpy as np
 
 from vertexpulse import io
-from vertexpulse.driver import integrate
-from vertexpulse.plotting import save_replay_figure
-from vertexpulse.replay import (PAPER_FIRST_STAGE, PAPER_PARAMETERS, REPLAY_OPTIONS,
-                                build_replay, replay)
-from vertexpulse.solvers import SolverOptions
-from vertexpulse.tracks import goodness_of_fit, load_killifish
+from vertexpulse.solve import integrate
+from vertexpulse.plot import save_replay_figure
+from vertexpulse.paper import (
+    PAPER_FIRST_STAGE,
+    PAPER_PARAMETERS,
+    REPLAY_OPTIONS,
+    build_replay,
+    replay,
+)
+from vertexpulse.solve import SolverOptions
+from vertexpulse.paper import goodness_of_fit, load_killifish
 
 HERE = Path(__file__).resolve().parent
 DEFAULT_DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "killifish"

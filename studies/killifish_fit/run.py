@@ -84,7 +84,7 @@ def describe(label, s):
 
 def cell_status(tracked, base, cell, activity, amplitude):
     """Replay status of one cell-by-cell fit at its fitted C1 (for the table)."""
-    from vertexpulse.fit import FitProblem
+    from vertexpulse.paper import FitProblem
 
     prob = FitProblem(tracked, replace(base, activity=activity), pulse_names=("amplitude",),
                       only_cell=int(cell), cells=(int(cell),))
@@ -118,11 +118,11 @@ def main(argv=None):
     if bad:
         sys.exit(f"run.py: unknown stage(s) {bad}; choose from {STAGES}")
 
-    from vertexpulse.fit import FitProblem, compare_activities, fit, profile
-    from vertexpulse.plotting import save_replay_figure
-    from vertexpulse.replay import PAPER_FIRST_STAGE, PAPER_PARAMETERS
-    from vertexpulse.sweep import open_client
-    from vertexpulse.tracks import load_killifish
+    from vertexpulse.paper import FitProblem, compare_activities, fit, profile
+    from vertexpulse.plot import save_replay_figure
+    from vertexpulse.paper import PAPER_FIRST_STAGE, PAPER_PARAMETERS
+    from vertexpulse.app import open_client
+    from vertexpulse.paper import load_killifish
 
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -244,7 +244,7 @@ def main(argv=None):
 
         # ----------------------------------------------------------------- Euler dt = 0.01
         if "euler" in stages:
-            from vertexpulse.solvers import SolverOptions
+            from vertexpulse.solve import SolverOptions
 
             print("[euler] the paper's scheme, Euler dt = 0.01 h, inner", flush=True)
             eu = SolverOptions(method="euler", dt=0.01)

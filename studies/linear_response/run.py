@@ -42,13 +42,12 @@ import tomli_w  # noqa: E402
 import xarray as xr  # noqa: E402
 
 import vertexpulse  # noqa: E402
-from vertexpulse import (  # noqa: E402
-    Protocol, SolverOptions, VertexEnergy, VertexModel, integrate, io,
-)
-from vertexpulse.builders import regular_tissue, voronoi_tissue  # noqa: E402
-from vertexpulse.geometry import cell_areas  # noqa: E402
-from vertexpulse.linear import nonlinear_response, tissue_linear_response  # noqa: E402
-from vertexpulse.shape import anisotropy  # noqa: E402
+from vertexpulse import Protocol, SolverOptions, VertexEnergy, VertexModel, integrate
+from vertexpulse import io
+from vertexpulse.tissue import regular_tissue, voronoi_tissue
+from vertexpulse.space import cell_areas
+from vertexpulse.paper import nonlinear_response, tissue_linear_response
+from vertexpulse.physics import anisotropy
 
 HERE = Path(__file__).resolve().parent
 ACTIVITIES = {"medial": "A", "perimeter": "P"}

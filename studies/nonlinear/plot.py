@@ -20,8 +20,8 @@ import xarray as xr
 from matplotlib.figure import Figure
 
 from vertexpulse.io import atomic_path
-from vertexpulse.plotting import plot_pj_map
-from vertexpulse.responses import failure_marks
+from vertexpulse.plot import plot_pj_map
+from vertexpulse.paper import failure_marks
 
 HERE = Path(__file__).resolve().parent
 COLUMNS = [("mean_R_final", "⟨R⟩"), ("std_R_final", "std R"), ("mean_tau_R", "⟨τ_R⟩"),

@@ -21,8 +21,8 @@ from pathlib import Path
 import xarray as xr
 
 from vertexpulse import io
-from vertexpulse.responses import pj_point_task, summarise
-from vertexpulse.sweep import combine, expand_grid, run_points
+from vertexpulse.paper import pj_point_task, summarise
+from vertexpulse.app import combine, expand_grid, run_points
 
 HERE = Path(__file__).resolve().parent
 

@@ -19,8 +19,8 @@ import xarray as xr
 from matplotlib.figure import Figure
 
 from vertexpulse.io import atomic_path
-from vertexpulse.plotting import plot_pj_map
-from vertexpulse.responses import failure_marks
+from vertexpulse.plot import plot_pj_map
+from vertexpulse.paper import failure_marks
 
 HERE = Path(__file__).resolve().parent
 

@@ -19,10 +19,12 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from vertexpulse import Protocol, SolverOptions, VertexEnergy, VertexModel, integrate, io
+from vertexpulse import Protocol, SolverOptions, VertexEnergy, VertexModel, integrate
+from vertexpulse import io
 from vertexpulse.analysis import response
-from vertexpulse.builders import voronoi_tissue
-from vertexpulse.responses import ACTIVITY_KEYS, PLASTICITY_CASES
+from vertexpulse.tissue import voronoi_tissue
+from vertexpulse.paper.responses import ACTIVITY_KEYS
+from vertexpulse.paper import PLASTICITY_CASES
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "nonlinear"))

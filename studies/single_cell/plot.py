@@ -26,8 +26,12 @@ from matplotlib.colors import BoundaryNorm, ListedColormap
 from matplotlib.figure import Figure
 
 from vertexpulse.io import atomic_path
-from vertexpulse.single_cell import (
-    SingleCell, anisotropic_branch, closed_form_minimum, instability_threshold, stretch_matrix,
+from vertexpulse.paper import (
+    SingleCell,
+    anisotropic_branch,
+    closed_form_minimum,
+    instability_threshold,
+    stretch_matrix,
 )
 
 HERE = Path(__file__).resolve().parent

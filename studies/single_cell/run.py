@@ -25,9 +25,15 @@ import xarray as xr
 
 import vertexpulse
 from vertexpulse import io
-from vertexpulse.single_cell import (
-    SingleCell, anisotropic_branch, closed_form_minimum, isotropic_branch, minimise,
-    minimise_all_modes, orientation_scan, polar_gauge,
+from vertexpulse.paper import (
+    SingleCell,
+    anisotropic_branch,
+    closed_form_minimum,
+    isotropic_branch,
+    minimise,
+    minimise_all_modes,
+    orientation_scan,
+    polar_gauge,
 )
 
 HERE = Path(__file__).resolve().parent

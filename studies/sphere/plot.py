@@ -28,7 +28,7 @@ matplotlib.use("Agg")
 import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
-from vertexpulse.io import atomic_path, read_dataset  # noqa: E402
+from vertexpulse.io import atomic_path, read_dataset
 
 HERE = Path(__file__).resolve().parent
 FLOOR = 1e-17          # zero drift (exact projection) is drawn at this floor

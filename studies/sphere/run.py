@@ -33,11 +33,13 @@ import numpy as np
 import xarray as xr
 
 from vertexpulse import io
-from vertexpulse.activity import Protocol, Pulse
-from vertexpulse.driver import integrate
-from vertexpulse.solvers import SolverOptions
-from vertexpulse.sphere import SphereEnergy, sphere_geometry, spherical_cap_tissue
-from vertexpulse.sphere_model import SphereModel
+from vertexpulse.physics import Protocol, Pulse
+from vertexpulse.solve import integrate
+from vertexpulse.solve import SolverOptions
+from vertexpulse.physics import SphereEnergy
+from vertexpulse.space import sphere_geometry
+from vertexpulse.tissue import spherical_cap_tissue
+from vertexpulse.model import SphereModel
 
 HERE = Path(__file__).resolve().parent
 METHODS = ("ida-stabilise", "ida-project", "cvode-bdf", "cvode-adams", "euler")

@@ -22,8 +22,9 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from vertexpulse import Protocol, SolverOptions, VertexEnergy, VertexModel, integrate, io
-from vertexpulse.builders import voronoi_tissue
+from vertexpulse import Protocol, SolverOptions, VertexEnergy, VertexModel, integrate
+from vertexpulse import io
+from vertexpulse.tissue import voronoi_tissue
 
 HERE = Path(__file__).resolve().parent
 

@@ -19,9 +19,10 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from vertexpulse import Protocol, SolverOptions, VertexEnergy, VertexModel, integrate, io
-from vertexpulse.builders import voronoi_tissue
-from vertexpulse.geometry import cell_areas
+from vertexpulse import Protocol, SolverOptions, VertexEnergy, VertexModel, integrate
+from vertexpulse import io
+from vertexpulse.tissue import voronoi_tissue
+from vertexpulse.space import cell_areas
 
 HERE = Path(__file__).resolve().parent
 ACTIVITIES = {"medial": "alpha_A", "perimeter": "alpha_P"}

@@ -10,8 +10,9 @@ and energy of a run with a medial step, area plasticity and a perimeter pulse.
 
 from pathlib import Path
 
-from vertexpulse import integrate, io
-from vertexpulse.scene import build, load_scene, to_toml
+from vertexpulse import integrate
+from vertexpulse import io
+from vertexpulse.app import build, load_scene, to_toml
 
 HERE = Path(__file__).resolve().parent
 

@@ -1,0 +1,58 @@
+"""Applications of the library: TOML scenes, one scene to one dataset, sweeps on dask."""
+
+from vertexpulse.app.runner import run_scene, run_built
+from vertexpulse.app.scene import (
+    SCHEMA,
+    DEFAULT_SCENE,
+    load_scene,
+    parse_scene,
+    resolve,
+    to_toml,
+    BuiltScene,
+    build,
+    set_key,
+    set_keys,
+)
+from vertexpulse.app.sweep import (
+    Point,
+    expand_grid,
+    run_points,
+    combine,
+    open_client,
+    point_path,
+    point_done,
+    SceneSweep,
+    load_sweep,
+    apply_params,
+    scene_task,
+    cmd_sweep,
+    add_sweep_parser,
+)
+
+__all__ = [
+    "run_scene",
+    "run_built",
+    "SCHEMA",
+    "DEFAULT_SCENE",
+    "load_scene",
+    "parse_scene",
+    "resolve",
+    "to_toml",
+    "BuiltScene",
+    "build",
+    "set_key",
+    "set_keys",
+    "Point",
+    "expand_grid",
+    "run_points",
+    "combine",
+    "open_client",
+    "point_path",
+    "point_done",
+    "SceneSweep",
+    "load_sweep",
+    "apply_params",
+    "scene_task",
+    "cmd_sweep",
+    "add_sweep_parser",
+]

@@ -1,0 +1,364 @@
+"""Scenes: a TOML description of one run, checked strictly, resolved, and built into objects.
+
+A scene has the tables ``[tissue]``, ``[mechanics]``, ``[protocol]``, ``[activity]``,
+``[plasticity]``, ``[expansion]``, ``[[pulses]]``, ``[solver]`` and ``[output]``. Every key has a
+type and a default (see :data:`SCHEMA`); an unknown key, a wrong type or a value out of range
+raises one :class:`~vertexpulse.errors.SceneError` naming the key. :func:`resolve` fills the
+defaults; the resolved scene is stored with every run so that it can be rerun exactly.
+
+The embedded default scene (:data:`DEFAULT_SCENE`) is the 494-cell irregular tissue with
+perimeter activity on its most central cell.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from vertexpulse.errors import SceneError, TissueError
+
+__all__ = ["SCHEMA", "DEFAULT_SCENE", "load_scene", "parse_scene", "resolve", "to_toml",
+           "BuiltScene", "build", "set_key", "set_keys"]
+
+_NUM = (int, float)
+# table -> key -> (types, default, check, description)
+SCHEMA: dict[str, dict[str, tuple]] = {
+    "tissue": {
+        "kind": (str, "voronoi", ("voronoi", "hexagonal", "hexagon", "file"), "tissue builder"),
+        "cells": (int, 494, "positive", "number of cells (voronoi; hexagonal 48 or 494)"),
+        "cols": (int, 0, "nonnegative", "hexagonal: cells per row (0: from cells)"),
+        "rows": (int, 0, "nonnegative", "hexagonal: rows (0: from cells)"),
+        "noise": (_NUM, 0.1, "nonnegative", "hexagonal: vertex noise sigma"),
+        "phi": (_NUM, 0.71, "fraction", "voronoi: hard-disk area fraction"),
+        "sweeps": (int, 1000, "nonnegative", "voronoi: Monte Carlo sweeps at fixed phi"),
+        "side": (_NUM, 1.0, "positive", "hexagon: side"),
+        "seed": (int, 1, "nonnegative", "random seed"),
+        "file": (str, "", None, "file: path of a JSON or netCDF tissue"),
+    },
+    "mechanics": {
+        "K_A": (_NUM, 1.0, "positive", "area modulus"),
+        "K_P": (_NUM, 0.5, "nonnegative", "perimeter modulus (p)"),
+        "J": (_NUM, 0.1, "nonnegative", "line tension (j), each edge once"),
+    },
+    "protocol": {
+        "t_relax": (_NUM, 5.0, "nonnegative", "time of the step activity"),
+        "t_final": (_NUM, 10.0, "positive", "final time"),
+        "output_dt": (_NUM, 0.1, "positive", "output interval"),
+    },
+    "activity": {
+        "cells": ((list, str), "central", None, "target cells: a list of ids or 'central'"),
+        "alpha_A": (_NUM, 0.0, "fraction", "medial activity"),
+        "alpha_P": (_NUM, 0.0, "fraction", "perimeter activity"),
+    },
+    "plasticity": {
+        "nu_A": (_NUM, 0.0, "nonnegative", "area plasticity rate"),
+        "nu_P": (_NUM, 0.0, "nonnegative", "perimeter plasticity rate"),
+    },
+    "expansion": {
+        "m_A": (_NUM, 0.0, None, "area expansion rate"),
+        "m_P": (_NUM, 0.0, None, "perimeter expansion rate"),
+    },
+    "solver": {
+        "method": (str, "cvode-adams", ("cvode-bdf", "cvode-adams", "euler", "scipy-dop853"),
+                   "integrator"),
+        "linear_solver": (str, "gmres", ("sparse", "gmres", "dense"), "CVODE linear solver"),
+        "preconditioner": (str, "none", ("ilu", "lu", "none"), "GMRES preconditioner"),
+        "jtimes": (str, "dq", ("exact", "dq"), "GMRES Jacobian-vector products"),
+        "rtol": (_NUM, 1e-6, "positive", "relative tolerance"),
+        "atol": (_NUM, 1e-6, "positive", "absolute tolerance"),
+        "dt": (_NUM, 0.01, "positive", "Euler step"),
+        "max_steps": (int, 1_000_000, "positive", "step budget"),
+    },
+    "output": {
+        "shape": (str, "area", ("area", "vertex", "edge"), "ellipse fit for anisotropy"),
+    },
+}
+PULSE_SCHEMA = {
+    "cell": (int, None, "nonnegative", "cell id"),
+    "quantity": (str, "P", ("A", "P"), "medial (A) or perimeter (P)"),
+    "t0": (_NUM, None, "nonnegative", "start"),
+    "duration": (_NUM, None, "positive", "total duration dT"),
+    "amplitude": (_NUM, None, None, "C1, relative rate"),
+    "fraction": (_NUM, 0.5, "open_fraction", "contracting fraction phi"),
+}
+
+DEFAULT_SCENE = """\
+# vertexpulse default scene: 494-cell irregular tissue, perimeter activity on the central cell.
+[tissue]
+kind = "voronoi"
+cells = 494
+seed = 1
+
+[mechanics]
+K_A = 1.0
+K_P = 0.5
+J = 0.1
+
+[protocol]
+t_relax = 5.0
+t_final = 10.0
+output_dt = 0.1
+
+[activity]
+cells = "central"
+alpha_A = 0.0
+alpha_P = 0.5
+"""
+
+
+def _type_name(types) -> str:
+    if types == _NUM:
+        return "a number"
+    types = types if isinstance(types, tuple) else (types,)
+    names = {int: "an integer", float: "a number", str: "a string", list: "a list"}
+    return " or ".join(names.get(t, t.__name__) for t in types)
+
+
+def _check_value(where: str, value, spec):
+    types, _, check, _ = spec
+    tt = types if isinstance(types, tuple) else (types,)
+    if isinstance(value, bool) or not isinstance(value, tt):
+        raise SceneError(f"{where} must be {_type_name(types)}, got {value!r}")
+    if isinstance(check, tuple):
+        if value not in check:
+            raise SceneError(f"{where} must be one of {', '.join(map(repr, check))}, got "
+                             f"{value!r}")
+        return
+    if isinstance(value, _NUM) and not math.isfinite(value):
+        raise SceneError(f"{where} must be finite, got {value!r}")
+    bad = {"positive": lambda v: v <= 0, "nonnegative": lambda v: v < 0,
+           "fraction": lambda v: not 0 <= v < 1, "open_fraction": lambda v: not 0 < v < 1}
+    if check in bad and bad[check](value):
+        text = {"positive": "> 0", "nonnegative": ">= 0", "fraction": "in [0, 1)",
+                "open_fraction": "in (0, 1)"}[check]
+        raise SceneError(f"{where} must be {text}, got {value!r}")
+
+
+def parse_scene(data: dict, source: str = "scene") -> dict:
+    """Check a scene dictionary against :data:`SCHEMA` and return the resolved scene.
+
+    Raises
+    ------
+    SceneError
+        Naming ``source`` and the offending key.
+    """
+    try:
+        return resolve(data)
+    except SceneError as exc:
+        raise SceneError(f"{source}: {exc}") from None
+
+
+def resolve(data: dict) -> dict:
+    """Fill every default; return a new dictionary (unchecked cross-references such as target
+    cells are checked by :func:`build`)."""
+    if not isinstance(data, dict):
+        raise SceneError("a scene is a TOML table")
+    out: dict = {}
+    for table in data:
+        if table not in SCHEMA and table != "pulses":
+            raise SceneError(f"unknown table [{table}] (known: "
+                             f"{', '.join(list(SCHEMA) + ['pulses'])})")
+    for table, keys in SCHEMA.items():
+        given = data.get(table, {})
+        if not isinstance(given, dict):
+            raise SceneError(f"[{table}] must be a table")
+        for key in given:
+            if key not in keys:
+                raise SceneError(f"unknown key '{table}.{key}' (known: {', '.join(keys)})")
+        res = {}
+        for key, spec in keys.items():
+            if key in given:
+                val = given[key]
+                _check_value(f"{table}.{key}", val, spec)
+                if spec[0] == _NUM:
+                    val = float(val)
+            else:
+                val = copy.deepcopy(spec[1])
+            res[key] = val
+        out[table] = res
+    cells = out["activity"]["cells"]
+    if isinstance(cells, str):
+        if cells != "central":
+            raise SceneError(f"activity.cells must be a list of cell ids or 'central', got "
+                             f"{cells!r}")
+    else:
+        for c in cells:
+            if isinstance(c, bool) or not isinstance(c, int) or c < 0:
+                raise SceneError(f"activity.cells must hold non-negative integers, got {c!r}")
+    pulses = data.get("pulses", [])
+    if not isinstance(pulses, list):
+        raise SceneError("pulses must be an array of tables [[pulses]]")
+    out["pulses"] = []
+    for i, p in enumerate(pulses):
+        if not isinstance(p, dict):
+            raise SceneError(f"pulses[{i}] must be a table")
+        for key in p:
+            if key not in PULSE_SCHEMA:
+                raise SceneError(f"unknown key 'pulses[{i}].{key}' (known: "
+                                 f"{', '.join(PULSE_SCHEMA)})")
+        res = {}
+        for key, spec in PULSE_SCHEMA.items():
+            if key not in p:
+                if spec[1] is None:
+                    raise SceneError(f"pulses[{i}] needs '{key}'")
+                res[key] = spec[1]
+                continue
+            _check_value(f"pulses[{i}].{key}", p[key], spec)
+            res[key] = float(p[key]) if spec[0] == _NUM else p[key]
+        out["pulses"].append(res)
+    t = out["tissue"]
+    if t["kind"] == "file" and not t["file"]:
+        raise SceneError("tissue.kind = 'file' needs tissue.file")
+    pr = out["protocol"]
+    if pr["t_relax"] > pr["t_final"]:
+        raise SceneError(f"protocol.t_relax ({pr['t_relax']}) is after protocol.t_final "
+                         f"({pr['t_final']})")
+    return out
+
+
+def load_scene(path: str | Path | None) -> dict:
+    """Read and resolve a TOML scene; ``None`` gives the embedded default."""
+    if path is None:
+        return parse_scene(tomllib.loads(DEFAULT_SCENE), "default scene")
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise SceneError(f"{path}: cannot read the scene ({exc.strerror})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SceneError(f"{path}: not valid TOML ({exc})") from None
+    scene = parse_scene(data, str(path))
+    if scene["tissue"]["kind"] == "file":
+        f = Path(scene["tissue"]["file"])
+        if not f.is_absolute():
+            scene["tissue"]["file"] = str((path.parent / f).resolve())
+    return scene
+
+
+def set_keys(scene: dict, values: dict, what: str = "key") -> dict:
+    """A copy of a resolved scene with dotted keys set (``{"mechanics.K_P": 1.0}``), checked
+    once: all keys are set before the scene is resolved, so that keys checked together
+    (``t_relax`` and ``t_final``) can change together.
+
+    Raises
+    ------
+    SceneError
+        A key not of the form TABLE.KEY (``what`` names where it came from), an unknown table or
+        key, a wrong type or a value out of range.
+    """
+    data = copy.deepcopy(scene)
+    for dotted, value in values.items():
+        table, _, key = dotted.partition(".")
+        if table not in SCHEMA or not key or "." in key:
+            raise SceneError(f"{what} {dotted!r}: expected TABLE.KEY with TABLE one of "
+                             f"{', '.join(SCHEMA)}")
+        data[table][key] = copy.deepcopy(value)
+    return resolve(data)
+
+
+def set_key(scene: dict, dotted: str, value) -> dict:
+    """A copy of a resolved scene with ``table.key`` set to ``value`` (checked again)."""
+    return set_keys(scene, {dotted: value})
+
+
+def to_toml(scene: dict) -> str:
+    """The resolved scene as TOML text."""
+    import tomli_w
+
+    data = {k: v for k, v in scene.items() if not (k == "pulses" and not v)}
+    return tomli_w.dumps(data)
+
+
+@dataclass
+class BuiltScene:
+    """Objects built from a resolved scene."""
+
+    scene: dict
+    tissue: object
+    model: object
+    options: object
+    output_times: np.ndarray
+
+
+def build_tissue(spec: dict):
+    """The tissue of a resolved ``[tissue]`` table."""
+    from vertexpulse.tissue import builders
+
+    kind = spec["kind"]
+    if kind == "hexagon":
+        return builders.hexagon(spec["side"])
+    if kind == "hexagonal":
+        cols, rows = spec["cols"], spec["rows"]
+        if not cols or not rows:
+            known = {48: (6, 8), 494: (19, 26)}
+            if spec["cells"] not in known:
+                raise SceneError(f"tissue.cells = {spec['cells']}: give tissue.cols and "
+                                 "tissue.rows for a hexagonal tissue other than 48 or 494 cells")
+            cols, rows = known[spec["cells"]]
+        return builders.regular_tissue(cols, rows, noise=spec["noise"], seed=spec["seed"])
+    if kind == "voronoi":
+        return builders.voronoi_tissue(spec["cells"], phi=spec["phi"], seed=spec["seed"],
+                                       sweeps=spec["sweeps"])
+    from vertexpulse import io
+
+    path = spec["file"]
+    if not Path(path).is_file():
+        raise SceneError(f"tissue.file: {path} does not exist or is not a file")
+    return io.read_tissue_netcdf(path) if path.endswith(".nc") else io.read_tissue_json(path)
+
+
+def build(scene: dict, tissue=None) -> BuiltScene:
+    """Build tissue, model, solver options and output times from a resolved scene.
+
+    The ``"central"`` target is replaced by the id of the cell nearest the box centre in the
+    returned (resolved) scene.
+    """
+    from vertexpulse.physics.activity import Protocol, Pulse
+    from vertexpulse.physics.energy import VertexEnergy
+    from vertexpulse.model.model import VertexModel
+    from vertexpulse.solve.options import SolverOptions
+
+    scene = copy.deepcopy(scene)
+    if tissue is None:
+        try:
+            tissue = build_tissue(scene["tissue"])
+        except TissueError as exc:
+            raise SceneError(f"tissue: {exc}") from None
+    act = scene["activity"]
+    if act["cells"] == "central":
+        act["cells"] = [tissue.central_cell()]
+    C = tissue.n_cells
+    for c in act["cells"]:
+        if c >= C:
+            raise SceneError(f"activity.cells: cell {c} is out of range (the tissue has {C} "
+                             f"cells, 0..{C - 1})")
+    for i, p in enumerate(scene["pulses"]):
+        if p["cell"] >= C:
+            raise SceneError(f"pulses[{i}].cell: cell {p['cell']} is out of range (the tissue "
+                             f"has {C} cells)")
+    mech, pr = scene["mechanics"], scene["protocol"]
+    energy = VertexEnergy(tissue, mech["K_A"], mech["K_P"], mech["J"])
+    protocol = Protocol(
+        t_final=pr["t_final"], t_relax=pr["t_relax"], target_cells=tuple(act["cells"]),
+        alpha_A=act["alpha_A"], alpha_P=act["alpha_P"], nu_A=scene["plasticity"]["nu_A"],
+        nu_P=scene["plasticity"]["nu_P"], m_A=scene["expansion"]["m_A"],
+        m_P=scene["expansion"]["m_P"],
+        pulses=tuple(Pulse(**p) for p in scene["pulses"]))
+    model = VertexModel(tissue, energy, protocol)
+    s = scene["solver"]
+    options = SolverOptions(method=s["method"], linear_solver=s["linear_solver"],
+                            preconditioner=s["preconditioner"], jtimes=s["jtimes"],
+                            rtol=s["rtol"], atol=s["atol"],
+                            dt=s["dt"], max_steps=s["max_steps"])
+    n = max(1, int(round(pr["t_final"] / pr["output_dt"])))
+    times = np.linspace(0.0, pr["t_final"], n + 1)
+    if pr["t_relax"] > 0 and not np.isclose(times, pr["t_relax"], atol=1e-12, rtol=0).any():
+        times = np.unique(np.concatenate([times, [pr["t_relax"]]]))
+    return BuiltScene(scene, tissue, model, options, times)

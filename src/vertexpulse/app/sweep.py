@@ -1,0 +1,762 @@
+"""Parameter sweeps on dask.distributed: one task and one netCDF file per point, then one dataset.
+
+The engine knows nothing about scenes:
+
+* :func:`expand_grid` turns *product* axes (Cartesian product, in the given key order) and
+  *zipped* axes (varied together) into a list of :class:`Point`.
+* :func:`run_points` runs ``task(point) -> xarray.Dataset`` for every point not already on disk,
+  each as an independent dask task, and writes one file per point atomically
+  (``point-{index:05d}-{key}.nc``). A task that raises is recorded as a *failed point* (a small
+  dataset with ``status = "failed"`` and the error) and the sweep goes on; an interrupted sweep
+  is resumed by running it again.
+* :func:`combine` opens every point's file and combines them with xarray into one dataset whose
+  dimensions are the product axes (one coordinate per swept key) and, for zipped axes, one
+  dimension ``zip`` carrying one coordinate per zipped key; ``status`` and ``message`` record each
+  point.
+
+Scene sweeps (``vertexpulse sweep sweep.toml``) sit on top: :func:`load_sweep` reads a sweep file,
+validates every point's scene up front, and :func:`scene_task` runs one point with
+:func:`vertexpulse.runner.run_scene`. A sweep file::
+
+    scene = "base.toml"        # optional, relative to this file; absent: the embedded default
+    output = "K_P-J_points"    # optional folder of point files (default <stem>_points/)
+    combined = "K_P-J.nc"      # optional combined dataset (default <stem>.nc)
+
+    [base]                     # optional, merged over the scene
+    tissue = {kind = "hexagonal", cells = 48}
+
+    [product]                  # every combination
+    "mechanics.K_P" = [0.5, 1.0]
+    "mechanics.J" = [0.05, 0.1]
+
+    [zip]                      # varied together (all the same length)
+    "activity.cells" = [3, 10]  # an integer stands for the one-cell list [3]
+    "tissue.seed" = [1, 2]
+
+Keys may be quoted (``"mechanics.K_P"``) or written as TOML dotted keys (``mechanics.K_P``).
+
+Worker deaths: dask reschedules the tasks of a worker that dies (up to the scheduler's
+``distributed.scheduler.allowed-failures``, 3 by default, before it gives up with ``KilledWorker``);
+``retries`` re-runs a task whose function raised (in :func:`_execute` only the file write can:
+errors of ``task`` itself become failed points). A point whose task is given up on is recorded as
+failed by the client.
+"""
+
+from __future__ import annotations
+
+import copy
+import functools
+import hashlib
+import itertools
+import json
+import math
+import os
+import sys
+import tomllib
+import traceback
+import uuid
+from contextlib import ExitStack, contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from vertexpulse.errors import SceneError
+
+__all__ = ["Point", "expand_grid", "run_points", "combine", "open_client", "point_path",
+           "point_done", "SceneSweep", "load_sweep", "apply_params", "scene_task", "cmd_sweep",
+           "add_sweep_parser"]
+
+#: Variables every point file carries (besides the task's own data).
+POINT_VARIABLES = ("status", "message")
+_TMP_GLOB = ".point-*.nc.*.tmp.nc"  # what io.atomic_path leaves when a writer is killed
+
+
+# ================================================================================================
+# points and grids
+# ================================================================================================
+def _plain(value):
+    """``value`` as plain JSON-able Python (numpy scalars unwrapped, tuples as lists)."""
+    if hasattr(value, "item") and getattr(value, "ndim", 1) == 0:
+        value = value.item()
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ValueError(f"sweep values must be finite, got {value!r}")
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    raise TypeError(f"sweep values must be numbers, strings, booleans or lists of them, got "
+                    f"{value!r}")
+
+
+def _canonical(value) -> str:
+    return json.dumps(value, sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+def _coord_value(value):
+    """A parameter as a coordinate value: scalars as they are, lists as canonical JSON text."""
+    return value if isinstance(value, (bool, int, float, str)) else _canonical(value)
+
+
+@dataclass(frozen=True)
+class Point:
+    """One point of a sweep.
+
+    Attributes
+    ----------
+    index : int
+        Position in the sweep (row-major over the product axes, zipped axis last).
+    params : dict
+        Dotted parameter name -> value (numbers, strings, booleans or lists of them).
+    zipped : tuple of str
+        The names in ``params`` that belong to the zipped axis (the others are product axes).
+    """
+
+    index: int
+    params: dict
+    zipped: tuple = field(default=())
+
+    def __post_init__(self):
+        object.__setattr__(self, "params", {str(k): _plain(v) for k, v in self.params.items()})
+        object.__setattr__(self, "zipped", tuple(self.zipped))
+        missing = [k for k in self.zipped if k not in self.params]
+        if missing:
+            raise ValueError(f"zipped names {missing} are not parameters of point {self.index}")
+
+    @property
+    def key(self) -> str:
+        """A stable short hash of the parameters (sha1 of their canonical JSON, 12 hex digits)."""
+        return hashlib.sha1(_canonical(self.params).encode()).hexdigest()[:12]
+
+    @property
+    def filename(self) -> str:
+        return f"point-{self.index:05d}-{self.key}.nc"
+
+    def describe(self) -> str:
+        return ", ".join(f"{k}={v!r}" for k, v in self.params.items()) or "(no parameters)"
+
+
+def expand_grid(product: dict[str, list], zipped: dict[str, list] | None = None) -> list[Point]:
+    """The points of a grid: the Cartesian product of ``product`` times the ``zipped`` axes.
+
+    Parameters
+    ----------
+    product : dict of str -> list
+        Axes varied independently, in this order (the last varies fastest).
+    zipped : dict of str -> list, optional
+        Axes varied together: all the same length, one dimension ``zip`` in :func:`combine`.
+
+    Returns
+    -------
+    list of Point
+        ``prod(len(v) for v in product.values()) * len(zip)`` points; no axes give one point.
+
+    Raises
+    ------
+    ValueError
+        An axis without values, a name on both sides, or zipped axes of different lengths
+        (naming the axes and their lengths).
+    """
+    product = dict(product or {})
+    zipped = dict(zipped or {})
+    for name, values in {**product, **zipped}.items():
+        if isinstance(values, (str, bytes)) or not hasattr(values, "__len__"):
+            raise ValueError(f"axis {name!r} must be a list of values, got {values!r}")
+        if len(values) == 0:
+            raise ValueError(f"axis {name!r} has no values")
+    both = sorted(set(product) & set(zipped))
+    if both:
+        raise ValueError(f"axes {both} are both product and zipped axes")
+    lengths = {k: len(v) for k, v in zipped.items()}
+    if len(set(lengths.values())) > 1:
+        raise ValueError("zipped axes must have the same length, got "
+                         + ", ".join(f"{k}: {n}" for k, n in lengths.items()))
+    zip_rows = [dict(zip(zipped, row)) for row in zip(*zipped.values())] if zipped else [{}]
+    points = []
+    for combo in itertools.product(*product.values()):
+        for row in zip_rows:
+            points.append(Point(len(points), {**dict(zip(product, combo)), **row},
+                                tuple(zipped)))
+    return points
+
+
+# ================================================================================================
+# running
+# ================================================================================================
+def point_path(point: Point, out_dir) -> Path:
+    """Where a point's dataset is written."""
+    return Path(out_dir) / point.filename
+
+
+def point_done(point: Point, out_dir) -> bool:
+    """Whether the point's file exists and opens as a point dataset (complete or failed)."""
+    import netCDF4
+
+    path = point_path(point, out_dir)
+    if not path.is_file():
+        return False
+    try:
+        with netCDF4.Dataset(path) as ds:
+            return "status" in ds.variables
+    except (OSError, ValueError, RuntimeError):
+        return False
+
+
+def _with_point(ds, point: Point):
+    """Tag a dataset with its point: scalar coordinates for the parameters, attrs for the id."""
+    ds = ds.assign_coords({k: _coord_value(v) for k, v in point.params.items()})
+    ds.attrs.update(sweep_point_index=point.index, sweep_point_key=point.key,
+                    sweep_params=_canonical(point.params))
+    return ds
+
+
+def _failed_dataset(point: Point, message: str, tb: str = ""):
+    import xarray as xr
+
+    ds = xr.Dataset({"status": ((), "failed"), "message": ((), message)},
+                    attrs={"traceback": tb} if tb else {})
+    return _with_point(ds, point)
+
+
+def _execute(task, point: Point, out_dir: str) -> dict:
+    """Run one point inside a worker and write its file; return ``{path, status, message}``.
+
+    An exception of ``task`` is written as a failed point (never raised into the client); an
+    error writing the file is raised (dask ``retries`` then runs the point again).
+    """
+    import xarray as xr
+
+    from vertexpulse.io.formats import write_dataset
+
+    path = point_path(point, out_dir)
+    try:
+        ds = task(point)
+        if not isinstance(ds, xr.Dataset):
+            raise TypeError(f"the task returned {type(ds).__name__}, not an xarray.Dataset")
+    except Exception as exc:  # the point is recorded as failed; the sweep goes on
+        ds = _failed_dataset(point, f"{type(exc).__name__}: {exc} (point {point.index}: "
+                             f"{point.describe()})", traceback.format_exc())
+    else:
+        ds = _with_point(ds.copy(), point)
+        if "status" not in ds.variables:
+            ds["status"] = ((), str(ds.attrs.get("status", "success")))
+        if "message" not in ds.variables:
+            ds["message"] = ((), str(ds.attrs.get("message", "")))
+    # inside a worker xarray would guard the write with a distributed.Lock (a scheduler round
+    # trip, ~0.3 s); every point writes its own temporary file, so a local lock is enough
+    import dask
+
+    with dask.config.set(scheduler="synchronous"):
+        write_dataset(ds, path)
+    return {"path": str(path), "status": str(ds["status"].values),
+            "message": str(ds["message"].values)}
+
+
+def _default_workers() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+@contextmanager
+def open_client(n_workers: int = 2, scheduler: str | None = None):
+    """A dask client: connected to ``scheduler`` if given, else to a new LocalCluster of
+    ``n_workers`` single-threaded worker processes. Closes what it opened."""
+    from distributed import Client, LocalCluster
+
+    if scheduler:
+        client = Client(scheduler)
+        try:
+            yield client
+        finally:
+            client.close()
+        return
+    with LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True) as cluster:
+        with Client(cluster) as client:
+            yield client
+
+
+def _want_progress() -> bool:
+    return sys.stderr.isatty() and not os.environ.get("CI")
+
+
+def run_points(points, task, out_dir, *, client=None, n_workers: int = 2,
+               scheduler: str | None = None, progress: bool | None = None,
+               retries: int = 1) -> list[Path]:
+    """Run ``task`` on every point not already on disk, one dask task per point.
+
+    Parameters
+    ----------
+    points : list of Point
+    task : callable
+        ``task(point) -> xarray.Dataset``, run inside a worker; it must be picklable (a
+        module-level function or a :func:`functools.partial` of one). Its dataset is written
+        with the point's parameters as scalar coordinates and ``status``/``message`` variables
+        (from its ``status``/``message`` attributes when it has them, else ``"success"``/``""``).
+    out_dir : str or os.PathLike
+        Folder of the point files (created; must be visible to the workers at the same path).
+    client : distributed.Client, optional
+        Use this client (not closed here).
+    n_workers : int
+        Workers of the LocalCluster started when neither ``client`` nor ``scheduler`` is given.
+    scheduler : str, optional
+        Address of an existing scheduler (e.g. a dask-jobqueue cluster's ``scheduler_address``).
+    progress : bool, optional
+        One tqdm bar over points (default: stderr is a terminal and ``CI`` is unset).
+    retries : int
+        dask retries of a task that raised (only the file write can; see the module notes).
+
+    Returns
+    -------
+    list of Path
+        Every point's file, in the order of ``points``.
+
+    Notes
+    -----
+    A point whose file exists and opens is skipped, so running again after an interruption
+    resumes where it stopped; temporary files left by a killed writer are removed first.
+    """
+    from distributed import as_completed
+
+    points = list(points)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for tmp in out_dir.glob(_TMP_GLOB):
+        tmp.unlink(missing_ok=True)
+    todo = [p for p in points if not point_done(p, out_dir)]
+    if progress is None:
+        progress = _want_progress()
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(points), initial=len(points) - len(todo), unit="point",
+                   desc="sweep", file=sys.stderr)
+    try:
+        if todo:
+            with ExitStack() as stack:
+                if client is None:
+                    client = stack.enter_context(open_client(n_workers, scheduler))
+                run = uuid.uuid4().hex[:8]
+                futures = {client.submit(_execute, task, p, str(out_dir), pure=False,
+                                         retries=retries,
+                                         key=f"vertexpulse-point-{p.index:05d}-{p.key}-{run}"): p
+                           for p in todo}
+                failed = 0
+                try:
+                    for fut in as_completed(futures):
+                        p = futures[fut]
+                        if fut.status == "error":
+                            # given up on by dask (e.g. KilledWorker, or the write kept failing)
+                            exc = fut.exception()
+                            from vertexpulse.io.formats import write_dataset
+
+                            write_dataset(_failed_dataset(
+                                p, f"{type(exc).__name__}: {exc} (point {p.index}: "
+                                   f"{p.describe()})"), point_path(p, out_dir))
+                            failed += 1
+                        else:
+                            failed += fut.result()["status"] == "failed"
+                        fut.release()
+                        if bar is not None:
+                            bar.update(1)
+                            if failed:
+                                bar.set_postfix(failed=failed)
+                finally:  # interrupted: leave nothing running for this sweep
+                    pending = [f for f in futures if not f.done()]
+                    if pending and client.status == "running":
+                        client.cancel(pending)
+    finally:
+        if bar is not None:
+            bar.close()
+    return [point_path(p, out_dir) for p in points]
+
+
+# ================================================================================================
+# combining
+# ================================================================================================
+def _axes(points: list[Point]):
+    """Product axes ``{name: [values]}``, zipped rows ``[[values]]`` and each point's position,
+    in order of first appearance; checks the points form a complete grid."""
+    first = points[0]
+    names = list(first.params)
+    zip_names = list(first.zipped)
+    prod_names = [k for k in names if k not in first.zipped]
+    seen = {k: {} for k in prod_names}
+    rows: dict[str, int] = {}
+    positions = []
+    for p in points:
+        if list(p.params) != names or list(p.zipped) != zip_names:
+            raise ValueError(f"point {p.index} has parameters {list(p.params)} (zipped "
+                             f"{list(p.zipped)}), point {first.index} has {names} (zipped "
+                             f"{zip_names}): not one grid")
+        pos = []
+        for k in prod_names:
+            pos.append(seen[k].setdefault(_canonical(p.params[k]), len(seen[k])))
+        if zip_names:
+            pos.append(rows.setdefault(_canonical([p.params[k] for k in zip_names]), len(rows)))
+        positions.append(tuple(pos))
+    shape = [len(seen[k]) for k in prod_names] + ([len(rows)] if zip_names else [])
+    if len(set(positions)) != len(positions) or len(positions) != math.prod(shape):
+        raise ValueError(f"the {len(points)} points do not form one complete grid of shape "
+                         f"{tuple(shape)} over {prod_names + (['zip'] if zip_names else [])}")
+    return prod_names, zip_names, shape, positions
+
+
+def _has_data(ds) -> bool:
+    return any(name not in POINT_VARIABLES for name in ds.data_vars)
+
+
+def _nan_like(template, failed):
+    """``failed`` (status, message, coordinates) with every other variable of ``template``
+    filled with NaN (numbers) or empty strings."""
+    import numpy as np
+
+    out = template.drop_vars(POINT_VARIABLES, errors="ignore").copy()
+    for name, var in list(out.data_vars.items()):
+        if var.dtype.kind in "biuf":
+            dtype = np.result_type(var.dtype, np.float32)
+            out[name] = var.copy(data=np.full(var.shape, np.nan, dtype=dtype))
+        else:
+            out[name] = var.copy(data=np.full(var.shape, "", dtype=var.dtype))
+        out[name].attrs = dict(var.attrs)
+    out = out.assign_coords({k: v for k, v in failed.coords.items() if k not in out.indexes})
+    for name in POINT_VARIABLES:
+        out[name] = failed[name]
+    out.attrs = dict(failed.attrs)
+    return out
+
+
+def _common_attrs(datasets) -> dict:
+    import numpy as np
+
+    first = datasets[0].attrs
+    out = {}
+    for k, v in first.items():
+        if k in POINT_VARIABLES or k.startswith("sweep_") or k == "traceback":
+            continue
+        if all(k in ds.attrs and np.array_equal(ds.attrs[k], v) for ds in datasets[1:]):
+            out[k] = v
+    return out
+
+
+def _nest(shape, items: dict):
+    def build(prefix):
+        if len(prefix) == len(shape):
+            return items[prefix]
+        return [build(prefix + (i,)) for i in range(shape[len(prefix)])]
+    return build(())
+
+
+def combine(points, out_dir):
+    """Combine the points' files into one dataset.
+
+    Parameters
+    ----------
+    points : list of Point
+        A complete grid (as :func:`expand_grid` gives).
+    out_dir : str or os.PathLike
+        The folder :func:`run_points` wrote.
+
+    Returns
+    -------
+    xarray.Dataset
+        Dimensions: the product axes (named by their keys, e.g. ``mechanics.K_P``, with the
+        swept values as coordinates, in the given order), then ``zip`` (an integer coordinate,
+        one coordinate per zipped key along it), then the points' own dimensions. Every data
+        variable gets the swept dimensions (xarray ``data_vars="all"``). ``status`` and
+        ``message`` record every point: ``"failed"`` both for a run that failed part-way (its
+        data up to the failure is kept) and for a task that raised (its data is NaN, integer
+        variables then become floating point; the message starts with the exception type).
+        Times and other labelled indexes are joined outer (NaN where a point has no value).
+        Attributes common to every completed point are kept.
+
+    Raises
+    ------
+    FileNotFoundError
+        A point has no file (run the sweep first).
+    ValueError
+        The points are not one complete grid.
+    """
+    import xarray as xr
+
+    from vertexpulse.io.formats import read_dataset
+
+    points = list(points)
+    if not points:
+        raise ValueError("no points to combine")
+    out_dir = Path(out_dir)
+    prod_names, zip_names, shape, positions = _axes(points)
+    datasets = []
+    for p, pos in zip(points, positions):
+        path = point_path(p, out_dir)
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: point {p.index} ({p.describe()}) has no file; "
+                                    "run the sweep first")
+        ds = _with_point(read_dataset(path), p)
+        if zip_names:
+            ds = ds.assign_coords(zip=pos[-1])
+        datasets.append(ds)
+    # a point without data (its task failed) gets the variables of the first point with data,
+    # filled with NaN: every point then has the same variables (xarray's own filling of missing
+    # variables in concat is not reliable for variables with dimensions the point lacks)
+    template = next((ds for ds in datasets if _has_data(ds)), None)
+    if template is not None:
+        datasets = [ds if _has_data(ds) else _nan_like(template, ds) for ds in datasets]
+    # dimensions without coordinates whose sizes differ between points (e.g. "segment") get a
+    # temporary integer index so that the outer join pads them instead of failing
+    sizes: dict[str, set] = {}
+    for ds in datasets:
+        for dim, n in ds.sizes.items():
+            sizes.setdefault(dim, set()).add(n)
+    ragged = [d for d, ns in sizes.items() if len(ns) > 1
+              and not any(d in ds.indexes for ds in datasets)]
+    if ragged:
+        datasets = [ds.assign_coords({d: range(ds.sizes[d]) for d in ragged if d in ds.sizes})
+                    for ds in datasets]
+    concat_dims = prod_names + (["zip"] if zip_names else [])
+    if concat_dims:
+        combined = xr.combine_nested(_nest(shape, dict(zip(positions, datasets))),
+                                     concat_dim=concat_dims, data_vars="all", coords="different",
+                                     compat="no_conflicts", join="outer",
+                                     combine_attrs="drop_conflicts")
+        combined = combined.transpose(*concat_dims, ...)
+    else:
+        combined = datasets[0]
+    # attributes: those every completed point has with the same value (a nested combine with
+    # "drop_conflicts" would keep one point's value when another point lacks the attribute)
+    combined = combined.drop_vars(ragged).drop_encoding()
+    combined.attrs = _common_attrs([ds for ds in datasets if _has_data(ds)] or datasets)
+    for name in ("status", "message"):
+        combined[name] = combined[name].astype(str)
+    combined["status"].attrs.update(long_name="status of the point (success or failed)",
+                                    units="1")
+    combined["message"].attrs.update(long_name="message of the point (the error of a failed "
+                                     "point)", units="1")
+    combined.attrs.update(title="vertexpulse sweep", sweep_product=json.dumps(prod_names),
+                          sweep_zip=json.dumps(zip_names), sweep_points=len(points))
+    return combined
+
+
+# ================================================================================================
+# scene sweeps
+# ================================================================================================
+_SWEEP_KEYS = ("scene", "base", "product", "zip", "output", "combined")
+
+
+def _scene_value(table: str, key: str, value):
+    """A sweep value as a scene value: an integer for a list-valued key (``activity.cells``)
+    stands for the one-element list."""
+    from vertexpulse.app.scene import SCHEMA
+
+    types = SCHEMA.get(table, {}).get(key, (None,))[0]
+    types = types if isinstance(types, tuple) else (types,)
+    if list in types and isinstance(value, int) and not isinstance(value, bool):
+        return [value]
+    return value
+
+
+def apply_params(scene: dict, params: dict) -> dict:
+    """A resolved scene with dotted keys set (``{"mechanics.K_P": 1.0}``), checked once.
+
+    All keys are set before the scene is resolved, so that keys checked together (``t_relax``
+    and ``t_final``) can be swept together.
+
+    Raises
+    ------
+    SceneError
+        An unknown table or key, a wrong type or a value out of range.
+    """
+    from vertexpulse.app.scene import set_keys
+
+    values = {}
+    for dotted, value in params.items():
+        table, _, key = dotted.partition(".")
+        values[dotted] = _scene_value(table, key, value)
+    return set_keys(scene, values, what="sweep key")
+
+
+def scene_task(point: Point, base_scene: dict):
+    """Run one point of a scene sweep: the base scene with the point's keys set, integrated.
+
+    A run whose integration failed part-way is still a completed point: its dataset (up to the
+    failure) is kept, with ``status`` and ``message`` from its attributes.
+    """
+    from vertexpulse.app.runner import run_scene
+
+    return run_scene(apply_params(base_scene, point.params))[1]
+
+
+def _flatten(table: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in table.items():
+        name = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(_flatten(v, name + "."))
+        else:
+            out[name] = v
+    return out
+
+
+@dataclass
+class SceneSweep:
+    """A sweep file, read and checked (:func:`load_sweep`)."""
+
+    path: Path
+    base: dict
+    product: dict
+    zipped: dict
+    output: Path
+    combined: Path
+    points: list
+
+    @property
+    def task(self):
+        """The picklable task of this sweep (:func:`scene_task` with the base scene)."""
+        return functools.partial(scene_task, base_scene=self.base)
+
+
+def load_sweep(path) -> SceneSweep:
+    """Read a sweep file (see the module notes) and check every point's scene.
+
+    Raises
+    ------
+    SceneError
+        Naming the file and the key or the point.
+    """
+    from vertexpulse.app.scene import load_scene, parse_scene
+
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise SceneError(f"{path}: cannot read the sweep file ({exc.strerror})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SceneError(f"{path}: not valid TOML ({exc})") from None
+    unknown = [k for k in data if k not in _SWEEP_KEYS]
+    if unknown:
+        raise SceneError(f"{path}: unknown key(s) {', '.join(unknown)} (known: "
+                         f"{', '.join(_SWEEP_KEYS)})")
+    for k in ("scene", "output", "combined"):
+        if k in data and not isinstance(data[k], str):
+            raise SceneError(f"{path}: {k} must be a string, got {data[k]!r}")
+    for k in ("base", "product", "zip"):
+        if k in data and not isinstance(data[k], dict):
+            raise SceneError(f"{path}: [{k}] must be a table")
+    here = path.parent
+    base = load_scene(here / data["scene"] if "scene" in data else None)
+    inline = data.get("base", {})
+    if inline:
+        merged = copy.deepcopy(base)
+        for table, values in inline.items():
+            if table in merged and isinstance(values, dict) and table != "pulses":
+                merged[table].update(values)
+            else:
+                merged[table] = values
+        base = parse_scene(merged, f"{path} [base]")
+        tis = base["tissue"]
+        if tis["kind"] == "file" and "file" in inline.get("tissue", {}) \
+                and not Path(tis["file"]).is_absolute():
+            tis["file"] = str((here / tis["file"]).resolve())
+    axes = {}
+    for k in ("product", "zip"):
+        axes[k] = _flatten(data.get(k, {}))
+        for name, values in axes[k].items():
+            if not isinstance(values, list) or not values:
+                raise SceneError(f"{path}: [{k}] {name} must be a non-empty list of values, got "
+                                 f"{values!r}")
+    try:
+        points = expand_grid(axes["product"], axes["zip"])
+    except (ValueError, TypeError) as exc:
+        raise SceneError(f"{path}: {exc}") from None
+    for p in points:
+        try:
+            apply_params(base, p.params)
+        except SceneError as exc:
+            raise SceneError(f"{path}: point {p.index} ({p.describe()}): {exc}") from None
+    output = here / data.get("output", f"{path.stem}_points")
+    combined = here / data.get("combined", f"{path.stem}.nc")
+    return SceneSweep(path, base, axes["product"], axes["zip"], output, combined, points)
+
+
+_BASE_FILE = "sweep-base.toml"
+
+
+def _check_base(sweep: SceneSweep) -> None:
+    """Keep the resolved base scene in the output folder; refuse to resume a folder that holds
+    points of another base scene (its files would be taken as this sweep's)."""
+    from vertexpulse.app.scene import to_toml
+
+    text = to_toml(sweep.base)
+    f = sweep.output / _BASE_FILE
+    if f.exists():
+        if f.read_text() != text:
+            raise SceneError(f"{sweep.output}: holds the points of a sweep with another base "
+                             f"scene (see {_BASE_FILE}); choose another output or delete it")
+        return
+    from vertexpulse.io.formats import atomic_path
+
+    with atomic_path(f) as tmp:
+        Path(tmp).write_text(text)
+
+
+def cmd_sweep(args) -> int:
+    """``vertexpulse sweep SWEEP.toml``: run (or resume) a sweep and combine it.
+
+    Returns 0 when every point succeeded, 1 when some point failed (all are still written),
+    and raises :class:`SceneError` (exit 2) for a bad sweep file or scheduler address.
+    """
+    sweep = load_sweep(args.sweep)
+    if args.scheduler and args.workers is not None:
+        raise SceneError("--workers sets the size of the LocalCluster; with --scheduler the "
+                         "cluster is yours")
+    if args.workers is not None and args.workers < 1:
+        raise SceneError(f"--workers must be >= 1, got {args.workers}")
+    sweep.output.mkdir(parents=True, exist_ok=True)
+    _check_base(sweep)
+    n = len(sweep.points)
+    done = sum(point_done(p, sweep.output) for p in sweep.points)
+    where = args.scheduler or f"a LocalCluster of {args.workers or _default_workers()} workers"
+    todo = f"running {n - done} on {where}" if done < n else "nothing to run"
+    print(f"vertexpulse: sweep {args.sweep}: {n} points, {done} already in {sweep.output}; "
+          f"{todo}", file=sys.stderr)
+    if done < n:
+        with ExitStack() as stack:
+            try:
+                client = stack.enter_context(open_client(args.workers or _default_workers(),
+                                                         args.scheduler))
+            except (OSError, TimeoutError, ValueError) as exc:
+                raise SceneError(f"--scheduler {args.scheduler}: cannot connect ({exc})") \
+                    from None
+            run_points(sweep.points, sweep.task, sweep.output, client=client,
+                       progress=_want_progress())
+    if args.no_combine:
+        print(f"wrote {sweep.output.resolve()}")
+        return 0
+    from vertexpulse.io.formats import write_dataset
+
+    ds = combine(sweep.points, sweep.output)
+    write_dataset(ds, sweep.combined)
+    failed = int((ds["status"] != "success").sum())
+    if failed:
+        print(f"vertexpulse: {failed} of {n} points failed (see the status and message "
+              "variables)", file=sys.stderr)
+    print(f"wrote {sweep.combined.resolve()}")
+    return 1 if failed else 0
+
+
+def add_sweep_parser(subparsers):
+    """Add the ``sweep`` subcommand to an ``argparse`` subparsers object; returns its parser."""
+    s = subparsers.add_parser(
+        "sweep", help="run a parameter sweep, one task per point on dask.distributed",
+        description="Run every point of a sweep file as a dask task, one netCDF per point "
+                    "(points already written are skipped: rerun to resume), then combine them "
+                    "into one dataset with the swept keys as coordinates.")
+    s.add_argument("sweep", help="TOML sweep file")
+    s.add_argument("--scheduler", metavar="ADDRESS",
+                   help="address of a running dask scheduler (default: start a LocalCluster)")
+    s.add_argument("--workers", type=int, metavar="N",
+                   help="LocalCluster worker processes (default: the CPUs available)")
+    s.add_argument("--no-combine", action="store_true",
+                   help="only write the point files")
+    s.set_defaults(func=cmd_sweep)
+    return s

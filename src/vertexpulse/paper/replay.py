@@ -1,0 +1,452 @@
+"""Replaying a tracked tissue with the vertex model on the sphere (paper Sec. V).
+
+The border of the tracked patch follows the data; the rest moves by the vertex model on the
+sphere, with the pulses of a pulse table, plasticity and expansion:
+
+.. math::
+
+    \\dot r_i = -\\nabla_i E + \\lambda_i r_i,\\ |r_i| = R \\ (\\text{free vertices}),\\qquad
+    \\dot A_{0c} = -\\nu_A (A_{0c} - A_c) + f_{A,c}(t) + m_A A_{0c}(0),
+
+and the same for ``P0`` (model note, "Killifish model"; paper Eqs. 2, 6, 7). Only what the
+scene needs is modelled: the free vertices are those of the tracked tissue that are not prescribed
+(``only_cell``: only that cell's vertices), and the model holds only the cells that have a free
+vertex; every other cell and vertex follows the data (linear in time between frames). The result
+is a dataset over the whole tracked tissue, simulated next to measured, with the paper's goodness
+of fit ``E1`` and ``E2`` as attributes.
+
+Units: the data's µm and hours; ``K_A`` in 1/(h µm²) is ``K_A l0² / l0²``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import xarray as xr
+
+from vertexpulse.physics.activity import PrescribedMotion, Protocol, Pulse
+from vertexpulse.errors import SceneError
+from vertexpulse.solve.options import SolverOptions
+from vertexpulse.tissue.tissue import Tissue
+from vertexpulse.mesh.topology import Topology
+from vertexpulse.paper.tracks import TrackedTissue, fan_areas_perimeters, goodness_of_fit
+
+__all__ = ["ReplayParameters", "Replay", "build_replay", "replay", "PAPER_PARAMETERS",
+           "PAPER_FIRST_STAGE", "REPLAY_OPTIONS", "synthetic_tracks"]
+
+
+@dataclass(frozen=True)
+class ReplayParameters:
+    """Global parameters of the tracked-tissue model (all rates in 1/h).
+
+    Attributes
+    ----------
+    K_A_l0sq : float
+        ``K_A l0²`` [1/h]; ``K_A = K_A_l0sq / l0**2``.
+    l0 : float
+        Length unit [µm] of ``K_A_l0sq``.
+    K_P, nu_A, nu_P, m_A, m_P : float
+    J : float
+        Line tension [µm/h].
+    activity : {"perimeter", "medial"}
+        Which reference the pulses of the table drive (``P0`` or ``A0``).
+    """
+
+    K_A_l0sq: float = 6.25
+    l0: float = 50.0
+    K_P: float = 4.82
+    nu_A: float = 3.20
+    nu_P: float = 0.0
+    m_A: float = 0.05
+    m_P: float = 0.0
+    J: float = 0.0
+    activity: str = "perimeter"
+
+    def __post_init__(self):
+        if self.activity not in ("perimeter", "medial"):
+            raise SceneError(f"activity must be 'perimeter' or 'medial', got {self.activity!r}")
+        for name in ("K_A_l0sq", "l0", "K_P", "nu_A", "nu_P", "m_A", "m_P", "J"):
+            v = getattr(self, name)
+            if not np.isfinite(v) or v < 0 or (name == "l0" and v == 0):
+                raise SceneError(f"parameter {name} must be finite and >= 0, got {v}")
+
+    @property
+    def K_A(self) -> float:
+        return self.K_A_l0sq / self.l0 ** 2
+
+
+#: The paper's final parameters (data README).
+PAPER_PARAMETERS = ReplayParameters()
+#: The paper's first-stage global fit (data README).
+PAPER_FIRST_STAGE = ReplayParameters(K_A_l0sq=5.75, K_P=5.16, nu_A=0.72, nu_P=1.14, m_A=0.05,
+                                     m_P=0.01)
+#: Solver of a replay: IDA on the DAE with the exact iteration matrix, dense (a few hundred
+#: unknowns: SuperLU_MT through scikit-sundae costs ~2 ms a step more), Baumgarte
+#: stabilisation gamma = 100 /h, rtol = atol = 1e-6 (positions in µm: 6e-4 µm on |r| = 594 µm;
+#: drift off the sphere ~1e-9 R on the killifish replay, 1e-8 R at rtol 1e-5).
+REPLAY_OPTIONS = SolverOptions(method="ida", linear_solver="dense", rtol=1e-6, atol=1e-6,
+                               constraint="stabilise", stabilisation=100.0)
+
+
+@dataclass(eq=False)
+class Replay:
+    """A tracked tissue made into a model, with the maps back to the tracked tissue.
+
+    Attributes
+    ----------
+    tracked : TrackedTissue
+    model : SphereModel
+        On the modelled cells only.
+    cells : ndarray of int, shape (Cm,)
+        Tracked ids of the modelled cells (model cell ``k`` is tracked cell ``cells[k]``).
+    vertices : ndarray of int, shape (Vm,)
+        Tracked ids of the model's vertices.
+    free : ndarray of int
+        Tracked ids of the free vertices.
+    pulses : tuple of Pulse
+        In tracked cell ids.
+    parameters : ReplayParameters
+    t_final : float
+    only_cell : int or None
+    free_mode : {"inner", "passive"}
+    """
+
+    tracked: TrackedTissue
+    model: object
+    cells: np.ndarray
+    vertices: np.ndarray
+    free: np.ndarray
+    pulses: tuple
+    parameters: ReplayParameters
+    t_final: float
+    only_cell: int | None = None
+    free_mode: str = "inner"
+
+    @property
+    def frame_times(self) -> np.ndarray:
+        """The tracked frame times in ``[t0, t_final]`` (the output times)."""
+        ts = self.tracked.times
+        return ts[ts <= self.t_final + 1e-9 * max(1.0, self.t_final)]
+
+
+def _pulse_rows(tracked: TrackedTissue, activity: str, pulse_table=None):
+    table = pulse_table
+    if table is None:
+        table = tracked.pulses.get("perimeter")
+    if table is None:
+        return ()
+    q = "P" if activity == "perimeter" else "A"
+    return tuple(Pulse(int(row["cell"]), q, float(row["t0"]), float(row["duration"]),
+                       float(row["amplitude"]), float(row["fraction"]))
+                 for row in table if row["on"])
+
+
+FREE_MODES = ("inner", "passive")
+
+
+def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = PAPER_PARAMETERS, *,
+                 t_final: float = 11.0, only_cell: int | None = None, free: str = "inner",
+                 pulse_table=None, pulses=None) -> Replay:
+    """Make the model of a tracked tissue (module docstring).
+
+    Parameters
+    ----------
+    tracked : TrackedTissue
+    parameters : ReplayParameters
+    t_final : float
+        End of the replay [h] (at most the last frame).
+    only_cell : int, optional
+        Free only this (tracked) cell's non-prescribed vertices (the paper's cell-by-cell fits).
+    free : {"inner", "passive"}
+        Without ``only_cell``: free every vertex the data do not prescribe ("inner"), or only
+        those that belong to no pulsing cell ("passive", the paper's first-stage global fit, in
+        which the pulsing cells' vertices follow the data too).
+    pulse_table : structured ndarray (:data:`vertexpulse.tracks.PULSE_DTYPE`), optional
+        Default ``tracked.pulses["perimeter"]`` (the pulse table's rows switched on); the pulses
+        drive ``P0`` or ``A0`` as ``parameters.activity`` says.
+    pulses : sequence of Pulse, optional
+        Explicit pulses (tracked cell ids) instead of a table.
+
+    Raises
+    ------
+    SceneError
+        ``t_final`` outside the tracked frames, ``only_cell`` unknown or without free vertices, a
+        pulse on an unknown cell.
+    """
+    from vertexpulse.space.sphere import Sphere, sphere_geometry
+    from vertexpulse.physics.sphere_energy import SphereEnergy
+    from vertexpulse.model.sphere import SphereModel
+
+    t0, t_last = float(tracked.times[0]), float(tracked.times[-1])
+    if not t0 < t_final <= t_last + 1e-9:
+        raise SceneError(f"t_final = {t_final} h outside the tracked frames ({t0}..{t_last} h)")
+    n_v = tracked.n_vertices
+    p = parameters
+    if pulses is None:
+        pulses = _pulse_rows(tracked, p.activity, pulse_table)
+    if free not in FREE_MODES:
+        raise SceneError(f"free must be one of {FREE_MODES}, got {free!r}")
+    free_mask = np.ones(n_v, dtype=bool)
+    free_mask[tracked.prescribed] = False
+    if free == "passive" and only_cell is None:
+        for pl in pulses:
+            if 0 <= pl.cell < tracked.n_cells:
+                free_mask[tracked.cells[pl.cell]] = False
+    if only_cell is not None:
+        c = int(only_cell)
+        if not 0 <= c < tracked.n_cells:
+            raise SceneError(f"--only-cell {c}: no such cell (cells are 0..{tracked.n_cells - 1})")
+        only = np.zeros(n_v, dtype=bool)
+        only[tracked.cells[c]] = True
+        free_mask &= only
+        if not free_mask.any():
+            raise SceneError(f"--only-cell {c}: every vertex of cell {c} is prescribed (a "
+                             "border cell); choose an inner cell")
+    free = np.flatnonzero(free_mask)
+    if not free.size:
+        raise SceneError("the tracked tissue has no free vertex: nothing to simulate")
+    cells = np.array([c for c, cyc in enumerate(tracked.cells) if free_mask[cyc].any()])
+    vertices = np.unique(np.concatenate([tracked.cells[c] for c in cells]))
+    local = -np.ones(n_v, dtype=np.int64)
+    local[vertices] = np.arange(len(vertices))
+    topo = Topology.from_cells(len(vertices), [local[tracked.cells[c]] for c in cells])
+    radius = float(tracked.radius)
+    r0 = tracked.positions[0, vertices].copy()
+    fm = free_mask[vertices]
+    r0[fm] *= (radius / np.linalg.norm(r0[fm], axis=1))[:, None]
+    prescribed_local = np.flatnonzero(~fm)
+    tissue = Tissue(topo, r0, Sphere(radius), prescribed_local)
+    frames = tracked.times <= t_final + 1e-9
+    if frames.sum() < len(tracked.times):
+        frames[np.argmax(~frames)] = True       # one frame past t_final, for interpolation
+    motion = PrescribedMotion(tracked.times[frames],
+                              tracked.positions[frames][:, vertices[prescribed_local]])
+    cell_local = -np.ones(tracked.n_cells, dtype=np.int64)
+    cell_local[cells] = np.arange(len(cells))
+    model_pulses = []
+    for pl in pulses:
+        if not 0 <= pl.cell < tracked.n_cells:
+            raise SceneError(f"pulse on cell {pl.cell}: no such cell")
+        if cell_local[pl.cell] >= 0:
+            model_pulses.append(Pulse(int(cell_local[pl.cell]), pl.quantity, pl.t0, pl.duration,
+                                      pl.amplitude, pl.fraction))
+    protocol = Protocol(t_final=float(t_final), t_relax=t0, nu_A=p.nu_A, nu_P=p.nu_P, m_A=p.m_A,
+                        m_P=p.m_P, pulses=tuple(model_pulses))
+    energy = SphereEnergy(tissue, K_A=p.K_A, K_P=p.K_P, J=p.J)
+    # A0 and P0 start at the frame-1 geometry, in the model's own measure (projected fan)
+    g0 = sphere_geometry(tracked.positions[0][vertices][topo.corner_vertex], topo)
+    model = SphereModel(tissue, energy, protocol, motion, A0_init=g0.area, P0_init=g0.perimeter)
+    model.cell_ids, model.vertex_ids = cells, vertices
+    return Replay(tracked, model, cells, vertices, free, tuple(pulses), p, float(t_final),
+                  None if only_cell is None else int(only_cell), free)
+
+
+def replay(rep: Replay, options: SolverOptions = REPLAY_OPTIONS, *, progress: bool = False,
+           frames=None) -> tuple[object, xr.Dataset]:
+    """Run a :class:`Replay` and compare it with the data.
+
+    Parameters
+    ----------
+    rep : Replay
+    options : SolverOptions
+    progress : bool
+    frames : iterable of int, optional
+        1-based frames of ``E1``/``E2`` (default 1 .. the frame before ``t_final``; the paper's
+        1..55 for the 11 h replay).
+
+    Returns
+    -------
+    trajectory : Trajectory
+    dataset : xarray.Dataset
+        Over the whole tracked tissue at the frame times (time in h): ``position``
+        (time, vertex, spatial) simulated for the free vertices and the data elsewhere;
+        ``area``, ``perimeter`` (time, cell) of the simulated tissue (projected fan, chords);
+        ``measured_area``, ``measured_perimeter``; ``A0``, ``P0`` (NaN for cells not modelled);
+        flags ``modelled``, ``border``, ``pulsing`` (cell) and ``free`` (vertex); pulse table
+        ``pulse_*`` (pulse); attributes ``E1``, ``E2`` and ``E_frames`` (the frames scored:
+        those reached when the run stopped early, ``status`` then says "failed"), the
+        parameters, the solver and its counters.
+    """
+    from vertexpulse.solve.driver import integrate
+    from vertexpulse.io.formats import mesh_dataset
+    from vertexpulse.space.sphere import Sphere
+
+    tracked = rep.tracked
+    times = rep.frame_times
+    traj = integrate(rep.model, options, times, t_start=float(times[0]), progress=progress)
+    # the frames reached (a failed run may end with its last healthy state between frames)
+    nt = int(np.sum(np.isin(traj.times, times)))
+    pos = np.array(tracked.positions[:nt], dtype=float)
+    pos[:, rep.vertices] = traj.positions[:nt]
+    topo_full = Topology.from_cells(tracked.n_vertices, tracked.cells)
+    # the data's definition (the same as the model's); tracked border cells may have
+    # zero-length edges at some frames, which the model's geometry (unit edge vectors) rejects
+    areas, perims = fan_areas_perimeters(pos, tracked.cells, definition="projected")
+    A0 = np.full((nt, tracked.n_cells), np.nan)
+    P0 = np.full((nt, tracked.n_cells), np.nan)
+    a0, p0 = traj.references
+    A0[:, rep.cells], P0[:, rep.cells] = a0[:nt], p0[:nt]
+    if frames is None:
+        frames = range(1, len(times))
+    # a run that stopped early is scored on the frames it reached (E_frames says which)
+    frames = [f for f in frames if f <= nt]
+    if len(frames) < 2:          # stopped before the second frame: nothing worth a score
+        frames = []
+    e1 = e2 = float("nan")
+    if tracked.areas is not None and tracked.perimeters is not None and frames:
+        e1, e2 = goodness_of_fit(areas, perims, tracked, frames)
+    full = Tissue(topo_full, tracked.positions[0], Sphere(float(tracked.radius)),
+                  tracked.prescribed)
+    ds = mesh_dataset(full)
+    cell = {"mesh": "mesh", "location": "face"}
+    ds = ds.assign_coords(time=("time", times[:nt], {"units": "h", "long_name": "time",
+                                                     "standard_name": "time"}))
+    ds["position"] = (("time", "vertex", "spatial"), pos,
+                      {"units": "um", "long_name": "vertex position (simulated where free)"})
+    ds["area"] = (("time", "cell"), areas, {"units": "um2", "long_name": "simulated cell area "
+                                            "(fan projected on the centroid normal)", **cell})
+    ds["perimeter"] = (("time", "cell"), perims, {"units": "um", "long_name": "simulated cell "
+                                                  "perimeter (chords)", **cell})
+    for name, arr, unit in (("measured_area", tracked.areas, "um2"),
+                            ("measured_perimeter", tracked.perimeters, "um")):
+        if arr is not None:
+            ds[name] = (("time", "cell"), np.asarray(arr[:nt], float),
+                        {"units": unit, "long_name": name.replace("_", " "), **cell})
+    ds["A0"] = (("time", "cell"), A0, {"units": "um2", "long_name": "reference area", **cell})
+    ds["P0"] = (("time", "cell"), P0, {"units": "um", "long_name": "reference perimeter",
+                                       **cell})
+    flags = {"flag_values": np.array([0, 1], dtype=np.int8), "units": "1"}
+
+    def flag(n, idx):
+        f = np.zeros(n, dtype=np.int8)
+        f[np.asarray(idx, dtype=np.int64)] = 1
+        return f
+
+    pulse_cells = sorted({pl.cell for pl in rep.pulses})
+    ds["modelled"] = ("cell", flag(tracked.n_cells, rep.cells),
+                      {**flags, **cell, "long_name": "cell held by the model"})
+    ds["border"] = ("cell", flag(tracked.n_cells, tracked.border_cells),
+                    {**flags, **cell, "long_name": "border cell (vertices follow the data)"})
+    ds["pulsing"] = ("cell", flag(tracked.n_cells, pulse_cells),
+                     {**flags, **cell, "long_name": "cell with a contraction pulse"})
+    ds["free"] = ("vertex", flag(tracked.n_vertices, rep.free),
+                  {**flags, "mesh": "mesh", "location": "node",
+                   "long_name": "vertex moved by the model"})
+    if rep.pulses:
+        ds["pulse_cell"] = ("pulse", np.array([pl.cell for pl in rep.pulses], dtype=np.int64),
+                            {"units": "1", "long_name": "cell of the pulse"})
+        ds["pulse_t0"] = ("pulse", [pl.t0 for pl in rep.pulses], {"units": "h",
+                                                                  "long_name": "pulse start"})
+        ds["pulse_duration"] = ("pulse", [pl.duration for pl in rep.pulses],
+                                {"units": "h", "long_name": "pulse duration dT"})
+        ds["pulse_amplitude"] = ("pulse", [pl.amplitude for pl in rep.pulses],
+                                 {"units": "1/h", "long_name": "pulse amplitude C1"})
+        ds["pulse_fraction"] = ("pulse", [pl.fraction for pl in rep.pulses],
+                                {"units": "1", "long_name": "contracting fraction of dT"})
+    run_attrs = traj.to_xarray().attrs
+    keep = ("vertexpulse_version", "sksundae_version", "sundials_version", "solver", "rtol",
+            "atol", "dt", "status", "message", "wall_time_s", "state_layout", "drift_control",
+            "max_constraint_drift", "stabilisation")
+    ds.attrs.update({k: run_attrs[k] for k in keep if k in run_attrs})
+    ds.attrs.update({k: v for k, v in run_attrs.items() if k.startswith("n_")})
+    ds.attrs.update({"title": "vertexpulse replay of a tracked tissue",
+                     "Conventions": "CF-1.8 UGRID-1.0", "source": tracked.source,
+                     "E1": e1, "E2": e2, "E_frames": f"{frames[0]}..{frames[-1]}" if frames
+                     else "", "t_final_h": rep.t_final, "sphere_radius_um": float(tracked.radius),
+                     "only_cell": -1 if rep.only_cell is None else rep.only_cell,
+                     "free_vertices": "only_cell" if rep.only_cell is not None
+                     else rep.free_mode})
+    for k, v in asdict(rep.parameters).items():
+        ds.attrs[f"param_{k}"] = v
+    return traj, ds
+
+
+def synthetic_tracks(parameters: ReplayParameters = PAPER_PARAMETERS, *, n_cells: int = 60,
+                     radius: float = 600.0, cap_angle: float = 0.45, seed=0, pulse_table=None,
+                     n_pulses: int = 3, t_final: float = 4.0, frame_dt: float = 0.2,
+                     spread: float = 0.02, noise: float = 0.0,
+                     options: SolverOptions = REPLAY_OPTIONS) -> TrackedTissue:
+    """Tracks made by the model itself on a generated spherical cap (tests and twin experiments,
+    no data needed).
+
+    The cap (:func:`~vertexpulse.sphere.spherical_cap_tissue`) has its border cells' vertices
+    prescribed; they spread over the sphere as ``theta(t) = theta(0) (1 + spread t)`` (polar
+    angle about the cap's axis), sampled at frames ``frame_dt`` apart. The other vertices are
+    moved by :func:`replay` with ``parameters`` and the pulses, and the measured areas and
+    perimeters are the simulated ones times ``1 + noise * N(0, 1)`` (independent per frame and
+    cell).
+
+    Parameters
+    ----------
+    parameters : ReplayParameters
+    n_cells, radius, cap_angle, seed
+        Of the cap (radius in µm; ``seed`` also draws the pulses and the noise).
+    pulse_table : structured ndarray of :data:`~vertexpulse.tracks.PULSE_DTYPE`, optional
+        Default: ``n_pulses`` pulses on distinct inner cells, ``t0`` uniform in
+        ``[0.2, t_final - 2]`` h, ``dT = 1.6`` h, ``C1 = 0.4`` /h, fraction 0.5.
+    t_final, frame_dt : float
+        Hours.
+    spread : float
+        Rate [1/h] of the border's polar spreading.
+    noise : float or (float, float)
+        Relative measurement noise of areas and perimeters (one value for both, or a pair;
+        the killifish data scatter by about 2.4 % in area and 1.1 % in perimeter about a
+        smooth curve, see ``studies/killifish_fit``).
+    options : SolverOptions
+        Of the generating run.
+
+    Returns
+    -------
+    TrackedTissue
+        ``source = "synthetic"``, with ``pulses["perimeter"]`` (or ``["area"]`` for medial
+        activity, the table either way under ``"perimeter"`` too, as the loader's default).
+
+    Raises
+    ------
+    SolverError
+        If the generating run fails.
+    """
+    from vertexpulse.errors import SolverError
+    from vertexpulse.tissue.cap import spherical_cap_tissue
+    from vertexpulse.paper.tracks import PULSE_DTYPE, validate_tracks
+
+    rng = np.random.default_rng(seed)
+    tissue = spherical_cap_tissue(n_cells, radius=radius, cap_angle=cap_angle, seed=rng)
+    topo = tissue.topology
+    cells = topo.cells()
+    times = np.arange(0.0, t_final + 0.5 * frame_dt, frame_dt)
+    r0 = tissue.vertices
+    pos = np.repeat(r0[None], len(times), axis=0)
+    pv = tissue.prescribed
+    theta0 = np.arccos(np.clip(r0[pv, 2] / radius, -1, 1))
+    phi = np.arctan2(r0[pv, 1], r0[pv, 0])
+    for k, t in enumerate(times):
+        th = theta0 * (1.0 + spread * t)
+        pos[k, pv] = radius * np.stack([np.sin(th) * np.cos(phi), np.sin(th) * np.sin(phi),
+                                        np.cos(th)], axis=1)
+    pre = validate_tracks(times, pos, cells, pv, source="synthetic")
+    if pulse_table is None:
+        inner = pre.inner_cells
+        n = min(int(n_pulses), len(inner))
+        chosen = rng.choice(inner, size=n, replace=False)
+        pulse_table = np.zeros(n, dtype=PULSE_DTYPE)
+        for i, c in enumerate(chosen):
+            pulse_table[i] = (int(c), float(rng.uniform(0.2, max(0.2, t_final - 2.0))), 1.6,
+                              True, 0.4, 0.5)
+    rep = build_replay(pre, parameters, t_final=float(times[-1]), pulse_table=pulse_table)
+    traj, ds = replay(rep, options)
+    if not traj.success:
+        raise SolverError(f"synthetic tracks: the generating run failed: {traj.message}")
+    areas = np.asarray(ds["area"].values, dtype=float)
+    perims = np.asarray(ds["perimeter"].values, dtype=float)
+    noise_a, noise_p = (noise, noise) if np.ndim(noise) == 0 else noise
+    if noise_a:
+        areas = areas * (1.0 + noise_a * rng.standard_normal(areas.shape))
+    if noise_p:
+        perims = perims * (1.0 + noise_p * rng.standard_normal(perims.shape))
+    key = "perimeter" if parameters.activity == "perimeter" else "area"
+    pulses = {"perimeter": pulse_table, key: pulse_table}
+    return validate_tracks(times, np.asarray(ds["position"].values, dtype=float), cells, pv,
+                           border_cells=pre.border_cells, areas=areas, perimeters=perims,
+                           pulses=pulses, source="synthetic")

@@ -1,0 +1,923 @@
+"""The isolated active hexagonal cell under affine deformations (paper Sec. III).
+
+A regular pointy-top hexagon of side ``a`` centred at the origin
+(:func:`vertexpulse.builders.hexagon`, vertices ``r0``) is deformed affinely, ``r -> F r0`` with
+``F = I + U`` and
+
+.. math::
+
+    U = v_1 U_1 + v_2 U_2 + v_3 U_3 + v_4 U_4, \\quad
+    U_1 = \\begin{pmatrix}-1&0\\\\0&1\\end{pmatrix},\\;
+    U_2 = \\begin{pmatrix}0&1\\\\1&0\\end{pmatrix},\\;
+    U_3 = \\begin{pmatrix}0&-1\\\\1&0\\end{pmatrix},\\;
+    U_4 = \\begin{pmatrix}-1&0\\\\0&-1\\end{pmatrix}
+
+(deviatoric, pure shear, rotation, contraction; paper Eq. 3). Conventions (model note,
+"Protocols: single hexagon"):
+
+- Passive references ``A_ref = 3 sqrt(3) a^2 / 2`` and ``P_ref = 6 a`` (the undeformed hexagon).
+  Activity changes the references of the energy only: ``A0 = (1 - alpha_A) A_ref``,
+  ``P0 = (1 - alpha_P) P_ref``. Write ``beta = 1 - alpha_A`` and ``gamma = 1 - alpha_P``.
+- ``E(F) = K_A/2 (A - A0)^2 + K_P/2 (P - P0)^2 + J P`` with ``A = A_ref det F`` (signed
+  shoelace area of the deformed polygon) and ``P = sum_k |F e_k|`` over the six edges
+  ``e_k`` of ``r0``: the ``J`` term counts each of the cell's six edges once.
+- ``e(v) = [E(F) - E(I)] / E_hat`` with ``E_hat = K_A A_ref^2 / 2``: both energies use the
+  *active* references, so ``e`` is the energy released (``e < 0``) by deforming the undeformed
+  hexagon after the activity step. ``K_P = p a^2 K_A`` and ``J = j a^3 K_A``, so ``e``
+  depends on ``p, j, alpha_A, alpha_P`` only.
+
+Gauge. ``A`` and every ``|F e_k|`` depend on ``F`` only through ``C = F^T F``, so ``E(Q S) = E(S)``
+for any rotation ``Q`` (right polar decomposition ``F = Q S``, ``S`` symmetric positive definite):
+the rotation amplitude ``v3`` is a gauge. We fix it by minimising over symmetric ``F`` (``v3 = 0``,
+``S = I + v1 U1 + v2 U2 + v4 U4`` positive definite) and report ``v1, v2, v4``, the size
+``s = sqrt(v1^2 + v2^2)`` of the deviatoric + shear part, the principal stretches
+``sigma_{1,2} = (1 - v4) +- s``, the contraction ``R`` and the change of anisotropy ``Q_c``.
+
+Closed forms (derived in :func:`isotropic_branch`, :func:`instability_threshold` and
+:func:`anisotropic_branch`). With ``kappa = 16 p / 3 = K_P P_ref^2 / (K_A A_ref^2)`` and
+``tau = 8 j / 9 = J P_ref / (K_A A_ref^2)``:
+
+- isotropic branch ``F = lambda I`` (``v4 = 1 - lambda``):
+  ``e(lambda) = (lambda^2 - beta)^2 + kappa (lambda - gamma)^2 + 2 tau lambda - e(1)``, stationary
+  where ``9 lambda^3 + (24 p - 9 beta) lambda + 4 (j - 6 p gamma) = 0``;
+- its second variation along ``U1`` (and, by hexagonal symmetry, ``U2``) is
+  ``e_dev = -4 (lambda^2 - beta) + [kappa (lambda - gamma) + tau] / lambda``, which on the branch
+  equals ``-6 (lambda^2 - beta)``: the isotropic cell is unstable exactly when its area exceeds
+  the active reference area, i.e. when its net line tension ``K_P (P - P0) + J`` is negative;
+- threshold ``j_c = 6 p (gamma - sqrt(beta))``: anisotropic for ``j < j_c``. Medial activity
+  ``alpha_A = 0.5``: ``j_c = 6 (1 - 1/sqrt 2) p = 1.7574 p``; perimeter activity: ``j_c < 0``,
+  never anisotropic;
+- for ``j < j_c`` the minimum has ``A = A0`` and ``P = P0 - J / K_P`` exactly, for every orientation
+  of the stretch: the minimum energy is exactly independent of the orientation (degenerate),
+  while the stretches that realise it depend weakly on it.
+
+References
+----------
+Pérez-Verdugo, Reig, Cerda, Concha & Soto, arXiv:2106.00824, Sec. III and Eq. (3).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+from scipy.optimize import minimize, minimize_scalar
+
+from vertexpulse.tissue.builders import hexagon
+from vertexpulse.space.polygon import cell_areas
+from vertexpulse.physics.shape import fit_ellipse
+
+__all__ = [
+    "MODES", "MODE_NAMES", "SingleCell", "deformation_gradient", "mode_amplitudes",
+    "right_polar", "polar_gauge", "stretch_matrix", "principal_stretches", "IsotropicBranch",
+    "isotropic_branch", "isotropic_cubic", "instability_threshold", "AnisotropicBranch",
+    "anisotropic_branch", "ClosedFormMinimum", "closed_form_minimum", "collapse_infimum",
+    "OrientationScan", "orientation_scan", "SingleCellMinimum", "minimise", "minimise_all_modes",
+    "default_starts",
+]
+
+#: The four affine modes of paper Eq. (3), shape (4, 2, 2).
+MODES = np.array([[[-1.0, 0.0], [0.0, 1.0]],      # U1 deviatoric
+                  [[0.0, 1.0], [1.0, 0.0]],       # U2 pure shear
+                  [[0.0, -1.0], [1.0, 0.0]],      # U3 rotation
+                  [[-1.0, 0.0], [0.0, -1.0]]])    # U4 contraction
+MODES.setflags(write=False)
+MODE_NAMES = ("deviatoric", "shear", "rotation", "contraction")
+
+#: Edge directions of the pointy-top hexagon (each carried by two opposite edges).
+_EDGE_ANGLES = np.array([np.pi / 6, np.pi / 2, 5 * np.pi / 6])
+_GAUGE = (0, 1, 3)                  # the modes kept in the symmetric gauge (v3 = 0)
+_D2_DET = np.array([[0.0, 0.0, 0.0, 1.0], [0.0, 0.0, -1.0, 0.0], [0.0, -1.0, 0.0, 0.0],
+                    [1.0, 0.0, 0.0, 0.0]])  # d^2 det F / df df, f = (F11, F12, F21, F22)
+
+
+# ================================================================================================
+# the deformation
+# ================================================================================================
+def deformation_gradient(v) -> np.ndarray:
+    """``F = I + sum_k v_k U_k``.
+
+    Parameters
+    ----------
+    v : array_like of shape (..., 4)
+        Mode amplitudes ``(v1, v2, v3, v4)``.
+
+    Returns
+    -------
+    ndarray of shape (..., 2, 2)
+    """
+    v = np.asarray(v, dtype=float)
+    return np.eye(2) + np.einsum("...k,kab->...ab", v, MODES)
+
+
+def mode_amplitudes(F) -> np.ndarray:
+    """The amplitudes ``v`` with ``I + sum v_k U_k = F`` (the modes span all 2x2 matrices).
+
+    ``v1 = (F22 - F11)/2``, ``v2 = (F12 + F21)/2``, ``v3 = (F21 - F12)/2``,
+    ``v4 = 1 - (F11 + F22)/2``; shape (..., 4).
+    """
+    F = np.asarray(F, dtype=float)
+    return np.stack([0.5 * (F[..., 1, 1] - F[..., 0, 0]), 0.5 * (F[..., 0, 1] + F[..., 1, 0]),
+                     0.5 * (F[..., 1, 0] - F[..., 0, 1]),
+                     1.0 - 0.5 * (F[..., 0, 0] + F[..., 1, 1])], axis=-1)
+
+
+def right_polar(F) -> tuple[np.ndarray, np.ndarray]:
+    """Right polar decomposition ``F = Q S`` of a 2x2 matrix with ``det F > 0``.
+
+    Returns
+    -------
+    Q : ndarray of shape (2, 2)
+        Rotation.
+    S : ndarray of shape (2, 2)
+        Symmetric positive definite stretch, ``S = sqrt(F^T F)``.
+
+    Notes
+    -----
+    For a 2x2 ``C = F^T F``, ``sqrt(C) = (C + sqrt(det C) I) / sqrt(tr C + 2 sqrt(det C))``.
+    """
+    F = np.asarray(F, dtype=float)
+    det = F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0]
+    if not det > 0:
+        raise ValueError(f"right_polar needs det F > 0 (an uninverted cell), got {det:g}")
+    C = F.T @ F
+    rd = math.sqrt(C[0, 0] * C[1, 1] - C[0, 1] * C[1, 0])
+    S = (C + rd * np.eye(2)) / math.sqrt(C[0, 0] + C[1, 1] + 2 * rd)
+    S = 0.5 * (S + S.T)
+    Q = F @ np.linalg.inv(S)
+    return Q, S
+
+
+def polar_gauge(v) -> tuple[np.ndarray, float]:
+    """Gauge-fix mode amplitudes: ``I + U = Q(theta) S`` -> the amplitudes of ``S`` (``v3 = 0``).
+
+    Parameters
+    ----------
+    v : array_like of shape (4,)
+
+    Returns
+    -------
+    v_sym : ndarray of shape (4,)
+        Amplitudes of the stretch ``S`` (``v_sym[2] == 0``); ``e(v_sym) == e(v)``.
+    theta : float
+        Angle of the rotation ``Q`` in radians (the gauge that was removed).
+    """
+    Q, S = right_polar(deformation_gradient(v))
+    vs = mode_amplitudes(S)
+    vs[2] = 0.0
+    return vs, float(math.atan2(Q[1, 0], Q[0, 0]))
+
+
+def stretch_matrix(sigma1, sigma2, phi) -> np.ndarray:
+    """``S = R(phi) diag(sigma1, sigma2) R(phi)^T``: stretch ``sigma1`` along the direction at
+    angle ``phi`` (radians, from the x axis) and ``sigma2`` across it; broadcasts, shape
+    (..., 2, 2)."""
+    s1, s2, ph = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (sigma1, sigma2, phi)))
+    c, s = np.cos(ph), np.sin(ph)
+    S = np.empty(s1.shape + (2, 2))
+    S[..., 0, 0] = s1 * c * c + s2 * s * s
+    S[..., 1, 1] = s1 * s * s + s2 * c * c
+    S[..., 0, 1] = S[..., 1, 0] = (s1 - s2) * c * s
+    return S
+
+
+def principal_stretches(v) -> tuple[float, float, float]:
+    """Principal stretches ``sigma1 >= sigma2`` of ``I + U`` (via :func:`polar_gauge`) and the
+    angle ``phi`` of the major axis in ``[0, pi)`` (``phi = 0``: along x, across the flat
+    sides of the pointy-top hexagon; ``phi = pi/6``: towards a vertex). For the gauge-fixed
+    amplitudes ``sigma = (1 - v4) +- s`` and ``phi = atan2(v2, -v1) / 2``."""
+    vs, _ = polar_gauge(v)
+    s = math.hypot(vs[0], vs[1])
+    lam = 1.0 - vs[3]
+    phi = 0.5 * math.atan2(vs[1], -vs[0]) % np.pi if s > 0 else 0.0
+    return lam + s, lam - s, phi
+
+
+# ================================================================================================
+# the energy
+# ================================================================================================
+@dataclass(frozen=True)
+class SingleCell:
+    """The isolated hexagonal cell with its parameters (units ``K_A``, ``a``).
+
+    Parameters
+    ----------
+    p : float
+        ``K_P / (a^2 K_A)``, positive.
+    j : float
+        ``J / (a^3 K_A)``, non-negative.
+    alpha_A, alpha_P : float
+        Medial and perimeter activity: ``A0 = (1 - alpha_A) A_ref``, ``P0 = (1 - alpha_P) P_ref``.
+    side : float
+        Hexagon side ``a``.
+    K_A : float
+        Area modulus.
+
+    Notes
+    -----
+    ``e`` (:meth:`energy`) does not depend on ``side`` or ``K_A``; they are here so that the
+    energy can be checked against :class:`~vertexpulse.energy.VertexEnergy` in physical units.
+    """
+
+    p: float
+    j: float
+    alpha_A: float = 0.0
+    alpha_P: float = 0.0
+    side: float = 1.0
+    K_A: float = 1.0
+
+    def __post_init__(self):
+        if not self.p > 0:
+            raise ValueError(f"p must be positive, got {self.p}")
+        if not self.j >= 0:
+            raise ValueError(f"j must be non-negative, got {self.j}")
+        for name in ("alpha_A", "alpha_P"):
+            if not 0 <= getattr(self, name) < 1:
+                raise ValueError(f"{name} must lie in [0, 1), got {getattr(self, name)}")
+
+    # ---------------------------------------------------------------- parameters
+    @property
+    def K_P(self) -> float:
+        return self.p * self.side ** 2 * self.K_A
+
+    @property
+    def J(self) -> float:
+        return self.j * self.side ** 3 * self.K_A
+
+    @property
+    def A_ref(self) -> float:
+        """Passive reference area ``3 sqrt(3) a^2 / 2`` (the undeformed hexagon)."""
+        return 1.5 * math.sqrt(3.0) * self.side ** 2
+
+    @property
+    def P_ref(self) -> float:
+        """Passive reference perimeter ``6 a``."""
+        return 6.0 * self.side
+
+    @property
+    def A0(self) -> float:
+        """Active reference area ``(1 - alpha_A) A_ref``."""
+        return (1.0 - self.alpha_A) * self.A_ref
+
+    @property
+    def P0(self) -> float:
+        """Active reference perimeter ``(1 - alpha_P) P_ref``."""
+        return (1.0 - self.alpha_P) * self.P_ref
+
+    @property
+    def beta(self) -> float:
+        return 1.0 - self.alpha_A
+
+    @property
+    def gamma(self) -> float:
+        return 1.0 - self.alpha_P
+
+    @property
+    def kappa(self) -> float:
+        """``K_P P_ref^2 / (K_A A_ref^2) = 16 p / 3``."""
+        return self.K_P * self.P_ref ** 2 / (self.K_A * self.A_ref ** 2)
+
+    @property
+    def tau(self) -> float:
+        """``J P_ref / (K_A A_ref^2) = 8 j / 9``."""
+        return self.J * self.P_ref / (self.K_A * self.A_ref ** 2)
+
+    @property
+    def energy_scale(self) -> float:
+        """``E_hat = K_A A_ref^2 / 2``."""
+        return 0.5 * self.K_A * self.A_ref ** 2
+
+    @cached_property
+    def reference_vertices(self) -> np.ndarray:
+        """Vertices ``r0`` of the undeformed hexagon, shape (6, 2) (:func:`builders.hexagon`)."""
+        return np.array(hexagon(self.side).vertices)
+
+    @cached_property
+    def edges(self) -> np.ndarray:
+        """Edge vectors ``e_k = r0_{k+1} - r0_k``, shape (6, 2)."""
+        r0 = self.reference_vertices
+        return np.roll(r0, -1, axis=0) - r0
+
+    @cached_property
+    def _E_undeformed(self) -> float:
+        return self._raw_energy(self.A_ref, self.P_ref)
+
+    def _raw_energy(self, A, P):
+        return (0.5 * self.K_A * (A - self.A0) ** 2 + 0.5 * self.K_P * (P - self.P0) ** 2
+                + self.J * P)
+
+    # ---------------------------------------------------------------- energy of F
+    def area_perimeter(self, F) -> tuple[np.ndarray, np.ndarray]:
+        """Area ``A_ref det F`` (signed) and perimeter ``sum_k |F e_k|`` of the deformed
+        hexagon, for ``F`` of shape (..., 2, 2)."""
+        F = np.asarray(F, dtype=float)
+        det = F[..., 0, 0] * F[..., 1, 1] - F[..., 0, 1] * F[..., 1, 0]
+        w = np.einsum("...ab,kb->...ka", F, self.edges)
+        return self.A_ref * det, np.sqrt((w * w).sum(-1)).sum(-1)
+
+    def energy_F(self, F) -> np.ndarray:
+        """``e = [E(F) - E(I)] / E_hat`` for ``F`` of shape (..., 2, 2)."""
+        A, P = self.area_perimeter(F)
+        return (self._raw_energy(A, P) - self._E_undeformed) / self.energy_scale
+
+    def _derivatives_F(self, F) -> tuple[float, np.ndarray, np.ndarray]:
+        """``e``, its gradient (4,) and Hessian (4, 4) in ``f = (F11, F12, F21, F22)``."""
+        F = np.asarray(F, dtype=float)
+        A_ref = self.A_ref
+        det = F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0]
+        A = A_ref * det
+        w = self.edges @ F.T                                   # (6, 2): F e_k
+        ln = np.sqrt((w * w).sum(1))
+        u = w / ln[:, None]
+        P = ln.sum()
+        dA = A_ref * np.array([F[1, 1], -F[1, 0], -F[0, 1], F[0, 0]])
+        dP = np.einsum("ka,kb->ab", u, self.edges).ravel()
+        tA = self.K_A * (A - self.A0)
+        tP = self.K_P * (P - self.P0) + self.J
+        grad = tA * dA + tP * dP
+        # d^2 |F e| / dF_ab dF_cd = (delta_ac - u_a u_c) / |F e| e_b e_d
+        M = (np.eye(2)[None] - u[:, :, None] * u[:, None, :]) / ln[:, None, None]
+        ee = self.edges[:, :, None] * self.edges[:, None, :]
+        d2P = np.einsum("kac,kbd->abcd", M, ee).reshape(4, 4)
+        hess = (self.K_A * np.outer(dA, dA) + tA * A_ref * _D2_DET
+                + self.K_P * np.outer(dP, dP) + tP * d2P)
+        scale = self.energy_scale
+        e = (self._raw_energy(A, P) - self._E_undeformed) / scale
+        return e, grad / scale, hess / scale
+
+    # ---------------------------------------------------------------- energy of the modes
+    def energy(self, v) -> np.ndarray:
+        """``e(v1, v2, v3, v4)``; ``v`` of shape (..., 4)."""
+        return self.energy_F(deformation_gradient(v))
+
+    def gradient(self, v) -> np.ndarray:
+        """``de/dv``, shape (4,) (exact)."""
+        _, g, _ = self._derivatives_F(deformation_gradient(v))
+        return _MODE_MAP.T @ g
+
+    def hessian(self, v) -> np.ndarray:
+        """``d^2 e / dv dv``, shape (4, 4) (exact)."""
+        _, _, h = self._derivatives_F(deformation_gradient(v))
+        return _MODE_MAP.T @ h @ _MODE_MAP
+
+    def energy_at_stretches(self, sigma1, sigma2, phi) -> np.ndarray:
+        """``e`` of the symmetric stretch :func:`stretch_matrix` ``(sigma1, sigma2, phi)``;
+        broadcasts."""
+        return self.energy_F(stretch_matrix(sigma1, sigma2, phi))
+
+    def vertices(self, v) -> np.ndarray:
+        """Deformed vertices ``(I + U) r0``, shape (6, 2)."""
+        return self.reference_vertices @ deformation_gradient(v).T
+
+
+#: Columns: ``df / dv_k`` with ``f = (F11, F12, F21, F22)``, shape (4, 4).
+_MODE_MAP = MODES.reshape(4, 4).T.copy()
+
+
+def _affine_problem(cell: SingleCell, base: np.ndarray, basis: np.ndarray):
+    """``e``, gradient and Hessian of ``x -> e(base + sum_k x_k basis_k)`` (``basis`` (n, 2, 2))."""
+    B = basis.reshape(len(basis), 4).T                      # (4, n)
+
+    def F_of(x):
+        return base + np.einsum("k,kab->ab", x, basis)
+
+    def fun(x):
+        return float(cell.energy_F(F_of(x)))
+
+    def jac(x):
+        return B.T @ cell._derivatives_F(F_of(x))[1]
+
+    def hess(x):
+        return B.T @ cell._derivatives_F(F_of(x))[2] @ B
+
+    return fun, jac, hess
+
+
+# ================================================================================================
+# closed forms
+# ================================================================================================
+def isotropic_cubic(cell: SingleCell) -> np.ndarray:
+    """Coefficients (highest first) of the stationary condition of the isotropic branch,
+    ``9 lambda^3 + 0 lambda^2 + (24 p - 9 beta) lambda + 4 (j - 6 p gamma)`` (this is
+    ``(9/4) de/dlambda``; see :func:`isotropic_branch`)."""
+    k, t = cell.kappa, cell.tau
+    # (9/4) * [4 lambda^3 + 2 (kappa - 2 beta) lambda + 2 (tau - kappa gamma)]
+    return 2.25 * np.array([4.0, 0.0, 2 * (k - 2 * cell.beta), 2 * (t - k * cell.gamma)])
+
+
+def _isotropic_energy(cell: SingleCell, lam):
+    b, g, k, t = cell.beta, cell.gamma, cell.kappa, cell.tau
+    lam = np.asarray(lam, dtype=float)
+    return ((lam ** 2 - b) ** 2 - (1 - b) ** 2 + k * ((lam - g) ** 2 - (1 - g) ** 2)
+            + 2 * t * (lam - 1))
+
+
+def _depressed_cubic_roots(P: float, Q: float) -> np.ndarray:
+    """Real roots of ``x^3 + P x + Q = 0`` (Cardano for one real root, Viete's trigonometric
+    form for three), each polished by two Newton steps."""
+    D = (0.5 * Q) ** 2 + (P / 3.0) ** 3
+    if D > 0:
+        sd = math.sqrt(D)
+        roots = np.array([np.cbrt(-0.5 * Q + sd) + np.cbrt(-0.5 * Q - sd)])
+    elif P == 0:
+        roots = np.array([0.0])
+    else:
+        m = 2 * math.sqrt(-P / 3.0)
+        arg = max(-1.0, min(1.0, 3 * Q / (P * m)))
+        th = math.acos(arg) / 3.0
+        roots = m * np.cos(th - 2 * np.pi * np.arange(3) / 3.0)
+    for _ in range(2):
+        d = 3 * roots ** 2 + P
+        step = np.where(d != 0, (roots ** 3 + P * roots + Q) / np.where(d != 0, d, 1.0), 0.0)
+        roots = roots - step
+    return np.sort(roots)
+
+
+@dataclass(frozen=True)
+class IsotropicBranch:
+    """The isotropic branch ``F = lambda I`` in closed form (:func:`isotropic_branch`).
+
+    Attributes
+    ----------
+    lam : float
+        Physical root: the stationary ``lambda > 0`` with ``d^2e/dlambda^2 > 0`` and the lowest
+        ``e``; NaN when there is none (the isotropic energy only decreases towards collapse).
+    energy : float
+        ``e(lam)``.
+    second_variation : float
+        ``d^2 e / dv1^2`` at ``lam`` (deviatoric direction; the same along ``U2``).
+    stable : bool
+        ``second_variation > 0``.
+    roots : ndarray
+        All real roots of the stationary cubic.
+    """
+
+    lam: float
+    energy: float
+    second_variation: float
+    stable: bool
+    roots: np.ndarray = field(repr=False)
+
+
+def isotropic_branch(cell: SingleCell) -> IsotropicBranch:
+    """The isotropic minimum ``F = lambda I`` (``v4 = 1 - lambda``, ``v1 = v2 = v3 = 0``).
+
+    Notes
+    -----
+    With ``A = lambda^2 A_ref`` and ``P = lambda P_ref``,
+
+    .. math::
+
+        e(\\lambda) = (\\lambda^2 - \\beta)^2 - (1 - \\beta)^2
+            + \\kappa [(\\lambda - \\gamma)^2 - (1 - \\gamma)^2] + 2 \\tau (\\lambda - 1),
+
+    ``kappa = 16 p / 3``, ``tau = 8 j / 9``. ``de/dlambda = 0`` is the depressed cubic
+
+    .. math::
+
+        2 \\lambda^3 + (\\kappa - 2\\beta) \\lambda + (\\tau - \\kappa \\gamma) = 0
+        \\iff 9 \\lambda^3 + (24 p - 9 \\beta) \\lambda + 4 (j - 6 p \\gamma) = 0,
+
+    solved in closed form (Cardano / Viete). The second variation along the deviatoric mode
+    follows from ``A = A_ref (lambda^2 - v1^2)`` (exact) and ``P = P_ref (lambda + v1^2 /
+    (4 lambda)) + O(v1^4)`` (the three edge directions 60 degrees apart):
+
+    .. math::
+
+        e_{dev} = -4 (\\lambda^2 - \\beta) + [\\kappa (\\lambda - \\gamma) + \\tau] / \\lambda
+                = -6 (\\lambda^2 - \\beta) \\quad \\text{on the branch}.
+    """
+    b, g, k, t = cell.beta, cell.gamma, cell.kappa, cell.tau
+    roots = _depressed_cubic_roots(0.5 * (k - 2 * b), 0.5 * (t - k * g))
+    ok = roots[(roots > 0) & (12 * roots ** 2 + 2 * (k - 2 * b) > 0)]
+    if ok.size == 0:
+        return IsotropicBranch(math.nan, math.nan, math.nan, False, roots)
+    lam = float(ok[np.argmin(_isotropic_energy(cell, ok))])
+    e2 = -4 * (lam ** 2 - b) + (k * (lam - g) + t) / lam
+    return IsotropicBranch(lam, float(_isotropic_energy(cell, lam)), float(e2), bool(e2 > 0),
+                           roots)
+
+
+def instability_threshold(p, alpha_A=0.0, alpha_P=0.0):
+    """``j_c = 6 p [(1 - alpha_P) - sqrt(1 - alpha_A)]``: the isotropic branch is unstable to
+    deviatoric/shear modes, and the minimum anisotropic, exactly for ``j < j_c``.
+
+    Notes
+    -----
+    ``e_dev = -6 (lambda^2 - beta)`` changes sign at ``lambda = sqrt(beta)``; putting that into
+    the stationary cubic gives ``kappa (sqrt(beta) - gamma) + tau = 0``, i.e. zero net line
+    tension ``K_P (P - P0) + J`` at ``P = sqrt(beta) P_ref``. Equivalently: the target shape
+    index ``(P0 - J/K_P) / sqrt(A0)`` exceeds the regular hexagon's ``sqrt(8 sqrt 3) = 3.722``.
+    Medial activity ``alpha_A = 0.5``: ``j_c = 1.7574 p``; perimeter activity ``alpha_P = 0.5``:
+    ``j_c = -3 p < 0`` (never anisotropic for ``j >= 0``).
+    """
+    return 6.0 * np.asarray(p, dtype=float) * ((1.0 - alpha_P) - math.sqrt(1.0 - alpha_A))
+
+
+def _perimeter_ratio(sigma1, sigma2, phi):
+    """``P / P_ref`` of the stretch ``(sigma1, sigma2, phi)``: the mean of ``|S n_k|`` over the
+    three edge directions ``n_k``; broadcasts."""
+    d = _EDGE_ANGLES - np.asarray(phi, dtype=float)[..., None]
+    s1 = np.asarray(sigma1, dtype=float)[..., None]
+    s2 = np.asarray(sigma2, dtype=float)[..., None]
+    return np.sqrt((s1 * np.cos(d)) ** 2 + (s2 * np.sin(d)) ** 2).mean(-1)
+
+
+@dataclass(frozen=True)
+class AnisotropicBranch:
+    """The anisotropic minimum in closed form (:func:`anisotropic_branch`).
+
+    Attributes
+    ----------
+    reachable : bool
+        ``j < j_c``.
+    area, perimeter : float
+        ``A0`` and ``P0 - J / K_P``.
+    energy : float
+        ``e`` at that (area, perimeter), the same for every orientation.
+    phi, sigma1, sigma2 : ndarray
+        Orientations of the major axis and the principal stretches that realise the minimum
+        at each (``sigma1 sigma2 = beta``, ``P(sigma1, sigma2, phi) = perimeter``).
+    """
+
+    reachable: bool
+    area: float
+    perimeter: float
+    energy: float
+    phi: np.ndarray = field(repr=False)
+    sigma1: np.ndarray = field(repr=False)
+    sigma2: np.ndarray = field(repr=False)
+
+
+def anisotropic_branch(cell: SingleCell, phi=None) -> AnisotropicBranch:
+    """The anisotropic minimum, where it exists (``j < j_c``).
+
+    Notes
+    -----
+    ``e`` depends on ``F`` only through ``(A, P)``:
+    ``f(A, P) = K_A/2 (A - A0)^2 + K_P/2 (P - P0)^2 + J P``, whose unconstrained minimum is
+    ``(A0, P0 - J/K_P)``. Affine images of the regular hexagon reach exactly the pairs with
+    ``P >= P_ref sqrt(A / A_ref)`` (isoperimetric inequality for hexagons, equality only for the
+    regular one), at any orientation of the stretch. So for ``P0 - J/K_P > P_ref sqrt(beta)``,
+    i.e. ``j < j_c``, that pair is the global minimum, with ``R = alpha_A`` and the same energy
+    for every orientation ``phi``; the stretches follow from ``sigma1 sigma2 = beta`` and one
+    scalar root (bisection) of ``P(sigma1, beta/sigma1, phi) = P0 - J/K_P``. Otherwise the
+    minimum lies on the boundary ``P = P_ref sqrt(A/A_ref)``, which is the isotropic branch
+    (or the collapsed limit, :func:`collapse_infimum`).
+    """
+    phi = np.linspace(0.0, np.pi / 3, 13) if phi is None else np.asarray(phi, dtype=float)
+    b = cell.beta
+    q = cell.gamma - cell.tau / cell.kappa                 # (P0 - J/K_P) / P_ref
+    jc = float(instability_threshold(cell.p, cell.alpha_A, cell.alpha_P))
+    reachable = cell.j < jc
+    e = ((0.0 - (1 - b) ** 2) + cell.kappa * ((q - cell.gamma) ** 2 - (1 - cell.gamma) ** 2)
+         + 2 * cell.tau * (q - 1))
+    if not reachable:
+        nan = np.full(phi.shape, np.nan)
+        return AnisotropicBranch(False, cell.A0, q * cell.P_ref, math.nan, phi, nan, nan)
+    lo = np.full(phi.shape, math.sqrt(b))
+    hi = lo.copy()
+    while True:                                       # bracket: P grows with the anisotropy
+        short = _perimeter_ratio(hi, b / hi, phi) < q
+        if not short.any():
+            break
+        hi = np.where(short, 2 * hi, hi)
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        below = _perimeter_ratio(mid, b / mid, phi) < q
+        lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
+        if np.all(hi - lo <= 4 * np.finfo(float).eps * hi):
+            break
+    s1 = 0.5 * (lo + hi)
+    return AnisotropicBranch(True, cell.A0, q * cell.P_ref, float(e), phi, s1, b / s1)
+
+
+def collapse_infimum(cell: SingleCell) -> float:
+    """Infimum of ``e`` over the collapsed boundary ``det F -> 0`` (the cell shrinks to a point
+    or a segment): ``min_{P >= 0} f(0, P)``, reached at ``P = max(P0 - J/K_P, 0)``."""
+    b, g, k, t = cell.beta, cell.gamma, cell.kappa, cell.tau
+    q = max(g - t / k, 0.0)
+    return float(b ** 2 - (1 - b) ** 2 + k * ((q - g) ** 2 - (1 - g) ** 2) + 2 * t * (q - 1))
+
+
+@dataclass(frozen=True)
+class ClosedFormMinimum:
+    """The global minimum in closed form (:func:`closed_form_minimum`).
+
+    Attributes
+    ----------
+    kind : {"isotropic", "anisotropic", "collapsed"}
+    energy : float
+    j_c : float
+        :func:`instability_threshold`.
+    isotropic : IsotropicBranch
+    anisotropic : AnisotropicBranch
+    collapse_energy : float
+    """
+
+    kind: str
+    energy: float
+    j_c: float
+    isotropic: IsotropicBranch
+    anisotropic: AnisotropicBranch
+    collapse_energy: float
+
+
+def closed_form_minimum(cell: SingleCell, phi=None) -> ClosedFormMinimum:
+    """Which of the three closed-form candidates is the global minimum: the anisotropic family
+    (``j < j_c``), else the lower of the isotropic branch and the collapse infimum."""
+    iso = isotropic_branch(cell)
+    ani = anisotropic_branch(cell, phi)
+    ecol = collapse_infimum(cell)
+    jc = float(instability_threshold(cell.p, cell.alpha_A, cell.alpha_P))
+    if ani.reachable:
+        return ClosedFormMinimum("anisotropic", ani.energy, jc, iso, ani, ecol)
+    if np.isfinite(iso.energy) and iso.energy <= ecol:
+        return ClosedFormMinimum("isotropic", iso.energy, jc, iso, ani, ecol)
+    return ClosedFormMinimum("collapsed", ecol, jc, iso, ani, ecol)
+
+
+# ================================================================================================
+# orientation of an anisotropic minimum
+# ================================================================================================
+@dataclass(frozen=True)
+class OrientationScan:
+    """Energy against the orientation of the stretch (:func:`orientation_scan`).
+
+    Attributes
+    ----------
+    phi_fixed : ndarray of shape (n,)
+        Orientations of the major axis over one period ``[0, pi/3]`` of the hexagon.
+    fixed_energy : ndarray of shape (n,)
+        ``e`` at the given principal stretches, rotated to ``phi_fixed``.
+    phi_relaxed : ndarray of shape (m,)
+    relaxed_energy, relaxed_sigma1, relaxed_sigma2 : ndarray of shape (m,)
+        ``min`` of ``e`` over the principal stretches at fixed orientation ``phi_relaxed``, and
+        the stretches that reach it.
+    """
+
+    phi_fixed: np.ndarray
+    fixed_energy: np.ndarray
+    phi_relaxed: np.ndarray
+    relaxed_energy: np.ndarray
+    relaxed_sigma1: np.ndarray
+    relaxed_sigma2: np.ndarray
+
+    @property
+    def fixed_variation(self) -> float:
+        """``max - min`` of the fixed-stretch profile."""
+        return float(np.ptp(self.fixed_energy))
+
+    @property
+    def relaxed_variation(self) -> float:
+        """``max - min`` of the relaxed profile."""
+        return float(np.ptp(self.relaxed_energy))
+
+    @property
+    def fixed_preferred(self) -> float:
+        """``argmin`` of the fixed-stretch profile in ``[0, pi/3)``."""
+        return float(self.phi_fixed[np.argmin(self.fixed_energy)] % (np.pi / 3))
+
+    @property
+    def relaxed_preferred(self) -> float:
+        """``argmin`` of the relaxed profile in ``[0, pi/3)``."""
+        return float(self.phi_relaxed[np.argmin(self.relaxed_energy)] % (np.pi / 3))
+
+    @property
+    def relaxed_Q(self) -> np.ndarray:
+        """``b/a = sigma2/sigma1`` of the relaxed stretches (an affine image of the regular
+        hexagon has second-moment tensor proportional to ``S^2``)."""
+        lo = np.minimum(self.relaxed_sigma1, self.relaxed_sigma2)
+        hi = np.maximum(self.relaxed_sigma1, self.relaxed_sigma2)
+        return lo / hi
+
+
+def orientation_scan(cell: SingleCell, sigma1: float, sigma2: float, n_fixed: int = 121,
+                     n_relaxed: int = 13, gtol: float = 1e-12) -> OrientationScan:
+    """Scan the orientation of a stretch ``(sigma1, sigma2)`` over one period ``[0, pi/3]``.
+
+    Two measures: the energy at *fixed* principal stretches (not exactly isotropic: the three
+    edge directions see the orientation through a ``cos 6 phi`` term, of third order in the
+    anisotropy), and the energy *relaxed* over the principal stretches at each fixed orientation
+    (numerical minimisation, trust-exact, from ``(sigma1, sigma2)``). The second decides whether
+    the minimum's orientation is degenerate.
+    """
+    phi_f = np.linspace(0.0, np.pi / 3, n_fixed)
+    fixed = cell.energy_at_stretches(sigma1, sigma2, phi_f)
+    phi_r = np.unique(np.concatenate([np.linspace(0.0, np.pi / 3, n_relaxed),
+                                      phi_f[[np.argmin(fixed)]]]))
+    e_r, s1_r, s2_r = [], [], []
+    for ph in phi_r:
+        c, s = math.cos(ph), math.sin(ph)
+        n1, n2 = np.array([c, s]), np.array([-s, c])
+        basis = np.stack([np.outer(n1, n1), np.outer(n2, n2)])
+        fun, jac, hess = _affine_problem(cell, np.zeros((2, 2)), basis)
+        res = minimize(fun, np.array([sigma1, sigma2]), jac=jac, hess=hess, method="trust-exact",
+                       options=dict(gtol=gtol, maxiter=200))
+        e_r.append(res.fun)
+        s1_r.append(res.x[0])
+        s2_r.append(res.x[1])
+    return OrientationScan(phi_f, fixed, phi_r, np.array(e_r), np.array(s1_r), np.array(s2_r))
+
+
+# ================================================================================================
+# the minimiser
+# ================================================================================================
+def default_starts() -> np.ndarray:
+    """Starting points ``(v1, v2, v4)`` of :func:`minimise`, shape (8, 3): two isotropic
+    (``lambda = 0.9, 0.6``) and, at each of those, deviatoric+shear parts of size 0.2 at
+    orientations 0, pi/12 and pi/6 (across the flats, in between, towards a vertex)."""
+    out = []
+    for lam in (0.9, 0.6):
+        out.append((0.0, 0.0, 1.0 - lam))
+        for phi in (0.0, np.pi / 12, np.pi / 6):
+            out.append((-0.2 * math.cos(2 * phi), 0.2 * math.sin(2 * phi), 1.0 - lam))
+    return np.array(out)
+
+
+@dataclass(frozen=True)
+class SingleCellMinimum:
+    """The gauge-fixed minimum of ``e`` found by :func:`minimise`.
+
+    Attributes
+    ----------
+    v : ndarray of shape (4,)
+        ``(v1, v2, v3 = 0, v4)`` of the symmetric stretch ``S`` (positive definite). In the
+        anisotropic case ``v1, v2`` are one representative of a degenerate family (see
+        ``orientation_degenerate``); only ``s`` is determined.
+    energy : float
+        ``e`` at ``v`` (a local minimum; the global one unless ``collapsed``).
+    s : float
+        ``sqrt(v1^2 + v2^2)``, the size of the deviatoric + shear part.
+    sigma1, sigma2 : float
+        Principal stretches ``(1 - v4) +- s``.
+    phi : float
+        Orientation of the major stretch in ``[0, pi)`` (NaN when isotropic).
+    R : float
+        ``(A_before - A_after) / A_before`` (shoelace areas, :func:`geometry.cell_areas`).
+    Q_before, Q_after, Q_c : float
+        ``b/a`` of the fitted ellipse (:func:`shape.fit_ellipse`) before and after, and
+        ``Q_c = Q_before - Q_after``.
+    anisotropic : bool
+        ``s > s_tol``.
+    orientation_degenerate : bool
+        Anisotropic and the relaxed orientation profile varies by less than ``orientation_tol``
+        (False when :func:`minimise` ran with ``scan=False``: the scan was not done).
+    orientation : OrientationScan or None
+        The scan (anisotropic minima only).
+    collapsed : bool
+        The infimum over collapsed cells (``det F -> 0``, evaluated numerically) lies below
+        every minimum found: the cell collapses, and the fields above describe a metastable
+        local minimum (or the last iterate).
+    collapse_energy : float
+    n_starts, n_converged : int
+        Starts tried, and those that converged to within ``1e-9`` of the best energy.
+    starts_energy : ndarray of shape (n_starts,)
+    """
+
+    v: np.ndarray
+    energy: float
+    s: float
+    sigma1: float
+    sigma2: float
+    phi: float
+    R: float
+    Q_before: float
+    Q_after: float
+    Q_c: float
+    anisotropic: bool
+    orientation_degenerate: bool
+    orientation: OrientationScan | None
+    collapsed: bool
+    collapse_energy: float
+    n_starts: int
+    n_converged: int
+    starts_energy: np.ndarray = field(repr=False)
+
+    @property
+    def lam(self) -> float:
+        """Mean stretch ``1 - v4``."""
+        return 1.0 - float(self.v[3])
+
+    @property
+    def preferred_orientations(self) -> np.ndarray:
+        """Preferred orientations of the major axis in ``[0, pi)`` when the orientation is not
+        degenerate; empty when it is (or the minimum is isotropic)."""
+        if not self.anisotropic or self.orientation_degenerate or self.orientation is None:
+            return np.zeros(0)
+        return self.orientation.relaxed_preferred + np.arange(3) * np.pi / 3
+
+
+def _newton_polish(x, jac, hess, steps: int = 30, rcond: float = 1e-10) -> np.ndarray:
+    """Newton steps on the gradient (pseudo-inverse Hessian, so that the exact orientation zero
+    mode of an anisotropic minimum is left alone) while they shrink ``|grad e|``: trust-exact
+    stops once energy differences reach round-off, near ``|grad e| ~ 1e-9``; this takes the
+    gradient down to round-off (``~1e-15``)."""
+    x = np.array(x, dtype=float)
+    g = jac(x)
+    gn = float(np.linalg.norm(g))
+    for _ in range(steps):
+        if not np.isfinite(gn) or gn == 0.0:
+            break
+        xn = x - np.linalg.pinv(hess(x), rcond=rcond) @ g
+        gx = jac(xn)
+        gxn = float(np.linalg.norm(gx))
+        if not gxn < gn:
+            break
+        x, g, gn = xn, gx, gxn
+    return x
+
+
+def _collapse_numerical(cell: SingleCell) -> float:
+    """``min(e(F = 0), min_{sigma >= 0} e(sigma n n^T))`` (point and segment limits; the segment
+    energy does not depend on ``n`` to leading order, taken along x)."""
+    e0 = float(cell.energy_F(np.zeros((2, 2))))
+    nn = np.array([[1.0, 0.0], [0.0, 0.0]])
+    res = minimize_scalar(lambda s: float(cell.energy_F(s * nn)), bounds=(0.0, 10.0),
+                          method="bounded", options=dict(xatol=1e-12))
+    return min(e0, float(res.fun))
+
+
+def minimise(cell: SingleCell, starts=None, gtol: float = 1e-11, s_tol: float = 1e-6,
+             orientation_tol: float = 1e-10, scan: bool = True) -> SingleCellMinimum:
+    """Minimise ``e`` over symmetric ``I + U`` (``v3 = 0``) from several starts.
+
+    Parameters
+    ----------
+    cell : SingleCell
+    starts : array_like of shape (n, 3), optional
+        Starting ``(v1, v2, v4)``; :func:`default_starts` by default.
+    gtol : float
+        Gradient tolerance of ``scipy.optimize.minimize(method="trust-exact")`` (exact gradient
+        and Hessian).
+    s_tol : float
+        ``s`` above which the minimum is anisotropic.
+    orientation_tol : float
+        Relaxed orientation-profile variation under which the orientation is degenerate.
+    scan : bool
+        Run :func:`orientation_scan` on anisotropic minima (needed for the degeneracy flag).
+
+    Notes
+    -----
+    An iterate with a negative definite ``S`` (``1 - v4 < -s``) is the same cell rotated by pi
+    and is mapped back; one with ``det S <= 0`` (inverted) is discarded.
+    """
+    starts = default_starts() if starts is None else np.atleast_2d(np.asarray(starts, float))
+    basis = MODES[list(_GAUGE)]
+    fun, jac, hess = _affine_problem(cell, np.eye(2), basis)
+    found = []
+    for x0 in starts:
+        res = minimize(fun, x0, jac=jac, hess=hess, method="trust-exact",
+                       options=dict(gtol=gtol, maxiter=500))
+        v1, v2, v4 = _newton_polish(res.x, jac, hess)
+        lam, s = 1.0 - v4, math.hypot(v1, v2)
+        if lam < -s:                                   # S = -S': the same cell rotated by pi
+            v1, v2, v4, lam = -v1, -v2, 2.0 - v4, -lam
+        if not (lam - s) * (lam + s) > 1e-8:           # collapsed (det S -> 0) or inverted
+            found.append((math.inf, None))
+            continue
+        found.append((fun(np.array([v1, v2, v4])), np.array([v1, v2, 0.0, v4])))
+    energies = np.array([f[0] for f in found])
+    ecol = _collapse_numerical(cell)
+    best = int(np.argmin(energies))
+    e_best, v = found[best]
+    if v is None:                  # every start ran into det S -> 0: the cell collapses
+        v = np.array([0.0, 0.0, 0.0, 1.0])
+        e_best = ecol
+    n_conv = int(np.sum(np.abs(energies - e_best) <= 1e-9))
+    s = math.hypot(v[0], v[1])
+    lam = 1.0 - v[3]
+    sig1, sig2 = lam + s, lam - s
+    collapsed = bool(ecol < e_best - 1e-12 or sig2 * sig1 < 1e-8)
+    tissue = hexagon(cell.side)
+    r0 = tissue.corner_positions()
+    r1 = cell.vertices(v)[tissue.topology.corner_vertex]
+    A_before = float(cell_areas(r0, tissue.topology)[0])
+    A_after = float(cell_areas(r1, tissue.topology)[0])
+    Q_before = float(fit_ellipse(r0, tissue.topology).Q[0])
+    # a cell collapsed to a point has no ellipse
+    Q_after = (float(fit_ellipse(r1, tissue.topology).Q[0]) if A_after > 1e-8 * A_before
+               else math.nan)
+    anisotropic = s > s_tol
+    phi = 0.5 * math.atan2(v[1], -v[0]) % np.pi if anisotropic else math.nan
+    scan_res = None
+    degenerate = False
+    if anisotropic and scan:
+        scan_res = orientation_scan(cell, sig1, sig2)
+        degenerate = scan_res.relaxed_variation < orientation_tol
+    return SingleCellMinimum(v, e_best, s, sig1, sig2, phi, (A_before - A_after) / A_before,
+                             Q_before, Q_after, Q_before - Q_after, bool(anisotropic),
+                             bool(degenerate), scan_res, collapsed, ecol, len(starts), n_conv,
+                             energies)
+
+
+def minimise_all_modes(cell: SingleCell, x0, gtol: float = 1e-11) -> np.ndarray:
+    """Minimise ``e`` over all four amplitudes (no gauge fixing) from ``x0`` (4,), returning
+    the minimiser ``v`` (4,). Different starts give different ``v3`` (and ``v1, v2, v4``) at the
+    same energy: the rotation is a gauge (see :func:`polar_gauge`)."""
+    fun, jac, hess = _affine_problem(cell, np.eye(2), MODES)
+    res = minimize(fun, np.asarray(x0, float), jac=jac, hess=hess, method="trust-exact",
+                   options=dict(gtol=gtol, maxiter=500))
+    return _newton_polish(res.x, jac, hess)

@@ -1,0 +1,33 @@
+"""The physics written once over a space: the energy, its gradient and sparse Hessian, the
+cell shape (Q), activity (steps, pulses, plasticity, expansion, prescribed motion)."""
+
+from vertexpulse.physics.activity import Pulse, Protocol, PrescribedMotion, pulse_shape
+from vertexpulse.physics.energy import VertexEnergy, EnergyState, cell_moduli
+from vertexpulse.physics.shape import (
+    Ellipse,
+    fit_ellipse,
+    anisotropy,
+    METHODS,
+    sphere_fit_ellipse,
+    sphere_anisotropy,
+)
+from vertexpulse.physics.sparse import CSCAssembler
+from vertexpulse.physics.sphere_energy import SphereEnergy
+
+__all__ = [
+    "Pulse",
+    "Protocol",
+    "PrescribedMotion",
+    "pulse_shape",
+    "VertexEnergy",
+    "EnergyState",
+    "cell_moduli",
+    "Ellipse",
+    "fit_ellipse",
+    "anisotropy",
+    "METHODS",
+    "sphere_fit_ellipse",
+    "sphere_anisotropy",
+    "CSCAssembler",
+    "SphereEnergy",
+]

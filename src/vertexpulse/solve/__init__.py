@@ -1,0 +1,33 @@
+"""Time integration: solver options, Euler, CVODE, IDA and DOP853 behind one contract, the one
+driver, and the result type."""
+
+from vertexpulse.solve.driver import integrate
+from vertexpulse.solve.result import Segment, Trajectory
+from vertexpulse.solve.solvers import (
+    Solver,
+    EulerSolver,
+    CVODESolver,
+    IDASolver,
+    ScipySolver,
+    make_solver,
+)
+from vertexpulse.solve.options import (
+    SolverOptions, METHODS, CONSTRAINTS, LINEAR_SOLVERS, PRECONDITIONERS,
+)
+
+__all__ = [
+    "integrate",
+    "Segment",
+    "Trajectory",
+    "Solver",
+    "EulerSolver",
+    "CVODESolver",
+    "IDASolver",
+    "ScipySolver",
+    "SolverOptions",
+    "make_solver",
+    "METHODS",
+    "CONSTRAINTS",
+    "LINEAR_SOLVERS",
+    "PRECONDITIONERS",
+]

@@ -1,0 +1,199 @@
+"""The one result type of a run, and its one conversion to labelled data.
+
+:class:`Trajectory` holds what the driver recorded (times, states, status, message, counters,
+segments). :meth:`Trajectory.to_xarray` is the only way into an ``xarray.Dataset``; file writing
+lives in :mod:`vertexpulse.io`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+
+__all__ = ["Segment", "Trajectory"]
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One smooth piece of a run: ``[t_start, t_end]``, its internal steps and why it ended."""
+
+    t_start: float
+    t_end: float
+    steps: int
+    reason: str
+
+
+@dataclass(eq=False)
+class Trajectory:
+    """A run: states at the output times, with status and counters.
+
+    Attributes
+    ----------
+    model : VertexModel
+    options : SolverOptions
+    times : ndarray of shape (T,)
+    states : ndarray of shape (T, n_states)
+    status : {"success", "failed"}
+    message : str
+    counters : dict
+        ``steps``, ``rhs_evals``, ``jac_evals``, ``segments`` and, for GMRES, ``prec_setups`` and
+        ``prec_solves``.
+    segments : list of Segment
+    wall_time : float
+        Seconds spent in the time loop.
+    max_drift : float
+        Constrained models (the sphere): the largest ``| |r_i| - R | / R`` of a free vertex at
+        the solver's accepted steps, before any projection (0 in the plane).
+    """
+
+    model: object
+    options: object
+    times: np.ndarray
+    states: np.ndarray
+    status: str
+    message: str
+    counters: dict
+    segments: list = field(default_factory=list)
+    wall_time: float = 0.0
+    max_drift: float = 0.0
+
+    @property
+    def success(self) -> bool:
+        return self.status == "success"
+
+    @cached_property
+    def positions(self) -> np.ndarray:
+        """All vertex positions, shape (T, V, dim) (prescribed vertices included)."""
+        m = self.model
+        return np.stack([m.positions(t, y).copy() for t, y in zip(self.times, self.states)]) \
+            if len(self.times) else np.zeros((0, m.tissue.n_vertices, m.tissue.space.dim))
+
+    @cached_property
+    def references(self) -> tuple[np.ndarray, np.ndarray]:
+        """``A0`` and ``P0`` at the output times, each of shape (T, C)."""
+        m = self.model
+        out_a, out_p = [], []
+        for t, y in zip(self.times, self.states):
+            a_c, p_c = m.constant_references(t)
+            lay = m.layout
+            out_a.append(y[lay.A0] if lay.evolve_A0 else a_c)
+            out_p.append(y[lay.P0] if lay.evolve_P0 else p_c)
+        C = m.tissue.n_cells
+        return (np.asarray(out_a).reshape(-1, C), np.asarray(out_p).reshape(-1, C))
+
+    def cell_measures(self, shape_method: str = "area") -> dict[str, np.ndarray]:
+        """Per-time cell area, perimeter, anisotropy and the energy.
+
+        Returns
+        -------
+        dict
+            ``area``, ``perimeter``, ``anisotropy`` of shape (T, C) and ``energy`` (T,).
+        """
+        m = self.model
+        A0, P0 = self.references
+        areas, perims, qs, es = [], [], [], []
+        for k, r in enumerate(self.positions):
+            st = m.energy.evaluate(r, A0[k], P0[k])
+            areas.append(st.geometry.area)
+            perims.append(st.geometry.perimeter)
+            qs.append(m.shape(r, shape_method))
+            es.append(st.energy)
+        C = m.tissue.n_cells
+        return {"area": np.asarray(areas).reshape(-1, C),
+                "perimeter": np.asarray(perims).reshape(-1, C),
+                "anisotropy": np.asarray(qs).reshape(-1, C), "energy": np.asarray(es)}
+
+    def to_xarray(self, scene_toml: str | None = None, seed: int | None = None,
+                  shape_method: str = "area"):
+        """The run as a labelled ``xarray.Dataset`` (see the README's output format).
+
+        Parameters
+        ----------
+        scene_toml : str, optional
+            The resolved scene, stored as the ``scene`` attribute.
+        seed : int, optional
+        shape_method : {"area", "vertex", "edge"}
+            Ellipse fit used for ``cell_anisotropy``.
+        """
+
+        from vertexpulse._meta import __version__
+        from vertexpulse.io.formats import mesh_dataset
+
+        m = self.model
+        tissue = m.tissue
+        meas = self.cell_measures(shape_method)
+        A0, P0 = self.references
+        dims_c = ("time", "cell")
+        cell_attrs = {"mesh": "mesh", "location": "face"}
+        ds = mesh_dataset(tissue)
+        spatial = ["x", "y", "z"][: tissue.space.dim]
+        ds = ds.assign_coords(time=("time", self.times, {"units": "1", "long_name": "time",
+                                                           "standard_name": "time"}))
+        if "spatial" not in ds.coords:
+            ds = ds.assign_coords(spatial=("spatial", spatial))
+        ds["position"] = (("time", "vertex", "spatial"), self.positions,
+                          {"units": "1", "long_name": "vertex position (unwrapped)"})
+        ds["cell_area"] = (dims_c, meas["area"], {"units": "1", "long_name": "cell area",
+                                                  **cell_attrs})
+        ds["cell_perimeter"] = (dims_c, meas["perimeter"], {"units": "1",
+                                                            "long_name": "cell perimeter",
+                                                            **cell_attrs})
+        ds["cell_anisotropy"] = (dims_c, meas["anisotropy"], {
+            "units": "1", "long_name": f"cell anisotropy b/a (ellipse fit: {shape_method})",
+            **cell_attrs})
+        ds["A0"] = (dims_c, A0, {"units": "1", "long_name": "reference area", **cell_attrs})
+        ds["P0"] = (dims_c, P0, {"units": "1", "long_name": "reference perimeter", **cell_attrs})
+        ds["energy"] = (("time",), meas["energy"], {"units": "1",
+                                                    "long_name": "vertex-model energy (Eq. 1)"})
+        ds["segment_start"] = (("segment",), [s.t_start for s in self.segments],
+                               {"units": "1", "long_name": "segment start time"})
+        ds["segment_end"] = (("segment",), [s.t_end for s in self.segments],
+                             {"units": "1", "long_name": "segment end time"})
+        ds["segment_steps"] = (("segment",), np.array([s.steps for s in self.segments],
+                                                      dtype=np.int64),
+                               {"units": "1", "long_name": "internal steps in the segment"})
+        targets = np.zeros(tissue.n_cells, dtype=np.int8)
+        targets[list(m.protocol.target_cells)] = 1
+        ds["target"] = (("cell",), targets, {"units": "1", "long_name": "target of the step "
+                                             "activity", "flag_values": np.array([0, 1], "i1"),
+                                             "flag_meanings": "passive target", **cell_attrs})
+        import sksundae
+
+        opt = self.options
+        attrs = {
+            "title": "vertexpulse run",
+            "Conventions": "CF-1.8 UGRID-1.0",
+            "vertexpulse_version": __version__,
+            "sksundae_version": sksundae.__version__,
+            "sundials_version": str(sksundae.SUNDIALS_VERSION),
+            "solver": opt.label,
+            "solver_method": opt.method,
+            "linear_solver": opt.linear_solver,
+            "preconditioner": opt.preconditioner,
+            "rtol": opt.rtol,
+            "atol": opt.atol,
+            "dt": opt.dt,
+            "status": self.status,
+            "message": self.message,
+            "wall_time_s": self.wall_time,
+            "state_layout": m.layout.describe(),
+        }
+        for k, v in self.counters.items():
+            attrs[f"n_{k}"] = int(v)
+        if getattr(m, "constrained", False):
+            attrs["drift_control"] = opt.drift_control
+            attrs["max_constraint_drift"] = float(self.max_drift)
+            if opt.drift_control == "stabilise":
+                attrs["stabilisation"] = float(opt.stabilisation)
+            ds["constraint_drift"] = (("time",), np.array(
+                [m.drift(y) for y in self.states]).reshape(len(self.times)), {
+                "units": "1", "long_name": "largest | |r_i| - R | / R of a free vertex at the "
+                                           "output (after any projection)"})
+        if seed is not None:
+            attrs["seed"] = int(seed)
+        if scene_toml is not None:
+            attrs["scene"] = scene_toml
+        ds.attrs.update(attrs)
+        return ds

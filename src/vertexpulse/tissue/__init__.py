@@ -1,0 +1,36 @@
+"""Tissues: a topology placed in a space, with its checks, builders and generators."""
+
+from vertexpulse.tissue.builders import (
+    hexagon,
+    flower,
+    regular_tissue,
+    regular_box,
+    from_polygons,
+    voronoi_tissue,
+)
+from vertexpulse.tissue.cap import spherical_cap_tissue
+from vertexpulse.tissue.tissue import Tissue
+from vertexpulse.tissue.validation import check_tissue, check_simple
+from vertexpulse.tissue.voronoi import (
+    disk_diameter,
+    hard_disk_centres,
+    periodic_voronoi_polygons,
+    min_pair_distance,
+)
+
+__all__ = [
+    "hexagon",
+    "flower",
+    "regular_tissue",
+    "regular_box",
+    "from_polygons",
+    "voronoi_tissue",
+    "spherical_cap_tissue",
+    "Tissue",
+    "check_tissue",
+    "check_simple",
+    "disk_diameter",
+    "hard_disk_centres",
+    "periodic_voronoi_polygons",
+    "min_pair_distance",
+]
