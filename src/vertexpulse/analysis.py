@@ -15,6 +15,7 @@ import warnings
 
 import numpy as np
 import xarray as xr
+from scipy.optimize import OptimizeWarning, curve_fit
 
 __all__ = ["response", "relax_index", "exponential_fit", "TIME_TOL"]
 
@@ -189,8 +190,6 @@ def exponential_fit(t, x, *, fit_offset: bool = True, max_rel_stderr: float = 0.
     variance floored at ``(1e-8 max|x|)^2``, so that exact data do not pass any ``tau`` as
     identified. The relaxation times ``tau_R`` and ``tau_Q`` of arXiv:2106.00824 Sec. IV B.
     """
-    from scipy.optimize import OptimizeWarning, curve_fit
-
     t = np.asarray(t, dtype=float)
     x = np.asarray(x, dtype=float)
     if t.ndim != 1 or x.shape != t.shape:

@@ -73,9 +73,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vertexpulse.model.model import VertexModel
+from vertexpulse.physics.activity import Protocol
 from vertexpulse.physics.energy import VertexEnergy
-from vertexpulse.space.polygon import cell_areas, polygon_geometry
 from vertexpulse.physics.shape import anisotropy
+from vertexpulse.solve.driver import integrate
+from vertexpulse.solve.options import SolverOptions
+from vertexpulse.space.polygon import cell_areas, polygon_geometry
 
 __all__ = [
     "QUANTITIES", "PseudoInverse", "LinearResponse", "pseudo_inverse", "expected_zero_modes",
@@ -509,11 +513,6 @@ def nonlinear_response(tissue, energy: VertexEnergy, y_relax: np.ndarray, target
     trajectory : Trajectory
         The run (``status`` tells a failure; nothing is raised).
     """
-    from vertexpulse.physics.activity import Protocol
-    from vertexpulse.solve.driver import integrate
-    from vertexpulse.model.model import VertexModel
-    from vertexpulse.solve.options import SolverOptions
-
     _check_quantity(quantity)
     if options is None:
         options = SolverOptions(method="cvode-bdf", linear_solver="sparse", rtol=1e-11,

@@ -16,12 +16,14 @@ from dataclasses import dataclass, field
 import numpy as np
 import xarray as xr
 
-from vertexpulse.physics.activity import Protocol
-from vertexpulse.solve.driver import integrate
-from vertexpulse.physics.energy import VertexEnergy
-from vertexpulse.space.polygon import cell_areas
+from vertexpulse.analysis import exponential_fit
 from vertexpulse.model.model import VertexModel
+from vertexpulse.physics.activity import Protocol
+from vertexpulse.physics.energy import VertexEnergy
+from vertexpulse.solve.driver import integrate
 from vertexpulse.solve.options import SolverOptions
+from vertexpulse.space.polygon import cell_areas, cell_perimeters
+from vertexpulse.tissue import builders
 
 __all__ = ["ResponseSetup", "PLASTICITY_CASES", "relaxed_state", "target_responses",
            "choose_targets", "degeneracy", "pj_point_task", "summarise", "failure_marks"]
@@ -91,8 +93,6 @@ def degeneracy(tissue, energy: VertexEnergy) -> str:
     response is not defined by the paper's protocol alone.
     """
     A0 = cell_areas(tissue.corner_positions(), tissue.topology)
-    from vertexpulse.space.polygon import cell_perimeters
-
     P0 = cell_perimeters(tissue.corner_positions(), tissue.topology)
     st = energy.evaluate(tissue.vertices, A0, P0)
     if st.energy <= 1e-14 and np.abs(st.gradient).max() <= 1e-12:
@@ -185,8 +185,6 @@ def target_responses(tissue, K_A: float, K_P: float, J: float, targets, setup: R
 
 @functools.lru_cache(maxsize=4)
 def _cached_tissue(kind: str, n_cells: int, seed: int):
-    from vertexpulse.tissue import builders
-
     if kind == "voronoi":
         return builders.voronoi_tissue(n_cells, seed=seed)
     cols_rows = {48: (6, 8), 494: (19, 26)}[n_cells]
@@ -248,8 +246,6 @@ def summarise(ds: xr.Dataset) -> xr.Dataset:
         and standard deviations over the targets that ran to the end (``mean_*``, ``std_*``),
         ``n_ok`` and ``n_failed``.
     """
-    from vertexpulse.analysis import exponential_fit
-
     t = ds.time.values - ds.time.values[0]
     ok = (ds.status == "success") & np.isfinite(ds.R.isel(time=-1))
     out = xr.Dataset(coords={k: v for k, v in ds.coords.items() if "time" not in v.dims})

@@ -65,9 +65,9 @@ from functools import cached_property
 import numpy as np
 from scipy.optimize import minimize, minimize_scalar
 
-from vertexpulse.tissue.builders import hexagon
-from vertexpulse.space.polygon import cell_areas
 from vertexpulse.physics.shape import fit_ellipse
+from vertexpulse.space.polygon import cell_areas
+from vertexpulse.tissue.builders import hexagon
 
 __all__ = [
     "MODES", "MODE_NAMES", "SingleCell", "deformation_gradient", "mode_amplitudes",

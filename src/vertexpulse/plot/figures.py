@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vertexpulse.analysis import TIME_TOL, response
 from vertexpulse.io.formats import atomic_path
 
 __all__ = ["cell_polygons", "cell_color_values", "plot_tissue", "plot_response", "plot_pj_map",
@@ -111,8 +112,6 @@ def cell_color_values(ds, quantity: str = "area_change") -> np.ndarray:
     if quantity == "area_strain":
         return area / ds["A0"].transpose("time", "cell").values - 1.0
     if quantity in ("R", "Q"):
-        from vertexpulse.analysis import response
-
         return response(ds)[quantity].transpose("time", "cell").values
     raise ValueError(f"unknown colour quantity {quantity!r}; choose one of "
                      f"{', '.join(COLOR_QUANTITIES)} or pass an array of shape (n_cells,)")
@@ -306,8 +305,6 @@ def plot_response(ds, ax=None, quantity: str = "R", *, cells=None, t_relax: floa
         One line per cell (empty when there are no such cells); the ``t_relax`` marker and the
         zero line are not included.
     """
-    from vertexpulse.analysis import response
-
     if quantity not in _RESPONSE_LABELS:
         raise ValueError(f"quantity must be 'R' or 'Q', got {quantity!r}")
     if ax is None:
@@ -350,8 +347,6 @@ def _default_times(ds) -> list[float]:
 
 
 def _relax_reached(ds) -> bool:
-    from vertexpulse.analysis import TIME_TOL
-
     if "t_relax" not in ds.attrs:
         return False
     times = np.asarray(ds["time"].values, dtype=float)

@@ -14,10 +14,11 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from vertexpulse.errors import TissueError
+from vertexpulse.mesh.topology import Topology
 from vertexpulse.space.plane import PeriodicBox, Plane
 from vertexpulse.tissue.tissue import Tissue
-from vertexpulse.mesh.topology import Topology
 from vertexpulse.tissue.validation import check_tissue
+from vertexpulse.tissue.voronoi import hard_disk_centres, periodic_voronoi_polygons
 
 __all__ = ["hexagon", "flower", "regular_tissue", "regular_box", "from_polygons",
            "voronoi_tissue"]
@@ -164,8 +165,6 @@ def voronoi_tissue(n_cells: int = 48, box=None, phi: float = 0.71, seed=0,
     sweeps : int
         Monte Carlo sweeps at fixed ``phi`` after the growth phase (at least 1000 by default).
     """
-    from vertexpulse.tissue.voronoi import hard_disk_centres, periodic_voronoi_polygons
-
     if box is None:
         default = {48: (6, 8), 494: (19, 26)}
         if n_cells not in default:
