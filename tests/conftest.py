@@ -1,15 +1,155 @@
-"""Test configuration: the ``slow`` marker is skipped unless ``--run-slow`` is given."""
+"""Test configuration: the ``slow`` marker, the killifish data lookup, and the shared 48-cell run.
 
+Slow tests
+----------
+Tests marked ``slow`` are skipped unless ``--run-slow`` is given.
+
+The killifish data
+------------------
+Tests that need the tracked killifish tissue (paper Sec. V) take the ``killifish_data`` fixture,
+the folder holding ``pos0``, ``pulsoPer.txt``, ``APinicial_m_3.txt``, ... . It is looked up once,
+by :func:`killifish_lookup`, in this order:
+
+1. the environment variable ``VERTEXPULSE_KILLIFISH_DATA``, if set: a non-empty value is the
+   folder (``~`` expanded; relative to the current directory), and the run stops with a usage
+   error at start if that folder does not exist; an empty value means "no data" (the data tests
+   are skipped, as if the data were absent);
+2. else ``../shared/data/killifish`` beside the repository root, the root being the folder that
+   holds ``pyproject.toml`` (for a checkout ``/work/main`` that is ``/work/shared/data/killifish``;
+   CI clones the repository next to a copy of ``shared/``).
+
+If neither gives a folder, every test that takes ``killifish_data`` is skipped with a reason that
+names the place looked at, and the end of the run says, in a banner, how many tests were skipped
+for that reason and how to point the lookup at the data. Tests that take the fixture, directly or
+through another fixture, carry the ``data`` marker (added here if the test does not say it), so
+``-m data`` runs exactly them and ``-m "not data"`` leaves them out.
+"""
+
+from __future__ import annotations
+
+import os
 from pathlib import Path
 
 import pytest
 
-SHARED = Path(__file__).resolve().parents[2] / "shared"
-KILLIFISH = SHARED / "data" / "killifish"
+#: environment variable naming the killifish data folder ("" = no data)
+DATA_ENV = "VERTEXPULSE_KILLIFISH_DATA"
+#: the data folder, relative to the folder that holds the repository root
+DEFAULT_RELATIVE = Path("shared") / "data" / "killifish"
+#: start of the skip reason of every test skipped because the data are absent
+SKIP_PREFIX = "killifish data absent"
 
+#: where the lookup's result (folder or None, what was looked at) is kept on the config
+LOOKUP = pytest.StashKey[tuple]()
 
 #: target cell of the shared 48-cell run
 RUN48_TARGET = 20
+
+
+def repository_root(start: Path = Path(__file__)) -> Path:
+    """The nearest folder at or above ``start`` that holds ``pyproject.toml``.
+
+    Raises
+    ------
+    FileNotFoundError
+        If there is none (the tests are not inside a checkout).
+    """
+    for folder in [start.resolve(), *start.resolve().parents]:
+        if (folder / "pyproject.toml").is_file():
+            return folder
+    raise FileNotFoundError(f"no pyproject.toml at or above {start}")
+
+
+def killifish_lookup(environ=os.environ, root: Path | None = None) -> tuple[Path | None, str]:
+    """Find the killifish data folder (rules in the module docstring).
+
+    Parameters
+    ----------
+    environ : mapping of str to str
+        Where ``VERTEXPULSE_KILLIFISH_DATA`` is read (default ``os.environ``).
+    root : Path, optional
+        The repository root (default :func:`repository_root`); the default folder is
+        ``root.parent / "shared" / "data" / "killifish"``.
+
+    Returns
+    -------
+    folder : Path or None
+        The data folder, or None when the data are absent.
+    where : str
+        What was looked at, for messages.
+
+    Raises
+    ------
+    pytest.UsageError
+        ``VERTEXPULSE_KILLIFISH_DATA`` is set to a folder that does not exist.
+    """
+    value = environ.get(DATA_ENV)
+    if value is not None:
+        if value == "":
+            return None, f"{DATA_ENV} is set to '', which means no data"
+        folder = Path(value).expanduser().resolve()
+        if not folder.is_dir():
+            raise pytest.UsageError(f"{DATA_ENV}={value!r}: no such folder ({folder}); point it at "
+                                    f"the killifish data folder, or set it to '' to skip the "
+                                    f"data tests")
+        return folder, f"{DATA_ENV}={value}"
+    folder = (root if root is not None else repository_root()).parent / DEFAULT_RELATIVE
+    return (folder if folder.is_dir() else None), f"{DATA_ENV} unset, default folder {folder}"
+
+
+def pytest_addoption(parser):
+    parser.addoption("--run-slow", action="store_true", default=False,
+                     help="also run tests marked slow")
+
+
+def pytest_configure(config):
+    # the lookup runs once, at start: a wrong VERTEXPULSE_KILLIFISH_DATA stops the run here
+    config.stash[LOOKUP] = killifish_lookup()
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if "killifish_data" in getattr(item, "fixturenames", ()) and \
+                item.get_closest_marker("data") is None:
+            item.add_marker(pytest.mark.data)
+    if config.getoption("--run-slow"):
+        return
+    skip = pytest.mark.skip(reason="slow: use --run-slow")
+    for item in items:
+        if "slow" in item.keywords:
+            item.add_marker(skip)
+
+
+@pytest.fixture(scope="session")
+def killifish_data(pytestconfig) -> Path:
+    """The killifish data folder (module docstring); skips the test when the data are absent."""
+    folder, where = pytestconfig.stash[LOOKUP]
+    if folder is None:
+        pytest.skip(f"{SKIP_PREFIX} ({where}; set {DATA_ENV} to the data folder)")
+    return folder
+
+
+def _skipped_for_data(terminalreporter) -> int:
+    n = 0
+    for rep in terminalreporter.stats.get("skipped", []):
+        longrepr = getattr(rep, "longrepr", None)
+        if isinstance(longrepr, tuple) and len(longrepr) == 3 and \
+                SKIP_PREFIX in str(longrepr[2]):
+            n += 1
+    return n
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    n = _skipped_for_data(terminalreporter)
+    if not n:
+        return
+    _, where = config.stash[LOOKUP]
+    terminalreporter.write_sep("!", f"{n} test(s) SKIPPED: killifish data absent", red=True,
+                               bold=True)
+    terminalreporter.write_line(f"lookup: {where}")
+    terminalreporter.write_line(f"to run them: {DATA_ENV}=/path/to/killifish (the folder with "
+                                f"pos0, pulsoPer.txt, ...), or put the data at ../"
+                                f"{DEFAULT_RELATIVE} beside the repository root")
 
 
 @pytest.fixture(scope="session")
@@ -28,17 +168,3 @@ def run48():
     ds = integrate(m, opt, np.linspace(0, 10, 101)).to_xarray()
     ds.attrs.update(t_relax=5.0, t_final=10.0)
     return ds
-
-
-def pytest_addoption(parser):
-    parser.addoption("--run-slow", action="store_true", default=False,
-                     help="also run tests marked slow")
-
-
-def pytest_collection_modifyitems(config, items):
-    if config.getoption("--run-slow"):
-        return
-    skip = pytest.mark.skip(reason="slow: use --run-slow")
-    for item in items:
-        if "slow" in item.keywords:
-            item.add_marker(skip)

@@ -1,7 +1,5 @@
 """Tracked tissues: the killifish loader, the netCDF tracked-tissue format, goodness of fit."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 import xarray as xr
@@ -22,8 +20,8 @@ from vertexpulse.paper import (
     write_tracks,
 )
 
-KILLIFISH = Path(__file__).resolve().parents[2] / "shared" / "data" / "killifish"
-needs_data = pytest.mark.skipif(not KILLIFISH.is_dir(), reason="killifish data absent")
+#: the data folder comes from the killifish_data fixture (tests/conftest.py), which skips
+needs_data = pytest.mark.data
 
 R = 100.0
 
@@ -277,12 +275,12 @@ def test_killifish_ids_not_contiguous(tmp_path):
 # the real data
 # ------------------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
-def killifish():
-    return load_killifish(KILLIFISH)
+def killifish(killifish_data):
+    return load_killifish(killifish_data)
 
 
 @needs_data
-def test_killifish_shapes(killifish):
+def test_killifish_shapes(killifish, killifish_data):
     tr = killifish
     assert tr.positions.shape == (145, 134, 3)
     assert tr.n_cells == 68
@@ -290,7 +288,7 @@ def test_killifish_shapes(killifish):
     assert tr.times[0] == 0.0
     assert tr.radius == pytest.approx(KILLIFISH_RADIUS, rel=1e-8)
     # z is un-negated: the stored file has -z
-    first = np.loadtxt(KILLIFISH / "pos0", max_rows=1)
+    first = np.loadtxt(killifish_data / "pos0", max_rows=1)
     np.testing.assert_array_equal(tr.positions[0, 0], [first[2], first[3], -first[4]])
     assert len(tr.pulses["perimeter"]) == 15 and tr.pulses["perimeter"]["on"].all()
     assert len(tr.pulses["area"]) == 15 and not tr.pulses["area"]["on"].any()
@@ -320,10 +318,10 @@ def test_killifish_ccw(killifish):
 
 
 @needs_data
-def test_killifish_frame1_areas_perimeters(killifish):
+def test_killifish_frame1_areas_perimeters(killifish, killifish_data):
     tr = killifish
     fan, perims = tr.frame_areas(definition="fan")
-    ap = np.loadtxt(KILLIFISH / "APinicial_m_3.txt")
+    ap = np.loadtxt(killifish_data / "APinicial_m_3.txt")
     # the files print 6 decimals: relative agreement 2.1e-10 (areas), 2.1e-9 (perimeters)
     np.testing.assert_allclose(fan[0], ap[:, 1], rtol=1e-9)
     np.testing.assert_allclose(perims[0], ap[:, 2], rtol=1e-8)
