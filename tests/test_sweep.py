@@ -24,15 +24,15 @@ from vertexpulse.app import run_scene
 from vertexpulse.app import resolve
 from vertexpulse.app import (
     Point,
-    add_sweep_parser,
     apply_params,
     combine,
     expand_grid,
     load_sweep,
+    run_point,
     run_points,
     scene_task,
 )
-from vertexpulse.app.sweep import _execute
+from vertexpulse.cli import make_parser
 
 HERE = Path(__file__).resolve().parent
 BASE = resolve({"tissue": {"kind": "hexagonal", "cells": 48},
@@ -257,7 +257,7 @@ def test_resume_after_killing_the_process(client, points, reference, tmp_path):
         import functools, sys
         sys.path.insert(0, {str(HERE)!r})
         from test_sweep import BASE, PRODUCT, ZIP, counting_task
-        from vertexpulse.sweep import expand_grid, run_points
+        from vertexpulse.app import expand_grid, run_points
         if __name__ == "__main__":
             task = functools.partial(counting_task, base_scene=BASE, calls={str(calls)!r},
                                      delay=0.6)
@@ -328,7 +328,7 @@ def test_combine_pads_ragged_points(tmp_path):
     pts = expand_grid({"protocol.t_relax": [0.5, 0.0, 0.25]})
     task = functools.partial(scene_task, base_scene=BASE)
     for p in pts:
-        _execute(task, p, str(tmp_path))
+        run_point(task, p, str(tmp_path))
     ds = combine(pts, tmp_path)
     assert ds["protocol.t_relax"].values.tolist() == [0.5, 0.0, 0.25]
     assert ds.time.values.tolist() == [0.0, 0.25, 0.5, 1.0]
@@ -371,11 +371,7 @@ mechanics.K_P = [1.0, 0.5]
 
 
 def _parser():
-    import argparse
-
-    p = argparse.ArgumentParser(prog="vertexpulse")
-    add_sweep_parser(p.add_subparsers(dest="command", required=True))
-    return p
+    return make_parser()
 
 
 def test_cli_sweep_runs_resumes_and_combines(client, reference, tmp_path, capsys):
