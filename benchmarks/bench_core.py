@@ -43,8 +43,10 @@ METRICS = ("force", "jac", "rhs", "jacobian")
 
 
 def load_package(name: str = "vertexpulse", path: str | None = None) -> SimpleNamespace:
-    """The modules the benchmark uses, from the installed package or from ``path/vertexpulse``
-    (imported as ``vp_baseline``)."""
+    """The modules the benchmark uses (the public sub-packages ``tissue``, ``physics``,
+    ``space``, ``model``), from the installed package or from ``path/vertexpulse`` (imported as
+    ``vp_baseline``; an older flat tree's modules ``builders``, ``energy``, ... are used as
+    they are)."""
     if path is not None:
         root = Path(path).resolve() / "vertexpulse"
         spec = importlib.util.spec_from_file_location(
@@ -53,11 +55,13 @@ def load_package(name: str = "vertexpulse", path: str | None = None) -> SimpleNa
         sys.modules["vp_baseline"] = mod
         spec.loader.exec_module(mod)
         name = "vp_baseline"
-    get = lambda m: importlib.import_module(f"{name}.{m}")  # noqa: E731
     pkg = importlib.import_module(name)
-    return SimpleNamespace(name=name, file=pkg.__file__, builders=get("builders"),
-                           activity=get("activity"), energy=get("energy"),
-                           geometry=get("geometry"), model=get("model"), sparse=get("sparse"))
+    # the public sub-packages of the layered package; an older flat tree has one module each
+    flat = importlib.util.find_spec(f"{name}.space") is None
+    where = {"builders": "tissue", "activity": "physics", "energy": "physics",
+             "geometry": "space", "model": "model", "sparse": "physics"}
+    mods = {k: importlib.import_module(f"{name}.{k if flat else v}") for k, v in where.items()}
+    return SimpleNamespace(name=name, file=pkg.__file__, **mods)
 
 
 def setup(n_cells: int, pkg: SimpleNamespace | None = None):

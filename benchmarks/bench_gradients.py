@@ -29,8 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vertexpulse.paper import FitProblem
-from vertexpulse.paper.fit import _evaluate
+from vertexpulse.paper import FitProblem, evaluate_residuals
 from vertexpulse.paper import PAPER_FIRST_STAGE, PAPER_PARAMETERS, synthetic_tracks
 from vertexpulse.paper import sensitivity_jacobian
 
@@ -52,7 +51,7 @@ def measure(prob, client, label):
     t_serial = time.perf_counter() - t
     J_fd = np.stack([(c - r0) / h[j] for j, c in enumerate(cols)], axis=1)
     t = time.perf_counter()
-    futs = client.map(_evaluate, [prob] * k, xs, pure=False)
+    futs = client.map(evaluate_residuals, [prob] * k, xs, pure=False)
     client.gather(futs)
     t_dask = time.perf_counter() - t
     t = time.perf_counter()

@@ -12,7 +12,7 @@ import pytest
 
 from vertexpulse import io
 from vertexpulse.cli import main
-from vertexpulse.errors import SceneError
+from vertexpulse.errors import FitError, SceneError
 from vertexpulse.paper import FitProblem, compare_activities, fit, fit_cells, fit_dataset, profile
 from vertexpulse.paper import PAPER_FIRST_STAGE, PAPER_PARAMETERS, synthetic_tracks
 from vertexpulse.paper import PULSE_DTYPE, write_tracks
@@ -268,18 +268,18 @@ def test_per_pulse_fit_of_all_pulse_parameters_improves_the_cost(one_pulse):
 
 # ---------------------------------------------------------------------- bad input
 def test_bad_fit_problems(perimeter_tracks):
-    with pytest.raises(SceneError, match=r"unknown fit parameter\(s\) \['K_Q'\]"):
+    with pytest.raises(FitError, match=r"unknown fit parameter\(s\) \['K_Q'\]"):
         FitProblem(perimeter_tracks, global_names=("K_Q",))
-    with pytest.raises(SceneError, match=r"unknown fit parameter\(s\) \['width'\]"):
+    with pytest.raises(FitError, match=r"unknown fit parameter\(s\) \['width'\]"):
         FitProblem(perimeter_tracks, pulse_names=("width",))
-    with pytest.raises(SceneError, match="nothing to fit"):
+    with pytest.raises(FitError, match="nothing to fit"):
         FitProblem(perimeter_tracks)
     bare = dataclasses.replace(perimeter_tracks, areas=None, perimeters=None)
-    with pytest.raises(SceneError, match="no measured areas/perimeters"):
+    with pytest.raises(FitError, match="no measured areas/perimeters"):
         FitProblem(bare, global_names=("K_P",))
     no_pulse = int(sorted(set(perimeter_tracks.inner_cells.tolist())
                           - set(perimeter_tracks.pulses["perimeter"]["cell"].tolist()))[0])
-    with pytest.raises(SceneError, match="no pulse on the fitted cells"):
+    with pytest.raises(FitError, match="no pulse on the fitted cells"):
         FitProblem(perimeter_tracks, pulse_names=("amplitude",), only_cell=no_pulse)
 
 

@@ -11,7 +11,7 @@ import pytest
 import xarray as xr
 
 from vertexpulse.cli import main
-from vertexpulse.errors import SceneError
+from vertexpulse.errors import ReplayError
 from vertexpulse.paper import (
     PAPER_PARAMETERS,
     REPLAY_OPTIONS,
@@ -189,20 +189,20 @@ def test_only_cell_frees_that_cell_alone(synth):
     (dict(free="everything"), "free must be one of"),
 ])
 def test_bad_replay_requests(synth, kw, match):
-    with pytest.raises(SceneError, match=match):
+    with pytest.raises(ReplayError, match=match):
         build_replay(synth, **{"t_final": 4.0, **kw})
 
 
 def test_only_cell_on_a_border_cell_is_refused(synth):
     c = int(synth.border_cells[0])
-    with pytest.raises(SceneError, match="border cell"):
+    with pytest.raises(ReplayError, match="border cell"):
         build_replay(synth, t_final=4.0, only_cell=c)
 
 
 def test_bad_parameters():
-    with pytest.raises(SceneError, match="K_P"):
+    with pytest.raises(ReplayError, match="K_P"):
         ReplayParameters(K_P=-1.0)
-    with pytest.raises(SceneError, match="activity"):
+    with pytest.raises(ReplayError, match="activity"):
         ReplayParameters(activity="apical")
 
 

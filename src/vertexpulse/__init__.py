@@ -5,7 +5,8 @@ contraction pulses in epithelial cells using the vertex model" (arXiv 2106.00824
 """
 
 from vertexpulse._meta import __version__
-from vertexpulse.errors import SceneError, SolverError, TissueError, VertexPulseError
+from vertexpulse.errors import (FitError, ParameterError, ReplayError, SceneError, SolverError,
+                                TissueError, VertexPulseError)
 from vertexpulse.mesh.topology import Topology
 from vertexpulse.model.model import VertexModel
 from vertexpulse.physics.activity import PrescribedMotion, Protocol, Pulse
@@ -19,5 +20,6 @@ from vertexpulse.tissue.tissue import Tissue
 __all__ = [
     "__version__", "Tissue", "Topology", "Plane", "PeriodicBox", "VertexEnergy", "VertexModel",
     "Protocol", "Pulse", "PrescribedMotion", "SolverOptions", "integrate", "Trajectory",
-    "TissueError", "SceneError", "SolverError", "VertexPulseError",
+    "TissueError", "SceneError", "SolverError", "VertexPulseError", "ParameterError",
+    "ReplayError", "FitError",
 ]

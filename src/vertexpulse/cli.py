@@ -1,21 +1,94 @@
 """Command-line interface: ``vertexpulse run | plot | animate | sweep | killifish | fit``.
 
 Exit codes: 0 success; 1 the run failed part-way (what was computed is still written, and the
-message names the time and the cell or vertex); 2 bad input (scene, tissue or file), with one
-error line and nothing written.
+message names the time and the cell or vertex); 2 bad input (scene, tissue, file, option or
+parameter), with one error line and nothing written.
+
+The choices and defaults of the options come from the library's definitions (solver options:
+:data:`vertexpulse.solve.OPTIONS` through the scene schema; replays and fits:
+:data:`~vertexpulse.paper.REPLAY_METHODS`, :data:`~vertexpulse.paper.REPLAY_OPTIONS`,
+:data:`~vertexpulse.paper.ACTIVITIES`, :data:`~vertexpulse.paper.FREE_MODES`,
+:data:`~vertexpulse.paper.GRADIENTS`). Library errors name parameters (``only_cell``); the
+command line names the flag that set them (``--only-cell``).
 """
 
 from __future__ import annotations
 
 import argparse
-import os
+import json
 import sys
 import tomllib
+from contextlib import ExitStack, contextmanager
+from dataclasses import replace
 from pathlib import Path
 
-from vertexpulse.errors import SceneError, TissueError, VertexPulseError
+from vertexpulse.app.runner import run_built
+from vertexpulse.app.scene import SCHEMA, build, load_scene, set_keys
+from vertexpulse.app.sweep import (
+    combine,
+    default_workers,
+    load_sweep,
+    open_client,
+    point_done,
+    run_points,
+    want_progress,
+)
+from vertexpulse.errors import (
+    FitError,
+    ParameterError,
+    ReplayError,
+    SceneError,
+    TissueError,
+    VertexPulseError,
+)
+from vertexpulse.io.formats import atomic_path, read_dataset, write_dataset
+from vertexpulse.paper.fit import (
+    GLOBAL_NAMES,
+    GRADIENTS,
+    PULSE_NAMES,
+    FitProblem,
+    compare_activities,
+    fit,
+    fit_cells,
+    fit_dataset,
+)
+from vertexpulse.paper.replay import (
+    ACTIVITIES,
+    FREE_MODES,
+    PAPER_FIRST_STAGE,
+    PAPER_PARAMETERS,
+    REPLAY_METHODS,
+    REPLAY_OPTIONS,
+    build_replay,
+    replay,
+    replay_options,
+)
+from vertexpulse.paper.tracks import load_killifish, read_pulse_table, read_tracks
+from vertexpulse.plot.figures import save_animation, save_replay_figure, save_run_figure
 
-__all__ = ["main"]
+__all__ = ["main", "make_parser"]
+
+#: Errors of bad input: exit 2.
+BAD_INPUT = (SceneError, TissueError, ParameterError, ReplayError, FitError)
+#: Library parameter names -> the flags of ``killifish replay`` and ``fit`` that set them.
+REPLAY_FLAGS = {"only_cell": "--only-cell", "t_final": "--t-final", "free": "--free",
+                "activity": "--activity", "method": "--method", "solver.rtol": "--rtol",
+                "solver.atol": "--rtol", "solver.dt": "--dt", "gradient": "--gradient"}
+
+
+@contextmanager
+def _flags(flags: dict):
+    """Re-raise a bad-input error whose message starts with a parameter name (``only_cell =
+    5: ...``, ``solver.rtol must be ...``) with the flag that set it (``--only-cell 5: ...``)."""
+    try:
+        yield
+    except (ParameterError, ReplayError, FitError) as exc:
+        msg = str(exc)
+        for name, flag in flags.items():
+            for sep in (" = ", " "):
+                if msg.startswith(name + sep):
+                    raise type(exc)(f"{flag} {msg[len(name) + len(sep):]}") from None
+        raise
 
 
 def _parse_value(text: str):
@@ -26,14 +99,7 @@ def _parse_value(text: str):
         return text
 
 
-def _want_progress() -> bool:
-    return sys.stderr.isatty() and not os.environ.get("CI")
-
-
 def cmd_run(args) -> int:
-    from vertexpulse import io
-    from vertexpulse.app.scene import load_scene, set_keys
-
     scene = load_scene(args.scene)
     overrides = {}
     for item in args.set or []:
@@ -46,17 +112,14 @@ def cmd_run(args) -> int:
         (Path(args.scene).stem if args.scene else "vertexpulse_default") + ".nc")
     if not out.parent.exists():
         raise SceneError(f"-o {out}: the folder {out.parent} does not exist")
-    from vertexpulse.app.runner import run_built
-    from vertexpulse.app.scene import build
-
     built = build(scene)
     t = built.tissue
     where = "default scene" if args.scene is None else args.scene
     print(f"vertexpulse: {where}: {t.n_cells} cells, {t.n_vertices} vertices, "
           f"targets {built.scene['activity']['cells']}, solver {built.options.label}, "
           f"state {built.model.layout.describe()}", file=sys.stderr)
-    traj, ds = run_built(built, progress=_want_progress())
-    io.write_dataset(ds, out)
+    traj, ds = run_built(built, progress=want_progress())
+    write_dataset(ds, out)
     c = traj.counters
     print(f"vertexpulse: {traj.status}: {traj.message}; {c['steps']} steps, {c['rhs_evals']} "
           f"RHS and {c['jac_evals']} Jacobian evaluations in {traj.wall_time:.2f} s",
@@ -66,17 +129,13 @@ def cmd_run(args) -> int:
 
 
 def _open_run(path):
-    from vertexpulse import io
-
     try:
-        return io.read_dataset(path)
+        return read_dataset(path)
     except OSError as exc:
         raise SceneError(str(exc)) from None
 
 
 def cmd_plot(args) -> int:
-    from vertexpulse.plot.figures import save_run_figure
-
     ds = _open_run(args.run)
     out = Path(args.output) if args.output else Path(args.run).with_suffix(".png")
     save_run_figure(ds, out, times=args.times)
@@ -85,8 +144,6 @@ def cmd_plot(args) -> int:
 
 
 def cmd_animate(args) -> int:
-    from vertexpulse.plot.figures import save_animation
-
     ds = _open_run(args.run)
     out = Path(args.output) if args.output else Path(args.run).with_suffix(".gif")
     save_animation(ds, out, fps=args.fps)
@@ -96,8 +153,6 @@ def cmd_animate(args) -> int:
 
 def _load_tracked(data):
     """The killifish directory, or a tracked-tissue netCDF file (vertexpulse.tracks format)."""
-    from vertexpulse.paper.tracks import load_killifish, read_tracks
-
     path = Path(data)
     if path.is_dir():
         return load_killifish(path)
@@ -108,31 +163,26 @@ def _load_tracked(data):
 
 
 def cmd_killifish_replay(args) -> int:
-    from dataclasses import replace
-
-    from vertexpulse import io
-    from vertexpulse.paper.replay import PAPER_PARAMETERS, build_replay, replay
-    from vertexpulse.paper.tracks import read_pulse_table
-
     tracked = _load_tracked(args.data)
     out = Path(args.output) if args.output else Path("killifish_replay.nc")
     if not out.parent.exists():
         raise SceneError(f"-o {out}: the folder {out.parent} does not exist")
     table = read_pulse_table(args.pulses, tracked.n_cells) if args.pulses else None
+    with _flags(REPLAY_FLAGS):
+        params = replace(PAPER_PARAMETERS, activity=args.activity)
+        rep = build_replay(tracked, params, t_final=args.t_final, only_cell=args.only_cell,
+                           free=args.free, pulse_table=table)
+        options = replay_options(args.method, args.rtol, args.dt)
     if table is None and "perimeter" not in tracked.pulses:
         print("vertexpulse: no pulse table (give --pulses FILE): replaying without pulses",
               file=sys.stderr)
-    params = replace(PAPER_PARAMETERS, activity=args.activity)
-    rep = build_replay(tracked, params, t_final=args.t_final, only_cell=args.only_cell,
-                       free=args.free, pulse_table=table)
-    options = _replay_options(args.method, args.rtol, args.dt)
     lay = rep.model.layout
     print(f"vertexpulse: replay of {args.data}: {len(rep.free)} free vertices, "
           f"{len(rep.cells)} modelled cells, {len(rep.pulses)} pulses ({args.activity}), "
           f"0..{args.t_final:g} h, solver {options.label}, state {lay.describe()}",
           file=sys.stderr)
-    traj, ds = replay(rep, options, progress=_want_progress())
-    io.write_dataset(ds, out)
+    traj, ds = replay(rep, options, progress=want_progress())
+    write_dataset(ds, out)
     c = traj.counters
     print(f"vertexpulse: {traj.status}: {traj.message}; {c['steps']} steps in "
           f"{traj.wall_time:.2f} s; drift off the sphere {traj.max_drift:.2g} R",
@@ -143,26 +193,7 @@ def cmd_killifish_replay(args) -> int:
     return 0 if traj.success else 1
 
 
-def _replay_options(method: str, rtol: float | None, dt: float):
-    """Solver options of a replay: IDA as :data:`~vertexpulse.replay.REPLAY_OPTIONS` (its rtol
-    when ``rtol`` is None); CVODE on the constrained ODE needs GMRES with difference-quotient
-    products; Euler uses ``dt``."""
-    from dataclasses import replace
-
-    from vertexpulse.paper.replay import REPLAY_OPTIONS
-
-    if rtol is None:
-        rtol = REPLAY_OPTIONS.rtol
-    kw = dict(method=method, rtol=rtol, atol=rtol, dt=dt)
-    if method.startswith("cvode"):
-        kw.update(linear_solver="gmres", preconditioner="none", jtimes="dq",
-                  constraint="project")
-    return replace(REPLAY_OPTIONS, **kw)
-
-
 def cmd_killifish_plot(args) -> int:
-    from vertexpulse.plot.figures import save_replay_figure
-
     ds = _open_run(args.replay)
     for var in ("area", "perimeter", "position", "cell_vertices"):
         if var not in ds:
@@ -185,22 +216,23 @@ def _add_killifish_parser(sub):
     r.add_argument("-o", "--output", help="netCDF output (default: killifish_replay.nc)")
     r.add_argument("--only-cell", type=int, metavar="N",
                    help="free only the vertices of cell N (0-based); all else follows the data")
-    r.add_argument("--free", choices=("inner", "passive"), default="inner",
+    r.add_argument("--free", choices=FREE_MODES, default=FREE_MODES[0],
                    help="which vertices move: every vertex the data do not prescribe (inner, "
                         "default), or only those of no pulsing cell (passive: the paper's "
                         "first-stage fit)")
-    r.add_argument("--activity", choices=("perimeter", "medial"), default="perimeter",
+    r.add_argument("--activity", choices=ACTIVITIES, default=PAPER_PARAMETERS.activity,
                    help="the pulses drive P0 (perimeter, the paper's final model) or A0")
     r.add_argument("--pulses", metavar="FILE",
                    help="pulse table (pulsoPer.txt format); default: the data's own")
     r.add_argument("--t-final", type=float, default=11.0, help="end time [h] (default 11)")
-    r.add_argument("--method", default="ida", choices=("ida", "cvode-bdf", "cvode-adams",
-                                                       "euler"),
-                   help="integrator (default: IDA on the DAE)")
+    r.add_argument("--method", default=REPLAY_OPTIONS.method, choices=REPLAY_METHODS,
+                   help=f"integrator (default: {REPLAY_OPTIONS.method}; IDA on the DAE, CVODE "
+                        "and Euler on the constrained ODE)")
     r.add_argument("--rtol", type=float,
-                   help="relative = absolute tolerance (default: that of "
-                        "vertexpulse.replay.REPLAY_OPTIONS)")
-    r.add_argument("--dt", type=float, default=0.01, help="Euler step [h] (default 0.01)")
+                   help="relative = absolute tolerance (default: "
+                        f"{REPLAY_OPTIONS.rtol:g}, that of vertexpulse.paper.REPLAY_OPTIONS)")
+    r.add_argument("--dt", type=float,
+                   help=f"Euler step [h] (default {REPLAY_OPTIONS.dt:g})")
     r.set_defaults(func=cmd_killifish_replay)
     pl = ksub.add_parser("plot", help="draw a replay: 15 pulsing cells and the tissue")
     pl.add_argument("replay", help="netCDF written by 'vertexpulse killifish replay'")
@@ -209,16 +241,6 @@ def _add_killifish_parser(sub):
 
 
 def cmd_fit(args) -> int:
-    import json
-    from dataclasses import replace
-
-    from vertexpulse import io
-    from vertexpulse.paper.fit import FitProblem, compare_activities, fit, fit_cells, fit_dataset
-    from vertexpulse.io.formats import atomic_path
-    from vertexpulse.paper.replay import PAPER_FIRST_STAGE, PAPER_PARAMETERS
-    from vertexpulse.app.sweep import open_client
-    from vertexpulse.paper.tracks import read_pulse_table
-
     tracked = _load_tracked(args.data)
     if args.pulses:
         tracked = replace(tracked, pulses={**tracked.pulses, "perimeter": read_pulse_table(
@@ -226,16 +248,17 @@ def cmd_fit(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     base = PAPER_FIRST_STAGE if args.start == "first-stage" else PAPER_PARAMETERS
-    base = replace(base, activity=args.activity)
-    options = _replay_options("ida", args.rtol, 0.01)
+    with _flags(REPLAY_FLAGS):
+        base = replace(base, activity=args.activity)
+        options = replay_options(REPLAY_OPTIONS.method, args.rtol)
     names = tuple(n for n in (args.globals or "").split(",") if n)
     pulse_names = tuple(n for n in (args.pulse_params or "").split(",") if n)
     if not (names or args.compare or pulse_names):
         raise SceneError("nothing to fit: give --global NAMES, --pulse-params NAMES or "
                          "--compare")
     g = cells = None
-    progress = _want_progress()
-    with open_client(args.workers, args.scheduler) as client:
+    progress = want_progress()
+    with open_client(args.workers, args.scheduler) as client, _flags(REPLAY_FLAGS):
         if names:
             prob = FitProblem(tracked, base, global_names=names, free=args.free,
                               t_final=args.t_final, options=options)
@@ -267,7 +290,7 @@ def cmd_fit(args) -> int:
                                                                           "medial")}
                 print(f"perimeter activity better in {n_p} of {len(cells)} cells; summed AIC "
                       f"perimeter {tot['perimeter']:.1f}, medial {tot['medial']:.1f}")
-    io.write_dataset(fit_dataset(g, cells), out / "fit.nc")
+    write_dataset(fit_dataset(g, cells), out / "fit.nc")
     print(f"wrote {(out / 'fit.nc').resolve()}")
     return 0
 
@@ -279,24 +302,24 @@ def _add_fit_parser(sub):
                    help="killifish data directory, or a tracked-tissue netCDF file")
     f.add_argument("--global", dest="globals", metavar="NAMES",
                    help="comma-separated globals to fit, e.g. K_A_l0sq,K_P,nu_A,m_A "
-                        "(of K_A_l0sq, K_P, nu_A, nu_P, m_A, m_P, J)")
+                        f"(of {', '.join(GLOBAL_NAMES)})")
     f.add_argument("--pulse-params", metavar="NAMES",
                    help="per-pulse parameters fitted cell by cell (--only-cell fits): "
-                        "amplitude, optionally t0,duration,fraction")
+                        f"{PULSE_NAMES[0]}, optionally {','.join(PULSE_NAMES[1:])}")
     f.add_argument("--compare", action="store_true",
                    help="fit every pulsing cell with perimeter and with medial activity and "
                         "compare (residuals, AIC, BIC)")
     f.add_argument("--pulses", metavar="FILE",
                    help="pulse table (pulsoPer.txt format); default: the data's own")
-    f.add_argument("--activity", choices=("perimeter", "medial"), default="perimeter")
+    f.add_argument("--activity", choices=ACTIVITIES, default=PAPER_PARAMETERS.activity)
     f.add_argument("--start", choices=("paper", "first-stage"), default="paper",
                    help="starting globals: the paper's final or first-stage values")
-    f.add_argument("--free", choices=("inner", "passive"), default="inner")
+    f.add_argument("--free", choices=FREE_MODES, default=FREE_MODES[0])
     f.add_argument("--t-final", type=float, default=11.0)
     f.add_argument("--rtol", type=float,
                    help="tolerance of every replay (default: the replay's own)")
     f.add_argument("--max-nfev", type=int, default=50, help="optimiser evaluations at most")
-    f.add_argument("--gradient", choices=("fd", "sensitivity"), default="fd",
+    f.add_argument("--gradient", choices=GRADIENTS, default=GRADIENTS[0],
                    help="Jacobian of the global fit: forward differences on the workers "
                         "(default, faster here: benchmarks/bench_gradients.py) or forward "
                         "sensitivities through the exact Jacobian")
@@ -308,6 +331,66 @@ def _add_fit_parser(sub):
     f.set_defaults(func=cmd_fit)
 
 
+def cmd_sweep(args) -> int:
+    """``vertexpulse sweep SWEEP.toml``: run (or resume) a sweep and combine it.
+
+    Returns 0 when every point succeeded, 1 when some point failed (all are still written),
+    and raises :class:`SceneError` (exit 2) for a bad sweep file or scheduler address.
+    """
+    sweep = load_sweep(args.sweep)
+    if args.scheduler and args.workers is not None:
+        raise SceneError("--workers sets the size of the LocalCluster; with --scheduler the "
+                         "cluster is yours")
+    if args.workers is not None and args.workers < 1:
+        raise SceneError(f"--workers must be >= 1, got {args.workers}")
+    sweep.claim_output()
+    n = len(sweep.points)
+    done = sum(point_done(p, sweep.output) for p in sweep.points)
+    workers = args.workers or default_workers()
+    where = args.scheduler or f"a LocalCluster of {workers} workers"
+    todo = f"running {n - done} on {where}" if done < n else "nothing to run"
+    print(f"vertexpulse: sweep {args.sweep}: {n} points, {done} already in {sweep.output}; "
+          f"{todo}", file=sys.stderr)
+    if done < n:
+        with ExitStack() as stack:
+            try:
+                client = stack.enter_context(open_client(workers, args.scheduler))
+            except (OSError, TimeoutError, ValueError) as exc:
+                raise SceneError(f"--scheduler {args.scheduler}: cannot connect ({exc})") \
+                    from None
+            run_points(sweep.points, sweep.task, sweep.output, client=client,
+                       progress=want_progress())
+    if args.no_combine:
+        print(f"wrote {sweep.output.resolve()}")
+        return 0
+    ds = combine(sweep.points, sweep.output)
+    write_dataset(ds, sweep.combined)
+    failed = int((ds["status"] != "success").sum())
+    if failed:
+        print(f"vertexpulse: {failed} of {n} points failed (see the status and message "
+              "variables)", file=sys.stderr)
+    print(f"wrote {sweep.combined.resolve()}")
+    return 1 if failed else 0
+
+
+def add_sweep_parser(subparsers):
+    """Add the ``sweep`` subcommand to an ``argparse`` subparsers object; returns its parser."""
+    s = subparsers.add_parser(
+        "sweep", help="run a parameter sweep, one task per point on dask.distributed",
+        description="Run every point of a sweep file as a dask task, one netCDF per point "
+                    "(points already written are skipped: rerun to resume), then combine them "
+                    "into one dataset with the swept keys as coordinates.")
+    s.add_argument("sweep", help="TOML sweep file")
+    s.add_argument("--scheduler", metavar="ADDRESS",
+                   help="address of a running dask scheduler (default: start a LocalCluster)")
+    s.add_argument("--workers", type=int, metavar="N",
+                   help="LocalCluster worker processes (default: the CPUs available)")
+    s.add_argument("--no-combine", action="store_true",
+                   help="only write the point files")
+    s.set_defaults(func=cmd_sweep)
+    return s
+
+
 def make_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="vertexpulse", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -315,7 +398,8 @@ def make_parser() -> argparse.ArgumentParser:
     r.add_argument("scene", nargs="?", help="TOML scene file")
     r.add_argument("-o", "--output", help="netCDF output (default: <scene>.nc)")
     r.add_argument("--set", action="append", metavar="TABLE.KEY=VALUE",
-                   help="override one scene key (repeatable), e.g. --set solver.method='euler'")
+                   help="override one scene key (repeatable), e.g. --set solver.method='euler' "
+                        f"(solver methods: {', '.join(SCHEMA['solver']['method'][2])})")
     r.set_defaults(func=cmd_run)
     pl = sub.add_parser("plot", help="draw a run: tissue at chosen times, targets' R(t), Q(t)")
     pl.add_argument("run", help="netCDF written by 'vertexpulse run'")
@@ -327,8 +411,6 @@ def make_parser() -> argparse.ArgumentParser:
     an.add_argument("-o", "--output", help="GIF (default: <run>.gif)")
     an.add_argument("--fps", type=int, default=10)
     an.set_defaults(func=cmd_animate)
-    from vertexpulse.app.sweep import add_sweep_parser
-
     add_sweep_parser(sub)
     _add_killifish_parser(sub)
     _add_fit_parser(sub)
@@ -339,7 +421,7 @@ def main(argv=None) -> int:
     args = make_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (SceneError, TissueError) as exc:
+    except BAD_INPUT as exc:
         print(f"vertexpulse: error: {exc}", file=sys.stderr)
         return 2
     except VertexPulseError as exc:

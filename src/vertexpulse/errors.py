@@ -1,10 +1,19 @@
-"""Exceptions raised by vertexpulse.
+"""Exceptions raised by vertexpulse, and the checks that raise them with one message format.
 
 Every error a user can cause carries a message that names *what* is wrong and *where* (the cell,
-the vertex, the scene key or the time), so the command-line interface can print it as one line.
+the vertex, the scene key, the parameter or the time), so the command-line interface can print it
+as one line. Library messages name parameters (``only_cell``), never command-line flags; the
+command line says which flag it passed the value to.
 """
 
 from __future__ import annotations
+
+import math
+from numbers import Integral, Real
+
+__all__ = ["VertexPulseError", "TissueError", "SceneError", "ParameterError", "ReplayError",
+           "FitError", "SolverError", "check_choice", "check_number", "check_integer",
+           "BOUNDS"]
 
 
 class VertexPulseError(Exception):
@@ -19,9 +28,63 @@ class SceneError(VertexPulseError, ValueError):
     """A scene file has an unknown key, a wrong type or a value out of range."""
 
 
+class ParameterError(VertexPulseError, ValueError):
+    """A parameter of a library object (solver options, a pulse) has a wrong type, a value that
+    is not one of the allowed ones, or a value out of range."""
+
+
+class ReplayError(VertexPulseError, ValueError):
+    """A replay of a tracked tissue cannot be built as asked: bad parameters, a final time
+    outside the tracked frames, an unknown cell or nothing to simulate."""
+
+
+class FitError(VertexPulseError, ValueError):
+    """A fit is ill-posed: unknown parameter names, nothing to fit, no measured data to fit,
+    no pulse on the fitted cells."""
+
+
 class SolverError(VertexPulseError, RuntimeError):
     """Integration stopped before its final time; ``time`` says where, the message says why."""
 
     def __init__(self, message: str, time: float | None = None):
         super().__init__(message)
         self.time = time
+
+
+#: Range checks of :func:`check_number`: name -> (test of a bad value, what a good one is).
+BOUNDS = {
+    "": (lambda v: False, ""),
+    "positive": (lambda v: v <= 0, "> 0"),
+    "nonnegative": (lambda v: v < 0, ">= 0"),
+    "fraction": (lambda v: not 0 <= v < 1, "in [0, 1)"),
+    "open_fraction": (lambda v: not 0 < v < 1, "in (0, 1)"),
+}
+
+
+def check_choice(where: str, value, choices, error: type[Exception] = ParameterError) -> None:
+    """Raise ``error("<where> must be one of 'a', 'b', got 'c'")`` unless ``value`` is one of
+    ``choices``."""
+    if isinstance(value, bool) or value not in choices:
+        raise error(f"{where} must be one of {', '.join(map(repr, choices))}, got {value!r}")
+
+
+def check_number(where: str, value, bound: str = "",
+                 error: type[Exception] = ParameterError) -> None:
+    """Raise ``error`` naming ``where`` unless ``value`` is a finite real number (not a bool)
+    within ``bound`` (a key of :data:`BOUNDS`: "positive", "nonnegative", "fraction" [0, 1),
+    "open_fraction" (0, 1), or "" for any)."""
+    if isinstance(value, bool) or not isinstance(value, Real):
+        raise error(f"{where} must be a number, got {value!r}")
+    if not math.isfinite(value):
+        raise error(f"{where} must be finite, got {value!r}")
+    bad, text = BOUNDS[bound]
+    if bad(value):
+        raise error(f"{where} must be {text}, got {value!r}")
+
+
+def check_integer(where: str, value, bound: str = "",
+                  error: type[Exception] = ParameterError) -> None:
+    """:func:`check_number` for an integer (``numpy`` integers included)."""
+    if isinstance(value, bool) or not isinstance(value, Integral):
+        raise error(f"{where} must be an integer, got {value!r}")
+    check_number(where, value, bound, error)

@@ -2,7 +2,8 @@
 
     python studies/nonlinear/run.py [--quick] [--workers N] [--scheduler ADDRESS] [--out DIR]
 
-Every (p, j) point is one dask task (vertexpulse.responses.pj_point_task): the tissue is relaxed
+Every (p, j) point is one dask task (vertexpulse.paper.pj_point_task, run by
+vertexpulse.paper.run_pj_sweep): the tissue is relaxed
 once to t_relax, then every target, activity and plasticity case runs from that relaxed state.
 Point files go to ``<out>/points_<tissue>/`` (rerun to resume) and the combined sweeps to
 ``<out>/sweep_<tissue>.nc`` (``<out>`` is ``output/``, or ``quick/`` with --quick; neither is
@@ -13,29 +14,13 @@ when given).
 from __future__ import annotations
 
 import argparse
-import functools
-import time
 import tomllib
 from pathlib import Path
 
-import xarray as xr
-
 from vertexpulse import io
-from vertexpulse.paper import pj_point_task, summarise
-from vertexpulse.app import combine, expand_grid, run_points
+from vertexpulse.paper import run_pj_sweep
 
 HERE = Path(__file__).resolve().parent
-
-
-def load_config(quick: bool) -> tuple[dict, dict, dict]:
-    cfg = tomllib.loads((HERE / "config.toml").read_text())
-    grid, spec, tissues = dict(cfg["grid"]), dict(cfg["sweep"]), dict(cfg["tissues"])
-    if quick:
-        q = cfg["quick"]
-        grid.update(p=q["p"], j=q["j"])
-        spec.update(cells=q["cells"], targets=q["targets"])
-        tissues = q["tissues"]
-    return grid, spec, tissues
 
 
 def main(argv=None):
@@ -46,20 +31,10 @@ def main(argv=None):
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args(argv)
     out = args.out or (HERE / ("quick" if args.quick else "output"))
-    grid, spec, tissues = load_config(args.quick)
-    maps = []
-    for kind, cases in tissues.items():
-        points = expand_grid({"p": grid["p"], "j": grid["j"]})
-        task = functools.partial(pj_point_task, spec={**spec, "tissue": kind, "cases": cases})
-        t0 = time.perf_counter()
-        run_points(points, task, out / f"points_{kind}", n_workers=args.workers,
-                   scheduler=args.scheduler)
-        print(f"{kind}: {len(points)} points in {time.perf_counter() - t0:.1f} s", flush=True)
-        ds = combine(points, out / f"points_{kind}")
-        io.write_dataset(ds, out / f"sweep_{kind}.nc")
-        maps.append(summarise(ds).expand_dims(tissue=[kind]))
-    summary = xr.concat(maps, dim="tissue", join="outer")
-    summary.attrs.update(config=(HERE / "config.toml").read_text(), quick=int(args.quick))
+    text = (HERE / "config.toml").read_text()
+    summary = run_pj_sweep(tomllib.loads(text), out, quick=args.quick, workers=args.workers,
+                           scheduler=args.scheduler)
+    summary.attrs.update(config=text, quick=int(args.quick))
     maps_dir = args.out or (HERE / "quick" if args.quick else HERE)
     path = io.write_dataset(summary, maps_dir / "maps.nc")
     print(f"wrote {path}")

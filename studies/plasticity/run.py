@@ -3,7 +3,8 @@
     python studies/plasticity/run.py [--quick] [--workers N] [--out DIR]
 
 1. Runs (or resumes — nothing is recomputed when it is on disk) the p-j sweep of
-   ``studies/nonlinear`` whose irregular-tissue points carry the three plasticity cases.
+   ``studies/nonlinear`` (its configuration, through ``vertexpulse.paper.run_pj_sweep``) whose
+   irregular-tissue points carry the three plasticity cases.
 2. At two (p, j) points, follows one target cell through the whole protocol with no plasticity,
    nu_A = 1 and nu_P = 1, for both activities, and keeps the runs (``evolution.nc``) so that the
    cell's outline at t_relax and t_final can be drawn (the paper's Figs. 8-9).
@@ -12,7 +13,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 import tomllib
 from pathlib import Path
 
@@ -22,13 +22,12 @@ import xarray as xr
 from vertexpulse import Protocol, SolverOptions, VertexEnergy, VertexModel, integrate
 from vertexpulse import io
 from vertexpulse.analysis import response
+from vertexpulse.paper import ACTIVITY_KEYS, PLASTICITY_CASES, pj_sweep_config, run_pj_sweep
 from vertexpulse.tissue import voronoi_tissue
-from vertexpulse.paper.responses import ACTIVITY_KEYS
-from vertexpulse.paper import PLASTICITY_CASES
 
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parent / "nonlinear"))
-import run as nonlinear  # noqa: E402  (the sibling study's runner)
+#: The nonlinear study, whose sweep (configuration, point files, maps) this study reads.
+NONLINEAR = HERE.parent / "nonlinear"
 
 
 def evolutions(cfg, spec, points):
@@ -73,10 +72,16 @@ def main(argv=None):
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args(argv)
     cfg = tomllib.loads((HERE / "config.toml").read_text())
+    # the nonlinear study's sweep, where that study keeps it (or under <out>/sweep)
     sweep_out = (args.out / "sweep") if args.out else None
-    nonlinear.main((["--quick"] if args.quick else []) + ["--workers", str(args.workers)]
-                   + (["--out", str(sweep_out)] if sweep_out else []))
-    _, spec, _ = nonlinear.load_config(args.quick)
+    nl_text = (NONLINEAR / "config.toml").read_text()
+    nl_cfg = tomllib.loads(nl_text)
+    summary = run_pj_sweep(nl_cfg, sweep_out or NONLINEAR / ("quick" if args.quick else "output"),
+                           quick=args.quick, workers=args.workers)
+    summary.attrs.update(config=nl_text, quick=int(args.quick))
+    maps_dir = sweep_out or (NONLINEAR / "quick" if args.quick else NONLINEAR)
+    print(f"wrote {io.write_dataset(summary, maps_dir / 'maps.nc')}")
+    _, spec, _ = pj_sweep_config(nl_cfg, args.quick)
     points = cfg["evolution"]["points"]
     if args.quick:
         points = cfg["quick"]["points"]

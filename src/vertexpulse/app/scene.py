@@ -3,7 +3,11 @@
 A scene has the tables ``[tissue]``, ``[mechanics]``, ``[protocol]``, ``[activity]``,
 ``[plasticity]``, ``[expansion]``, ``[[pulses]]``, ``[solver]`` and ``[output]``. Every key has a
 type and a default (see :data:`SCHEMA`); an unknown key, a wrong type or a value out of range
-raises one :class:`~vertexpulse.errors.SceneError` naming the key. :func:`resolve` fills the
+raises one :class:`~vertexpulse.errors.SceneError` naming the key (and, for a key with a set of
+values, the allowed ones). The ``[solver]`` table is the scene part of the solver options'
+one definition, :data:`vertexpulse.solve.OPTIONS`; ``[[pulses]]`` quantities are
+:data:`vertexpulse.physics.PULSE_QUANTITIES` and ``output.shape`` the ellipse fits of
+:data:`vertexpulse.physics.METHODS`. :func:`resolve` fills the
 defaults; the resolved scene is stored with every run so that it can be rerun exactly.
 
 The embedded default scene (:data:`DEFAULT_SCENE`) is the 494-cell irregular tissue with
@@ -13,23 +17,41 @@ perimeter activity on its most central cell.
 from __future__ import annotations
 
 import copy
-import math
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import tomli_w
 
-from vertexpulse.errors import SceneError, TissueError
+from vertexpulse.errors import SceneError, TissueError, check_choice, check_number
+from vertexpulse.io.formats import read_tissue_json, read_tissue_netcdf
+from vertexpulse.model.model import VertexModel
+from vertexpulse.physics.activity import PULSE_QUANTITIES, Protocol, Pulse
+from vertexpulse.physics.energy import VertexEnergy
+from vertexpulse.physics.shape import METHODS as SHAPE_METHODS
+from vertexpulse.solve.options import OPTIONS, SolverOptions
+from vertexpulse.tissue.builders import hexagon, regular_tissue, voronoi_tissue
 
-__all__ = ["SCHEMA", "DEFAULT_SCENE", "load_scene", "parse_scene", "resolve", "to_toml",
-           "BuiltScene", "build", "set_key", "set_keys"]
+__all__ = ["SCHEMA", "PULSE_SCHEMA", "TISSUE_KINDS", "DEFAULT_SCENE", "load_scene", "parse_scene",
+           "resolve", "to_toml", "BuiltScene", "build", "build_tissue", "set_key", "set_keys"]
 
 _NUM = (int, float)
+#: Tissue builders of ``tissue.kind``.
+TISSUE_KINDS = ("voronoi", "hexagonal", "hexagon", "file")
+_SCENE_TYPES = {float: _NUM, int: int, str: str, bool: bool}
+
+
+def _solver_table() -> dict[str, tuple]:
+    """The ``[solver]`` table of :data:`SCHEMA`, from the options' definition."""
+    return {o.name: (_SCENE_TYPES[o.kind], o.default,
+                     (o.scene_choices or o.choices) or o.bound or None, o.doc)
+            for o in OPTIONS if o.in_scene}
+
 # table -> key -> (types, default, check, description)
 SCHEMA: dict[str, dict[str, tuple]] = {
     "tissue": {
-        "kind": (str, "voronoi", ("voronoi", "hexagonal", "hexagon", "file"), "tissue builder"),
+        "kind": (str, "voronoi", TISSUE_KINDS, "tissue builder"),
         "cells": (int, 494, "positive", "number of cells (voronoi; hexagonal 48 or 494)"),
         "cols": (int, 0, "nonnegative", "hexagonal: cells per row (0: from cells)"),
         "rows": (int, 0, "nonnegative", "hexagonal: rows (0: from cells)"),
@@ -63,24 +85,14 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "m_A": (_NUM, 0.0, None, "area expansion rate"),
         "m_P": (_NUM, 0.0, None, "perimeter expansion rate"),
     },
-    "solver": {
-        "method": (str, "cvode-adams", ("cvode-bdf", "cvode-adams", "euler", "scipy-dop853"),
-                   "integrator"),
-        "linear_solver": (str, "gmres", ("sparse", "gmres", "dense"), "CVODE linear solver"),
-        "preconditioner": (str, "none", ("ilu", "lu", "none"), "GMRES preconditioner"),
-        "jtimes": (str, "dq", ("exact", "dq"), "GMRES Jacobian-vector products"),
-        "rtol": (_NUM, 1e-6, "positive", "relative tolerance"),
-        "atol": (_NUM, 1e-6, "positive", "absolute tolerance"),
-        "dt": (_NUM, 0.01, "positive", "Euler step"),
-        "max_steps": (int, 1_000_000, "positive", "step budget"),
-    },
+    "solver": _solver_table(),
     "output": {
-        "shape": (str, "area", ("area", "vertex", "edge"), "ellipse fit for anisotropy"),
+        "shape": (str, "area", SHAPE_METHODS, "ellipse fit for anisotropy"),
     },
 }
 PULSE_SCHEMA = {
     "cell": (int, None, "nonnegative", "cell id"),
-    "quantity": (str, "P", ("A", "P"), "medial (A) or perimeter (P)"),
+    "quantity": (str, "P", PULSE_QUANTITIES, "medial (A) or perimeter (P)"),
     "t0": (_NUM, None, "nonnegative", "start"),
     "duration": (_NUM, None, "positive", "total duration dT"),
     "amplitude": (_NUM, None, None, "C1, relative rate"),
@@ -115,28 +127,20 @@ def _type_name(types) -> str:
     if types == _NUM:
         return "a number"
     types = types if isinstance(types, tuple) else (types,)
-    names = {int: "an integer", float: "a number", str: "a string", list: "a list"}
+    names = {int: "an integer", float: "a number", str: "a string", list: "a list",
+             bool: "true or false"}
     return " or ".join(names.get(t, t.__name__) for t in types)
 
 
 def _check_value(where: str, value, spec):
     types, _, check, _ = spec
     tt = types if isinstance(types, tuple) else (types,)
-    if isinstance(value, bool) or not isinstance(value, tt):
+    if isinstance(value, bool) != (bool in tt) or not isinstance(value, tt):
         raise SceneError(f"{where} must be {_type_name(types)}, got {value!r}")
     if isinstance(check, tuple):
-        if value not in check:
-            raise SceneError(f"{where} must be one of {', '.join(map(repr, check))}, got "
-                             f"{value!r}")
-        return
-    if isinstance(value, _NUM) and not math.isfinite(value):
-        raise SceneError(f"{where} must be finite, got {value!r}")
-    bad = {"positive": lambda v: v <= 0, "nonnegative": lambda v: v < 0,
-           "fraction": lambda v: not 0 <= v < 1, "open_fraction": lambda v: not 0 < v < 1}
-    if check in bad and bad[check](value):
-        text = {"positive": "> 0", "nonnegative": ">= 0", "fraction": "in [0, 1)",
-                "open_fraction": "in (0, 1)"}[check]
-        raise SceneError(f"{where} must be {text}, got {value!r}")
+        check_choice(where, value, check, SceneError)
+    elif isinstance(value, _NUM) and not isinstance(value, bool):
+        check_number(where, value, check or "", SceneError)
 
 
 def parse_scene(data: dict, source: str = "scene") -> dict:
@@ -270,8 +274,6 @@ def set_key(scene: dict, dotted: str, value) -> dict:
 
 def to_toml(scene: dict) -> str:
     """The resolved scene as TOML text."""
-    import tomli_w
-
     data = {k: v for k, v in scene.items() if not (k == "pulses" and not v)}
     return tomli_w.dumps(data)
 
@@ -289,11 +291,9 @@ class BuiltScene:
 
 def build_tissue(spec: dict):
     """The tissue of a resolved ``[tissue]`` table."""
-    from vertexpulse.tissue import builders
-
     kind = spec["kind"]
     if kind == "hexagon":
-        return builders.hexagon(spec["side"])
+        return hexagon(spec["side"])
     if kind == "hexagonal":
         cols, rows = spec["cols"], spec["rows"]
         if not cols or not rows:
@@ -302,16 +302,14 @@ def build_tissue(spec: dict):
                 raise SceneError(f"tissue.cells = {spec['cells']}: give tissue.cols and "
                                  "tissue.rows for a hexagonal tissue other than 48 or 494 cells")
             cols, rows = known[spec["cells"]]
-        return builders.regular_tissue(cols, rows, noise=spec["noise"], seed=spec["seed"])
+        return regular_tissue(cols, rows, noise=spec["noise"], seed=spec["seed"])
     if kind == "voronoi":
-        return builders.voronoi_tissue(spec["cells"], phi=spec["phi"], seed=spec["seed"],
-                                       sweeps=spec["sweeps"])
-    from vertexpulse import io
-
+        return voronoi_tissue(spec["cells"], phi=spec["phi"], seed=spec["seed"],
+                              sweeps=spec["sweeps"])
     path = spec["file"]
     if not Path(path).is_file():
         raise SceneError(f"tissue.file: {path} does not exist or is not a file")
-    return io.read_tissue_netcdf(path) if path.endswith(".nc") else io.read_tissue_json(path)
+    return read_tissue_netcdf(path) if path.endswith(".nc") else read_tissue_json(path)
 
 
 def build(scene: dict, tissue=None) -> BuiltScene:
@@ -320,11 +318,6 @@ def build(scene: dict, tissue=None) -> BuiltScene:
     The ``"central"`` target is replaced by the id of the cell nearest the box centre in the
     returned (resolved) scene.
     """
-    from vertexpulse.physics.activity import Protocol, Pulse
-    from vertexpulse.physics.energy import VertexEnergy
-    from vertexpulse.model.model import VertexModel
-    from vertexpulse.solve.options import SolverOptions
-
     scene = copy.deepcopy(scene)
     if tissue is None:
         try:
@@ -352,11 +345,7 @@ def build(scene: dict, tissue=None) -> BuiltScene:
         m_P=scene["expansion"]["m_P"],
         pulses=tuple(Pulse(**p) for p in scene["pulses"]))
     model = VertexModel(tissue, energy, protocol)
-    s = scene["solver"]
-    options = SolverOptions(method=s["method"], linear_solver=s["linear_solver"],
-                            preconditioner=s["preconditioner"], jtimes=s["jtimes"],
-                            rtol=s["rtol"], atol=s["atol"],
-                            dt=s["dt"], max_steps=s["max_steps"])
+    options = SolverOptions(**scene["solver"])
     n = max(1, int(round(pr["t_final"] / pr["output_dt"])))
     times = np.linspace(0.0, pr["t_final"], n + 1)
     if pr["t_relax"] > 0 and not np.isclose(times, pr["t_relax"], atol=1e-12, rtol=0).any():

@@ -37,7 +37,7 @@ Keys may be quoted (``"mechanics.K_P"``) or written as TOML dotted keys (``mecha
 
 Worker deaths: dask reschedules the tasks of a worker that dies (up to the scheduler's
 ``distributed.scheduler.allowed-failures``, 3 by default, before it gives up with ``KilledWorker``);
-``retries`` re-runs a task whose function raised (in :func:`_execute` only the file write can:
+``retries`` re-runs a task whose function raised (in :func:`run_point` only the file write can:
 errors of ``task`` itself become failed points). A point whose task is given up on is recorded as
 failed by the client.
 """
@@ -59,11 +59,18 @@ from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from vertexpulse.errors import SceneError
+import netCDF4
+import numpy as np
+import xarray as xr
 
-__all__ = ["Point", "expand_grid", "run_points", "combine", "open_client", "point_path",
-           "point_done", "SceneSweep", "load_sweep", "apply_params", "scene_task", "cmd_sweep",
-           "add_sweep_parser"]
+from vertexpulse.app.runner import run_scene
+from vertexpulse.app.scene import SCHEMA, load_scene, parse_scene, set_keys, to_toml
+from vertexpulse.errors import SceneError
+from vertexpulse.io.formats import atomic_path, read_dataset, write_dataset
+
+__all__ = ["Point", "expand_grid", "run_points", "run_point", "combine", "open_client",
+           "point_path", "point_done", "SceneSweep", "load_sweep", "apply_params", "scene_task",
+           "BASE_FILE", "default_workers", "want_progress"]
 
 #: Variables every point file carries (besides the task's own data).
 POINT_VARIABLES = ("status", "message")
@@ -188,8 +195,6 @@ def point_path(point: Point, out_dir) -> Path:
 
 def point_done(point: Point, out_dir) -> bool:
     """Whether the point's file exists and opens as a point dataset (complete or failed)."""
-    import netCDF4
-
     path = point_path(point, out_dir)
     if not path.is_file():
         return False
@@ -209,23 +214,18 @@ def _with_point(ds, point: Point):
 
 
 def _failed_dataset(point: Point, message: str, tb: str = ""):
-    import xarray as xr
-
     ds = xr.Dataset({"status": ((), "failed"), "message": ((), message)},
                     attrs={"traceback": tb} if tb else {})
     return _with_point(ds, point)
 
 
-def _execute(task, point: Point, out_dir: str) -> dict:
-    """Run one point inside a worker and write its file; return ``{path, status, message}``.
+def run_point(task, point: Point, out_dir) -> dict:
+    """Run one point (inside a worker, or here) and write its file; return ``{path, status,
+    message}``.
 
     An exception of ``task`` is written as a failed point (never raised into the client); an
     error writing the file is raised (dask ``retries`` then runs the point again).
     """
-    import xarray as xr
-
-    from vertexpulse.io.formats import write_dataset
-
     path = point_path(point, out_dir)
     try:
         ds = task(point)
@@ -250,7 +250,8 @@ def _execute(task, point: Point, out_dir: str) -> dict:
             "message": str(ds["message"].values)}
 
 
-def _default_workers() -> int:
+def default_workers() -> int:
+    """The CPUs this process may use (the default size of a LocalCluster)."""
     try:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # pragma: no cover - not Linux
@@ -275,7 +276,8 @@ def open_client(n_workers: int = 2, scheduler: str | None = None):
             yield client
 
 
-def _want_progress() -> bool:
+def want_progress() -> bool:
+    """Whether to show progress bars: stderr is a terminal and ``CI`` is unset."""
     return sys.stderr.isatty() and not os.environ.get("CI")
 
 
@@ -324,7 +326,7 @@ def run_points(points, task, out_dir, *, client=None, n_workers: int = 2,
         tmp.unlink(missing_ok=True)
     todo = [p for p in points if not point_done(p, out_dir)]
     if progress is None:
-        progress = _want_progress()
+        progress = want_progress()
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -337,7 +339,7 @@ def run_points(points, task, out_dir, *, client=None, n_workers: int = 2,
                 if client is None:
                     client = stack.enter_context(open_client(n_workers, scheduler))
                 run = uuid.uuid4().hex[:8]
-                futures = {client.submit(_execute, task, p, str(out_dir), pure=False,
+                futures = {client.submit(run_point, task, p, str(out_dir), pure=False,
                                          retries=retries,
                                          key=f"vertexpulse-point-{p.index:05d}-{p.key}-{run}"): p
                            for p in todo}
@@ -348,8 +350,6 @@ def run_points(points, task, out_dir, *, client=None, n_workers: int = 2,
                         if fut.status == "error":
                             # given up on by dask (e.g. KilledWorker, or the write kept failing)
                             exc = fut.exception()
-                            from vertexpulse.io.formats import write_dataset
-
                             write_dataset(_failed_dataset(
                                 p, f"{type(exc).__name__}: {exc} (point {p.index}: "
                                    f"{p.describe()})"), point_path(p, out_dir))
@@ -409,8 +409,6 @@ def _has_data(ds) -> bool:
 def _nan_like(template, failed):
     """``failed`` (status, message, coordinates) with every other variable of ``template``
     filled with NaN (numbers) or empty strings."""
-    import numpy as np
-
     out = template.drop_vars(POINT_VARIABLES, errors="ignore").copy()
     for name, var in list(out.data_vars.items()):
         if var.dtype.kind in "biuf":
@@ -427,8 +425,6 @@ def _nan_like(template, failed):
 
 
 def _common_attrs(datasets) -> dict:
-    import numpy as np
-
     first = datasets[0].attrs
     out = {}
     for k, v in first.items():
@@ -477,10 +473,6 @@ def combine(points, out_dir):
     ValueError
         The points are not one complete grid.
     """
-    import xarray as xr
-
-    from vertexpulse.io.formats import read_dataset
-
     points = list(points)
     if not points:
         raise ValueError("no points to combine")
@@ -546,8 +538,6 @@ _SWEEP_KEYS = ("scene", "base", "product", "zip", "output", "combined")
 def _scene_value(table: str, key: str, value):
     """A sweep value as a scene value: an integer for a list-valued key (``activity.cells``)
     stands for the one-element list."""
-    from vertexpulse.app.scene import SCHEMA
-
     types = SCHEMA.get(table, {}).get(key, (None,))[0]
     types = types if isinstance(types, tuple) else (types,)
     if list in types and isinstance(value, int) and not isinstance(value, bool):
@@ -566,8 +556,6 @@ def apply_params(scene: dict, params: dict) -> dict:
     SceneError
         An unknown table or key, a wrong type or a value out of range.
     """
-    from vertexpulse.app.scene import set_keys
-
     values = {}
     for dotted, value in params.items():
         table, _, key = dotted.partition(".")
@@ -581,8 +569,6 @@ def scene_task(point: Point, base_scene: dict):
     A run whose integration failed part-way is still a completed point: its dataset (up to the
     failure) is kept, with ``status`` and ``message`` from its attributes.
     """
-    from vertexpulse.app.runner import run_scene
-
     return run_scene(apply_params(base_scene, point.params))[1]
 
 
@@ -595,6 +581,10 @@ def _flatten(table: dict, prefix: str = "") -> dict:
         else:
             out[name] = v
     return out
+
+
+#: The file of a sweep's output folder that holds its resolved base scene.
+BASE_FILE = "sweep-base.toml"
 
 
 @dataclass
@@ -614,6 +604,27 @@ class SceneSweep:
         """The picklable task of this sweep (:func:`scene_task` with the base scene)."""
         return functools.partial(scene_task, base_scene=self.base)
 
+    def claim_output(self) -> None:
+        """Create the output folder and keep the resolved base scene there
+        (``sweep-base.toml``).
+
+        Raises
+        ------
+        SceneError
+            The folder holds the points of a sweep with another base scene (its files would be
+            taken as this sweep's).
+        """
+        self.output.mkdir(parents=True, exist_ok=True)
+        text = to_toml(self.base)
+        f = self.output / BASE_FILE
+        if f.exists():
+            if f.read_text() != text:
+                raise SceneError(f"{self.output}: holds the points of a sweep with another base "
+                                 f"scene (see {BASE_FILE}); choose another output or delete it")
+            return
+        with atomic_path(f) as tmp:
+            Path(tmp).write_text(text)
+
 
 def load_sweep(path) -> SceneSweep:
     """Read a sweep file (see the module notes) and check every point's scene.
@@ -623,8 +634,6 @@ def load_sweep(path) -> SceneSweep:
     SceneError
         Naming the file and the key or the point.
     """
-    from vertexpulse.app.scene import load_scene, parse_scene
-
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text())
@@ -676,87 +685,3 @@ def load_sweep(path) -> SceneSweep:
     output = here / data.get("output", f"{path.stem}_points")
     combined = here / data.get("combined", f"{path.stem}.nc")
     return SceneSweep(path, base, axes["product"], axes["zip"], output, combined, points)
-
-
-_BASE_FILE = "sweep-base.toml"
-
-
-def _check_base(sweep: SceneSweep) -> None:
-    """Keep the resolved base scene in the output folder; refuse to resume a folder that holds
-    points of another base scene (its files would be taken as this sweep's)."""
-    from vertexpulse.app.scene import to_toml
-
-    text = to_toml(sweep.base)
-    f = sweep.output / _BASE_FILE
-    if f.exists():
-        if f.read_text() != text:
-            raise SceneError(f"{sweep.output}: holds the points of a sweep with another base "
-                             f"scene (see {_BASE_FILE}); choose another output or delete it")
-        return
-    from vertexpulse.io.formats import atomic_path
-
-    with atomic_path(f) as tmp:
-        Path(tmp).write_text(text)
-
-
-def cmd_sweep(args) -> int:
-    """``vertexpulse sweep SWEEP.toml``: run (or resume) a sweep and combine it.
-
-    Returns 0 when every point succeeded, 1 when some point failed (all are still written),
-    and raises :class:`SceneError` (exit 2) for a bad sweep file or scheduler address.
-    """
-    sweep = load_sweep(args.sweep)
-    if args.scheduler and args.workers is not None:
-        raise SceneError("--workers sets the size of the LocalCluster; with --scheduler the "
-                         "cluster is yours")
-    if args.workers is not None and args.workers < 1:
-        raise SceneError(f"--workers must be >= 1, got {args.workers}")
-    sweep.output.mkdir(parents=True, exist_ok=True)
-    _check_base(sweep)
-    n = len(sweep.points)
-    done = sum(point_done(p, sweep.output) for p in sweep.points)
-    where = args.scheduler or f"a LocalCluster of {args.workers or _default_workers()} workers"
-    todo = f"running {n - done} on {where}" if done < n else "nothing to run"
-    print(f"vertexpulse: sweep {args.sweep}: {n} points, {done} already in {sweep.output}; "
-          f"{todo}", file=sys.stderr)
-    if done < n:
-        with ExitStack() as stack:
-            try:
-                client = stack.enter_context(open_client(args.workers or _default_workers(),
-                                                         args.scheduler))
-            except (OSError, TimeoutError, ValueError) as exc:
-                raise SceneError(f"--scheduler {args.scheduler}: cannot connect ({exc})") \
-                    from None
-            run_points(sweep.points, sweep.task, sweep.output, client=client,
-                       progress=_want_progress())
-    if args.no_combine:
-        print(f"wrote {sweep.output.resolve()}")
-        return 0
-    from vertexpulse.io.formats import write_dataset
-
-    ds = combine(sweep.points, sweep.output)
-    write_dataset(ds, sweep.combined)
-    failed = int((ds["status"] != "success").sum())
-    if failed:
-        print(f"vertexpulse: {failed} of {n} points failed (see the status and message "
-              "variables)", file=sys.stderr)
-    print(f"wrote {sweep.combined.resolve()}")
-    return 1 if failed else 0
-
-
-def add_sweep_parser(subparsers):
-    """Add the ``sweep`` subcommand to an ``argparse`` subparsers object; returns its parser."""
-    s = subparsers.add_parser(
-        "sweep", help="run a parameter sweep, one task per point on dask.distributed",
-        description="Run every point of a sweep file as a dask task, one netCDF per point "
-                    "(points already written are skipped: rerun to resume), then combine them "
-                    "into one dataset with the swept keys as coordinates.")
-    s.add_argument("sweep", help="TOML sweep file")
-    s.add_argument("--scheduler", metavar="ADDRESS",
-                   help="address of a running dask scheduler (default: start a LocalCluster)")
-    s.add_argument("--workers", type=int, metavar="N",
-                   help="LocalCluster worker processes (default: the CPUs available)")
-    s.add_argument("--no-combine", action="store_true",
-                   help="only write the point files")
-    s.set_defaults(func=cmd_sweep)
-    return s

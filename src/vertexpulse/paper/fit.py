@@ -35,25 +35,33 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+import xarray as xr
+from scipy.optimize import least_squares
+from scipy.stats import norm
 
-from vertexpulse.errors import SceneError
+from vertexpulse.errors import FitError, check_choice
+from vertexpulse.io.formats import atomic_path
 from vertexpulse.paper.replay import (
     REPLAY_OPTIONS,
     ReplayParameters,
-    _pulse_rows,
     build_replay,
+    pulses_from_table,
     replay,
 )
-from vertexpulse.solve.options import SolverOptions
+from vertexpulse.paper.sensitivity import sensitivity_jacobian
 from vertexpulse.paper.tracks import TrackedTissue
+from vertexpulse.solve.options import SolverOptions
 
-__all__ = ["GLOBAL_NAMES", "PULSE_NAMES", "FitProblem", "FitResult", "fit", "profile",
-           "compare_activities", "fit_cells", "DEFAULT_BOUNDS", "fit_dataset"]
+__all__ = ["GLOBAL_NAMES", "PULSE_NAMES", "GRADIENTS", "FitProblem", "FitResult", "fit",
+           "evaluate_residuals", "profile", "compare_activities", "fit_cells", "DEFAULT_BOUNDS",
+           "fit_dataset"]
 
 #: Global parameters a fit can free (fields of ReplayParameters).
 GLOBAL_NAMES = ("K_A_l0sq", "K_P", "nu_A", "nu_P", "m_A", "m_P", "J")
 #: Per-pulse parameters a fit can free (fields of Pulse).
 PULSE_NAMES = ("amplitude", "t0", "duration", "fraction")
+#: How :func:`fit` computes the Jacobian: forward differences or forward sensitivities.
+GRADIENTS = ("fd", "sensitivity")
 #: Bounds of each parameter (rates in 1/h, times in h, J in um/h).
 DEFAULT_BOUNDS = {"K_A_l0sq": (0.0, 100.0), "K_P": (0.0, 100.0), "nu_A": (0.0, 50.0),
                   "nu_P": (0.0, 50.0), "m_A": (0.0, 1.0), "m_P": (0.0, 1.0), "J": (0.0, 1e3),
@@ -90,6 +98,12 @@ class FitProblem:
     options : SolverOptions
     bounds : dict, optional
         Overrides of :data:`DEFAULT_BOUNDS`.
+
+    Raises
+    ------
+    FitError
+        Unknown parameter names, nothing to fit, no measured areas/perimeters, no pulse on the
+        fitted cells.
     """
 
     tracked: TrackedTissue
@@ -109,14 +123,14 @@ class FitProblem:
         bad = [n for n in self.global_names if n not in GLOBAL_NAMES]
         bad += [n for n in self.pulse_names if n not in PULSE_NAMES]
         if bad:
-            raise SceneError(f"unknown fit parameter(s) {bad}; globals: {list(GLOBAL_NAMES)}, "
+            raise FitError(f"unknown fit parameter(s) {bad}; globals: {list(GLOBAL_NAMES)}, "
                              f"per pulse: {list(PULSE_NAMES)}")
         if self.tracked.areas is None or self.tracked.perimeters is None:
-            raise SceneError("the tracked tissue has no measured areas/perimeters to fit")
+            raise FitError("the tracked tissue has no measured areas/perimeters to fit")
         q = "P" if self.base.activity == "perimeter" else "A"
         pulses = self.pulses
         if pulses is None:
-            pulses = _pulse_rows(self.tracked, self.base.activity)
+            pulses = pulses_from_table(self.tracked, self.base.activity)
         pulses = tuple(replace(p, quantity=q) for p in pulses)
         object.__setattr__(self, "pulses", pulses)
         cells = self.cells
@@ -129,9 +143,9 @@ class FitProblem:
             pc = tuple(sorted({p.cell for p in pulses if p.cell in self.cells}))
         object.__setattr__(self, "pulse_cells", tuple(int(c) for c in pc))
         if not (self.global_names or self.pulse_names):
-            raise SceneError("nothing to fit: name global and/or per-pulse parameters")
+            raise FitError("nothing to fit: name global and/or per-pulse parameters")
         if self.pulse_names and not self.fitted_pulses:
-            raise SceneError(f"no pulse on the fitted cells {list(self.pulse_cells)}")
+            raise FitError(f"no pulse on the fitted cells {list(self.pulse_cells)}")
 
     # ------------------------------------------------------------------ parameter vector
     @property
@@ -223,8 +237,9 @@ class FitProblem:
         return np.concatenate(out)
 
 
-def _evaluate(problem: FitProblem, x) -> np.ndarray:
-    """Module-level (picklable) residual evaluation for dask workers."""
+def evaluate_residuals(problem: FitProblem, x) -> np.ndarray:
+    """``problem.residuals(x)`` as a module-level (picklable) function, the task a dask worker
+    runs for one replay of a fit."""
     return problem.residuals(x)
 
 
@@ -251,8 +266,6 @@ class _Cache:
     def save(self):
         if self.path is None:
             return
-        from vertexpulse.io.formats import atomic_path
-
         with atomic_path(self.path) as tmp:
             with open(tmp, "wb") as fh:
                 np.savez(fh, **self.store)
@@ -317,8 +330,6 @@ class FitResult:
 
     def confidence_intervals(self, level: float = 0.95) -> np.ndarray:
         """Jacobian-based intervals, shape (k, 2)."""
-        from scipy.stats import norm
-
         z = norm.ppf(0.5 + level / 2)
         se = np.sqrt(np.clip(np.diag(self.covariance()), 0, None))
         return np.stack([self.x - z * se, self.x + z * se], axis=1)
@@ -371,11 +382,13 @@ def fit(problem: FitProblem, x0=None, *, client=None, cache=None, diff_step: flo
         forward sensitivities through the exact Jacobian (one augmented integration,
         :mod:`vertexpulse.sensitivity`; globals and pulse amplitudes only).
         ``benchmarks/bench_gradients.py`` measures which is faster.
-    """
-    from scipy.optimize import least_squares
 
-    if gradient not in ("fd", "sensitivity"):
-        raise SceneError(f"gradient must be 'fd' or 'sensitivity', got {gradient!r}")
+    Raises
+    ------
+    FitError
+        An unknown ``gradient``.
+    """
+    check_choice("gradient", gradient, GRADIENTS, FitError)
     lo, hi = problem.bounds_arrays()
     x0 = problem.x0() if x0 is None else np.asarray(x0, dtype=float)
     x0 = np.clip(x0, lo, hi)
@@ -393,7 +406,7 @@ def fit(problem: FitProblem, x0=None, *, client=None, cache=None, diff_step: flo
         todo = [x for x in xs if store.get(x) is None]
         if todo:
             if client is not None and len(todo) > 1:
-                futs = client.map(_evaluate, [shipped] * len(todo), todo, pure=False)
+                futs = client.map(evaluate_residuals, [shipped] * len(todo), todo, pure=False)
                 res = client.gather(futs)
             else:
                 res = [problem.residuals(x) for x in todo]
@@ -411,8 +424,6 @@ def fit(problem: FitProblem, x0=None, *, client=None, cache=None, diff_step: flo
     def jac(x):
         x = np.array(x, dtype=float)
         if gradient == "sensitivity":
-            from vertexpulse.paper.sensitivity import sensitivity_jacobian
-
             _, J, _ = sensitivity_jacobian(problem, x)
             count["runs"] += 1
             return J
@@ -451,8 +462,6 @@ def profile(result: FitResult, index: int, values, *, max_nfev: int = 20) -> np.
     -------
     ndarray of shape (len(values),)
     """
-    from scipy.optimize import least_squares
-
     prob = result.problem
     lo, hi = prob.bounds_arrays()
     keep = [i for i in range(result.k) if i != index]
@@ -500,8 +509,6 @@ def _fit_cell(tracked, base, cell, activity, pulse_names, t_final, options, out_
     d["cell"] = int(cell)
     d["activity"] = activity
     if path is not None:
-        from vertexpulse.io.formats import atomic_path
-
         with atomic_path(path) as tmp:
             Path(tmp).write_text(json.dumps(d, indent=1, default=float))
     return d
@@ -563,8 +570,6 @@ def compare_activities(tracked: TrackedTissue, base: ReplayParameters, **kw) -> 
     return fit_cells(tracked, base, activities=("perimeter", "medial"), **kw)
 
 
-
-
 def fit_dataset(global_fit: FitResult | None = None, cell_fits: list | None = None):
     """The results of a fit as one labelled ``xarray.Dataset`` (written by ``vertexpulse fit``).
 
@@ -574,8 +579,6 @@ def fit_dataset(global_fit: FitResult | None = None, cell_fits: list | None = No
     ``cell_amplitude`` (fitted C1; the other pulse parameters as ``cell_<name>`` when fitted)
     and ``best`` (cell) when both activities were fitted.
     """
-    import xarray as xr
-
     ds = xr.Dataset(attrs={"title": "vertexpulse fit", "Conventions": "CF-1.8"})
     if global_fit is not None:
         g = global_fit

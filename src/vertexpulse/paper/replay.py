@@ -20,20 +20,36 @@ Units: the data's µm and hours; ``K_A`` in 1/(h µm²) is ``K_A l0² / l0²``.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 import xarray as xr
 
-from vertexpulse.physics.activity import PrescribedMotion, Protocol, Pulse
-from vertexpulse.errors import SceneError
-from vertexpulse.solve.options import SolverOptions
-from vertexpulse.tissue.tissue import Tissue
+from vertexpulse.errors import ReplayError, SolverError, check_choice
+from vertexpulse.io.formats import mesh_dataset
 from vertexpulse.mesh.topology import Topology
-from vertexpulse.paper.tracks import TrackedTissue, fan_areas_perimeters, goodness_of_fit
+from vertexpulse.paper.tracks import (
+    PULSE_DTYPE,
+    TrackedTissue,
+    fan_areas_perimeters,
+    goodness_of_fit,
+    validate_tracks,
+)
+from vertexpulse.physics.activity import PrescribedMotion, Protocol, Pulse
+from vertexpulse.solve.driver import integrate
+from vertexpulse.solve.options import SolverOptions
+from vertexpulse.space.sphere import Sphere, sphere_geometry
+from vertexpulse.tissue.cap import spherical_cap_tissue
+from vertexpulse.tissue.tissue import Tissue
 
 __all__ = ["ReplayParameters", "Replay", "build_replay", "replay", "PAPER_PARAMETERS",
-           "PAPER_FIRST_STAGE", "REPLAY_OPTIONS", "synthetic_tracks"]
+           "PAPER_FIRST_STAGE", "REPLAY_OPTIONS", "REPLAY_METHODS", "replay_options",
+           "ACTIVITIES", "FREE_MODES", "pulses_from_table", "synthetic_tracks"]
+
+#: What the pulses of a table drive: the reference perimeter ``P0`` or area ``A0``.
+ACTIVITIES = ("perimeter", "medial")
+#: Which vertices a replay moves (:func:`build_replay`'s ``free``).
+FREE_MODES = ("inner", "passive")
 
 
 @dataclass(frozen=True)
@@ -64,12 +80,11 @@ class ReplayParameters:
     activity: str = "perimeter"
 
     def __post_init__(self):
-        if self.activity not in ("perimeter", "medial"):
-            raise SceneError(f"activity must be 'perimeter' or 'medial', got {self.activity!r}")
+        check_choice("activity", self.activity, ACTIVITIES, ReplayError)
         for name in ("K_A_l0sq", "l0", "K_P", "nu_A", "nu_P", "m_A", "m_P", "J"):
             v = getattr(self, name)
             if not np.isfinite(v) or v < 0 or (name == "l0" and v == 0):
-                raise SceneError(f"parameter {name} must be finite and >= 0, got {v}")
+                raise ReplayError(f"parameter {name} must be finite and >= 0, got {v}")
 
     @property
     def K_A(self) -> float:
@@ -87,6 +102,35 @@ PAPER_FIRST_STAGE = ReplayParameters(K_A_l0sq=5.75, K_P=5.16, nu_A=0.72, nu_P=1.
 #: drift off the sphere ~1e-9 R on the killifish replay, 1e-8 R at rtol 1e-5).
 REPLAY_OPTIONS = SolverOptions(method="ida", linear_solver="dense", rtol=1e-6, atol=1e-6,
                                constraint="stabilise", stabilisation=100.0)
+#: The methods a replay offers: IDA on the DAE, CVODE and Euler on the constrained ODE.
+REPLAY_METHODS = ("ida", "cvode-bdf", "cvode-adams", "euler")
+
+
+def replay_options(method: str = "ida", rtol: float | None = None,
+                   dt: float | None = None) -> SolverOptions:
+    """Solver options of a replay with ``method`` (one of :data:`REPLAY_METHODS`).
+
+    IDA is :data:`REPLAY_OPTIONS`; CVODE on the constrained ODE needs GMRES with
+    difference-quotient products and projection; Euler steps ``dt`` (default: that of
+    :data:`REPLAY_OPTIONS`). ``rtol`` (default: that of :data:`REPLAY_OPTIONS`) is also the
+    absolute tolerance (positions in µm).
+
+    Raises
+    ------
+    ReplayError
+        An unknown ``method``.
+    ParameterError
+        A bad tolerance or step.
+    """
+    check_choice("method", method, REPLAY_METHODS, ReplayError)
+    rtol = REPLAY_OPTIONS.rtol if rtol is None else rtol
+    kw = dict(method=method, rtol=rtol, atol=rtol)
+    if dt is not None:
+        kw["dt"] = dt
+    if method.startswith("cvode"):
+        kw.update(linear_solver="gmres", preconditioner="none", jtimes="dq",
+                  constraint="project")
+    return replace(REPLAY_OPTIONS, **kw)
 
 
 @dataclass(eq=False)
@@ -130,7 +174,10 @@ class Replay:
         return ts[ts <= self.t_final + 1e-9 * max(1.0, self.t_final)]
 
 
-def _pulse_rows(tracked: TrackedTissue, activity: str, pulse_table=None):
+def pulses_from_table(tracked: TrackedTissue, activity: str, pulse_table=None) -> tuple:
+    """The pulses (tracked cell ids) of the rows switched on of ``pulse_table`` (default
+    ``tracked.pulses["perimeter"]``), driving ``P0`` (``activity = "perimeter"``) or ``A0``."""
+    check_choice("activity", activity, ACTIVITIES, ReplayError)
     table = pulse_table
     if table is None:
         table = tracked.pulses.get("perimeter")
@@ -141,8 +188,6 @@ def _pulse_rows(tracked: TrackedTissue, activity: str, pulse_table=None):
                        float(row["amplitude"]), float(row["fraction"]))
                  for row in table if row["on"])
 
-
-FREE_MODES = ("inner", "passive")
 
 
 def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = PAPER_PARAMETERS, *,
@@ -170,23 +215,22 @@ def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = PAPER_PA
 
     Raises
     ------
-    SceneError
-        ``t_final`` outside the tracked frames, ``only_cell`` unknown or without free vertices, a
-        pulse on an unknown cell.
+    ReplayError
+        ``t_final`` outside the tracked frames, an unknown ``free``, ``only_cell`` unknown or
+        without free vertices, a pulse on an unknown cell.
     """
-    from vertexpulse.space.sphere import Sphere, sphere_geometry
     from vertexpulse.physics.sphere_energy import SphereEnergy
     from vertexpulse.model.sphere import SphereModel
 
     t0, t_last = float(tracked.times[0]), float(tracked.times[-1])
     if not t0 < t_final <= t_last + 1e-9:
-        raise SceneError(f"t_final = {t_final} h outside the tracked frames ({t0}..{t_last} h)")
+        raise ReplayError(f"t_final = {t_final} h outside the tracked frames ({t0}..{t_last} h)")
     n_v = tracked.n_vertices
     p = parameters
     if pulses is None:
-        pulses = _pulse_rows(tracked, p.activity, pulse_table)
-    if free not in FREE_MODES:
-        raise SceneError(f"free must be one of {FREE_MODES}, got {free!r}")
+        pulses = pulses_from_table(tracked, p.activity, pulse_table)
+    check_choice("free", free, FREE_MODES, ReplayError)
+    free_mode = free
     free_mask = np.ones(n_v, dtype=bool)
     free_mask[tracked.prescribed] = False
     if free == "passive" and only_cell is None:
@@ -196,16 +240,17 @@ def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = PAPER_PA
     if only_cell is not None:
         c = int(only_cell)
         if not 0 <= c < tracked.n_cells:
-            raise SceneError(f"--only-cell {c}: no such cell (cells are 0..{tracked.n_cells - 1})")
+            raise ReplayError(f"only_cell = {c}: no such cell (cells are "
+                              f"0..{tracked.n_cells - 1})")
         only = np.zeros(n_v, dtype=bool)
         only[tracked.cells[c]] = True
         free_mask &= only
         if not free_mask.any():
-            raise SceneError(f"--only-cell {c}: every vertex of cell {c} is prescribed (a "
+            raise ReplayError(f"only_cell = {c}: every vertex of cell {c} is prescribed (a "
                              "border cell); choose an inner cell")
     free = np.flatnonzero(free_mask)
     if not free.size:
-        raise SceneError("the tracked tissue has no free vertex: nothing to simulate")
+        raise ReplayError("the tracked tissue has no free vertex: nothing to simulate")
     cells = np.array([c for c, cyc in enumerate(tracked.cells) if free_mask[cyc].any()])
     vertices = np.unique(np.concatenate([tracked.cells[c] for c in cells]))
     local = -np.ones(n_v, dtype=np.int64)
@@ -227,7 +272,7 @@ def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = PAPER_PA
     model_pulses = []
     for pl in pulses:
         if not 0 <= pl.cell < tracked.n_cells:
-            raise SceneError(f"pulse on cell {pl.cell}: no such cell")
+            raise ReplayError(f"pulse on cell {pl.cell}: no such cell")
         if cell_local[pl.cell] >= 0:
             model_pulses.append(Pulse(int(cell_local[pl.cell]), pl.quantity, pl.t0, pl.duration,
                                       pl.amplitude, pl.fraction))
@@ -239,7 +284,7 @@ def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = PAPER_PA
     model = SphereModel(tissue, energy, protocol, motion, A0_init=g0.area, P0_init=g0.perimeter)
     model.cell_ids, model.vertex_ids = cells, vertices
     return Replay(tracked, model, cells, vertices, free, tuple(pulses), p, float(t_final),
-                  None if only_cell is None else int(only_cell), free)
+                  None if only_cell is None else int(only_cell), free_mode)
 
 
 def replay(rep: Replay, options: SolverOptions = REPLAY_OPTIONS, *, progress: bool = False,
@@ -268,10 +313,6 @@ def replay(rep: Replay, options: SolverOptions = REPLAY_OPTIONS, *, progress: bo
         those reached when the run stopped early, ``status`` then says "failed"), the
         parameters, the solver and its counters.
     """
-    from vertexpulse.solve.driver import integrate
-    from vertexpulse.io.formats import mesh_dataset
-    from vertexpulse.space.sphere import Sphere
-
     tracked = rep.tracked
     times = rep.frame_times
     traj = integrate(rep.model, options, times, t_start=float(times[0]), progress=progress)
@@ -407,10 +448,6 @@ def synthetic_tracks(parameters: ReplayParameters = PAPER_PARAMETERS, *, n_cells
     SolverError
         If the generating run fails.
     """
-    from vertexpulse.errors import SolverError
-    from vertexpulse.tissue.cap import spherical_cap_tissue
-    from vertexpulse.paper.tracks import PULSE_DTYPE, validate_tracks
-
     rng = np.random.default_rng(seed)
     tissue = spherical_cap_tissue(n_cells, radius=radius, cap_angle=cap_angle, seed=rng)
     topo = tissue.topology

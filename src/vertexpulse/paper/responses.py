@@ -25,11 +25,13 @@ from vertexpulse.solve.options import SolverOptions
 from vertexpulse.space.polygon import cell_areas, cell_perimeters
 from vertexpulse.tissue import builders
 
-__all__ = ["ResponseSetup", "PLASTICITY_CASES", "relaxed_state", "target_responses",
-           "choose_targets", "degeneracy", "pj_point_task", "summarise", "failure_marks"]
+__all__ = ["ResponseSetup", "PLASTICITY_CASES", "ACTIVITY_KEYS", "relaxed_state",
+           "target_responses", "choose_targets", "degeneracy", "pj_point_task", "summarise",
+           "failure_marks"]
 
 #: Plasticity cases of Sec. IV C: name -> (nu_A, nu_P).
 PLASTICITY_CASES = {"none": (0.0, 0.0), "nu_A": (1.0, 0.0), "nu_P": (0.0, 1.0)}
+#: Activities of Sec. IV: name -> the Protocol field of its step (alpha_A or alpha_P).
 ACTIVITY_KEYS = {"medial": "alpha_A", "perimeter": "alpha_P"}
 
 

@@ -1,7 +1,8 @@
 """The physics written once over a space: the energy, its gradient and sparse Hessian, the
 cell shape (Q), activity (steps, pulses, plasticity, expansion, prescribed motion)."""
 
-from vertexpulse.physics.activity import Pulse, Protocol, PrescribedMotion, pulse_shape
+from vertexpulse.physics.activity import (Pulse, Protocol, PrescribedMotion, pulse_shape,
+                                          PULSE_QUANTITIES)
 from vertexpulse.physics.energy import VertexEnergy, EnergyState, cell_moduli
 from vertexpulse.physics.shape import (
     Ellipse,
@@ -19,6 +20,7 @@ __all__ = [
     "Protocol",
     "PrescribedMotion",
     "pulse_shape",
+    "PULSE_QUANTITIES",
     "VertexEnergy",
     "EnergyState",
     "cell_moduli",

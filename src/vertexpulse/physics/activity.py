@@ -11,7 +11,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Pulse", "Protocol", "PrescribedMotion", "pulse_shape"]
+from vertexpulse.errors import check_choice, check_integer, check_number
+
+__all__ = ["Pulse", "Protocol", "PrescribedMotion", "pulse_shape", "PULSE_QUANTITIES"]
+
+#: What a pulse drives: the reference area (medial, "A") or perimeter ("P").
+PULSE_QUANTITIES = ("A", "P")
 
 
 def pulse_shape(t, t0, duration, fraction=0.5):
@@ -60,7 +65,7 @@ class Pulse:
     ----------
     cell : int
     quantity : {"A", "P"}
-        Medial (``A0``) or perimeter (``P0``) pulse.
+        Medial (``A0``) or perimeter (``P0``) pulse (:data:`PULSE_QUANTITIES`).
     t0 : float
         Start time.
     duration : float
@@ -68,7 +73,13 @@ class Pulse:
     amplitude : float
         ``C1``, a rate relative to the cell's initial ``A0`` or ``P0``.
     fraction : float
-        Fraction ``phi`` of ``dT`` spent contracting.
+        Fraction ``phi`` of ``dT`` spent contracting, in (0, 1).
+
+    Raises
+    ------
+    ParameterError
+        A quantity other than "A" or "P", a negative cell, a non-finite time or amplitude, a
+        duration <= 0 or a fraction outside (0, 1) (the message names the field).
     """
 
     cell: int
@@ -77,6 +88,14 @@ class Pulse:
     duration: float
     amplitude: float
     fraction: float = 0.5
+
+    def __post_init__(self):
+        check_integer("pulse.cell", self.cell, "nonnegative")
+        check_choice("pulse.quantity", self.quantity, PULSE_QUANTITIES)
+        check_number("pulse.t0", self.t0)
+        check_number("pulse.duration", self.duration, "positive")
+        check_number("pulse.amplitude", self.amplitude)
+        check_number("pulse.fraction", self.fraction, "open_fraction")
 
     def breakpoints(self) -> tuple[float, float, float]:
         """Start, kink and end of the pulse."""

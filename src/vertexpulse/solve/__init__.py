@@ -12,7 +12,8 @@ from vertexpulse.solve.solvers import (
     make_solver,
 )
 from vertexpulse.solve.options import (
-    SolverOptions, METHODS, CONSTRAINTS, LINEAR_SOLVERS, PRECONDITIONERS,
+    SolverOptions, SolverOption, OPTIONS, OPTION, METHODS, CONSTRAINED_METHODS, CONSTRAINTS,
+    LINEAR_SOLVERS, PRECONDITIONERS, JTIMES,
 )
 
 __all__ = [
@@ -30,4 +31,9 @@ __all__ = [
     "CONSTRAINTS",
     "LINEAR_SOLVERS",
     "PRECONDITIONERS",
+    "SolverOption",
+    "OPTIONS",
+    "OPTION",
+    "CONSTRAINED_METHODS",
+    "JTIMES",
 ]

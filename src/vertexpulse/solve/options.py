@@ -1,23 +1,145 @@
-"""Solver options: one definition of every method, linear solver, preconditioner and tolerance.
+"""Solver options: the one definition of every method, linear solver, preconditioner and tolerance.
 
-:class:`SolverOptions` is the ``[solver]`` table of a scene; the choices below are the only list of
-the allowed values.
+:data:`OPTIONS` lists every option once, with its type, default, allowed values or range and
+meaning. Everything else is derived from it: the fields' defaults, validation and documentation of
+:class:`SolverOptions`, the ``[solver]`` table of a scene (:data:`vertexpulse.app.SCHEMA`, the
+options with ``in_scene``), the ``vertexpulse`` command line's choices and defaults, and the
+choice tuples below.
 """
 
 from __future__ import annotations
 
-import math
+import inspect
+import itertools
+import re
 from dataclasses import dataclass
 
-__all__ = ["SolverOptions", "METHODS", "CONSTRAINTS", "LINEAR_SOLVERS", "PRECONDITIONERS"]
+from vertexpulse.errors import ParameterError, check_choice, check_integer, check_number
 
-METHODS = ("euler", "cvode-bdf", "cvode-adams", "scipy-dop853", "ida")
-CONSTRAINTS = ("auto", "project", "stabilise")
-LINEAR_SOLVERS = ("sparse", "gmres", "dense")
-PRECONDITIONERS = ("ilu", "lu", "none")
+__all__ = ["SolverOptions", "SolverOption", "OPTIONS", "OPTION", "METHODS", "CONSTRAINED_METHODS",
+           "CONSTRAINTS", "LINEAR_SOLVERS", "PRECONDITIONERS", "JTIMES"]
 
 
 @dataclass(frozen=True)
+class SolverOption:
+    """The definition of one solver option.
+
+    Attributes
+    ----------
+    name : str
+        Field of :class:`SolverOptions` and key of a scene's ``[solver]`` table.
+    kind : {str, float, int, bool}
+        Its type (an integer is accepted for a float).
+    default
+    doc : str
+        Its meaning (the numpydoc description of the field).
+    choices : tuple of str
+        The allowed values of a string option.
+    bound : str
+        Range of a number: "positive" (> 0), "nonnegative" (>= 0) or "" (any finite value).
+    in_scene : bool
+        Whether a scene's ``[solver]`` table has the key.
+    scene_choices : tuple of str, optional
+        The values a scene may give, when fewer than ``choices`` (a scene's tissue is planar).
+    """
+
+    name: str
+    kind: type
+    default: object
+    doc: str
+    choices: tuple = ()
+    bound: str = ""
+    in_scene: bool = True
+    scene_choices: tuple | None = None
+
+    def check(self, value, where: str | None = None, error: type[Exception] = ParameterError):
+        """Raise ``error`` naming ``where`` (default ``solver.<name>``) unless ``value`` is
+        allowed."""
+        where = where or f"solver.{self.name}"
+        if self.choices:
+            check_choice(where, value, self.choices, error)
+        elif self.kind is bool:
+            if not isinstance(value, bool):
+                raise error(f"{where} must be true or false, got {value!r}")
+        elif self.kind is int:
+            check_integer(where, value, self.bound, error)
+        else:
+            check_number(where, value, self.bound, error)
+
+    @property
+    def numpydoc(self) -> str:
+        """The numpydoc entry of the option (``name : type`` and its indented description)."""
+        kind = "{" + ", ".join(f'"{c}"' for c in self.choices) + "}" if self.choices \
+            else self.kind.__name__
+        return f"{self.name} : {kind}, default {self.default!r}\n    {self.doc}"
+
+
+#: The methods that need a constrained model (a tissue on a sphere): not in a scene.
+CONSTRAINED_METHODS = ("ida",)
+
+#: Every solver option, in the order of a scene's ``[solver]`` table.
+OPTIONS: tuple[SolverOption, ...] = (
+    SolverOption(
+        "method", str, "cvode-adams",
+        "Integrator: explicit Euler, CVODE BDF or Adams, SciPy's explicit 8th-order Runge-Kutta "
+        "DOP853 (independent of SUNDIALS, to cross-check references), or IDA on the "
+        "differential-algebraic form of a constrained model (the sphere only).",
+        choices=("euler", "cvode-bdf", "cvode-adams", "scipy-dop853", "ida"),
+        scene_choices=("euler", "cvode-bdf", "cvode-adams", "scipy-dop853")),
+    SolverOption(
+        "linear_solver", str, "gmres",
+        "CVODE's and IDA's linear solver: SuperLU_MT with the analytic Jacobian (sparse), "
+        "GMRES, or LAPACK dense.", choices=("sparse", "gmres", "dense")),
+    SolverOption(
+        "preconditioner", str, "none",
+        "CVODE with GMRES: incomplete or complete LU of ``I - gamma J`` (refactored when "
+        "CVODE asks), or none.", choices=("ilu", "lu", "none")),
+    SolverOption(
+        "jtimes", str, "dq",
+        "CVODE with GMRES: Jacobian-vector products exact and matrix-free from the state's "
+        "geometry (:meth:`VertexModel.jtimes`), or SUNDIALS' difference quotients (one RHS "
+        "each).", choices=("exact", "dq")),
+    SolverOption("rtol", float, 1e-6, "Relative tolerance (CVODE, IDA, DOP853).",
+                 bound="positive"),
+    SolverOption(
+        "atol", float, 1e-6, "Absolute tolerance on positions (``A0``/``P0`` get ``atol`` "
+        "scaled by their size).", bound="positive"),
+    SolverOption("dt", float, 0.01, "Euler step.", bound="positive"),
+    SolverOption("max_steps", int, 1_000_000,
+                 "Total internal steps allowed before the run stops with \"too much work\".",
+                 bound="positive"),
+    SolverOption("krylov_dim", int, 20, "GMRES basis size.", bound="positive", in_scene=False),
+    SolverOption(
+        "euler_guard", bool, True,
+        "Euler only: warn before running when ``dt > 2 / lambda_max`` and stop when the energy "
+        "rises in a segment where the dynamics is a pure gradient flow (see "
+        ":class:`EulerSolver`).", in_scene=False),
+    SolverOption(
+        "constraint", str, "auto",
+        "Constrained models only (the sphere): \"project\" moves the state back onto the "
+        "manifold at segment restarts and outputs (Euler: after every step, always); "
+        "\"stabilise\" adds the Baumgarte term of rate ``stabilisation`` and never projects "
+        "(CVODE, DOP853, IDA); \"auto\": stabilise with IDA, project otherwise.",
+        choices=("auto", "project", "stabilise"), in_scene=False),
+    SolverOption("stabilisation", float, 100.0,
+                 "Baumgarte rate ``gamma`` (1/time) of a constrained model.",
+                 bound="nonnegative", in_scene=False),
+)
+#: The definitions by name.
+OPTION: dict[str, SolverOption] = {o.name: o for o in OPTIONS}
+
+METHODS = OPTION["method"].choices
+LINEAR_SOLVERS = OPTION["linear_solver"].choices
+PRECONDITIONERS = OPTION["preconditioner"].choices
+JTIMES = OPTION["jtimes"].choices
+CONSTRAINTS = OPTION["constraint"].choices
+
+
+def _default(name: str):
+    return OPTION[name].default
+
+
+@dataclass(frozen=True, kw_only=True)
 class SolverOptions:
     """Solver settings (the ``[solver]`` table of a scene).
 
@@ -25,85 +147,29 @@ class SolverOptions:
     products, rtol = atol = 1e-6) are the cheapest CVODE setting that is at least as accurate
     as the paper's Euler dt = 0.01 on the 494-cell protocol (``studies/work_precision``,
     ``benchmarks``); for stiff tissues (p >> 1) BDF takes about half the steps
-    (``studies/stability``).
+    (``studies/stability``). Every field is checked against :data:`OPTIONS`
+    (:class:`~vertexpulse.errors.ParameterError` naming the option and what it allows).
 
     Parameters
     ----------
-    method : {"euler", "cvode-bdf", "cvode-adams", "scipy-dop853"}
-        ``scipy-dop853`` is SciPy's explicit 8th-order Runge-Kutta, an integrator independent of
-        SUNDIALS used to cross-check references.
-    linear_solver : {"sparse", "gmres", "dense"}
-        CVODE's linear solver; "sparse" is SuperLU_MT with the analytic Jacobian.
-    preconditioner : {"ilu", "lu", "none"}
-        For GMRES: incomplete or complete LU of ``I - gamma J`` (refactored when CVODE asks), or
-        none (difference-quotient Jacobian-vector products, unpreconditioned).
-    rtol, atol : float
-        CVODE tolerances (atol on positions; ``A0``/``P0`` get ``atol`` scaled by their size).
-    dt : float
-        Euler step.
-    max_steps : int
-        Total internal steps allowed before the run stops with "too much work".
-    krylov_dim : int
-        GMRES basis size.
-    jtimes : {"exact", "dq"}
-        GMRES Jacobian-vector products: exact and matrix-free from the state's geometry
-        (:meth:`VertexModel.jtimes`), or SUNDIALS' difference quotients (one RHS each).
-    euler_guard : bool
-        Euler only: warn before running when ``dt > 2 / lambda_max`` and stop when the energy
-        rises in a segment where the dynamics is a pure gradient flow (see :class:`EulerSolver`).
-    constraint : {"auto", "project", "stabilise"}
-        Constrained models only (the sphere): "project" moves the state back onto the manifold
-        at segment restarts and outputs (Euler: after every step, always); "stabilise" adds the
-        Baumgarte term of rate ``stabilisation`` and never projects (CVODE, DOP853, IDA).
-        "auto": stabilise with IDA, project otherwise.
-    stabilisation : float
-        Baumgarte rate ``gamma`` (1/time) of :mod:`vertexpulse.sphere_model`.
     """
 
-    method: str = "cvode-adams"
-    linear_solver: str = "gmres"
-    preconditioner: str = "none"
-    rtol: float = 1e-6
-    atol: float = 1e-6
-    dt: float = 0.01
-    max_steps: int = 1_000_000
-    krylov_dim: int = 20
-    jtimes: str = "dq"
-    euler_guard: bool = True
-    constraint: str = "auto"
-    stabilisation: float = 100.0
+    method: str = _default("method")
+    linear_solver: str = _default("linear_solver")
+    preconditioner: str = _default("preconditioner")
+    jtimes: str = _default("jtimes")
+    rtol: float = _default("rtol")
+    atol: float = _default("atol")
+    dt: float = _default("dt")
+    max_steps: int = _default("max_steps")
+    krylov_dim: int = _default("krylov_dim")
+    euler_guard: bool = _default("euler_guard")
+    constraint: str = _default("constraint")
+    stabilisation: float = _default("stabilisation")
 
     def __post_init__(self):
-        if self.method not in METHODS:
-            raise ValueError(f"solver.method must be one of {METHODS}, got {self.method!r}")
-        if self.linear_solver not in LINEAR_SOLVERS:
-            raise ValueError(f"solver.linear_solver must be one of {LINEAR_SOLVERS}, got "
-                             f"{self.linear_solver!r}")
-        if self.preconditioner not in PRECONDITIONERS:
-            raise ValueError(f"solver.preconditioner must be one of {PRECONDITIONERS}, got "
-                             f"{self.preconditioner!r}")
-        if self.constraint not in CONSTRAINTS:
-            raise ValueError(f"solver.constraint must be one of {CONSTRAINTS}, got "
-                             f"{self.constraint!r}")
-        if not (math.isfinite(self.stabilisation) and self.stabilisation >= 0):
-            raise ValueError(f"solver.stabilisation must be >= 0, got {self.stabilisation}")
-        if self.jtimes not in ("exact", "dq"):
-            raise ValueError(f"solver.jtimes must be 'exact' or 'dq', got {self.jtimes!r}")
-        for name in ("rtol", "atol", "dt"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"solver.{name} must be positive, got {v}")
-
-    @classmethod
-    def from_label(cls, label: str, rtol: float, atol: float | None = None) -> "SolverOptions":
-        """Options from a label ``"method/linear_solver[+preconditioner][/dq]"`` (the inverse of
-        :attr:`label` for CVODE, e.g. ``"cvode-bdf/gmres+ilu"``) at tolerance ``rtol``
-        (``atol`` defaults to ``rtol``: lengths are of order one)."""
-        method, _, ls = label.partition("/")
-        ls, _, jt = ls.partition("/")
-        ls, _, pc = ls.partition("+")
-        return cls(method=method, linear_solver=ls or "sparse", preconditioner=pc or "none",
-                   jtimes=jt or "exact", rtol=rtol, atol=rtol if atol is None else atol)
+        for opt in OPTIONS:
+            opt.check(getattr(self, opt.name))
 
     @property
     def drift_control(self) -> str:
@@ -116,12 +182,81 @@ class SolverOptions:
         return self.constraint
 
     @property
-    def label(self) -> str:
+    def label_fields(self) -> tuple[str, ...]:
+        """The options :attr:`label` names: the method, and those it uses of the linear
+        solver (CVODE, IDA), the preconditioner and the Jacobian-vector products (CVODE with
+        GMRES) and the step (Euler)."""
         if self.method == "euler":
-            return f"euler(dt={self.dt:g})"
-        if self.method.startswith("scipy"):
+            return ("method", "dt")
+        if self.method == "scipy-dop853":
+            return ("method",)
+        if self.linear_solver == "gmres" and self.method != "ida":
+            return ("method", "linear_solver", "preconditioner", "jtimes")
+        return ("method", "linear_solver")
+
+    @property
+    def label(self) -> str:
+        """A short name of the numerical method: ``"euler(dt=0.01)"``, ``"scipy-dop853"``,
+        ``"cvode-bdf/sparse"``, ``"ida/dense"``, ``"ida/gmres"`` (IDA's GMRES is
+        unpreconditioned with difference quotients), ``"cvode-adams/gmres+ilu"`` (exact
+        Jacobian-vector products) or ``"cvode-adams/gmres+none/dq"`` (difference quotients).
+        :meth:`from_label` is its inverse."""
+        if self.method == "euler":
+            dt = f"{self.dt:g}"
+            return f"euler(dt={dt if float(dt) == self.dt else repr(self.dt)})"
+        if self.method == "scipy-dop853":
             return self.method
-        ls = self.linear_solver
-        if ls == "gmres":
-            ls += f"+{self.preconditioner}" + ("/dq" if self.jtimes == "dq" else "")
-        return f"{self.method}/{ls}"
+        if "preconditioner" not in self.label_fields:
+            return f"{self.method}/{self.linear_solver}"
+        dq = "/dq" if self.jtimes == "dq" else ""
+        return f"{self.method}/gmres+{self.preconditioner}{dq}"
+
+    @classmethod
+    def from_label(cls, label: str, rtol: float | None = None, atol: float | None = None,
+                   **options) -> "SolverOptions":
+        """The options of a :attr:`label`, at tolerance ``rtol``.
+
+        A label names the method and the options the method uses (:attr:`label_fields`); for
+        CVODE with GMRES a label without ``/dq`` means exact Jacobian-vector products. Every
+        option a label does not name takes its default in :data:`OPTIONS` unless given in
+        ``options``; ``rtol`` defaults to its default and ``atol`` to ``rtol`` (lengths are of
+        order one). So ``from_label(o.label, o.rtol, o.atol) == o`` for options ``o`` whose
+        fields other than :attr:`label_fields` and the tolerances are the defaults.
+
+        Raises
+        ------
+        ParameterError
+            An unknown label (the message lists the known ones) or a bad option.
+        """
+        rtol = _default("rtol") if rtol is None else rtol
+        kw = {"rtol": rtol, "atol": rtol if atol is None else atol, **options}
+        m = re.fullmatch(r"euler\(dt=([^()]+)\)", label)
+        if m:
+            try:
+                dt = float(m[1])
+            except ValueError:
+                raise ParameterError(f"solver label {label!r}: dt = {m[1]!r} is not a "
+                                     "number") from None
+            return cls(method="euler", dt=dt, **kw)
+        named = _LABELS.get(label)
+        if named is None:
+            raise ParameterError(f"unknown solver label {label!r}; known: 'euler(dt=<step>)', "
+                                 f"{', '.join(map(repr, _LABELS))}")
+        return cls(**named, **kw)
+
+
+def _labels() -> dict[str, dict]:
+    """Every label but Euler's, with the options it names."""
+    out = {}
+    for m, ls, pc, jt in itertools.product(METHODS, LINEAR_SOLVERS, PRECONDITIONERS, JTIMES):
+        if m == "euler":
+            continue
+        o = SolverOptions(method=m, linear_solver=ls, preconditioner=pc, jtimes=jt)
+        out.setdefault(o.label, {k: getattr(o, k) for k in o.label_fields})
+    return out
+
+
+_LABELS = _labels()
+
+SolverOptions.__doc__ = (inspect.cleandoc(SolverOptions.__doc__) + "\n"
+                         + "\n".join(o.numpydoc for o in OPTIONS) + "\n")
