@@ -11,7 +11,7 @@ from vertexpulse.tissue import builders
 from vertexpulse.physics import VertexEnergy
 from vertexpulse.errors import TissueError
 from vertexpulse.space import Sphere, area_hessian_blocks, sphere_geometry, tangent_plane_corners
-from vertexpulse.physics import SphereEnergy, sphere_anisotropy
+from vertexpulse.physics import anisotropy
 from vertexpulse.tissue import spherical_cap_tissue
 from vertexpulse.tissue import Tissue
 from vertexpulse.mesh import Topology
@@ -50,7 +50,7 @@ def cases():
 
 
 def _setup(t, r, K_A=1.3, K_P=0.7, J=0.4):
-    e = SphereEnergy(t, K_A=K_A, K_P=K_P, J=J)
+    e = VertexEnergy(t, K_A=K_A, K_P=K_P, J=J)
     g = sphere_geometry(e.corner_positions(r), t.topology)
     return e, 0.9 * g.area, 1.1 * g.perimeter
 
@@ -178,7 +178,7 @@ def test_hessian_fd(name, t, r):
 
 def test_line_tension_counts_each_edge_once():
     t = cap()
-    e = SphereEnergy(t, K_A=0.0, K_P=0.0, J=0.8)
+    e = VertexEnergy(t, K_A=0.0, K_P=0.0, J=0.8)
     st = e.evaluate(t.vertices, 0.0, 0.0)
     edges = t.topology.edges
     a, b = edges.vertices.T
@@ -241,7 +241,7 @@ def test_planar_limit_energy_and_gradient():
     for R in (30.0, 300.0, 3000.0):
         v = _to_sphere(flat.vertices, R)
         t = Tissue(flat.topology, v, Sphere(R))
-        st = SphereEnergy(t, K_A=1.0, K_P=0.5, J=0.3).evaluate(v, A0, P0)
+        st = VertexEnergy(t, K_A=1.0, K_P=0.5, J=0.3).evaluate(v, A0, P0)
         de.append(abs(st.energy - st_flat.energy) / st_flat.energy)
         dg.append(np.linalg.norm(st.gradient[:, :2] - st_flat.gradient)
                   / np.linalg.norm(st_flat.gradient))
@@ -257,18 +257,20 @@ def test_tangent_plane_Q_of_regular_hexagon():
     ang = np.arange(6) * np.pi / 3 + 0.2
     v = np.stack([a * np.cos(ang), a * np.sin(ang), np.full(6, np.sqrt(R * R - a * a))], axis=1)
     topo = Topology.from_cells(6, [list(range(6))])
+    sphere = Sphere(R)
     for axis, angle in (([1, 0, 0], 0.0), ([1, 2, 3], 1.1), ([0, 1, 0], np.pi / 2)):
         p = v @ _rotation(axis, angle).T
-        assert sphere_anisotropy(p, topo)[0] == pytest.approx(1.0, abs=1e-12)
-        assert sphere_anisotropy(p, topo, method="vertex")[0] == pytest.approx(1.0, abs=1e-12)
+        assert anisotropy(p, topo, space=sphere)[0] == pytest.approx(1.0, abs=1e-12)
+        assert anisotropy(p, topo, method="vertex", space=sphere)[0] == pytest.approx(
+            1.0, abs=1e-12)
         g = sphere_geometry(p, topo)
         assert g.area[0] == pytest.approx(1.5 * SQRT3 * a * a, rel=1e-13)
     # a stretched hexagon: Q below 1, and the same from any orientation
     w = v.copy()
     w[:, 0] *= 1.5
-    q0 = sphere_anisotropy(w, topo)[0]
+    q0 = anisotropy(w, topo, space=sphere)[0]
     assert q0 < 0.8
-    assert sphere_anisotropy(w @ _rotation([1, 2, 3], 1.1).T, topo)[0] == pytest.approx(
+    assert anisotropy(w @ _rotation([1, 2, 3], 1.1).T, topo, space=sphere)[0] == pytest.approx(
         q0, rel=1e-12)
 
 

@@ -1,5 +1,6 @@
-"""The physics written once over a space: the energy, its gradient and sparse Hessian, the
-cell shape (Q), activity (steps, pulses, plasticity, expansion, prescribed motion)."""
+"""The physics written once over a space: the energy (one for the plane, the periodic box and
+the sphere), its gradient and sparse Hessian, the cell shape (Q), activity (steps, pulses,
+plasticity, expansion, prescribed motion)."""
 
 from vertexpulse.physics.activity import (Pulse, Protocol, PrescribedMotion, pulse_shape,
                                           PULSE_QUANTITIES)
@@ -9,11 +10,8 @@ from vertexpulse.physics.shape import (
     fit_ellipse,
     anisotropy,
     METHODS,
-    sphere_fit_ellipse,
-    sphere_anisotropy,
 )
 from vertexpulse.physics.sparse import CSCAssembler
-from vertexpulse.physics.sphere_energy import SphereEnergy
 
 __all__ = [
     "Pulse",
@@ -28,8 +26,5 @@ __all__ = [
     "fit_ellipse",
     "anisotropy",
     "METHODS",
-    "sphere_fit_ellipse",
-    "sphere_anisotropy",
     "CSCAssembler",
-    "SphereEnergy",
 ]

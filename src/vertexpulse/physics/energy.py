@@ -10,13 +10,19 @@ tension ``lambda_i = J / n_i``, where ``n_i`` is the number of cells (1 on a bor
 sharing the edge that starts at corner ``i``, so ``J sum_edges l = sum_corners lambda_i l_i``.
 ``K_A`` and ``K_P`` may be given per cell.
 
-The energy never asks which space it lives in: it works on corner positions from
-:meth:`Tissue.corner_positions <vertexpulse.tissue.Tissue.corner_positions>`.
+The energy is written once, for every space (plane, periodic box, sphere): it never asks which
+space it lives in. The tissue's space (:class:`~vertexpulse.space.Space`, whose docstring lists
+the interface) supplies the corner offsets, the geometry kernel (areas, perimeters, edges and
+their exact first derivatives) and the area's second derivatives (the coupling of consecutive
+corners and, on a curved space, the rest); the energy supplies its terms, the edges' second
+derivatives ``(I - u u^T) / l`` (any dimension) and the assembly onto the vertex dofs
+``dim v + alpha``.
 
 The gradient and the Hessian are the right-hand side and the Jacobian of the integration, so they
-are written for speed: index arrays built once per topology, planar vectors as complex numbers,
-chunks of whole cells that stay in the CPU cache, the Hessian's rank-one and local terms as
-batched and BLAS matrix products (see ``benchmarks/bench_core.py`` and its README).
+are written for speed: index arrays built once per topology, vectors in the space's hot-path
+representation (planar vectors as complex numbers), chunks of whole cells that stay in the CPU
+cache, the Hessian's rank-one and local terms as batched and BLAS matrix products (see
+``benchmarks/bench_core.py`` and its README).
 """
 
 from __future__ import annotations
@@ -26,16 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vertexpulse.space.polygon import (
-    ArrayPool,
-    PolygonGeometry,
-    _geometry_chunk,
-    _GeometryOut,
-    _Work,
-    as_complex,
-    as_pairs,
-    corner_plan,
-)
+from vertexpulse.space.polygon import ArrayPool, PolygonGeometry, corner_plan
 from vertexpulse.physics.sparse import CSCAssembler
 from vertexpulse.tissue.tissue import Tissue
 
@@ -73,10 +70,12 @@ class EnergyState:
     Attributes
     ----------
     geometry : PolygonGeometry
+        What the space's geometry returns (a :class:`~vertexpulse.space.SphereGeometry` on the
+        sphere).
     energy : float
-    corner_gradient : ndarray of shape (K, 2)
+    corner_gradient : ndarray of shape (K, dim)
         ``dE/dp_i`` per corner.
-    gradient : ndarray of shape (V, 2)
+    gradient : ndarray of shape (V, dim)
         ``dE/dr_v`` per vertex (the force is minus this).
     area_residual, perimeter_residual : ndarray of shape (C,)
         ``A - A0`` and ``P - P0``.
@@ -96,7 +95,9 @@ class VertexEnergy:
     Parameters
     ----------
     tissue : Tissue
-        Supplies the topology and the space (its positions are not used).
+        Supplies the topology and the space (its positions are not used): any
+        :class:`~vertexpulse.space.Space` (plane, periodic box, sphere); vectors have ``dim``
+        components and the Hessian's dofs are ``dim v + alpha``.
     K_A, K_P : float or ndarray of shape (C,)
         Area and perimeter moduli (per cell allowed).
     J : float
@@ -121,13 +122,15 @@ class VertexEnergy:
         self.topology = topo
         self.K_A, self.K_P, self.J, self.line_tension = cell_moduli(topo, K_A, K_P, J)
         self._lambda_key = None
+        space = self._space = tissue.space
+        dim = self._dim = int(space.dim)
         plan = self._plan = corner_plan(topo)
         self._cv = np.ascontiguousarray(topo.corner_vertex, dtype=np.intp)
         off = np.ascontiguousarray(tissue.corner_offsets, dtype=float)
-        self._offz = as_complex(off).copy() if off.any() else None
-        self._dof = np.stack([2 * self._cv, 2 * self._cv + 1], axis=1).ravel()   # (2K,)
-        self._n_dof = 2 * topo.n_vertices
-        self._work = _Work(plan.max_chunk, plan.max_chunk_cells)
+        self._offz = space.to_vectors(off).copy() if off.any() else None
+        self._dof = (dim * self._cv[:, None] + np.arange(dim)).ravel()            # (dim K,)
+        self._n_dof = dim * topo.n_vertices
+        self._work = space.geometry_work(plan.max_chunk, plan.max_chunk_cells)
         self._pool = ArrayPool()
         self._groups = self._corner_groups()
         self._hess_rows, self._hess_cols = self._hessian_positions()
@@ -140,29 +143,31 @@ class VertexEnergy:
 
     def __setstate__(self, state):
         self.__dict__.update(state)
-        self._work = _Work(self._plan.max_chunk, self._plan.max_chunk_cells)
+        self._work = self._space.geometry_work(self._plan.max_chunk, self._plan.max_chunk_cells)
         self._pool = ArrayPool()
 
     # ------------------------------------------------------------------ evaluation
     def corner_positions(self, r: np.ndarray) -> np.ndarray:
-        pz = np.take(self._positions(r), self._cv)
+        """Corner positions (K, dim) of vertex positions ``r`` (V, dim)."""
+        pz = np.take(self._positions(r), self._cv, axis=0)
         if self._offz is not None:
             pz += self._offz
-        return as_pairs(pz)
+        return self._space.from_vectors(pz)
 
     def _positions(self, r) -> np.ndarray:
-        rz = as_complex(r)
-        if len(rz) != self.topology.n_vertices:
-            raise ValueError(f"{len(rz)} vertex positions for a topology of "
-                             f"{self.topology.n_vertices} vertices")
-        return rz
+        """Vertex positions in the space's vector representation (checked)."""
+        shape = np.shape(r)
+        if shape != (self.topology.n_vertices, self._dim):
+            raise ValueError(f"expected vertex positions of shape ({self.topology.n_vertices}, "
+                             f"{self._dim}) for this topology and space, got {shape}")
+        return self._space.to_vectors(r)
 
     def evaluate(self, r: np.ndarray, A0: np.ndarray, P0: np.ndarray) -> EnergyState:
         """Energy and its gradient.
 
         Parameters
         ----------
-        r : ndarray of shape (V, 2)
+        r : ndarray of shape (V, dim)
             Vertex positions.
         A0, P0 : ndarray of shape (C,)
             Reference areas and perimeters.
@@ -175,18 +180,22 @@ class VertexEnergy:
         Notes
         -----
         ``dE/dp_i = K_A (A - A0) dA/dp_i + t_{i-1} u_{i-1} - t_i u_i`` with the edge tension
-        ``t_i = K_P (P_c - P0_c) + lambda_i`` (derivative of paper Eq. 1).
+        ``t_i = K_P (P_c - P0_c) + lambda_i`` (derivative of paper Eq. 1). The geometry comes
+        from the space's kernel, chunk by chunk; vectors are in its representation (per-corner
+        scalars broadcast over ``vshape``).
         """
         plan = self._plan
+        space = self._space
         rz = self._positions(r)
         C = plan.n_cells
         A0 = np.broadcast_to(np.asarray(A0, dtype=float), (C,))
         P0 = np.broadcast_to(np.asarray(P0, dtype=float), (C,))
         pool = self._pool
-        out = _GeometryOut(plan.n_corners, C, pool)
+        out = space.geometry_buffers(plan.n_corners, C, pool)
         da = pool.empty(C)
         dp = pool.empty(C)
-        cgz = pool.empty(plan.n_corners, complex)
+        cgz = pool.empty(out.unit.shape, out.unit.dtype)
+        col = (lambda a: a) if out.unit.ndim == 1 else (lambda a: a[:, None])
         w = self._work
         K_A, K_P, lam, offz, cv = self.K_A, self.K_P, self.line_tension, self._offz, self._cv
         has_j, lam_c = self._line_tension_kind()
@@ -194,10 +203,10 @@ class VertexEnergy:
         for ch in plan.chunks:
             k0, k1, c0, c1 = ch.k0, ch.k1, ch.c0, ch.c1
             n, nc = k1 - k0, c1 - c0
-            pz = np.take(rz, cv[k0:k1], out=w.pz[:n], mode="clip")
+            pz = np.take(rz, cv[k0:k1], axis=0, out=w.pz[:n], mode="clip")
             if offz is not None:
                 pz += offz[k0:k1]
-            _geometry_chunk(pz, ch, out, w)
+            space.geometry_chunk(pz, ch, out, w)
             dac = np.subtract(out.area[c0:c1], A0[c0:c1], out=da[c0:c1])
             dpc = np.subtract(out.perimeter[c0:c1], P0[c0:c1], out=dp[c0:c1])
             tc = np.multiply(K_P[c0:c1], dpc, out=w.c1[:nc])
@@ -207,18 +216,18 @@ class VertexEnergy:
             cg = cgz[k0:k1]
             if per_corner:
                 t += lam[k0:k1]
-                tu = np.multiply(out.uz[k0:k1], t, out=w.tz[:n])
-                np.take(tu, ch.prv, out=cg, mode="clip")
+                tu = np.multiply(out.unit[k0:k1], col(t), out=w.tz[:n])
+                np.take(tu, ch.prv, axis=0, out=cg, mode="clip")
                 cg -= tu
             else:
-                np.multiply(out.gpz[k0:k1], t, out=cg)
+                np.multiply(out.grad_perimeter[k0:k1], col(t), out=cg)
             sc = np.multiply(K_A[c0:c1], dac, out=w.c2[:nc])
             sa = np.take(sc, ch.cell, out=w.r2[:n], mode="clip")
-            cg += np.multiply(out.gaz[k0:k1], sa, out=w.tz[:n])
+            cg += np.multiply(out.grad_area[k0:k1], col(sa), out=w.tz[:n])
         g = out.geometry()
-        cgp = as_pairs(cgz)
+        cgp = space.from_vectors(cgz)
         grad = np.bincount(self._dof, weights=cgp.reshape(-1),
-                           minlength=self._n_dof).reshape(-1, 2)
+                           minlength=self._n_dof).reshape(-1, self._dim)
         e = 0.5 * (np.dot(K_A, da * da) + np.dot(K_P, dp * dp))
         if has_j:
             e += np.dot(lam, g.length)
@@ -242,7 +251,7 @@ class VertexEnergy:
         return self.evaluate(r, A0, P0).energy
 
     def gradient(self, r, A0, P0) -> np.ndarray:
-        """``dE/dr``, shape (V, 2)."""
+        """``dE/dr``, shape (V, dim)."""
         return self.evaluate(r, A0, P0).gradient
 
     # ------------------------------------------------------------------ Hessian
@@ -268,25 +277,26 @@ class VertexEnergy:
         return out
 
     def _hessian_positions(self):
-        """Row and column (vertex dof ``2 v + alpha``) of every Hessian contribution.
+        """Row and column (vertex dof ``dim v + alpha``) of every Hessian contribution.
 
-        Layout: chunk by chunk, then by cell size, then cell by cell, a ``(2k, 2k)`` block
-        ``B[2 a + alpha, 2 b + beta]`` (corners ``a``, ``b`` of the cell) in row-major order,
-        placed at row ``2 v_b + beta`` and column ``2 v_a + alpha``: the block is symmetric, and
-        this way consecutive values land in the same CSC column."""
+        Layout: chunk by chunk, then by cell size, then cell by cell, a ``(dim k, dim k)`` block
+        ``B[dim a + alpha, dim b + beta]`` (corners ``a``, ``b`` of the cell) in row-major order,
+        placed at row ``dim v_b + beta`` and column ``dim v_a + alpha``: the block is symmetric,
+        and this way consecutive values land in the same CSC column."""
         cv = self._cv
+        dim = self._dim
         rows, cols = [], []
         for ch, groups in zip(self._plan.chunks, self._groups):
             for k, _, corners, _ in groups:
                 v = cv[ch.k0 + corners]
-                d = (2 * v[:, :, None] + np.arange(2)).reshape(len(corners), 2 * k)
+                d = (dim * v[:, :, None] + np.arange(dim)).reshape(len(corners), dim * k)
                 c, r = np.broadcast_arrays(d[:, :, None], d[:, None, :])
                 rows.append(r.ravel())
                 cols.append(c.ravel())
         return np.concatenate(rows), np.concatenate(cols)
 
     def hessian_positions(self) -> tuple[np.ndarray, np.ndarray]:
-        """Positions ``(rows, cols)`` (vertex dofs, ``2 v + alpha``) of the contributions that
+        """Positions ``(rows, cols)`` (vertex dofs, ``dim v + alpha``) of the contributions that
         :meth:`hessian_values` returns, in the same order."""
         return self._hess_rows, self._hess_cols
 
@@ -313,21 +323,35 @@ class VertexEnergy:
             H_c = K_A g_A g_A^T + K_A (A - A_0) \\nabla^2 A + K_P g_P g_P^T
                   + \\sum_i t_i \\nabla^2 l_i ,
 
-        ``nabla^2 A`` couples consecutive corners only, ``d^2 A / dp_i dp_{i+1} = (1/2) [[0, 1],
-        [-1, 0]]``; ``nabla^2 l_i`` is ``M_i = (I - u_i u_i^T) / l_i`` on the diagonal blocks of
-        corners ``i``, ``i+1`` and ``-M_i`` off the diagonal.
+        ``nabla^2 l_i`` is ``M_i = (I - u_i u_i^T) / l_i`` on the diagonal blocks of corners
+        ``i``, ``i+1`` and ``-M_i`` off the diagonal (any dimension). ``nabla^2 A`` comes from
+        the space: the block ``B_c`` of consecutive corners ``(i, i+1)`` (``B_c^T`` at
+        ``(i+1, i)``; ``1/2 [[0, 1], [-1, 0]]`` in the plane) from
+        :meth:`~vertexpulse.space.Space.area_coupling`, and the rest (the sphere's normal
+        terms, coupling every pair of corners) from
+        :meth:`~vertexpulse.space.Space.add_area_curvature`.
 
         Evaluation, for the cells of one size ``k`` in a block of a chunk: the two rank-one
         terms are one batched product ``[g_A, g_P]^T [K_A g_A, K_P g_P]``; the local terms of
-        the rows of corner ``a`` are linear in the numbers ``x = (M, h)`` of corners ``a - 1``
-        and ``a`` (``M = (M_xx, M_xy, M_yy)`` of the corner's edge, ``h = K_A (A - A_0) / 2``),
-        so for all cells they are ``k`` matrix products with constant ``(8, 4k)`` matrices
-        (:func:`_local_weights`), added to the blocks in one pass.
+        the rows of corner ``a`` are linear in the ``dim^2`` numbers ``x`` of corners ``a - 1``
+        and ``a`` (the upper triangle of ``t M`` of the corner's edge, and the strictly upper
+        entries of ``K_A (A - A_0) B_c``), so for all cells they are ``k`` matrix products with
+        constant ``(2 dim^2, dim^2 k)`` matrices (:func:`_local_weights`), added to the blocks
+        in one pass; the space's rest of ``nabla^2 A``, if any, is added last.
         """
         g = state.geometry
+        space = self._space
+        dim = self._dim
         ga, gp, unit, length = g.grad_area, g.grad_perimeter, g.unit, g.length
         scale = float(scale)
-        h_all = (0.5 * scale) * (self.K_A * state.area_residual)
+        # K_A (A - A0) nabla^2 A: the coupling goes into the local numbers, the rest is the space's
+        dA = self.K_A * state.area_residual
+        coef = scale * dA
+        coupling = space.area_coupling(g)                                      # (nb,) or (C, nb)
+        if coupling.ndim == 1:
+            h_all = (coupling * scale) * dA[:, None]
+        else:
+            h_all = coupling * coef[:, None]
         tc = self.K_P * state.perimeter_residual
         lam = self.line_tension if self._line_tension_kind()[0] else None
         kk = np.stack([self.K_A, self.K_P], axis=1)                           # (C, 2)
@@ -338,6 +362,7 @@ class VertexEnergy:
             out = self._pool.empty(M)
         elif out.shape != (M,) or out.dtype != np.float64 or not out.flags.c_contiguous:
             raise ValueError(f"out must be a contiguous float64 array of shape ({M},)")
+        nx = dim * dim
         pos = 0
         step = self.HESSIAN_BLOCK
         for ch, groups in zip(self._plan.chunks, self._groups):
@@ -348,11 +373,11 @@ class VertexEnergy:
             s /= length[k0:k1]
             if scale != 1.0:
                 s *= scale
-            x = _local_numbers(s, unit[k0:k1], h_all[c0:c1], ch)            # (n, 4)
+            x = _local_numbers(s, unit[k0:k1], h_all[c0:c1], ch)            # (n, dim^2)
             gac, gpc = ga[k0:k1], gp[k0:k1]
             for k, cells, corners, span in groups:
-                m = 2 * k
-                weights = _local_weights(k)
+                m = dim * k
+                weights = _local_weights(k, dim)
                 for b0 in range(0, len(cells), step):
                     b1 = min(b0 + step, len(cells))
                     n = b1 - b0
@@ -361,78 +386,106 @@ class VertexEnergy:
                         idx = corners[b0:b1].ravel()
                         G[:, 0] = np.take(gac, idx, axis=0).reshape(n, m)
                         G[:, 1] = np.take(gpc, idx, axis=0).reshape(n, m)
-                        xg = np.take(x, idx, axis=0).reshape(n, k, 4)
+                        xg = np.take(x, idx, axis=0).reshape(n, k, nx)
                     else:
                         lo = span[0] + k * b0
                         hi = lo + k * n
                         G[:, 0] = gac[lo:hi].reshape(n, m)
                         G[:, 1] = gpc[lo:hi].reshape(n, m)
-                        xg = x[lo:hi].reshape(n, k, 4)
+                        xg = x[lo:hi].reshape(n, k, nx)
                     KG = G * np.take(kk, cells[b0:b1], axis=0)[:, :, None]
                     blk = out[pos:pos + n * m * m].reshape(n, m, m)
                     pos += n * m * m
                     np.matmul(G.transpose(0, 2, 1), KG, out=blk)
-                    # corner windows (a - 1, a) of the local numbers, cyclic: (n, 4 (k + 1))
-                    xw = np.concatenate([xg[:, k - 1:], xg], axis=1).reshape(n, 4 * (k + 1))
-                    loc = np.empty((n, k, 2 * m))
+                    # corner windows (a - 1, a) of the local numbers, cyclic: (n, nx (k + 1))
+                    xw = np.concatenate([xg[:, k - 1:], xg], axis=1).reshape(n, nx * (k + 1))
+                    loc = np.empty((n, k, dim * m))
                     for a, wa in enumerate(weights):
-                        np.matmul(xw[:, 4 * a:4 * a + 8], wa, out=loc[:, a])
+                        np.matmul(xw[:, nx * a:nx * a + 2 * nx], wa, out=loc[:, a])
                     blk += loc.reshape(n, m, m)
+                    space.add_area_curvature(g, cells[b0:b1], ch.k0 + corners[b0:b1],
+                                             coef[cells[b0:b1]], blk)
         return out
 
     def hessian(self, r, A0, P0):
         """The exact Hessian ``d^2E / dr dr`` over all vertices as ``scipy.sparse.csc_matrix``
-        of shape (2V, 2V), dof ``2 v + alpha``."""
+        of shape (dim V, dim V), dof ``dim v + alpha``."""
         if self._assembler is None:
-            n = 2 * self.topology.n_vertices
+            n = self._n_dof
             self._assembler = CSCAssembler(self._hess_rows, self._hess_cols, (n, n))
         return self._assembler.matrix(self.hessian_values(self.evaluate(r, A0, P0)))
 
 
 def _local_numbers(s: np.ndarray, unit: np.ndarray, h_cell: np.ndarray, ch) -> np.ndarray:
-    """The numbers per corner that the local Hessian terms are linear in, shape (n, 4):
-    ``(M_xx, M_xy, M_yy)`` of the corner's edge, with ``M_i = s_i (I - u_i u_i^T)`` and
-    ``s_i = t_i / l_i``, and ``h = K_A (A - A0) / 2`` of its cell. ``s`` is overwritten."""
-    x = np.empty((len(s), 4))
-    xz = x.view(np.complex128)                        # (n, 2): M_xx + i M_xy, M_yy + i h
-    uz = unit.view(np.complex128).reshape(len(s))
-    sx = np.multiply(s, unit[:, 0])
-    np.multiply(s, unit[:, 1], out=s)
-    # M_xx + i M_xy = s (uy^2 - i ux uy) = -i s uy (ux + i uy)
-    z = np.multiply(uz, s, out=xz[:, 0])
-    np.multiply(z, -1j, out=z)
-    np.multiply(sx, unit[:, 0], out=x[:, 2])          # M_yy = s ux^2
-    x[:, 3] = np.take(h_cell, ch.cell)
+    """The numbers per corner that the local Hessian terms are linear in, shape (n, dim^2):
+    the upper triangle (row-major) of ``M_i = s_i (I - u_i u_i^T)`` of the corner's edge, with
+    ``s_i = t_i / l_i``, then the coupling numbers ``h_cell`` (C_chunk, dim (dim - 1) / 2) of its
+    cell (planar: ``(M_xx, M_xy, M_yy, h)``). ``s`` is overwritten."""
+    n, dim = unit.shape
+    x = np.empty((n, dim * dim))
+    if dim == 2:
+        xz = x.view(np.complex128)                    # (n, 2): M_xx + i M_xy, M_yy + i h
+        uz = unit.view(np.complex128).reshape(n)
+        sx = np.multiply(s, unit[:, 0])
+        np.multiply(s, unit[:, 1], out=s)
+        # M_xx + i M_xy = s (uy^2 - i ux uy) = -i s uy (ux + i uy)
+        z = np.multiply(uz, s, out=xz[:, 0])
+        np.multiply(z, -1j, out=z)
+        np.multiply(sx, unit[:, 0], out=x[:, 2])      # M_yy = s ux^2
+    else:
+        iu, ju = np.triu_indices(dim)
+        x[:, :len(iu)] = s[:, None] * ((iu == ju) - unit[:, iu] * unit[:, ju])
+    nm = dim * (dim + 1) // 2
+    x[:, nm:] = np.take(h_cell, ch.cell, axis=0)
     return x
 
 
 @functools.lru_cache(maxsize=None)
-def _local_weights(k: int) -> tuple[np.ndarray, ...]:
-    """For a cell of ``k`` corners, the ``k`` constant matrices ``W_a`` of shape (8, 4k) that map
-    the local numbers (:func:`_local_numbers`) of corners ``a - 1`` and ``a`` (in that order,
-    cyclic) to the local Hessian terms of the two rows ``2 a + alpha`` (all ``2k`` columns
-    each, ``alpha`` major).
+def _local_weights(k: int, dim: int = 2) -> tuple[np.ndarray, ...]:
+    """For a cell of ``k`` corners, the ``k`` constant matrices ``W_a`` of shape
+    (2 dim^2, dim^2 k) that map the local numbers (:func:`_local_numbers`) of corners ``a - 1``
+    and ``a`` (in that order, cyclic) to the local Hessian terms of the ``dim`` rows
+    ``dim a + alpha`` (all ``dim k`` columns each, ``alpha`` major).
 
     Row ``alpha`` of corner ``a`` gets ``U_{a-1}^T`` in the columns of corner ``a - 1``,
     ``M_a + M_{a-1}`` in those of ``a`` and ``U_a`` in those of ``a + 1``, with
-    ``U_i = h [[0, 1], [-1, 0]] - M_i`` (the area Hessian, then the edge's).
+    ``U_i = h B - M_i`` (``h B``: the area coupling block of the cell, antisymmetric, by its
+    strictly upper entries; then the edge's).
     """
-    pxx, pxy, pyy, _, xx, xy, yy, h = range(8)
-    # (alpha, beta) -> {variable: coefficient}, for the blocks of corners a - 1, a, a + 1
-    prev = {(0, 0): {pxx: -1}, (0, 1): {h: -1, pxy: -1},
-            (1, 0): {h: 1, pxy: -1}, (1, 1): {pyy: -1}}
-    diag = {(0, 0): {xx: 1, pxx: 1}, (0, 1): {xy: 1, pxy: 1},
-            (1, 0): {xy: 1, pxy: 1}, (1, 1): {yy: 1, pyy: 1}}
-    nxt = {(0, 0): {xx: -1}, (0, 1): {h: 1, xy: -1},
-           (1, 0): {h: -1, xy: -1}, (1, 1): {yy: -1}}
+    nx = dim * dim
+    # index of M[i, j] among the upper-triangle numbers, and of B[i, j] (i < j) after them
+    mi, bi = {}, {}
+    for i in range(dim):
+        for j in range(i, dim):
+            mi[i, j] = mi[j, i] = len(set(mi.values()))
+    nm = dim * (dim + 1) // 2
+    for i in range(dim):
+        for j in range(i + 1, dim):
+            bi[i, j] = nm + len(bi)
     out = []
     for a in range(k):
-        w = np.zeros((8, 2, 2 * k))
-        for b, block in (((a - 1) % k, prev), (a, diag), ((a + 1) % k, nxt)):
-            for (al, be), coef in block.items():
-                for var, c in coef.items():
-                    w[var, al, 2 * b + be] += c
-        w = w.reshape(8, 4 * k)
+        w = np.zeros((2 * nx, dim, dim * k))
+        for al in range(dim):
+            for be in range(dim):
+                prev_m, cur_m = mi[al, be], nx + mi[al, be]
+                b_sign, b_var = 0, None
+                if al < be:
+                    b_sign, b_var = 1, nx + bi[al, be]
+                elif al > be:
+                    b_sign, b_var = -1, nx + bi[be, al]
+                pa, na = (a - 1) % k, (a + 1) % k
+                # corner a - 1: U_{a-1}^T = -h B - M_{a-1}
+                w[prev_m, al, dim * pa + be] += -1
+                if b_var is not None:
+                    w[b_var, al, dim * pa + be] += -b_sign
+                # corner a: M_a + M_{a-1}
+                w[cur_m, al, dim * a + be] += 1
+                w[prev_m, al, dim * a + be] += 1
+                # corner a + 1: U_a = h B - M_a
+                w[cur_m, al, dim * na + be] += -1
+                if b_var is not None:
+                    w[b_var, al, dim * na + be] += b_sign
+        w = w.reshape(2 * nx, dim * dim * k)
         w.setflags(write=False)
         out.append(w)
     return tuple(out)

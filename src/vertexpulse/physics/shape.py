@@ -10,6 +10,11 @@ Three definitions, selected by name (model note "Geometry and shape"):
   l_min)`` (exact for points spread uniformly in angle on an ellipse).
 - ``"edge"``: the edge texture ``M = sum_i e_i e_i^T / l_i``; ``Q = sqrt(l_min / l_max)``, with
   ``a`` and ``b`` scaled so that ``pi a b = A``.
+
+The shape is measured in each cell's own plane: given a ``space``, the corners are first put
+there by :meth:`Space.planar_corners <vertexpulse.space.Space.planar_corners>` (the positions
+themselves in the plane and the periodic box; the tangent plane through the vertex centroid on
+the sphere, model note "Geometry and shape").
 """
 
 from __future__ import annotations
@@ -18,11 +23,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vertexpulse.space.polygon import _cell_sum, cell_areas, second_moments, vertex_centroids
 from vertexpulse.mesh.topology import Topology
-from vertexpulse.space.sphere import tangent_plane_corners
+from vertexpulse.space.base import Space
+from vertexpulse.space.polygon import _cell_sum, cell_areas, second_moments, vertex_centroids
 
-__all__ = ["Ellipse", "fit_ellipse", "anisotropy", "METHODS", "sphere_fit_ellipse", "sphere_anisotropy"]
+__all__ = ["Ellipse", "fit_ellipse", "anisotropy", "METHODS"]
 
 METHODS = ("area", "vertex", "edge")
 
@@ -57,17 +62,22 @@ def _eig2(m: np.ndarray):
     return mean + rad, np.maximum(mean - rad, 0.0), 0.5 * np.arctan2(2 * xy, xx - yy)
 
 
-def fit_ellipse(p: np.ndarray, topo: Topology, method: str = "area") -> Ellipse:
+def fit_ellipse(p: np.ndarray, topo: Topology, method: str = "area",
+                space: Space | None = None) -> Ellipse:
     """Fit an ellipse to every cell.
 
     Parameters
     ----------
-    p : ndarray of shape (K, 2)
-        Corner positions.
+    p : ndarray of shape (K, dim)
+        Corner positions (planar, shape (K, 2), without ``space``).
     topo : Topology
     method : {"area", "vertex", "edge"}
         See the module docstring.
+    space : Space, optional
+        The space of the corners: the fit is made on ``space.planar_corners(p, topo)``.
     """
+    if space is not None:
+        p = space.planar_corners(p, topo)
     if method == "area":
         m, area = second_moments(p, topo)
         lmax, lmin, ang = _eig2(m)
@@ -88,18 +98,8 @@ def fit_ellipse(p: np.ndarray, topo: Topology, method: str = "area") -> Ellipse:
     raise ValueError(f"unknown ellipse method {method!r}; choose one of {METHODS}")
 
 
-def anisotropy(p: np.ndarray, topo: Topology, method: str = "area") -> np.ndarray:
-    """``Q = b / a`` of every cell, shape (C,)."""
-    return fit_ellipse(p, topo, method).Q
+def anisotropy(p: np.ndarray, topo: Topology, method: str = "area",
+               space: Space | None = None) -> np.ndarray:
+    """``Q = b / a`` of every cell, shape (C,) (arguments of :func:`fit_ellipse`)."""
+    return fit_ellipse(p, topo, method, space).Q
 
-
-def sphere_fit_ellipse(p: np.ndarray, topo: Topology, method: str = "area") -> Ellipse:
-    """:func:`~vertexpulse.shape.fit_ellipse` on the tangent-plane projection (model note,
-    "Geometry and shape": Q on the sphere)."""
-    return fit_ellipse(tangent_plane_corners(p, topo), topo, method)
-
-
-def sphere_anisotropy(p: np.ndarray, topo: Topology, method: str = "area") -> np.ndarray:
-    """``Q = b / a`` of every cell on its tangent plane, shape (C,)."""
-    e = sphere_fit_ellipse(p, topo, method)
-    return e.b / e.a

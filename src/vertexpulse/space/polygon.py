@@ -186,30 +186,41 @@ class ArrayPool:
 
 
 class _GeometryOut:
-    """Full-size outputs of one geometry evaluation (complex for planar vectors)."""
+    """Full-size outputs of one planar geometry evaluation, in the hot paths' representation
+    (planar vectors complex, see :func:`as_complex`).
+
+    The buffers of a space's geometry kernel share these names (``edge``, ``length``, ``unit``,
+    ``grad_area``, ``grad_perimeter`` per corner, ``area``, ``perimeter`` per cell), which is what
+    :class:`~vertexpulse.physics.VertexEnergy` reads; :meth:`geometry` returns the fields as a
+    :class:`PolygonGeometry` of float arrays.
+    """
 
     def __init__(self, K: int, C: int, pool: ArrayPool | None = None):
         empty = np.empty if pool is None else pool.empty
-        self.ez = empty(K, complex)
+        self.edge = empty(K, complex)
         self.length = empty(K)
-        self.uz = empty(K, complex)
-        self.gaz = empty(K, complex)
-        self.gpz = empty(K, complex)
+        self.unit = empty(K, complex)
+        self.grad_area = empty(K, complex)
+        self.grad_perimeter = empty(K, complex)
         self.area = empty(C)
         self.perimeter = empty(C)
 
     def geometry(self) -> "PolygonGeometry":
-        return PolygonGeometry(as_pairs(self.ez), self.length, as_pairs(self.uz), self.area,
-                               self.perimeter, as_pairs(self.gaz), as_pairs(self.gpz))
+        return PolygonGeometry(as_pairs(self.edge), self.length, as_pairs(self.unit), self.area,
+                               self.perimeter, as_pairs(self.grad_area),
+                               as_pairs(self.grad_perimeter))
 
 
 class _Work:
-    """Chunk-sized work buffers (reused; never returned)."""
+    """Chunk-sized work buffers (reused; never returned), shared by a space's geometry kernel
+    and the energy: vectors ``pz``, ``wz``, ``tz`` of shape ``(n,) + vshape`` and dtype
+    ``vdtype`` (complex scalars for planar vectors, ``(3,)`` floats on the sphere), scalars
+    ``r1``, ``r2`` per corner and ``c1``, ``c2`` per cell."""
 
-    def __init__(self, n: int, n_cells: int):
-        self.pz = np.empty(n, complex)
-        self.wz = np.empty(n, complex)
-        self.tz = np.empty(n, complex)
+    def __init__(self, n: int, n_cells: int, vdtype=complex, vshape: tuple = ()):
+        self.pz = np.empty((n,) + vshape, vdtype)
+        self.wz = np.empty((n,) + vshape, vdtype)
+        self.tz = np.empty((n,) + vshape, vdtype)
         self.r1 = np.empty(n)
         self.r2 = np.empty(n)
         self.c1 = np.empty(n_cells)
@@ -220,22 +231,22 @@ def _geometry_chunk(pz: np.ndarray, ch: Chunk, out: _GeometryOut, w: _Work) -> N
     """Geometry of the cells of chunk ``ch`` from their corner positions ``pz`` (complex, local),
     written into ``out``."""
     k0, k1, n = ch.k0, ch.k1, ch.k1 - ch.k0
-    ez = out.ez[k0:k1]
+    ez = out.edge[k0:k1]
     np.take(pz, ch.nxt, out=ez, mode="clip")
     ez -= pz
     length = np.abs(ez, out=out.length[k0:k1])               # hypot
     inv = np.divide(1.0, length, out=w.r1[:n])
-    uz = np.multiply(ez, inv, out=out.uz[k0:k1])
+    uz = np.multiply(ez, inv, out=out.unit[k0:k1])
     wz = np.take(ez, ch.prv, out=w.wz[:n], mode="clip")
     wz += ez                                                  # p_{i+1} - p_{i-1}
-    gaz = np.multiply(wz, -0.5j, out=out.gaz[k0:k1])          # (1/2) R(w)
+    gaz = np.multiply(wz, -0.5j, out=out.grad_area[k0:k1])    # (1/2) R(w)
     # A = sum_i q_i,x dA/dx_i with q_i = p_i - p_first (A is quadratic; sum_i dA/dx_i = 0)
     q0 = np.take(pz, ch.first, out=w.wz[:n], mode="clip")
     qx = np.subtract(pz.real, q0.real, out=w.r1[:n])
     qx *= gaz.real
     np.add.reduceat(qx, ch.starts, out=out.area[ch.c0:ch.c1])
     np.add.reduceat(length, ch.starts, out=out.perimeter[ch.c0:ch.c1])
-    gpz = np.take(uz, ch.prv, out=out.gpz[k0:k1], mode="clip")
+    gpz = np.take(uz, ch.prv, out=out.grad_perimeter[k0:k1], mode="clip")
     gpz -= uz
 
 
@@ -301,12 +312,26 @@ def polygon_geometry(p: np.ndarray, topo: Topology) -> PolygonGeometry:
     where ``R(x, y) = (y, -x)`` (the second form, used here, is the same sum regrouped).
     Perimeter ``P = sum_i l_i`` with ``dP/dp_i = u_{i-1} - u_i``.
     """
+    return geometry_by_chunks(as_complex(p), topo, _GeometryOut, _Work, _geometry_chunk)
+
+
+def geometry_by_chunks(pv: np.ndarray, topo: Topology, buffers, work, kernel):
+    """Run a space's geometry kernel over the chunks of ``topo``'s :class:`CornerPlan`.
+
+    Parameters
+    ----------
+    pv : ndarray of shape (K,) + vshape
+        Corner positions in the kernel's representation.
+    topo : Topology
+    buffers : callable ``(K, C) -> outputs`` with a ``geometry()`` method
+    work : callable ``(n, n_cells) -> work buffers`` (:class:`_Work`)
+    kernel : callable ``(pv_chunk, chunk, outputs, work)``
+    """
     plan = corner_plan(topo)
-    pz = as_complex(p)
-    out = _GeometryOut(plan.n_corners, plan.n_cells)
-    w = _Work(plan.max_chunk, plan.max_chunk_cells)
+    out = buffers(plan.n_corners, plan.n_cells)
+    w = work(plan.max_chunk, plan.max_chunk_cells)
     for ch in plan.chunks:
-        _geometry_chunk(pz[ch.k0:ch.k1], ch, out, w)
+        kernel(pv[ch.k0:ch.k1], ch, out, w)
     return out.geometry()
 
 

@@ -46,12 +46,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from vertexpulse.errors import TissueError
-from vertexpulse.space.polygon import PolygonGeometry
+from vertexpulse.space.polygon import ArrayPool, PolygonGeometry, _Work, geometry_by_chunks
 from vertexpulse.space.base import Space
 from vertexpulse.mesh.topology import Topology
 
-__all__ = ["Sphere", "SphereGeometry", "sphere_geometry", "area_hessian_blocks", "tangent_frames",
-           "tangent_plane_corners"]
+__all__ = ["Sphere", "SphereGeometry", "sphere_geometry", "area_hessian_blocks",
+           "fan_vector_areas", "tangent_frames", "tangent_plane_corners"]
 
 
 @dataclass(frozen=True)
@@ -59,7 +59,9 @@ class Sphere(Space):
     """The sphere ``|r| = radius`` centred on the origin; vertices carry 3-D positions.
 
     The constraint ``|r| = R`` is not imposed here (that is the integrator's business); the
-    geometry and the energy are defined for any 3-D positions.
+    geometry and the energy are defined for any 3-D positions. Vectors are float triples in the
+    hot path; the area's coupling block is ``-1/2 [n]_x`` and the normal's terms are
+    :meth:`area_curvature` (module docstring).
     """
 
     radius: float = 1.0
@@ -78,6 +80,39 @@ class Sphere(Space):
     def geometry(self, p, topo):
         """:func:`sphere_geometry` (areas include the normal's dependence on the positions)."""
         return sphere_geometry(p, topo)
+
+    def to_vectors(self, a):
+        return np.ascontiguousarray(a, dtype=np.float64)
+
+    def from_vectors(self, z):
+        return z
+
+    def geometry_buffers(self, n_corners, n_cells, pool=None):
+        return _SphereGeometryOut(n_corners, n_cells, pool)
+
+    def geometry_work(self, n, n_cells):
+        return _Work(n, n_cells, np.float64, (3,))
+
+    def geometry_chunk(self, pv, ch, out, work):
+        _sphere_geometry_chunk(pv, ch, out, work)
+
+    def area_coupling(self, geometry):
+        """Strictly upper entries ``(xy, xz, yz)`` of ``-1/2 [n_c]_x``, shape (C, 3)."""
+        n = geometry.normal
+        return 0.5 * np.stack([n[:, 2], -n[:, 1], n[:, 0]], axis=1)
+
+    def add_area_curvature(self, geometry, cells, corners, coef, out):
+        """Add ``coef_c`` times the normal's terms of ``nabla^2 A_c`` (module docstring:
+        ``H_n[S] / k^2 + (N D_b + D_a^T N) / k``) to ``out`` (n, 3k, 3k)."""
+        g = geometry
+        n_c, k = corners.shape
+        P = g.corners[corners]
+        Hk, ND = _normal_terms(P, g.centroid[cells], g.normal[cells], g.vector_area[cells],
+                               g.area[cells], coef)
+        o = out.reshape(n_c, k, 3, k, 3)
+        o += Hk[:, None, :, None, :]
+        o += ND.transpose(0, 2, 1, 3)[:, None]             # [c, a, alpha, b, beta] = ND_b
+        o += ND.transpose(0, 1, 3, 2)[:, :, :, None]       # ND_a^T
 
     def planar_corners(self, p, topo):
         """:func:`tangent_plane_corners`: each cell on its tangent plane (model note)."""
@@ -118,7 +153,7 @@ def _skew(v):
 @dataclass(frozen=True, eq=False)
 class SphereGeometry(PolygonGeometry):
     """Areas, perimeters and their first derivatives on the sphere: the fields of
-    :class:`~vertexpulse.geometry.PolygonGeometry` with 3-D vectors (``grad_area`` exact,
+    :class:`~vertexpulse.space.PolygonGeometry` with 3-D vectors (``grad_area`` exact,
     including the dependence of the normal on the positions), plus:
 
     Attributes
@@ -139,6 +174,60 @@ class SphereGeometry(PolygonGeometry):
     corners: np.ndarray
 
 
+class _SphereGeometryOut:
+    """Full-size outputs of one sphere geometry evaluation (the names of
+    :class:`~vertexpulse.space.polygon._GeometryOut`, 3-D float vectors, plus the per-cell
+    normal, centroid and vector area and the corners)."""
+
+    def __init__(self, K: int, C: int, pool: ArrayPool | None = None):
+        empty = np.empty if pool is None else pool.empty
+        self.edge, self.unit = empty((K, 3)), empty((K, 3))
+        self.grad_area, self.grad_perimeter = empty((K, 3)), empty((K, 3))
+        self.corners = empty((K, 3))
+        self.length = empty(K)
+        self.area, self.perimeter = empty(C), empty(C)
+        self.normal, self.centroid, self.vector_area = empty((C, 3)), empty((C, 3)), empty((C, 3))
+
+    def geometry(self) -> SphereGeometry:
+        return SphereGeometry(self.edge, self.length, self.unit, self.area, self.perimeter,
+                              self.grad_area, self.grad_perimeter, self.normal, self.centroid,
+                              self.vector_area, self.corners)
+
+
+def _fan_cross(p, nxt, first):
+    """``q_i x q_{i+1}`` with ``q_i = p_i - p_first``: twice the vector area of the fan triangle
+    ``(p_first, p_i, p_{i+1})`` (zero at the first and the last corner), shape (K, 3)."""
+    q = p - p[first]
+    return _cross(q, q[nxt])
+
+
+def _sphere_geometry_chunk(p, ch, out, work=None):
+    """Sphere geometry of the cells of chunk ``ch`` from their corners ``p`` (k1 - k0, 3),
+    written into ``out`` (:class:`_SphereGeometryOut`); definitions in the module docstring."""
+    k0, k1, c0, c1 = ch.k0, ch.k1, ch.c0, ch.c1
+    nxt, prv, cell, starts = ch.nxt, ch.prv, ch.cell, ch.starts
+    k = np.diff(np.append(starts, k1 - k0)).astype(float)
+    out.corners[k0:k1] = p
+    edge = out.edge[k0:k1]
+    np.subtract(p[nxt], p, out=edge)
+    length = out.length[k0:k1]
+    np.sqrt(np.einsum("ka,ka->k", edge, edge), out=length)
+    unit = np.divide(edge, length[:, None], out=out.unit[k0:k1])
+    np.add.reduceat(length, starts, out=out.perimeter[c0:c1])
+    S = out.vector_area[c0:c1]
+    np.multiply(0.5, np.add.reduceat(_fan_cross(p, nxt, ch.first), starts, axis=0), out=S)
+    m = out.centroid[c0:c1]
+    np.divide(np.add.reduceat(p, starts, axis=0), k[:, None], out=m)
+    rho = np.sqrt(np.einsum("ca,ca->c", m, m))
+    n = np.divide(m, rho[:, None], out=out.normal[c0:c1])
+    area = out.area[c0:c1]
+    np.einsum("ca,ca->c", n, S, out=area)
+    NS = (S - area[:, None] * n) / (rho * k)[:, None]           # N S / k
+    w = p[nxt] - p[prv]
+    np.add(0.5 * _cross(w, n[cell]), NS[cell], out=out.grad_area[k0:k1])
+    np.subtract(unit[prv], unit, out=out.grad_perimeter[k0:k1])
+
+
 def sphere_geometry(p: np.ndarray, topo: Topology) -> SphereGeometry:
     """Geometry of every cell from 3-D corner positions ``p`` (K, 3); see the module docstring
     for the definitions (model note "Geometry and shape")."""
@@ -146,24 +235,62 @@ def sphere_geometry(p: np.ndarray, topo: Topology) -> SphereGeometry:
     if p.ndim != 2 or p.shape != (topo.n_corners, 3):
         raise ValueError(f"expected corner positions of shape ({topo.n_corners}, 3), "
                          f"got {p.shape}")
-    nxt, prv, cell = topo.corner_next, topo.corner_prev, topo.corner_cell
-    k = topo.cell_sizes.astype(float)
-    edge = p[nxt] - p
-    length = np.sqrt(np.einsum("ka,ka->k", edge, edge))
-    unit = edge / length[:, None]
-    perimeter = _cell_sum(length, topo)
-    q = p - p[topo.corner_first]
-    S = 0.5 * _cell_sum(_cross(q, q[nxt]), topo)                 # (C, 3)
-    m = _cell_sum(p, topo) / k[:, None]
-    rho = np.sqrt(np.einsum("ca,ca->c", m, m))
-    n = m / rho[:, None]
-    area = np.einsum("ca,ca->c", n, S)
-    NS = (S - area[:, None] * n) / (rho * k)[:, None]           # N S / k
-    w = p[nxt] - p[prv]
-    grad_area = 0.5 * _cross(w, n[cell]) + NS[cell]
-    grad_perimeter = unit[prv] - unit
-    return SphereGeometry(edge, length, unit, area, perimeter, grad_area, grad_perimeter,
-                          n, m, S, p)
+    return geometry_by_chunks(np.ascontiguousarray(p), topo, _SphereGeometryOut,
+                              _no_work, _sphere_geometry_chunk)
+
+
+def _no_work(n, n_cells):
+    return None
+
+
+def fan_vector_areas(p: np.ndarray, topo: Topology) -> np.ndarray:
+    """Vector areas ``1/2 (p_i - p_0) x (p_{i+1} - p_0)`` of the fan triangles from each cell's
+    first corner ``p_0``, one per corner (zero at the first and the last corner), shape (K, 3);
+    their sum over a cell is its vector area ``S`` (module docstring)."""
+    p = np.asarray(p, dtype=float)
+    return 0.5 * _fan_cross(p, topo.corner_next, topo.corner_first)
+
+
+_EYE3 = np.eye(3)
+
+
+def _normal_terms(P, m, nv, S, sn, coef=None):
+    """The normal's terms of ``nabla^2 A`` for ``n`` cells of ``k`` corners each.
+
+    Parameters
+    ----------
+    P : ndarray of shape (n, k, 3)
+        Corner positions in cycle order.
+    m, nv, S : ndarray of shape (n, 3)
+        Vertex centroid, unit normal ``m / |m|`` and vector area.
+    sn : ndarray of shape (n,)
+        ``S . n`` (the area).
+    coef : ndarray of shape (n,), optional
+        Factor per cell applied to both results.
+
+    Returns
+    -------
+    Hk : ndarray of shape (n, 3, 3)
+        ``H_n[S] / k^2``, the same for every pair of corners.
+    ND : ndarray of shape (n, k, 3, 3)
+        ``N D_b / k`` of every corner ``b``; block ``(a, b)`` is ``Hk + ND_b + ND_a^T``
+        (module docstring).
+    """
+    k = P.shape[1]
+    rho2 = np.einsum("ca,ca->c", m, m)
+    nn = nv[:, :, None] * nv[:, None, :]
+    f = 1.0 / (k * k * rho2)
+    N = (_EYE3 - nn) * (1.0 / np.sqrt(rho2))[:, None, None]
+    if coef is not None:
+        f = f * coef
+        N *= coef[:, None, None]
+    Hk = -(S[:, :, None] * nv[:, None, :] + nv[:, :, None] * S[:, None, :]
+           + sn[:, None, None] * (_EYE3 - 3 * nn)) * f[:, None, None]
+    nxt = np.r_[1:k, 0]
+    prv = np.r_[k - 1, 0:k - 1]
+    w = P[:, nxt] - P[:, prv]
+    ND = (-0.5 / k) * np.matmul(N[:, None], _skew(w))                    # N D_b / k
+    return Hk, ND
 
 
 def area_hessian_blocks(P: np.ndarray) -> np.ndarray:
@@ -177,56 +304,22 @@ def area_hessian_blocks(P: np.ndarray) -> np.ndarray:
     Returns
     -------
     ndarray of shape (n, k, k, 3, 3)
-        ``B[c, a, b, alpha, beta] = d^2 A_c / dp_{a alpha} dp_{b beta}`` (module docstring).
+        ``B[c, a, b, alpha, beta] = d^2 A_c / dp_{a alpha} dp_{b beta}`` (module docstring): the
+        normal's terms plus the coupling ``-1/2 [n]_x`` of consecutive corners ``(a, a + 1)``
+        (``+1/2 [n]_x`` at ``(a + 1, a)``).
     """
+    P = np.asarray(P, dtype=float)
     n_c, k, _ = P.shape
+    m = P.mean(axis=1)
+    nv = m / np.linalg.norm(m, axis=1)[:, None]
+    q = P - P[:, :1]
+    S = 0.5 * _cross(q, np.roll(q, -1, axis=1)).sum(axis=1)
+    Hk, ND = _normal_terms(P, m, nv, S, np.einsum("ca,ca->c", S, nv))
+    B = Hk[:, None, None] + ND[:, None, :] + ND.transpose(0, 1, 3, 2)[:, :, None]
+    sk = 0.5 * _skew(nv)[:, None]                                    # (n, 1, 3, 3)
     a = np.arange(k)
-    mask = np.ones((n_c, k), dtype=bool)
-    nxt = np.broadcast_to((a + 1) % k, (n_c, k))
-    prv = np.broadcast_to((a - 1) % k, (n_c, k))
-    return _padded_area_hessian(P, mask, nxt, prv)
-
-
-def _padded_area_hessian(P, mask, nxt, prv):
-    """:func:`area_hessian_blocks` for cells padded to ``kmax`` corners.
-
-    Parameters
-    ----------
-    P : ndarray of shape (C, kmax, 3)
-        Corner positions; padded slots hold any finite position.
-    mask : ndarray of bool, shape (C, kmax)
-    nxt, prv : ndarray of int, shape (C, kmax)
-        Next / previous corner within each cell (padded slots: themselves).
-
-    Returns
-    -------
-    ndarray of shape (C, kmax, kmax, 3, 3)
-        Exact for the real corners; padded rows/columns arbitrary.
-    """
-    C, kmax, _ = P.shape
-    ci = np.arange(C)[:, None]
-    k = mask.sum(axis=1).astype(float)
-    m = (P * mask[:, :, None]).sum(axis=1) / k[:, None]
-    rho = np.sqrt(np.einsum("ca,ca->c", m, m))
-    nv = m / rho[:, None]
-    q = (P - P[:, :1]) * mask[:, :, None]
-    S = 0.5 * _cross(q, q[ci, nxt]).sum(axis=1)
-    sn = np.einsum("ca,ca->c", S, nv)
-    eye = np.eye(3)
-    nn = nv[:, :, None] * nv[:, None, :]
-    Hn = -(S[:, :, None] * nv[:, None, :] + nv[:, :, None] * S[:, None, :]
-           + sn[:, None, None] * (eye - 3 * nn)) / (rho ** 2)[:, None, None]
-    N = (eye - nn) / rho[:, None, None]
-    w = P[ci, nxt] - P[ci, prv]
-    ND = (-0.5 / k)[:, None, None, None] * np.matmul(N[:, None], _skew(w))   # N D_b / k
-    B = np.empty((C, kmax, kmax, 3, 3))
-    B[...] = (Hn / (k ** 2)[:, None, None])[:, None, None]
-    B += ND[:, None, :]
-    B += ND.transpose(0, 1, 3, 2)[:, :, None]
-    sk = 0.5 * _skew(nv)[:, None]                                    # (C, 1, 3, 3)
-    ai = np.arange(kmax)[None, :]
-    B[ci, ai, nxt] -= sk
-    B[ci, nxt, ai] += sk
+    B[:, a, (a + 1) % k] -= sk
+    B[:, (a + 1) % k, a] += sk
     return B
 
 
