@@ -5,6 +5,9 @@ import pytest
 import xarray as xr
 
 from vertexpulse.errors import TissueError
+from vertexpulse.physics import VertexEnergy
+from vertexpulse.space import sphere_geometry
+from vertexpulse.tissue import spherical_cap_tissue
 from vertexpulse.paper import (
     KILLIFISH_A_BAR,
     KILLIFISH_BORDER_CELLS,
@@ -124,6 +127,42 @@ def test_synthetic_geometry():
     side = np.linalg.norm(p0[1] - p0[0]) * 2 + np.linalg.norm(p0[2] - p0[1])
     np.testing.assert_allclose(perims[0, 0], side, rtol=1e-13)
     np.testing.assert_array_equal(tr.inner_cells, [2, 3, 4, 5])
+
+
+def test_fan_areas_perimeters_are_the_sphere_geometry():
+    """The tracks' areas and perimeters are the sphere space's (the model's own measure), and
+    both definitions match a cell-by-cell computation of the fan triangles."""
+    cap = spherical_cap_tissue(40, radius=50.0, cap_angle=0.8, seed=1)
+    topo = cap.topology
+    off = topo.cell_offsets
+    cells = [topo.corner_vertex[a:b] for a, b in zip(off[:-1], off[1:])]
+    rng = np.random.default_rng(3)
+    positions = np.stack([cap.vertices + s * rng.standard_normal(cap.vertices.shape)
+                          for s in (0.0, 0.3, 1.0)])
+    areas, perims = fan_areas_perimeters(positions, cells)
+    fan, fan_perims = fan_areas_perimeters(positions, cells, definition="fan")
+    energy = VertexEnergy(cap, K_A=1.0, K_P=1.0, J=0.0)
+    for f, x in enumerate(positions):
+        g = sphere_geometry(x[topo.corner_vertex], topo)
+        np.testing.assert_array_equal(areas[f], g.area)
+        np.testing.assert_array_equal(perims[f], g.perimeter)
+        np.testing.assert_array_equal(fan_perims[f], g.perimeter)
+        st = energy.evaluate(x, g.area, g.perimeter)
+        np.testing.assert_array_equal(st.geometry.area, areas[f])
+        np.testing.assert_array_equal(st.geometry.perimeter, perims[f])
+        for c, cyc in enumerate(cells):
+            p = x[cyc]
+            n = p.mean(axis=0) / np.linalg.norm(p.mean(axis=0))
+            tri = [0.5 * np.cross(p[i] - p[0], p[i + 1] - p[0]) for i in range(1, len(p) - 1)]
+            assert areas[f, c] == pytest.approx(sum(np.dot(t, n) for t in tri), rel=1e-13)
+            assert fan[f, c] == pytest.approx(sum(np.linalg.norm(t) for t in tri), rel=1e-13)
+            chords = np.linalg.norm(np.roll(p, -1, axis=0) - p, axis=1).sum()
+            assert perims[f, c] == pytest.approx(chords, rel=1e-13)
+    assert np.all(areas <= fan * (1 + 1e-13))
+    single = fan_areas_perimeters(positions[1], cells)
+    np.testing.assert_array_equal(single[0], areas[1])
+    with pytest.raises(ValueError, match="definition"):
+        fan_areas_perimeters(positions, cells, definition="flat")
 
 
 def _err(match, *args, **kw):

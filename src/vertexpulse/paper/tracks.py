@@ -65,6 +65,8 @@ import xarray as xr
 
 from vertexpulse.errors import TissueError
 from vertexpulse.io.formats import atomic_path
+from vertexpulse.mesh.topology import Topology
+from vertexpulse.space.sphere import fan_vector_areas, sphere_geometry
 
 __all__ = [
     "TrackedTissue", "load_killifish", "read_pulse_table", "read_tracks", "write_tracks",
@@ -103,31 +105,9 @@ PULSE_AREA_FILE = "pulso.txt"
 # ================================================================================================
 # geometry (vectorised over frames)
 # ================================================================================================
-def _cell_index(cells, n_vertices):
-    """Flat index arrays for fan triangles and edges of every cell."""
-    sizes = np.array([len(c) for c in cells], dtype=np.int64)
-    flat = np.concatenate([np.asarray(c, dtype=np.int64) for c in cells]) if cells else \
-        np.zeros(0, np.int64)
-    first = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
-    cell_of = np.repeat(np.arange(len(cells)), sizes)
-    local = np.arange(len(flat)) - first[cell_of]
-    nxt = flat[first[cell_of] + (local + 1) % sizes[cell_of]]
-    tri = (local >= 1) & (local <= sizes[cell_of] - 2)
-    return {"sizes": sizes, "flat": flat, "cell_of": cell_of, "next": nxt,
-            "tri_cell": cell_of[tri], "tri_a": flat[first[cell_of[tri]]], "tri_b": flat[tri],
-            "tri_c": nxt[tri]}
-
-
-def _sum_by_cell(values, index, n_cells):
-    """Sum (F, N) values over the N items of each cell -> (F, C)."""
-    out = np.zeros(values.shape[:-1] + (n_cells,))
-    for f in range(values.shape[0]):
-        out[f] = np.bincount(index, weights=values[f], minlength=n_cells)
-    return out
-
-
 def fan_areas_perimeters(positions, cells, *, definition="projected"):
-    """Cell areas and perimeters of vertex positions on a sphere.
+    """Cell areas and perimeters of vertex positions on a sphere, from the sphere space's
+    geometry (:func:`~vertexpulse.space.sphere_geometry`, the model's own measure).
 
     Parameters
     ----------
@@ -135,40 +115,43 @@ def fan_areas_perimeters(positions, cells, *, definition="projected"):
     cells : list of int arrays
         Vertex cycles; the fan starts at each cell's first vertex.
     definition : {"projected", "fan"}
-        ``"projected"`` (the data README's definition): the signed area of the fan of triangles
-        ``(v0, v_k, v_{k+1})`` from the cell's first vertex, projected on the unit vector through
-        the cell's vertex centroid (positive for a counter-clockwise cell seen from outside). It
-        reproduces the killifish files of frames 2..56 (``K_dat_exp_cel.txt``, K >= 1) to ~2e-9
-        relative for the inner cells. ``"fan"``: the sum of the unsigned triangle areas of that
-        fan, unprojected; this is what the frame-1 files (``APinicial_m_3.txt``,
-        ``0_dat_exp_cel.txt``) hold, reproduced to ~2e-10 relative (``"projected"`` is up to
-        0.36 % below them at frame 1).
+        ``"projected"`` (the data README's definition, and the sphere space's area ``n . S``):
+        the signed area of the fan of triangles ``(v0, v_k, v_{k+1})`` from the cell's first
+        vertex, projected on the unit vector ``n`` through the cell's vertex centroid (positive
+        for a counter-clockwise cell seen from outside). It reproduces the killifish files of
+        frames 2..56 (``K_dat_exp_cel.txt``, K >= 1) to ~2e-9 relative for the inner cells.
+        ``"fan"``: the sum of the unsigned areas of that fan's triangles
+        (:func:`~vertexpulse.space.fan_vector_areas`), unprojected; this is what the frame-1
+        files (``APinicial_m_3.txt``, ``0_dat_exp_cel.txt``) hold, reproduced to ~2e-10
+        relative (``"projected"`` is up to 0.36 % below them at frame 1).
 
     Returns
     -------
     areas, perimeters : ndarray, shape (F, C) (or (C,) for a single frame)
         Perimeters are sums of straight (chord) edge lengths.
     """
+    if definition not in ("projected", "fan"):
+        raise ValueError(f"definition must be 'projected' or 'fan', got {definition!r}")
     x = np.asarray(positions, dtype=float)
     single = x.ndim == 2
     if single:
         x = x[None]
-    n_cells = len(cells)
-    ix = _cell_index(cells, x.shape[1])
-    a = x[:, ix["tri_a"]]
-    cross = np.cross(x[:, ix["tri_b"]] - a, x[:, ix["tri_c"]] - a)
-    if definition == "fan":
-        tri_area = 0.5 * np.linalg.norm(cross, axis=-1)
-    elif definition == "projected":
-        centre = np.stack([_sum_by_cell(x[:, ix["flat"], k], ix["cell_of"], n_cells)
-                           for k in range(3)], axis=-1) / ix["sizes"][:, None]
-        unit = centre / np.linalg.norm(centre, axis=-1, keepdims=True)
-        tri_area = 0.5 * np.einsum("ftk,ftk->ft", cross, unit[:, ix["tri_cell"]])
-    else:
-        raise ValueError(f"definition must be 'projected' or 'fan', got {definition!r}")
-    areas = _sum_by_cell(tri_area, ix["tri_cell"], n_cells)
-    lengths = np.linalg.norm(x[:, ix["next"]] - x[:, ix["flat"]], axis=-1)
-    perimeters = _sum_by_cell(lengths, ix["cell_of"], n_cells)
+    topo = Topology.from_cells(x.shape[1], cells)
+    starts = topo.cell_offsets[:-1]
+    areas = np.empty((x.shape[0], topo.n_cells))
+    perimeters = np.empty_like(areas)
+    for f, frame in enumerate(x):
+        p = frame[topo.corner_vertex]
+        # tracked vertices may coincide (killifish frame 19, vertices 1 and 2): the unit edge
+        # vectors and derivatives are then undefined, but areas and perimeters are not
+        with np.errstate(invalid="ignore", divide="ignore"):
+            g = sphere_geometry(p, topo)
+        perimeters[f] = g.perimeter
+        if definition == "projected":
+            areas[f] = g.area
+        else:
+            areas[f] = np.add.reduceat(np.linalg.norm(fan_vector_areas(p, topo), axis=-1),
+                                       starts)
     if single:
         return areas[0], perimeters[0]
     return areas, perimeters
