@@ -1,6 +1,7 @@
-"""Numbers from vertexpulse.sphere: geometry, exact gradient and exact Hessian (through the
-normal) against central finite differences, rotation invariance, the planar limit R -> inf,
-tangent-plane anisotropy and the synthetic spherical-cap builder."""
+"""Numbers from the sphere space: geometry, the one VertexEnergy's exact gradient and exact Hessian
+(through the normal) against central finite differences, rotation invariance, the planar limit
+R -> inf, the same energy on plane, periodic box and sphere, tangent-plane anisotropy and the
+synthetic spherical-cap builder."""
 
 from __future__ import annotations
 
@@ -10,7 +11,8 @@ import pytest
 from vertexpulse.tissue import builders
 from vertexpulse.physics import VertexEnergy
 from vertexpulse.errors import TissueError
-from vertexpulse.space import Sphere, area_hessian_blocks, sphere_geometry, tangent_plane_corners
+from vertexpulse.space import (Sphere, area_hessian_blocks, polygon_geometry, sphere_geometry,
+                               tangent_plane_corners)
 from vertexpulse.physics import anisotropy
 from vertexpulse.tissue import spherical_cap_tissue
 from vertexpulse.tissue import Tissue
@@ -249,6 +251,64 @@ def test_planar_limit_energy_and_gradient():
     assert de[0] < 5e-2 and dg[0] < 1e-1
     assert de[1] < de[0] / 50 and de[2] < de[1] / 50
     assert dg[1] < dg[0] / 50 and dg[2] < dg[1] / 50
+
+
+# -- one energy, three spaces --------------------------------------------------------------------
+def test_periodic_box_is_the_plane_of_its_corners():
+    """The same VertexEnergy on a periodic box and on the open patch of its unwrapped corners
+    (every corner its own vertex, line tension J/2 per corner as on the shared edges): the same
+    energy, and gradient and Hessian pulled back through the corner -> vertex map."""
+    box = builders.regular_tissue(4, 6, seed=1)
+    topo = box.topology
+    r = box.vertices + 0.03 * np.random.default_rng(2).standard_normal(box.vertices.shape)
+    p = box.corner_positions(r)
+    off = topo.cell_offsets
+    patch = Tissue.from_cells(p, [np.arange(a, b) for a, b in zip(off[:-1], off[1:])])
+    assert box.space.periodic and not patch.space.periodic
+    eb = VertexEnergy(box, K_A=1.3, K_P=0.5, J=0.4)
+    ep = VertexEnergy(patch, K_A=1.3, K_P=0.5, J=0.4)
+    np.testing.assert_array_equal(eb.line_tension, 0.2)        # every edge of the box is shared
+    ep.line_tension = np.full(topo.n_corners, 0.2)
+    g = polygon_geometry(p, topo)
+    A0, P0 = 0.9 * g.area, 1.1 * g.perimeter
+    sb, sp = eb.evaluate(r, A0, P0), ep.evaluate(p, A0, P0)
+    assert sb.energy == pytest.approx(sp.energy, rel=1e-14)
+    dof = (2 * topo.corner_vertex[:, None] + np.arange(2)).ravel()
+    pull = np.zeros((p.size, r.size))
+    pull[np.arange(p.size), dof] = 1.0
+    np.testing.assert_allclose(pull.T @ sp.gradient.ravel(), sb.gradient.ravel(), rtol=0,
+                               atol=1e-13 * np.abs(sb.gradient).max())
+    Hb, Hp = eb.hessian(r, A0, P0).toarray(), ep.hessian(p, A0, P0).toarray()
+    np.testing.assert_allclose(pull.T @ Hp @ pull, Hb, rtol=0, atol=1e-13 * np.abs(Hb).max())
+
+
+def test_flat_tissue_far_from_the_centre_is_planar():
+    """The same VertexEnergy on the sphere's space, for a flat tissue in the plane z = R: the
+    normals tend to z as 1/R, so energy, tangent gradient and the tangent block of the Hessian
+    tend to the planar ones as 1/R^2; the Hessian stays exactly symmetric."""
+    flat = _flower()
+    V, C = flat.n_vertices, flat.n_cells
+    A0, P0 = np.full(C, 2.2), np.full(C, 5.0)
+    ve = VertexEnergy(flat, K_A=1.0, K_P=0.5, J=0.3)
+    st0 = ve.evaluate(flat.vertices, A0, P0)
+    H0 = ve.hessian(flat.vertices, A0, P0).toarray()
+    xy = (3 * np.arange(V)[:, None] + np.arange(2)).ravel()
+    errors = []
+    for R in (1e2, 1e3, 1e4):
+        v = np.column_stack([flat.vertices, np.full(V, R)])
+        e = VertexEnergy(Tissue(flat.topology, v, Sphere(R)), K_A=1.0, K_P=0.5, J=0.3)
+        st = e.evaluate(v, A0, P0)
+        H = e.hessian(v, A0, P0).toarray()
+        assert np.abs(H - H.T).max() <= 1e-14 * np.abs(H).max()
+        errors.append((abs(st.energy / st0.energy - 1), max_rel(st.gradient[:, :2], st0.gradient),
+                       max_rel(H[np.ix_(xy, xy)], H0)))
+    errors = np.array(errors)
+    assert (errors[0] < 1e-3).all()
+    np.testing.assert_allclose(errors[1:] / errors[:-1], 1e-2, rtol=0.05)     # order 1/R^2
+
+
+def max_rel(a, b):
+    return float(np.abs(a - b).max() / np.abs(b).max())
 
 
 # -- anisotropy -----------------------------------------------------------------------------------
