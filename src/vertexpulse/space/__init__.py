@@ -1,5 +1,6 @@
 """The spaces a tissue lives in (plane, periodic box, sphere): corner positions, areas,
-perimeters, normals and tangent planes, with their exact first and second derivatives."""
+perimeters, normals and tangent planes, with their exact first and second derivatives; the
+interface the one energy is written over is :class:`Space` (:mod:`vertexpulse.space.base`)."""
 
 from vertexpulse.space.base import Space
 from vertexpulse.space.plane import Plane, PeriodicBox
@@ -19,6 +20,7 @@ from vertexpulse.space.sphere import (
     SphereGeometry,
     sphere_geometry,
     area_hessian_blocks,
+    fan_vector_areas,
     tangent_frames,
     tangent_plane_corners,
 )
@@ -40,6 +42,7 @@ __all__ = [
     "SphereGeometry",
     "sphere_geometry",
     "area_hessian_blocks",
+    "fan_vector_areas",
     "tangent_frames",
     "tangent_plane_corners",
 ]

@@ -37,6 +37,11 @@ with ``D_i = dS/dp_i = -1/2 [w_i]_x``; ``H_n[S] = d^2 (S . m/|m|) / dm^2 =
 corners: ``-1/2 [n]_x`` at ``(a, a+1)`` and ``+1/2 [n]_x`` at ``(a+1, a)`` (the planar
 ``1/2 [[0, 1], [-1, 0]]`` when ``n = z``). All three terms are verified against finite
 differences in ``tests/test_sphere.py``.
+
+For :class:`~vertexpulse.physics.VertexEnergy` (interface in :mod:`vertexpulse.space.base`) the
+last term is the area coupling of consecutive corners (:meth:`Sphere.area_coupling`), folded
+into the energy's local Hessian terms as the plane's is, and the first two, which couple every
+pair of corners through the normal, are added by :meth:`Sphere.add_area_curvature`.
 """
 
 from __future__ import annotations

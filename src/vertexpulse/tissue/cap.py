@@ -85,13 +85,13 @@ def spherical_cap_tissue(n_cells: int = 40, radius: float = 1.0, cap_angle: floa
         cyc = cyc[keep]
         if len(cyc) < 3:
             continue
-        P = rep[cyc]
-        S = 0.5 * np.cross(P - P[0], np.roll(P, -1, axis=0) - P[0]).sum(axis=0)
-        if np.dot(S, P.mean(axis=0)) < 0:
-            cyc = cyc[::-1]
         cells.append(cyc)
     if not cells:
         raise TissueError("no cell of the spherical cap survived; raise n_cells or cap_angle")
+    # counter-clockwise seen from outside: a positive sphere area n . S
+    topo = Topology.from_cells(len(rep), cells)
+    area = sphere_geometry(rep[topo.corner_vertex], topo).area
+    cells = [cyc[::-1] if a < 0 else cyc for cyc, a in zip(cells, area)]
     used = np.unique(np.concatenate(cells))
     remap = -np.ones(len(rep), dtype=np.int64)
     remap[used] = np.arange(len(used))
