@@ -89,10 +89,11 @@ def kernels(n_cells: int, pkg: SimpleNamespace) -> tuple[int, int, dict]:
     data_out = np.empty(asm.nnz)
     jac_out = np.empty(model.assembler.nnz)
     rhs_out = np.empty(model.layout.size)
+    seg = model.switches(0.0, 0.0)
     fns = {"force": lambda: energy.evaluate(r, A0, P0),
            "jac": lambda: asm.data(energy.hessian_values(state), data_out),
-           "rhs": lambda: model.rhs(0.0, y, rhs_out),
-           "jacobian": lambda: model.jacobian(0.0, y, jac_out)}
+           "rhs": lambda: model.rhs(0.0, y, seg, rhs_out),
+           "jacobian": lambda: model.jacobian(0.0, y, seg, jac_out)}
     return tissue.n_cells, tissue.n_vertices, fns
 
 

@@ -225,17 +225,17 @@ def test_jacobian_of_full_rhs_against_finite_differences():
     pr = Protocol(t_final=3.0, t_relax=0.0, nu_A=0.7, nu_P=0.3, m_A=0.1,
                   pulses=(Pulse(3, "P", 0.0, 2.0, 0.3),))
     m = VertexModel(t, VertexEnergy(t, 1.0, 0.5, 0.1), pr)
-    y = m.begin_segment(0.0, 1.0, m.initial_state())
+    seg, y = m.segment(0.0, 1.0, m.initial_state())
     rng = np.random.default_rng(0)
     y = y + 0.02 * rng.standard_normal(y.size)
-    jac = m.jacobian_matrix(0.3, y).toarray()
+    jac = m.jacobian_matrix(0.3, y, seg).toarray()
     h = 1e-6
     fd = np.empty_like(jac)
     for i in range(y.size):
         yp, ym = y.copy(), y.copy()
         yp[i] += h
         ym[i] -= h
-        fd[:, i] = (m.rhs(0.3, yp) - m.rhs(0.3, ym)) / (2 * h)
+        fd[:, i] = (m.rhs(0.3, yp, seg) - m.rhs(0.3, ym, seg)) / (2 * h)
     assert np.abs(fd - jac).max() / np.abs(jac).max() < 1e-6
     assert np.count_nonzero(jac[m.jacobian_pattern.toarray() == 0]) == 0
 
@@ -272,9 +272,9 @@ def test_prescribed_vertices_follow_their_frames_and_free_ones_match_an_independ
     y = m.initial_state()
     ref = [y[:12].copy()]
     for a, b in zip([0.0, 0.5, 1.0], [0.5, 1.0, 2.5]):
-        y = m.begin_segment(a, b, y)
+        seg, y = m.segment(a, b, y)
         ts = times[(times > a) & (times <= b)]
-        sol = solve_ivp(lambda t, z: m.rhs(t, z), (a, b), y, method="DOP853", rtol=1e-12,
+        sol = solve_ivp(lambda t, z: m.rhs(t, z, seg), (a, b), y, method="DOP853", rtol=1e-12,
                         atol=1e-12, t_eval=ts)
         ref.extend(sol.y.T)
         y = sol.y[:, -1]
@@ -297,12 +297,14 @@ def test_matrix_free_jtimes_equals_the_assembled_jacobian(with_refs):
                               np.stack([base.vertices[border], 1.1 * base.vertices[border]]))
     m = VertexModel(tissue, VertexEnergy(tissue, 1.0, 0.6, 0.08), pr, motion=motion)
     rng = np.random.default_rng(3)
-    y = m.begin_segment(0.0, 1.0, m.initial_state()) + 0.03 * rng.standard_normal(m.layout.size)
-    jac = m.jacobian_matrix(0.4, y)
+    seg, y = m.segment(0.0, 1.0, m.initial_state())
+    y = y + 0.03 * rng.standard_normal(m.layout.size)
+    jac = m.jacobian_matrix(0.4, y, seg)
+    jv = m.jtimes_setup(0.4, y, seg)
     for _ in range(3):
         v = rng.standard_normal(y.size)
-        m.jtimes_setup(0.4, y)
-        np.testing.assert_allclose(m.jtimes(v), jac @ v, rtol=0, atol=1e-13 * np.abs(jac @ v).max())
+        np.testing.assert_allclose(m.jtimes(jv, v), jac @ v, rtol=0,
+                                   atol=1e-13 * np.abs(jac @ v).max())
 
 
 def test_exact_and_difference_quotient_jtimes_agree(small):

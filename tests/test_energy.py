@@ -268,7 +268,7 @@ def test_model_jacobian_with_prescribed_border_against_finite_differences(tissue
     en = make_energy(t, "per-cell")
     A0, P0 = references(t)
     m = VertexModel(t, en, pr, A0_init=A0, P0_init=P0)
-    y = m.begin_segment(0.0, 1.0, m.initial_state())
+    _, y = m.segment(0.0, 1.0, m.initial_state())
     y = y + 0.02 * np.random.default_rng(2).standard_normal(y.size)
     jac = m.jacobian_matrix(0.5, y).toarray()
     h = 1e-6

@@ -1,4 +1,5 @@
-"""Numbers from vertexpulse.sphere_model and the constrained solvers: the exact DAE iteration matrix
+"""Numbers from the sphere constraint of the one model (vertexpulse.model.constraint) and the
+constrained solvers: the exact DAE iteration matrix
 against central differences, consistent initial values, the ODE against the DAE, drift off
 ``|r| = R`` (Baumgarte decay included), energy decrease without activity, convergence of projected
 Euler / CVODE / IDA to one trajectory, the planar limit R -> inf, clear errors for bad
@@ -22,9 +23,7 @@ from vertexpulse.io import read_dataset, write_dataset
 from vertexpulse.model import VertexModel
 from vertexpulse.solve import SolverOptions
 from vertexpulse.space import Sphere
-from vertexpulse.physics import SphereEnergy
 from vertexpulse.tissue import spherical_cap_tissue
-from vertexpulse.model import SphereModel
 from vertexpulse.tissue import Tissue
 
 SQRT3 = np.sqrt(3.0)
@@ -50,13 +49,14 @@ def cap():
 
 @pytest.fixture(scope="module")
 def energy(cap):
-    return SphereEnergy(cap, K_A=1.0, K_P=1.0, J=0.0)
+    return VertexEnergy(cap, K_A=1.0, K_P=1.0, J=0.0)
 
 
 def radial_drift(tr):
     """Per output, the largest ``| |r_i| - R | / R`` over the free vertices, shape (T,)."""
     r = np.linalg.norm(tr.positions[:, tr.model.tissue.free], axis=2)
-    return np.abs(r - tr.model.radius).max(axis=1) / tr.model.radius
+    R = tr.model.constraint.radius
+    return np.abs(r - R).max(axis=1) / R
 
 
 def perturbed_state(model, eps=0.05, seed=3):
@@ -74,38 +74,39 @@ def perturbed_state(model, eps=0.05, seed=3):
 # -- 1. DAE residual, iteration matrix, consistent state, ODE ------------------------------------
 @pytest.fixture(scope="module")
 def off_sphere(cap, energy):
-    """A model with A0 and P0 evolving under pulses, plasticity and expansion, Baumgarte rate 7,
-    inside a pulse segment, at a state pushed off the sphere (1e-2 noise) with A0, P0 off their
-    initial values."""
+    """A model with A0 and P0 evolving under pulses, plasticity and expansion, the switches of a
+    pulse segment with Baumgarte rate 7, and a state pushed off the sphere (1e-2 noise) with A0,
+    P0 off their initial values."""
     pr = Protocol(t_final=1.0, nu_A=0.5, nu_P=0.3, m_A=0.05, m_P=0.02,
                   pulses=(Pulse(2, "A", 0.0, 1.0, 0.3), Pulse(3, "P", 0.0, 1.0, 0.3)))
-    m = SphereModel(cap, SphereEnergy(cap, K_A=1.0, K_P=0.7, J=0.2), pr)
-    m.stabilisation = 7.0
-    y = m.begin_segment(0.0, 0.3, m.initial_state())
+    m = VertexModel(cap, VertexEnergy(cap, K_A=1.0, K_P=0.7, J=0.2), pr)
+    assert m.constrained and m.constraint.radius == R_CAP
+    seg, y = m.segment(0.0, 0.3, m.initial_state(), stabilisation=7.0)
     lay = m.layout
     rng = np.random.default_rng(0)
     y[lay.positions] += 1e-2 * rng.standard_normal(lay.positions.stop)
     y[lay.A0] *= 0.95
     y[lay.P0] *= 1.05
     assert m.drift(y) > 1e-3
-    return m, 0.13, y
+    return m, seg, 0.13, y
 
 
 def test_residual_jacobian_matches_central_differences(off_sphere):
-    m, t, y = off_sphere
+    m, seg, t, y = off_sphere
     dl = m.dae_layout
     assert dl.size == m.layout.size + len(m.tissue.free)
-    Y, Yp = m.consistent_state(t, y)
+    Y, Yp, _ = m.consistent_state(t, y, seg)
     rng = np.random.default_rng(1)
     Y = Y + 1e-2 * rng.standard_normal(dl.size)            # not consistent any more
     Yp = Yp + 1e-1 * rng.standard_normal(dl.size)
     cj, h = 3.7, 1e-6
-    J = m.residual_jacobian_matrix(t, Y, Yp, cj).toarray()
+    J = m.residual_jacobian_matrix(t, Y, Yp, cj, seg).toarray()
     fd = np.empty_like(J)
     for k in range(dl.size):
         e = np.zeros(dl.size)
         e[k] = h
-        fd[:, k] = (m.residual(t, Y + e, Yp + cj * e) - m.residual(t, Y - e, Yp - cj * e)) / (2 * h)
+        fd[:, k] = (m.residual(t, Y + e, Yp + cj * e, seg)
+                    - m.residual(t, Y - e, Yp - cj * e, seg)) / (2 * h)
     # measured: max |J - FD| = 2e-9 against max |J| = 13 (FD round-off ~ eps / h)
     assert np.abs(J - fd).max() <= 1e-7 * np.abs(J).max()
     # every nonzero of the true Jacobian is inside the assembled pattern (measured: exactly 0)
@@ -118,9 +119,10 @@ def test_residual_jacobian_matches_central_differences(off_sphere):
 
 
 def test_consistent_state_zeroes_the_residual(off_sphere):
-    m, t, y = off_sphere
-    Y, Yp = m.consistent_state(t, y)
-    F = m.residual(t, Y, Yp)
+    m, seg, t, y = off_sphere
+    Y, Yp, n_evals = m.consistent_state(t, y, seg)
+    assert n_evals == 2
+    F = m.residual(t, Y, Yp, seg)
     # measured: 6e-17
     assert np.abs(F).max() <= 1e-12
     # the multipliers are not trivial and the algebraic equation carries the Baumgarte term
@@ -133,17 +135,18 @@ def test_consistent_state_zeroes_the_residual(off_sphere):
 def test_ode_rhs_is_the_dae_velocity(off_sphere):
     """r_i . rdot_i = -gamma/2 (|r_i|^2 - R^2) and the tangential part of rdot is -grad E
     projected; the ODE rhs equals IDA's consistent r'."""
-    m, t, y = off_sphere
+    m, seg, t, y = off_sphere
     lay = m.layout
-    f = m.rhs(t, y)
+    f = m.rhs(t, y, seg)
     r = y[lay.positions].reshape(-1, 3)
     v = f[lay.positions].reshape(-1, 3)
     rr = np.einsum("ia,ia->i", r, r)
-    target = -0.5 * m.stabilisation * (rr - m.radius ** 2)
+    assert seg.stabilisation == 7.0
+    target = -0.5 * seg.stabilisation * (rr - R_CAP ** 2)
     assert np.abs(target).max() > 1e-2                      # off the sphere indeed
     # measured: 6e-17
     assert np.abs(np.einsum("ia,ia->i", r, v) - target).max() <= 1e-12
-    grad = m.energy.gradient(m.positions(t, y), *m.references(y))[m.tissue.free]
+    grad = m.energy.gradient(m.positions(t, y), *m.references(y, seg))[m.tissue.free]
     n = r / np.sqrt(rr)[:, None]
 
     def tangential(w):
@@ -151,24 +154,21 @@ def test_ode_rhs_is_the_dae_velocity(off_sphere):
 
     np.testing.assert_allclose(tangential(v), -tangential(grad), rtol=0,
                                atol=1e-12 * np.abs(grad).max())
-    # A0/P0 rates are the planar ones, untouched by the constraint
-    plain = VertexModel.rhs(m, t, y)
-    np.testing.assert_array_equal(f[lay.positions.stop:], plain[lay.positions.stop:])
-    _, Yp = m.consistent_state(t, y)
+    # A0/P0 rates are the unconstrained ones, untouched by the constraint: minus the DAE
+    # residual at Y' = 0 on those rows
+    Y, Yp, _ = m.consistent_state(t, y, seg)
+    F0 = m.residual(t, Y, np.zeros_like(Yp), seg)
+    np.testing.assert_array_equal(f[lay.positions.stop:], -F0[lay.positions.stop:lay.size])
     np.testing.assert_array_equal(Yp[:lay.size], f)
-    # without stabilisation the velocity is exactly tangential
-    m.stabilisation = 0.0
-    try:
-        v0 = m.rhs(t, y)[lay.positions].reshape(-1, 3)
-    finally:
-        m.stabilisation = 7.0
+    # without stabilisation (the default switches) the velocity is exactly tangential
+    v0 = m.rhs(t, y, m.segment(0.0, 0.3, y)[0])[lay.positions].reshape(-1, 3)
     assert np.abs(np.einsum("ia,ia->i", r, v0)).max() <= 1e-12 * R_CAP * np.abs(v0).max()
 
 
 # -- 2. drift off the sphere ----------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def pulse_model(cap, energy):
-    return SphereModel(cap, energy, PULSES)
+    return VertexModel(cap, energy, PULSES)
 
 
 def test_ida_stabilised_drift_bounded_and_shrinks_with_rtol(pulse_model):
@@ -246,7 +246,7 @@ def test_projected_outputs_are_on_the_sphere(pulse_model, opt, min_drift):
 def test_energy_decreases_monotonically_without_activity(cap, energy, opt):
     """Measured (IDA and Euler alike): E falls from 0.184 to 0.0014 by t = 2, every output step
     by at least 5e-5."""
-    m = SphereModel(cap, energy, Protocol(t_final=2.0))
+    m = VertexModel(cap, energy, Protocol(t_final=2.0))
     y0 = perturbed_state(m)
     assert m.drift(y0) <= 1e-15
     tr = integrate(m, opt, np.linspace(0, 2, 41), y0=y0)
@@ -261,7 +261,7 @@ def test_energy_decreases_monotonically_without_activity(cap, energy, opt):
 # -- 4. convergence to one trajectory -------------------------------------------------------------
 @pytest.fixture(scope="module")
 def convergence(cap, energy):
-    m = SphereModel(cap, energy, PULSES_1)
+    m = VertexModel(cap, energy, PULSES_1)
     y0 = perturbed_state(m)
     outs = np.linspace(0, 1, 11)
     # gamma = 0 and projection at restarts: robust at tight tolerance (measured 488 steps; the
@@ -338,7 +338,7 @@ def test_planar_limit_of_the_sphere_dynamics(planar_patch):
     for R in (1e2, 1e3, 1e4):
         v3 = np.column_stack([x, np.sqrt(R * R - np.einsum("ia,ia->i", x, x))])
         st = Tissue(flat.topology, v3, Sphere(R), flat.prescribed)
-        sm = SphereModel(st, SphereEnergy(st, **moduli), pr)
+        sm = VertexModel(st, VertexEnergy(st, **moduli), pr)
         # constraint = "project": at R = 1e4 and atol 1e-10 the stabilised DAE takes 96011 steps
         # (23 s) and is 200x less accurate: the round-off gamma eps / 2 ~ 1e-14 of the multipliers
         # from gamma (|r|^2 - R^2) / 2 reaches their atol = atol / R = 1e-14; gamma = 0 does not
@@ -375,10 +375,17 @@ def test_cvode_with_an_assembled_jacobian_on_the_sphere_fails_clearly(pulse_mode
     assert len(tr.times) == 1
 
 
-def test_sphere_model_on_a_planar_tissue_is_a_type_error():
+def test_planar_model_has_no_constraint_and_no_dae_form():
     flat = builders.flower()
-    with pytest.raises(TypeError, match="Sphere"):
-        SphereModel(flat, VertexEnergy(flat), Protocol(t_final=1.0))
+    m = VertexModel(flat, VertexEnergy(flat), Protocol(t_final=1.0))
+    assert m.constraint is None and not m.constrained and m.dae_layout is None
+    assert m.drift(m.initial_state()) == 0.0
+    np.testing.assert_array_equal(m.project(m.initial_state()), m.initial_state())
+    seg, y = m.segment(0.0, 1.0, m.initial_state())
+    with pytest.raises(TypeError, match="constrained model"):
+        m.consistent_state(0.0, y, seg)
+    with pytest.raises(TypeError, match="constrained model"):
+        m.residual(0.0, y, y, seg)
 
 
 # -- 7. the dataset of a sphere run ---------------------------------------------------------------

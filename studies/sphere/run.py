@@ -36,33 +36,13 @@ from vertexpulse import io
 from vertexpulse.physics import Protocol, Pulse
 from vertexpulse.solve import integrate
 from vertexpulse.solve import SolverOptions
-from vertexpulse.physics import SphereEnergy
+from vertexpulse.physics import VertexEnergy
 from vertexpulse.space import sphere_geometry
 from vertexpulse.tissue import spherical_cap_tissue
-from vertexpulse.model import SphereModel
+from vertexpulse.model import VertexModel
 
 HERE = Path(__file__).resolve().parent
 METHODS = ("ida-stabilise", "ida-project", "cvode-bdf", "cvode-adams", "euler")
-
-
-class ProbeModel(SphereModel):
-    """A :class:`SphereModel` that logs, at every accepted step, the time and the drift the solver
-    measured before any projection (the solvers call :meth:`drift` on the accepted state and the
-    driver then calls :meth:`quick_check` with the step's time). Costs one float per step."""
-
-    def __init__(self, *args, **kwargs):
-        super().__init__(*args, **kwargs)
-        self._last_drift = 0.0
-        self.step_log: list[tuple[float, float]] = []
-
-    def drift(self, y):
-        self._last_drift = SphereModel.drift(self, y)
-        return self._last_drift
-
-    def quick_check(self, t, y, min_edge):
-        self.step_log.append((float(t), self._last_drift))
-        self._last_drift = 0.0
-        return super().quick_check(t, y, min_edge)
 
 
 def build_model(cfg, quick):
@@ -82,8 +62,8 @@ def build_model(cfg, quick):
     protocol = Protocol(t_final=pc["t_final"], nu_A=pc["nu_A"], nu_P=pc["nu_P"], m_A=pc["m_A"],
                         m_P=pc["m_P"], pulses=pulses)
     en = cfg["energy"]
-    energy = SphereEnergy(tissue, K_A=en["K_A"], K_P=en["K_P"], J=en["J"])
-    model = ProbeModel(tissue, energy, protocol)
+    energy = VertexEnergy(tissue, K_A=en["K_A"], K_P=en["K_P"], J=en["J"])
+    model = VertexModel(tissue, energy, protocol)          # on the sphere: constrained
     outs = np.linspace(0.0, pc["t_final"], pc["n_outputs"])
     info = dict(n_cells=len(g.area), n_free=len(tissue.free),
                 n_prescribed=len(tissue.prescribed), radius=tc["radius"],
@@ -108,19 +88,21 @@ def options(method, setting, gamma, max_steps):
 
 def run_once(model, opt, outs, repeats):
     """Best-of-``repeats`` wall time (stops repeating once a run takes over 2 s); returns the last
-    trajectory, its step log and the best wall time."""
+    trajectory, its step log (time and drift before any projection of every accepted step, from
+    the driver's ``on_step`` hook; one float pair per step) and the best wall time."""
     best, traj = np.inf, None
     for _ in range(repeats):
-        model.step_log = []
+        step_log = []
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             t0 = time.perf_counter()
-            traj = integrate(model, opt, outs)
+            traj = integrate(model, opt, outs,
+                             on_step=lambda s: step_log.append((float(s.t), s.drift)))
             wall = time.perf_counter() - t0
         best = min(best, wall)
         if best > 2.0 or traj.status != "success":
             break
-    log = np.array(model.step_log, dtype=float).reshape(-1, 2)
+    log = np.array(step_log, dtype=float).reshape(-1, 2)
     return traj, log, best, "; ".join(str(w.message) for w in caught)
 
 
@@ -133,7 +115,8 @@ def measure(model, traj, log, wall, outs, ref_pos, free):
         if j.size:
             pos[j[0]] = traj.positions[k]
     rad = np.linalg.norm(pos[:, free], axis=2)
-    drift_out = np.max(np.abs(rad - model.radius), axis=1) / model.radius
+    R = model.constraint.radius
+    drift_out = np.max(np.abs(rad - R), axis=1) / R
     err = np.max(np.abs(pos - ref_pos), axis=(1, 2))
     # largest pre-projection step drift in each output interval (t_{k-1}, t_k]
     drift_step = np.full(T, np.nan)
@@ -295,7 +278,7 @@ def main(argv=None):
     ds["check_diff_t"] = (("check", "time"), np.array([c["diff_t"] for c in chk_rows]), {
         "long_name": "max |r_check - r_ref| at each output time", "units": "length"})
     ds["reference_drift_out_t"] = (("time",), np.max(np.abs(np.linalg.norm(
-        ref_pos[:, free], axis=2) - model.radius), axis=1) / model.radius)
+        ref_pos[:, free], axis=2) - model.constraint.radius), axis=1) / model.constraint.radius)
     ds.attrs["gamma_max_steps"] = sweep["max_steps"]
     ds.attrs.update(reference_wall=ref_wall, reference_steps=ref.counters["steps"],
                     reference_rhs_evals=ref.counters["rhs_evals"],

@@ -76,9 +76,11 @@ def main(argv=None):
         m = model_for(p)
         ref_traj = integrate(m, tight, [pr["t_relax"], pr["t_final"]])
         ref = ref_traj.states[-1]
-        lam0 = m.max_hessian_eigenvalue(0.0, m.initial_state())
-        m.begin_segment(pr["t_relax"], pr["t_final"], ref_traj.states[0])
-        lam_relax = m.max_hessian_eigenvalue(pr["t_relax"], ref_traj.states[0])
+        # both Hessians with the references after the step activity (the switches of the
+        # segment after t_relax), at the initial and at the relaxed positions
+        active = m.switches(pr["t_relax"], pr["t_final"])
+        lam0 = m.max_hessian_eigenvalue(0.0, m.initial_state(), active)
+        lam_relax = m.max_hessian_eigenvalue(pr["t_relax"], ref_traj.states[0], active)
         predicted = 2.0 / lam0
         n = eu["bisection_steps"]
         dt_ok = bisect(lambda dt: classify(m, dt, ref, eu["wrong_position"])[0] == "correct",
@@ -104,13 +106,11 @@ def main(argv=None):
             warnings.simplefilter("ignore", RuntimeWarning)
             eul = integrate(m, SolverOptions(method="euler", dt=dt, euler_guard=False), times)
         good = integrate(m, tight, times)
+        # the switches of the segments before and after t_relax (the rate depends on them)
+        before, after = m.switches(0.0, pr["t_relax"]), m.switches(pr["t_relax"], pr["t_final"])
         for name, tr in (("euler", eul), ("cvode", good)):
-            forces = []
-            for t, y in zip(tr.times, tr.states):
-                seg = (0.0, pr["t_relax"]) if t <= pr["t_relax"] else (pr["t_relax"],
-                                                                        pr["t_final"])
-                m.begin_segment(*seg, y)          # sets the segment's switches only
-                forces.append(np.abs(m.rhs(t, y)[m.layout.positions]).max())
+            forces = [np.abs(m.rhs(t, y, before if t <= pr["t_relax"] else after)
+                             [m.layout.positions]).max() for t, y in zip(tr.times, tr.states)]
             series[name] = (tr.times, tr.cell_measures()["energy"], np.array(forces))
         print(f"oscillation example: p = {p:g}, dt = {dt:.4g}", flush=True)
     crow = []

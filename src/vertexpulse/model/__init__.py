@@ -1,12 +1,19 @@
-"""The model the solvers integrate: the state layout, the right-hand side and its Jacobian, the
-sphere constraint, and the contract the solvers use."""
+"""The model the solvers integrate: the state layout, the one vertex model (its right-hand side,
+Jacobian and DAE form), the sphere constraint as its strategy, and the contract the solvers use."""
 
+from vertexpulse.model.contract import Switches, SegmentedModel, ODEModel, DAEModel
 from vertexpulse.model.layout import StateLayout
-from vertexpulse.model.model import VertexModel
-from vertexpulse.model.sphere import SphereModel
+from vertexpulse.model.constraint import SphereConstraint, constraint_for
+from vertexpulse.model.model import VertexModel, JTimesCoefficients
 
 __all__ = [
+    "Switches",
+    "SegmentedModel",
+    "ODEModel",
+    "DAEModel",
     "StateLayout",
+    "SphereConstraint",
+    "constraint_for",
     "VertexModel",
-    "SphereModel",
+    "JTimesCoefficients",
 ]

@@ -1,4 +1,5 @@
-"""The right-hand side of the vertex-model ODE and its exact sparse Jacobian.
+"""The one vertex model: the right-hand side of its ODE, its exact sparse Jacobian and, with a
+constraint, its differential-algebraic form.
 
 .. math::
 
@@ -8,25 +9,54 @@
     \\dot P_{0c} = -\\nu_P (P_{0c} - P_c) + f_{P,c}(t) + m_P P_{0c}(0) \\quad (\\text{Eqs. 5, 7}).
 
 Plasticity and expansion act from ``t_relax`` on; the step activity sets ``A0``/``P0`` of the target
-cells at ``t_relax``. The model is smooth inside a *segment* between breakpoints; the driver calls
-:meth:`VertexModel.begin_segment` at the start of each one (see :mod:`vertexpulse.driver`).
+cells at ``t_relax``. The model is smooth inside a *segment* between breakpoints;
+:meth:`VertexModel.segment` returns the segment's :class:`~vertexpulse.model.Switches` (and the
+state after the jumps at its start), which every evaluation takes as an argument: the model holds
+no state that an evaluation changes (:mod:`vertexpulse.model.contract`).
+
+The space the tissue lives in gives the geometry (``tissue.space.geometry``) and the planes the
+shapes are measured in (``tissue.space.planar_corners``); a space that holds the vertices to a
+manifold (the sphere) gives the model a constraint (:mod:`vertexpulse.model.constraint`), which
+adds the multipliers to the ODE and supplies the DAE residual that IDA solves.
 """
 
 from __future__ import annotations
 
-import numpy as np
+from dataclasses import dataclass
 
+import numpy as np
+import scipy.sparse.linalg as sla
+
+from vertexpulse.model.constraint import SphereConstraint, constraint_for
+from vertexpulse.model.contract import Switches
+from vertexpulse.model.layout import StateLayout
 from vertexpulse.physics.activity import PrescribedMotion, Protocol, pulse_shape
 from vertexpulse.physics.energy import VertexEnergy
-from vertexpulse.model.layout import StateLayout
+from vertexpulse.physics.shape import anisotropy
 from vertexpulse.physics.sparse import CSCAssembler
 from vertexpulse.tissue.tissue import Tissue
 
-__all__ = ["VertexModel"]
+__all__ = ["VertexModel", "JTimesCoefficients"]
+
+
+@dataclass(frozen=True, eq=False)
+class JTimesCoefficients:
+    """Per-corner coefficients of the exact Jacobian-vector product at one state
+    (:meth:`VertexModel.jtimes_setup`); planar vectors as complex numbers ``x + iy``."""
+
+    ga: np.ndarray
+    gp: np.ndarray
+    sa: np.ndarray
+    mxx: np.ndarray
+    mxy: np.ndarray
+    myy: np.ndarray
+    active: bool
 
 
 class VertexModel:
-    """Right-hand side ``f(t, y)`` and Jacobian ``df/dy`` on one tissue and protocol.
+    """Right-hand side ``f(t, y; seg)``, its Jacobian ``df/dy`` and, on a constrained space, the
+    DAE residual, on one tissue and protocol. Satisfies :class:`~vertexpulse.model.ODEModel` and,
+    with a constraint, :class:`~vertexpulse.model.DAEModel`.
 
     Parameters
     ----------
@@ -39,22 +69,35 @@ class VertexModel:
         Trajectories of ``tissue.prescribed`` (they stay at their initial positions without it).
     A0_init, P0_init : ndarray of shape (C,), optional
         Initial reference values.
+    cell_ids, vertex_ids : ndarray of int, optional
+        Ids that error messages use for the model's cells and vertices (a model built on part of
+        a bigger tissue names them as that tissue does); default: the model's own.
+
+    Attributes
+    ----------
+    layout : StateLayout
+    constraint : SphereConstraint or None
+        Chosen from ``tissue.space`` (:func:`~vertexpulse.model.constraint.constraint_for`).
+    dae_layout : StateLayout or None
+        With a constraint: the ODE layout plus one multiplier per free vertex.
     """
 
     def __init__(self, tissue: Tissue, energy: VertexEnergy, protocol: Protocol,
-                 motion: PrescribedMotion | None = None, A0_init=None, P0_init=None):
+                 motion: PrescribedMotion | None = None, A0_init=None, P0_init=None, *,
+                 cell_ids=None, vertex_ids=None):
         self.tissue = tissue
         self.energy = energy
         self.protocol = protocol
         self.motion = motion
         topo = tissue.topology
         self.topology = topo
+        self.constraint: SphereConstraint | None = constraint_for(tissue.space)
         g0 = self.geometry(tissue.vertices)
         self.A0_init = g0.area.copy() if A0_init is None else np.asarray(A0_init, float).copy()
         self.P0_init = g0.perimeter.copy() if P0_init is None else np.asarray(P0_init, float).copy()
+        self._mean_edge = float(np.mean(g0.length))
         self.layout = StateLayout(tissue.n_vertices, tissue.free, tissue.n_cells,
                                   protocol.evolve_A0, protocol.evolve_P0, tissue.space.dim)
-        self._r = np.array(tissue.vertices, dtype=float)
         self._all_free = len(tissue.free) == tissue.n_vertices
         self._targets = np.asarray(protocol.target_cells, dtype=np.int64)
         # per quantity: cells, start, duration, fraction, amplitude of its pulses, as arrays
@@ -64,37 +107,56 @@ class VertexModel:
             self._pulses[q] = (np.array([p.cell for p in ps], dtype=np.int64),
                                *(np.array([getattr(p, a) for p in ps], dtype=float)
                                  for a in ("t0", "duration", "fraction", "amplitude")))
-        self._active = False
-        self.gradient_flow = True
-        #: ids that error messages use for the model's cells and vertices (a model built on
-        #: part of a bigger tissue names them as that tissue does); None: the model's own
-        self.cell_ids: np.ndarray | None = None
-        self.vertex_ids: np.ndarray | None = None
-        #: keep the last RHS state for :meth:`jtimes_setup` (the solver switches it on)
-        self.keep_last_state = False
-        self.last_energy = np.nan
-        self.last_min_area = np.inf
-        self.last_min_edge = np.inf
-        self._A0_const = self.A0_init.copy()
-        self._P0_const = self.P0_init.copy()
+        self.cell_ids: np.ndarray | None = cell_ids
+        self.vertex_ids: np.ndarray | None = vertex_ids
         self._build_jacobian_pattern()
-        self.n_rhs = 0
-        self.n_jac = 0
+        self.dae_layout: StateLayout | None = None
+        if self.constraint is not None:
+            self.dae_layout = self.constraint.dae_layout(self.layout)
+            self.residual_assembler, self._lam_src = self.constraint.residual_assembler(
+                self.dae_layout, self.layout.size, self._jac_rows, self._jac_cols)
 
-    #: whether the positions are held to a manifold (see :meth:`project`)
-    constrained = False
+    @property
+    def constrained(self) -> bool:
+        """Whether the positions are held to a manifold (see :meth:`project`)."""
+        return self.constraint is not None
 
     def geometry(self, r: np.ndarray):
         """Cell geometry (areas, perimeters, edge lengths, ...) for all vertex positions ``r``
-        (V, dim)."""
-        from vertexpulse.space.polygon import polygon_geometry
+        (V, dim), from the tissue's space."""
+        return self.tissue.space.geometry(self.tissue.corner_positions(r), self.topology)
 
-        return polygon_geometry(self.tissue.corner_positions(r), self.topology)
+    def shape(self, r: np.ndarray, method: str = "area") -> np.ndarray:
+        """Anisotropy ``b/a`` of every cell for vertex positions ``r`` (V, dim), measured in each
+        cell's plane (the tangent plane on the sphere, model note), shape (C,)."""
+        p = self.tissue.space.planar_corners(self.tissue.corner_positions(r), self.topology)
+        return anisotropy(p, self.topology, method)
+
+    def mean_edge_length(self) -> float:
+        """Mean edge length of the initial tissue."""
+        return self._mean_edge
 
     def project(self, y: np.ndarray) -> np.ndarray:
-        """The state ``y`` moved onto the model's constraint manifold (a copy); the plane has
-        none, so this is a copy of ``y``."""
-        return np.array(y, dtype=float)
+        """The state ``y`` moved onto the model's constraint manifold (a copy of ``y`` without a
+        constraint)."""
+        if self.constraint is None:
+            return np.array(y, dtype=float)
+        return self.constraint.project(self.layout, y)
+
+    def drift(self, y: np.ndarray) -> float:
+        """Largest ``| |r_i| - R | / R`` over the free vertices of ``y`` (0 without a
+        constraint)."""
+        return 0.0 if self.constraint is None else self.constraint.drift(self.layout, y)
+
+    def atol(self, atol: float) -> np.ndarray:
+        """Per-state absolute tolerances: ``atol`` on positions, scaled by the mean initial
+        ``A0`` / ``P0`` on those blocks, shape (size,)."""
+        return self._atol(self.layout, atol)
+
+    def _atol(self, lay, atol, multipliers=None):
+        scale_a = float(np.mean(np.abs(self.A0_init))) if lay.evolve_A0 else 1.0
+        scale_p = float(np.mean(np.abs(self.P0_init))) if lay.evolve_P0 else 1.0
+        return lay.atol(atol, atol * scale_a, atol * scale_p, multipliers)
 
     # ------------------------------------------------------------------ segments
     def breakpoints(self, t_start: float, t_final: float) -> np.ndarray:
@@ -111,31 +173,55 @@ class VertexModel:
             pts = pts[np.concatenate([[True], np.diff(pts) > tol])]
         return pts[(pts > t_start + tol) & (pts < t_final - tol)]
 
-    def begin_segment(self, t_start: float, t_end: float, y: np.ndarray) -> np.ndarray:
-        """Set the segment's switches and apply the jumps that happen at ``t_start``.
+    def switches(self, t_start: float, t_end: float, stabilisation: float = 0.0) -> Switches:
+        """The switches of the segment ``[t_start, t_end]`` (``t_start == t_end``: those in
+        force at that instant).
+
+        Activity acts when the segment's midpoint is at or after ``t_relax``; the dynamics is a
+        gradient flow unless plasticity or expansion act, a pulse overlaps the segment or
+        vertices are prescribed.
+        """
+        pr = self.protocol
+        active = 0.5 * (t_start + t_end) >= pr.t_relax
+        A0, P0 = self.constant_references(np.inf if active else -np.inf)
+        evolving = active and bool(pr.nu_A or pr.nu_P or pr.m_A or pr.m_P)
+        pulsing = any(p.t0 < t_end and p.t0 + p.duration > t_start for p in pr.pulses)
+        return Switches(float(t_start), float(t_end), bool(active),
+                        not (evolving or pulsing or self.motion is not None), A0, P0,
+                        stabilisation)
+
+    def segment(self, t_start: float, t_end: float, y: np.ndarray,
+                stabilisation: float = 0.0) -> tuple[Switches, np.ndarray]:
+        """The segment's switches (:meth:`switches`) and the state after the jumps at
+        ``t_start`` (a copy): the step activity sets the targets' ``A0``/``P0`` where they are
+        states, at ``t_relax``.
+
+        Parameters
+        ----------
+        t_start, t_end : float
+        y : ndarray of shape (size,)
+        stabilisation : float
+            Baumgarte rate of the constraint (a solver option; ignored without a constraint).
 
         Returns
         -------
-        ndarray
-            The state after the jump (a copy).
+        seg : Switches
+        y : ndarray of shape (size,)
         """
+        seg = self.switches(t_start, t_end, stabilisation)
         pr = self.protocol
-        self._active = 0.5 * (t_start + t_end) >= pr.t_relax
         y = np.array(y, dtype=float)
         tg = self._targets
-        step_now = self._active and pr.has_step
-        A0, P0 = self.constant_references(np.inf if self._active else -np.inf)
-        self._A0_const, self._P0_const = A0, P0
-        evolving = self._active and bool(pr.nu_A or pr.nu_P or pr.m_A or pr.m_P)
-        pulsing = any(p.t0 < t_end and p.t0 + p.duration > t_start for p in pr.pulses)
-        self.gradient_flow = not (evolving or pulsing or self.motion is not None)
         lay = self.layout
-        if step_now and np.isclose(t_start, pr.t_relax, rtol=0, atol=1e-12):
+        if seg.active and pr.has_step and np.isclose(t_start, pr.t_relax, rtol=0, atol=1e-12):
             if lay.evolve_A0 and pr.alpha_A:
-                y[lay.A0][tg] = A0[tg]
+                y[lay.A0][tg] = seg.A0[tg]
             if lay.evolve_P0 and pr.alpha_P:
-                y[lay.P0][tg] = P0[tg]
-        return y
+                y[lay.P0][tg] = seg.P0[tg]
+        return seg, y
+
+    def _seg(self, t, seg):
+        return self.switches(t, t) if seg is None else seg
 
     def constant_references(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """``A0`` and ``P0`` at time ``t`` when they are not states: the initial values, with the
@@ -149,22 +235,15 @@ class VertexModel:
             P0[tg] = (1.0 - pr.alpha_P) * self.P0_init[tg]
         return A0, P0
 
-    def shape(self, r: np.ndarray, method: str = "area") -> np.ndarray:
-        """Anisotropy ``b/a`` of every cell for vertex positions ``r`` (V, dim), shape (C,)."""
-        from vertexpulse.physics.shape import anisotropy
-
-        return anisotropy(self.tissue.corner_positions(r), self.topology, method)
-
-    def max_hessian_eigenvalue(self, t: float, y: np.ndarray, tol: float = 1e-3) -> float:
+    def max_hessian_eigenvalue(self, t: float, y: np.ndarray, seg: Switches | None = None,
+                               tol: float = 1e-3) -> float:
         """Largest eigenvalue of the Hessian of E over the free positions at ``(t, y)``.
 
         A few Lanczos iterations (``scipy.sparse.linalg.eigsh``); explicit Euler on the gradient
         flow is stable for ``dt < 2 / lambda_max``.
         """
-        import scipy.sparse.linalg as sla
-
         n = self.layout.positions.stop
-        hess = -self.jacobian_matrix(t, y)[:n, :n]
+        hess = -self.jacobian_matrix(t, y, seg)[:n, :n]
         if n <= 2:
             return float(np.max(np.linalg.eigvalsh(hess.toarray())))
         v0 = np.random.default_rng(0).standard_normal(n)
@@ -179,20 +258,20 @@ class VertexModel:
     # ------------------------------------------------------------------ unpacking
     def positions(self, t: float, y: np.ndarray) -> np.ndarray:
         """All vertex positions at ``(t, y)``, shape (V, dim) (a view of ``y`` when every vertex
-        is free, else a buffer reused by the next call: copy it to keep it)."""
+        is free, else a new array)."""
         if self._all_free:
             return self.layout.free_positions(y)
-        r = self._r
+        r = np.array(self.tissue.vertices, dtype=float)
         r[self.tissue.free] = self.layout.free_positions(y)
         if self.motion is not None:
             r[self.tissue.prescribed] = self.motion(t)
         return r
 
-    def references(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``A0`` and ``P0`` in force for state ``y`` in the current segment, shape (C,) each."""
+    def references(self, y: np.ndarray, seg: Switches) -> tuple[np.ndarray, np.ndarray]:
+        """``A0`` and ``P0`` in force for state ``y`` in segment ``seg``, shape (C,) each."""
         lay = self.layout
-        A0 = y[lay.A0] if lay.evolve_A0 else self._A0_const
-        P0 = y[lay.P0] if lay.evolve_P0 else self._P0_const
+        A0 = y[lay.A0] if lay.evolve_A0 else seg.A0
+        P0 = y[lay.P0] if lay.evolve_P0 else seg.P0
         return A0, P0
 
     def _pulse_rates(self, t, q, x0):
@@ -204,18 +283,16 @@ class VertexModel:
         return np.bincount(cells, weights=w, minlength=self.topology.n_cells)
 
     # ------------------------------------------------------------------ right-hand side
-    def rhs(self, t: float, y: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        """``dy/dt``, shape (size,)."""
-        self.n_rhs += 1
+    def _flow(self, t: float, y: np.ndarray, seg: Switches, out: np.ndarray):
+        """The unconstrained rates ``(-grad E, X0 rates)`` into ``out`` (size,); returns the
+        energy state."""
         lay = self.layout
-        A0, P0 = self.references(y)
+        A0, P0 = self.references(y, seg)
         st = self.energy.evaluate(self.positions(t, y), A0, P0)
-        if out is None:
-            out = np.empty(lay.size)
         grad = st.gradient if self._all_free else st.gradient[self.tissue.free]
         np.negative(grad.reshape(-1), out=out[lay.positions])
         pr = self.protocol
-        act = 1.0 if self._active else 0.0
+        act = 1.0 if seg.active else 0.0
         if lay.evolve_A0:
             out[lay.A0] = (act * pr.nu_A * st.area_residual
                            + self._pulse_rates(t, "A", self.A0_init)
@@ -224,12 +301,36 @@ class VertexModel:
             out[lay.P0] = (act * pr.nu_P * st.perimeter_residual
                            + self._pulse_rates(t, "P", self.P0_init)
                            + act * pr.m_P * self.P0_init)
-        self.last_energy = st.energy
-        if self.keep_last_state:
-            self._last = (t, y.copy(), st)
-        self.last_min_area = float(st.geometry.area.min())
-        self.last_min_edge = float(st.geometry.length.min())
+        return st
+
+    def evaluate(self, t: float, y: np.ndarray, seg: Switches, out: np.ndarray):
+        """``dy/dt`` into ``out`` (size,), with the constraint's multipliers added on a
+        constrained space (:mod:`vertexpulse.model.constraint`); returns the energy state
+        (``EnergyState``) it was computed from."""
+        st = self._flow(t, y, seg, out)
+        if self.constraint is not None:
+            lay = self.layout
+            self.constraint.constrain(y[lay.positions].reshape(-1, 3),
+                                      out[lay.positions].reshape(-1, 3), seg.stabilisation)
+        return st
+
+    def rhs(self, t: float, y: np.ndarray, seg: Switches | None = None,
+            out: np.ndarray | None = None) -> np.ndarray:
+        """``dy/dt`` at ``(t, y)`` in segment ``seg`` (default: the switches in force at ``t``),
+        shape (size,)."""
+        if out is None:
+            out = np.empty(self.layout.size)
+        self.evaluate(t, y, self._seg(t, seg), out)
         return out
+
+    def multipliers(self, t: float, y: np.ndarray, seg: Switches | None = None) -> np.ndarray:
+        """``lambda`` (Vf,) consistent with state ``y`` (the ODE layout); constrained only."""
+        f = np.empty(self.layout.size)
+        seg = self._seg(t, seg)
+        self._flow(t, y, seg, f)
+        lay = self.layout
+        return self.constraint.constrain(y[lay.positions].reshape(-1, 3),
+                                         f[lay.positions].reshape(-1, 3), seg.stabilisation)
 
     # ------------------------------------------------------------------ Jacobian
     def _build_jacobian_pattern(self):
@@ -261,36 +362,35 @@ class VertexModel:
         rows, cols = np.concatenate(rows), np.concatenate(cols)
         self._jac_rows, self._jac_cols = rows, cols
         self.assembler = CSCAssembler(rows, cols, (lay.size, lay.size))
-        self._jac_buffer = np.empty(len(rows))
 
     @property
     def jacobian_pattern(self):
-        """Sparsity pattern of ``df/dy`` (scipy CSC)."""
+        """Sparsity pattern of ``df/dy`` (scipy CSC) of the unconstrained flow."""
         return self.assembler.pattern
 
-    def jacobian_values(self, t: float, y: np.ndarray) -> np.ndarray:
-        """Values of the Jacobian contributions (before summation into CSC slots).
+    def jacobian_values(self, t: float, y: np.ndarray, seg: Switches | None = None
+                        ) -> np.ndarray:
+        """Values of the Jacobian contributions of the unconstrained flow (before summation
+        into CSC slots).
 
         Notes
         -----
         ``d rdot/dr = -H``; ``d rdot_v/dA0_c = K_A dA_c/dr_v``; ``d rdot_v/dP0_c = K_P dP_c/dr_v``;
-        ``d A0dot_c/dr_v = nu_A dA_c/dr_v``; ``d A0dot_c/dA0_c = -nu_A`` (and the same for P0).
-        The contributions are written into one buffer kept between calls (the assembler copies
-        them into the CSC data), ``-H`` straight from the energy.
+        ``d A0dot_c/dr_v = nu_A dA_c/dr_v``; ``d A0dot_c/dA0_c = -nu_A`` (and the same for P0);
+        ``-H`` straight from the energy.
         """
-        return self._jacobian_values(t, y)[0]
+        return self._jacobian_values(t, y, self._seg(t, seg))[0]
 
-    def _jacobian_values(self, t: float, y: np.ndarray):
+    def _jacobian_values(self, t: float, y: np.ndarray, seg: Switches):
         """:meth:`jacobian_values` and the energy state it was computed from."""
-        self.n_jac += 1
         lay = self.layout
         pr = self.protocol
-        A0, P0 = self.references(y)
+        A0, P0 = self.references(y, seg)
         st = self.energy.evaluate(self.positions(t, y), A0, P0)
-        buf = self._jac_buffer
+        buf = np.empty(len(self._jac_rows))
         n_h = self._n_hess
         self.energy.hessian_values(st, out=buf[:n_h], scale=-1.0)
-        act = 1.0 if self._active else 0.0
+        act = 1.0 if seg.active else 0.0
         cell = self.topology.corner_cell
         g = st.geometry
         i = n_h
@@ -306,22 +406,27 @@ class VertexModel:
             i += 2 * K2 + C
         return buf, st
 
-    def jacobian(self, t: float, y: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    def jacobian(self, t: float, y: np.ndarray, seg: Switches | None = None,
+                 out: np.ndarray | None = None) -> np.ndarray:
         """CSC data of ``df/dy`` in the order of :attr:`jacobian_pattern`, shape (nnz,)."""
-        return self.assembler.data(self.jacobian_values(t, y), out)
+        return self.assembler.data(self.jacobian_values(t, y, seg), out)
 
-    def jacobian_matrix(self, t: float, y: np.ndarray):
+    def jacobian_matrix(self, t: float, y: np.ndarray, seg: Switches | None = None):
         """``df/dy`` as ``scipy.sparse.csc_matrix``."""
-        return self.assembler.matrix(self.jacobian_values(t, y))
+        return self.assembler.matrix(self.jacobian_values(t, y, seg))
 
-    def jtimes_setup(self, t: float, y: np.ndarray) -> None:
-        """Prepare :meth:`jtimes` at ``(t, y)``: the geometry and per-corner coefficients of the
-        Jacobian there (reused from the last right-hand side when it was at the same state)."""
-        last = getattr(self, "_last", None)
-        if last is not None and last[0] == t and np.array_equal(last[1], y):
-            st = last[2]
-        else:
-            A0, P0 = self.references(y)
+    def jtimes_setup(self, t: float, y: np.ndarray, seg: Switches | None = None,
+                     state=None) -> JTimesCoefficients:
+        """The geometry and per-corner coefficients of the Jacobian at ``(t, y)``, for
+        :meth:`jtimes` (``state``: the energy state at ``(t, y)`` when the caller kept it).
+        Planar spaces only (the products use complex arithmetic)."""
+        if self.constraint is not None or self.layout.dim != 2:
+            raise NotImplementedError("exact Jacobian-vector products are planar only; on the "
+                                      "sphere use solver.jtimes = 'dq'")
+        seg = self._seg(t, seg)
+        st = state
+        if st is None:
+            A0, P0 = self.references(y, seg)
             st = self.energy.evaluate(self.positions(t, y), A0, P0)
         g = st.geometry
         topo = self.topology
@@ -331,14 +436,15 @@ class VertexModel:
         u = g.unit
         c = tension / g.length
         K_A = self.energy.K_A
-        # per-corner coefficients; planar vectors as complex numbers x + iy
-        self._jv = dict(
+        return JTimesCoefficients(
             ga=g.grad_area[:, 0] + 1j * g.grad_area[:, 1],
             gp=g.grad_perimeter[:, 0] + 1j * g.grad_perimeter[:, 1],
             sa=-0.5j * np.take(K_A * st.area_residual, cell),       # (K_A (A - A0) / 2) R
-            mxx=c * (1 - u[:, 0] ** 2), mxy=-c * u[:, 0] * u[:, 1], myy=c * (1 - u[:, 1] ** 2))
+            mxx=c * (1 - u[:, 0] ** 2), mxy=-c * u[:, 0] * u[:, 1], myy=c * (1 - u[:, 1] ** 2),
+            active=seg.active)
 
-    def jtimes(self, v: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    def jtimes(self, jv: JTimesCoefficients, v: np.ndarray,
+               out: np.ndarray | None = None) -> np.ndarray:
         """Exact Jacobian-vector product ``(df/dy) v`` at the state of :meth:`jtimes_setup`,
         without assembling the Jacobian.
 
@@ -351,7 +457,6 @@ class VertexModel:
         plus ``K_A g_A vA0_c + K_P g_P vP0_c``, and ``X0dot`` gets ``nu (dX_c - vX0_c)``
         (see :meth:`jacobian_values`). Vectors are complex numbers ``x + iy``.
         """
-        jv = self._jv
         lay, topo, en = self.layout, self.topology, self.energy
         if out is None:
             out = np.empty(lay.size)
@@ -365,24 +470,23 @@ class VertexModel:
             vz[self.tissue.free] = vp.view(complex)
         d = np.take(vz, cv)
         dn, dp = np.take(d, nxt), np.take(d, prv)
-        ga, gp = jv["ga"], jv["gp"]
+        ga, gp = jv.ga, jv.gp
         starts = topo.cell_offsets[:-1]
         dA = np.add.reduceat((ga.conj() * d).real, starts)
         dP = np.add.reduceat((gp.conj() * d).real, starts)
         dd = d - dn
-        m_dd = (jv["mxx"] * dd.real + jv["mxy"] * dd.imag) \
-            + 1j * (jv["mxy"] * dd.real + jv["myy"] * dd.imag)
+        m_dd = (jv.mxx * dd.real + jv.mxy * dd.imag) + 1j * (jv.mxy * dd.real + jv.myy * dd.imag)
         coef_a = en.K_A * dA
         coef_p = en.K_P * dP
         pr = self.protocol
-        act = 1.0 if self._active else 0.0
+        act = 1.0 if jv.active else 0.0
         if lay.evolve_A0:
             coef_a = coef_a - en.K_A * v[lay.A0]
             out[lay.A0] = act * pr.nu_A * (dA - v[lay.A0])
         if lay.evolve_P0:
             coef_p = coef_p - en.K_P * v[lay.P0]
             out[lay.P0] = act * pr.nu_P * (dP - v[lay.P0])
-        hv = (np.take(coef_a, cell) * ga + np.take(coef_p, cell) * gp + jv["sa"] * (dn - dp)
+        hv = (np.take(coef_a, cell) * ga + np.take(coef_p, cell) * gp + jv.sa * (dn - dp)
               + m_dd - np.take(m_dd, prv))
         V = topo.n_vertices
         res = np.empty((V, 2))
@@ -391,18 +495,109 @@ class VertexModel:
         out[lay.positions] = (res if self._all_free else res[self.tissue.free]).ravel()
         return out
 
-    # ------------------------------------------------------------------ health
-    def quick_check(self, t: float, y: np.ndarray, min_edge: float) -> str | None:
-        """Cheap health check after an accepted step: non-finite state, or the last right-hand
-        side evaluation (at a state within one step of ``y``) saw an inverted cell or a
-        collapsing edge; then :meth:`check_state` names the cell or edge at ``(t, y)``."""
-        if not np.all(np.isfinite(y)) or self.last_min_area <= 0 or \
-                self.last_min_edge < min_edge:
-            return self.check_state(t, y, min_edge) or (
-                f"the tissue broke between two steps near t = {t:.6g} (an inverted cell or a "
-                "collapsing edge at a trial state)")
-        return None
+    # ------------------------------------------------------------------ DAE (constrained)
+    def _need_constraint(self, error: type[Exception] = TypeError):
+        """The constraint; without one, the DAE methods raise ``TypeError`` and the DAE
+        properties ``AttributeError`` (so that a planar model is no
+        :class:`~vertexpulse.model.DAEModel`)."""
+        if self.constraint is None:
+            raise error("the differential-algebraic form needs a constrained model (a "
+                        f"tissue on a sphere), got one on {self.tissue.space!r}")
+        return self.constraint
 
+    @property
+    def dae_size(self) -> int:
+        """Number of DAE unknowns (ODE state and multipliers)."""
+        self._need_constraint(AttributeError)
+        return self.dae_layout.size
+
+    @property
+    def algebraic_indices(self) -> np.ndarray:
+        """The multipliers' indices in the DAE unknowns."""
+        self._need_constraint(AttributeError)
+        return np.arange(self.dae_layout.multipliers.start, self.dae_layout.multipliers.stop)
+
+    def dae_atol(self, atol: float, stabilisation: float) -> np.ndarray:
+        """Absolute tolerances of the DAE unknowns: :meth:`atol` on the ODE part, the
+        constraint's multiplier tolerance on the multipliers."""
+        c = self._need_constraint()
+        return self._atol(self.dae_layout, atol, c.multiplier_atol(atol, stabilisation))
+
+    def ode_state(self, Y: np.ndarray) -> np.ndarray:
+        """The ODE state in the DAE unknowns ``Y`` (a copy)."""
+        return np.array(Y[: self.layout.size])
+
+    def consistent_state(self, t: float, y: np.ndarray, seg: Switches | None = None
+                         ) -> tuple[np.ndarray, np.ndarray, int]:
+        """IDA's ``(Y, Y')`` at ``(t, y)``: the multipliers of Eq. (2) and the velocities of
+        Eq. (1) (``lambda' = 0``), so that ``F(t, Y, Y') = 0``; and the number of right-hand
+        side evaluations that took (2: velocities, multipliers)."""
+        self._need_constraint()
+        seg = self._seg(t, seg)
+        dl = self.dae_layout
+        n = self.layout.size
+        y = np.asarray(y, dtype=float)
+        if y.shape != (n,):
+            raise ValueError(f"state of shape {y.shape} does not match the layout "
+                             f"{self.layout.describe()} (size {n})")
+        Y = np.zeros(dl.size)
+        Y[:n] = y
+        Yp = np.zeros(dl.size)
+        Yp[:n] = self.rhs(t, y, seg)
+        Y[dl.multipliers] = self.multipliers(t, y, seg)
+        return Y, Yp, 2
+
+    def evaluate_residual(self, t: float, Y: np.ndarray, Yp: np.ndarray, seg: Switches,
+                          out: np.ndarray):
+        """``F(t, Y, Y')`` (:meth:`SphereConstraint.residual`) into ``out`` (dae size,); returns
+        the energy state it was computed from."""
+        c = self._need_constraint()
+        n = self.layout.size
+        st = self._flow(t, Y[:n], seg, out[:n])          # unconstrained: -grad E, X0 rates
+        c.residual(self.dae_layout, n, Y, Yp, seg.stabilisation, out)
+        return st
+
+    def residual(self, t: float, Y: np.ndarray, Yp: np.ndarray, seg: Switches | None = None,
+                 out: np.ndarray | None = None) -> np.ndarray:
+        """``F(t, Y, Y')`` in segment ``seg`` (default: the switches in force at ``t``), shape
+        (dae size,)."""
+        self._need_constraint()
+        if out is None:
+            out = np.empty(self.dae_layout.size)
+        self.evaluate_residual(t, Y, Yp, self._seg(t, seg), out)
+        return out
+
+    @property
+    def residual_pattern(self):
+        """Sparsity pattern of IDA's iteration matrix (scipy CSC)."""
+        self._need_constraint(AttributeError)
+        return self.residual_assembler.pattern
+
+    def residual_jacobian_values(self, t: float, Y: np.ndarray, Yp: np.ndarray, cj: float,
+                                 seg: Switches | None = None) -> np.ndarray:
+        """Contributions to ``dF/dY + c_j dF/dY'`` in the order of the pattern
+        (:meth:`SphereConstraint.residual_jacobian_values`)."""
+        c = self._need_constraint()
+        seg = self._seg(t, seg)
+        n = self.layout.size
+        jf, st = self._jacobian_values(t, Y[:n], seg)
+        f = -(st.gradient if self._all_free else st.gradient[self.tissue.free])   # (Vf, 3)
+        return c.residual_jacobian_values(self.dae_layout, n, Y, jf, f, cj, seg.stabilisation,
+                                          self._lam_src)
+
+    def residual_jacobian(self, t: float, Y: np.ndarray, Yp: np.ndarray, cj: float,
+                          seg: Switches | None = None, out: np.ndarray | None = None
+                          ) -> np.ndarray:
+        """CSC data of ``dF/dY + c_j dF/dY'`` (order of :attr:`residual_pattern`)."""
+        return self.residual_assembler.data(self.residual_jacobian_values(t, Y, Yp, cj, seg),
+                                            out)
+
+    def residual_jacobian_matrix(self, t: float, Y: np.ndarray, Yp: np.ndarray, cj: float,
+                                 seg: Switches | None = None):
+        """``dF/dY + c_j dF/dY'`` as ``scipy.sparse.csc_matrix``."""
+        return self.residual_assembler.matrix(self.residual_jacobian_values(t, Y, Yp, cj, seg))
+
+    # ------------------------------------------------------------------ health
     def check_state(self, t: float, y: np.ndarray, min_edge: float) -> str | None:
         """A message naming what broke at ``(t, y)``, or None when the tissue is healthy.
 

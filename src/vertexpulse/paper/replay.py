@@ -140,7 +140,7 @@ class Replay:
     Attributes
     ----------
     tracked : TrackedTissue
-    model : SphereModel
+    model : VertexModel
         On the modelled cells only.
     cells : ndarray of int, shape (Cm,)
         Tracked ids of the modelled cells (model cell ``k`` is tracked cell ``cells[k]``).
@@ -219,8 +219,8 @@ def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = PAPER_PA
         ``t_final`` outside the tracked frames, an unknown ``free``, ``only_cell`` unknown or
         without free vertices, a pulse on an unknown cell.
     """
-    from vertexpulse.physics.sphere_energy import SphereEnergy
-    from vertexpulse.model.sphere import SphereModel
+    from vertexpulse.physics.energy import VertexEnergy
+    from vertexpulse.model.model import VertexModel
 
     t0, t_last = float(tracked.times[0]), float(tracked.times[-1])
     if not t0 < t_final <= t_last + 1e-9:
@@ -278,11 +278,11 @@ def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = PAPER_PA
                                       pl.amplitude, pl.fraction))
     protocol = Protocol(t_final=float(t_final), t_relax=t0, nu_A=p.nu_A, nu_P=p.nu_P, m_A=p.m_A,
                         m_P=p.m_P, pulses=tuple(model_pulses))
-    energy = SphereEnergy(tissue, K_A=p.K_A, K_P=p.K_P, J=p.J)
+    energy = VertexEnergy(tissue, K_A=p.K_A, K_P=p.K_P, J=p.J)
     # A0 and P0 start at the frame-1 geometry, in the model's own measure (projected fan)
     g0 = sphere_geometry(tracked.positions[0][vertices][topo.corner_vertex], topo)
-    model = SphereModel(tissue, energy, protocol, motion, A0_init=g0.area, P0_init=g0.perimeter)
-    model.cell_ids, model.vertex_ids = cells, vertices
+    model = VertexModel(tissue, energy, protocol, motion, A0_init=g0.area, P0_init=g0.perimeter,
+                        cell_ids=cells, vertex_ids=vertices)
     return Replay(tracked, model, cells, vertices, free, tuple(pulses), p, float(t_final),
                   None if only_cell is None else int(only_cell), free_mode)
 

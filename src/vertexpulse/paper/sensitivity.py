@@ -1,6 +1,6 @@
-"""Forward sensitivities of a replay through the exact Jacobian (for :mod:`vertexpulse.fit`).
+"""Forward sensitivities of a replay through the exact Jacobian (for :mod:`vertexpulse.paper.fit`).
 
-For IDA's residual ``F(t, Y, Y'; theta) = 0`` (:mod:`vertexpulse.sphere_model`) the sensitivities
+For IDA's residual ``F(t, Y, Y'; theta) = 0`` (:mod:`vertexpulse.model.constraint`) the sensitivities
 ``s_j = dY/dtheta_j`` obey
 
 .. math::
@@ -9,15 +9,17 @@ For IDA's residual ``F(t, Y, Y'; theta) = 0`` (:mod:`vertexpulse.sphere_model`) 
         + \\frac{\\partial F}{\\partial \\theta_j} = 0 ,
 
 with ``dF/dY`` the exact iteration matrix at ``c_j = 0``
-(:meth:`~vertexpulse.sphere_model.SphereModel.residual_jacobian_matrix`) and ``dF/dY' = M`` the
+(:meth:`~vertexpulse.model.VertexModel.residual_jacobian_matrix`) and ``dF/dY' = M`` the
 identity on the differential unknowns (0 on the multipliers). ``F`` is linear in every global
 parameter and in every pulse amplitude, so ``dF/dtheta_j`` is the exact difference of the
 residuals of two models whose ``theta_j`` differ by one. IDA integrates ``Y`` and all ``s_j``
-together (simultaneous corrector); its Newton iteration uses the block-diagonal part of the
+together (simultaneous corrector) as one DAE, :class:`SensitivitySystem`, which satisfies the
+solver contract (:class:`~vertexpulse.model.DAEModel`) and is integrated by the one driver
+(:func:`~vertexpulse.solve.integrate`) and :class:`~vertexpulse.solve.IDASolver`; its Newton iteration uses the block-diagonal part of the
 augmented iteration matrix (one copy of ``dF/dY + c_j M`` per block; the coupling
 ``d(dF/dY s)/dY`` is left out, so Newton converges linearly, which IDA tolerates). At each
-segment restart the differential part of ``s`` is carried over, the multipliers' part re-solved
-from the algebraic rows and ``s'`` recomputed.
+segment restart (:meth:`SensitivitySystem.consistent_state`) the differential part of ``s`` is
+carried over, the multipliers' part re-solved from the algebraic rows and ``s'`` recomputed.
 
 The derivative of a scored cell's area is ``dA_c/dtheta = sum_i grad_{r_i} A_c . s_{r_i}``
 (prescribed vertices do not depend on theta). Only global parameters and pulse amplitudes are
@@ -26,17 +28,23 @@ supported (``t0``, ``duration`` and ``fraction`` move breakpoints).
 
 from __future__ import annotations
 
-import time
-import warnings
+import dataclasses
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
 
 from vertexpulse.errors import SceneError, SolverError
+from vertexpulse.model.contract import Switches
 from vertexpulse.paper.replay import build_replay
-from vertexpulse.solve.solvers import IDASolver, prepare_start, state_atol
+from vertexpulse.paper.tracks import fan_areas_perimeters
+from vertexpulse.solve.driver import integrate
 
-__all__ = ["sensitivity_jacobian"]
+__all__ = ["sensitivity_jacobian", "SensitivitySystem"]
+
+#: the sensitivities' absolute tolerances relative to the state's (looser: they are not
+#: error-controlled for accuracy, only carried)
+SENSITIVITY_ATOL_FACTOR = 1e3
 
 
 def _models(problem, x):
@@ -58,9 +66,164 @@ def _models(problem, x):
     return out
 
 
+@dataclass(frozen=True)
+class _Layout:
+    """The driver's state of a :class:`SensitivitySystem`: ``size`` entries."""
+
+    size: int
+
+
+@dataclass(frozen=True, eq=False)
+class SensitivitySwitches:
+    """The switches of the model and of every raised-parameter model in one segment."""
+
+    model: Switches
+    others: tuple
+
+    #: the sensitivity system is never a gradient flow (only Euler asks)
+    gradient_flow = False
+
+
+class SensitivitySystem:
+    """The replay's DAE and its forward sensitivities as one DAE (module docstring).
+
+    Unknowns ``Y_aug = (Y, s_1, ..., s_k)``, each block of the model's DAE size ``N``; the
+    driver's state is ``(y, s_1, ..., s_k)`` with ``y`` the model's ODE state (the multipliers'
+    part of ``Y`` is recomputed at every restart).
+
+    Parameters
+    ----------
+    model : VertexModel
+        The constrained model at ``theta``.
+    others : sequence of VertexModel
+        One model per parameter, with that parameter raised by one.
+    """
+
+    constrained = True
+
+    def __init__(self, model, others):
+        self.model = model
+        self.others = tuple(others)
+        self.k = len(self.others)
+        self.N = model.dae_size
+        self.n_ode = model.layout.size
+        self.layout = _Layout(self.n_ode + self.k * self.N)
+        self._mult = model.algebraic_indices
+        self._diff = np.ones(self.N)
+        self._diff[self._mult] = 0.0
+        pat = model.residual_pattern
+        self._nnz = pat.nnz
+        self._pattern = sp.block_diag([pat] * (self.k + 1), format="csc")
+
+    # ------------------------------------------------------------------ driver
+    def initial_state(self) -> np.ndarray:
+        return np.concatenate([self.model.initial_state(), np.zeros(self.k * self.N)])
+
+    def breakpoints(self, t_start, t_final):
+        return self.model.breakpoints(t_start, t_final)
+
+    def segment(self, t_start, t_end, y, stabilisation=0.0):
+        seg, ym = self.model.segment(t_start, t_end, y[:self.n_ode], stabilisation)
+        others = tuple(mo.segment(t_start, t_end, ym, stabilisation)[0] for mo in self.others)
+        return SensitivitySwitches(seg, others), np.concatenate([ym, y[self.n_ode:]])
+
+    def check_state(self, t, y, min_edge):
+        return self.model.check_state(t, y[:self.n_ode], min_edge)
+
+    def mean_edge_length(self):
+        return self.model.mean_edge_length()
+
+    def project(self, y):
+        return np.concatenate([self.model.project(y[:self.n_ode]), y[self.n_ode:]])
+
+    def drift(self, y):
+        return self.model.drift(y[:self.n_ode])
+
+    # ------------------------------------------------------------------ DAE
+    @property
+    def dae_size(self) -> int:
+        return (self.k + 1) * self.N
+
+    @property
+    def algebraic_indices(self) -> np.ndarray:
+        return np.concatenate([self._mult + j * self.N for j in range(self.k + 1)])
+
+    @property
+    def residual_pattern(self):
+        return self._pattern
+
+    def dae_atol(self, atol, stabilisation):
+        a1 = self.model.dae_atol(atol, stabilisation)
+        return np.concatenate([a1] + [a1 * SENSITIVITY_ATOL_FACTOR] * self.k)
+
+    def ode_state(self, Y):
+        return np.concatenate([Y[:self.n_ode], Y[self.N:]])
+
+    def _f_theta(self, t, Y, Yp, seg):
+        """``dF/dtheta_j`` (exact differences of residuals), the model's residual and the energy
+        state it was evaluated at."""
+        base = np.empty(self.N)
+        st = self.model.evaluate_residual(t, Y, Yp, seg.model, base)
+        return [mo.residual(t, Y, Yp, so) - base for mo, so in zip(self.others, seg.others)], \
+            base, st
+
+    def consistent_state(self, t, y, seg):
+        """``(Y_aug, Y_aug', n)``: the model's consistent state; the sensitivities' differential
+        part carried, their multipliers' part from the algebraic rows
+        (``dF_lambda/dlambda = |r|^2``), and ``s' = -(dF/dY s + dF/dtheta)`` on the
+        differential rows."""
+        m, N, k = self.model, self.N, self.k
+        Y, Yp, n = m.consistent_state(t, y[:self.n_ode], seg.model)
+        J0 = m.residual_jacobian_matrix(t, Y, Yp, 0.0, seg.model).tocsr()
+        fth, _, _ = self._f_theta(t, Y, Yp, seg)
+        S = np.array(y[self.n_ode:]).reshape(k, N)
+        Sp = np.zeros_like(S)
+        pos = Y[m.dae_layout.positions].reshape(-1, 3)
+        rr = np.einsum("ia,ia->i", pos, pos)
+        mult, diff = self._mult, self._diff
+        for j in range(k):
+            s = S[j].copy()
+            s[mult] = 0.0
+            g = J0 @ s + fth[j]
+            s[mult] = -g[mult] / rr
+            S[j] = s
+            Sp[j] = -(J0 @ s + fth[j]) * diff
+        return np.concatenate([Y] + list(S)), np.concatenate([Yp] + list(Sp)), n + k + 1
+
+    def evaluate_residual(self, t, y, yp, seg, res):
+        """The model's residual and, per parameter, ``dF/dY s_j + M s_j' + dF/dtheta_j``;
+        returns the model's energy state."""
+        m, N = self.model, self.N
+        Y, Yp = y[:N], yp[:N]
+        fth, base, st = self._f_theta(t, Y, Yp, seg)
+        res[:N] = base
+        J0 = m.residual_jacobian_matrix(t, Y, Yp, 0.0, seg.model)
+        for j in range(self.k):
+            s = y[(j + 1) * N:(j + 2) * N]
+            sp_ = yp[(j + 1) * N:(j + 2) * N]
+            res[(j + 1) * N:(j + 2) * N] = J0 @ s + self._diff * sp_ + fth[j]
+        return st
+
+    def residual_jacobian(self, t, y, yp, cj, seg, out=None):
+        """Block-diagonal iteration matrix: one copy of the model's per block (module
+        docstring)."""
+        if out is None:
+            out = np.empty(self._pattern.nnz)
+        d = self.model.residual_jacobian(t, y[:self.N], yp[:self.N], cj, seg.model)
+        for j in range(self.k + 1):
+            out[j * self._nnz:(j + 1) * self._nnz] = d
+        return out
+
+    def residual_jacobian_matrix(self, t, y, yp, cj, seg):
+        m = self.model.residual_jacobian_matrix(t, y[:self.N], yp[:self.N], cj, seg.model)
+        return sp.block_diag([m] * (self.k + 1), format="csc")
+
+
 def sensitivity_jacobian(problem, x):
     """Residuals and their Jacobian at ``x`` from one integration of the replay and its forward
-    sensitivities (module docstring).
+    sensitivities (module docstring): :class:`SensitivitySystem` integrated by
+    :func:`~vertexpulse.solve.integrate` with IDA (sparse: the block-diagonal iteration matrix)
+    at the problem's tolerances, stabilisation and step budget.
 
     Returns
     -------
@@ -69,133 +232,21 @@ def sensitivity_jacobian(problem, x):
     info : dict
         ``wall`` (s), ``status``, ``frames_reached``.
     """
-    import sksundae
-
     reps = _models(problem, x)
     rep = reps[0]
     m = rep.model
-    others = [r.model for r in reps[1:]]
-    opt = problem.options
-    k = len(x)
-    dl = m.dae_layout
-    N = dl.size
-    n_ode = m.layout.size
-    diff = np.ones(N)
-    diff[dl.multipliers] = 0.0
-    mult = np.arange(dl.multipliers.start, dl.multipliers.stop)
-    t0 = float(rep.frame_times[0])
+    system = SensitivitySystem(m, [r.model for r in reps[1:]])
+    k, N, n_ode = system.k, system.N, system.n_ode
+    opt = dataclasses.replace(problem.options, method="ida", linear_solver="sparse")
     outs = rep.frame_times
-    t_final = float(outs[-1])
-    bounds = np.concatenate([[t0], m.breakpoints(t0, t_final), [t_final]])
-    pat = m.residual_pattern
-    big = sp.block_diag([pat] * (k + 1), format="csc")
-    sizes = pat.nnz
-    err = {}
-
-    y = m.initial_state()
-    for mo in others:                       # same stabilisation on every model
-        prepare_start(opt, mo, y)
-
-    def f_theta(t, Y, Yp):
-        base = m.residual(t, Y, Yp)
-        return [mo.residual(t, Y, Yp) - base for mo in others], base
-
-    def resfn(t, y, yp, res):
-        try:
-            Y, Yp = y[:N], yp[:N]
-            fth, base = f_theta(t, Y, Yp)
-            res[:N] = base
-            J0 = m.residual_jacobian_matrix(t, Y, Yp, 0.0)
-            for j in range(k):
-                s = y[(j + 1) * N:(j + 2) * N]
-                sp_ = yp[(j + 1) * N:(j + 2) * N]
-                res[(j + 1) * N:(j + 2) * N] = J0 @ s + diff * sp_ + fth[j]
-        except Exception as exc:  # noqa: BLE001 - re-raised outside SUNDIALS
-            err.setdefault("e", exc)
-            res[:] = 0.0
-
-    def jacfn(t, y, yp, res, cj, JJ):
-        try:
-            d = m.residual_jacobian(t, y[:N], yp[:N], cj)
-            for j in range(k + 1):
-                JJ[j * sizes:(j + 1) * sizes] = d
-        except Exception as exc:  # noqa: BLE001
-            err.setdefault("e", exc)
-            JJ[:] = 0.0
-
-    y = prepare_start(opt, m, y)
-    atol1 = state_atol(opt, m, dl, IDASolver.multiplier_atol(opt, m))
-    atol = np.concatenate([atol1] + [atol1 * 1e3] * k)      # sensitivities: looser, no control
-    alg = np.concatenate([mult + j * N for j in range(k + 1)])
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message="Custom sparse Jacobian approximation")
-        ida = sksundae.ida.IDA(resfn, rtol=opt.rtol, atol=atol, linsolver="sparse",
-                               sparsity=big, jacfn=jacfn, algebraic_idx=alg,
-                               max_num_steps=5_000)
-    wall0 = time.perf_counter()
-    min_edge = 1e-6 * float(np.mean(m.geometry(m.tissue.vertices).length))
-    S = np.zeros((k, N))
-    rec = {}
-    status = "success"
-    kk = 0
-    for a, b in zip(bounds[:-1], bounds[1:]):
-        y = m.begin_segment(a, b, y)
-        for mo in others:
-            mo.begin_segment(a, b, y)
-        y = prepare_start(opt, m, y)
-        Y, Yp = m.consistent_state(a, y)
-        # sensitivities: differential part carried, multipliers from the algebraic rows
-        J0 = m.residual_jacobian_matrix(a, Y, Yp, 0.0).tocsr()
-        fth, _ = f_theta(a, Y, Yp)
-        Sp = np.zeros_like(S)
-        rr = np.einsum("ia,ia->i", Y[dl.positions].reshape(-1, 3), Y[dl.positions].reshape(-1, 3))
-        for j in range(k):
-            s = S[j].copy()
-            s[mult] = 0.0
-            g = J0 @ s + fth[j]
-            s[mult] = -g[mult] / rr                  # dF_lambda/dlambda = |r|^2
-            S[j] = s
-            Sp[j] = -(J0 @ s + fth[j]) * diff
-        yaug = np.concatenate([Y] + list(S))
-        ypaug = np.concatenate([Yp] + list(Sp))
-        res = ida.init_step(float(a), yaug, ypaug)
-        if not res.success:
-            raise SolverError(f"IDA (sensitivities) failed to start at t = {a:.6g}")
-        while kk < len(outs) and outs[kk] <= a + 1e-12:
-            rec[kk] = yaug.copy()
-            kk += 1
-        t = a
-        while kk < len(outs) and outs[kk] <= b + 1e-12:
-            res = ida.step(float(outs[kk]), method="normal", tstop=float(b))
-            if err:
-                raise SolverError(f"sensitivities: {err['e']}")
-            if not res.success:
-                status = f"failed at t = {t:.6g}: {res.message}"
-                break
-            rec[kk] = np.array(res.y[0] if np.ndim(res.y) > 1 else res.y)
-            t = float(outs[kk])
-            kk += 1
-        if status != "success":
-            break
-        if t < b:
-            res = ida.step(float(b), method="normal", tstop=float(b))
-            if not res.success:
-                status = f"failed at t = {t:.6g}: {res.message}"
-                break
-            yend = np.array(res.y[0] if np.ndim(res.y) > 1 else res.y)
-        else:
-            yend = rec[kk - 1]
-        y = yend[:n_ode].copy()
-        S = yend[N:].reshape(k, N).copy()
-        msg = m.check_state(b, y, min_edge)
-        if msg is not None:
-            status = msg
-            break
-    wall = time.perf_counter() - wall0
+    traj = integrate(system, opt, outs, t_start=float(outs[0]))
+    if traj.status != "success" and traj.message.startswith("error inside"):
+        raise SolverError(f"sensitivities: {traj.message}")
+    status = "success" if traj.success else traj.message
+    at_frame = np.isin(traj.times, outs)
+    rec = traj.states[at_frame]
     # residuals and their derivatives at the frames reached
     tr = problem.tracked
-    from vertexpulse.paper.tracks import fan_areas_perimeters
-
     nrec = len(rec)
     sim_a = np.zeros((len(outs), tr.n_cells))
     sim_p = np.zeros_like(sim_a)
@@ -204,6 +255,7 @@ def sensitivity_jacobian(problem, x):
     topo = m.topology
     cv = topo.corner_vertex
     free = m.tissue.free                     # in the order of the state's position block
+    npos = m.layout.positions.stop
     for f in range(len(outs)):
         g = rec[min(f, nrec - 1)]
         yf = g[:n_ode]
@@ -218,7 +270,7 @@ def sensitivity_jacobian(problem, x):
         geo = m.geometry(rloc)
         for j in range(k):
             sv = np.zeros((m.tissue.n_vertices, 3))
-            sv[free] = g[(j + 1) * N:(j + 1) * N + dl.positions.stop].reshape(-1, 3)
+            sv[free] = g[n_ode + j * N:n_ode + j * N + npos].reshape(-1, 3)
             sc = sv[cv]
             dA[f, rep.cells, j] = np.add.reduceat(np.einsum("ka,ka->k", geo.grad_area, sc),
                                                  topo.cell_offsets[:-1])
@@ -228,5 +280,4 @@ def sensitivity_jacobian(problem, x):
     frames, cells, sa, sp_ = problem.scales()
     J = np.concatenate([(dA[np.ix_(frames, cells)] / sa).reshape(-1, k),
                         (dP[np.ix_(frames, cells)] / sp_).reshape(-1, k)])
-    return r, J, {"wall": wall, "status": status, "frames_reached": nrec}
-
+    return r, J, {"wall": traj.wall_time, "status": status, "frames_reached": nrec}

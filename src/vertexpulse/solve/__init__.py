@@ -1,7 +1,7 @@
 """Time integration: solver options, Euler, CVODE, IDA and DOP853 behind one contract, the one
 driver, and the result type."""
 
-from vertexpulse.solve.driver import integrate
+from vertexpulse.solve.driver import integrate, StepInfo, OutputInfo
 from vertexpulse.solve.result import Segment, Trajectory
 from vertexpulse.solve.solvers import (
     Solver,
@@ -10,6 +10,7 @@ from vertexpulse.solve.solvers import (
     IDASolver,
     ScipySolver,
     make_solver,
+    stabilisation_rate,
 )
 from vertexpulse.solve.options import (
     SolverOptions, SolverOption, OPTIONS, OPTION, METHODS, CONSTRAINED_METHODS, CONSTRAINTS,
@@ -18,6 +19,8 @@ from vertexpulse.solve.options import (
 
 __all__ = [
     "integrate",
+    "StepInfo",
+    "OutputInfo",
     "Segment",
     "Trajectory",
     "Solver",
@@ -27,6 +30,7 @@ __all__ = [
     "ScipySolver",
     "SolverOptions",
     "make_solver",
+    "stabilisation_rate",
     "METHODS",
     "CONSTRAINTS",
     "LINEAR_SOLVERS",

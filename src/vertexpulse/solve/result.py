@@ -182,7 +182,7 @@ class Trajectory:
         }
         for k, v in self.counters.items():
             attrs[f"n_{k}"] = int(v)
-        if getattr(m, "constrained", False):
+        if m.constrained:
             attrs["drift_control"] = opt.drift_control
             attrs["max_constraint_drift"] = float(self.max_drift)
             if opt.drift_control == "stabilise":

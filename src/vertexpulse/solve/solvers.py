@@ -1,16 +1,28 @@
-"""Time integrators behind one small interface.
+"""Time integrators behind one small contract.
 
-Contract of a :class:`Solver` (the driver in :mod:`vertexpulse.driver` owns the loop):
+Contract of a :class:`Solver` (the driver in :mod:`vertexpulse.solve.driver` owns the loop):
 
-1. ``start(model, t0, y0, t_stop)`` prepares a smooth segment ``[t0, t_stop]``;
+1. ``start(model, seg, t0, y0, t_stop)`` prepares a smooth segment ``[t0, t_stop]`` with the
+   segment's switches ``seg`` (:meth:`~vertexpulse.model.SegmentedModel.segment`);
 2. ``step()`` advances one internal step, never past ``t_stop``, and returns the new time;
 3. ``interpolate(t)`` gives the state at any ``t`` inside the last step;
 4. ``y`` and ``t`` are the state and time after the last step; ``counters`` accumulate over
-   segments; ``error`` holds an exception caught inside a callback (the driver raises it).
+   segments; ``error`` holds an exception caught inside a callback (the driver raises it);
+   ``last_drift`` is the drift off the manifold of the last accepted step before any
+   projection, ``last_min_area`` / ``last_min_edge`` the smallest cell area and edge of the last
+   right-hand side evaluation (the driver's cheap health check).
 
-Implementations: fixed-step explicit Euler (the paper's scheme) and SUNDIALS CVODE (BDF or
-Adams) through scikit-sundae with a sparse direct, GMRES or dense linear solver; on the sphere
-(:mod:`vertexpulse.sphere_model`) also SUNDIALS IDA on the differential-algebraic form.
+Implementers write ``_start(t0, y0)``, ``_step() -> t`` and :meth:`Solver.interpolate`, and
+evaluate the model only through the base class's :meth:`Solver._rhs`, :meth:`Solver._residual`,
+:meth:`Solver._jacobian` ... which count every call (as SciPy's ``OdeSolver`` counts ``nfev``)
+and keep the health of the last evaluation; :meth:`Solver.step` counts the steps and records the
+drift. The model is only read (:mod:`vertexpulse.model.contract`): the options that shape the
+equations (the Baumgarte rate) travel in the segment's switches.
+
+Implementations: fixed-step explicit Euler (the paper's scheme), SciPy's DOP853, SUNDIALS CVODE
+(BDF or Adams) with a sparse direct, GMRES or dense linear solver, and SUNDIALS IDA on the
+differential-algebraic form of a constrained model; CVODE and IDA share one build and one start
+(:class:`_SundialsSolver`).
 
 Constrained models (``model.constrained``, the sphere) are held to their manifold by each solver
 in its own way (``SolverOptions.constraint``): Euler projects after every step (the paper's
@@ -26,32 +38,23 @@ import math
 import warnings
 
 import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as sla
+import sksundae
+from scipy.integrate import DOP853
+from sksundae.cvode import CVODEJacTimes, CVODEPrecond
 
 from vertexpulse.errors import SolverError
 from vertexpulse.solve.options import SolverOptions
 
 __all__ = ["Solver", "EulerSolver", "CVODESolver", "IDASolver", "ScipySolver",
-           "make_solver"]
-
-def state_atol(options: SolverOptions, model, layout=None, multipliers: float | None = None):
-    """Per-unknown absolute tolerances: ``atol`` on positions, scaled by the mean initial
-    ``A0`` / ``P0`` on those blocks, ``multipliers`` on a DAE's multipliers; shape
-    (layout.size,) (default layout: the model's)."""
-    lay = model.layout if layout is None else layout
-    scale_a = float(np.mean(np.abs(model.A0_init))) if lay.evolve_A0 else 1.0
-    scale_p = float(np.mean(np.abs(model.P0_init))) if lay.evolve_P0 else 1.0
-    return lay.atol(options.atol, options.atol * scale_a, options.atol * scale_p, multipliers)
+           "make_solver", "stabilisation_rate"]
 
 
-def prepare_start(options: SolverOptions, model, y0) -> np.ndarray:
-    """The state a segment starts from, as ``options`` hold a constrained model on its manifold:
-    sets ``model.stabilisation`` (``gamma`` when stabilising, else 0) and projects ``y0``
-    unless stabilising. A copy of ``y0`` for an unconstrained model."""
-    if not model.constrained:
-        return np.array(y0, dtype=float)
-    mode = options.drift_control
-    model.stabilisation = options.stabilisation if mode == "stabilise" else 0.0
-    return np.array(y0, dtype=float) if mode == "stabilise" else model.project(y0)
+def stabilisation_rate(options: SolverOptions) -> float:
+    """The Baumgarte rate ``gamma`` the options give a constrained model: ``stabilisation``
+    when they stabilise, else 0 (the plain velocity-level constraint)."""
+    return float(options.stabilisation) if options.drift_control == "stabilise" else 0.0
 
 
 class Solver:
@@ -63,26 +66,100 @@ class Solver:
         self.error: BaseException | None = None
         self.t = math.nan
         self.y: np.ndarray | None = None
+        self.model = None
+        self.seg = None
         #: largest drift off the manifold at accepted steps, before projection (constrained)
         self.max_drift = 0.0
+        self.last_drift = 0.0
+        self.last_min_area = math.inf
+        self.last_min_edge = math.inf
+        #: the last right-hand side evaluation ``(t, y, energy state)``, kept when asked
+        #: (exact Jacobian-vector products reuse it)
+        self._keep_last = False
+        self._last = None
 
-    def _prepare_constraint(self, model, y0):
-        return prepare_start(self.options, model, y0)
+    # ------------------------------------------------------------------ counted evaluations
+    def _health(self, st):
+        self.last_min_area = float(st.geometry.area.min())
+        self.last_min_edge = float(st.geometry.length.min())
 
-    def _record_drift(self, model, y):
-        if model.constrained:
-            self.max_drift = max(self.max_drift, model.drift(y))
+    def _rhs(self, t, y, out=None):
+        """``f(t, y; seg)`` into ``out`` (a new array when None); returns the energy state."""
+        if out is None:
+            out = np.empty(len(y))
+        st = self.model.evaluate(t, y, self.seg, out)
+        self.counters["rhs_evals"] += 1
+        self._health(st)
+        if self._keep_last:
+            self._last = (t, np.array(y), st)
+        return st
 
-    def _output(self, model, y):
+    def _rhs_array(self, t, y):
+        out = np.empty(len(y))
+        self._rhs(t, y, out)
+        return out
+
+    def _residual(self, t, Y, Yp, out):
+        st = self.model.evaluate_residual(t, Y, Yp, self.seg, out)
+        self.counters["rhs_evals"] += 1
+        self._health(st)
+        return st
+
+    def _consistent_state(self, t, y):
+        Y, Yp, n = self.model.consistent_state(t, y, self.seg)
+        self.counters["rhs_evals"] += int(n)
+        return Y, Yp
+
+    def _jacobian(self, t, y, out):
+        self.counters["jac_evals"] += 1
+        return self.model.jacobian(t, y, self.seg, out)
+
+    def _jacobian_matrix(self, t, y):
+        self.counters["jac_evals"] += 1
+        return self.model.jacobian_matrix(t, y, self.seg)
+
+    def _residual_jacobian(self, t, Y, Yp, cj, out):
+        self.counters["jac_evals"] += 1
+        return self.model.residual_jacobian(t, Y, Yp, cj, self.seg, out)
+
+    def _residual_jacobian_matrix(self, t, Y, Yp, cj):
+        self.counters["jac_evals"] += 1
+        return self.model.residual_jacobian_matrix(t, Y, Yp, cj, self.seg)
+
+    # ------------------------------------------------------------------ constraint
+    def _drift(self, y):
+        """Record the drift of an accepted state (before any projection)."""
+        if self.model.constrained:
+            self.last_drift = self.model.drift(y)
+            self.max_drift = max(self.max_drift, self.last_drift)
+
+    def _output(self, y):
         """An output state: projected when the options project."""
-        if model.constrained and self.options.drift_control != "stabilise":
-            return model.project(y)
+        if self.model.constrained and self.options.drift_control != "stabilise":
+            return self.model.project(y)
         return y
 
-    def start(self, model, t0: float, y0: np.ndarray, t_stop: float) -> None:
-        raise NotImplementedError
+    # ------------------------------------------------------------------ the contract
+    def start(self, model, seg, t0: float, y0: np.ndarray, t_stop: float) -> None:
+        """Prepare the segment ``[t0, t_stop]``: a constrained model's start is projected onto
+        its manifold unless the options stabilise."""
+        self.model, self.seg, self._t_stop = model, seg, float(t_stop)
+        y0 = np.array(y0, dtype=float)
+        if model.constrained and self.options.drift_control != "stabilise":
+            y0 = model.project(y0)
+        self._start(float(t0), y0)
 
     def step(self) -> float:
+        """One internal step; returns the new time."""
+        self.last_drift = 0.0
+        t = self._step()
+        self.counters["steps"] += 1
+        return t
+
+    def _start(self, t0: float, y0: np.ndarray) -> None:
+        raise NotImplementedError
+
+    def _step(self) -> float:
         raise NotImplementedError
 
     def interpolate(self, t: float) -> np.ndarray:
@@ -98,29 +175,34 @@ class EulerSolver(Solver):
     (the sphere) every step is followed by the radial projection ``r <- R r / |r|`` (the paper's
     scheme; the constrained right-hand side is tangential, so this equals projecting the plain
     gradient step up to O(h^2)).
+
+    With ``euler_guard`` the first start warns when ``dt > 2 / lambda_max`` (a Lanczos estimate
+    of the Hessian's largest eigenvalue, not counted as a Jacobian evaluation of the run), and a
+    step stops the run when the energy rises in a segment that is a pure gradient flow.
     """
 
     #: relative energy rise tolerated per step before the guard stops the run
     ENERGY_RTOL = 1e-10
 
-    def start(self, model, t0, y0, t_stop):
-        self.model = model
+    def start(self, model, seg, t0, y0, t_stop):
         if self.options.euler_guard and not getattr(self, "_stability_checked", False):
             self._stability_checked = True
-            self._warn_if_unstable(model, t0, y0)
+            self._warn_if_unstable(model, seg, t0, y0)
+        super().start(model, seg, t0, y0, t_stop)
+
+    def _start(self, t0, y0):
         self._e_prev = math.inf
+        t_stop = self._t_stop
         n = max(1, math.ceil((t_stop - t0) / self.options.dt - 1e-9))
         self._t0, self._n, self._k = t0, n, 0
         self._h = (t_stop - t0) / n
-        self._t_stop = t_stop
         self.t = t0
-        self.y = self._prepare_constraint(model, y0)
-        self._constrained = model.constrained
+        self.y = y0
         self._y_prev, self._t_prev = self.y.copy(), t0
         self._f = np.empty_like(self.y)
 
-    def _warn_if_unstable(self, model, t0, y0):
-        lam = model.max_hessian_eigenvalue(t0, y0)
+    def _warn_if_unstable(self, model, seg, t0, y0):
+        lam = model.max_hessian_eigenvalue(t0, y0, seg)
         self.dt_max = 2.0 / lam if lam > 0 else math.inf
         if self.options.dt > self.dt_max:
             warnings.warn(
@@ -129,13 +211,12 @@ class EulerSolver(Solver):
                 "run may blow up or settle into a bounded, wrong oscillation; use a smaller dt or "
                 "an adaptive CVODE method", RuntimeWarning, stacklevel=4)
 
-    def step(self):
+    def _step(self):
         self._y_prev[:] = self.y
         self._t_prev = self.t
-        self.model.rhs(self.t, self.y, self._f)
-        self.counters["rhs_evals"] += 1
-        if self.options.euler_guard and self.model.gradient_flow:
-            e = self.model.last_energy
+        st = self._rhs(self.t, self.y, self._f)
+        if self.options.euler_guard and self.seg.gradient_flow:
+            e = st.energy
             if e > self._e_prev + self.ENERGY_RTOL * abs(self._e_prev):
                 raise SolverError(
                     f"Euler: the energy rose from {self._e_prev:.12g} to {e:.12g} at "
@@ -144,12 +225,11 @@ class EulerSolver(Solver):
                     time=self.t)
             self._e_prev = e
         self.y += self._h * self._f
-        if self._constrained:
-            self._record_drift(self.model, self.y)
+        if self.model.constrained:
+            self._drift(self.y)
             self.y = self.model.project(self.y)
         self._k += 1
         self.t = self._t_stop if self._k == self._n else self._t0 + self._k * self._h
-        self.counters["steps"] += 1
         return self.t
 
     def interpolate(self, t):
@@ -157,36 +237,29 @@ class EulerSolver(Solver):
             return self.y.copy()
         w = (t - self._t_prev) / (self.t - self._t_prev)
         y = (1.0 - w) * self._y_prev + w * self.y
-        return self._output(self.model, y)
+        return self._output(y)
 
 
 class ScipySolver(Solver):
     """SciPy's ``DOP853`` (explicit Runge-Kutta of order 8 with dense output), used as an
     integrator independent of SUNDIALS to cross-check tight references."""
 
-    def start(self, model, t0, y0, t_stop):
-        from scipy.integrate import DOP853
-
-        self.model = model
-        y0 = self._prepare_constraint(model, y0)
-        self._solver = DOP853(lambda t, y: model.rhs(t, y), t0, y0,
-                              t_stop, rtol=self.options.rtol, atol=self.options.atol)
-        self._nfev0 = self.counters["rhs_evals"]
+    def _start(self, t0, y0):
+        self._solver = DOP853(self._rhs_array, t0, y0, self._t_stop, rtol=self.options.rtol,
+                              atol=self.options.atol)
         self.t, self.y = t0, y0.copy()
 
-    def step(self):
+    def _step(self):
         msg = self._solver.step()
         if self._solver.status == "failed":
             raise SolverError(f"DOP853 failed at t = {self.t:.6g}: {msg}", time=self.t)
         self.t, self.y = float(self._solver.t), self._solver.y.copy()
-        self.counters["steps"] += 1
-        self.counters["rhs_evals"] = self._nfev0 + self._solver.nfev
-        self._record_drift(self.model, self.y)
+        self._drift(self.y)
         return self.t
 
     def interpolate(self, t):
         y = self.y.copy() if t == self.t else self._solver.dense_output()(t)
-        return self._output(self.model, y)
+        return self._output(y)
 
 
 class _Guard:
@@ -210,27 +283,59 @@ class _Guard:
 
 class _SundialsSolver(Solver):
     """One-step stepping of a scikit-sundae solver (CVODE or IDA) held in ``self._sun``, with
-    ``tstop`` at the segment's end; subclasses build it and map its results to the ODE state
-    (:meth:`_state`)."""
+    ``tstop`` at the segment's end.
+
+    One build (:meth:`_build`: tolerances, the step budget, the linear solver and its Jacobian
+    callbacks, from what the subclass names in :meth:`_problem`) and one start (the solver is
+    built for a model once and restarted with ``init_step`` at every segment, so that it never
+    steps across a breakpoint). ``max_num_steps`` is the run's remaining step budget
+    (``SolverOptions.max_steps``; the driver stops the run when the total is reached).
+    """
 
     _name = "SUNDIALS"
 
     def __init__(self, options: SolverOptions):
         super().__init__(options)
         self._sun = None
-        self._model = None
+        self._built_for = None
+
+    # subclasses: the SUNDIALS class, the main callback, the Jacobian callbacks, atol, extras
+    def _problem(self, model, guard) -> dict:
+        raise NotImplementedError
+
+    def _initial(self, t0, y0) -> tuple:
+        raise NotImplementedError
+
+    def _build(self, model):
+        opt = self.options
+        guard = _Guard(self)
+        pb = self._problem(model, guard)
+        kw = dict(rtol=opt.rtol, atol=pb["atol"],
+                  max_num_steps=max(1, int(opt.max_steps) - self.counters["steps"]),
+                  linsolver=opt.linear_solver, **pb.get("extra", {}))
+        if opt.linear_solver == "sparse":
+            kw.update(sparsity=pb["pattern"], jacfn=pb["sparse_jac"])
+        elif opt.linear_solver == "dense":
+            kw.update(jacfn=pb["dense_jac"])
+        else:
+            kw.update(krylov_dim=opt.krylov_dim, **pb.get("krylov", {}))
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="Custom sparse Jacobian approximation")
+            return pb["cls"](pb["fn"], **kw)
+
+    def _start(self, t0, y0):
+        if self._sun is None or self.model is not self._built_for:
+            self._sun = self._build(self.model)
+            self._built_for = self.model
+        res = self._sun.init_step(t0, *self._initial(t0, y0))
+        self._check(res, t0)
+        self.t = t0
+        self.y = y0
 
     def _check(self, res, t):
         if not res.success:
             raise SolverError(f"{self._name} failed at t = {t:.6g}: {res.message} (status "
                               f"{res.status})", time=t)
-
-    def _sync_counters(self, res):
-        # every call of the model's RHS, difference-quotient Jacobian products included (CVODE's
-        # own nfev leaves those out)
-        self.counters["rhs_evals"] = self._nfev0 + self._model.n_rhs
-        if self._njev0 is not None:
-            self.counters["jac_evals"] = self._njev0 + int(res.njev)
 
     def _state(self, res):
         return np.array(res.y[0] if np.ndim(res.y) > 1 else res.y)
@@ -243,12 +348,11 @@ class _SundialsSolver(Solver):
             raise SolverError(f"{self._name} failed at t = {self.t:.6g} ({type(exc).__name__}: "
                               f"{exc}; see SUNDIALS' message above)", time=self.t) from exc
 
-    def step(self):
+    def _step(self):
         for _ in range(2):
             # After an interpolating call, the first one-step call returns the time already
             # reached without stepping; the second call takes the step.
             res = self._call(self._t_stop, "onestep")
-            self._sync_counters(res)
             if self.error is None:
                 self._check(res, self.t)
             t_new = float(np.ravel(res.t)[0])
@@ -259,24 +363,23 @@ class _SundialsSolver(Solver):
                                                    abs_tol=1e-14):
             self.t = self._t_stop
         self.y = self._state(res)
-        self.counters["steps"] += 1
-        self._record_drift(self._model, self.y)
+        self._drift(self.y)
         return self.t
 
     def interpolate(self, t):
         if t == self.t:
-            return self._output(self._model, self.y.copy())
+            return self._output(self.y.copy())
         res = self._call(t, "normal")
-        self._sync_counters(res)
         self._check(res, t)
-        return self._output(self._model, self._state(res))
+        return self._output(self._state(res))
 
 
 class CVODESolver(_SundialsSolver):
-    """SUNDIALS CVODE (variable order, variable step BDF or Adams) via scikit-sundae.
+    """SUNDIALS CVODE (variable order, variable step BDF or Adams) via scikit-sundae, on a
+    :class:`~vertexpulse.model.ODEModel`.
 
-    The solver is rebuilt at every segment start (``init_step``) so that it never steps across a
-    breakpoint; ``tstop`` stops it exactly at the segment's end.
+    On a constrained model the Jacobian of the constrained ODE is not assembled: CVODE needs
+    GMRES with difference-quotient products there.
     """
 
     _name = "CVODE"
@@ -285,49 +388,39 @@ class CVODESolver(_SundialsSolver):
         super().__init__(options)
         self.counters.update({"prec_setups": 0, "prec_solves": 0, "jtimes": 0})
 
-    def _build(self, model):
-        import sksundae
-
+    def _problem(self, model, guard):
         opt = self.options
-        guard = _Guard(self)
-        lay = model.layout
-        if model.constrained and (
-                opt.linear_solver != "gmres" or opt.jtimes == "exact"):
+        if model.constrained and (opt.linear_solver != "gmres" or opt.jtimes == "exact"):
             raise SolverError(f"{type(model).__name__}: CVODE on a constrained model needs "
                               "linear_solver = 'gmres' with jtimes = 'dq' (its Jacobian is not "
                               f"assembled), got {opt.label}; or use method = 'ida'")
 
         def rhsfn(t, y, yp):
-            guard(lambda out: model.rhs(t, y, out), yp)
+            guard(lambda out: self._rhs(t, y, out), yp)
 
-        kw = dict(method="BDF" if opt.method == "cvode-bdf" else "Adams",
-                  rtol=opt.rtol, atol=state_atol(opt, model), max_num_steps=100_000,
-                  linsolver=opt.linear_solver)
-        if opt.linear_solver == "sparse":
-            def jacfn(t, y, yp, JJ):
-                guard(lambda out: model.jacobian(t, y, out), JJ)
-            kw.update(sparsity=model.jacobian_pattern, jacfn=jacfn)
-        elif opt.linear_solver == "dense":
-            def jacfn(t, y, yp, JJ):
-                guard(lambda out: out.__setitem__(Ellipsis, model.jacobian_matrix(t, y).toarray()),
-                      JJ)
-            kw.update(jacfn=jacfn)
-        else:
-            kw.update(krylov_dim=opt.krylov_dim)
+        def sparse_jac(t, y, yp, JJ):
+            guard(lambda out: self._jacobian(t, y, out), JJ)
+
+        def dense_jac(t, y, yp, JJ):
+            guard(lambda out: out.__setitem__(Ellipsis, self._jacobian_matrix(t, y).toarray()),
+                  JJ)
+
+        krylov = {}
+        if opt.linear_solver == "gmres":
             if opt.preconditioner != "none":
-                kw.update(precond=self._preconditioner(model, guard))
+                krylov["precond"] = self._preconditioner(model, guard)
             if opt.jtimes == "exact":
-                kw.update(jactimes=self._jactimes(model, guard))
-        self._lay = lay
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message="Custom sparse Jacobian approximation")
-            return sksundae.cvode.CVODE(rhsfn, **kw)
+                krylov["jactimes"] = self._jactimes(model, guard)
+        self._keep_last = opt.linear_solver == "gmres" and opt.jtimes == "exact"
+        return dict(cls=sksundae.cvode.CVODE, fn=rhsfn, atol=model.atol(opt.atol),
+                    pattern=model.jacobian_pattern if opt.linear_solver == "sparse" else None,
+                    sparse_jac=sparse_jac, dense_jac=dense_jac, krylov=krylov,
+                    extra=dict(method="BDF" if opt.method == "cvode-bdf" else "Adams"))
+
+    def _initial(self, t0, y0):
+        return (y0,)
 
     def _preconditioner(self, model, guard):
-        import scipy.sparse as sp
-        import scipy.sparse.linalg as sla
-        from sksundae.cvode import CVODEPrecond
-
         state = {"J": None, "solve": None}
         eye = sp.identity(model.layout.size, format="csc")
         kind = self.options.preconditioner
@@ -336,8 +429,7 @@ class CVODESolver(_SundialsSolver):
         def setup(t, y, yp, jok, jnew, gamma):
             def work(out):
                 if not jok or state["J"] is None:
-                    state["J"] = model.jacobian_matrix(t, y)
-                    counters["jac_evals"] += 1
+                    state["J"] = self._jacobian_matrix(t, y)
                     jnew[0] = 1
                 else:
                     jnew[0] = 0
@@ -358,113 +450,72 @@ class CVODESolver(_SundialsSolver):
         return CVODEPrecond(setup, solve, side="left")
 
     def _jactimes(self, model, guard):
-        from sksundae.cvode import CVODEJacTimes
-
+        """Exact products: the coefficients at the state CVODE asks for, from the last
+        right-hand side's energy state when it was at that state (kept by the solver)."""
         counters = self.counters
-        model.keep_last_state = True
+        coef = {}
 
         def setup(t, y, yp):
-            guard(lambda out: model.jtimes_setup(t, y), np.zeros(1))
+            def work(out):
+                last = self._last
+                st = last[2] if last is not None and last[0] == t and \
+                    np.array_equal(last[1], y) else None
+                coef["jv"] = model.jtimes_setup(t, y, self.seg, st)
+            guard(work, np.zeros(1))
 
         def solve(t, y, yp, v, Jv):
             def work(out):
-                model.jtimes(np.asarray(v), out)
+                model.jtimes(coef["jv"], np.asarray(v), out)
                 counters["jtimes"] += 1
             guard(work, Jv)
 
         return CVODEJacTimes(setup, solve)
 
-    def start(self, model, t0, y0, t_stop):
-        if self._sun is None or model is not self._model:
-            self._sun = self._build(model)
-            self._model = model
-        self._nfev0 = self.counters["rhs_evals"] - model.n_rhs
-        self._njev0 = self.counters["jac_evals"] if self.options.linear_solver != "gmres" else None
-        y0 = self._prepare_constraint(model, y0)
-        res = self._sun.init_step(t0, y0)
-        self._check(res, t0)
-        self._t_stop = t_stop
-        self.t = t0
-        self.y = y0
-
 
 class IDASolver(_SundialsSolver):
-    """SUNDIALS IDA (variable-order BDF for DAEs) via scikit-sundae, on the differential-algebraic
-    form of a constrained model (:class:`~vertexpulse.sphere_model.SphereModel`).
+    """SUNDIALS IDA (variable-order BDF for DAEs) via scikit-sundae, on a
+    :class:`~vertexpulse.model.DAEModel` (a constrained model's differential-algebraic form, or
+    the forward-sensitivity system of a replay).
 
-    The unknowns are the model's ``dae_layout`` (the ODE state plus one multiplier per free
-    vertex, marked algebraic); ``y`` and :meth:`interpolate` return the ODE part, so the driver
-    and the results see the same state as with any other solver. At every segment start the
-    initial values are made consistent analytically (:meth:`SphereModel.consistent_state`), so
-    IDA's own initial-condition correction is not needed. Linear solvers: "sparse" (SuperLU_MT
-    with the exact iteration matrix ``dF/dY + c_j dF/dY'``), "dense" (the same, dense), or
-    "gmres" (difference-quotient products, unpreconditioned).
+    The unknowns are the model's DAE unknowns (for the sphere: the ODE state plus one multiplier
+    per free vertex, marked algebraic); ``y`` and :meth:`interpolate` return the driver's state
+    (:meth:`~vertexpulse.model.DAEModel.ode_state`), so the driver and the results see the same
+    state as with any other solver. At every segment start the initial values are made
+    consistent by the model (:meth:`~vertexpulse.model.DAEModel.consistent_state`), so IDA's own
+    initial-condition correction is not needed. Linear solvers: "sparse" (SuperLU_MT with the
+    exact iteration matrix ``dF/dY + c_j dF/dY'``), "dense" (the same, dense), or "gmres"
+    (difference-quotient products, unpreconditioned).
     """
 
-    #: absolute tolerance of the multipliers, relative to ``atol / R`` (a multiplier error
-    #: ``d lambda`` moves a vertex at ``R d lambda``)
-    MULTIPLIER_ATOL = 1.0
+    _name = "IDA"
 
-    @classmethod
-    def multiplier_atol(cls, options: SolverOptions, model) -> float:
-        """Absolute tolerance of the multipliers: ``MULTIPLIER_ATOL * atol / R``, floored at the
-        stabilisation term's round-off. That term, ``gamma (|r|^2 - R^2) / 2``, carries
-        round-off ~ ``gamma R^2 eps``, i.e. ~ ``gamma eps / 2`` in the multipliers whatever R
-        is; below it IDA's error test (which includes algebraic variables) fails on noise
-        (R = 1e4, rtol 1e-10: 96 011 steps instead of 854)."""
-        return max(cls.MULTIPLIER_ATOL * options.atol / model.radius,
-                   10.0 * model.stabilisation * np.finfo(float).eps)
-
-    def _build(self, model):
-        import sksundae
-
+    def _problem(self, model, guard):
         if not model.constrained:
             raise SolverError("method = 'ida' solves the differential-algebraic form of a "
                               "constrained model (a tissue on a sphere); use CVODE in the plane")
         opt = self.options
-        guard = _Guard(self)
-        dl = model.dae_layout
 
         def resfn(t, y, yp, res):
-            guard(lambda out: model.residual(t, y, yp, out), res)
+            guard(lambda out: self._residual(t, y, yp, out), res)
 
-        atol = state_atol(opt, model, dl, self.multiplier_atol(opt, model))
-        kw = dict(rtol=opt.rtol, atol=atol, max_num_steps=100_000, linsolver=opt.linear_solver,
-                  algebraic_idx=np.arange(dl.multipliers.start, dl.multipliers.stop))
-        if opt.linear_solver == "sparse":
-            def jacfn(t, y, yp, res, cj, JJ):
-                guard(lambda out: model.residual_jacobian(t, y, yp, cj, out), JJ)
-            kw.update(sparsity=model.residual_pattern, jacfn=jacfn)
-        elif opt.linear_solver == "dense":
-            def jacfn(t, y, yp, res, cj, JJ):
-                guard(lambda out: out.__setitem__(
-                    Ellipsis, model.residual_jacobian_matrix(t, y, yp, cj).toarray()), JJ)
-            kw.update(jacfn=jacfn)
-        else:
-            kw.update(krylov_dim=opt.krylov_dim)
-        self._n = model.layout.size
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message="Custom sparse Jacobian approximation")
-            return sksundae.ida.IDA(resfn, **kw)
+        def sparse_jac(t, y, yp, res, cj, JJ):
+            guard(lambda out: self._residual_jacobian(t, y, yp, cj, out), JJ)
 
-    def start(self, model, t0, y0, t_stop):
-        y0 = self._prepare_constraint(model, y0)       # sets the stabilisation _build reads
-        if self._sun is None or model is not self._model:
-            self._sun = self._build(model)
-            self._model = model
-        self._nfev0 = self.counters["rhs_evals"] - model.n_rhs
-        self._njev0 = self.counters["jac_evals"] if self.options.linear_solver != "gmres" else None
-        Y0, Yp0 = model.consistent_state(t0, y0)
-        res = self._sun.init_step(t0, Y0, Yp0)
-        self._check(res, t0)
-        self._t_stop = t_stop
-        self.t = t0
-        self.y = y0
+        def dense_jac(t, y, yp, res, cj, JJ):
+            guard(lambda out: out.__setitem__(
+                Ellipsis, self._residual_jacobian_matrix(t, y, yp, cj).toarray()), JJ)
 
-    _name = "IDA"
+        return dict(cls=sksundae.ida.IDA, fn=resfn,
+                    atol=model.dae_atol(opt.atol, stabilisation_rate(opt)),
+                    pattern=model.residual_pattern if opt.linear_solver == "sparse" else None,
+                    sparse_jac=sparse_jac, dense_jac=dense_jac,
+                    extra=dict(algebraic_idx=model.algebraic_indices))
+
+    def _initial(self, t0, y0):
+        return self._consistent_state(t0, y0)
 
     def _state(self, res):
-        return super()._state(res)[: self._n]
+        return self.model.ode_state(super()._state(res))
 
 
 def make_solver(options: SolverOptions) -> Solver:
