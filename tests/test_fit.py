@@ -274,6 +274,10 @@ def test_bad_fit_problems(perimeter_tracks):
         FitProblem(perimeter_tracks, pulse_names=("width",))
     with pytest.raises(FitError, match="nothing to fit"):
         FitProblem(perimeter_tracks)
+    with pytest.raises(FitError, match="free must be one of 'inner', 'passive', got 'all'"):
+        FitProblem(perimeter_tracks, global_names=("K_P",), free="all")
+    with pytest.raises(FitError, match="gradient must be one of 'fd', 'sensitivity'"):
+        fit(FitProblem(perimeter_tracks, global_names=("K_P",)), gradient="exact")
     bare = dataclasses.replace(perimeter_tracks, areas=None, perimeters=None)
     with pytest.raises(FitError, match="no measured areas/perimeters"):
         FitProblem(bare, global_names=("K_P",))

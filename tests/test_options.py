@@ -65,6 +65,7 @@ def test_the_scene_solver_table_is_the_definition():
     for key, (types, default, check, doc) in table.items():
         o = OPTION[key]
         assert default == o.default and doc == o.doc
+        assert types == {float: (int, float), int: int, str: str}[o.kind]
         assert check == ((o.scene_choices or o.choices) or o.bound or None)
     assert set(table["method"][2]) == set(METHODS) - {"ida"}
     assert PULSE_SCHEMA["quantity"][2] == PULSE_QUANTITIES
@@ -159,7 +160,7 @@ def test_every_scene_enum_names_the_key_and_the_choices(table, key):
     with pytest.raises(SceneError, match=rf"{table}\.{key} must be one of "
                                          rf"{_choices_text(choices)}, got 'x'"):
         resolve({table: {key: "x"}})
-    with pytest.raises(SceneError, match=rf"solver\.method .*got 'ida'"):
+    with pytest.raises(SceneError, match=r"solver\.method .*got 'ida'"):
         resolve({"solver": {"method": "ida"}})     # a scene's tissue is planar
 
 

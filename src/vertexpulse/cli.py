@@ -254,8 +254,8 @@ def cmd_fit(args) -> int:
     names = tuple(n for n in (args.globals or "").split(",") if n)
     pulse_names = tuple(n for n in (args.pulse_params or "").split(",") if n)
     if not (names or args.compare or pulse_names):
-        raise SceneError("nothing to fit: give --global NAMES, --pulse-params NAMES or "
-                         "--compare")
+        raise FitError("nothing to fit: give --global NAMES, --pulse-params NAMES or "
+                       "--compare")
     g = cells = None
     progress = want_progress()
     with open_client(args.workers, args.scheduler) as client, _flags(REPLAY_FLAGS):

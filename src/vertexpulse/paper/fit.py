@@ -42,6 +42,7 @@ from scipy.stats import norm
 from vertexpulse.errors import FitError, check_choice
 from vertexpulse.io.formats import atomic_path
 from vertexpulse.paper.replay import (
+    FREE_MODES,
     REPLAY_OPTIONS,
     ReplayParameters,
     build_replay,
@@ -102,8 +103,8 @@ class FitProblem:
     Raises
     ------
     FitError
-        Unknown parameter names, nothing to fit, no measured areas/perimeters, no pulse on the
-        fitted cells.
+        Unknown parameter names, nothing to fit, an unknown ``free``, no measured
+        areas/perimeters, no pulse on the fitted cells.
     """
 
     tracked: TrackedTissue
@@ -125,6 +126,7 @@ class FitProblem:
         if bad:
             raise FitError(f"unknown fit parameter(s) {bad}; globals: {list(GLOBAL_NAMES)}, "
                              f"per pulse: {list(PULSE_NAMES)}")
+        check_choice("free", self.free, FREE_MODES, FitError)
         if self.tracked.areas is None or self.tracked.perimeters is None:
             raise FitError("the tracked tissue has no measured areas/perimeters to fit")
         q = "P" if self.base.activity == "perimeter" else "A"

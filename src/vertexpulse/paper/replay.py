@@ -28,6 +28,7 @@ import xarray as xr
 from vertexpulse.errors import ReplayError, SolverError, check_choice
 from vertexpulse.io.formats import mesh_dataset
 from vertexpulse.mesh.topology import Topology
+from vertexpulse.model.model import VertexModel
 from vertexpulse.paper.tracks import (
     PULSE_DTYPE,
     TrackedTissue,
@@ -36,6 +37,7 @@ from vertexpulse.paper.tracks import (
     validate_tracks,
 )
 from vertexpulse.physics.activity import PrescribedMotion, Protocol, Pulse
+from vertexpulse.physics.energy import VertexEnergy
 from vertexpulse.solve.driver import integrate
 from vertexpulse.solve.options import SolverOptions
 from vertexpulse.space.sphere import Sphere, sphere_geometry
@@ -219,9 +221,6 @@ def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = PAPER_PA
         ``t_final`` outside the tracked frames, an unknown ``free``, ``only_cell`` unknown or
         without free vertices, a pulse on an unknown cell.
     """
-    from vertexpulse.physics.energy import VertexEnergy
-    from vertexpulse.model.model import VertexModel
-
     t0, t_last = float(tracked.times[0]), float(tracked.times[-1])
     if not t0 < t_final <= t_last + 1e-9:
         raise ReplayError(f"t_final = {t_final} h outside the tracked frames ({t0}..{t_last} h)")
