@@ -87,8 +87,8 @@ class Solver:
         """``f(t, y; seg)`` into ``out`` (a new array when None); returns the energy state."""
         if out is None:
             out = np.empty(len(y))
+        self.counters["rhs_evals"] += 1            # a call that raises counts too
         st = self.model.evaluate(t, y, self.seg, out)
-        self.counters["rhs_evals"] += 1
         self._health(st)
         if self._keep_last:
             self._last = (t, np.array(y), st)
@@ -100,8 +100,8 @@ class Solver:
         return out
 
     def _residual(self, t, Y, Yp, out):
-        st = self.model.evaluate_residual(t, Y, Yp, self.seg, out)
         self.counters["rhs_evals"] += 1
+        st = self.model.evaluate_residual(t, Y, Yp, self.seg, out)
         self._health(st)
         return st
 
