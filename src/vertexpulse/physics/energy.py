@@ -107,9 +107,9 @@ class VertexEnergy:
     -----
     Everything that depends only on the topology (index arrays, the Hessian's positions, work
     buffers) is built once here, and the work is done in chunks of whole cells that stay in the
-    CPU cache (:class:`~vertexpulse.geometry.CornerPlan`), so the cost per vertex does not grow
+    CPU cache (:class:`~vertexpulse.space.polygon.CornerPlan`), so the cost per vertex does not grow
     with the tissue. Output arrays are recycled once nothing references them
-    (:class:`~vertexpulse.geometry.ArrayPool`), so every returned array is still fresh; the work
+    (:class:`~vertexpulse.space.polygon.ArrayPool`), so every returned array is still fresh; the work
     buffers and the pool make one object unsafe to evaluate from two threads at once.
     """
 
@@ -348,6 +348,7 @@ class VertexEnergy:
         dA = self.K_A * state.area_residual
         coef = scale * dA
         coupling = space.area_coupling(g)                                      # (nb,) or (C, nb)
+        curved = space.curved
         if coupling.ndim == 1:
             h_all = (coupling * scale) * dA[:, None]
         else:
@@ -403,8 +404,9 @@ class VertexEnergy:
                     for a, wa in enumerate(weights):
                         np.matmul(xw[:, nx * a:nx * a + 2 * nx], wa, out=loc[:, a])
                     blk += loc.reshape(n, m, m)
-                    space.add_area_curvature(g, cells[b0:b1], ch.k0 + corners[b0:b1],
-                                             coef[cells[b0:b1]], blk)
+                    if curved:
+                        space.add_area_curvature(g, cells[b0:b1], ch.k0 + corners[b0:b1],
+                                                 coef[cells[b0:b1]], blk)
         return out
 
     def hessian(self, r, A0, P0):

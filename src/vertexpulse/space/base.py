@@ -56,10 +56,14 @@ class Space:
         Number of coordinates per vertex.
     periodic : bool
         Whether corners carry image shifts.
+    curved : bool
+        Whether ``nabla^2 A`` has terms beyond :meth:`area_coupling`
+        (:meth:`add_area_curvature` is only called then).
     """
 
     dim: int = 2
     periodic: bool = False
+    curved = False
 
     def corner_offsets(self, corner_shift: np.ndarray) -> np.ndarray:
         """Constant offsets added to vertex positions to give corner positions.
@@ -129,8 +133,8 @@ class Space:
     def add_area_curvature(self, geometry, cells: np.ndarray, corners: np.ndarray,
                            coef: np.ndarray, out: np.ndarray) -> None:
         """Add ``coef_c`` times the rest of ``nabla^2 A_c`` (beyond :meth:`area_coupling`) of
-        cells of one size to their Hessian blocks; nothing (the default) where ``nabla^2 A`` is
-        all coupling.
+        cells of one size to their Hessian blocks (called only when :attr:`curved`; nothing by
+        default).
 
         Parameters
         ----------

@@ -6,9 +6,11 @@ sums are contiguous reductions over each cell's corners. Coordinates are taken r
 cell's first corner, so results do not lose precision far from the origin and are exactly
 invariant under a box-vector shift of the whole cell.
 
-The hot path (:func:`polygon_geometry`, shared with :class:`~vertexpulse.energy.VertexEnergy`)
-runs on a :class:`CornerPlan` built once per topology: precomputed ``numpy.take`` indices, planar
-vectors as complex numbers, and chunks of whole cells that fit in the CPU cache.
+The hot path (:func:`_geometry_chunk`, the flat spaces' geometry kernel, run by
+:func:`polygon_geometry` and by :class:`~vertexpulse.physics.VertexEnergy`) runs on a
+:class:`CornerPlan` built once per topology: precomputed ``numpy.take`` indices, planar vectors as
+complex numbers, and chunks of whole cells that fit in the CPU cache. The plan, the array pool and
+:func:`geometry_by_chunks` serve every space's kernel (the sphere's too).
 
 Notation: for corner ``i`` of a cell, ``e_i = p_{i+1} - p_i`` is the edge to the next corner,
 ``l_i = |e_i|`` its length and ``u_i = e_i / l_i`` its direction.
@@ -59,6 +61,8 @@ class Chunk:
         to ``k0`` (``c0`` for cells).
     starts : ndarray of intp, shape (c1 - c0,)
         First corner of every cell relative to ``k0`` (the reduction offsets).
+    sizes : ndarray of float, shape (c1 - c0,)
+        Number of corners of every cell.
     """
 
     k0: int
@@ -70,6 +74,7 @@ class Chunk:
     first: np.ndarray
     cell: np.ndarray
     starts: np.ndarray
+    sizes: np.ndarray
 
 
 class CornerPlan:
@@ -105,7 +110,8 @@ class CornerPlan:
             k0, k1 = int(offsets[c0]), int(offsets[c1])
             chunks.append(Chunk(k0, k1, c0, c1, local(nxt[k0:k1], k0), local(prv[k0:k1], k0),
                                 local(first[k0:k1], k0), local(cell[k0:k1], c0),
-                                local(offsets[c0:c1], k0)))
+                                local(offsets[c0:c1], k0),
+                                np.diff(offsets[c0:c1 + 1]).astype(float)))
         self.chunks = chunks
         self.max_chunk = max(ch.k1 - ch.k0 for ch in chunks)
         self.max_chunk_cells = max(ch.c1 - ch.c0 for ch in chunks)

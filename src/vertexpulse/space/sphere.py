@@ -72,6 +72,7 @@ class Sphere(Space):
     radius: float = 1.0
     dim: int = 3
     periodic: bool = False
+    curved = True
 
     def __post_init__(self):
         r = float(self.radius)
@@ -111,8 +112,9 @@ class Sphere(Space):
         ``H_n[S] / k^2 + (N D_b + D_a^T N) / k``) to ``out`` (n, 3k, 3k)."""
         g = geometry
         n_c, k = corners.shape
-        P = g.corners[corners]
-        Hk, ND = _normal_terms(P, g.centroid[cells], g.normal[cells], g.vector_area[cells],
+        e = g.edge[corners]                                 # (n, k, 3)
+        w = e + e[:, np.r_[k - 1, 0:k - 1]]                 # p_{b+1} - p_{b-1}
+        Hk, ND = _normal_terms(w, g.centroid[cells], g.normal[cells], g.vector_area[cells],
                                g.area[cells], coef)
         o = out.reshape(n_c, k, 3, k, 3)
         o += Hk[:, None, :, None, :]
@@ -169,34 +171,34 @@ class SphereGeometry(PolygonGeometry):
         Vertex centroid ``m``.
     vector_area : ndarray of shape (C, 3)
         ``S`` (the fan's vector area); ``area = normal . vector_area``.
-    corners : ndarray of shape (K, 3)
-        The corner positions it was computed from (the Hessian needs them).
     """
 
     normal: np.ndarray
     centroid: np.ndarray
     vector_area: np.ndarray
-    corners: np.ndarray
 
 
 class _SphereGeometryOut:
     """Full-size outputs of one sphere geometry evaluation (the names of
     :class:`~vertexpulse.space.polygon._GeometryOut`, 3-D float vectors, plus the per-cell
-    normal, centroid and vector area and the corners)."""
+    normal, centroid and vector area)."""
 
     def __init__(self, K: int, C: int, pool: ArrayPool | None = None):
-        empty = np.empty if pool is None else pool.empty
-        self.edge, self.unit = empty((K, 3)), empty((K, 3))
-        self.grad_area, self.grad_perimeter = empty((K, 3)), empty((K, 3))
-        self.corners = empty((K, 3))
-        self.length = empty(K)
-        self.area, self.perimeter = empty(C), empty(C)
-        self.normal, self.centroid, self.vector_area = empty((C, 3)), empty((C, 3)), empty((C, 3))
+        # one block, carved into the fields (one pool call; a field is a view, and a view keeps
+        # the block from being handed out again)
+        size = 13 * K + 11 * C
+        block = np.empty(size) if pool is None else pool.empty(size)
+        self.edge, self.unit, self.grad_area, self.grad_perimeter = block[:12 * K].reshape(4, K, 3)
+        self.length = block[12 * K:13 * K]
+        vc = block[13 * K:13 * K + 9 * C].reshape(3, C, 3)
+        self.normal, self.centroid, self.vector_area = vc
+        self.area = block[13 * K + 9 * C:13 * K + 10 * C]
+        self.perimeter = block[13 * K + 10 * C:]
 
     def geometry(self) -> SphereGeometry:
         return SphereGeometry(self.edge, self.length, self.unit, self.area, self.perimeter,
                               self.grad_area, self.grad_perimeter, self.normal, self.centroid,
-                              self.vector_area, self.corners)
+                              self.vector_area)
 
 
 def _fan_cross(p, nxt, first):
@@ -211,8 +213,7 @@ def _sphere_geometry_chunk(p, ch, out, work=None):
     written into ``out`` (:class:`_SphereGeometryOut`); definitions in the module docstring."""
     k0, k1, c0, c1 = ch.k0, ch.k1, ch.c0, ch.c1
     nxt, prv, cell, starts = ch.nxt, ch.prv, ch.cell, ch.starts
-    k = np.diff(np.append(starts, k1 - k0)).astype(float)
-    out.corners[k0:k1] = p
+    k = ch.sizes
     edge = out.edge[k0:k1]
     np.subtract(p[nxt], p, out=edge)
     length = out.length[k0:k1]
@@ -259,13 +260,13 @@ def fan_vector_areas(p: np.ndarray, topo: Topology) -> np.ndarray:
 _EYE3 = np.eye(3)
 
 
-def _normal_terms(P, m, nv, S, sn, coef=None):
+def _normal_terms(w, m, nv, S, sn, coef=None):
     """The normal's terms of ``nabla^2 A`` for ``n`` cells of ``k`` corners each.
 
     Parameters
     ----------
-    P : ndarray of shape (n, k, 3)
-        Corner positions in cycle order.
+    w : ndarray of shape (n, k, 3)
+        ``w_b = p_{b+1} - p_{b-1}`` of the corners in cycle order.
     m, nv, S : ndarray of shape (n, 3)
         Vertex centroid, unit normal ``m / |m|`` and vector area.
     sn : ndarray of shape (n,)
@@ -281,7 +282,7 @@ def _normal_terms(P, m, nv, S, sn, coef=None):
         ``N D_b / k`` of every corner ``b``; block ``(a, b)`` is ``Hk + ND_b + ND_a^T``
         (module docstring).
     """
-    k = P.shape[1]
+    k = w.shape[1]
     rho2 = np.einsum("ca,ca->c", m, m)
     nn = nv[:, :, None] * nv[:, None, :]
     f = 1.0 / (k * k * rho2)
@@ -291,9 +292,6 @@ def _normal_terms(P, m, nv, S, sn, coef=None):
         N *= coef[:, None, None]
     Hk = -(S[:, :, None] * nv[:, None, :] + nv[:, :, None] * S[:, None, :]
            + sn[:, None, None] * (_EYE3 - 3 * nn)) * f[:, None, None]
-    nxt = np.r_[1:k, 0]
-    prv = np.r_[k - 1, 0:k - 1]
-    w = P[:, nxt] - P[:, prv]
     ND = (-0.5 / k) * np.matmul(N[:, None], _skew(w))                    # N D_b / k
     return Hk, ND
 
@@ -319,7 +317,8 @@ def area_hessian_blocks(P: np.ndarray) -> np.ndarray:
     nv = m / np.linalg.norm(m, axis=1)[:, None]
     q = P - P[:, :1]
     S = 0.5 * _cross(q, np.roll(q, -1, axis=1)).sum(axis=1)
-    Hk, ND = _normal_terms(P, m, nv, S, np.einsum("ca,ca->c", S, nv))
+    w = np.roll(P, -1, axis=1) - np.roll(P, 1, axis=1)
+    Hk, ND = _normal_terms(w, m, nv, S, np.einsum("ca,ca->c", S, nv))
     B = Hk[:, None, None] + ND[:, None, :] + ND.transpose(0, 1, 3, 2)[:, :, None]
     sk = 0.5 * _skew(nv)[:, None]                                    # (n, 1, 3, 3)
     a = np.arange(k)
