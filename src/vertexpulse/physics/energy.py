@@ -89,6 +89,13 @@ class EnergyState:
     perimeter_residual: np.ndarray
 
 
+def _per_cell(x, C: int) -> np.ndarray:
+    """``x`` as a float array of shape (C,) (broadcast only when it is not one already:
+    ``numpy.broadcast_to`` costs microseconds)."""
+    x = np.asarray(x, dtype=float)
+    return x if x.shape == (C,) else np.broadcast_to(x, (C,))
+
+
 class VertexEnergy:
     """Vertex-model energy on one tissue topology.
 
@@ -188,8 +195,8 @@ class VertexEnergy:
         space = self._space
         rz = self._positions(r)
         C = plan.n_cells
-        A0 = np.broadcast_to(np.asarray(A0, dtype=float), (C,))
-        P0 = np.broadcast_to(np.asarray(P0, dtype=float), (C,))
+        A0 = _per_cell(A0, C)
+        P0 = _per_cell(P0, C)
         pool = self._pool
         out = space.geometry_buffers(plan.n_corners, C, pool)
         da = pool.empty(C)
