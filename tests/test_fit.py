@@ -12,7 +12,7 @@ import pytest
 
 from vertexpulse import io
 from vertexpulse.cli import main
-from vertexpulse.errors import FitError, SceneError
+from vertexpulse.errors import FitError
 from vertexpulse.paper import FitProblem, compare_activities, fit, fit_cells, fit_dataset, profile
 from vertexpulse.paper import PAPER_FIRST_STAGE, PAPER_PARAMETERS, synthetic_tracks
 from vertexpulse.paper import PULSE_DTYPE, write_tracks
@@ -359,6 +359,6 @@ def test_sensitivity_jacobian_matches_central_differences(one_pulse):
         e = np.eye(len(x))[j] * h
         col = (prob.residuals(x + e) - prob.residuals(x - e)) / (2 * h)
         assert np.abs(J[:, j] - col).max() < 1e-2 * np.abs(col).max()
-    with pytest.raises(SceneError, match="moves breakpoints"):
+    with pytest.raises(FitError, match="moves breakpoints"):
         sensitivity_jacobian(FitProblem(tracks, PAPER_PARAMETERS, pulse_names=("t0",),
                                         t_final=2.0), np.array([0.5]))

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from vertexpulse.errors import SceneError, SolverError
+from vertexpulse.errors import FitError, SolverError
 from vertexpulse.model.contract import Switches
 from vertexpulse.paper.replay import build_replay
 from vertexpulse.paper.tracks import fan_areas_perimeters
@@ -53,7 +53,7 @@ def _models(problem, x):
     for n in names:
         if n.split("[")[0] not in ("K_A_l0sq", "K_P", "nu_A", "nu_P", "m_A", "m_P", "J",
                                    "amplitude"):
-            raise SceneError(f"sensitivities: {n} moves breakpoints; use finite differences")
+            raise FitError(f"sensitivities: {n} moves breakpoints; use finite differences")
     out = []
     for j in range(-1, len(x)):
         xj = np.array(x, dtype=float)
