@@ -302,6 +302,10 @@ def test_flat_tissue_far_from_the_centre_is_planar():
         assert np.abs(H - H.T).max() <= 1e-14 * np.abs(H).max()
         errors.append((abs(st.energy / st0.energy - 1), max_rel(st.gradient[:, :2], st0.gradient),
                        max_rel(H[np.ix_(xy, xy)], H0)))
+        with pytest.raises(ValueError, match="shape"):
+            e.evaluate(flat.vertices, A0, P0)               # planar positions on the sphere
+    with pytest.raises(ValueError, match="shape"):
+        ve.evaluate(v, A0, P0)                              # 3-D positions in the plane
     errors = np.array(errors)
     assert (errors[0] < 1e-3).all()
     np.testing.assert_allclose(errors[1:] / errors[:-1], 1e-2, rtol=0.05)     # order 1/R^2

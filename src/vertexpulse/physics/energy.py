@@ -114,10 +114,10 @@ class VertexEnergy:
     -----
     Everything that depends only on the topology (index arrays, the Hessian's positions, work
     buffers) is built once here, and the work is done in chunks of whole cells that stay in the
-    CPU cache (:class:`~vertexpulse.space.polygon.CornerPlan`), so the cost per vertex does not grow
-    with the tissue. Output arrays are recycled once nothing references them
-    (:class:`~vertexpulse.space.polygon.ArrayPool`), so every returned array is still fresh; the work
-    buffers and the pool make one object unsafe to evaluate from two threads at once.
+    CPU cache (:class:`~vertexpulse.space.polygon.CornerPlan`), so the cost per vertex does not
+    grow with the tissue. Output arrays are recycled once nothing references them
+    (:class:`~vertexpulse.space.polygon.ArrayPool`), so every returned array is still fresh;
+    the work buffers and the pool make one object unsafe to evaluate from two threads at once.
     """
 
     #: Cells per block of the Hessian evaluation (a block's values stay in the L2 cache).
