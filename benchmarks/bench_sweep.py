@@ -37,7 +37,7 @@ def main(argv=None):
     walls = {}
     for n in (1, 2):
         with open_client(n_workers=n) as client:
-            client.run(lambda: __import__("vertexpulse.responses"))       # warm imports
+            client.run(lambda: __import__("vertexpulse.paper.responses"))       # warm imports
             with tempfile.TemporaryDirectory() as tmp:
                 t0 = time.perf_counter()
                 run_points(points, task, Path(tmp), client=client, progress=False)

@@ -1,4 +1,5 @@
-"""Numbers from vertexpulse.energy: the gradient and the sparse Hessian against central finite
+"""Numbers from vertexpulse.physics.energy: the gradient and the sparse Hessian against central
+finite
 differences, and the invariants of the energy (zero net force, translation, rotation, box-vector
 shifts, each edge's line tension counted once)."""
 

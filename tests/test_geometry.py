@@ -1,5 +1,5 @@
-"""Numbers from vertexpulse.geometry and vertexpulse.shape: closed forms, finite differences and
-invariants (the box tiling, precision far from the origin)."""
+"""Numbers from vertexpulse.space.polygon and vertexpulse.physics.shape: closed forms, finite
+differences and invariants (the box tiling, precision far from the origin)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""Tests of vertexpulse.plotting: the drawn polygons are the cells, and files are written whole."""
+"""Tests of vertexpulse.plot.figures: the drawn polygons are the cells, and files are written
+whole."""
 
 from __future__ import annotations
 

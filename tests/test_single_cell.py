@@ -1,4 +1,4 @@
-"""Numbers from vertexpulse.single_cell (paper Sec. III): the affine-mode energy against
+"""Numbers from vertexpulse.paper.single_cell (paper Sec. III): the affine-mode energy against
 VertexEnergy on the actual hexagon, exact derivatives against finite differences, the rotation
 gauge, the closed-form isotropic branch and instability threshold against the minimiser, the
 exactly degenerate orientation of the anisotropic minimum, and the study's --quick run."""

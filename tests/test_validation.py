@@ -1,4 +1,5 @@
-"""Tests of vertexpulse.validation.check_tissue: each check names the offending cell or vertex."""
+"""Tests of vertexpulse.tissue.validation.check_tissue: each check names the offending cell or
+vertex."""
 
 from __future__ import annotations
 

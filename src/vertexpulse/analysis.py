@@ -1,6 +1,7 @@
 """Response of the cells to the activity, and relaxation times: pure functions on run datasets.
 
-:func:`response` turns a run dataset (:meth:`~vertexpulse.result.Trajectory.to_xarray`) into the
+:func:`response` turns a run dataset (:meth:`~vertexpulse.solve.result.Trajectory.to_xarray`) into
+the
 net contraction ``R`` and the change of anisotropy ``Q`` of every cell with respect to the relaxed
 state (paper Sec. IV). :func:`exponential_fit` fits a saturating exponential to one such time
 series, giving the relaxation times ``tau_R`` and ``tau_Q`` of Sec. IV B.

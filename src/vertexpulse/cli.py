@@ -152,7 +152,8 @@ def cmd_animate(args) -> int:
 
 
 def _load_tracked(data):
-    """The killifish directory, or a tracked-tissue netCDF file (vertexpulse.tracks format)."""
+    """The killifish directory, or a tracked-tissue netCDF file (vertexpulse.paper.tracks
+    format)."""
     path = Path(data)
     if path.is_dir():
         return load_killifish(path)

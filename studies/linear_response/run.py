@@ -6,7 +6,8 @@ activity alpha = 0.1 on every cell of 48-cell irregular and noisy-regular tissue
 For each tissue and each (p, j) of the grid, the generated tissue is relaxed once with CVODE to
 t = 1 (no activity); the Hessian there is decomposed once (SVD) and the linearised equilibrium
 ``dr = -alpha H^+ dg/dalpha`` is solved for every cell as target and both activities
-(:func:`vertexpulse.linear.tissue_linear_response`). Points where the model breaks are kept and
+(:func:`vertexpulse.paper.linear.tissue_linear_response`). Points where the model breaks are kept
+and
 flagged (``point_flag``): a degenerate equilibrium (more than the two translation modes cut: j = 0),
 negative curvature at the relaxed state, a failed relaxation, a linear step that inverts a cell;
 and, not a breakdown but a warning, points where the alpha = 0.1 step is beyond the linear regime
@@ -42,12 +43,12 @@ import tomli_w  # noqa: E402
 import xarray as xr  # noqa: E402
 
 import vertexpulse  # noqa: E402
-from vertexpulse import Protocol, SolverOptions, VertexEnergy, VertexModel, integrate
-from vertexpulse import io
-from vertexpulse.tissue import regular_tissue, voronoi_tissue
-from vertexpulse.space import cell_areas
-from vertexpulse.paper import nonlinear_response, tissue_linear_response
-from vertexpulse.physics import anisotropy
+from vertexpulse import Protocol, SolverOptions, VertexEnergy, VertexModel, integrate  # noqa: E402
+from vertexpulse import io  # noqa: E402
+from vertexpulse.tissue import regular_tissue, voronoi_tissue  # noqa: E402
+from vertexpulse.space import cell_areas  # noqa: E402
+from vertexpulse.paper import nonlinear_response, tissue_linear_response  # noqa: E402
+from vertexpulse.physics import anisotropy  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 ACTIVITIES = {"medial": "A", "perimeter": "P"}

@@ -4,8 +4,9 @@ Sec. III), minimised over (p, j) for medial and perimeter activity.
     python studies/single_cell/run.py [--quick] [--out DIR] [--jobs N]
 
 For every activity and (p, j) of the grid in ``config.toml``, ``e(v1, v2, v4)`` (rotation gauge
-fixed, ``v3 = 0``) is minimised from several starts (:func:`vertexpulse.single_cell.minimise`)
-and compared with the closed-form minimum (:func:`vertexpulse.single_cell.closed_form_minimum`).
+fixed, ``v3 = 0``) is minimised from several starts (:func:`vertexpulse.paper.single_cell.minimise`)
+and compared with the closed-form minimum
+(:func:`vertexpulse.paper.single_cell.closed_form_minimum`).
 Writes ``single_cell.nc`` to ``--out`` (default: this folder; ``quick/`` with ``--quick``) with
 variables over (activity, p, j), plus the README's (p, j) points, the orientation profiles of
 one anisotropic minimum and a gauge demonstration (minimisation over all four modes).

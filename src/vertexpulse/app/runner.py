@@ -19,8 +19,8 @@ def run_scene(scene: dict, *, progress: bool = False, tissue=None):
     Parameters
     ----------
     scene : dict
-        A resolved scene (:func:`vertexpulse.scene.load_scene` or
-        :func:`~vertexpulse.scene.resolve`).
+        A resolved scene (:func:`vertexpulse.app.scene.load_scene` or
+        :func:`~vertexpulse.app.scene.resolve`).
     progress : bool
         Show a progress bar.
     tissue : Tissue, optional
@@ -39,7 +39,7 @@ def run_scene(scene: dict, *, progress: bool = False, tissue=None):
 
 
 def run_built(built, *, progress: bool = False):
-    """Integrate an already built scene (:func:`vertexpulse.scene.build`); returns
+    """Integrate an already built scene (:func:`vertexpulse.app.scene.build`); returns
     ``(trajectory, dataset)`` as :func:`run_scene` does."""
     traj = integrate(built.model, built.options, built.output_times, progress=progress)
     ds = traj.to_xarray(scene_toml=to_toml(built.scene), seed=built.scene["tissue"]["seed"],

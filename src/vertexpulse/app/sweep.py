@@ -16,7 +16,7 @@ The engine knows nothing about scenes:
 
 Scene sweeps (``vertexpulse sweep sweep.toml``) sit on top: :func:`load_sweep` reads a sweep file,
 validates every point's scene up front, and :func:`scene_task` runs one point with
-:func:`vertexpulse.runner.run_scene`. A sweep file::
+:func:`vertexpulse.app.runner.run_scene`. A sweep file::
 
     scene = "base.toml"        # optional, relative to this file; absent: the embedded default
     output = "K_P-J_points"    # optional folder of point files (default <stem>_points/)

@@ -13,7 +13,8 @@ A corner's position is ``vertex + shift * box``. ``box``, ``vertices`` and ``cel
 netCDF form: UGRID 1.0 "2D flexible mesh" (see :func:`mesh_dataset`), the same mesh that run
 outputs carry.
 
-Every reader validates the tissue (:func:`~vertexpulse.validation.check_tissue`) and fails with one
+Every reader validates the tissue (:func:`~vertexpulse.tissue.validation.check_tissue`) and fails
+with one
 :class:`~vertexpulse.errors.TissueError` whose message starts with the file name. Every writer
 validates first and writes atomically (a temporary file in the same directory, then
 :func:`os.replace`), so a failed write leaves no partial file behind.
@@ -169,7 +170,7 @@ def tissue_from_dict(data) -> Tissue:
     ------
     TissueError
         An unknown or missing key, a wrong type, a non-finite coordinate, or anything
-        :func:`~vertexpulse.validation.check_tissue` rejects.
+        :func:`~vertexpulse.tissue.validation.check_tissue` rejects.
     """
     if not isinstance(data, dict):
         raise TissueError(f"the top level must be a JSON object, got {type(data).__name__}")
@@ -234,7 +235,7 @@ def read_tissue_json(path) -> Tissue:
     TissueError
         ``"<path>: <problem>"`` for a file that is not JSON, has an unknown or missing key, a
         wrong type, a NaN/infinite coordinate, or a tissue that
-        :func:`~vertexpulse.validation.check_tissue` rejects.
+        :func:`~vertexpulse.tissue.validation.check_tissue` rejects.
     """
     name = os.fspath(path)
     try:
@@ -265,7 +266,7 @@ def write_tissue_json(tissue: Tissue, path) -> None:
     Raises
     ------
     TissueError
-        If the tissue does not pass :func:`~vertexpulse.validation.check_tissue` (nothing is
+        If the tissue does not pass :func:`~vertexpulse.tissue.validation.check_tissue` (nothing is
         written).
     """
     check_tissue(tissue)
@@ -434,7 +435,7 @@ def tissue_from_dataset(ds: xr.Dataset, *, validate: bool = True) -> Tissue:
         ``prescribed`` (vertex). The connectivity may be undecoded (``mask_and_scale=False``) or
         decoded to floats with NaN padding.
     validate : bool
-        Run :func:`~vertexpulse.validation.check_tissue`.
+        Run :func:`~vertexpulse.tissue.validation.check_tissue`.
 
     Returns
     -------
@@ -527,7 +528,7 @@ def write_tissue_netcdf(tissue: Tissue, path) -> None:
     Raises
     ------
     TissueError
-        If the tissue does not pass :func:`~vertexpulse.validation.check_tissue` (nothing is
+        If the tissue does not pass :func:`~vertexpulse.tissue.validation.check_tissue` (nothing is
         written).
     """
     check_tissue(tissue)

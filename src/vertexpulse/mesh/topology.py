@@ -11,7 +11,7 @@ Everything here is computed once per topology; nothing here is evaluated inside 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np

@@ -11,7 +11,7 @@ A fit minimises the paper's goodness of fit over chosen parameters,
 (data README; ``f`` the scored frames, ``c`` the scored cells) by bounded nonlinear least
 squares (``scipy.optimize.least_squares``, trust-region reflective) on the residual vector
 ``r = [(A_sim - A_exp) / (A_bar sqrt(N)), (P_sim - P_exp) / (P_bar sqrt(N))]``, so that
-``|r|^2 = E1 + E2``. Every residual evaluation is one replay (:mod:`vertexpulse.replay`). The
+``|r|^2 = E1 + E2``. Every residual evaluation is one replay (:mod:`vertexpulse.paper.replay`). The
 Jacobian is by forward differences, its columns computed in parallel on a dask client when one
 is given. Evaluations are cached on disk (``cache``), so an interrupted fit resumes where it
 stopped: the optimiser is deterministic and finds its earlier evaluations in the cache.
@@ -382,7 +382,7 @@ def fit(problem: FitProblem, x0=None, *, client=None, cache=None, diff_step: flo
     gradient : {"fd", "sensitivity"}
         Jacobian by forward differences (``k`` extra replays, in parallel on ``client``) or by
         forward sensitivities through the exact Jacobian (one augmented integration,
-        :mod:`vertexpulse.sensitivity`; globals and pulse amplitudes only).
+        :mod:`vertexpulse.paper.sensitivity`; globals and pulse amplitudes only).
         ``benchmarks/bench_gradients.py`` measures which is faster.
 
     Raises

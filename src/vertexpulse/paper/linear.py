@@ -341,7 +341,7 @@ def tissue_linear_response(energy: VertexEnergy, r_relax: np.ndarray, A0: np.nda
         Target cells (default: every cell in turn).
     quantities : sequence of {"A", "P"}
     shape_method : str
-        Ellipse definition for ``Q`` (:func:`vertexpulse.shape.anisotropy`).
+        Ellipse definition for ``Q`` (:func:`vertexpulse.physics.shape.anisotropy`).
     pinv : PseudoInverse, optional
         Reuse a decomposition of the Hessian at ``r*`` over the free dofs.
 

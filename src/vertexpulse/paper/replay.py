@@ -209,7 +209,7 @@ def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = PAPER_PA
         Without ``only_cell``: free every vertex the data do not prescribe ("inner"), or only
         those that belong to no pulsing cell ("passive", the paper's first-stage global fit, in
         which the pulsing cells' vertices follow the data too).
-    pulse_table : structured ndarray (:data:`vertexpulse.tracks.PULSE_DTYPE`), optional
+    pulse_table : structured ndarray (:data:`vertexpulse.paper.tracks.PULSE_DTYPE`), optional
         Default ``tracked.pulses["perimeter"]`` (the pulse table's rows switched on); the pulses
         drive ``P0`` or ``A0`` as ``parameters.activity`` says.
     pulses : sequence of Pulse, optional
@@ -410,7 +410,7 @@ def synthetic_tracks(parameters: ReplayParameters = PAPER_PARAMETERS, *, n_cells
     """Tracks made by the model itself on a generated spherical cap (tests and twin experiments,
     no data needed).
 
-    The cap (:func:`~vertexpulse.sphere.spherical_cap_tissue`) has its border cells' vertices
+    The cap (:func:`~vertexpulse.tissue.spherical_cap_tissue`) has its border cells' vertices
     prescribed; they spread over the sphere as ``theta(t) = theta(0) (1 + spread t)`` (polar
     angle about the cap's axis), sampled at frames ``frame_dt`` apart. The other vertices are
     moved by :func:`replay` with ``parameters`` and the pulses, and the measured areas and
@@ -422,7 +422,7 @@ def synthetic_tracks(parameters: ReplayParameters = PAPER_PARAMETERS, *, n_cells
     parameters : ReplayParameters
     n_cells, radius, cap_angle, seed
         Of the cap (radius in µm; ``seed`` also draws the pulses and the noise).
-    pulse_table : structured ndarray of :data:`~vertexpulse.tracks.PULSE_DTYPE`, optional
+    pulse_table : structured ndarray of :data:`~vertexpulse.paper.tracks.PULSE_DTYPE`, optional
         Default: ``n_pulses`` pulses on distinct inner cells, ``t0`` uniform in
         ``[0.2, t_final - 2]`` h, ``dT = 1.6`` h, ``C1 = 0.4`` /h, fraction 0.5.
     t_final, frame_dt : float

@@ -198,7 +198,7 @@ def pj_point_task(point, spec: dict):
 
     Parameters
     ----------
-    point : vertexpulse.sweep.Point
+    point : vertexpulse.app.sweep.Point
         ``params`` holds ``p``, ``j`` and optionally ``tissue`` (``"voronoi"``/``"hexagonal"``).
     spec : dict
         ``cells``, ``seed`` (tissue), ``K_A``, ``targets`` (number), ``target_seed``,

@@ -1,6 +1,7 @@
 """Forward sensitivities of a replay through the exact Jacobian (for :mod:`vertexpulse.paper.fit`).
 
-For IDA's residual ``F(t, Y, Y'; theta) = 0`` (:mod:`vertexpulse.model.constraint`) the sensitivities
+For IDA's residual ``F(t, Y, Y'; theta) = 0`` (:mod:`vertexpulse.model.constraint`) the
+sensitivities
 ``s_j = dY/dtheta_j`` obey
 
 .. math::
@@ -15,7 +16,8 @@ parameter and in every pulse amplitude, so ``dF/dtheta_j`` is the exact differen
 residuals of two models whose ``theta_j`` differ by one. IDA integrates ``Y`` and all ``s_j``
 together (simultaneous corrector) as one DAE, :class:`SensitivitySystem`, which satisfies the
 solver contract (:class:`~vertexpulse.model.DAEModel`) and is integrated by the one driver
-(:func:`~vertexpulse.solve.integrate`) and :class:`~vertexpulse.solve.IDASolver`; its Newton iteration uses the block-diagonal part of the
+(:func:`~vertexpulse.solve.integrate`) and :class:`~vertexpulse.solve.IDASolver`; its Newton
+iteration uses the block-diagonal part of the
 augmented iteration matrix (one copy of ``dF/dY + c_j M`` per block; the coupling
 ``d(dF/dY s)/dY`` is left out, so Newton converges linearly, which IDA tolerates). At each
 segment restart (:meth:`SensitivitySystem.consistent_state`) the differential part of ``s`` is

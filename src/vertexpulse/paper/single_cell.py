@@ -1,7 +1,8 @@
 """The isolated active hexagonal cell under affine deformations (paper Sec. III).
 
 A regular pointy-top hexagon of side ``a`` centred at the origin
-(:func:`vertexpulse.builders.hexagon`, vertices ``r0``) is deformed affinely, ``r -> F r0`` with
+(:func:`vertexpulse.tissue.builders.hexagon`, vertices ``r0``) is deformed affinely, ``r -> F r0``
+with
 ``F = I + U`` and
 
 .. math::
@@ -218,7 +219,8 @@ class SingleCell:
     Notes
     -----
     ``e`` (:meth:`energy`) does not depend on ``side`` or ``K_A``; they are here so that the
-    energy can be checked against :class:`~vertexpulse.energy.VertexEnergy` in physical units.
+    energy can be checked against :class:`~vertexpulse.physics.energy.VertexEnergy` in physical
+    units.
     """
 
     p: float

@@ -4,7 +4,7 @@ A :class:`TrackedTissue` holds tracked vertex positions over time, the cells as 
 (counter-clockwise seen from outside the sphere, 0-based), which vertices are prescribed (their
 trajectories follow the data, interpolated linearly between frames), the fitted sphere radius and,
 when available, the measured cell areas and perimeters. It carries no physics: the caller builds
-the sphere space (``vertexpulse.sphere.Sphere(tracked.radius)``) and the tissue from it.
+the sphere space (``vertexpulse.space.sphere.Sphere(tracked.radius)``) and the tissue from it.
 
 Two ways in, one validation (:func:`validate_tracks`) behind both:
 

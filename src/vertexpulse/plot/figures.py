@@ -157,7 +157,7 @@ def plot_tissue(ds, time, ax=None, color="area_change", cmap=_DEFAULT_CMAP,
     Parameters
     ----------
     ds : xarray.Dataset
-        Run dataset (:meth:`~vertexpulse.result.Trajectory.to_xarray`).
+        Run dataset (:meth:`~vertexpulse.solve.result.Trajectory.to_xarray`).
     time : float
         Time to draw; the nearest output time is used (shown in the title).
     ax : matplotlib.axes.Axes, optional
@@ -495,7 +495,7 @@ def save_animation(ds, path, fps: float = 10, max_frames: int = 200, *,
 
 
 # ================================================================================================
-# replays of tracked tissues (vertexpulse.replay)
+# replays of tracked tissues (vertexpulse.paper.replay)
 # ================================================================================================
 def _new_3d_axes():
     fig = _new_figure(figsize=(5, 5))
@@ -508,7 +508,7 @@ def plot_tracked_cell(ds, cell: int, ax=None, *, legend: bool = False):
     Parameters
     ----------
     ds : xarray.Dataset
-        Written by :func:`vertexpulse.replay.replay` (``area``, ``perimeter``,
+        Written by :func:`vertexpulse.paper.replay.replay` (``area``, ``perimeter``,
         ``measured_area``, ``measured_perimeter``, optional ``pulse_*``).
     cell : int
         Tracked cell id.
@@ -615,7 +615,7 @@ def save_replay_figure(ds, path, *, cells=None, dpi: int = 150) -> None:
     Parameters
     ----------
     ds : xarray.Dataset
-        From :func:`vertexpulse.replay.replay`.
+        From :func:`vertexpulse.paper.replay.replay`.
     path : str or Path
     cells : sequence of int, optional
         Default: the cells of the pulse table, in table order (each once).

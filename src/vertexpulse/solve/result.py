@@ -11,6 +11,10 @@ from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
+import sksundae
+
+from vertexpulse._meta import __version__
+from vertexpulse.io.formats import mesh_dataset
 
 __all__ = ["Segment", "Trajectory"]
 
@@ -118,9 +122,6 @@ class Trajectory:
             Ellipse fit used for ``cell_anisotropy``.
         """
 
-        from vertexpulse._meta import __version__
-        from vertexpulse.io.formats import mesh_dataset
-
         m = self.model
         tissue = m.tissue
         meas = self.cell_measures(shape_method)
@@ -159,8 +160,6 @@ class Trajectory:
         ds["target"] = (("cell",), targets, {"units": "1", "long_name": "target of the step "
                                              "activity", "flag_values": np.array([0, 1], "i1"),
                                              "flag_meanings": "passive target", **cell_attrs})
-        import sksundae
-
         opt = self.options
         attrs = {
             "title": "vertexpulse run",

@@ -1,7 +1,7 @@
 """Planar polygon geometry of cells, with exact derivatives.
 
 All functions take *corner positions* ``p`` of shape (K, 2) (see :mod:`vertexpulse.space`) and the
-:class:`~vertexpulse.tissue.Topology`; they never ask which space the tissue lives in. Per-cell
+:class:`~vertexpulse.mesh.Topology`; they never ask which space the tissue lives in. Per-cell
 sums are contiguous reductions over each cell's corners. Coordinates are taken relative to each
 cell's first corner, so results do not lose precision far from the origin and are exactly
 invariant under a box-vector shift of the whole cell.

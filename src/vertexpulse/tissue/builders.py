@@ -2,7 +2,7 @@
 
 Every builder that uses randomness takes an explicit ``seed`` (an int or a numpy ``Generator``)
 and is reproducible. Every builder validates what it makes
-(:func:`~vertexpulse.validation.check_tissue`
+(:func:`~vertexpulse.tissue.validation.check_tissue`
 with three-fold vertices required for the periodic tissues).
 """
 

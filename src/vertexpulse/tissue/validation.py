@@ -39,7 +39,7 @@ def check_tissue(tissue, *, require_threefold: bool = False, area_rtol: float = 
     tissue : Tissue
         The tissue to check. NaN/inf coordinates, out-of-range indices and cells with fewer than
         three vertices are already rejected by :class:`~vertexpulse.tissue.Tissue` and
-        :class:`~vertexpulse.tissue.Topology`.
+        :class:`~vertexpulse.mesh.Topology`.
     require_threefold : bool
         Require every vertex to belong to exactly three cells.
     area_rtol : float

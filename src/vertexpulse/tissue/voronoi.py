@@ -8,8 +8,9 @@ the centres of an equilibrated hard-disk fluid at area fraction ``phi = 0.71``:
    (never creating an overlap), then equilibrates at fixed ``phi``;
 2. :func:`periodic_voronoi_polygons` builds the Voronoi tessellation of the centres and their
    3 x 3 periodic images and returns the central regions as counter-clockwise polygons;
-3. :func:`vertexpulse.builders.voronoi_tissue` merges the wrapped duplicate corners into vertices
-   (:func:`~vertexpulse.builders.from_polygons`) and validates the tissue.
+3. :func:`vertexpulse.tissue.builders.voronoi_tissue` merges the wrapped duplicate corners into
+vertices
+   (:func:`~vertexpulse.tissue.builders.from_polygons`) and validates the tissue.
 
 Everything random is drawn from one explicit ``numpy.random.Generator``, so a seed reproduces the
 tissue exactly.
@@ -483,7 +484,7 @@ def periodic_voronoi_polygons(points, box) -> list[np.ndarray]:
         For every point ``c`` in order, the corners of its Voronoi region, counter-clockwise and
         unwrapped: the region of the copy of the point given, a contiguous convex polygon that
         contains it. Corners of neighbouring regions coincide up to box vectors;
-        :func:`~vertexpulse.builders.from_polygons` merges them into vertices.
+        :func:`~vertexpulse.tissue.builders.from_polygons` merges them into vertices.
 
     Raises
     ------
