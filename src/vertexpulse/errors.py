@@ -11,9 +11,9 @@ from __future__ import annotations
 import math
 from numbers import Integral, Real
 
-__all__ = ["VertexPulseError", "TissueError", "SceneError", "ParameterError", "ReplayError",
-           "FitError", "SolverError", "check_choice", "check_number", "check_integer",
-           "BOUNDS"]
+__all__ = ["VertexPulseError", "TissueError", "T1Error", "SceneError", "ParameterError",
+           "ReplayError", "FitError", "SolverError", "check_choice", "check_number",
+           "check_integer", "BOUNDS"]
 
 
 class VertexPulseError(Exception):
@@ -22,6 +22,12 @@ class VertexPulseError(Exception):
 
 class TissueError(VertexPulseError, ValueError):
     """A tissue is malformed: bad indices, orientation, self-intersection, tiling, coordinates."""
+
+
+class T1Error(TissueError):
+    """A T1 transition is refused: the edge is not swappable (a border edge, a prescribed or
+    non-three-fold vertex, a losing cell that would keep fewer than three sides) or the new edge
+    does not fit; the message names the vertices and cells."""
 
 
 class SceneError(VertexPulseError, ValueError):

@@ -9,6 +9,7 @@ from vertexpulse.tissue.builders import (
     voronoi_tissue,
 )
 from vertexpulse.tissue.cap import spherical_cap_tissue
+from vertexpulse.tissue.t1 import T1Swap, swap_refusal, swappable_edges, t1_swap
 from vertexpulse.tissue.tissue import Tissue
 from vertexpulse.tissue.validation import check_tissue, check_simple
 from vertexpulse.tissue.voronoi import (
@@ -27,6 +28,10 @@ __all__ = [
     "voronoi_tissue",
     "spherical_cap_tissue",
     "Tissue",
+    "T1Swap",
+    "swap_refusal",
+    "swappable_edges",
+    "t1_swap",
     "check_tissue",
     "check_simple",
     "disk_diameter",
