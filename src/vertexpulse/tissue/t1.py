@@ -219,9 +219,10 @@ def t1_swap(tissue: Tissue, positions: np.ndarray, a: int, b: int, l_new: float
 
     which turns the edge clockwise, or ``a`` goes down (``L``: ``p, b, q``; ``R``: ``r, a, s``;
     ``G_a``: ``s, a, b, p``; ``G_b``: ``q, b, a, r``), counter-clockwise. The sense alternates
-    so that a swap of the new edge gives back the original topology exactly (a reversal is the
-    inverse of the T1 it reverses): clockwise when the lowest id of the four cells is a losing
-    cell, counter-clockwise otherwise. Corner counts change by -1 for ``L`` and ``R``, +1 for
+    so that a swap of the new edge gives back the original topology exactly (the same cycles and
+    shifts, up to the corner a cycle starts at: a reversal is the inverse of the T1 it
+    reverses): clockwise when the lowest id of the four cells is a losing cell,
+    counter-clockwise otherwise. Corner counts change by -1 for ``L`` and ``R``, +1 for
     ``G_a`` and ``G_b``; every other cell, the number of vertices and the vertex valences (3)
     are unchanged.
 
