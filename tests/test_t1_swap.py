@@ -463,3 +463,7 @@ def test_other_refusals(patch):
         t1_swap(patch, patch.vertices, a, b, 0.0)
     with pytest.raises(T1Error, match=r"after the swap cell \d+ would"):
         t1_swap(patch, patch.vertices, a, b, 5.0)
+    r = patch.vertices.copy()
+    r[b] = r[a]
+    with pytest.raises(T1Error, match=f"between vertices {a} and {b} .* length zero"):
+        t1_swap(patch, r, a, b, 0.1)

@@ -266,9 +266,10 @@ def t1_swap(tissue: Tissue, positions: np.ndarray, a: int, b: int, l_new: float
     ------
     T1Error
         (a :class:`~vertexpulse.errors.TissueError`) with the :func:`swap_refusal` message when
-        the edge may not be swapped, when ``l_new`` is not a positive finite number, or when the
-        new edge would leave one of the four cells clockwise or self-intersecting (``l_new``
-        too long for the cells around it).
+        the edge may not be swapped, when ``l_new`` is not a positive finite number, when the
+        edge has length zero (no direction to turn), or when the new edge would leave one of
+        the four cells clockwise or self-intersecting (``l_new`` too long for the cells around
+        it).
     """
     site = _site(tissue, a, b)
     if isinstance(site, str):
@@ -337,6 +338,9 @@ def _new_edge(space, pa: np.ndarray, pb: np.ndarray, l_new: float, what: str
     (``up``) and on the other side (``down``); the geometry of :func:`t1_swap`."""
     m = 0.5 * (pa + pb)
     e = pb - pa
+    if not np.linalg.norm(e) > 0:
+        raise T1Error(f"{what} refused: the edge has length zero, so the direction of the new "
+                      "edge is undefined")
     if isinstance(space, Sphere):
         R = space.radius
         if l_new >= 2 * R:
@@ -355,17 +359,19 @@ def _new_edge(space, pa: np.ndarray, pb: np.ndarray, l_new: float, what: str
 
 
 def _check_cells(tissue: Tissue, cells, what: str) -> None:
-    """Raise T1Error unless the edges build and each of the given cells is simple with a positive
-    area (on its tangent plane on a sphere)."""
+    """Raise T1Error unless the edges build (computed here once; the model rebuilt on the new
+    topology reuses them) and each of the given cells is simple with a positive area (on its
+    tangent plane on a sphere)."""
     topo = tissue.topology
     space = tissue.space
     try:
         _ = topo.edges                   # raises TissueError on a non-manifold edge
     except TissueError as err:
         raise T1Error(f"{what} refused: after the swap {err}") from err
-    cycles, shifts = topo.cells(), topo.cell_shifts()
     for c in cells:
-        one = Topology.from_cells(topo.n_vertices, [cycles[c]], [shifts[c]])
+        k0, k1 = topo.cell_offsets[c], topo.cell_offsets[c + 1]
+        one = Topology.from_cells(topo.n_vertices, [topo.corner_vertex[k0:k1]],
+                                  [topo.corner_shift[k0:k1]])
         p = space.planar_corners(
             tissue.vertices[one.corner_vertex] + space.corner_offsets(one.corner_shift), one)
         try:
