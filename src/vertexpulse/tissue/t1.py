@@ -285,7 +285,7 @@ def t1_swap(tissue: Tissue, positions: np.ndarray, a: int, b: int, l_new: float
         raise T1Error(f"{what} refused: positions must have shape {tissue.vertices.shape}, got "
                       f"{r.shape}")
     topo = tissue.topology
-    # lose[0] keeps a and lose[1] keeps b; clockwise: L keeps a (module rule)
+    # lose[0] keeps a and lose[1] keeps b; clockwise: L keeps a (the rule above)
     clockwise = min(site.left, site.right) < min(site.gain_a, site.gain_b)
     keep_a, keep_b = (site.left, site.right) if clockwise else (site.right, site.left)
     swap = T1Swap((site.a, site.b), (keep_a, keep_b), (site.gain_a, site.gain_b))
