@@ -41,7 +41,8 @@ def run_scene(scene: dict, *, progress: bool = False, tissue=None):
 def run_built(built, *, progress: bool = False):
     """Integrate an already built scene (:func:`vertexpulse.app.scene.build`); returns
     ``(trajectory, dataset)`` as :func:`run_scene` does."""
-    traj = integrate(built.model, built.options, built.output_times, progress=progress)
+    traj = integrate(built.model, built.options, built.output_times, t1=built.t1,
+                     progress=progress)
     ds = traj.to_xarray(scene_toml=to_toml(built.scene), seed=built.scene["tissue"]["seed"],
                         shape_method=built.scene["output"]["shape"])
     ds.attrs.update(t_relax=built.scene["protocol"]["t_relax"],

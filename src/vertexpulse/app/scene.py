@@ -1,7 +1,8 @@
 """Scenes: a TOML description of one run, checked strictly, resolved, and built into objects.
 
 A scene has the tables ``[tissue]``, ``[mechanics]``, ``[protocol]``, ``[activity]``,
-``[plasticity]``, ``[expansion]``, ``[[pulses]]``, ``[solver]`` and ``[output]``. Every key has a
+``[plasticity]``, ``[expansion]``, ``[[pulses]]``, ``[solver]``, ``[t1]`` (T1 transitions:
+:data:`vertexpulse.solve.T1_OPTIONS`) and ``[output]``. Every key has a
 type and a default (see :data:`SCHEMA`); an unknown key, a wrong type or a value out of range
 raises one :class:`~vertexpulse.errors.SceneError` naming the key (and, for a key with a set of
 values, the allowed ones). The ``[solver]`` table is the scene part of the solver options'
@@ -30,7 +31,7 @@ from vertexpulse.model.model import VertexModel
 from vertexpulse.physics.activity import PULSE_QUANTITIES, Protocol, Pulse
 from vertexpulse.physics.energy import VertexEnergy
 from vertexpulse.physics.shape import METHODS as SHAPE_METHODS
-from vertexpulse.solve.options import OPTIONS, SolverOptions
+from vertexpulse.solve.options import OPTIONS, T1_OPTIONS, SolverOptions, T1Options
 from vertexpulse.tissue.builders import hexagon, regular_tissue, voronoi_tissue
 
 __all__ = ["SCHEMA", "PULSE_SCHEMA", "TISSUE_KINDS", "DEFAULT_SCENE", "load_scene", "parse_scene",
@@ -86,6 +87,8 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "m_P": (_NUM, 0.0, None, "perimeter expansion rate"),
     },
     "solver": _solver_table(),
+    "t1": {o.name: (_SCENE_TYPES[o.kind], o.default, o.bound or None, o.doc)
+           for o in T1_OPTIONS if o.in_scene},
     "output": {
         "shape": (str, "area", SHAPE_METHODS, "ellipse fit for anisotropy"),
     },
@@ -287,6 +290,7 @@ class BuiltScene:
     model: object
     options: object
     output_times: np.ndarray
+    t1: T1Options = T1Options()
 
 
 def build_tissue(spec: dict):
@@ -346,8 +350,12 @@ def build(scene: dict, tissue=None) -> BuiltScene:
         pulses=tuple(Pulse(**p) for p in scene["pulses"]))
     model = VertexModel(tissue, energy, protocol)
     options = SolverOptions(**scene["solver"])
+    try:
+        t1 = T1Options(**scene["t1"])
+    except ValueError as exc:
+        raise SceneError(str(exc)) from None
     n = max(1, int(round(pr["t_final"] / pr["output_dt"])))
     times = np.linspace(0.0, pr["t_final"], n + 1)
     if pr["t_relax"] > 0 and not np.isclose(times, pr["t_relax"], atol=1e-12, rtol=0).any():
         times = np.unique(np.concatenate([times, [pr["t_relax"]]]))
-    return BuiltScene(scene, tissue, model, options, times)
+    return BuiltScene(scene, tissue, model, options, times, t1)

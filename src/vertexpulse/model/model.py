@@ -34,6 +34,7 @@ from vertexpulse.physics.activity import PrescribedMotion, Protocol, pulse_shape
 from vertexpulse.physics.energy import VertexEnergy
 from vertexpulse.physics.shape import anisotropy
 from vertexpulse.physics.sparse import CSCAssembler
+from vertexpulse.tissue.t1 import swap_refusal
 from vertexpulse.tissue.tissue import Tissue
 
 __all__ = ["VertexModel", "JTimesCoefficients"]
@@ -72,6 +73,9 @@ class VertexModel:
     cell_ids, vertex_ids : ndarray of int, optional
         Ids that error messages use for the model's cells and vertices (a model built on part of
         a bigger tissue names them as that tissue does); default: the model's own.
+    mean_edge : float, optional
+        The mean initial edge length (the scale of the T1 and collapse thresholds); default: that
+        of ``tissue`` (:meth:`with_tissue` passes the first topology's on).
 
     Attributes
     ----------
@@ -84,7 +88,7 @@ class VertexModel:
 
     def __init__(self, tissue: Tissue, energy: VertexEnergy, protocol: Protocol,
                  motion: PrescribedMotion | None = None, A0_init=None, P0_init=None, *,
-                 cell_ids=None, vertex_ids=None):
+                 cell_ids=None, vertex_ids=None, mean_edge: float | None = None):
         self.tissue = tissue
         self.energy = energy
         self.protocol = protocol
@@ -95,7 +99,7 @@ class VertexModel:
         g0 = self.geometry(tissue.vertices)
         self.A0_init = g0.area.copy() if A0_init is None else np.asarray(A0_init, float).copy()
         self.P0_init = g0.perimeter.copy() if P0_init is None else np.asarray(P0_init, float).copy()
-        self._mean_edge = float(np.mean(g0.length))
+        self._mean_edge = float(np.mean(g0.length)) if mean_edge is None else float(mean_edge)
         self.layout = StateLayout(tissue.n_vertices, tissue.free, tissue.n_cells,
                                   protocol.evolve_A0, protocol.evolve_P0, tissue.space.dim)
         self._all_free = len(tissue.free) == tissue.n_vertices
@@ -110,11 +114,75 @@ class VertexModel:
         self.cell_ids: np.ndarray | None = cell_ids
         self.vertex_ids: np.ndarray | None = vertex_ids
         self._build_jacobian_pattern()
+        self._t1_plan = self._build_t1_plan()
         self.dae_layout: StateLayout | None = None
         if self.constraint is not None:
             self.dae_layout = self.constraint.dae_layout(self.layout)
             self.residual_assembler, self._lam_src = self.constraint.residual_assembler(
                 self.dae_layout, self.layout.size, self._jac_rows, self._jac_cols)
+
+    def with_tissue(self, tissue: Tissue) -> "VertexModel":
+        """The same model on another topology of the same cells and vertices (after a T1):
+        the per-cell moduli ``K_A``, ``K_P`` and the line tension ``J``, the protocol, the
+        prescribed motion, ``A0(0)``/``P0(0)``, the ids, the constraint and the mean initial edge
+        length are kept; the energy, the Jacobian's pattern and the T1 edges are rebuilt. The
+        state layout keeps its size (``tissue`` has the same vertices, cells and prescribed
+        vertices)."""
+        if (tissue.n_vertices, tissue.n_cells) != (self.tissue.n_vertices, self.tissue.n_cells) \
+                or not np.array_equal(tissue.prescribed, self.tissue.prescribed):
+            raise ValueError("with_tissue needs the same vertices, cells and prescribed vertices")
+        en = self.energy
+        return VertexModel(tissue, VertexEnergy(tissue, en.K_A, en.K_P, en.J), self.protocol,
+                           self.motion, self.A0_init, self.P0_init, cell_ids=self.cell_ids,
+                           vertex_ids=self.vertex_ids, mean_edge=self._mean_edge)
+
+    # ------------------------------------------------------------------ T1 edges
+    @property
+    def t1_edges(self) -> np.ndarray:
+        """The edges watched for T1 transitions, as vertex pairs, shape (E_w, 2) int64, in the
+        order of ``topology.edges``: every edge between two cells with at least one free vertex.
+        Those that :func:`~vertexpulse.tissue.t1.swap_refusal` refuses (a prescribed vertex, a
+        vertex that is not 3-fold, a would-be triangle) are watched too, so that the run stops
+        with the refusal when one of them reaches ``l_T1`` instead of later, at the collapse
+        check. Border edges (one cell) are not watched."""
+        return self._t1_plan[0]
+
+    def _build_t1_plan(self):
+        """Watched edges (E_w, 2), their end vertices' arrays and the offset of the second end's
+        corner from the first's (E_w, dim): ``l = |r_b - r_a + offset|`` (image shifts in a
+        periodic box; chords on the sphere)."""
+        topo = self.topology
+        ed = topo.edges
+        free = np.zeros(topo.n_vertices, dtype=bool)
+        free[self.tissue.free] = True
+        keep = (ed.cells[:, 1] >= 0) & (free[ed.vertices[:, 0]] | free[ed.vertices[:, 1]])
+        idx = np.flatnonzero(keep)
+        # one corner per edge: the first whose outgoing edge it is
+        corner = np.full(ed.n_edges, -1, dtype=np.int64)
+        k = np.arange(topo.n_corners)
+        corner[ed.corner_edge[::-1]] = k[::-1]
+        c0 = corner[idx]
+        c1 = topo.corner_next[c0]
+        off = self.tissue.corner_offsets
+        a, b = topo.corner_vertex[c0], topo.corner_vertex[c1]
+        return (np.stack([a, b], axis=1).astype(np.int64), a, b,
+                np.ascontiguousarray(off[c1] - off[c0]))
+
+    def t1_edge_lengths(self, t: float, y: np.ndarray, out: np.ndarray | None = None
+                        ) -> np.ndarray:
+        """Lengths of the :attr:`t1_edges` at ``(t, y)``, shape (E_w,) (straight lines: chords
+        on the sphere, through the image shift in a periodic box)."""
+        _, a, b, off = self._t1_plan
+        r = self.positions(t, y)
+        d = r[b] - r[a]
+        if off.any():
+            d += off
+        return np.sqrt(np.einsum("ij,ij->i", d, d), out=out)
+
+    def t1_refusal(self, a: int, b: int) -> str | None:
+        """Why the watched edge between vertices ``a`` and ``b`` cannot be swapped, or None
+        (:func:`~vertexpulse.tissue.t1.swap_refusal`)."""
+        return swap_refusal(self.tissue, int(a), int(b))
 
     @property
     def constrained(self) -> bool:

@@ -2,7 +2,7 @@
 driver, and the result type."""
 
 from vertexpulse.solve.driver import integrate, StepInfo, OutputInfo
-from vertexpulse.solve.result import Segment, Trajectory
+from vertexpulse.solve.result import Segment, T1Event, Trajectory
 from vertexpulse.solve.solvers import (
     Solver,
     EulerSolver,
@@ -14,7 +14,7 @@ from vertexpulse.solve.solvers import (
 )
 from vertexpulse.solve.options import (
     SolverOptions, SolverOption, OPTIONS, OPTION, METHODS, CONSTRAINED_METHODS, CONSTRAINTS,
-    LINEAR_SOLVERS, PRECONDITIONERS, JTIMES,
+    LINEAR_SOLVERS, PRECONDITIONERS, JTIMES, T1Options, T1_OPTIONS, T1_OPTION,
 )
 
 __all__ = [
@@ -22,6 +22,10 @@ __all__ = [
     "StepInfo",
     "OutputInfo",
     "Segment",
+    "T1Event",
+    "T1Options",
+    "T1_OPTIONS",
+    "T1_OPTION",
     "Trajectory",
     "Solver",
     "EulerSolver",

@@ -9,6 +9,20 @@ right-hand side evaluation) and fully at every output, and keeps counters. A fai
 stops the run with a message naming the time and the cell or vertex; what was computed up to then
 is returned in the :class:`~vertexpulse.solve.Trajectory` (status ``"failed"``).
 
+T1 transitions (``t1``, :class:`~vertexpulse.solve.T1Options`; on by default) are terminal events
+of the segment: ``g_e = l_e - l_T1`` for every watched edge of the model
+(:attr:`~vertexpulse.model.VertexModel.t1_edges`), crossing zero while decreasing. At an event at
+``t*`` the driver records the outputs up to ``t*``, swaps the edge
+(:func:`~vertexpulse.tissue.t1.t1_swap`: only two vertex rows of the state change, the state keeps
+its size), builds the model on the new tissue (:meth:`~vertexpulse.model.VertexModel.with_tissue`)
+and restarts the solver at ``t*`` in the same segment (IDA: a consistent initial condition, as at
+every segment start; CVODE: a plain restart with a solver rebuilt for the new number of events).
+An edge that may not be swapped stops the run at ``t*`` (status "failed", the refusal's message
+with the time). A T1 on the edge just created, before it has grown past ``l_new`` (checked at
+the end of every step), is a *flip-flop*; a set of four cells that flip-flops more than
+``max_flip_flops`` times stops the run (no chattering). Models without
+``t1_edges`` (the sensitivity DAE) have no T1 events.
+
 Observers see the run without subclassing anything (in the spirit of diffrax's
 ``SaveAt(fn=...)`` and PyBaMM's callbacks): ``on_step`` is called with a :class:`StepInfo` at
 every accepted internal step, ``on_output`` with an :class:`OutputInfo` at every recorded output.
@@ -22,9 +36,10 @@ from typing import Any, Callable
 
 import numpy as np
 
-from vertexpulse.errors import SolverError
-from vertexpulse.solve.result import Segment, Trajectory
-from vertexpulse.solve.options import SolverOptions
+from vertexpulse.errors import SolverError, T1Error
+from vertexpulse.solve.result import Segment, T1Event, Trajectory
+from vertexpulse.solve.options import SolverOptions, T1Options
+from vertexpulse.tissue.t1 import t1_swap
 from vertexpulse.solve.solvers import Solver, make_solver, stabilisation_rate
 
 __all__ = ["integrate", "StepInfo", "OutputInfo"]
@@ -77,9 +92,88 @@ def _readonly(y):
     return v
 
 
+class _EdgeEvents:
+    """``g_e = l_e - l_T1`` of a model's watched edges (the solvers' ``events``)."""
+
+    def __init__(self, model, l_t1: float):
+        self.model, self.l_t1 = model, float(l_t1)
+        self.n = len(model.t1_edges)
+
+    def __call__(self, t, y, out):
+        self.model.t1_edge_lengths(t, y, out)
+        out -= self.l_t1
+
+
+class _T1Book:
+    """The T1s of a run: records, flip-flop counts per set of four cells, fresh edges."""
+
+    def __init__(self, t1: T1Options, scale: float):
+        self.opt = t1
+        self.l_t1, self.l_new = t1.threshold * scale, t1.new_length * scale
+        self.events: list[T1Event] = []
+        self.flip_flops: dict[frozenset, int] = {}
+        self.n_flip_flops = 0
+        #: edges made by a T1 that have not yet grown past l_new: (a, b) -> cells
+        self.fresh: dict[tuple[int, int], frozenset] = {}
+
+    def grow(self, model, t, y):
+        """Forget the fresh edges that have grown past ``l_new`` at ``(t, y)``."""
+        if not self.fresh:
+            return
+        r = model.positions(t, y)
+        edges = model.t1_edges
+        lengths = model.t1_edge_lengths(t, y)
+        for (a, b) in list(self.fresh):
+            hit = np.flatnonzero((edges[:, 0] == min(a, b)) & (edges[:, 1] == max(a, b)))
+            ln = float(lengths[hit[0]]) if hit.size else float(np.linalg.norm(r[b] - r[a]))
+            if ln > self.l_new * (1.0 + 1e-9):
+                del self.fresh[(a, b)]
+
+
+def _ids(ids, v):
+    return int(v if ids is None else ids[v])
+
+
+def _t1_step(model, book: _T1Book, k: int, t: float, y: np.ndarray):
+    """Swap watched edge ``k`` of ``model`` at ``(t, y)``; returns the new model and state.
+    Raises SolverError for a refused swap or a chattering edge."""
+    a, b = (int(v) for v in model.t1_edges[k])
+    key = (min(a, b), max(a, b))
+    vid = [_ids(model.vertex_ids, v) for v in key]
+    try:
+        tissue, r, swap = t1_swap(model.tissue, model.positions(t, y), a, b, book.l_new)
+    except T1Error as exc:
+        named = "" if model.vertex_ids is None and model.cell_ids is None else (
+            f" (model ids; vertices {vid[0]} and {vid[1]} of the tracked tissue)")
+        raise SolverError(f"at t = {t:.6g} the edge between vertices {a} and {b} shrank to "
+                          f"l_T1 = {book.l_t1:.3g}: {exc}{named}", time=t) from exc
+    cells = frozenset(swap.lose + swap.gain)
+    flip = book.fresh.pop(key, None) == cells
+    if flip:
+        n = book.flip_flops.get(cells, 0) + 1
+        book.flip_flops[cells] = n
+        book.n_flip_flops += 1
+        if n > book.opt.max_flip_flops:
+            cid = sorted(_ids(model.cell_ids, c) for c in cells)
+            raise SolverError(
+                f"T1 flip-flop: the edge between vertices {vid[0]} and {vid[1]} (cells "
+                f"{', '.join(map(str, cid))}) shrank below l_T1 = {book.l_t1:.3g} again before "
+                f"growing past l_new = {book.l_new:.3g}, {n} times (more than max_flip_flops = "
+                f"{book.opt.max_flip_flops}) at t = {t:.6g}; a larger t1.new_length keeps the "
+                "new edge from chattering", time=t)
+    reversal = any(frozenset(e.cells) == cells for e in book.events)
+    book.events.append(T1Event(float(t), (a, b), tuple(int(c) for c in swap.lose + swap.gain),
+                               reversal, flip))
+    book.fresh[key] = cells
+    new = model.with_tissue(tissue)
+    y = np.array(y, dtype=float)
+    new.layout.free_positions(y)[:] = r[model.tissue.free]
+    return new, y
+
+
 def integrate(model, options: SolverOptions, output_times, *, t_start: float = 0.0,
               y0: np.ndarray | None = None, progress: bool = False,
-              min_edge: float | None = None,
+              min_edge: float | None = None, t1: T1Options | None = None,
               on_step: Callable[[StepInfo], None] | None = None,
               on_output: Callable[[OutputInfo], None] | None = None) -> Trajectory:
     """Integrate a model (a :class:`~vertexpulse.model.SegmentedModel` the solver of
@@ -99,6 +193,10 @@ def integrate(model, options: SolverOptions, output_times, *, t_start: float = 0
         Show a tqdm progress bar (only when asked; the CLI asks on a terminal).
     min_edge : float, optional
         An edge shorter than this stops the run (default ``1e-6`` times the mean initial edge).
+    t1 : T1Options, optional
+        T1 transitions (default ``T1Options()``: on, ``l_T1`` = 0.01 and ``l_new`` = 0.015 times
+        the mean initial edge); see the module docstring. A keyword of its own rather than a
+        field of ``SolverOptions``: it changes the model (its topology), not the method.
     on_step : callable, optional
         Called with a :class:`StepInfo` after every accepted internal step.
     on_output : callable, optional
@@ -117,6 +215,16 @@ def integrate(model, options: SolverOptions, output_times, *, t_start: float = 0
     if min_edge is None:
         min_edge = 1e-6 * model.mean_edge_length()
     solver = make_solver(options)
+    t1 = T1Options() if t1 is None else t1
+    use_t1 = t1.enabled and hasattr(model, "t1_edges")
+    book = _T1Book(t1, model.mean_edge_length())
+    topologies = [(float(t_start), model)]
+    rec_topo: list[int] = []
+
+    def events_of(m):
+        return _EdgeEvents(m, book.l_t1) if use_t1 else None
+
+    events = events_of(model)
     gamma = stabilisation_rate(options)
     bounds = np.concatenate([[t_start], model.breakpoints(t_start, t_final), [t_final]])
     rec_t: list[float] = []
@@ -126,6 +234,7 @@ def integrate(model, options: SolverOptions, output_times, *, t_start: float = 0
     def record(t_out, y_out, seg):
         rec_t.append(t_out)
         rec_y.append(y_out)
+        rec_topo.append(len(topologies) - 1)
         if on_output is not None:
             on_output(OutputInfo(t_out, _readonly(y_out), seg))
 
@@ -145,7 +254,7 @@ def integrate(model, options: SolverOptions, output_times, *, t_start: float = 0
         for a, b in zip(bounds[:-1], bounds[1:]):
             seg, y = model.segment(a, b, y, gamma)
             seg_start, steps0 = float(a), solver.counters["steps"]
-            solver.start(model, seg, a, y, b)
+            solver.start(model, seg, a, y, b, events)
             t = a
             while t < b:
                 if solver.counters["steps"] >= options.max_steps:
@@ -171,6 +280,13 @@ def integrate(model, options: SolverOptions, output_times, *, t_start: float = 0
                 if bar is not None:
                     bar.update(t_new - t)
                 t = t_new
+                if use_t1:
+                    book.grow(model, t, solver.y)
+                if solver.event is not None:
+                    model, y = _t1_step(model, book, solver.event, t, solver.y)
+                    topologies.append((float(t), model))
+                    events = events_of(model)
+                    solver.start(model, seg, t, y, b, events)
             y = solver.y.copy()
             segments.append(Segment(float(a), float(b), solver.counters["steps"] - steps0,
                                     "final" if b == t_final else "breakpoint"))
@@ -182,20 +298,23 @@ def integrate(model, options: SolverOptions, output_times, *, t_start: float = 0
         # keep the solver's last state too when it is later than the last output and healthy
         t_last = solver.t
         if solver.y is not None and np.isfinite(t_last) and (not rec_t or t_last > rec_t[-1]) \
-                and model.check_state(t_last, solver.y, min_edge) is None:
+                and solver.model is model and model.check_state(t_last, solver.y, min_edge) is None:
             rec_t.append(float(t_last))
             rec_y.append(solver.y.copy())
+            rec_topo.append(len(topologies) - 1)
     finally:
         if bar is not None:
             bar.close()
     wall = _time.perf_counter() - wall0
     counters = dict(solver.counters)
     counters["segments"] = len(segments)
-    return Trajectory(model=model, options=options, times=np.asarray(rec_t),
+    return Trajectory(model=topologies[0][1], options=options, times=np.asarray(rec_t),
                       states=np.asarray(rec_y).reshape(len(rec_t), model.layout.size),
                       status=status,
                       message=message, counters=counters, segments=segments, wall_time=wall,
-                      max_drift=float(solver.max_drift))
+                      max_drift=float(solver.max_drift), t1_events=book.events,
+                      n_flip_flops=book.n_flip_flops, topologies=topologies,
+                      time_topology=np.asarray(rec_topo, dtype=np.int64))
 
 
 def _quick_check(model, solver: Solver, t: float, min_edge: float) -> str | None:

@@ -17,7 +17,8 @@ from dataclasses import dataclass
 from vertexpulse.errors import ParameterError, check_choice, check_integer, check_number
 
 __all__ = ["SolverOptions", "SolverOption", "OPTIONS", "OPTION", "METHODS", "CONSTRAINED_METHODS",
-           "CONSTRAINTS", "LINEAR_SOLVERS", "PRECONDITIONERS", "JTIMES"]
+           "CONSTRAINTS", "LINEAR_SOLVERS", "PRECONDITIONERS", "JTIMES", "T1Options", "T1_OPTIONS",
+           "T1_OPTION"]
 
 
 @dataclass(frozen=True)
@@ -260,3 +261,59 @@ _LABELS = _labels()
 
 SolverOptions.__doc__ = (inspect.cleandoc(SolverOptions.__doc__) + "\n"
                          + "\n".join(o.numpydoc for o in OPTIONS) + "\n")
+
+
+#: Every T1 option, in the order of a scene's ``[t1]`` table (lengths relative to the mean
+#: initial edge length of the model, :meth:`~vertexpulse.model.VertexModel.mean_edge_length`).
+T1_OPTIONS: tuple[SolverOption, ...] = (
+    SolverOption(
+        "enabled", bool, True,
+        "Swap an edge (T1 transition) when it shrinks below ``threshold``; without T1s an edge "
+        "that shrinks below ``1e-6`` times the mean initial edge stops the run. On by default: "
+        "the events cost nothing until an edge gets short."),
+    SolverOption(
+        "threshold", float, 0.01,
+        "``l_T1``, relative to the mean initial edge length: the event ``l_e - l_T1`` of every "
+        "swappable edge is located while it decreases (CVODE, IDA, DOP853) or detected at the "
+        "end of a step (Euler).", bound="positive"),
+    SolverOption(
+        "new_length", float, 0.015,
+        "``l_new > l_T1``, relative to the mean initial edge length: the length of the new edge "
+        "(hysteresis: it does not re-trigger at once). Default 1.5 ``l_T1`` (Chaste's ratio).",
+        bound="positive"),
+    SolverOption(
+        "max_flip_flops", int, 5,
+        "The run stops when one set of four cells flip-flops (a new edge that shrinks below "
+        "``l_T1`` again before it has grown past ``l_new``) more than this many times.",
+        bound="nonnegative", in_scene=False),
+)
+#: The T1 definitions by name.
+T1_OPTION: dict[str, SolverOption] = {o.name: o for o in T1_OPTIONS}
+
+
+@dataclass(frozen=True, kw_only=True)
+class T1Options:
+    """T1 transitions (the ``[t1]`` table of a scene), an argument of
+    :func:`~vertexpulse.solve.integrate`; checked against :data:`T1_OPTIONS`
+    (:class:`~vertexpulse.errors.ParameterError` naming ``t1.<option>``), and ``new_length``
+    must exceed ``threshold``.
+
+    Parameters
+    ----------
+    """
+
+    enabled: bool = T1_OPTION["enabled"].default
+    threshold: float = T1_OPTION["threshold"].default
+    new_length: float = T1_OPTION["new_length"].default
+    max_flip_flops: int = T1_OPTION["max_flip_flops"].default
+
+    def __post_init__(self):
+        for opt in T1_OPTIONS:
+            opt.check(getattr(self, opt.name), f"t1.{opt.name}")
+        if not self.new_length > self.threshold:
+            raise ParameterError(f"t1.new_length ({self.new_length:g}) must exceed t1.threshold "
+                                 f"({self.threshold:g}): the new edge would trigger at once")
+
+
+T1Options.__doc__ = (inspect.cleandoc(T1Options.__doc__) + "\n"
+                     + "\n".join(o.numpydoc for o in T1_OPTIONS) + "\n")

@@ -16,7 +16,7 @@ import sksundae
 from vertexpulse._meta import __version__
 from vertexpulse.io.formats import mesh_dataset
 
-__all__ = ["Segment", "Trajectory"]
+__all__ = ["Segment", "T1Event", "Trajectory"]
 
 
 @dataclass(frozen=True)
@@ -27,6 +27,41 @@ class Segment:
     t_end: float
     steps: int
     reason: str
+
+
+@dataclass(frozen=True)
+class T1Event:
+    """One T1 transition of a run, in the model's own vertex and cell ids (those of the
+    dataset of :meth:`Trajectory.to_xarray`); :meth:`named` gives them in other ids (a replay's
+    tracked tissue: the model's ``vertex_ids``/``cell_ids``).
+
+    Attributes
+    ----------
+    time : float
+    vertices : tuple of int, length 2
+        The swapped edge's vertices (they carry the new edge).
+    cells : tuple of int, length 4
+        The two cells that lose the junction, then the two that gain it.
+    reversal : bool
+        An earlier T1 of the run involved the same four cells.
+    flip_flop : bool
+        The edge was made by the previous T1 on these cells and shrank below ``l_T1`` again
+        before growing past ``l_new``.
+    """
+
+    time: float
+    vertices: tuple
+    cells: tuple
+    reversal: bool
+    flip_flop: bool = False
+
+    def named(self, vertex_ids=None, cell_ids=None) -> "T1Event":
+        """The event with its vertices and cells renamed through ``vertex_ids``/``cell_ids``
+        (arrays indexed by the model's ids; None keeps them)."""
+        def ren(ids, xs):
+            return tuple(int(x if ids is None else ids[x]) for x in xs)
+        return T1Event(self.time, ren(vertex_ids, self.vertices), ren(cell_ids, self.cells),
+                       self.reversal, self.flip_flop)
 
 
 @dataclass(eq=False)
@@ -50,6 +85,16 @@ class Trajectory:
     max_drift : float
         Constrained models (the sphere): the largest ``| |r_i| - R | / R`` of a free vertex at
         the solver's accepted steps, before any projection (0 in the plane).
+    t1_events : list of T1Event
+        The T1 transitions, in time order.
+    n_flip_flops : int
+        How many of them were flip-flops.
+    topologies : list of (float, model)
+        Every topology of the run: the time it came into force and the model on it (the first
+        is ``(t_start, model)``).
+    time_topology : ndarray of int, shape (T,)
+        Index into ``topologies`` of the topology in force at each output (the one before the
+        T1 at an output that coincides with one).
     """
 
     model: object
@@ -62,6 +107,20 @@ class Trajectory:
     segments: list = field(default_factory=list)
     wall_time: float = 0.0
     max_drift: float = 0.0
+    t1_events: list = field(default_factory=list)
+    n_flip_flops: int = 0
+    topologies: list = field(default_factory=list)
+    time_topology: np.ndarray | None = None
+
+    def __post_init__(self):
+        if not self.topologies:
+            self.topologies = [(float(self.times[0]) if len(self.times) else 0.0, self.model)]
+        if self.time_topology is None:
+            self.time_topology = np.zeros(len(self.times), dtype=np.int64)
+
+    def model_at(self, k: int):
+        """The model (topology) in force at output ``k``."""
+        return self.topologies[int(self.time_topology[k])][1]
 
     @property
     def success(self) -> bool:
@@ -99,6 +158,7 @@ class Trajectory:
         A0, P0 = self.references
         areas, perims, qs, es = [], [], [], []
         for k, r in enumerate(self.positions):
+            m = self.model_at(k)
             st = m.energy.evaluate(r, A0[k], P0[k])
             areas.append(st.geometry.area)
             perims.append(st.geometry.perimeter)
@@ -190,9 +250,55 @@ class Trajectory:
                 [m.drift(y) for y in self.states]).reshape(len(self.times)), {
                 "units": "1", "long_name": "largest | |r_i| - R | / R of a free vertex at the "
                                            "output (after any projection)"})
+        self._add_t1(ds, attrs)
         if seed is not None:
             attrs["seed"] = int(seed)
         if scene_toml is not None:
             attrs["scene"] = scene_toml
         ds.attrs.update(attrs)
         return ds
+
+    def _add_t1(self, ds, attrs) -> None:
+        """The T1s (dimension ``t1``) and the topologies over time (dimension ``topology``)."""
+        ev = self.t1_events
+        n = len(ev)
+        ds["t1_time"] = (("t1",), np.array([e.time for e in ev], dtype=float),
+                         {"units": "1", "long_name": "time of the T1 transition"})
+        ds["t1_vertices"] = (("t1", "two"), np.array([e.vertices for e in ev], dtype=np.int64
+                                                     ).reshape(n, 2),
+                             {"long_name": "vertices of the swapped edge (they carry the new "
+                                           "edge)"})
+        ds["t1_cells"] = (("t1", "four"), np.array([e.cells for e in ev], dtype=np.int64
+                                                   ).reshape(n, 4),
+                          {"long_name": "the two cells that lose the junction, then the two "
+                                        "that gain it"})
+        flags = {"flag_values": np.array([0, 1], "i1")}
+        ds["t1_reversal"] = (("t1",), np.array([e.reversal for e in ev], dtype=np.int8),
+                             {"long_name": "an earlier T1 involved the same four cells",
+                              **flags, "flag_meanings": "new reversal"})
+        ds["t1_flip_flop"] = (("t1",), np.array([e.flip_flop for e in ev], dtype=np.int8),
+                              {"long_name": "the edge made by the previous T1 on these cells "
+                                            "shrank back before growing past l_new",
+                               **flags, "flag_meanings": "no flip_flop"})
+        topos = [m.topology for _, m in self.topologies]
+        kmax = max(int(tp.cell_sizes.max()) for tp in topos)
+        C = topos[0].n_cells
+        verts = -np.ones((len(topos), C, kmax), dtype=np.int64)
+        periodic = bool(getattr(self.model.tissue.space, "periodic", False))
+        shifts = np.zeros((len(topos), C, kmax, 2), dtype=np.int64)
+        for i, tp in enumerate(topos):
+            col = np.arange(tp.n_corners) - tp.corner_first
+            verts[i, tp.corner_cell, col] = tp.corner_vertex
+            shifts[i, tp.corner_cell, col] = tp.corner_shift
+        ds["topology_time"] = (("topology",), np.array([t for t, _ in self.topologies],
+                                                       dtype=float),
+                               {"units": "1", "long_name": "time from which the topology holds"})
+        ds["topology_cell_vertices"] = (("topology", "cell", "corner"), verts, {
+            "long_name": "counter-clockwise vertices of each cell, padded with -1"})
+        if periodic:
+            ds["topology_cell_shifts"] = (("topology", "cell", "corner", "spatial"), shifts, {
+                "long_name": "periodic image shift of each corner, padded with 0"})
+        ds["time_topology"] = (("time",), np.asarray(self.time_topology, dtype=np.int64),
+                               {"long_name": "index of the topology in force at the output"})
+        attrs["n_t1"] = n
+        attrs["n_flip_flops"] = int(self.n_flip_flops)

@@ -10,7 +10,15 @@ Contract of a :class:`Solver` (the driver in :mod:`vertexpulse.solve.driver` own
    segments; ``error`` holds an exception caught inside a callback (the driver raises it);
    ``last_drift`` is the drift off the manifold of the last accepted step before any
    projection, ``last_min_area`` / ``last_min_edge`` the smallest cell area and edge of the last
-   right-hand side evaluation (the driver's cheap health check).
+   right-hand side evaluation (the driver's cheap health check);
+5. with ``events`` (a callable ``events(t, y, out)`` writing ``g`` of shape ``(events.n,)``,
+   given to ``start``), ``event`` after a step is the index of the event at which the step
+   ended (``t`` and ``y`` are then the event's), or None. Events are crossings of ``g_i`` from
+   positive to negative (direction -1), terminal: CVODE and IDA locate them by rootfinding
+   (``eventsfn``; the number of events is fixed when the SUNDIALS solver is built, so a new
+   ``events`` rebuilds it), DOP853 detects a sign change at the end of a step and locates it on
+   its dense output (Brent's method, as SciPy's ``solve_ivp``), Euler takes the end of the first
+   step with a negative ``g_i`` (the most negative one; the peers' scheme: no location).
 
 Implementers write ``_start(t0, y0)``, ``_step() -> t`` and :meth:`Solver.interpolate`, and
 evaluate the model only through the base class's :meth:`Solver._rhs`, :meth:`Solver._residual`,
@@ -42,6 +50,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 import sksundae
 from scipy.integrate import DOP853
+from scipy.optimize import brentq
 from sksundae.cvode import CVODEJacTimes, CVODEPrecond
 
 from vertexpulse.errors import SolverError
@@ -73,6 +82,9 @@ class Solver:
         self.last_drift = 0.0
         self.last_min_area = math.inf
         self.last_min_edge = math.inf
+        #: event functions of the segment (see the module docstring) and the event a step ended at
+        self.events = None
+        self.event: int | None = None
         #: the last right-hand side evaluation ``(t, y, energy state)``, kept when asked
         #: (exact Jacobian-vector products reuse it)
         self._keep_last = False
@@ -140,10 +152,12 @@ class Solver:
         return y
 
     # ------------------------------------------------------------------ the contract
-    def start(self, model, seg, t0: float, y0: np.ndarray, t_stop: float) -> None:
+    def start(self, model, seg, t0: float, y0: np.ndarray, t_stop: float, events=None) -> None:
         """Prepare the segment ``[t0, t_stop]``: a constrained model's start is projected onto
-        its manifold unless the options stabilise."""
+        its manifold unless the options stabilise. ``events``: see the module docstring."""
         self.model, self.seg, self._t_stop = model, seg, float(t_stop)
+        self.events = events if events is not None and events.n else None
+        self.event = None
         y0 = np.array(y0, dtype=float)
         if model.constrained and self.options.drift_control != "stabilise":
             y0 = model.project(y0)
@@ -152,6 +166,7 @@ class Solver:
     def step(self) -> float:
         """One internal step; returns the new time."""
         self.last_drift = 0.0
+        self.event = None
         t = self._step()
         self.counters["steps"] += 1
         return t
@@ -184,11 +199,11 @@ class EulerSolver(Solver):
     #: relative energy rise tolerated per step before the guard stops the run
     ENERGY_RTOL = 1e-10
 
-    def start(self, model, seg, t0, y0, t_stop):
+    def start(self, model, seg, t0, y0, t_stop, events=None):
         if self.options.euler_guard and not getattr(self, "_stability_checked", False):
             self._stability_checked = True
             self._warn_if_unstable(model, seg, t0, y0)
-        super().start(model, seg, t0, y0, t_stop)
+        super().start(model, seg, t0, y0, t_stop, events)
 
     def _start(self, t0, y0):
         self._e_prev = math.inf
@@ -230,6 +245,12 @@ class EulerSolver(Solver):
             self.y = self.model.project(self.y)
         self._k += 1
         self.t = self._t_stop if self._k == self._n else self._t0 + self._k * self._h
+        if self.events is not None:
+            g = np.empty(self.events.n)
+            self.events(self.t, self.y, g)
+            i = int(np.argmin(g))
+            if g[i] < 0:
+                self.event = i
         return self.t
 
     def interpolate(self, t):
@@ -248,14 +269,47 @@ class ScipySolver(Solver):
         self._solver = DOP853(self._rhs_array, t0, y0, self._t_stop, rtol=self.options.rtol,
                               atol=self.options.atol)
         self.t, self.y = t0, y0.copy()
+        self._g = None
+        if self.events is not None:
+            self._g = np.empty(self.events.n)
+            self.events(t0, y0, self._g)
+
+    def _g_at(self, t, y):
+        g = np.empty(self.events.n)
+        self.events(t, y, g)
+        return g
 
     def _step(self):
         msg = self._solver.step()
         if self._solver.status == "failed":
             raise SolverError(f"DOP853 failed at t = {self.t:.6g}: {msg}", time=self.t)
+        t_prev = self.t
         self.t, self.y = float(self._solver.t), self._solver.y.copy()
+        if self.events is not None:
+            g = self._g_at(self.t, self.y)
+            crossed = np.flatnonzero((self._g >= 0) & (g < 0))
+            self._g = g
+            if crossed.size:
+                self._locate(t_prev, crossed)
         self._drift(self.y)
         return self.t
+
+    def _locate(self, t_prev, crossed):
+        """The earliest root in ``(t_prev, t]`` of the events that changed sign, on the dense
+        output; the step is cut there."""
+        dense = self._solver.dense_output()
+        best = (self.t, int(crossed[0]))
+        for i in crossed:
+            def gi(s, i=int(i)):
+                return self._g_at(s, dense(s))[i]
+            if gi(t_prev) < 0:          # round-off at the start of the step: take the start
+                best = min(best, (t_prev, int(i)))
+                continue
+            best = min(best, (brentq(gi, t_prev, self.t, xtol=1e-14, rtol=4 * np.finfo(float).eps),
+                              int(i)))
+        t_root, self.event = best
+        if t_root < self.t:
+            self.t, self.y = float(t_root), dense(t_root)
 
     def interpolate(self, t):
         y = self.y.copy() if t == self.t else self._solver.dense_output()(t)
@@ -306,6 +360,10 @@ class _SundialsSolver(Solver):
     def _initial(self, t0, y0) -> tuple:
         raise NotImplementedError
 
+    def _event_state(self, y):
+        """The driver's state in the SUNDIALS unknowns (a view)."""
+        return y
+
     def _build(self, model):
         opt = self.options
         guard = _Guard(self)
@@ -313,6 +371,18 @@ class _SundialsSolver(Solver):
         kw = dict(rtol=opt.rtol, atol=pb["atol"],
                   max_num_steps=max(1, int(opt.max_steps) - self.counters["steps"]),
                   linsolver=opt.linear_solver, **pb.get("extra", {}))
+        events = self.events
+        if events is not None:
+            state = self._event_state
+            if pb["cls"] is sksundae.ida.IDA:
+                def fn(t, y, yp, g):
+                    guard(lambda out: events(t, state(y), out), g)
+            else:
+                def fn(t, y, g):
+                    guard(lambda out: events(t, state(y), out), g)
+            fn.terminal = [True] * events.n
+            fn.direction = [-1] * events.n
+            kw.update(eventsfn=fn, num_events=events.n)
         if opt.linear_solver == "sparse":
             kw.update(sparsity=pb["pattern"], jacfn=pb["sparse_jac"])
         elif opt.linear_solver == "dense":
@@ -324,9 +394,11 @@ class _SundialsSolver(Solver):
             return pb["cls"](pb["fn"], **kw)
 
     def _start(self, t0, y0):
-        if self._sun is None or self.model is not self._built_for:
+        key = (self.model, self.events)
+        if self._sun is None or self._built_for is None or any(
+                a is not b for a, b in zip(key, self._built_for)):
             self._sun = self._build(self.model)
-            self._built_for = self.model
+            self._built_for = key
         res = self._sun.init_step(t0, *self._initial(t0, y0))
         self._check(res, t0)
         self.t = t0
@@ -359,8 +431,11 @@ class _SundialsSolver(Solver):
             if t_new > self.t or self.error is not None:
                 break
         self.t = t_new
-        if self.t > self._t_stop or math.isclose(self.t, self._t_stop, rel_tol=1e-14,
-                                                   abs_tol=1e-14):
+        if res.status == 2 and self.error is None and res.i_events is not None:
+            # a located event (sksundae accumulates the events of the run: the last one)
+            self.event = int(np.flatnonzero(np.ravel(res.i_events[-1]) != 0)[0])
+        elif self.t > self._t_stop or math.isclose(self.t, self._t_stop, rel_tol=1e-14,
+                                                     abs_tol=1e-14):
             self.t = self._t_stop
         self.y = self._state(res)
         self._drift(self.y)
@@ -513,6 +588,9 @@ class IDASolver(_SundialsSolver):
 
     def _initial(self, t0, y0):
         return self._consistent_state(t0, y0)
+
+    def _event_state(self, y):
+        return y[: self.model.layout.size]
 
     def _state(self, res):
         return self.model.ode_state(super()._state(res))
