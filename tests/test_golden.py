@@ -15,7 +15,8 @@ def test_golden_run_is_reproduced():
     spec.loader.exec_module(mod)
     fresh = mod.golden_dataset()
     with xr.open_dataset(DATA / "golden_run.nc") as gold:
-        assert gold.sizes == fresh.sizes
+        # the golden file's dimensions (later formats only add some: t1, topology, ...)
+        assert {d: fresh.sizes[d] for d in gold.sizes} == dict(gold.sizes)
         for name in ("position", "cell_area", "cell_perimeter", "cell_anisotropy", "A0", "P0",
                      "energy"):
             np.testing.assert_allclose(fresh[name].values, gold[name].values, rtol=1e-7,

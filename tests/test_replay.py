@@ -261,16 +261,18 @@ def test_killifish_lookup_rules(tmp_path):
 
 @pytest.mark.data
 def test_killifish_replays(killifish_data):
-    """Real data: the paper's final model with every inner vertex free collapses the edge between
-    vertices 21 and 0 of cell 7 at t = 7.13 h (no T1 transitions in the model); E1, E2 are then
-    scored on frames 1..36. With the pulsing cells' vertices following the data (the paper's
-    first-stage setup) it runs to 11 h."""
+    """Real data: the paper's final model with every inner vertex free swaps the edge between
+    vertices 21 and 0 (cells 7 and 14 lose it, 8 and 17 gain it) at t = 7.09 h, a T1 located by
+    IDA, and runs to 11 h (without T1s it stopped there: the edge collapsed). With the pulsing
+    cells' vertices following the data (the paper's first-stage setup) it runs to 11 h."""
     tracked = load_killifish(killifish_data)
     traj, ds = replay(build_replay(tracked))
-    assert traj.status == "failed" and "cell 7" in traj.message
-    assert abs(traj.times[-1] - 7.1) < 0.2
-    assert ds.attrs["E_frames"] == "1..36"
-    assert 0.005 < ds.attrs["E1"] < 0.02 and 0.001 < ds.attrs["E2"] < 0.004
+    assert traj.success, traj.message
+    m = traj.model
+    (ev,) = [e.named(m.vertex_ids, m.cell_ids) for e in traj.t1_events]
+    assert set(ev.vertices) == {21, 0} and ev.cells == (7, 14, 8, 17)
+    assert abs(ev.time - 7.09) < 0.05
+    assert ds.attrs["E_frames"] == "1..55"
     assert ds.attrs["max_constraint_drift"] < 2e-8
     traj, ds = replay(build_replay(tracked, free="passive"), REPLAY_OPTIONS)
     assert traj.success and ds.attrs["E_frames"] == "1..55"
