@@ -9,7 +9,9 @@ their shared junction collapses and swaps at t = 0.39652270 (CVODE BDF, rtol 1e-
 import numpy as np
 import pytest
 
-from vertexpulse.errors import ParameterError, SolverError
+from vertexpulse.app import SCHEMA, build, load_scene, set_keys
+from vertexpulse.errors import ParameterError, SceneError, SolverError
+from vertexpulse.io import read_dataset, write_dataset
 from vertexpulse.model import VertexModel
 from vertexpulse.physics import PrescribedMotion, Protocol, VertexEnergy
 from vertexpulse.solve import SolverOptions, T1Options, integrate
@@ -209,3 +211,49 @@ def test_a_swap_on_the_sphere_through_ida_keeps_the_radius():
     assert ds.attrs["n_t1"] == len(tr.t1_events)
     r = np.linalg.norm(tr.positions[-1][cap.free], axis=1)
     np.testing.assert_allclose(r, 3.0, rtol=1e-5)
+
+
+def test_the_dataset_round_trips_through_netcdf(reference, tmp_path):
+    _, tr = reference
+    ds = tr.to_xarray()
+    back = read_dataset(write_dataset(ds, tmp_path / "run.nc"))
+    for name in ("t1_time", "t1_vertices", "t1_cells", "t1_reversal", "topology_time",
+                 "topology_cell_vertices", "topology_cell_shifts", "time_topology"):
+        np.testing.assert_array_equal(back[name].values, ds[name].values, err_msg=name)
+    # a run without T1s: an empty t1 dimension and one topology
+    quiet = integrate(planar_model(alpha_P=0.1), cvode(), OUTS[:3]).to_xarray()
+    back = read_dataset(write_dataset(quiet, tmp_path / "quiet.nc"))
+    assert back.sizes["t1"] == 0 and back.sizes["topology"] == 1
+    assert back.attrs["n_t1"] == 0 and (back.time_topology.values == 0).all()
+
+
+def test_a_would_be_triangle_is_refused_with_the_time_edge_and_cells():
+    """Cell 5 loses one side per T1 on its edges (6 -> 3); the next one would leave it two."""
+    m = planar_model()
+    book = _T1Book(T1Options(), m.mean_edge_length())
+    y = m.initial_state()
+    for n in range(4):
+        tp = m.topology
+        edges = tp.edges
+        mine = np.flatnonzero((edges.cells == 5).any(axis=1) & (edges.cells[:, 1] >= 0))
+        watched = [int(np.flatnonzero((m.t1_edges == edges.vertices[e]).all(axis=1))[0])
+                   for e in mine]
+        if n < 3:
+            ok = [k for k in watched if m.t1_refusal(*m.t1_edges[k]) is None]
+            m, y = _t1_step(m, book, ok[0], 0.1 * n, y)
+            assert 5 in book.events[-1].cells[:2]
+        else:
+            assert tp.cell_sizes[5] == 3
+            a, b = m.t1_edges[watched[0]]
+            with pytest.raises(SolverError, match=r"at t = 0.3 .*vertices .*cell 5 has 3 sides"):
+                _t1_step(m, book, watched[0], 0.3, y)
+
+
+def test_the_scene_t1_table():
+    assert list(SCHEMA["t1"]) == ["enabled", "threshold", "new_length"]
+    scene = set_keys(load_scene(None), {"tissue.kind": "hexagonal", "tissue.cells": 48,
+                                        "t1.threshold": 0.02, "t1.new_length": 0.04})
+    built = build(scene)
+    assert built.t1 == T1Options(threshold=0.02, new_length=0.04)
+    with pytest.raises(SceneError, match="t1.new_length"):
+        build(set_keys(scene, {"t1.new_length": 0.01}))

@@ -139,8 +139,9 @@ class VertexModel:
     # ------------------------------------------------------------------ T1 edges
     @property
     def t1_edges(self) -> np.ndarray:
-        """The edges watched for T1 transitions, as vertex pairs, shape (E_w, 2) int64, in the
-        order of ``topology.edges``: every edge between two cells with at least one free vertex.
+        """The edges watched for T1 transitions, as vertex pairs (rows of
+        ``topology.edges.vertices``, ``a <= b``), shape (E_w, 2) int64, in the order of
+        ``topology.edges``: every edge between two cells with at least one free vertex.
         Those that :func:`~vertexpulse.tissue.t1.swap_refusal` refuses (a prescribed vertex, a
         vertex that is not 3-fold, a would-be triangle) are watched too, so that the run stops
         with the refusal when one of them reaches ``l_T1`` instead of later, at the collapse
@@ -165,8 +166,7 @@ class VertexModel:
         c1 = topo.corner_next[c0]
         off = self.tissue.corner_offsets
         a, b = topo.corner_vertex[c0], topo.corner_vertex[c1]
-        return (np.stack([a, b], axis=1).astype(np.int64), a, b,
-                np.ascontiguousarray(off[c1] - off[c0]))
+        return (ed.vertices[idx].astype(np.int64), a, b, np.ascontiguousarray(off[c1] - off[c0]))
 
     def t1_edge_lengths(self, t: float, y: np.ndarray, out: np.ndarray | None = None
                         ) -> np.ndarray:
