@@ -270,7 +270,8 @@ def test_killifish_replays(killifish_data):
     assert traj.success, traj.message
     m = traj.model
     (ev,) = [e.named(m.vertex_ids, m.cell_ids) for e in traj.t1_events]
-    assert set(ev.vertices) == {21, 0} and ev.cells == (7, 14, 8, 17)
+    assert set(ev.vertices) == {21, 0}
+    assert set(ev.cells[:2]) == {7, 14} and set(ev.cells[2:]) == {8, 17}
     assert abs(ev.time - 7.09) < 0.05
     assert ds.attrs["E_frames"] == "1..55"
     assert ds.attrs["max_constraint_drift"] < 2e-8

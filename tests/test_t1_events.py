@@ -12,7 +12,7 @@ import pytest
 from vertexpulse.app import SCHEMA, build, load_scene, set_keys
 from vertexpulse.errors import ParameterError, SceneError, SolverError
 from vertexpulse.io import read_dataset, write_dataset
-from vertexpulse.model import VertexModel
+from vertexpulse.model import T1Model, VertexModel
 from vertexpulse.physics import PrescribedMotion, Protocol, VertexEnergy
 from vertexpulse.solve import SolverOptions, T1Options, integrate
 from vertexpulse.solve.driver import _T1Book, _t1_step
@@ -46,6 +46,16 @@ def cvode(method="cvode-bdf", rtol=1e-7):
 @pytest.fixture(scope="module")
 def reference():
     return t1_time(cvode(rtol=1e-10))
+
+
+def test_the_vertex_model_is_a_t1_model():
+    m = planar_model()
+    assert isinstance(m, T1Model)
+    assert (m.t1_edges[:, 0] <= m.t1_edges[:, 1]).all()
+    # a regular periodic tissue: every edge (those across the seam included) alike
+    assert len(m.t1_edges) == m.topology.edges.n_edges
+    np.testing.assert_allclose(m.t1_edge_lengths(0.0, m.initial_state()), m.mean_edge_length(),
+                               rtol=1e-12)
 
 
 def test_options_are_checked():

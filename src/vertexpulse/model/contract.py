@@ -10,7 +10,8 @@ passed back into every evaluation. No solver writes into a model and no evaluati
 :class:`SegmentedModel` is what :func:`~vertexpulse.solve.integrate` uses from every model;
 :class:`ODEModel` adds what Euler, DOP853 and CVODE use, :class:`DAEModel` what IDA uses (a
 residual ``F(t, Y, Y')``, its iteration matrix and a consistent start).
-:class:`~vertexpulse.model.VertexModel` satisfies all three (the DAE part with a constraint); the
+:class:`T1Model` what the driver needs for T1 transitions (watched edges, their lengths, the
+model on a swapped tissue). :class:`~vertexpulse.model.VertexModel` satisfies all four (the DAE part with a constraint); the
 forward-sensitivity system of :mod:`vertexpulse.paper.sensitivity` is a :class:`DAEModel`.
 """
 
@@ -21,7 +22,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["Switches", "SegmentedModel", "ODEModel", "DAEModel"]
+__all__ = ["Switches", "SegmentedModel", "ODEModel", "DAEModel", "T1Model"]
 
 
 def _frozen(a) -> np.ndarray:
@@ -174,3 +175,33 @@ class DAEModel(SegmentedModel, Protocol):
 
     def ode_state(self, Y: np.ndarray) -> np.ndarray:
         """The driver's state ``y`` in the unknowns ``Y`` (a copy), shape (size,)."""
+
+
+@runtime_checkable
+class T1Model(SegmentedModel, Protocol):
+    """What the driver uses for T1 transitions (:mod:`vertexpulse.solve.driver`); a model
+    without it has no T1 events.
+
+    Attributes
+    ----------
+    tissue : Tissue
+    t1_edges : ndarray of int, shape (E_w, 2)
+        The watched edges (event ``k`` is edge ``k``).
+    vertex_ids, cell_ids : ndarray of int or None
+        Ids for messages (a model on part of a bigger tissue).
+    """
+
+    tissue: Any
+    t1_edges: np.ndarray
+    vertex_ids: Any
+    cell_ids: Any
+
+    def t1_edge_lengths(self, t: float, y: np.ndarray, out: np.ndarray | None = None
+                        ) -> np.ndarray:
+        """Lengths of the watched edges at ``(t, y)``, shape (E_w,)."""
+
+    def positions(self, t: float, y: np.ndarray) -> np.ndarray:
+        """All vertex positions at ``(t, y)``, shape (V, dim)."""
+
+    def with_tissue(self, tissue) -> "T1Model":
+        """The same model on a swapped tissue (same vertices, cells and state layout)."""

@@ -20,8 +20,8 @@ every segment start; CVODE: a plain restart with a solver rebuilt for the new nu
 An edge that may not be swapped stops the run at ``t*`` (status "failed", the refusal's message
 with the time). A T1 on the edge just created, before it has grown past ``l_new`` (checked at
 the end of every step), is a *flip-flop*; a set of four cells that flip-flops more than
-``max_flip_flops`` times stops the run (no chattering). Models without
-``t1_edges`` (the sensitivity DAE) have no T1 events.
+``max_flip_flops`` times stops the run (no chattering). A model that is no
+:class:`~vertexpulse.model.T1Model` (the sensitivity DAE) has no T1 events.
 
 Observers see the run without subclassing anything (in the spirit of diffrax's
 ``SaveAt(fn=...)`` and PyBaMM's callbacks): ``on_step`` is called with a :class:`StepInfo` at
@@ -37,6 +37,7 @@ from typing import Any, Callable
 import numpy as np
 
 from vertexpulse.errors import SolverError, T1Error
+from vertexpulse.model.contract import T1Model
 from vertexpulse.solve.result import Segment, T1Event, Trajectory
 from vertexpulse.solve.options import SolverOptions, T1Options
 from vertexpulse.tissue.t1 import t1_swap
@@ -216,7 +217,7 @@ def integrate(model, options: SolverOptions, output_times, *, t_start: float = 0
         min_edge = 1e-6 * model.mean_edge_length()
     solver = make_solver(options)
     t1 = T1Options() if t1 is None else t1
-    use_t1 = t1.enabled and hasattr(model, "t1_edges")
+    use_t1 = t1.enabled and isinstance(model, T1Model)
     book = _T1Book(t1, model.mean_edge_length())
     topologies = [(float(t_start), model)]
     rec_topo: list[int] = []

@@ -173,6 +173,16 @@ class Trajectory:
                   shape_method: str = "area"):
         """The run as a labelled ``xarray.Dataset`` (see the README's output format).
 
+        The UGRID mesh is the tissue at ``t = 0``. T1 transitions and the topology over time, in
+        the dataset's own vertex and cell ids: ``t1_time`` (t1), ``t1_vertices`` (t1, two),
+        ``t1_cells`` (t1, four: the two cells that lose the junction, then the two that gain
+        it), ``t1_reversal`` and ``t1_flip_flop`` (t1, 0/1); ``topology_time`` (topology),
+        ``topology_cell_vertices`` (topology, cell, corner; padded with -1),
+        ``topology_cell_shifts`` (topology, cell, corner, spatial; periodic box only) and
+        ``time_topology`` (time: the index of the topology in force at each output); attributes
+        ``n_t1`` and ``n_flip_flops``. A run without T1s has an empty ``t1`` dimension and one
+        topology.
+
         Parameters
         ----------
         scene_toml : str, optional

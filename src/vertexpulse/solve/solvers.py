@@ -18,7 +18,10 @@ Contract of a :class:`Solver` (the driver in :mod:`vertexpulse.solve.driver` own
    (``eventsfn``; the number of events is fixed when the SUNDIALS solver is built, so a new
    ``events`` rebuilds it), DOP853 detects a sign change at the end of a step and locates it on
    its dense output (Brent's method, as SciPy's ``solve_ivp``), Euler takes the end of the first
-   step with a negative ``g_i`` (the most negative one; the peers' scheme: no location).
+   step at which a ``g_i`` has become negative (the most negative one; the peers' scheme: no
+   location). A ``g_i`` already negative at the start of a segment is no event for any of them
+   (an edge shorter than ``l_T1`` in the initial tissue is left alone; so is a second edge that
+   crossed in the same Euler step as the one swapped).
 
 Implementers write ``_start(t0, y0)``, ``_step() -> t`` and :meth:`Solver.interpolate`, and
 evaluate the model only through the base class's :meth:`Solver._rhs`, :meth:`Solver._residual`,
@@ -215,6 +218,9 @@ class EulerSolver(Solver):
         self.y = y0
         self._y_prev, self._t_prev = self.y.copy(), t0
         self._f = np.empty_like(self.y)
+        if self.events is not None:
+            self._g = np.empty(self.events.n)
+            self.events(t0, y0, self._g)
 
     def _warn_if_unstable(self, model, seg, t0, y0):
         lam = model.max_hessian_eigenvalue(t0, y0, seg)
@@ -248,9 +254,10 @@ class EulerSolver(Solver):
         if self.events is not None:
             g = np.empty(self.events.n)
             self.events(self.t, self.y, g)
-            i = int(np.argmin(g))
-            if g[i] < 0:
-                self.event = i
+            crossed = (self._g >= 0) & (g < 0)
+            self._g = g
+            if crossed.any():
+                self.event = int(np.argmin(np.where(crossed, g, np.inf)))
         return self.t
 
     def interpolate(self, t):
