@@ -9,10 +9,11 @@ passed back into every evaluation. No solver writes into a model and no evaluati
 
 :class:`SegmentedModel` is what :func:`~vertexpulse.solve.integrate` uses from every model;
 :class:`ODEModel` adds what Euler, DOP853 and CVODE use, :class:`DAEModel` what IDA uses (a
-residual ``F(t, Y, Y')``, its iteration matrix and a consistent start).
-:class:`T1Model` what the driver needs for T1 transitions (watched edges, their lengths, the
-model on a swapped tissue). :class:`~vertexpulse.model.VertexModel` satisfies all four (the DAE part with a constraint); the
-forward-sensitivity system of :mod:`vertexpulse.paper.sensitivity` is a :class:`DAEModel`.
+residual ``F(t, Y, Y')``, its iteration matrix and a consistent start), :class:`T1Model` what
+the driver needs for T1 transitions (watched edges, their lengths, the model on a swapped
+tissue). :class:`~vertexpulse.model.VertexModel` satisfies all four (the DAE part with a
+constraint); the forward-sensitivity system of :mod:`vertexpulse.paper.sensitivity` is a
+:class:`DAEModel`.
 """
 
 from __future__ import annotations
