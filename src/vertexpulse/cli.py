@@ -65,6 +65,7 @@ from vertexpulse.paper.replay import (
 )
 from vertexpulse.paper.tracks import load_killifish, read_pulse_table, read_tracks
 from vertexpulse.plot.figures import save_animation, save_replay_figure, save_run_figure
+from vertexpulse.solve.options import T1_OPTION, T1Options
 
 __all__ = ["main", "make_parser"]
 
@@ -73,7 +74,8 @@ BAD_INPUT = (SceneError, TissueError, ParameterError, ReplayError, FitError)
 #: Library parameter names -> the flags of ``killifish replay`` and ``fit`` that set them.
 REPLAY_FLAGS = {"only_cell": "--only-cell", "t_final": "--t-final", "free": "--free",
                 "activity": "--activity", "method": "--method", "solver.rtol": "--rtol",
-                "solver.atol": "--rtol", "solver.dt": "--dt", "gradient": "--gradient"}
+                "solver.atol": "--rtol", "solver.dt": "--dt", "gradient": "--gradient",
+                "t1.threshold": "--t1-threshold", "t1.new_length": "--t1-new-length"}
 
 
 @contextmanager
@@ -174,6 +176,8 @@ def cmd_killifish_replay(args) -> int:
         rep = build_replay(tracked, params, t_final=args.t_final, only_cell=args.only_cell,
                            free=args.free, pulse_table=table)
         options = replay_options(args.method, args.rtol, args.dt)
+        t1 = T1Options(enabled=not args.no_t1, threshold=args.t1_threshold,
+                       new_length=args.t1_new_length)
     if table is None and "perimeter" not in tracked.pulses:
         print("vertexpulse: no pulse table (give --pulses FILE): replaying without pulses",
               file=sys.stderr)
@@ -182,12 +186,19 @@ def cmd_killifish_replay(args) -> int:
           f"{len(rep.cells)} modelled cells, {len(rep.pulses)} pulses ({args.activity}), "
           f"0..{args.t_final:g} h, solver {options.label}, state {lay.describe()}",
           file=sys.stderr)
-    traj, ds = replay(rep, options, progress=want_progress())
+    traj, ds = replay(rep, options, progress=want_progress(), t1=t1)
     write_dataset(ds, out)
     c = traj.counters
     print(f"vertexpulse: {traj.status}: {traj.message}; {c['steps']} steps in "
           f"{traj.wall_time:.2f} s; drift off the sphere {traj.max_drift:.2g} R",
           file=sys.stderr)
+    if t1.enabled:
+        print(f"vertexpulse: {ds.attrs['n_t1']} T1 transition(s) (l_T1 = "
+              f"{ds.attrs['l_T1_um']:.3g} um, l_new = {ds.attrs['l_new_um']:.3g} um)"
+              + "".join(f"; t = {t:.6g} h: edge {v[0]}-{v[1]}, cells {c[0]}, {c[1]} lose it, "
+                        f"{c[2]}, {c[3]} gain it" for t, v, c in
+                        zip(ds["t1_time"].values, ds["t1_vertices"].values,
+                            ds["t1_cells"].values)), file=sys.stderr)
     print(f"E1 = {ds.attrs['E1']:.6g}  E2 = {ds.attrs['E2']:.6g}  (frames "
           f"{ds.attrs['E_frames']})")
     print(f"wrote {out.resolve()}")
@@ -234,6 +245,14 @@ def _add_killifish_parser(sub):
                         f"{REPLAY_OPTIONS.rtol:g}, that of vertexpulse.paper.REPLAY_OPTIONS)")
     r.add_argument("--dt", type=float,
                    help=f"Euler step [h] (default {REPLAY_OPTIONS.dt:g})")
+    r.add_argument("--no-t1", action="store_true",
+                   help="no T1 transitions: a shrinking edge stops the run (the old behaviour)")
+    r.add_argument("--t1-threshold", type=float, default=T1_OPTION["threshold"].default,
+                   metavar="X", help="l_T1 relative to the mean initial edge (default "
+                                     f"{T1_OPTION['threshold'].default:g})")
+    r.add_argument("--t1-new-length", type=float, default=T1_OPTION["new_length"].default,
+                   metavar="X", help="l_new relative to the mean initial edge (default "
+                                     f"{T1_OPTION['new_length'].default:g})")
     r.set_defaults(func=cmd_killifish_replay)
     pl = ksub.add_parser("plot", help="draw a replay: 15 pulsing cells and the tissue")
     pl.add_argument("replay", help="netCDF written by 'vertexpulse killifish replay'")

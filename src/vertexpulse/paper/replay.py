@@ -15,6 +15,24 @@ vertex; every other cell and vertex follows the data (linear in time between fra
 is a dataset over the whole tracked tissue, simulated next to measured, with the paper's goodness
 of fit ``E1`` and ``E2`` as attributes.
 
+T1 transitions (on by default, :class:`~vertexpulse.solve.T1Options`, passed by :func:`replay` to
+the one driver) rearrange the modelled cells. Which edges swap on a tracked tissue: an edge of the
+model whose two end vertices are both free and three-fold within the model (so inside it: every
+cell around a free vertex has that free vertex and is modelled, so its valence in the model is its
+valence in the tracked tissue), and whose two losing cells keep at least three sides
+(:func:`~vertexpulse.tissue.t1.swappable_edges`). Border and other prescribed vertices never swap:
+their motion is the data's, on the data's fixed topology; an edge with a prescribed end (or a
+would-be triangle) that shrinks to ``l_T1`` stops the run with the refusal's message, naming the
+edge in model and in tracked ids. The dataset names the T1s and the topology over time in the
+tracked tissue's ids (:func:`replay`); cells that are not modelled keep their tracked cycles.
+
+Scoring after a T1: the measured areas and perimeters are per cell (tracked cell ids never
+change, a T1 keeps every cell), so ``E1`` and ``E2`` compare each cell's simulated area and
+perimeter, measured on the cell's corner cycle of the topology in force at that frame, with the
+cell's measurement, exactly as without T1s. The data's own cycles do not change (the tracks have
+one topology), so after a T1 a simulated cell and its measurement may have different numbers of
+sides; the score is still per cell.
+
 Units: the data's µm and hours; ``K_A`` in 1/(h µm²) is ``K_A l0² / l0²``.
 """
 
@@ -39,7 +57,7 @@ from vertexpulse.paper.tracks import (
 from vertexpulse.physics.activity import PrescribedMotion, Protocol, Pulse
 from vertexpulse.physics.energy import VertexEnergy
 from vertexpulse.solve.driver import integrate
-from vertexpulse.solve.options import SolverOptions
+from vertexpulse.solve.options import SolverOptions, T1Options
 from vertexpulse.space.sphere import Sphere, sphere_geometry
 from vertexpulse.tissue.cap import spherical_cap_tissue
 from vertexpulse.tissue.tissue import Tissue
@@ -286,8 +304,72 @@ def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = PAPER_PA
                   None if only_cell is None else int(only_cell), free_mode)
 
 
+def _tracked_cycles(rep: Replay, model=None) -> list[np.ndarray]:
+    """The tracked tissue's cells as vertex cycles in tracked ids, the modelled ones on the
+    topology of ``model`` (a model of the run, e.g. one of ``Trajectory.topologies``; default
+    ``rep.model``, whose cycles are the data's).
+
+    Returns
+    -------
+    list of ndarray of int64
+        ``C`` counter-clockwise cycles (cells that are not modelled: the data's own).
+    """
+    cycles = [np.asarray(c, dtype=np.int64) for c in rep.tracked.cells]
+    if model is None or model is rep.model:
+        return cycles
+    topo = model.topology
+    for k, c in enumerate(rep.cells):
+        cycles[int(c)] = rep.vertices[topo.corner_vertex[topo.cell_offsets[k]:
+                                                         topo.cell_offsets[k + 1]]]
+    return cycles
+
+
+def _add_t1(ds: xr.Dataset, rep: Replay, traj, nt: int, t1: T1Options) -> None:
+    """The T1s (dimension ``t1``) and the tracked tissue's topologies over time (dimension
+    ``topology``) of :func:`replay`, in tracked ids."""
+    ev = [e.named(rep.vertices, rep.cells) for e in traj.t1_events]
+    n = len(ev)
+    ds["t1_time"] = ("t1", np.array([e.time for e in ev], dtype=float),
+                     {"units": "h", "long_name": "time of the T1 transition"})
+    ds["t1_vertices"] = (("t1", "two"), np.array([e.vertices for e in ev],
+                                                 dtype=np.int64).reshape(n, 2),
+                         {"long_name": "tracked vertices of the swapped edge (they carry the new "
+                                       "edge)"})
+    ds["t1_cells"] = (("t1", "four"), np.array([e.cells for e in ev],
+                                               dtype=np.int64).reshape(n, 4),
+                      {"long_name": "tracked cells: the two that lose the junction, then the two "
+                                    "that gain it"})
+    flags = {"flag_values": np.array([0, 1], dtype=np.int8), "units": "1"}
+    ds["t1_reversal"] = ("t1", np.array([e.reversal for e in ev], dtype=np.int8),
+                         {**flags, "flag_meanings": "new reversal",
+                          "long_name": "an earlier T1 involved the same four cells"})
+    ds["t1_flip_flop"] = ("t1", np.array([e.flip_flop for e in ev], dtype=np.int8),
+                          {**flags, "flag_meanings": "no flip_flop",
+                           "long_name": "the edge made by the previous T1 on these cells shrank "
+                                        "back before growing past l_new"})
+    cycles = [_tracked_cycles(rep, m) for _, m in traj.topologies]
+    kmax = max(len(c) for cyc in cycles for c in cyc)
+    verts = -np.ones((len(cycles), rep.tracked.n_cells, kmax), dtype=np.int64)
+    for i, cyc in enumerate(cycles):
+        for c, cv in enumerate(cyc):
+            verts[i, c, :len(cv)] = cv
+    ds["topology_time"] = ("topology", np.array([t for t, _ in traj.topologies], dtype=float),
+                           {"units": "h", "long_name": "time from which the topology holds"})
+    ds["topology_cell_vertices"] = (("topology", "cell", "corner"), verts, {
+        "long_name": "counter-clockwise tracked vertices of each cell, padded with -1",
+        "_FillValue": -1, "mesh": "mesh", "location": "face"})
+    ds["time_topology"] = ("time", np.asarray(traj.time_topology[:nt], dtype=np.int64),
+                           {"long_name": "index of the topology in force at the frame (the one "
+                                         "before the T1 at a frame that coincides with one)"})
+    scale = rep.model.mean_edge_length()
+    ds.attrs.update({"n_t1": n, "n_flip_flops": int(traj.n_flip_flops),
+                     "t1_enabled": int(t1.enabled), "t1_threshold": t1.threshold,
+                     "t1_new_length": t1.new_length, "l_T1_um": t1.threshold * scale,
+                     "l_new_um": t1.new_length * scale})
+
+
 def replay(rep: Replay, options: SolverOptions = REPLAY_OPTIONS, *, progress: bool = False,
-           frames=None) -> tuple[object, xr.Dataset]:
+           frames=None, t1: T1Options | None = None) -> tuple[object, xr.Dataset]:
     """Run a :class:`Replay` and compare it with the data.
 
     Parameters
@@ -298,6 +380,9 @@ def replay(rep: Replay, options: SolverOptions = REPLAY_OPTIONS, *, progress: bo
     frames : iterable of int, optional
         1-based frames of ``E1``/``E2`` (default 1 .. the frame before ``t_final``; the paper's
         1..55 for the 11 h replay).
+    t1 : T1Options, optional
+        T1 transitions of the model's cells (default ``T1Options()``: on; module docstring for
+        which edges swap and how a T1 is scored).
 
     Returns
     -------
@@ -310,19 +395,36 @@ def replay(rep: Replay, options: SolverOptions = REPLAY_OPTIONS, *, progress: bo
         flags ``modelled``, ``border``, ``pulsing`` (cell) and ``free`` (vertex); pulse table
         ``pulse_*`` (pulse); attributes ``E1``, ``E2`` and ``E_frames`` (the frames scored:
         those reached when the run stopped early, ``status`` then says "failed"), the
-        parameters, the solver and its counters.
+        parameters, the solver and its counters. The T1s in tracked ids: ``t1_time`` (t1) [h],
+        ``t1_vertices`` (t1, two), ``t1_cells`` (t1, four: the two cells that lose the
+        junction, then the two that gain it), ``t1_reversal``, ``t1_flip_flop`` (t1),
+        attributes ``n_t1``, ``n_flip_flops``, ``t1_*`` and ``l_T1_um``/``l_new_um``; the
+        tracked tissue's topology over time: ``topology_time`` (topology) [h],
+        ``topology_cell_vertices`` (topology, cell, corner; padded with -1) and
+        ``time_topology`` (time), the index of the topology at each frame. The UGRID mesh
+        (``cell_vertices``) is the t = 0 topology; ``area``/``perimeter`` are measured on each
+        frame's own.
     """
     tracked = rep.tracked
     times = rep.frame_times
-    traj = integrate(rep.model, options, times, t_start=float(times[0]), progress=progress)
+    t1 = T1Options() if t1 is None else t1
+    traj = integrate(rep.model, options, times, t_start=float(times[0]), progress=progress,
+                     t1=t1)
     # the frames reached (a failed run may end with its last healthy state between frames)
     nt = int(np.sum(np.isin(traj.times, times)))
     pos = np.array(tracked.positions[:nt], dtype=float)
     pos[:, rep.vertices] = traj.positions[:nt]
     topo_full = Topology.from_cells(tracked.n_vertices, tracked.cells)
-    # the data's definition (the same as the model's); tracked border cells may have
-    # zero-length edges at some frames, which the model's geometry (unit edge vectors) rejects
-    areas, perims = fan_areas_perimeters(pos, tracked.cells, definition="projected")
+    # the data's definition (the same as the model's), on each frame's topology; tracked border
+    # cells may have zero-length edges at some frames, which the model's geometry (unit edge
+    # vectors) rejects
+    areas = np.empty((nt, tracked.n_cells))
+    perims = np.empty((nt, tracked.n_cells))
+    in_force = np.asarray(traj.time_topology[:nt], dtype=np.int64)
+    for i in np.unique(in_force):
+        at = in_force == i
+        areas[at], perims[at] = fan_areas_perimeters(
+            pos[at], _tracked_cycles(rep, traj.topologies[i][1]), definition="projected")
     A0 = np.full((nt, tracked.n_cells), np.nan)
     P0 = np.full((nt, tracked.n_cells), np.nan)
     a0, p0 = traj.references
@@ -399,6 +501,7 @@ def replay(rep: Replay, options: SolverOptions = REPLAY_OPTIONS, *, progress: bo
                      else rep.free_mode})
     for k, v in asdict(rep.parameters).items():
         ds.attrs[f"param_{k}"] = v
+    _add_t1(ds, rep, traj, nt, t1)
     return traj, ds
 
 
@@ -413,9 +516,9 @@ def synthetic_tracks(parameters: ReplayParameters = PAPER_PARAMETERS, *, n_cells
     The cap (:func:`~vertexpulse.tissue.spherical_cap_tissue`) has its border cells' vertices
     prescribed; they spread over the sphere as ``theta(t) = theta(0) (1 + spread t)`` (polar
     angle about the cap's axis), sampled at frames ``frame_dt`` apart. The other vertices are
-    moved by :func:`replay` with ``parameters`` and the pulses, and the measured areas and
-    perimeters are the simulated ones times ``1 + noise * N(0, 1)`` (independent per frame and
-    cell).
+    moved by :func:`replay` with ``parameters`` and the pulses, without T1 transitions (tracks
+    keep one topology), and the measured areas and perimeters are the simulated ones times
+    ``1 + noise * N(0, 1)`` (independent per frame and cell).
 
     Parameters
     ----------
@@ -471,7 +574,8 @@ def synthetic_tracks(parameters: ReplayParameters = PAPER_PARAMETERS, *, n_cells
             pulse_table[i] = (int(c), float(rng.uniform(0.2, max(0.2, t_final - 2.0))), 1.6,
                               True, 0.4, 0.5)
     rep = build_replay(pre, parameters, t_final=float(times[-1]), pulse_table=pulse_table)
-    traj, ds = replay(rep, options)
+    # tracks hold one topology: the generating run has no T1s (an edge collapse fails it)
+    traj, ds = replay(rep, options, t1=T1Options(enabled=False))
     if not traj.success:
         raise SolverError(f"synthetic tracks: the generating run failed: {traj.message}")
     areas = np.asarray(ds["area"].values, dtype=float)

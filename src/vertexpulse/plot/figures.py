@@ -40,23 +40,83 @@ _DEFAULT_CMAP = "RdBu_r"
 # ================================================================================================
 # geometry of the picture
 # ================================================================================================
-def _mesh(ds):
-    """Cell corner vertex ids (C, kmax), valid mask, shifts (C, kmax, 2) and box (or None)."""
-    var = ds["cell_vertices"]
+def _topology_index(ds, k: int | None) -> int | None:
+    """Index into the ``topology`` dimension of the topology in force at output ``k`` (None:
+    the dataset has one topology, the UGRID mesh's, or no ``k`` was given)."""
+    if k is None or "topology_cell_vertices" not in ds or "time_topology" not in ds:
+        return None
+    return int(np.asarray(ds["time_topology"].values)[k])
+
+
+def _mesh(ds, k: int | None = None):
+    """Cell corner vertex ids (C, kmax), valid mask, shifts (C, kmax, 2) and box (or None), of
+    the topology in force at output ``k`` (``topology_cell_vertices`` through
+    ``time_topology`` when the run had T1 transitions; else the UGRID mesh, the t = 0 one)."""
+    i = _topology_index(ds, k)
+    var = ds["cell_vertices"] if i is None else ds["topology_cell_vertices"][i]
     raw = np.asarray(var.values)
     fill = var.attrs.get("_FillValue", var.encoding.get("_FillValue", -1))
     if np.issubdtype(raw.dtype, np.floating):
         valid = np.isfinite(raw)
         raw = np.where(valid, raw, fill)
     vid = raw.astype(np.int64)
-    valid = vid != int(fill)
+    valid = (vid != int(fill)) & (vid >= 0)
     vid = np.where(valid, vid, 0)
     box = np.asarray(ds["box_size"].values, dtype=float) if "box_size" in ds else None
-    if "cell_shifts" in ds and box is not None:
-        shifts = np.asarray(ds["cell_shifts"].values, dtype=float) * box
+    shift_var = "cell_shifts" if i is None else "topology_cell_shifts"
+    if shift_var in ds and box is not None:
+        sh = ds[shift_var] if i is None else ds[shift_var][i]
+        shifts = np.asarray(sh.values, dtype=float) * box
     else:
         shifts = np.zeros(vid.shape + (2,))
     return vid, valid, shifts, box
+
+
+def _t1_edges_at(ds, k: int) -> list[tuple[int, int, int, int]]:
+    """The edges made by T1 transitions up to output ``k`` that exist at ``k``.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        With ``t1_time``, ``t1_vertices``, ``t1_cells`` (a run or a replay with T1s); without
+        them the list is empty.
+    k : int
+        Output time index.
+
+    Returns
+    -------
+    list of (t1, cell, i, j)
+        The T1's index, the first gaining cell (``t1_cells[t1, 2]``) and the corner columns
+        ``i``, ``j`` of the new edge's two vertices in that cell's row of the topology in force
+        at ``k`` (:func:`cell_polygons` draws that row). A T1 whose edge was swapped again
+        (reversed) by ``k`` is left out.
+    """
+    if "t1_time" not in ds or ds.sizes.get("t1", 0) == 0:
+        return []
+    t = float(ds["time"].values[k])
+    vid, valid, _, _ = _mesh(ds, k)
+    out = []
+    t1_t = np.asarray(ds["t1_time"].values, dtype=float)
+    for n in np.flatnonzero(t1_t <= t + 1e-12 * max(1.0, abs(t))):
+        a, b = (int(v) for v in ds["t1_vertices"].values[n])
+        c = int(ds["t1_cells"].values[n][2])
+        row = vid[c][valid[c]]
+        ia, ib = np.flatnonzero(row == a), np.flatnonzero(row == b)
+        if ia.size and ib.size and (ib[0] - ia[0]) % len(row) in (1, len(row) - 1):
+            out.append((int(n), c, int(ia[0]), int(ib[0])))
+    return out
+
+
+def _t1_segments(ds, k: int, polys) -> np.ndarray:
+    """The T1 edges existing at output ``k`` as segments (n, 2, dim) of the cell corners
+    ``polys`` (the cells drawn at ``k``)."""
+    segs = [(polys[c][i], polys[c][j]) for _, c, i, j in _t1_edges_at(ds, k)]
+    dim = polys[0].shape[1] if polys else 2
+    return np.asarray(segs, dtype=float).reshape(len(segs), 2, dim)
+
+
+#: Style of the new edges of T1 transitions (:func:`plot_tissue`, :func:`plot_sphere_tissue`).
+_T1_STYLE = dict(colors="#ffbf00", linewidths=3.0, zorder=5, label="T1 (new edge)")
 
 
 def _time_index(ds, time) -> int:
@@ -82,9 +142,10 @@ def cell_polygons(ds, k: int, wrap: bool = True) -> list[np.ndarray]:
     Returns
     -------
     list of ndarray of shape (k_c, 2)
-        Counter-clockwise corners, one array per cell.
+        Counter-clockwise corners, one array per cell, on the topology in force at ``k``
+        (``time_topology``; the UGRID mesh when the run had no T1 transitions).
     """
-    vid, valid, shifts, box = _mesh(ds)
+    vid, valid, shifts, box = _mesh(ds, k)
     pos = np.asarray(ds["position"].isel(time=k).transpose("vertex", "spatial").values,
                      dtype=float)
     corners = pos[vid] + shifts                                   # (C, kmax, 2)
@@ -151,7 +212,7 @@ def _time_label(t: float) -> str:
 # ================================================================================================
 def plot_tissue(ds, time, ax=None, color="area_change", cmap=_DEFAULT_CMAP,
                 show_targets: bool = True, *, vlim: float | None = None, colorbar: bool = True,
-                show_box: bool = True):
+                show_box: bool = True, show_t1: bool = True):
     """Draw every cell at the output time nearest to ``time``, coloured by a cell quantity.
 
     Parameters
@@ -175,6 +236,10 @@ def plot_tissue(ds, time, ax=None, color="area_change", cmap=_DEFAULT_CMAP,
         Add a colour bar next to ``ax``.
     show_box : bool
         Draw the periodic box outline (periodic tissues only).
+    show_t1 : bool
+        Mark the T1 transitions up to ``time`` (runs with ``t1_*`` variables): each new edge
+        that still exists is drawn thick in amber (gid ``vertexpulse-t1``) with a ring at its
+        midpoint (gid ``vertexpulse-t1-marks``), on the cells of the topology in force then.
 
     Returns
     -------
@@ -214,6 +279,8 @@ def plot_tissue(ds, time, ax=None, color="area_change", cmap=_DEFAULT_CMAP,
                                      label="target cells")
             outline.set_gid("vertexpulse-targets")
             ax.add_collection(outline, autolim=False)
+    if show_t1 and ds.sizes.get("t1", 0):
+        _draw_t1(ax, _t1_segments(ds, k, polys))
     if show_box and box is not None:
         ax.add_patch(Rectangle((0.0, 0.0), box[0], box[1], fill=False, edgecolor="k",
                                linestyle="--", linewidth=1.0, zorder=4,
@@ -228,6 +295,20 @@ def plot_tissue(ds, time, ax=None, color="area_change", cmap=_DEFAULT_CMAP,
     if colorbar:
         ax.figure.colorbar(pc, ax=ax, label=label)
     return pc
+
+
+def _draw_t1(ax, segs: np.ndarray):
+    """The T1 edges ``segs`` (n, 2, 2) on a 2-D axes: the line collection and the midpoint
+    rings (updated by :func:`save_animation` through their gids)."""
+    from matplotlib.collections import LineCollection
+
+    lines = LineCollection(list(segs), **_T1_STYLE)
+    lines.set_gid("vertexpulse-t1")
+    ax.add_collection(lines, autolim=False)
+    mid = segs.mean(axis=1) if len(segs) else np.zeros((0, 2))
+    rings = ax.scatter(mid[:, 0], mid[:, 1], s=90, facecolors="none", edgecolors="#ff7f00",
+                       linewidths=1.8, zorder=6, gid="vertexpulse-t1-marks")
+    return lines, rings
 
 
 def plot_pj_map(da, ax=None, *, cmap="viridis", center=None, marks=None, hatch=None):
@@ -355,7 +436,8 @@ def _relax_reached(ds) -> bool:
 
 
 def save_run_figure(ds, path, times=None, *, color: str = "area_change", dpi: int = 150) -> None:
-    """Write a figure of a run: the tissue at a few times and the targets' ``R(t)`` and ``Q(t)``.
+    """Write a figure of a run: the tissue at a few times (each on its own topology, T1s marked:
+    :func:`plot_tissue`) and the targets' ``R(t)`` and ``Q(t)``.
 
     Parameters
     ----------
@@ -419,7 +501,9 @@ def save_run_figure(ds, path, times=None, *, color: str = "area_change", dpi: in
 
 def save_animation(ds, path, fps: float = 10, max_frames: int = 200, *,
                    color: str = "area_change", dpi: int = 100) -> int:
-    """Write an animated GIF of the tissue over the run (matplotlib's ``PillowWriter``).
+    """Write an animated GIF of the tissue over the run (matplotlib's ``PillowWriter``); each
+    frame is drawn on its own topology, with the T1 transitions up to it marked
+    (:func:`plot_tissue`).
 
     Parameters
     ----------
@@ -474,7 +558,12 @@ def save_animation(ds, path, fps: float = 10, max_frames: int = 200, *,
     fig = _new_figure(figsize=(6.4, 6.4 * min(max((hi[1] - lo[1]) / (hi[0] - lo[0]), 0.5), 2.0)))
     ax = fig.add_subplot()
     pc = plot_tissue(ds, times[frames[0]], ax=ax, color=color, vlim=half)
-    outline = next((c for c in ax.collections if c.get_gid() == "vertexpulse-targets"), None)
+
+    def by_gid(gid):
+        return next((c for c in ax.collections if c.get_gid() == gid), None)
+
+    outline = by_gid("vertexpulse-targets")
+    t1_lines, t1_rings = by_gid("vertexpulse-t1"), by_gid("vertexpulse-t1-marks")
     targets = _target_cells(ds)
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
@@ -489,6 +578,10 @@ def save_animation(ds, path, fps: float = 10, max_frames: int = 200, *,
                 pc.set_array(values[k])
                 if outline is not None:
                     outline.set_verts([polys[i] for i in targets])
+                if t1_lines is not None:
+                    segs = _t1_segments(ds, int(k), polys)
+                    t1_lines.set_segments(list(segs))
+                    t1_rings.set_offsets(segs.mean(axis=1) if len(segs) else np.zeros((0, 2)))
                 ax.set_title(_time_label(float(times[k])))
                 writer.grab_frame()
     return len(frames)
@@ -519,7 +612,8 @@ def plot_tracked_cell(ds, cell: int, ax=None, *, legend: bool = False):
     -------
     list of Line2D
         Simulated area, measured area, simulated perimeter, measured perimeter (the measured
-        lines only where the data have measurements). The pulse window is shaded.
+        lines only where the data have measurements). The pulse window is shaded; a T1 that
+        involves the cell is a dashed amber line at its time (gid ``vertexpulse-t1``).
     """
     if ax is None:
         ax = _new_figure(figsize=(4, 3)).add_subplot()
@@ -540,7 +634,15 @@ def plot_tracked_cell(ds, cell: int, ax=None, *, legend: bool = False):
         for k in np.flatnonzero(np.asarray(ds["pulse_cell"].values) == cell):
             t0 = float(ds["pulse_t0"].values[k])
             ax.axvspan(t0, t0 + float(ds["pulse_duration"].values[k]), color="0.9", zorder=0)
-    ax.set_title(f"cell {cell}", fontsize=9)
+    t1_here = []
+    if ds.sizes.get("t1", 0):
+        t1_cells = np.asarray(ds["t1_cells"].values)
+        t1_here = np.flatnonzero((t1_cells == cell).any(axis=1))
+        for n in t1_here:
+            ax.axvline(float(ds["t1_time"].values[n]), color="#ff7f00", ls="--", lw=1.0,
+                       zorder=0, gid="vertexpulse-t1")
+    when = ", ".join(f"{float(ds['t1_time'].values[n]):.3g}" for n in t1_here)
+    ax.set_title(f"cell {cell}" + (f" (T1 at {when} h)" if when else ""), fontsize=9)
     ax.tick_params(labelsize=7)
     if legend:
         ax.legend(fontsize=6, loc="best")
@@ -550,7 +652,8 @@ def plot_tracked_cell(ds, cell: int, ax=None, *, legend: bool = False):
 def plot_sphere_tissue(ds, time: float = 0.0, ax=None, *, elev: float | None = None,
                        azim: float | None = None):
     """The tissue of a replay on its sphere at ``time``, in 3-D: border cells grey, modelled
-    cells light green, pulsing cells red, other cells white (following the data).
+    cells light green, pulsing cells red, other cells white (following the data); the cells on
+    the topology in force at ``time``, with the new edges of the T1s up to then in amber, ringed.
 
     Parameters
     ----------
@@ -573,7 +676,7 @@ def plot_sphere_tissue(ds, time: float = 0.0, ax=None, *, elev: float | None = N
         ax = _new_3d_axes()
     k = _time_index(ds, time)
     pos = np.asarray(ds["position"].values[k], dtype=float)
-    vid, valid, _, _ = _mesh(ds)
+    vid, valid, _, _ = _mesh(ds, k)
     polys = [pos[row[ok]] for row, ok in zip(vid, valid)]
     n_c = len(polys)
 
@@ -585,6 +688,20 @@ def plot_sphere_tissue(ds, time: float = 0.0, ax=None, *, elev: float | None = N
     colors[flag("pulsing")] = "#ef3b2c"
     coll = Poly3DCollection(polys, facecolors=list(colors), edgecolors="k", linewidths=0.4)
     ax.add_collection3d(coll)
+    segs = _t1_segments(ds, k, polys) if ds.sizes.get("t1", 0) else np.zeros((0, 2, 3))
+    if len(segs):
+        from mpl_toolkits.mplot3d.art3d import Line3DCollection
+
+        # drawn in zorder over the cells (mplot3d's depth sort would hide them), lifted a
+        # little off the sphere
+        ax.computed_zorder = False
+        lift = 1.002
+        ax.add_collection3d(Line3DCollection(list(segs * lift), gid="vertexpulse-t1",
+                                             **_T1_STYLE))
+        mid = segs.mean(axis=1) * lift
+        ax.scatter(mid[:, 0], mid[:, 1], mid[:, 2], s=70, facecolors="none",
+                   edgecolors="#ff7f00", linewidths=1.8, depthshade=False,
+                   gid="vertexpulse-t1-marks")
     # frame the cells that are not border cells at the first output (the same box at every
     # time; tracked border vertices can stray far off the sphere)
     first = np.asarray(ds["position"].values[0], dtype=float)
@@ -606,11 +723,22 @@ def plot_sphere_tissue(ds, time: float = 0.0, ax=None, *, elev: float | None = N
     return coll
 
 
+def _t1_caption(ds) -> str:
+    """``"; T1: edge a-b at t h, ..."`` for a dataset with T1s (empty without)."""
+    if not ds.sizes.get("t1", 0):
+        return ""
+    return "\nT1: " + "; ".join(
+        f"edge {v[0]}-{v[1]} at {t:.4g} h (cells {c[0]}, {c[1]} lose it, {c[2]}, {c[3]} gain it)"
+        for t, v, c in zip(ds["t1_time"].values, ds["t1_vertices"].values,
+                           ds["t1_cells"].values))
+
+
 def save_replay_figure(ds, path, *, cells=None, dpi: int = 150) -> None:
     """One figure of a replay: normalised area and perimeter, simulated against measured, of the
     pulsing cells (3 x 5 panels for the killifish's 15 pulses; more rows when there are more),
-    and the tissue on the sphere at the first and last output. Written atomically (PNG, or any
-    format matplotlib infers from the suffix).
+    and the tissue on the sphere at the first and last output, each on its own topology, with
+    the T1s marked (:func:`plot_sphere_tissue`, :func:`plot_tracked_cell`, listed in the title).
+    Written atomically (PNG, or any format matplotlib infers from the suffix).
 
     Parameters
     ----------
@@ -645,7 +773,7 @@ def save_replay_figure(ds, path, *, cells=None, dpi: int = 150) -> None:
     fig.suptitle(f"replay ({ds.attrs.get('source', '')}, {ds.attrs.get('solver', '')}): "
                  f"E1 = {e1:.4g}, E2 = {e2:.4g} over frames {ds.attrs.get('E_frames', '')}"
                  + ("" if status in ("", "success") else f" — run {status} at "
-                    f"t = {times[-1]:.3g} h"), fontsize=10)
+                    f"t = {times[-1]:.3g} h") + _t1_caption(ds), fontsize=10)
     path = Path(path)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".") or "png")
