@@ -10,11 +10,13 @@ ones: the dataset must name the T1s and the cells' cycles in tracked ids.
 
 import numpy as np
 import pytest
+import xarray as xr
 
+from vertexpulse.cli import main
 from vertexpulse.io import read_dataset, write_dataset
 from vertexpulse.model import VertexModel
 from vertexpulse.paper import build_replay, fan_areas_perimeters, load_killifish, replay
-from vertexpulse.paper import synthetic_tracks
+from vertexpulse.paper import synthetic_tracks, write_tracks
 from vertexpulse.physics import Protocol, Pulse, VertexEnergy
 from vertexpulse.plot import plot_sphere_tissue, plot_tissue, save_animation, save_replay_figure
 from vertexpulse.plot import save_run_figure
@@ -156,6 +158,28 @@ def test_netcdf_round_trip_and_figures_mark_the_t1s(run, tmp_path):
     out = tmp_path / "replay_t1.png"
     save_replay_figure(back, out)
     assert out.stat().st_size > 0
+
+
+def test_cli_replay_t1_flags(tracks, tmp_path, capsys):
+    data = write_tracks(tracks, tmp_path / "synth.nc")
+    table = tmp_path / "pulses.txt"
+    np.savetxt(table, [[p.cell, p.t0, p.duration, 1, p.amplitude, p.fraction] for p in PULSES],
+               fmt="%g")
+    base = ["killifish", "replay", "--data", str(data), "--pulses", str(table), "--t-final",
+            str(T_FINAL)]
+    out = tmp_path / "r.nc"
+    rc = main(base + ["--t1-threshold", "0.05", "--t1-new-length", "0.1", "-o", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 0 and "3 T1 transition(s)" in err and "gain it" in err
+    with xr.open_dataset(out) as ds:
+        assert ds.attrs["n_t1"] == 3 and ds.attrs["t1_threshold"] == 0.05
+    assert main(["killifish", "plot", str(out), "-o", str(tmp_path / "r.png")]) == 0
+    rc = main(base + ["--no-t1", "-o", str(tmp_path / "n.nc")])
+    err = capsys.readouterr().err
+    assert rc == 1 and "failed" in err and "T1 transition(s)" not in err
+    rc = main(base + ["--t1-new-length", "0.005", "-o", str(tmp_path / "bad.nc")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--t1-new-length" in err and not (tmp_path / "bad.nc").exists()
 
 
 # ------------------------------------------------------------------------------------------------
