@@ -362,3 +362,22 @@ def test_sensitivity_jacobian_matches_central_differences(one_pulse):
     with pytest.raises(FitError, match="moves breakpoints"):
         sensitivity_jacobian(FitProblem(tracks, PAPER_PARAMETERS, pulse_names=("t0",),
                                         t_final=2.0), np.array([0.5]))
+
+
+def test_sensitivities_refuse_a_replay_that_makes_a_t1():
+    """Two strong perimeter pulses (C1 = 1 /h, 90 % contracting) on a 40-cell cap shrink an edge
+    to the T1 threshold at t ~ 1.15 (the replay swaps it there, as in tests/test_replay_t1.py);
+    the sensitivities are not carried through a swap, so they stop there with a FitError that
+    names the time, edge and cells and says what to use instead, rather than score a run
+    without the T1."""
+    from vertexpulse.paper import sensitivity_jacobian
+
+    tracks = synthetic_tracks(t_final=2.0, n_cells=40)
+    table = np.zeros(2, dtype=PULSE_DTYPE)
+    table[0] = (4, 0.1, 1.8, True, 1.0, 0.9)
+    table[1] = (15, 0.1, 1.8, True, 1.0, 0.9)
+    strong = dataclasses.replace(tracks, pulses={**tracks.pulses, "perimeter": table})
+    prob = FitProblem(strong, PAPER_PARAMETERS, global_names=("K_P",), t_final=1.4)
+    with pytest.raises(FitError, match=r"makes a T1 at t = 1\.15\d* on the edge between "
+                       r"vertices \d+ and \d+ \(cells .*not carried through a T1.*'fd'"):
+        sensitivity_jacobian(prob, prob.x0())

@@ -86,6 +86,9 @@ class SensitivitySwitches:
     gradient_flow = False
 
 
+_NO_T1 = "forward sensitivities are not carried through a T1 transition"
+
+
 class SensitivitySystem:
     """The replay's DAE and its forward sensitivities as one DAE (module docstring).
 
@@ -140,6 +143,36 @@ class SensitivitySystem:
 
     def drift(self, y):
         return self.model.drift(y[:self.n_ode])
+
+    # ------------------------------------------------------------------ T1 events
+    # The driver locates the replay's T1s on the system as on the replay itself (same watched
+    # edges, same threshold), so that the sensitivities stop exactly where the replay swaps; the
+    # sensitivities are not carried through a swap (the jump of the state's derivative with
+    # respect to theta at the event is not implemented), so the swap is refused.
+    @property
+    def tissue(self):
+        return self.model.tissue
+
+    @property
+    def t1_edges(self):
+        return self.model.t1_edges
+
+    @property
+    def vertex_ids(self):
+        return self.model.vertex_ids
+
+    @property
+    def cell_ids(self):
+        return self.model.cell_ids
+
+    def t1_edge_lengths(self, t, y, out=None):
+        return self.model.t1_edge_lengths(t, y[:self.n_ode], out)
+
+    def positions(self, t, y):
+        return self.model.positions(t, y[:self.n_ode])
+
+    def with_tissue(self, tissue):
+        raise SolverError(_NO_T1)
 
     # ------------------------------------------------------------------ DAE
     @property
@@ -233,6 +266,12 @@ def sensitivity_jacobian(problem, x):
     J : ndarray of shape (n, k)
     info : dict
         ``wall`` (s), ``status``, ``frames_reached``.
+
+    Raises
+    ------
+    FitError
+        When an edge shrinks to the T1 threshold: the replay swaps it there (T1s are on by
+        default) and the sensitivities are not carried through a swap.
     """
     reps = _models(problem, x)
     rep = reps[0]
@@ -244,6 +283,11 @@ def sensitivity_jacobian(problem, x):
     traj = integrate(system, opt, outs, t_start=float(outs[0]))
     if traj.status != "success" and traj.message.startswith("error inside"):
         raise SolverError(f"sensitivities: {traj.message}")
+    if traj.status != "success" and _NO_T1 in traj.message and traj.t1_events:
+        ev = traj.t1_events[-1].named(m.vertex_ids, m.cell_ids)
+        raise FitError(f"sensitivities: the replay makes a T1 at t = {ev.time:.6g} on the edge "
+                       f"between vertices {ev.vertices[0]} and {ev.vertices[1]} (cells "
+                       f"{', '.join(map(str, ev.cells))}); {_NO_T1}: use gradient = 'fd'")
     status = "success" if traj.success else traj.message
     at_frame = np.isin(traj.times, outs)
     rec = traj.states[at_frame]
