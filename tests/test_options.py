@@ -78,12 +78,17 @@ def test_the_scene_solver_table_is_the_definition():
 
 def test_resolved_solver_table_is_unchanged():
     """The resolved TOML of a scene is stored with every run and compared when a sweep resumes:
-    the [solver] table keeps its keys, order and defaults."""
+    the [solver] table keeps its keys, order and defaults; the T1 transitions add a [t1] table
+    of their own (so a sweep written before them recomputes its points on resume)."""
     text = to_toml(load_scene(None))
-    table = text[text.index("[solver]"):text.index("[output]")]
+    start = text.index("[solver]")
+    table = text[start:text.index("\n[", start) + 1]
     assert table == ('[solver]\nmethod = "cvode-adams"\nlinear_solver = "gmres"\n'
                      'preconditioner = "none"\njtimes = "dq"\nrtol = 1e-06\natol = 1e-06\n'
                      'dt = 0.01\nmax_steps = 1000000\n\n')
+    start = text.index("[t1]")
+    assert text[start:].split("\n\n")[0] == ("[t1]\nenabled = true\nthreshold = 0.01\n"
+                                             "new_length = 0.015")
 
 
 # ---------------------------------------------------------------------- labels
