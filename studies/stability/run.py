@@ -6,7 +6,8 @@ oscillation just above it, and CVODE up to large p.
 For each p, explicit Euler (guard off, so that it runs into whatever happens) is bisected on dt:
 ``dt_correct`` is the largest step whose final state is within ``wrong_position`` of a tight CVODE
 reference, ``dt_blowup`` the smallest step at which the run breaks (a cell inverts, an edge
-collapses, NaN). The prediction is ``2 / lambda_max`` of the Hessian at the initial state and at
+collapses, NaN; T1 transitions are off, as in the paper's model, so that a collapsing edge counts as
+a break rather than being swapped). The prediction is ``2 / lambda_max`` of the Hessian at the initial state and at
 the relaxed state. Between ``dt_correct`` and ``dt_blowup`` Euler finishes without any error and
 is wrong. Results go to ``results.nc``.
 """
@@ -22,11 +23,21 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from vertexpulse import Protocol, SolverOptions, VertexEnergy, VertexModel, integrate
+from vertexpulse import Protocol, SolverOptions, VertexEnergy, VertexModel
+from vertexpulse import integrate as _integrate
 from vertexpulse import io
+from vertexpulse.solve import T1Options
 from vertexpulse.tissue import voronoi_tissue
 
 HERE = Path(__file__).resolve().parent
+
+#: the paper's model has no T1 transitions: a collapsing edge is one of the ways Euler breaks
+NO_T1 = T1Options(enabled=False)
+
+
+def integrate(model, options, times):
+    """:func:`vertexpulse.integrate` without T1 transitions (module docstring)."""
+    return _integrate(model, options, times, t1=NO_T1)
 
 
 def classify(model, dt, ref, tol):
