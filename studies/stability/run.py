@@ -8,8 +8,8 @@ For each p, explicit Euler (guard off, so that it runs into whatever happens) is
 reference, ``dt_blowup`` the smallest step at which the run breaks (a cell inverts, an edge
 collapses, NaN; T1 transitions are off, as in the paper's model, so that a collapsing edge counts
 as a break rather than being swapped). The prediction is ``2 / lambda_max`` of the Hessian at the
-initial state and at the relaxed state. Between ``dt_correct`` and ``dt_blowup`` Euler finishes without any error and
-is wrong. Results go to ``results.nc``.
+initial state and at the relaxed state. Between ``dt_correct`` and ``dt_blowup`` Euler finishes
+without any error and is wrong. Results go to ``results.nc``.
 """
 
 from __future__ import annotations
