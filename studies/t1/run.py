@@ -1,0 +1,309 @@
+"""T1 study, first piece: a planar scene with T1 transitions (``studies/examples/t1.toml``).
+
+    python studies/t1/run.py [--quick] [--out DIR]
+
+Measures, on the 48-cell noisy regular periodic tissue with perimeter activity on two triples of
+cells (three T1s by t = 1.3):
+
+(a) the T1 times against ``rtol`` (CVODE BDF and Adams, rtol = atol = 1e-4 ... 1e-8, reference
+    CVODE BDF rtol 1e-10) and against ``dt`` (Euler, the peers' scheme, which detects a T1 at
+    the end of a step: dt = 0.02 ... 0.0025, and two smaller steps 0.00125, 0.000625 to see the
+    order), with the fitted order (least-squares log-log slope of |t - t_ref| against rtol or dt)
+    of every T1, the first one included. T1s are matched to the reference's by their four cells.
+(b) the sensitivity of the outcome (number of T1s, first T1 time, final mean anisotropy, final
+    areas against the default l_T1 = 0.01, l_new = 1.5 l_T1) to ``l_T1`` in {0.005, 0.01, 0.02,
+    0.04} and ``l_new / l_T1`` in {1.25, 1.5, 2, 3}, with CVODE BDF rtol 1e-8 and with Euler
+    dt = 0.01 (Kursawe et al.'s effect, now separated from the step);
+(c) the wall time of the scene's default solver (CVODE Adams rtol 1e-6), CVODE BDF rtol 1e-8
+    and Euler dt = 0.005 with T1s on and with ``t1.enabled = false``, both up to just before the
+    first T1 (the cost of watching the events), interleaved, best of 3.
+
+Writes ``results.nc`` and ``tables.md`` next to this file (or in ``--out``; ``--quick``: two
+values of each sweep, ``results_quick.nc``, ``tables_quick.md``, a few seconds); the figures are
+``plot.py``'s. The whole study takes about 20 s on one core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from vertexpulse.app import build, load_scene, run_built, set_keys
+
+HERE = Path(__file__).resolve().parent
+SCENE = HERE.parent / "examples" / "t1.toml"
+
+RTOLS = (1e-4, 1e-5, 1e-6, 1e-7, 1e-8)
+RTOL_REF = 1e-10
+METHODS = ("cvode-bdf", "cvode-adams")
+DTS = (0.02, 0.01, 0.005, 0.0025, 0.00125, 0.000625)
+#: The steps the order in dt is fitted on when they all finish (the brief's four are the first).
+L_T1 = (0.005, 0.01, 0.02, 0.04)
+RATIOS = (1.25, 1.5, 2.0, 3.0)
+
+
+def cvode_keys(method, rtol):
+    """Scene keys of CVODE ``method`` at rtol = atol = ``rtol``."""
+    return {"solver.method": method, "solver.rtol": rtol, "solver.atol": rtol}
+
+
+SENS_SOLVERS = {"cvode-bdf 1e-8": cvode_keys("cvode-bdf", 1e-8),
+                "euler 0.01": {"solver.method": "euler", "solver.dt": 0.01}}
+COST_SOLVERS = {"cvode-adams 1e-6": {}, "cvode-bdf 1e-8": cvode_keys("cvode-bdf", 1e-8),
+                "euler 0.005": {"solver.method": "euler",
+                                                        "solver.dt": 0.005}}
+REPEATS = 3
+
+
+def run(scene, keys):
+    """Integrate ``scene`` with dotted ``keys`` set; return (trajectory, dataset)."""
+    built = build(set_keys(scene, keys))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return run_built(built)
+
+
+def t1_times(traj, ref_cells):
+    """Times of the reference's T1s (matched by their four cells; NaN where absent)."""
+    by_cells = {}
+    for ev in traj.t1_events:
+        by_cells.setdefault(frozenset(ev.cells), ev.time)
+    return np.array([by_cells.get(c, math.nan) for c in ref_cells])
+
+
+def order(x, err):
+    """Least-squares slope of log|err| against log x over the finite, nonzero errors."""
+    x, err = np.asarray(x, float), np.abs(np.asarray(err, float))
+    ok = np.isfinite(err) & (err > 0)
+    if ok.sum() < 2:
+        return math.nan
+    return float(np.polyfit(np.log(x[ok]), np.log(err[ok]), 1)[0])
+
+
+def outcome(traj, ds):
+    """n_t1, first T1 time, final mean anisotropy, final areas (C,), status."""
+    first = traj.t1_events[0].time if traj.t1_events else math.nan
+    ok = traj.success
+    aniso = float(ds.cell_anisotropy.isel(time=-1).mean()) if ok else math.nan
+    areas = ds.cell_area.isel(time=-1).values if ok else np.full(ds.sizes["cell"], math.nan)
+    return len(traj.t1_events), first, aniso, areas, traj.message
+
+
+def convergence(scene, rtols=RTOLS, dts=DTS):
+    """(a): T1 times against rtol and dt."""
+    ref_traj, _ = run(scene, cvode_keys("cvode-bdf", RTOL_REF))
+    ref_cells = [frozenset(ev.cells) for ev in ref_traj.t1_events]
+    t_ref = np.array([ev.time for ev in ref_traj.t1_events])
+    print(f"reference (cvode-bdf rtol {RTOL_REF:g}): T1s at {t_ref}")
+    ds = xr.Dataset(coords={"t1_ref": np.arange(len(t_ref)), "solver_method": list(METHODS),
+                            "rtol": list(rtols), "dt": list(dts)})
+    ds["t_ref"] = ("t1_ref", t_ref)
+    ds["t1_ref_cells"] = (("t1_ref", "four"),
+                          np.array([ev.cells for ev in ref_traj.t1_events], dtype=int))
+    ds["t1_ref_vertices"] = (("t1_ref", "two"),
+                             np.array([ev.vertices for ev in ref_traj.t1_events], dtype=int))
+    tr = np.full((len(METHODS), len(rtols), len(t_ref)), math.nan)
+    ntr = np.zeros((len(METHODS), len(rtols)), dtype=int)
+    for i, m in enumerate(METHODS):
+        for j, r in enumerate(rtols):
+            traj, _ = run(scene, cvode_keys(m, r))
+            tr[i, j], ntr[i, j] = t1_times(traj, ref_cells), len(traj.t1_events)
+            print(f"  {m} rtol {r:g}: n_t1 = {ntr[i, j]}, error {tr[i, j] - t_ref}")
+    ds["t1_time_rtol"] = (("solver_method", "rtol", "t1_ref"), tr)
+    ds["n_t1_rtol"] = (("solver_method", "rtol"), ntr)
+    te = np.full((len(dts), len(t_ref)), math.nan)
+    nte = np.zeros(len(dts), dtype=int)
+    status = []
+    for k, dt in enumerate(dts):
+        traj, _ = run(scene, {"solver.method": "euler", "solver.dt": dt})
+        te[k], nte[k] = t1_times(traj, ref_cells), len(traj.t1_events)
+        status.append(traj.message)
+        print(f"  euler dt {dt:g}: n_t1 = {nte[k]}, error {te[k] - t_ref} ({traj.message})")
+    ds["t1_time_dt"] = (("dt", "t1_ref"), te)
+    ds["n_t1_dt"] = ("dt", nte)
+    ds["status_dt"] = ("dt", np.array(status, dtype=object).astype(str))
+    ds["order_rtol"] = (("solver_method", "t1_ref"), np.array(
+        [[order(rtols, tr[i, :, n] - t_ref[n]) for n in range(len(t_ref))]
+         for i in range(len(METHODS))]))
+    ds["order_dt"] = ("t1_ref", np.array([order(dts, te[:, n] - t_ref[n])
+                                          for n in range(len(t_ref))]))
+    ds["order_dt_brief"] = ("t1_ref", np.array([order(dts[:4], te[:4, n] - t_ref[n])
+                                                for n in range(len(t_ref))]))
+    ds["order_dt_brief"].attrs["doc"] = "fitted on dt = 0.02 ... 0.0025 only"
+    return ds
+
+
+def sensitivity(scene, l_t1s=L_T1, ratios=RATIOS):
+    """(b): outcome against l_T1 and l_new / l_T1, for a tight CVODE and Euler dt = 0.01."""
+    names = list(SENS_SOLVERS)
+    shape = (len(names), len(l_t1s), len(ratios))
+    n_t1 = np.zeros(shape, dtype=int)
+    first, aniso = np.full(shape, math.nan), np.full(shape, math.nan)
+    areas = np.full(shape + (build(scene).tissue.n_cells,), math.nan)
+    status = np.empty(shape, dtype=object)
+    for s, name in enumerate(names):
+        for i, lt in enumerate(l_t1s):
+            for j, ratio in enumerate(ratios):
+                keys = dict(SENS_SOLVERS[name], **{"t1.threshold": lt,
+                                                   "t1.new_length": lt * ratio})
+                traj, ds = run(scene, keys)
+                n_t1[s, i, j], first[s, i, j], aniso[s, i, j], a, status[s, i, j] = outcome(
+                    traj, ds)
+                areas[s, i, j] = a
+                print(f"  {name} l_T1 {lt:g} l_new/l_T1 {ratio:g}: n_t1 {n_t1[s, i, j]}, "
+                      f"first {first[s, i, j]:.6f}, mean anisotropy {aniso[s, i, j]:.6f} "
+                      f"({traj.message})")
+    i0, j0 = l_t1s.index(0.01), ratios.index(1.5)
+    base = areas[:, i0, j0][:, None, None, :]
+    cv = areas[0, i0, j0][None, None, None, :]
+    ds = xr.Dataset(coords={"solver": names, "l_T1": list(l_t1s), "l_new_ratio": list(ratios)})
+    ds["n_t1_sens"] = (("solver", "l_T1", "l_new_ratio"), n_t1)
+    ds["first_t1_time"] = (("solver", "l_T1", "l_new_ratio"), first)
+    ds["final_mean_anisotropy"] = (("solver", "l_T1", "l_new_ratio"), aniso)
+    ds["final_area"] = (("solver", "l_T1", "l_new_ratio", "cell"), areas)
+    ds["final_area_change"] = (("solver", "l_T1", "l_new_ratio"),
+                               np.nanmax(np.abs(areas - base), axis=-1))
+    ds["final_area_change"].attrs["doc"] = ("max over cells of |A - A(l_T1 = 0.01, l_new = "
+                                            "1.5 l_T1)| at t_final, same solver")
+    ds["final_area_vs_cvode"] = (("solver", "l_T1", "l_new_ratio"),
+                                 np.nanmax(np.abs(areas - cv), axis=-1))
+    ds["final_area_vs_cvode"].attrs["doc"] = ("max over cells of |A - A(cvode, l_T1 = 0.01, "
+                                              "l_new = 1.5 l_T1)| at t_final")
+    ds["status_sens"] = (("solver", "l_T1", "l_new_ratio"), status.astype(str))
+    return ds
+
+
+def cost(scene, t_first):
+    """(c): wall time with and without T1 events up to just before the first T1."""
+    t_end = math.floor((t_first - 0.01) * 100) / 100
+    names = list(COST_SOLVERS)
+    cases = ("t1 on", "t1 off")
+    wall = np.full((len(names), 2, REPEATS), math.nan)
+    steps = np.zeros((len(names), 2), dtype=int)
+    rhs = np.zeros((len(names), 2), dtype=int)
+    for r in range(REPEATS):
+        for s, name in enumerate(names):
+            for c, on in enumerate((True, False)):
+                keys = dict(COST_SOLVERS[name], **{"t1.enabled": on,
+                                                   "protocol.t_final": t_end})
+                traj, ds = run(scene, keys)
+                assert traj.success and not traj.t1_events, traj.message
+                wall[s, c, r] = traj.wall_time
+                steps[s, c], rhs[s, c] = ds.attrs["n_steps"], ds.attrs["n_rhs_evals"]
+    ds = xr.Dataset(coords={"cost_solver": names, "case": list(cases)})
+    ds["wall_best"] = (("cost_solver", "case"), wall.min(axis=-1))
+    ds["wall_all"] = (("cost_solver", "case", "repeat"), wall)
+    ds["n_steps"] = (("cost_solver", "case"), steps)
+    ds["n_rhs_evals"] = (("cost_solver", "case"), rhs)
+    ds.attrs["cost_t_final"] = t_end
+    for s, name in enumerate(names):
+        print(f"  {name} to t = {t_end}: T1s on {wall[s, 0].min():.4f} s, off "
+              f"{wall[s, 1].min():.4f} s (best of {REPEATS})")
+    return ds
+
+
+def fmt(x, spec=".3e"):
+    return "—" if not np.isfinite(x) else format(x, spec)
+
+
+def tables(ds) -> str:
+    t_ref = ds.t_ref.values
+    n = len(t_ref)
+    head = " | ".join(f"T1 {k} error" for k in range(n))
+    out = ["# T1 study (planar scene `studies/examples/t1.toml`): measured numbers", "",
+           "Reference: CVODE BDF rtol = atol = 1e-10.", "",
+           "| T1 | t_ref | vertices | cells (lose, lose, gain, gain) |", "|---|---|---|---|"]
+    for k in range(n):
+        out.append(f"| {k} | {t_ref[k]:.10f} | {tuple(ds.t1_ref_vertices.values[k].tolist())} | "
+                   f"{tuple(ds.t1_ref_cells.values[k].tolist())} |")
+    out += ["", "## (a) T1 time − reference, against rtol (CVODE, rtol = atol)", "",
+            f"| method | rtol | n_t1 | {head} |", "|---|---|---|" + "---|" * n]
+    for m in ds.solver_method.values:
+        for r in ds.rtol.values:
+            e = ds.t1_time_rtol.sel(solver_method=m, rtol=r).values - t_ref
+            out.append(f"| {m} | {r:g} | {int(ds.n_t1_rtol.sel(solver_method=m, rtol=r))} | "
+                       + " | ".join(fmt(x, "+.2e") for x in e) + " |")
+    rt, dts = ds.rtol.values, ds.dt.values
+    out += ["", f"Fitted order in rtol (log-log slope of |t − t_ref|, rtol {rt.max():g} … "
+            f"{rt.min():g}):", "",
+            "| method | " + " | ".join(f"T1 {k}" for k in range(n)) + " |",
+            "|---|" + "---|" * n]
+    for m in ds.solver_method.values:
+        out.append(f"| {m} | " + " | ".join(
+            fmt(x, ".2f") for x in ds.order_rtol.sel(solver_method=m).values) + " |")
+    out += ["", "## (a) T1 time − reference, against dt (Euler, detected at step ends)", "",
+            f"| dt | n_t1 | {head} | status |", "|---|---|" + "---|" * n + "---|"]
+    for k, dt in enumerate(ds.dt.values):
+        e = ds.t1_time_dt.values[k] - t_ref
+        out.append(f"| {dt:g} | {int(ds.n_t1_dt.values[k])} | "
+                   + " | ".join(fmt(x, "+.2e") for x in e) + f" | {ds.status_dt.values[k]} |")
+    out += ["", "Fitted order in dt (log-log slope of |t − t_ref| over the steps that found "
+            "the T1):", "", "| fitted on | " + " | ".join(f"T1 {k}" for k in range(n)) + " |",
+            "|---|" + "---|" * n,
+            f"| dt = {dts[0]:g} … {dts[:4][-1]:g} | "
+            + " | ".join(fmt(x, ".2f") for x in ds.order_dt_brief.values) + " |",
+            f"| dt = {dts[0]:g} … {dts[-1]:g} | "
+            + " | ".join(fmt(x, ".2f") for x in ds.order_dt.values) + " |"]
+    out += ["", "## (b) outcome against l_T1 and l_new (relative to the mean initial edge)", "",
+            "Final areas compared with the same solver at the default l_T1 = 0.01, l_new = "
+            "1.5 l_T1 (max over cells of |ΔA|); `vs CVODE`: against CVODE BDF 1e-8 at the "
+            "default.", "",
+            "| solver | l_T1 | l_new/l_T1 | n_t1 | first T1 time | final mean anisotropy | "
+            "max |ΔA| | max |ΔA| vs CVODE | status |", "|---|---|---|---|---|---|---|---|---|"]
+    for s in ds.solver.values:
+        for lt in ds.l_T1.values:
+            for ra in ds.l_new_ratio.values:
+                p = ds.sel(solver=s, l_T1=lt, l_new_ratio=ra)
+                out.append(f"| {s} | {lt:g} | {ra:g} | {int(p.n_t1_sens)} | "
+                           f"{fmt(float(p.first_t1_time), '.6f')} | "
+                           f"{fmt(float(p.final_mean_anisotropy), '.6f')} | "
+                           f"{fmt(float(p.final_area_change), '.2e')} | "
+                           f"{fmt(float(p.final_area_vs_cvode), '.2e')} | {p.status_sens.item()} |")
+    out += ["", f"## (c) cost of the events: wall time to t = {ds.attrs['cost_t_final']:g} "
+            f"(just before the first T1), best of {REPEATS}, interleaved", "",
+            "| solver | T1s on (s) | T1s off (s) | on / off | steps on/off | RHS on/off |",
+            "|---|---|---|---|---|---|"]
+    for s in ds.cost_solver.values:
+        w = ds.wall_best.sel(cost_solver=s).values
+        st = ds.n_steps.sel(cost_solver=s).values
+        rh = ds.n_rhs_evals.sel(cost_solver=s).values
+        out.append(f"| {s} | {w[0]:.4f} | {w[1]:.4f} | {w[0] / w[1]:.2f} | {st[0]}/{st[1]} | "
+                   f"{rh[0]}/{rh[1]} |")
+    return "\n".join(out) + "\n"
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=HERE)
+    ap.add_argument("--quick", action="store_true", help="two values of each sweep")
+    args = ap.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    scene = load_scene(SCENE)
+    t0 = time.perf_counter()
+    print("(a) T1 times against rtol and dt")
+    conv = (convergence(scene, (1e-5, 1e-7), (0.01, 0.005)) if args.quick
+            else convergence(scene))
+    print("(b) sensitivity to l_T1 and l_new")
+    sens = (sensitivity(scene, (0.01, 0.02), (1.5, 2.0)) if args.quick
+            else sensitivity(scene))
+    print("(c) cost of the events")
+    cst = cost(scene, float(conv.t_ref.values[0]))
+    ds = xr.merge([conv, sens, cst], combine_attrs="no_conflicts")
+    ds.attrs.update(scene=str(SCENE.relative_to(HERE.parent.parent)), rtol_ref=RTOL_REF,
+                    compute_s=time.perf_counter() - t0)
+    suffix = "_quick" if args.quick else ""
+    nc, md = args.out / f"results{suffix}.nc", args.out / f"tables{suffix}.md"
+    ds.to_netcdf(nc)
+    md.write_text(tables(ds))
+    print(f"wrote {nc} and {md} "
+          f"({ds.attrs['compute_s']:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()
