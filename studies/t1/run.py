@@ -16,7 +16,8 @@ cells (three T1s by t = 1.3):
     dt = 0.01 (Kursawe et al.'s effect, now separated from the step);
 (c) the wall time of the scene's default solver (CVODE Adams rtol 1e-6), CVODE BDF rtol 1e-8
     and Euler dt = 0.005 with T1s on and with ``t1.enabled = false``, both up to just before the
-    first T1 (the cost of watching the events), interleaved, best of 3.
+    first T1 (the cost of watching the events), interleaved, best of 3 (each sample the mean
+    solver wall time of 10 integrations).
 
 Writes ``results.nc`` and ``tables.md`` next to this file (or in ``--out``; ``--quick``: two
 values of each sweep, ``results_quick.nc``, ``tables_quick.md``, a few seconds); the figures are
@@ -59,6 +60,8 @@ COST_SOLVERS = {"cvode-adams 1e-6": {}, "cvode-bdf 1e-8": cvode_keys("cvode-bdf"
                 "euler 0.005": {"solver.method": "euler",
                                                         "solver.dt": 0.005}}
 REPEATS = 3
+#: Integrations per timed sample (one takes 0.02-0.08 s: too short to time alone).
+BATCH = 10
 
 
 def run(scene, keys):
@@ -187,15 +190,18 @@ def cost(scene, t_first):
     wall = np.full((len(names), 2, REPEATS), math.nan)
     steps = np.zeros((len(names), 2), dtype=int)
     rhs = np.zeros((len(names), 2), dtype=int)
+    built = {(s, c): build(set_keys(scene, dict(COST_SOLVERS[name], **{
+        "t1.enabled": on, "protocol.t_final": t_end})))
+        for s, name in enumerate(names) for c, on in enumerate((True, False))}
     for r in range(REPEATS):
-        for s, name in enumerate(names):
-            for c, on in enumerate((True, False)):
-                keys = dict(COST_SOLVERS[name], **{"t1.enabled": on,
-                                                   "protocol.t_final": t_end})
-                traj, ds = run(scene, keys)
+        for (s, c), b in built.items():
+            total = 0.0
+            for _ in range(BATCH):
+                traj, ds = run_built(b)
                 assert traj.success and not traj.t1_events, traj.message
-                wall[s, c, r] = traj.wall_time
-                steps[s, c], rhs[s, c] = ds.attrs["n_steps"], ds.attrs["n_rhs_evals"]
+                total += traj.wall_time
+            wall[s, c, r] = total / BATCH
+            steps[s, c], rhs[s, c] = ds.attrs["n_steps"], ds.attrs["n_rhs_evals"]
     ds = xr.Dataset(coords={"cost_solver": names, "case": list(cases)})
     ds["wall_best"] = (("cost_solver", "case"), wall.min(axis=-1))
     ds["wall_all"] = (("cost_solver", "case", "repeat"), wall)
@@ -266,7 +272,8 @@ def tables(ds) -> str:
                            f"{fmt(float(p.final_area_change), '.2e')} | "
                            f"{fmt(float(p.final_area_vs_cvode), '.2e')} | {p.status_sens.item()} |")
     out += ["", f"## (c) cost of the events: wall time to t = {ds.attrs['cost_t_final']:g} "
-            f"(just before the first T1), best of {REPEATS}, interleaved", "",
+            f"(just before the first T1), best of {REPEATS} samples of the mean solver wall time "
+            f"of {BATCH} integrations, interleaved", "",
             "| solver | T1s on (s) | T1s off (s) | on / off | steps on/off | RHS on/off |",
             "|---|---|---|---|---|---|"]
     for s in ds.cost_solver.values:
