@@ -91,3 +91,19 @@ def test_sphere_quick(tmp_path):
         assert float(ds.max_drift.sel({"method": "ida-stabilise"}).max()) < 1e-5
     for name in ("sphere_work_precision_quick.png", "sphere_time_quick.png"):
         assert (tmp_path / name).stat().st_size > 0
+
+
+def test_t1_quick(tmp_path):
+    """The T1 study's planar scene (studies/examples/t1.toml) makes its three T1s at every
+    tolerance of the quick ladder; the located first T1 time is closer to the rtol-1e-10
+    reference at rtol 1e-7 than at 1e-5 (measured -6.6e-6 and -1.2e-7 for BDF), and Euler's
+    first T1 lands within 2 dt of it (a step-end detection)."""
+    _run("t1/run.py", "--quick", "--out", tmp_path)
+    with xr.open_dataset(tmp_path / "results_quick.nc") as ds:
+        assert (ds.n_t1_rtol.values == 3).all()
+        err = np.abs(ds.t1_time_rtol.sel(solver_method="cvode-bdf").values[:, 0]
+                     - ds.t_ref.values[0])
+        assert err[1] < 0.1 * err[0] and err[1] < 1e-6
+        for dt in ds.dt.values:
+            assert abs(float(ds.t1_time_dt.sel(dt=dt).values[0]) - ds.t_ref.values[0]) < 2 * dt
+    assert (tmp_path / "tables_quick.md").stat().st_size > 0
