@@ -23,8 +23,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from vertexpulse import Protocol, SolverOptions, VertexEnergy, VertexModel
-from vertexpulse import integrate as _integrate
+from vertexpulse import Protocol, SolverOptions, VertexEnergy, VertexModel, integrate
 from vertexpulse import io
 from vertexpulse.solve import T1Options
 from vertexpulse.tissue import voronoi_tissue
@@ -35,17 +34,12 @@ HERE = Path(__file__).resolve().parent
 NO_T1 = T1Options(enabled=False)
 
 
-def integrate(model, options, times):
-    """:func:`vertexpulse.integrate` without T1 transitions (module docstring)."""
-    return _integrate(model, options, times, t1=NO_T1)
-
-
 def classify(model, dt, ref, tol):
     """"correct", "wrong" (finished, far from the reference) or "failed"."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         tr = integrate(model, SolverOptions(method="euler", dt=dt, euler_guard=False),
-                       [model.protocol.t_final])
+                       [model.protocol.t_final], t1=NO_T1)
     if not tr.success:
         return "failed", np.nan
     err = float(np.abs(tr.states[-1] - ref).max())
@@ -85,7 +79,7 @@ def main(argv=None):
     example = None
     for p in eu["p"]:
         m = model_for(p)
-        ref_traj = integrate(m, tight, [pr["t_relax"], pr["t_final"]])
+        ref_traj = integrate(m, tight, [pr["t_relax"], pr["t_final"]], t1=NO_T1)
         ref = ref_traj.states[-1]
         # both Hessians with the references after the step activity (the switches of the
         # segment after t_relax), at the initial and at the relaxed positions
@@ -115,8 +109,9 @@ def main(argv=None):
         times = np.linspace(0, pr["t_final"], 201)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
-            eul = integrate(m, SolverOptions(method="euler", dt=dt, euler_guard=False), times)
-        good = integrate(m, tight, times)
+            eul = integrate(m, SolverOptions(method="euler", dt=dt, euler_guard=False), times,
+                            t1=NO_T1)
+        good = integrate(m, tight, times, t1=NO_T1)
         # the switches of the segments before and after t_relax (the rate depends on them)
         before, after = m.switches(0.0, pr["t_relax"]), m.switches(pr["t_relax"], pr["t_final"])
         for name, tr in (("euler", eul), ("cvode", good)):
@@ -130,7 +125,7 @@ def main(argv=None):
         for spec in cv["methods"]:
             t0 = time.perf_counter()
             tr = integrate(m, SolverOptions.from_label(spec, cv["rtol"]),
-                           [pr["t_relax"], pr["t_final"]])
+                           [pr["t_relax"], pr["t_final"]], t1=NO_T1)
             wall = time.perf_counter() - t0
             crow.append(dict(p=p, method=spec, status=tr.status, wall=wall,
                              steps=tr.counters["steps"], rhs_evals=tr.counters["rhs_evals"],
