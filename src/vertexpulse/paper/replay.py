@@ -58,6 +58,7 @@ from vertexpulse.physics.activity import PrescribedMotion, Protocol, Pulse
 from vertexpulse.physics.energy import VertexEnergy
 from vertexpulse.solve.driver import integrate
 from vertexpulse.solve.options import SolverOptions, T1Options
+from vertexpulse.solve.result import t1_variables
 from vertexpulse.space.sphere import Sphere, sphere_geometry
 from vertexpulse.tissue.cap import spherical_cap_tissue
 from vertexpulse.tissue.tissue import Tissue
@@ -329,24 +330,8 @@ def _add_t1(ds: xr.Dataset, rep: Replay, traj, nt: int, t1: T1Options) -> None:
     ``topology``) of :func:`replay`, in tracked ids."""
     ev = [e.named(rep.vertices, rep.cells) for e in traj.t1_events]
     n = len(ev)
-    ds["t1_time"] = ("t1", np.array([e.time for e in ev], dtype=float),
-                     {"units": "h", "long_name": "time of the T1 transition"})
-    ds["t1_vertices"] = (("t1", "two"), np.array([e.vertices for e in ev],
-                                                 dtype=np.int64).reshape(n, 2),
-                         {"long_name": "tracked vertices of the swapped edge (they carry the new "
-                                       "edge)"})
-    ds["t1_cells"] = (("t1", "four"), np.array([e.cells for e in ev],
-                                               dtype=np.int64).reshape(n, 4),
-                      {"long_name": "tracked cells: the two that lose the junction, then the two "
-                                    "that gain it"})
-    flags = {"flag_values": np.array([0, 1], dtype=np.int8), "units": "1"}
-    ds["t1_reversal"] = ("t1", np.array([e.reversal for e in ev], dtype=np.int8),
-                         {**flags, "flag_meanings": "new reversal",
-                          "long_name": "an earlier T1 involved the same four cells"})
-    ds["t1_flip_flop"] = ("t1", np.array([e.flip_flop for e in ev], dtype=np.int8),
-                          {**flags, "flag_meanings": "no flip_flop",
-                           "long_name": "the edge made by the previous T1 on these cells shrank "
-                                        "back before growing past l_new"})
+    for name, var in t1_variables(ev, time_units="h", ids="tracked ").items():
+        ds[name] = var
     cycles = [_tracked_cycles(rep, m) for _, m in traj.topologies]
     kmax = max(len(c) for cyc in cycles for c in cyc)
     verts = -np.ones((len(cycles), rep.tracked.n_cells, kmax), dtype=np.int64)

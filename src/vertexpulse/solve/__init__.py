@@ -2,7 +2,7 @@
 driver, and the result type."""
 
 from vertexpulse.solve.driver import integrate, StepInfo, OutputInfo
-from vertexpulse.solve.result import Segment, T1Event, Trajectory
+from vertexpulse.solve.result import Segment, T1Event, Trajectory, t1_variables
 from vertexpulse.solve.solvers import (
     Solver,
     EulerSolver,
@@ -27,6 +27,7 @@ __all__ = [
     "T1_OPTIONS",
     "T1_OPTION",
     "Trajectory",
+    "t1_variables",
     "Solver",
     "EulerSolver",
     "CVODESolver",

@@ -16,7 +16,7 @@ import sksundae
 from vertexpulse._meta import __version__
 from vertexpulse.io.formats import mesh_dataset
 
-__all__ = ["Segment", "T1Event", "Trajectory"]
+__all__ = ["Segment", "T1Event", "Trajectory", "t1_variables"]
 
 
 @dataclass(frozen=True)
@@ -62,6 +62,46 @@ class T1Event:
             return tuple(int(x if ids is None else ids[x]) for x in xs)
         return T1Event(self.time, ren(vertex_ids, self.vertices), ren(cell_ids, self.cells),
                        self.reversal, self.flip_flop)
+
+
+def t1_variables(events, time_units: str = "1", ids: str = "") -> dict:
+    """The dataset variables of T1 events, dimension ``t1``: ``t1_time``, ``t1_vertices``
+    (t1, two), ``t1_cells`` (t1, four: the two cells that lose the junction, then the two that
+    gain it), ``t1_reversal`` and ``t1_flip_flop`` (0/1 flags).
+
+    Parameters
+    ----------
+    events : sequence of T1Event
+        In the ids the dataset uses (:meth:`T1Event.named`).
+    time_units : str
+    ids : str
+        Whose ids they are, for the long names (e.g. ``"tracked "``).
+
+    Returns
+    -------
+    dict of str -> (dims, values, attrs)
+    """
+    n = len(events)
+    flags = {"units": "1", "flag_values": np.array([0, 1], "i1")}
+    return {
+        "t1_time": (("t1",), np.array([e.time for e in events], dtype=float),
+                    {"units": time_units, "long_name": "time of the T1 transition"}),
+        "t1_vertices": (("t1", "two"),
+                        np.array([e.vertices for e in events], dtype=np.int64).reshape(n, 2),
+                        {"long_name": f"{ids}vertices of the swapped edge (they carry the new "
+                                      "edge)"}),
+        "t1_cells": (("t1", "four"),
+                     np.array([e.cells for e in events], dtype=np.int64).reshape(n, 4),
+                     {"long_name": f"{ids}cells: the two that lose the junction, then the two "
+                                   "that gain it"}),
+        "t1_reversal": (("t1",), np.array([e.reversal for e in events], dtype=np.int8),
+                        {"long_name": "an earlier T1 involved the same four cells", **flags,
+                         "flag_meanings": "new reversal"}),
+        "t1_flip_flop": (("t1",), np.array([e.flip_flop for e in events], dtype=np.int8),
+                         {"long_name": "the edge made by the previous T1 on these cells "
+                                       "shrank back before growing past l_new", **flags,
+                          "flag_meanings": "no flip_flop"}),
+    }
 
 
 @dataclass(eq=False)
@@ -272,24 +312,8 @@ class Trajectory:
         """The T1s (dimension ``t1``) and the topologies over time (dimension ``topology``)."""
         ev = self.t1_events
         n = len(ev)
-        ds["t1_time"] = (("t1",), np.array([e.time for e in ev], dtype=float),
-                         {"units": "1", "long_name": "time of the T1 transition"})
-        ds["t1_vertices"] = (("t1", "two"), np.array([e.vertices for e in ev], dtype=np.int64
-                                                     ).reshape(n, 2),
-                             {"long_name": "vertices of the swapped edge (they carry the new "
-                                           "edge)"})
-        ds["t1_cells"] = (("t1", "four"), np.array([e.cells for e in ev], dtype=np.int64
-                                                   ).reshape(n, 4),
-                          {"long_name": "the two cells that lose the junction, then the two "
-                                        "that gain it"})
-        flags = {"flag_values": np.array([0, 1], "i1")}
-        ds["t1_reversal"] = (("t1",), np.array([e.reversal for e in ev], dtype=np.int8),
-                             {"long_name": "an earlier T1 involved the same four cells",
-                              **flags, "flag_meanings": "new reversal"})
-        ds["t1_flip_flop"] = (("t1",), np.array([e.flip_flop for e in ev], dtype=np.int8),
-                              {"long_name": "the edge made by the previous T1 on these cells "
-                                            "shrank back before growing past l_new",
-                               **flags, "flag_meanings": "no flip_flop"})
+        for name, var in t1_variables(ev).items():
+            ds[name] = var
         topos = [m.topology for _, m in self.topologies]
         kmax = max(int(tp.cell_sizes.max()) for tp in topos)
         C = topos[0].n_cells
