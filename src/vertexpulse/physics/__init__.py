@@ -4,7 +4,8 @@ plasticity, expansion, prescribed motion)."""
 
 from vertexpulse.physics.activity import (Pulse, Protocol, PrescribedMotion, pulse_shape,
                                           PULSE_QUANTITIES)
-from vertexpulse.physics.energy import VertexEnergy, EnergyState, cell_moduli
+from vertexpulse.physics.energy import (VertexEnergy, EnergyState, cell_moduli, KERNELS,
+                                        KERNELS_ENV, resolve_kernels)
 from vertexpulse.physics.shape import (
     Ellipse,
     fit_ellipse,
@@ -22,6 +23,9 @@ __all__ = [
     "VertexEnergy",
     "EnergyState",
     "cell_moduli",
+    "KERNELS",
+    "KERNELS_ENV",
+    "resolve_kernels",
     "Ellipse",
     "fit_ellipse",
     "anisotropy",

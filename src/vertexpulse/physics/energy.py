@@ -28,15 +28,60 @@ cache, the Hessian's rank-one and local terms as batched and BLAS matrix product
 from __future__ import annotations
 
 import functools
+import os
 from dataclasses import dataclass
 
 import numpy as np
 
+from vertexpulse.space.plane import PeriodicBox, Plane
 from vertexpulse.space.polygon import ArrayPool, PolygonGeometry, corner_plan
+from vertexpulse.space.sphere import Sphere, SphereGeometry
 from vertexpulse.physics.sparse import CSCAssembler
 from vertexpulse.tissue.tissue import Tissue
 
-__all__ = ["VertexEnergy", "EnergyState", "cell_moduli"]
+__all__ = ["VertexEnergy", "EnergyState", "cell_moduli", "KERNELS", "KERNELS_ENV",
+           "resolve_kernels"]
+
+#: The implementations of the hot path: ``"numpy"`` (the reference, the default) and
+#: ``"numba"`` (the compiled kernels of :mod:`vertexpulse.physics.kernels`).
+KERNELS = ("numpy", "numba")
+#: The environment variable read when :class:`VertexEnergy` is built with ``kernels=None``.
+KERNELS_ENV = "VERTEXPULSE_KERNELS"
+
+#: The spaces with a compiled kernel, by exact type (a subclass may change the geometry), and
+#: the kernel's name in :mod:`vertexpulse.physics.kernels`.
+_NUMBA_KERNELS = {Plane: "planar_energy_gradient", PeriodicBox: "planar_energy_gradient",
+                  Sphere: "sphere_energy_gradient"}
+
+
+def resolve_kernels(kernels: str | None = None) -> str:
+    """The hot-path implementation asked for: ``kernels`` itself, or with None the environment
+    variable :data:`KERNELS_ENV` (``VERTEXPULSE_KERNELS``; unset or empty means ``"numpy"``).
+
+    Raises
+    ------
+    ValueError
+        If the value is not one of :data:`KERNELS` (the message names where it came from).
+    """
+    if kernels is None:
+        value = os.environ.get(KERNELS_ENV, "") or "numpy"
+        where = f"environment variable {KERNELS_ENV}"
+    else:
+        value, where = kernels, "kernels"
+    if value not in KERNELS:
+        raise ValueError(f"{where} = {value!r} is not one of "
+                         f"{', '.join(repr(k) for k in KERNELS)}")
+    return value
+
+
+def _load_kernel(name: str):
+    """The compiled kernel ``name`` (importing numba; compiled on its first call)."""
+    try:
+        from vertexpulse.physics import kernels
+    except ImportError as exc:                                        # pragma: no cover
+        raise ImportError(f"kernels = 'numba' needs numba ({exc}); install it or use "
+                          f"kernels = 'numpy'") from exc
+    return kernels.compiled(name)
 
 
 def cell_moduli(topology, K_A, K_P, J):
@@ -89,6 +134,14 @@ class EnergyState:
     perimeter_residual: np.ndarray
 
 
+def _contiguous_per_cell(x, C: int) -> np.ndarray:
+    """``x`` as a contiguous float array of shape (C,) (what the compiled kernels take)."""
+    x = np.asarray(x, dtype=float)
+    if x.shape == (C,):
+        return np.ascontiguousarray(x)
+    return np.full(C, x) if x.ndim == 0 else np.ascontiguousarray(np.broadcast_to(x, (C,)))
+
+
 def _per_cell(x, C: int) -> np.ndarray:
     """``x`` as a float array of shape (C,) (broadcast only when it is not one already:
     ``numpy.broadcast_to`` costs microseconds)."""
@@ -109,6 +162,22 @@ class VertexEnergy:
         Area and perimeter moduli (per cell allowed).
     J : float
         Line tension, each edge counted once.
+    kernels : {"numpy", "numba"} or None
+        Implementation of :meth:`evaluate` (energy, gradient and geometry): the numpy reference,
+        or the compiled one-pass kernels of :mod:`vertexpulse.physics.kernels` (equal to it to
+        round-off, ``tests/test_kernels.py``). None reads the environment variable
+        ``VERTEXPULSE_KERNELS`` (:func:`resolve_kernels`; default ``"numpy"``). The Hessian is
+        the same code either way.
+
+    Attributes
+    ----------
+    kernels : str
+        The implementation :meth:`evaluate` runs: ``"numba"`` only if it was asked for and the
+        space has a compiled kernel (plane, periodic box, sphere), else ``"numpy"``.
+    kernels_requested : str
+        What was asked for.
+    kernels_note : str or None
+        Why ``kernels`` differs from ``kernels_requested`` (None when they agree).
 
     Notes
     -----
@@ -123,7 +192,7 @@ class VertexEnergy:
     #: Cells per block of the Hessian evaluation (a block's values stay in the L2 cache).
     HESSIAN_BLOCK = 512
 
-    def __init__(self, tissue: Tissue, K_A=1.0, K_P=1.0, J=0.0):
+    def __init__(self, tissue: Tissue, K_A=1.0, K_P=1.0, J=0.0, kernels: str | None = None):
         topo = tissue.topology
         self.tissue = tissue
         self.topology = topo
@@ -142,16 +211,39 @@ class VertexEnergy:
         self._groups = self._corner_groups()
         self._hess_rows, self._hess_cols = self._hessian_positions()
         self._assembler: CSCAssembler | None = None
+        self._select_kernels(resolve_kernels(kernels))
+
+    def _select_kernels(self, requested: str) -> None:
+        """Set :attr:`kernels`, :attr:`kernels_requested`, :attr:`kernels_note` and, for the
+        numba path, its kernel and contiguous inputs (numba is imported here, only then)."""
+        self.kernels_requested = requested
+        self.kernels, self.kernels_note, self._kernel = "numpy", None, None
+        if requested != "numba":
+            return
+        name = _NUMBA_KERNELS.get(type(self._space))
+        if name is None:
+            self.kernels_note = (f"no numba kernel for {type(self._space).__name__}; "
+                                 "the numpy path runs")
+            return
+        self.kernels, self._kernel = "numba", _load_kernel(name)
+        topo = self.topology
+        off = np.ascontiguousarray(self.tissue.corner_offsets, dtype=float)
+        self._nb_has_off = bool(off.any())
+        self._nb_off = off if self._nb_has_off else np.zeros((0, self._dim))
+        self._nb_cell_offsets = np.ascontiguousarray(topo.cell_offsets, dtype=np.intp)
 
     def __getstate__(self):
         state = self.__dict__.copy()
         del state["_work"], state["_pool"]              # buffers: rebuilt, never shipped
+        state["_kernel"] = None                         # the compiled function: loaded again
         return state
 
     def __setstate__(self, state):
         self.__dict__.update(state)
         self._work = self._space.geometry_work(self._plan.max_chunk, self._plan.max_chunk_cells)
         self._pool = ArrayPool()
+        if self.kernels == "numba":
+            self._kernel = _load_kernel(_NUMBA_KERNELS[type(self._space)])
 
     # ------------------------------------------------------------------ evaluation
     def corner_positions(self, r: np.ndarray) -> np.ndarray:
@@ -189,8 +281,11 @@ class VertexEnergy:
         ``dE/dp_i = K_A (A - A0) dA/dp_i + t_{i-1} u_{i-1} - t_i u_i`` with the edge tension
         ``t_i = K_P (P_c - P0_c) + lambda_i`` (derivative of paper Eq. 1). The geometry comes
         from the space's kernel, chunk by chunk; vectors are in its representation (per-corner
-        scalars broadcast over ``vshape``).
+        scalars broadcast over ``vshape``). With :attr:`kernels` ``"numba"`` the same numbers
+        come from one compiled pass (:meth:`_evaluate_compiled`).
         """
+        if self._kernel is not None:
+            return self._evaluate_compiled(r, A0, P0)
         plan = self._plan
         space = self._space
         rz = self._positions(r)
@@ -239,6 +334,44 @@ class VertexEnergy:
         if has_j:
             e += np.dot(lam, g.length)
         return EnergyState(g, float(e), cgp, grad, da, dp)
+
+    def _evaluate_compiled(self, r, A0, P0) -> EnergyState:
+        """:meth:`evaluate` by the compiled kernel of the space
+        (:func:`~vertexpulse.physics.kernels.planar_energy_gradient` or
+        :func:`~vertexpulse.physics.kernels.sphere_energy_gradient`): the same arrays, filled in
+        one pass over the cells."""
+        topo = self.topology
+        shape = np.shape(r)
+        if shape != (topo.n_vertices, self._dim):
+            raise ValueError(f"expected vertex positions of shape ({topo.n_vertices}, "
+                             f"{self._dim}) for this topology and space, got {shape}")
+        r = np.ascontiguousarray(r, dtype=np.float64)
+        K, C, V, dim = topo.n_corners, topo.n_cells, topo.n_vertices, self._dim
+        A0 = _contiguous_per_cell(A0, C)
+        P0 = _contiguous_per_cell(P0, C)
+        # one block from the pool, carved into every output (views keep it from being reused)
+        n_cv = 3 * C * dim if dim == 3 else 0
+        block = self._pool.empty(5 * K * dim + K + 4 * C + n_cv + V * dim)
+        vec = block[:5 * K * dim].reshape(5, K, dim)
+        length = block[5 * K * dim:5 * K * dim + K]
+        o = 5 * K * dim + K
+        cells = block[o:o + 4 * C].reshape(4, C)
+        grad = block[o + 4 * C + n_cv:].reshape(V, dim)
+        has_j, lam_c = self._line_tension_kind()
+        mode = 0 if not has_j else (1 if lam_c is not None else 2)
+        lam_c = 0.0 if lam_c is None else lam_c
+        if dim == 2:
+            e = self._kernel(r, self._cv, self._nb_off, self._nb_has_off, self._nb_cell_offsets,
+                             self.K_A, self.K_P, A0, P0, self.line_tension, lam_c, mode, vec,
+                             length, cells, grad)
+            g = PolygonGeometry(vec[0], length, vec[1], cells[0], cells[1], vec[2], vec[3])
+        else:
+            cell_vec = block[o + 4 * C:o + 4 * C + n_cv].reshape(3, C, dim)
+            e = self._kernel(r, self._cv, self._nb_cell_offsets, self.K_A, self.K_P, A0, P0,
+                             self.line_tension, lam_c, mode, vec, length, cells, cell_vec, grad)
+            g = SphereGeometry(vec[0], length, vec[1], cells[0], cells[1], vec[2], vec[3],
+                               cell_vec[0], cell_vec[1], cell_vec[2])
+        return EnergyState(g, float(e), vec[4], grad, cells[2], cells[3])
 
     def _line_tension_kind(self) -> tuple[bool, float | None]:
         """Whether any edge has a line tension, and the common value when all edges have the

@@ -1,0 +1,443 @@
+"""Compiled (numba) kernels of the energy's hot path: one fused pass over the cells and their
+corners that computes the geometry, the energy (paper Eq. 1) and its gradient.
+
+:class:`~vertexpulse.physics.VertexEnergy` runs these when it is built with
+``kernels="numba"`` (or the environment variable ``VERTEXPULSE_KERNELS=numba``); its numpy path
+stays the reference the tests compare against (``tests/test_kernels.py``). This module imports
+numba, so :mod:`vertexpulse.physics.energy` imports it only when the numba path is selected: a
+process that never selects it pays neither the import nor the compilation. The functions are
+compiled by :func:`compiled` when first asked for, for one signature each (input arrays typed
+read-only, so that read-only and writable inputs share one machine code), and cached on disk
+(``cache=True``, in ``__pycache__`` beside this file), so a second process loads the machine
+code instead of compiling it again. The module-level functions are the plain Python sources
+(slow, but runnable for debugging).
+
+What one kernel call does, cell by cell in corner order (the order of the per-corner arrays):
+
+1. the corner positions ``p_i = r_{v(i)} + o_i`` (``o_i`` the corner's image offset in a periodic
+   box, none on the plane or the sphere), carried from corner to corner so that each is computed
+   once;
+2. the geometry the space's numpy kernel computes (:func:`vertexpulse.space.polygon_geometry`,
+   :func:`vertexpulse.space.sphere_geometry`), written into the same arrays (the fields of the
+   :class:`~vertexpulse.space.PolygonGeometry` / :class:`~vertexpulse.space.SphereGeometry`);
+3. ``A - A0``, ``P - P0``, the cell's energy terms, the corner gradient, and its scatter onto the
+   vertices, in the same loop (the cell's corners are still in the L1 cache).
+
+Formulas (paper Eq. 1 and its derivative; the model note, "Geometry and shape")
+-----------------------------------------------------------------------------------------------
+
+.. math::
+
+    E = \\sum_c \\Big[\\frac{K_{A,c}}{2} (A_c - A_{0c})^2 + \\frac{K_{P,c}}{2} (P_c - P_{0c})^2
+        \\Big] + \\sum_i \\lambda_i l_i ,
+
+    \\frac{\\partial E}{\\partial p_i} = K_{A,c} (A_c - A_{0c}) \\frac{\\partial A_c}{\\partial p_i}
+        + t_{i-1} u_{i-1} - t_i u_i , \\qquad t_i = K_{P,c} (P_c - P_{0c}) + \\lambda_i ,
+
+    \\frac{\\partial E}{\\partial r_v} = \\sum_{i : v(i) = v} \\frac{\\partial E}{\\partial p_i}
+
+with ``e_i = p_{i+1} - p_i``, ``l_i = |e_i|``, ``u_i = e_i / l_i``, ``P_c = sum_i l_i``,
+``dP_c/dp_i = u_{i-1} - u_i`` and ``lambda_i = J / n_i`` the line tension of corner ``i``'s edge
+(``n_i`` cells share it: each edge counts once). When every corner has the same ``lambda`` the
+edge term is ``t_c dP_c/dp_i`` with one tension per cell, as in the numpy path.
+
+- Plane and periodic box (shoelace, with ``q_i = p_i - p_0`` relative to the cell's first
+  corner so the area keeps its precision far from the origin):
+  ``A = sum_i q_{i,x} dA/dx_i`` and ``dA/dp_i = 1/2 R(p_{i+1} - p_{i-1})``, ``R(x, y) = (y, -x)``.
+- Sphere (fan area projected on the normal through the vertex centroid ``m = (1/k) sum p_i``,
+  ``n = m / |m|``, ``rho = |m|``): ``S = 1/2 sum_i q_i x q_{i+1}``, ``A = n . S``,
+  ``dA/dp_i = 1/2 (p_{i+1} - p_{i-1}) x n + (S - A n) / (rho k)``; perimeter of chords.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+from numba import njit, types
+
+__all__ = ["compiled", "planar_energy_gradient", "sphere_energy_gradient", "edge_lengths"]
+
+#: ``mode`` of the line tension: none, one value for every corner, one per corner
+LAMBDA_NONE, LAMBDA_COMMON, LAMBDA_PER_CORNER = 0, 1, 2
+
+
+@njit(inline="always", cache=True)
+def _cell_terms(c, a, per, K_A, K_P, A0, P0, cells):
+    """Cell ``c``'s area and perimeter ``a``, ``per`` and their residuals written into
+    ``cells`` (4, C); returns its energy terms ``K_A (A - A0)^2``, ``K_P (P - P0)^2`` (without
+    the 1/2) and the coefficients ``K_A (A - A0)`` of ``dA/dp`` and ``K_P (P - P0)`` of the edge
+    tension."""
+    da = a - A0[c]
+    dp = per - P0[c]
+    cells[0, c] = a
+    cells[1, c] = per
+    cells[2, c] = da
+    cells[3, c] = dp
+    ka = K_A[c]
+    kp = K_P[c]
+    return ka * (da * da), kp * (dp * dp), ka * da, kp * dp
+
+
+def planar_energy_gradient(r, cv, offsets, has_offsets, cell_offsets, K_A, K_P, A0, P0,
+                           lam, lam_c, mode, vec, length, cells, gradient):
+    """Planar geometry, energy and gradient in one pass (plane and periodic box).
+
+    Parameters
+    ----------
+    r : ndarray of shape (V, 2)
+        Vertex positions.
+    cv : ndarray of intp, shape (K,)
+        Vertex of every corner; the corners of cell ``c`` are
+        ``cell_offsets[c]:cell_offsets[c + 1]``, counter-clockwise.
+    offsets : ndarray of shape (K, 2)
+        Corner offsets (image shift times the box), read only when ``has_offsets``.
+    has_offsets : bool
+    cell_offsets : ndarray of intp, shape (C + 1,)
+    K_A, K_P, A0, P0 : ndarray of shape (C,)
+        Moduli and references per cell.
+    lam : ndarray of shape (K,)
+        Line tension per corner (read when ``mode == 2``).
+    lam_c : float
+        The common line tension (read when ``mode == 1``).
+    mode : int
+        :data:`LAMBDA_NONE`, :data:`LAMBDA_COMMON` or :data:`LAMBDA_PER_CORNER`.
+    vec : ndarray of shape (5, K, 2)
+        Written: per corner ``e_i``, ``u_i``, ``dA/dp_i``, ``dP/dp_i``, ``dE/dp_i``.
+    length : ndarray of shape (K,)
+        Written: ``l_i``.
+    cells : ndarray of shape (4, C)
+        Written: per cell ``A``, ``P``, ``A - A0``, ``P - P0``.
+    gradient : ndarray of shape (V, 2)
+        Written: ``dE/dr_v`` (summed over the vertex's corners in corner order).
+
+    Returns
+    -------
+    float
+        The energy (paper Eq. 1; module docstring).
+    """
+    edge, unit, grad_area, grad_perimeter, corner_gradient = vec[0], vec[1], vec[2], vec[3], \
+        vec[4]
+    gradient[:] = 0.0
+    e2 = e_line = 0.0                   # sum of K (X - X0)^2 over both terms; sum lambda l
+    for c in range(len(cell_offsets) - 1):
+        k0, k1 = cell_offsets[c], cell_offsets[c + 1]
+        v = cv[k0]
+        x0 = r[v, 0]
+        y0 = r[v, 1]
+        if has_offsets:
+            x0 += offsets[k0, 0]
+            y0 += offsets[k0, 1]
+        # pass 1: edges, lengths, units; dA/dp and dP/dp of every corner but the first
+        xi, yi = x0, y0
+        ex_prev = ey_prev = ux_prev = uy_prev = 0.0
+        a = per = 0.0
+        for i in range(k0, k1):
+            if i + 1 < k1:
+                vn = cv[i + 1]
+                xn = r[vn, 0]
+                yn = r[vn, 1]
+                if has_offsets:
+                    xn += offsets[i + 1, 0]
+                    yn += offsets[i + 1, 1]
+            else:
+                xn = x0
+                yn = y0
+            ex = xn - xi
+            ey = yn - yi
+            le = math.sqrt(ex * ex + ey * ey)
+            inv = 1.0 / le
+            ux = ex * inv
+            uy = ey * inv
+            edge[i, 0] = ex
+            edge[i, 1] = ey
+            length[i] = le
+            unit[i, 0] = ux
+            unit[i, 1] = uy
+            per += le
+            if i > k0:
+                gx = 0.5 * (ey_prev + ey)              # (1/2) R(e_{i-1} + e_i)
+                gy = -0.5 * (ex_prev + ex)
+                grad_area[i, 0] = gx
+                grad_area[i, 1] = gy
+                a += (xi - x0) * gx
+                grad_perimeter[i, 0] = ux_prev - ux
+                grad_perimeter[i, 1] = uy_prev - uy
+            ex_prev = ex
+            ey_prev = ey
+            ux_prev = ux
+            uy_prev = uy
+            xi = xn
+            yi = yn
+        # the first corner: its previous edge is the cell's last
+        grad_area[k0, 0] = 0.5 * (ey_prev + edge[k0, 1])
+        grad_area[k0, 1] = -0.5 * (ex_prev + edge[k0, 0])
+        grad_perimeter[k0, 0] = ux_prev - unit[k0, 0]
+        grad_perimeter[k0, 1] = uy_prev - unit[k0, 1]
+        ea, ep, sa, tc = _cell_terms(c, a, per, K_A, K_P, A0, P0, cells)
+        e2 += ea + ep
+        # pass 2: corner gradient, scattered to the vertices
+        if mode == 2:
+            kl = k1 - 1
+            t_prev = tc + lam[kl]
+            tux_prev = unit[kl, 0] * t_prev
+            tuy_prev = unit[kl, 1] * t_prev
+            for i in range(k0, k1):
+                li = lam[i]
+                e_line += li * length[i]
+                t = tc + li
+                tux = unit[i, 0] * t
+                tuy = unit[i, 1] * t
+                gx = (tux_prev - tux) + grad_area[i, 0] * sa
+                gy = (tuy_prev - tuy) + grad_area[i, 1] * sa
+                corner_gradient[i, 0] = gx
+                corner_gradient[i, 1] = gy
+                v = cv[i]
+                gradient[v, 0] += gx
+                gradient[v, 1] += gy
+                tux_prev = tux
+                tuy_prev = tuy
+        else:
+            if mode == 1:
+                tc += lam_c
+            for i in range(k0, k1):
+                gx = grad_perimeter[i, 0] * tc + grad_area[i, 0] * sa
+                gy = grad_perimeter[i, 1] * tc + grad_area[i, 1] * sa
+                corner_gradient[i, 0] = gx
+                corner_gradient[i, 1] = gy
+                v = cv[i]
+                gradient[v, 0] += gx
+                gradient[v, 1] += gy
+            if mode == 1:
+                e_line += lam_c * per
+    return 0.5 * e2 + e_line
+
+
+def sphere_energy_gradient(r, cv, cell_offsets, K_A, K_P, A0, P0, lam, lam_c, mode,
+                           vec, length, cells, cell_vec, gradient):
+    """Sphere geometry, energy and gradient in one pass (3-D positions; module docstring).
+
+    Parameters
+    ----------
+    r : ndarray of shape (V, 3)
+        Vertex positions.
+    cv : ndarray of intp, shape (K,)
+    cell_offsets : ndarray of intp, shape (C + 1,)
+    K_A, K_P, A0, P0 : ndarray of shape (C,)
+    lam : ndarray of shape (K,)
+    lam_c : float
+    mode : int
+        As in :func:`planar_energy_gradient`.
+    vec : ndarray of shape (5, K, 3)
+        Written: per corner ``e_i``, ``u_i``, ``dA/dp_i`` (exact: with the normal's dependence
+        on the corners), ``dP/dp_i``, ``dE/dp_i``.
+    length : ndarray of shape (K,)
+        Written.
+    cells : ndarray of shape (4, C)
+        Written: ``A``, ``P``, ``A - A0``, ``P - P0``.
+    cell_vec : ndarray of shape (3, C, 3)
+        Written: ``n = m / |m|``, the vertex centroid ``m``, ``S``.
+    gradient : ndarray of shape (V, 3)
+        Written.
+
+    Returns
+    -------
+    float
+        The energy (paper Eq. 1).
+    """
+    edge, unit, grad_area, grad_perimeter, corner_gradient = vec[0], vec[1], vec[2], vec[3], \
+        vec[4]
+    normal, centroid, vector_area = cell_vec[0], cell_vec[1], cell_vec[2]
+    gradient[:] = 0.0
+    e2 = e_line = 0.0                   # sum of K (X - X0)^2 over both terms; sum lambda l
+    for c in range(len(cell_offsets) - 1):
+        k0, k1 = cell_offsets[c], cell_offsets[c + 1]
+        v = cv[k0]
+        x0, y0, z0 = r[v, 0], r[v, 1], r[v, 2]
+        # pass 1: edges, lengths, units, perimeter, vector area, centroid
+        xi, yi, zi = x0, y0, z0
+        sx = sy = sz = mx = my = mz = per = 0.0
+        for i in range(k0, k1):
+            if i + 1 < k1:
+                vn = cv[i + 1]
+                xn = r[vn, 0]
+                yn = r[vn, 1]
+                zn = r[vn, 2]
+            else:
+                xn = x0
+                yn = y0
+                zn = z0
+            ex = xn - xi
+            ey = yn - yi
+            ez = zn - zi
+            le = math.sqrt(ex * ex + ey * ey + ez * ez)
+            edge[i, 0] = ex
+            edge[i, 1] = ey
+            edge[i, 2] = ez
+            length[i] = le
+            unit[i, 0] = ex / le
+            unit[i, 1] = ey / le
+            unit[i, 2] = ez / le
+            per += le
+            # q_i x q_{i+1}, q = p - p_0
+            qx = xi - x0
+            qy = yi - y0
+            qz = zi - z0
+            px = xn - x0
+            py = yn - y0
+            pz = zn - z0
+            sx += qy * pz - qz * py
+            sy += qz * px - qx * pz
+            sz += qx * py - qy * px
+            mx += xi
+            my += yi
+            mz += zi
+            xi = xn
+            yi = yn
+            zi = zn
+        k = k1 - k0
+        sx *= 0.5
+        sy *= 0.5
+        sz *= 0.5
+        mx /= k
+        my /= k
+        mz /= k
+        rho = math.sqrt(mx * mx + my * my + mz * mz)
+        nx = mx / rho
+        ny = my / rho
+        nz = mz / rho
+        a = nx * sx + ny * sy + nz * sz
+        f = 1.0 / (rho * k)
+        nsx = (sx - a * nx) * f
+        nsy = (sy - a * ny) * f
+        nsz = (sz - a * nz) * f
+        vector_area[c, 0] = sx
+        vector_area[c, 1] = sy
+        vector_area[c, 2] = sz
+        centroid[c, 0] = mx
+        centroid[c, 1] = my
+        centroid[c, 2] = mz
+        normal[c, 0] = nx
+        normal[c, 1] = ny
+        normal[c, 2] = nz
+        ea, ep, sa, tc = _cell_terms(c, a, per, K_A, K_P, A0, P0, cells)
+        e2 += ea + ep
+        if mode == 1:
+            tc += lam_c
+            e_line += lam_c * per
+        # pass 2: dA/dp, dP/dp, the corner gradient and its scatter
+        kl = k1 - 1
+        t_prev = tc + lam[kl] if mode == 2 else tc
+        wx_prev = edge[kl, 0]
+        wy_prev = edge[kl, 1]
+        wz_prev = edge[kl, 2]
+        ux_prev = unit[kl, 0]
+        uy_prev = unit[kl, 1]
+        uz_prev = unit[kl, 2]
+        for i in range(k0, k1):
+            ex = edge[i, 0]
+            ey = edge[i, 1]
+            ez = edge[i, 2]
+            wx = wx_prev + ex                            # p_{i+1} - p_{i-1}
+            wy = wy_prev + ey
+            wz = wz_prev + ez
+            gax = 0.5 * (wy * nz - wz * ny) + nsx
+            gay = 0.5 * (wz * nx - wx * nz) + nsy
+            gaz = 0.5 * (wx * ny - wy * nx) + nsz
+            grad_area[i, 0] = gax
+            grad_area[i, 1] = gay
+            grad_area[i, 2] = gaz
+            ux = unit[i, 0]
+            uy = unit[i, 1]
+            uz = unit[i, 2]
+            grad_perimeter[i, 0] = ux_prev - ux
+            grad_perimeter[i, 1] = uy_prev - uy
+            grad_perimeter[i, 2] = uz_prev - uz
+            if mode == 2:
+                li = lam[i]
+                e_line += li * length[i]
+                t = tc + li
+                gx = (ux_prev * t_prev - ux * t) + gax * sa
+                gy = (uy_prev * t_prev - uy * t) + gay * sa
+                gz = (uz_prev * t_prev - uz * t) + gaz * sa
+                t_prev = t
+            else:
+                gx = (ux_prev - ux) * tc + gax * sa
+                gy = (uy_prev - uy) * tc + gay * sa
+                gz = (uz_prev - uz) * tc + gaz * sa
+            corner_gradient[i, 0] = gx
+            corner_gradient[i, 1] = gy
+            corner_gradient[i, 2] = gz
+            v = cv[i]
+            gradient[v, 0] += gx
+            gradient[v, 1] += gy
+            gradient[v, 2] += gz
+            wx_prev = ex
+            wy_prev = ey
+            wz_prev = ez
+            ux_prev = ux
+            uy_prev = uy
+            uz_prev = uz
+    return 0.5 * e2 + e_line
+
+
+def edge_lengths(r, a, b, offsets, has_offsets, out):
+    """Straight-line lengths ``|r_b - r_a + o|`` of edges given by their end vertices.
+
+    Parameters
+    ----------
+    r : ndarray of shape (V, dim)
+        Vertex positions.
+    a, b : ndarray of int, shape (E,)
+        End vertices.
+    offsets : ndarray of shape (E, dim)
+        Offset of the second end's corner from the first's (image shifts; read only when
+        ``has_offsets``).
+    has_offsets : bool
+    out : ndarray of shape (E,)
+        Written and returned.
+
+    Returns
+    -------
+    ndarray of shape (E,)
+        Chords on the sphere, lengths through the image shift in a periodic box (what
+        ``VertexModel.t1_edge_lengths`` computes).
+    """
+    dim = r.shape[1]
+    for e in range(len(a)):
+        s = 0.0
+        for d in range(dim):
+            x = r[b[e], d] - r[a[e], d]
+            if has_offsets:
+                x += offsets[e, d]
+            s += x * x
+        out[e] = math.sqrt(s)
+    return out
+
+
+def _array(ndim: int, dtype=types.float64, readonly: bool = False):
+    return types.Array(dtype, ndim, "C", readonly=readonly)
+
+
+_IN1, _IN2, _IDX = _array(1, readonly=True), _array(2, readonly=True), \
+    _array(1, types.intp, readonly=True)
+_OUT1, _OUT2, _OUT3 = _array(1), _array(2), _array(3)
+
+#: The one signature each kernel is compiled for.
+SIGNATURES = {
+    "planar_energy_gradient": types.float64(
+        _IN2, _IDX, _IN2, types.boolean, _IDX, _IN1, _IN1, _IN1, _IN1, _IN1, types.float64,
+        types.int64, _OUT3, _OUT1, _OUT2, _OUT2),
+    "sphere_energy_gradient": types.float64(
+        _IN2, _IDX, _IDX, _IN1, _IN1, _IN1, _IN1, _IN1, types.float64, types.int64, _OUT3,
+        _OUT1, _OUT2, _OUT3, _OUT2),
+    "edge_lengths": _OUT1(_IN2, _IDX, _IDX, _IN2, types.boolean, _OUT1),
+}
+
+
+@functools.cache
+def compiled(name: str):
+    """The numba-compiled kernel ``name`` (one of :data:`SIGNATURES`), compiled on the first
+    request in this process, or loaded from the on-disk cache when an earlier process compiled
+    the same source."""
+    return njit(SIGNATURES[name], cache=True, nogil=True, boundscheck=False)(globals()[name])

@@ -1,0 +1,213 @@
+"""The compiled (numba) kernels against the numpy reference path of
+:meth:`vertexpulse.physics.VertexEnergy.evaluate`: every geometry array, the energy and the
+gradient to 1e-12 relative, the gradient against central finite differences, the Hessian from a
+compiled state, the selection (argument, environment variable, recorded fallback) and one
+integration that agrees with the numpy path within the solver's tolerance."""
+
+from __future__ import annotations
+
+import pickle
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from vertexpulse import Protocol, SolverOptions, Tissue, VertexEnergy, VertexModel, integrate
+from vertexpulse.physics import KERNELS_ENV
+from vertexpulse.space import Plane
+from vertexpulse.tissue import builders, spherical_cap_tissue
+
+pytest.importorskip("numba")
+
+#: relative agreement of the compiled path with numpy (round-off of a different sum order)
+REL = 1e-12
+PLANAR_FIELDS = ("edge", "length", "unit", "area", "perimeter", "grad_area", "grad_perimeter")
+SPHERE_FIELDS = PLANAR_FIELDS + ("normal", "centroid", "vector_area")
+
+
+def short_edge_tissue() -> Tissue:
+    """The 48-cell noisy periodic tissue with one edge shrunk to 1e-4 (about to T1)."""
+    t = builders.regular_tissue(6, 8, seed=1)
+    topo = t.topology
+    off = t.corner_offsets
+    r = np.array(t.vertices)
+    k = 0
+    kn = topo.corner_next[k]
+    va, vb = topo.corner_vertex[k], topo.corner_vertex[kn]
+    pa, pb = r[va] + off[k], r[vb] + off[kn]
+    mid = 0.5 * (pa + pb)
+    d = 0.5e-4 * (pb - pa) / np.linalg.norm(pb - pa)
+    r[va] = mid - d - off[k]
+    r[vb] = mid + d - off[kn]
+    return t.with_vertices(r)
+
+
+TISSUES = {
+    "hex48": lambda: builders.regular_tissue(6, 8, seed=1),
+    "hex494": lambda: builders.regular_tissue(19, 26, seed=1),
+    "voronoi": lambda: builders.voronoi_tissue(48, seed=1),
+    "border": lambda: builders.flower(0.05, 5),           # open plane: lambda per corner
+    "short-edge": short_edge_tissue,
+    "sphere-cap": lambda: spherical_cap_tissue(40, seed=2),
+}
+
+
+@pytest.fixture(scope="module", params=list(TISSUES))
+def case(request):
+    return request.param, TISSUES[request.param]()
+
+
+def references(tissue):
+    """A0, P0 = 0.9 x the areas, 1.1 x the perimeters (every force term non-zero)."""
+    g = tissue.space.geometry(tissue.corner_positions(), tissue.topology)
+    return 0.9 * g.area, 1.1 * g.perimeter
+
+
+def energies(tissue, moduli: str, J: float = 0.3):
+    """The same energy on both paths; moduli ``"scalar"`` or ``"per-cell"``."""
+    if moduli == "scalar":
+        kw = dict(K_A=1.0, K_P=0.5, J=J)
+    else:
+        rng = np.random.default_rng(7)
+        C = tissue.n_cells
+        kw = dict(K_A=rng.uniform(0.5, 2.0, C), K_P=rng.uniform(0.1, 1.0, C), J=J)
+    return VertexEnergy(tissue, kernels="numpy", **kw), VertexEnergy(tissue, kernels="numba",
+                                                                       **kw)
+
+
+def max_rel(a, b) -> float:
+    """``max |a - b| / max |b|`` (0 when both vanish)."""
+    a, b = np.asarray(a), np.asarray(b)
+    scale = np.abs(b).max()
+    return float(np.abs(a - b).max() / scale) if scale > 0 else float(np.abs(a).max())
+
+
+def perturbed(tissue, seed=3, size=0.01):
+    rng = np.random.default_rng(seed)
+    return tissue.vertices + size * rng.standard_normal(tissue.vertices.shape)
+
+
+@pytest.mark.parametrize("J", [0.0, 0.3])
+@pytest.mark.parametrize("moduli", ["scalar", "per-cell"])
+def test_compiled_state_equals_numpy(case, moduli, J):
+    name, t = case
+    ref, nb = energies(t, moduli, J)
+    assert (ref.kernels, nb.kernels, nb.kernels_note) == ("numpy", "numba", None)
+    A0, P0 = references(t)
+    r = t.vertices if name == "short-edge" else perturbed(t)
+    s0, s1 = ref.evaluate(r, A0, P0), nb.evaluate(r, A0, P0)
+    fields = SPHERE_FIELDS if t.space.dim == 3 else PLANAR_FIELDS
+    for f in fields:
+        a, b = getattr(s1.geometry, f), getattr(s0.geometry, f)
+        assert a.shape == b.shape and a.dtype == b.dtype, f
+        assert max_rel(a, b) <= REL, (f, max_rel(a, b))
+    assert type(s1.geometry) is type(s0.geometry)
+    for f in ("gradient", "corner_gradient", "area_residual", "perimeter_residual"):
+        assert max_rel(getattr(s1, f), getattr(s0, f)) <= REL, f
+    assert abs(s1.energy - s0.energy) <= REL * abs(s0.energy)
+    if name == "short-edge":
+        assert s1.geometry.length.min() == pytest.approx(1e-4, rel=1e-6)
+    # the Hessian from a compiled state is the Hessian
+    assert max_rel(ref.hessian_values(s1), ref.hessian_values(s0)) <= REL
+    # fresh arrays: a later call does not overwrite a kept state
+    g = s1.gradient.copy()
+    nb.evaluate(r + 0.01, A0, P0)
+    assert np.array_equal(s1.gradient, g)
+
+
+def test_line_tension_per_corner_on_border():
+    """On an open patch border edges carry J, inner edges J / 2 (each edge counts once)."""
+    t = builders.flower(0.05, 5)
+    ref, nb = energies(t, "per-cell", 0.3)
+    lam = nb.line_tension
+    assert set(np.round(lam, 12)) == {0.15, 0.3}
+    A0, P0 = references(t)
+    r = perturbed(t)
+    assert max_rel(nb.gradient(r, A0, P0), ref.gradient(r, A0, P0)) <= REL
+
+
+@pytest.mark.parametrize("name", ["hex48", "border", "sphere-cap"])
+def test_compiled_gradient_against_finite_differences(name):
+    t = TISSUES[name]()
+    _, nb = energies(t, "per-cell")
+    A0, P0 = references(t)
+    r = perturbed(t)
+    g = nb.gradient(r, A0, P0)
+    x, h = r.ravel(), 1e-6
+
+    def energy(dx):
+        return nb.energy((x + dx).reshape(r.shape), A0, P0)
+
+    fd = np.array([(energy(h * e) - energy(-h * e)) / (2 * h) for e in np.eye(x.size)])
+    assert max_rel(g.ravel(), fd) < 1e-7
+
+
+def test_selection_by_environment(monkeypatch):
+    t = builders.flower()
+    monkeypatch.delenv(KERNELS_ENV, raising=False)
+    assert VertexEnergy(t).kernels == "numpy"
+    monkeypatch.setenv(KERNELS_ENV, "")
+    assert VertexEnergy(t).kernels == "numpy"
+    monkeypatch.setenv(KERNELS_ENV, "numba")
+    en = VertexEnergy(t)
+    assert (en.kernels, en.kernels_requested) == ("numba", "numba")
+    assert VertexEnergy(t, kernels="numpy").kernels == "numpy"      # the argument wins
+    monkeypatch.setenv(KERNELS_ENV, "fortran")
+    with pytest.raises(ValueError, match=r"VERTEXPULSE_KERNELS = 'fortran'.*'numpy', 'numba'"):
+        VertexEnergy(t)
+    with pytest.raises(ValueError, match=r"kernels = 'Numba'"):
+        VertexEnergy(t, kernels="Numba")
+
+
+@dataclass(frozen=True)
+class _OtherPlane(Plane):
+    """A space without a compiled kernel (its geometry could differ from the plane's)."""
+
+
+def test_space_without_kernel_is_recorded():
+    t0 = builders.flower(0.05, 5)
+    t = Tissue(t0.topology, t0.vertices, _OtherPlane())
+    en = VertexEnergy(t, 1.0, 0.5, 0.3, kernels="numba")
+    assert (en.kernels, en.kernels_requested) == ("numpy", "numba")
+    assert "no numba kernel for _OtherPlane" in en.kernels_note
+    A0, P0 = references(t)
+    ref = VertexEnergy(t0, 1.0, 0.5, 0.3, kernels="numpy")
+    assert np.array_equal(en.gradient(t.vertices, A0, P0), ref.gradient(t.vertices, A0, P0))
+
+
+def test_compiled_energy_pickles():
+    t = builders.regular_tissue(6, 8, seed=1)
+    _, nb = energies(t, "scalar")
+    back = pickle.loads(pickle.dumps(nb))
+    assert back.kernels == "numba"
+    A0, P0 = references(t)
+    assert np.array_equal(back.gradient(t.vertices, A0, P0), nb.gradient(t.vertices, A0, P0))
+
+
+def test_bad_positions_are_refused():
+    t = builders.flower()
+    _, nb = energies(t, "scalar")
+    A0, P0 = references(t)
+    with pytest.raises(ValueError, match="expected vertex positions"):
+        nb.evaluate(t.vertices[:-1], A0, P0)
+
+
+def test_dynamics_agree_within_solver_tolerance():
+    """The default solver (CVODE, rtol = atol = 1e-6) on a 48-cell tissue with a perimeter step
+    and plasticity: the compiled path's trajectory is the numpy path's within the solver's
+    tolerance (error / (atol + rtol |y|) <= 1 at every output); they differ by round-off only,
+    which the adaptive steps may amplify, but never to the size of the tolerance."""
+    t = builders.regular_tissue(6, 8, seed=3)
+    protocol = Protocol(t_final=2.0, t_relax=1.0, target_cells=(20,), alpha_P=0.5, nu_P=0.5)
+    opt = SolverOptions()
+    times = np.linspace(0.0, 2.0, 9)
+    runs = {}
+    for k in ("numpy", "numba"):
+        model = VertexModel(t, VertexEnergy(t, 1.0, 0.5, 0.1, kernels=k), protocol)
+        tr = integrate(model, opt, times)
+        assert tr.success, tr.message
+        runs[k] = np.asarray(tr.states)
+    ref = runs["numpy"]
+    err = np.abs(runs["numba"] - ref) / (opt.atol + opt.rtol * np.abs(ref))
+    assert err.max() <= 1.0, err.max()
+    assert np.abs(ref[-1] - ref[0]).max() > 1e-2          # the tissue did move
