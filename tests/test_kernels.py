@@ -17,7 +17,7 @@ from vertexpulse.physics import KERNELS_ENV
 from vertexpulse.space import Plane
 from vertexpulse.tissue import builders, spherical_cap_tissue
 
-pytest.importorskip("numba")
+kernels = pytest.importorskip("vertexpulse.physics.kernels")
 
 #: relative agreement of the compiled path with numpy (round-off of a different sum order)
 REL = 1e-12
@@ -211,3 +211,57 @@ def test_dynamics_agree_within_solver_tolerance():
     err = np.abs(runs["numba"] - ref) / (opt.atol + opt.rtol * np.abs(ref))
     assert err.max() <= 1.0, err.max()
     assert np.abs(ref[-1] - ref[0]).max() > 1e-2          # the tissue did move
+
+
+@pytest.mark.parametrize("name", ["hex48", "border", "voronoi"])
+def test_hessian_vector_product_equals_the_hessian(name):
+    """:func:`planar_hessian_vector` is ``H v`` of the assembled exact Hessian, and with the
+    shifts of an evolving ``A0`` it is minus the positions block of ``VertexModel.jtimes``."""
+    t = TISSUES[name]()
+    ref, nb = energies(t, "per-cell")
+    A0, P0 = references(t)
+    r = perturbed(t)
+    st = nb.evaluate(r, A0, P0)
+    g = st.geometry
+    rng = np.random.default_rng(11)
+    v = rng.standard_normal(r.shape)
+    V, C = t.n_vertices, t.n_cells
+    out, dA, dP = np.empty((V, 2)), np.empty(C), np.empty(C)
+    topo = t.topology
+    cv = np.ascontiguousarray(topo.corner_vertex, dtype=np.intp)
+    offsets = np.ascontiguousarray(topo.cell_offsets, dtype=np.intp)
+    hv = kernels.compiled("planar_hessian_vector")
+
+    def product(shift_A):
+        return hv(v, cv, offsets, nb.K_A, nb.K_P, nb.line_tension, st.area_residual,
+                  st.perimeter_residual, g.unit, g.length, g.grad_area, g.grad_perimeter,
+                  shift_A, np.zeros(C), out, dA, dP)
+
+    H = ref.hessian(r, A0, P0)
+    assert max_rel(product(np.zeros(C)), (H @ v.ravel()).reshape(V, 2)) <= REL
+    assert max_rel(dA, np.add.reduceat(np.einsum("ka,ka->k", g.grad_area, v[cv]),
+                                       offsets[:-1])) <= REL
+    # the model's exact product, A0 a state (nu_A = 1): rdot block = -(H v - K_A g_A vA0)
+    model = VertexModel(t, ref, Protocol(t_final=1.0, nu_A=1.0), A0_init=A0, P0_init=P0)
+    y = model.layout.pack(r[t.free], A0, P0)
+    w = rng.standard_normal(model.layout.size)
+    w[model.layout.positions] = v[t.free].ravel()
+    jv = model.jtimes(model.jtimes_setup(0.0, y), w)
+    vA0 = np.ascontiguousarray(w[model.layout.A0])
+    assert max_rel(-product(vA0)[t.free].ravel(), jv[model.layout.positions]) <= REL
+
+
+@pytest.mark.parametrize("name", ["hex48", "border", "sphere-cap"])
+def test_edge_lengths(name):
+    """:func:`edge_lengths` of every corner's edge (vertex to next vertex, through the image
+    shift) is the geometry's edge length."""
+    t = TISSUES[name]()
+    topo = t.topology
+    a = np.ascontiguousarray(topo.corner_vertex, dtype=np.intp)
+    nxt = topo.corner_next
+    b = np.ascontiguousarray(a[nxt])
+    off = np.ascontiguousarray(t.corner_offsets[nxt] - t.corner_offsets)
+    g = t.space.geometry(t.corner_positions(), topo)
+    out = kernels.compiled("edge_lengths")(np.ascontiguousarray(t.vertices), a, b, off,
+                                           bool(off.any()), np.empty(len(a)))
+    assert max_rel(out, g.length) <= REL

@@ -136,6 +136,9 @@ class EnergyState:
 
 def _contiguous_per_cell(x, C: int) -> np.ndarray:
     """``x`` as a contiguous float array of shape (C,) (what the compiled kernels take)."""
+    if type(x) is np.ndarray and x.dtype == np.float64 and x.shape == (C,) \
+            and x.flags.c_contiguous:
+        return x
     x = np.asarray(x, dtype=float)
     if x.shape == (C,):
         return np.ascontiguousarray(x)
@@ -231,6 +234,7 @@ class VertexEnergy:
         self._nb_has_off = bool(off.any())
         self._nb_off = off if self._nb_has_off else np.zeros((0, self._dim))
         self._nb_cell_offsets = np.ascontiguousarray(topo.cell_offsets, dtype=np.intp)
+        self._nb_sizes = (topo.n_corners, topo.n_cells, topo.n_vertices, self._dim)
 
     def __getstate__(self):
         state = self.__dict__.copy()
@@ -340,13 +344,13 @@ class VertexEnergy:
         (:func:`~vertexpulse.physics.kernels.planar_energy_gradient` or
         :func:`~vertexpulse.physics.kernels.sphere_energy_gradient`): the same arrays, filled in
         one pass over the cells."""
-        topo = self.topology
-        shape = np.shape(r)
-        if shape != (topo.n_vertices, self._dim):
-            raise ValueError(f"expected vertex positions of shape ({topo.n_vertices}, "
-                             f"{self._dim}) for this topology and space, got {shape}")
-        r = np.ascontiguousarray(r, dtype=np.float64)
-        K, C, V, dim = topo.n_corners, topo.n_cells, topo.n_vertices, self._dim
+        K, C, V, dim = self._nb_sizes
+        if not (type(r) is np.ndarray and r.dtype == np.float64 and r.shape == (V, dim)
+                and r.flags.c_contiguous):
+            if np.shape(r) != (V, dim):
+                raise ValueError(f"expected vertex positions of shape ({V}, {dim}) for this "
+                                 f"topology and space, got {np.shape(r)}")
+            r = np.ascontiguousarray(r, dtype=np.float64)
         A0 = _contiguous_per_cell(A0, C)
         P0 = _contiguous_per_cell(P0, C)
         # one block from the pool, carved into every output (views keep it from being reused)

@@ -54,9 +54,11 @@ from __future__ import annotations
 import functools
 import math
 
+import numpy as np
 from numba import njit, types
 
-__all__ = ["compiled", "planar_energy_gradient", "sphere_energy_gradient", "edge_lengths"]
+__all__ = ["compiled", "planar_energy_gradient", "sphere_energy_gradient",
+           "planar_hessian_vector", "edge_lengths"]
 
 #: ``mode`` of the line tension: none, one value for every corner, one per corner
 LAMBDA_NONE, LAMBDA_COMMON, LAMBDA_PER_CORNER = 0, 1, 2
@@ -274,10 +276,11 @@ def sphere_energy_gradient(r, cv, cell_offsets, K_A, K_P, A0, P0, lam, lam_c, mo
             edge[i, 0] = ex
             edge[i, 1] = ey
             edge[i, 2] = ez
+            inv = 1.0 / le
             length[i] = le
-            unit[i, 0] = ex / le
-            unit[i, 1] = ey / le
-            unit[i, 2] = ez / le
+            unit[i, 0] = ex * inv
+            unit[i, 1] = ey * inv
+            unit[i, 2] = ez * inv
             per += le
             # q_i x q_{i+1}, q = p - p_0
             qx = xi - x0
@@ -381,6 +384,101 @@ def sphere_energy_gradient(r, cv, cell_offsets, K_A, K_P, A0, P0, lam, lam_c, mo
     return 0.5 * e2 + e_line
 
 
+def planar_hessian_vector(v, cv, cell_offsets, K_A, K_P, lam, area_residual,
+                          perimeter_residual, unit, length, grad_area, grad_perimeter, shift_A,
+                          shift_P, out, dA, dP):
+    """Exact Hessian-vector product ``H v`` of the planar energy, without the Hessian.
+
+    Parameters
+    ----------
+    v : ndarray of shape (V, 2)
+        A displacement of every vertex; corner ``i`` moves by ``d_i = v_{v(i)}``.
+    cv : ndarray of intp, shape (K,)
+    cell_offsets : ndarray of intp, shape (C + 1,)
+    K_A, K_P : ndarray of shape (C,)
+    lam : ndarray of shape (K,)
+        Line tension per corner.
+    area_residual, perimeter_residual : ndarray of shape (C,)
+        ``A - A0`` and ``P - P0`` at the state (an :class:`~vertexpulse.physics.EnergyState`).
+    unit, grad_area, grad_perimeter : ndarray of shape (K, 2)
+    length : ndarray of shape (K,)
+        The state's geometry.
+    shift_A, shift_P : ndarray of shape (C,)
+        Subtracted from ``dA_c``, ``dP_c`` in the rank-one terms (the model's directions of
+        ``A0`` and ``P0`` when they are states; zeros for ``H v`` itself).
+    out : ndarray of shape (V, 2)
+        Written: ``H v`` (with the shifts: module Notes).
+    dA, dP : ndarray of shape (C,)
+        Written: ``dA_c = sum_i g_A,i . d_i`` and ``dP_c = sum_i g_P,i . d_i``.
+
+    Returns
+    -------
+    ndarray of shape (V, 2)
+        ``out``.
+
+    Notes
+    -----
+    The derivative of the gradient (paper Eq. 1, module docstring) along ``d``, per corner:
+
+    .. math::
+
+        (H d)_i = K_A g_{A,i} (dA_c - s_{A,c}) + K_P g_{P,i} (dP_c - s_{P,c})
+            + \\frac{K_A (A - A_0)}{2} R(d_{i+1} - d_{i-1})
+            + M_i (d_i - d_{i+1}) + M_{i-1} (d_i - d_{i-1}),
+
+    with ``M_i = t_i (I - u_i u_i^T) / l_i``, ``t_i = K_P (P - P_0) + lambda_i`` and
+    ``R(x, y) = (y, -x)``, summed onto the vertices (what ``VertexModel.jtimes`` computes with
+    numpy, and ``H`` of :meth:`~vertexpulse.physics.VertexEnergy.hessian` times ``v``).
+    """
+    out[:] = 0.0
+    C = len(cell_offsets) - 1
+    kmax = 0
+    for c in range(C):
+        kmax = max(kmax, cell_offsets[c + 1] - cell_offsets[c])
+    d = np.empty((kmax, 2))
+    md = np.empty((kmax, 2))
+    for c in range(C):
+        k0, k1 = cell_offsets[c], cell_offsets[c + 1]
+        k = k1 - k0
+        sa = 0.0
+        sp = 0.0
+        for a in range(k):
+            i = k0 + a
+            vi = cv[i]
+            dx, dy = v[vi, 0], v[vi, 1]
+            d[a, 0], d[a, 1] = dx, dy
+            sa += grad_area[i, 0] * dx + grad_area[i, 1] * dy
+            sp += grad_perimeter[i, 0] * dx + grad_perimeter[i, 1] * dy
+        dA[c], dP[c] = sa, sp
+        ca = K_A[c] * (sa - shift_A[c])
+        cp = K_P[c] * (sp - shift_P[c])
+        h = 0.5 * K_A[c] * area_residual[c]
+        tc = K_P[c] * perimeter_residual[c]
+        # M_i (d_i - d_{i+1}) of every corner
+        for a in range(k):
+            i = k0 + a
+            b = a + 1 if a + 1 < k else 0
+            ddx = d[a, 0] - d[b, 0]
+            ddy = d[a, 1] - d[b, 1]
+            ux, uy = unit[i, 0], unit[i, 1]
+            s = (tc + lam[i]) / length[i]
+            ud = ux * ddx + uy * ddy
+            md[a, 0] = s * (ddx - ux * ud)
+            md[a, 1] = s * (ddy - uy * ud)
+        for a in range(k):
+            i = k0 + a
+            b = a + 1 if a + 1 < k else 0
+            p = a - 1 if a > 0 else k - 1
+            wx = d[b, 0] - d[p, 0]
+            wy = d[b, 1] - d[p, 1]
+            hx = ca * grad_area[i, 0] + cp * grad_perimeter[i, 0] + h * wy + md[a, 0] - md[p, 0]
+            hy = ca * grad_area[i, 1] + cp * grad_perimeter[i, 1] - h * wx + md[a, 1] - md[p, 1]
+            vi = cv[i]
+            out[vi, 0] += hx
+            out[vi, 1] += hy
+    return out
+
+
 def edge_lengths(r, a, b, offsets, has_offsets, out):
     """Straight-line lengths ``|r_b - r_a + o|`` of edges given by their end vertices.
 
@@ -431,6 +529,9 @@ SIGNATURES = {
     "sphere_energy_gradient": types.float64(
         _IN2, _IDX, _IDX, _IN1, _IN1, _IN1, _IN1, _IN1, types.float64, types.int64, _OUT3,
         _OUT1, _OUT2, _OUT3, _OUT2),
+    "planar_hessian_vector": _OUT2(
+        _IN2, _IDX, _IDX, _IN1, _IN1, _IN1, _IN1, _IN1, _IN2, _IN1, _IN2, _IN2, _IN1, _IN1, _OUT2,
+        _OUT1, _OUT1),
     "edge_lengths": _OUT1(_IN2, _IDX, _IDX, _IN2, types.boolean, _OUT1),
 }
 
