@@ -248,6 +248,7 @@ def test_per_pulse_amplitude_is_recovered(one_pulse):
     assert prof[0] > 10 * prof[1] and prof[2] > 10 * prof[1]
 
 
+@pytest.mark.slow   # ~7 s; quick equivalent: test_per_pulse_amplitude_is_recovered
 def test_per_pulse_fit_of_all_pulse_parameters_improves_the_cost(one_pulse):
     cell = int(one_pulse.pulses["perimeter"]["cell"][0])
     names = ("amplitude", "t0", "duration", "fraction")

@@ -207,6 +207,7 @@ def test_linear_answer_matches_small_alpha_dynamics(irregular):
             assert 0.05 < ratio < 0.2, (q, k, ratio)
 
 
+@pytest.mark.slow   # ~18 s; quick equivalents: the dynamics/finite-difference tests of this file
 def test_quick_study_writes_the_dataset(tmp_path):
     """The CI variant of the study: dataset dims, flags at j = 0, the small-alpha check, plots."""
     env = dict(os.environ)

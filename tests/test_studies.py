@@ -50,6 +50,7 @@ def pj_quick(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow   # ~28 s with the shared pj_quick sweep; the sweep engine is tested quickly in test_sweep.py
 def test_nonlinear_quick(pj_quick, tmp_path):
     maps = pj_quick / "sweep" / "maps.nc"
     _run("nonlinear/plot.py", maps, "--out", tmp_path)
@@ -64,6 +65,7 @@ def test_nonlinear_quick(pj_quick, tmp_path):
     assert (tmp_path / "nonlinear_voronoi.png").stat().st_size > 0
 
 
+@pytest.mark.slow   # shares the ~21 s pj_quick sweep; the sweep engine is tested quickly in test_sweep.py
 def test_plasticity_quick(pj_quick, tmp_path):
     _run("plasticity/plot.py", "--maps", pj_quick / "sweep" / "maps.nc", "--evolution",
          pj_quick / "evolution.nc", "--out", tmp_path)
