@@ -6,13 +6,15 @@ integration that agrees with the numpy path within the solver's tolerance."""
 
 from __future__ import annotations
 
+import functools
 import pickle
 from dataclasses import dataclass
 
 import numpy as np
 import pytest
 
-from vertexpulse import Protocol, SolverOptions, Tissue, VertexEnergy, VertexModel, integrate
+from vertexpulse import (Protocol, Pulse, SolverOptions, Tissue, VertexEnergy, VertexModel,
+                         integrate)
 from vertexpulse.physics import KERNELS_ENV
 from vertexpulse.space import Plane
 from vertexpulse.tissue import builders, spherical_cap_tissue
@@ -52,9 +54,15 @@ TISSUES = {
 }
 
 
+@functools.cache
+def tissue(name: str) -> Tissue:
+    """The tissue ``name`` of :data:`TISSUES`, built once (tissues are immutable)."""
+    return TISSUES[name]()
+
+
 @pytest.fixture(scope="module", params=list(TISSUES))
 def case(request):
-    return request.param, TISSUES[request.param]()
+    return request.param, tissue(request.param)
 
 
 def references(tissue):
@@ -128,7 +136,7 @@ def test_line_tension_per_corner_on_border():
 
 @pytest.mark.parametrize("name", ["hex48", "border", "sphere-cap"])
 def test_compiled_gradient_against_finite_differences(name):
-    t = TISSUES[name]()
+    t = tissue(name)
     _, nb = energies(t, "per-cell")
     A0, P0 = references(t)
     r = perturbed(t)
@@ -192,32 +200,53 @@ def test_bad_positions_are_refused():
         nb.evaluate(t.vertices[:-1], A0, P0)
 
 
-def test_dynamics_agree_within_solver_tolerance():
-    """The default solver (CVODE, rtol = atol = 1e-6) on a 48-cell tissue with a perimeter step
-    and plasticity: the compiled path's trajectory is the numpy path's within the solver's
-    tolerance (error / (atol + rtol |y|) <= 1 at every output); they differ by round-off only,
-    which the adaptive steps may amplify, but never to the size of the tolerance."""
-    t = builders.regular_tissue(6, 8, seed=3)
-    protocol = Protocol(t_final=2.0, t_relax=1.0, target_cells=(20,), alpha_P=0.5, nu_P=0.5)
-    opt = SolverOptions()
-    times = np.linspace(0.0, 2.0, 9)
+def _runs_agree(tissue, energy_kw, protocol, opt, times):
+    """Integrate with both kernels; the largest difference in units of the solver's tolerance,
+    ``|y_numba - y_numpy| / (atol + rtol |y_numpy|)``, and how far the state moved."""
     runs = {}
     for k in ("numpy", "numba"):
-        model = VertexModel(t, VertexEnergy(t, 1.0, 0.5, 0.1, kernels=k), protocol)
+        model = VertexModel(tissue, VertexEnergy(tissue, kernels=k, **energy_kw), protocol)
+        assert model.energy.kernels == k
         tr = integrate(model, opt, times)
         assert tr.success, tr.message
         runs[k] = np.asarray(tr.states)
     ref = runs["numpy"]
     err = np.abs(runs["numba"] - ref) / (opt.atol + opt.rtol * np.abs(ref))
-    assert err.max() <= 1.0, err.max()
-    assert np.abs(ref[-1] - ref[0]).max() > 1e-2          # the tissue did move
+    return err.max(), np.abs(ref[-1] - ref[0]).max()
+
+
+def test_dynamics_agree_within_solver_tolerance():
+    """The default solver (rtol = atol = 1e-6) on a 48-cell periodic tissue with a perimeter
+    step and plasticity: the compiled path's trajectory is the numpy path's within the solver's
+    tolerance (error / (atol + rtol |y|) <= 1 at every output; measured: 2e-9). The two differ
+    by round-off only, which the adaptive steps may amplify, never to the tolerance's size."""
+    err, moved = _runs_agree(
+        builders.regular_tissue(6, 8, seed=3), dict(K_A=1.0, K_P=0.5, J=0.1),
+        Protocol(t_final=2.0, t_relax=1.0, target_cells=(20,), alpha_P=0.5, nu_P=0.5),
+        SolverOptions(), np.linspace(0.0, 2.0, 9))
+    assert err <= 1.0, err
+    assert moved > 1e-2                                    # the tissue did move
+
+
+def test_sphere_dynamics_agree_within_solver_tolerance():
+    """IDA (the replay's solver, rtol = atol = 1e-6) on a spherical cap with pulses and
+    plasticity (A0, P0 states; border vertices fixed): numba and numpy agree within the
+    solver's tolerance, as on the plane (measured: 3e-9)."""
+    protocol = Protocol(t_final=1.0, nu_A=0.5, m_A=0.05,
+                        pulses=(Pulse(3, "P", 0.1, 0.8, 0.5), Pulse(10, "A", 0.2, 0.6, 0.5)))
+    err, moved = _runs_agree(
+        spherical_cap_tissue(60, radius=3.0, cap_angle=0.9, seed=1),
+        dict(K_A=1.0, K_P=0.7, J=0.2), protocol,
+        SolverOptions(method="ida", linear_solver="sparse"), np.linspace(0.0, 1.0, 6))
+    assert err <= 1.0, err
+    assert moved > 1e-3
 
 
 @pytest.mark.parametrize("name", ["hex48", "border", "voronoi"])
 def test_hessian_vector_product_equals_the_hessian(name):
     """:func:`planar_hessian_vector` is ``H v`` of the assembled exact Hessian, and with the
     shifts of an evolving ``A0`` it is minus the positions block of ``VertexModel.jtimes``."""
-    t = TISSUES[name]()
+    t = tissue(name)
     ref, nb = energies(t, "per-cell")
     A0, P0 = references(t)
     r = perturbed(t)
@@ -255,7 +284,7 @@ def test_hessian_vector_product_equals_the_hessian(name):
 def test_edge_lengths(name):
     """:func:`edge_lengths` of every corner's edge (vertex to next vertex, through the image
     shift) is the geometry's edge length."""
-    t = TISSUES[name]()
+    t = tissue(name)
     topo = t.topology
     a = np.ascontiguousarray(topo.corner_vertex, dtype=np.intp)
     nxt = topo.corner_next
