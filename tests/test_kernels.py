@@ -183,6 +183,22 @@ def test_space_without_kernel_is_recorded():
     assert np.array_equal(en.gradient(t.vertices, A0, P0), ref.gradient(t.vertices, A0, P0))
 
 
+def test_replaced_line_tension_is_followed():
+    """A line tension assigned after construction (a new array, as ``tests/test_sphere.py``
+    does, or a list) is what both paths use."""
+    t = tissue("sphere-cap")
+    ref, nb = energies(t, "scalar", J=0.0)
+    A0, P0 = references(t)
+    r = perturbed(t)
+    K = t.topology.n_corners
+    for lam in (np.full(K, 0.2), list(np.linspace(0.1, 0.3, K))):
+        ref.line_tension = np.asarray(lam, dtype=float)
+        nb.line_tension = lam
+        s0, s1 = ref.evaluate(r, A0, P0), nb.evaluate(r, A0, P0)
+        assert max_rel(s1.gradient, s0.gradient) <= REL
+        assert abs(s1.energy - s0.energy) <= REL * abs(s0.energy)
+
+
 def test_compiled_energy_pickles():
     t = builders.regular_tissue(6, 8, seed=1)
     _, nb = energies(t, "scalar")

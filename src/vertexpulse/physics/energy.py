@@ -364,15 +364,18 @@ class VertexEnergy:
         has_j, lam_c = self._line_tension_kind()
         mode = 0 if not has_j else (1 if lam_c is not None else 2)
         lam_c = 0.0 if lam_c is None else lam_c
+        lam = self.line_tension                     # (may have been replaced: any array-like)
+        if not (type(lam) is np.ndarray and lam.dtype == np.float64 and lam.flags.c_contiguous):
+            lam = np.ascontiguousarray(np.broadcast_to(np.asarray(lam, dtype=float), (K,)))
         if dim == 2:
             e = self._kernel(r, self._cv, self._nb_off, self._nb_has_off, self._nb_cell_offsets,
-                             self.K_A, self.K_P, A0, P0, self.line_tension, lam_c, mode, vec,
-                             length, cells, grad)
+                             self.K_A, self.K_P, A0, P0, lam, lam_c, mode, vec, length, cells,
+                             grad)
             g = PolygonGeometry(vec[0], length, vec[1], cells[0], cells[1], vec[2], vec[3])
         else:
             cell_vec = block[o + 4 * C:o + 4 * C + n_cv].reshape(3, C, dim)
-            e = self._kernel(r, self._cv, self._nb_cell_offsets, self.K_A, self.K_P, A0, P0,
-                             self.line_tension, lam_c, mode, vec, length, cells, cell_vec, grad)
+            e = self._kernel(r, self._cv, self._nb_cell_offsets, self.K_A, self.K_P, A0, P0, lam,
+                             lam_c, mode, vec, length, cells, cell_vec, grad)
             g = SphereGeometry(vec[0], length, vec[1], cells[0], cells[1], vec[2], vec[3],
                                cell_vec[0], cell_vec[1], cell_vec[2])
         return EnergyState(g, float(e), vec[4], grad, cells[2], cells[3])
