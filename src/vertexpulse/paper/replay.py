@@ -47,6 +47,12 @@ from vertexpulse.errors import ReplayError, SolverError, check_choice
 from vertexpulse.io.formats import mesh_dataset
 from vertexpulse.mesh.topology import Topology
 from vertexpulse.model.model import VertexModel
+from vertexpulse.paper.pulse_emulation import (
+    PULSE_HANDLINGS,
+    AuthorsPulseModel,
+    AuthorsPulses,
+    check_pulse_handling,
+)
 from vertexpulse.paper.tracks import (
     PULSE_DTYPE,
     TrackedTissue,
@@ -65,7 +71,8 @@ from vertexpulse.tissue.tissue import Tissue
 
 __all__ = ["ReplayParameters", "Replay", "build_replay", "replay", "PAPER_PARAMETERS",
            "PAPER_FIRST_STAGE", "REPLAY_OPTIONS", "REPLAY_METHODS", "replay_options",
-           "ACTIVITIES", "FREE_MODES", "pulses_from_table", "synthetic_tracks"]
+           "ACTIVITIES", "FREE_MODES", "pulses_from_table", "synthetic_tracks",
+           "PULSE_HANDLINGS", "AUTHORS_CODE_PARAMETERS"]
 
 #: What the pulses of a table drive: the reference perimeter ``P0`` or area ``A0``.
 ACTIVITIES = ("perimeter", "medial")
@@ -114,6 +121,9 @@ class ReplayParameters:
 
 #: The paper's final parameters (data README).
 PAPER_PARAMETERS = ReplayParameters()
+#: The parameters of the authors' published code (``MainFile.py`` of
+#: FernandaPerezV/Annual-Killifish-Interface): the paper's final set but m_A = 0.051 /h.
+AUTHORS_CODE_PARAMETERS = replace(PAPER_PARAMETERS, m_A=0.051)
 #: The paper's first-stage global fit (data README).
 PAPER_FIRST_STAGE = ReplayParameters(K_A_l0sq=5.75, K_P=5.16, nu_A=0.72, nu_P=1.14, m_A=0.05,
                                      m_P=0.01)
@@ -175,6 +185,8 @@ class Replay:
     t_final : float
     only_cell : int or None
     free_mode : {"inner", "passive"}
+    pulse_handling : {"paper", "authors-code"}
+        How the pulses become rates (:func:`build_replay`).
     """
 
     tracked: TrackedTissue
@@ -187,6 +199,7 @@ class Replay:
     t_final: float
     only_cell: int | None = None
     free_mode: str = "inner"
+    pulse_handling: str = "paper"
 
     @property
     def frame_times(self) -> np.ndarray:
@@ -213,7 +226,8 @@ def pulses_from_table(tracked: TrackedTissue, activity: str, pulse_table=None) -
 
 def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = PAPER_PARAMETERS, *,
                  t_final: float = 11.0, only_cell: int | None = None, free: str = "inner",
-                 pulse_table=None, pulses=None) -> Replay:
+                 pulse_table=None, pulses=None, pulse_handling: str = "paper",
+                 authors_dt: float = 0.01) -> Replay:
     """Make the model of a tracked tissue (module docstring).
 
     Parameters
@@ -233,12 +247,28 @@ def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = PAPER_PA
         drive ``P0`` or ``A0`` as ``parameters.activity`` says.
     pulses : sequence of Pulse, optional
         Explicit pulses (tracked cell ids) instead of a table.
+    pulse_handling : {"paper", "authors-code"}
+        "paper" (default): the paper's pulse, ``f(t) = C1 X0(0) s(t)`` inside ``[t0, t0 + dT]``
+        and zero outside (Eqs. 6-7, :func:`~vertexpulse.physics.activity.pulse_shape`).
+        "authors-code": the pulse as the authors' published code applies it (repository
+        FernandaPerezV/Annual-Killifish-Interface, ``classes_and_functions.py``, function
+        ``c_t_nuevo_gral`` and method ``Cell.P_vertex``): sampled on their step grid
+        ``k authors_dt`` from the first frame, ``f = H_k X0(0)`` on step ``k``, the samples from
+        a float ``np.arange`` (an extra sample when ``d_i / dt`` rounds up), and the last sample
+        of the window held for the rest of the run, ``H_inf ~ C1 pi dt d1 / d2**2`` (C1 pi dt /
+        d2 at fraction 1/2); :mod:`vertexpulse.paper.pulse_emulation` gives the formulas. With
+        Euler at ``dt = authors_dt`` the rates are exactly theirs; with
+        :data:`AUTHORS_CODE_PARAMETERS` the replay reproduces the E1/E2 their code prints (killifish
+        study README).
+    authors_dt : float
+        The authors' step [h] that "authors-code" samples on (0.01, as in their ``MainFile.py``).
 
     Raises
     ------
     ReplayError
         ``t_final`` outside the tracked frames, an unknown ``free``, ``only_cell`` unknown or
-        without free vertices, a pulse on an unknown cell.
+        without free vertices, a pulse on an unknown cell, an unknown ``pulse_handling`` (or two
+        pulses of one quantity on one cell with "authors-code").
     """
     t0, t_last = float(tracked.times[0]), float(tracked.times[-1])
     if not t0 < t_final <= t_last + 1e-9:
@@ -248,6 +278,7 @@ def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = PAPER_PA
     if pulses is None:
         pulses = pulses_from_table(tracked, p.activity, pulse_table)
     check_choice("free", free, FREE_MODES, ReplayError)
+    check_pulse_handling(pulse_handling)
     free_mode = free
     free_mask = np.ones(n_v, dtype=bool)
     free_mask[tracked.prescribed] = False
@@ -299,10 +330,18 @@ def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = PAPER_PA
     energy = VertexEnergy(tissue, K_A=p.K_A, K_P=p.K_P, J=p.J)
     # A0 and P0 start at the frame-1 geometry, in the model's own measure (projected fan)
     g0 = sphere_geometry(tracked.positions[0][vertices][topo.corner_vertex], topo)
-    model = VertexModel(tissue, energy, protocol, motion, A0_init=g0.area, P0_init=g0.perimeter,
-                        cell_ids=cells, vertex_ids=vertices)
+    kw = dict(A0_init=g0.area, P0_init=g0.perimeter, cell_ids=cells, vertex_ids=vertices)
+    if pulse_handling == "authors-code":
+        # their frame interval enters the samples' offset through round-off only
+        frame_dt = round(float(np.median(np.diff(tracked.times))), 12)
+        emulated = AuthorsPulses.from_pulses(model_pulses, float(t_final), dt=authors_dt,
+                                             frame_dt=frame_dt, t_origin=t0)
+        model = AuthorsPulseModel(tissue, energy, protocol, motion, authors_pulses=emulated,
+                                  **kw)
+    else:
+        model = VertexModel(tissue, energy, protocol, motion, **kw)
     return Replay(tracked, model, cells, vertices, free, tuple(pulses), p, float(t_final),
-                  None if only_cell is None else int(only_cell), free_mode)
+                  None if only_cell is None else int(only_cell), free_mode, pulse_handling)
 
 
 def _tracked_cycles(rep: Replay, model=None) -> list[np.ndarray]:
@@ -482,6 +521,7 @@ def replay(rep: Replay, options: SolverOptions = REPLAY_OPTIONS, *, progress: bo
                      "E1": e1, "E2": e2, "E_frames": f"{frames[0]}..{frames[-1]}" if frames
                      else "", "t_final_h": rep.t_final, "sphere_radius_um": float(tracked.radius),
                      "only_cell": -1 if rep.only_cell is None else rep.only_cell,
+                     "pulse_handling": rep.pulse_handling,
                      "free_vertices": "only_cell" if rep.only_cell is not None
                      else rep.free_mode})
     for k, v in asdict(rep.parameters).items():
