@@ -384,6 +384,17 @@ def sphere_energy_gradient(r, cv, cell_offsets, K_A, K_P, A0, P0, lam, lam_c, mo
     return 0.5 * e2 + e_line
 
 
+@njit(inline="always", cache=True)
+def _edge_term(a, j, ddx, ddy, tc, lam, unit, length, md):
+    """``md[a] = M_j dd`` with ``M_j = (tc + lambda_j) (I - u_j u_j^T) / l_j`` (corner ``j``'s
+    edge, ``dd = d_j - d_{j+1}``)."""
+    ux, uy = unit[j, 0], unit[j, 1]
+    s = (tc + lam[j]) / length[j]
+    ud = ux * ddx + uy * ddy
+    md[a, 0] = s * (ddx - ux * ud)
+    md[a, 1] = s * (ddy - uy * ud)
+
+
 def planar_hessian_vector(v, cv, cell_offsets, K_A, K_P, lam, area_residual,
                           perimeter_residual, unit, length, grad_area, grad_perimeter, shift_A,
                           shift_P, out, dA, dP):
@@ -440,8 +451,9 @@ def planar_hessian_vector(v, cv, cell_offsets, K_A, K_P, lam, area_residual,
     for c in range(C):
         k0, k1 = cell_offsets[c], cell_offsets[c + 1]
         k = k1 - k0
-        sa = 0.0
-        sp = 0.0
+        tc = K_P[c] * perimeter_residual[c]
+        # the corners' displacements, dA, dP, and M_j (d_j - d_{j+1}) of the corner before
+        sa = sp = 0.0
         for a in range(k):
             i = k0 + a
             vi = cv[i]
@@ -449,26 +461,20 @@ def planar_hessian_vector(v, cv, cell_offsets, K_A, K_P, lam, area_residual,
             d[a, 0], d[a, 1] = dx, dy
             sa += grad_area[i, 0] * dx + grad_area[i, 1] * dy
             sp += grad_perimeter[i, 0] * dx + grad_perimeter[i, 1] * dy
+            if a > 0:
+                _edge_term(a - 1, i - 1, d[a - 1, 0] - dx, d[a - 1, 1] - dy, tc, lam, unit,
+                           length, md)
+        _edge_term(k - 1, k1 - 1, d[k - 1, 0] - d[0, 0], d[k - 1, 1] - d[0, 1], tc, lam, unit,
+                   length, md)
         dA[c], dP[c] = sa, sp
         ca = K_A[c] * (sa - shift_A[c])
         cp = K_P[c] * (sp - shift_P[c])
         h = 0.5 * K_A[c] * area_residual[c]
-        tc = K_P[c] * perimeter_residual[c]
-        # M_i (d_i - d_{i+1}) of every corner
+        # (H d)_i, scattered
+        p = k - 1
         for a in range(k):
             i = k0 + a
             b = a + 1 if a + 1 < k else 0
-            ddx = d[a, 0] - d[b, 0]
-            ddy = d[a, 1] - d[b, 1]
-            ux, uy = unit[i, 0], unit[i, 1]
-            s = (tc + lam[i]) / length[i]
-            ud = ux * ddx + uy * ddy
-            md[a, 0] = s * (ddx - ux * ud)
-            md[a, 1] = s * (ddy - uy * ud)
-        for a in range(k):
-            i = k0 + a
-            b = a + 1 if a + 1 < k else 0
-            p = a - 1 if a > 0 else k - 1
             wx = d[b, 0] - d[p, 0]
             wy = d[b, 1] - d[p, 1]
             hx = ca * grad_area[i, 0] + cp * grad_perimeter[i, 0] + h * wy + md[a, 0] - md[p, 0]
@@ -476,6 +482,7 @@ def planar_hessian_vector(v, cv, cell_offsets, K_A, K_P, lam, area_residual,
             vi = cv[i]
             out[vi, 0] += hx
             out[vi, 1] += hy
+            p = a
     return out
 
 
