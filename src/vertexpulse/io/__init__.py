@@ -1,4 +1,5 @@
-"""File formats: tissue JSON and UGRID netCDF, run datasets, atomic writes."""
+"""File formats: tissue JSON and UGRID netCDF, run datasets, atomic writes; output targets
+checked, locked and cleaned of dead writers' temporary files (:mod:`vertexpulse.io.locks`)."""
 
 from vertexpulse.io.formats import (
     read_tissue_json,
@@ -13,6 +14,15 @@ from vertexpulse.io.formats import (
     read_dataset,
     atomic_path,
 )
+from vertexpulse.io.locks import (
+    OutputError,
+    OutputLockedError,
+    check_output,
+    lock_path,
+    output_lock,
+    stale_temporaries,
+    remove_stale_temporaries,
+)
 
 __all__ = [
     "read_tissue_json",
@@ -26,4 +36,11 @@ __all__ = [
     "write_dataset",
     "read_dataset",
     "atomic_path",
+    "OutputError",
+    "OutputLockedError",
+    "check_output",
+    "lock_path",
+    "output_lock",
+    "stale_temporaries",
+    "remove_stale_temporaries",
 ]
