@@ -51,6 +51,7 @@ import itertools
 import json
 import math
 import os
+import socket
 import sys
 import tomllib
 import traceback
@@ -67,14 +68,14 @@ from vertexpulse.app.runner import run_scene
 from vertexpulse.app.scene import SCHEMA, load_scene, parse_scene, set_keys, to_toml
 from vertexpulse.errors import SceneError
 from vertexpulse.io.formats import atomic_path, read_dataset, write_dataset
+from vertexpulse.io.locks import output_lock
 
 __all__ = ["Point", "expand_grid", "run_points", "run_point", "combine", "open_client",
            "point_path", "point_done", "SceneSweep", "load_sweep", "apply_params", "scene_task",
-           "BASE_FILE", "default_workers", "want_progress"]
+           "BASE_FILE", "default_workers", "want_progress", "check_scheduler"]
 
 #: Variables every point file carries (besides the task's own data).
 POINT_VARIABLES = ("status", "message")
-_TMP_GLOB = ".point-*.nc.*.tmp.nc"  # what io.atomic_path leaves when a writer is killed
 
 
 # ================================================================================================
@@ -258,6 +259,47 @@ def default_workers() -> int:
         return os.cpu_count() or 1
 
 
+#: Seconds :func:`check_scheduler` waits for the scheduler's port to answer.
+SCHEDULER_PROBE_TIMEOUT = 5.0
+
+
+def check_scheduler(address: str, *, where: str = "scheduler",
+                    timeout: float = SCHEDULER_PROBE_TIMEOUT) -> None:
+    """Check that a dask scheduler's address answers, before any work: open (and close) a TCP
+    connection to its host and port.
+
+    A dead address otherwise shows only when the client gives up connecting (the
+    ``distributed.comm.timeouts.connect`` of dask, 30 s by default), after whatever came before.
+    Addresses of other protocols than ``tcp``/``tls`` are left to the client.
+
+    Parameters
+    ----------
+    address : str
+        ``tcp://host:port``, ``host:port`` or ``tcp://host`` (port 8786, dask's default).
+    where : str
+        How the message names the address (the command line passes ``--scheduler``).
+    timeout : float
+        Seconds to wait for the connection.
+
+    Raises
+    ------
+    SceneError
+        ``"<where> <address>: cannot connect (<reason>)"``.
+    """
+    from distributed.comm.addressing import parse_address, parse_host_port
+
+    try:
+        scheme, loc = parse_address(address)
+        if scheme not in ("tcp", "tls"):
+            return
+        host, port = parse_host_port(loc, default_port=8786)
+        with socket.create_connection((host, port), timeout=timeout):
+            pass
+    except (OSError, ValueError, TypeError) as exc:
+        reason = getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
+        raise SceneError(f"{where} {address}: cannot connect ({reason})") from None
+
+
 @contextmanager
 def open_client(n_workers: int = 2, scheduler: str | None = None):
     """A dask client: connected to ``scheduler`` if given, else to a new LocalCluster of
@@ -315,15 +357,21 @@ def run_points(points, task, out_dir, *, client=None, n_workers: int = 2,
     Notes
     -----
     A point whose file exists and opens is skipped, so running again after an interruption
-    resumes where it stopped; temporary files left by a killed writer are removed first.
+    resumes where it stopped. The folder is locked while the points run
+    (:func:`vertexpulse.io.locks.output_lock`: a second sweep into the same folder fails at once
+    with :class:`~vertexpulse.io.locks.OutputLockedError`), and the temporary files left by a
+    killed writer are removed once the lock is held.
     """
-    from distributed import as_completed
-
-    points = list(points)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    for tmp in out_dir.glob(_TMP_GLOB):
-        tmp.unlink(missing_ok=True)
+    with output_lock(out_dir, folder=True, where="sweep output"):
+        return _run_points(list(points), task, out_dir, client, n_workers, scheduler, progress,
+                           retries)
+
+
+def _run_points(points, task, out_dir, client, n_workers, scheduler, progress, retries):
+    from distributed import as_completed
+
     todo = [p for p in points if not point_done(p, out_dir)]
     if progress is None:
         progress = want_progress()

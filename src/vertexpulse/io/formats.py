@@ -54,7 +54,11 @@ MESH_CONVENTIONS = "CF-1.10 UGRID-1.0"
 @contextmanager
 def atomic_path(path):
     """Yield a temporary path next to ``path`` (same suffix, so writers that look at it pick
-    the right format); move it onto ``path`` only on success, delete it on any failure."""
+    the right format); move it onto ``path`` only on success, delete it on any failure.
+
+    The temporary file is ``.NAME.XXXXXXXX.tmp.SUFFIX`` (:func:`tempfile.mkstemp`); a writer
+    killed before the rename leaves it, and :func:`vertexpulse.io.locks.output_lock` removes
+    it on the next write of the same target."""
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.",
                                suffix=f".tmp{path.suffix}")

@@ -31,6 +31,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from contextlib import ExitStack
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -39,8 +40,9 @@ import xarray as xr
 from scipy.optimize import least_squares
 from scipy.stats import norm
 
-from vertexpulse.errors import FitError, check_choice
+from vertexpulse.errors import FitError, check_choice, check_integer, check_number
 from vertexpulse.io.formats import atomic_path
+from vertexpulse.io.locks import check_output, output_lock
 from vertexpulse.paper.replay import (
     FREE_MODES,
     REPLAY_OPTIONS,
@@ -372,7 +374,9 @@ def fit(problem: FitProblem, x0=None, *, client=None, cache=None, diff_step: flo
     client : distributed.Client, optional
         Runs the Jacobian's columns in parallel.
     cache : path, optional
-        ``.npz`` of evaluations; reused on a rerun (resume).
+        ``.npz`` of evaluations; reused on a rerun (resume). Locked while the fit runs
+        (:func:`vertexpulse.io.locks.output_lock`: a second fit on the same cache fails at
+        once), and the temporary files of a killed fit removed then.
     diff_step : float
         Relative forward-difference step ``h_j = diff_step * max(|x_j|, 1e-2)``.
     max_nfev, ftol, xtol
@@ -388,9 +392,23 @@ def fit(problem: FitProblem, x0=None, *, client=None, cache=None, diff_step: flo
     Raises
     ------
     FitError
-        An unknown ``gradient``.
+        An unknown ``gradient``, ``max_nfev < 1``, ``diff_step``, ``ftol`` or ``xtol`` not
+        positive (before any replay).
+    OutputError, OutputLockedError
+        ``cache`` names a directory or a device, or another fit holds its lock.
     """
     check_choice("gradient", gradient, GRADIENTS, FitError)
+    check_integer("max_nfev", max_nfev, "positive", FitError)
+    for name, value in (("diff_step", diff_step), ("ftol", ftol), ("xtol", xtol)):
+        check_number(name, value, "positive", FitError)
+    with ExitStack() as stack:
+        if cache is not None:
+            stack.enter_context(output_lock(check_output(cache, where="cache"), where="cache"))
+        return _fit(problem, x0, client, cache, diff_step, max_nfev, ftol, xtol, progress,
+                    gradient)
+
+
+def _fit(problem, x0, client, cache, diff_step, max_nfev, ftol, xtol, progress, gradient):
     lo, hi = problem.bounds_arrays()
     x0 = problem.x0() if x0 is None else np.asarray(x0, dtype=float)
     x0 = np.clip(x0, lo, hi)
