@@ -190,6 +190,8 @@ class VertexEnergy:
     grow with the tissue. Output arrays are recycled once nothing references them
     (:class:`~vertexpulse.space.polygon.ArrayPool`), so every returned array is still fresh;
     the work buffers and the pool make one object unsafe to evaluate from two threads at once.
+    A pickled energy keeps its kernel selection (the environment of the process that unpickles
+    it is not read again).
     """
 
     #: Cells per block of the Hessian evaluation (a block's values stay in the L2 cache).
@@ -243,6 +245,9 @@ class VertexEnergy:
         return state
 
     def __setstate__(self, state):
+        # (an energy pickled before the kernels existed ran numpy)
+        state = {"kernels": "numpy", "kernels_requested": "numpy", "kernels_note": None,
+                 **state, "_kernel": None}
         self.__dict__.update(state)
         self._work = self._space.geometry_work(self._plan.max_chunk, self._plan.max_chunk_cells)
         self._pool = ArrayPool()
