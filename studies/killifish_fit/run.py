@@ -10,7 +10,7 @@ measured areas/perimeters) go to ``--out`` (default ``studies/killifish_fit/outp
 git-ignored); figures and ``tables.md`` (parameters, E1/E2, costs) are written next to this
 script. Every stage is cached, so a rerun resumes and a finished rerun only redraws.
 
-Stages (all by default, in this order):
+Stages (by default the first nine, in this order):
   ref       the paper's final and first-stage parameters, inner and passive: E1 + E2
   global    4-parameter global fit [K_A l0^2, K_P, nu_A, m_A], inner vertices free, from the
             paper's final values (nu_P = m_P = J = 0)
@@ -21,6 +21,19 @@ Stages (all by default, in this order):
   passive   4-parameter fit with free="passive" (pulsing cells follow the data)
   joint     joint fit of the 4 globals and the 15 C1s, inner, from "combined"
   profile   profile of E1 + E2 in nu_A (others refitted, few iterations)
+With T1 transitions (``replay`` swaps a shrinking edge by default; written to
+``tables_t1.md`` and ``--out``/``results_t1.json``, never into ``tables.md``):
+  t1ref     the paper's final and first-stage sets and our earlier fit, inner, with T1s
+  refit     the 4-parameter global fit with T1s allowed, from the paper's final set and from
+            our earlier fit (``EARLIER_FIT``); distance of the paper's set from each optimum
+  t1cells   per-pulse C1 fits, perimeter and medial, at the better refit's globals, T1s allowed
+            (``only_cell``: the README says which edges can swap; the refused swaps are
+            listed in ``tables_t1.md``)
+
+The stages ``ref`` ... ``profile`` were measured before T1 transitions existed (``tables.md``,
+the README's sections after "With T1 transitions"); ``replay`` and so ``FitProblem`` now make
+T1s by default, so rerunning them gives the numbers *with* T1s under the old labels (and
+rewrites ``tables.md``): the T1 stages above are the ones to run.
 
 Scores: ``E1 + E2 = |r|^2`` of ``FitProblem.residuals`` over frames 1..55 and the 39 inner
 cells; a replay that stops early (edge collapse) holds its last simulated frame for the frames
@@ -45,8 +58,12 @@ DEFAULT_DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / 
 GLOBALS4 = ("K_A_l0sq", "K_P", "nu_A", "m_A")
 GLOBALS6 = ("K_A_l0sq", "K_P", "nu_A", "nu_P", "m_A", "m_P")
 NONNEG_M = {"m_A": (0.0, 1.0), "m_P": (0.0, 1.0)}
+T1_STAGES = ("t1ref", "refit", "t1cells")
 STAGES = ("ref", "global", "cells", "combined", "euler", "global6", "passive", "joint",
-          "profile")
+          "profile") + T1_STAGES
+DEFAULT_STAGES = STAGES[:-len(T1_STAGES)]
+#: Our earlier 4-parameter fit (made without T1s; ``tables.md``, stage ``global``).
+EARLIER_FIT = {"K_A_l0sq": 8.732, "K_P": 15.89, "nu_A": 1.031, "m_A": 0.05569}
 
 
 def stop_time(status, message, t_last):
@@ -66,7 +83,7 @@ def score(problem, x, *, nc_path=None):
     nan_cells = int(np.isnan(np.asarray(ds["area"].values)[:, list(problem.cells)]).sum())
     if nc_path is not None:
         io.write_dataset(ds, nc_path)
-    return {"cost": float(r @ r), "E1_held": float(r[:n] @ r[:n]),
+    return {**t1_summary(ds), "cost": float(r @ r), "E1_held": float(r[:n] @ r[:n]),
             "E2_held": float(r[n:] @ r[n:]), "E1": float(ds.attrs["E1"]),
             "E2": float(ds.attrs["E2"]), "E_frames": ds.attrs["E_frames"],
             "frames_fit": f"{problem.frames[0]}..{problem.frames[-1]}",
@@ -75,11 +92,34 @@ def score(problem, x, *, nc_path=None):
             "wall_s": wall, "nan_sim_values": nan_cells}, ds
 
 
+def t1_summary(ds):
+    """The T1s of a replay dataset (tracked ids): ``n_t1`` and one dict per T1."""
+    n = int(ds.attrs.get("n_t1", 0))
+    t1 = [{"time": float(ds["t1_time"].values[k]),
+           "vertices": [int(v) for v in ds["t1_vertices"].values[k]],
+           "cells": [int(c) for c in ds["t1_cells"].values[k]],
+           "reversal": bool(ds["t1_reversal"].values[k])} for k in range(n)]
+    return {"n_t1": n, "t1": t1}
+
+
+def score_set(tracked, name, base, nc_path, free="inner"):
+    """Replay of the parameter set ``base`` (paper C1s): its score (:func:`score`) with the
+    parameters, printed; and the dataset."""
+    from vertexpulse.paper import FitProblem
+
+    prob = FitProblem(tracked, base, global_names=GLOBALS4, free=free)
+    s, ds = score(prob, prob.x0(), nc_path=nc_path)
+    s["params"] = params_dict(base)
+    describe(name, s)
+    return s, ds
+
+
 def describe(label, s):
     print(f"  {label:34s} E1+E2 {s['cost']:.5g} (E1 {s['E1_held']:.4g}, E2 {s['E2_held']:.4g};"
           f" frames {s['frames_fit']})  replay: {s['status']} t={s['t_stop']:.4g} h "
-          f"E1 {s['E1']:.4g} E2 {s['E2']:.4g} ({s['E_frames']})  {s['wall_s']:.1f} s",
-          flush=True)
+          f"E1 {s['E1']:.4g} E2 {s['E2']:.4g} ({s['E_frames']})  {s['wall_s']:.1f} s; "
+          f"{s.get('n_t1', 0)} T1 "
+          f"{[(round(e['time'], 4), e['vertices']) for e in s.get('t1', [])]}", flush=True)
 
 
 def cell_status(tracked, base, cell, activity, amplitude):
@@ -91,7 +131,34 @@ def cell_status(tracked, base, cell, activity, amplitude):
     traj, ds = prob.simulate(np.array([amplitude]))
     return {"status": traj.status, "t_stop": stop_time(traj.status, traj.message,
                                                         traj.times[-1]),
-            "E_frames": ds.attrs["E_frames"], "message": traj.message}
+            "E_frames": ds.attrs["E_frames"], "message": traj.message, **t1_summary(ds)}
+
+
+def cell_rows(cells, tracked, base, client):
+    """Table rows of ``compare_activities``' result ``cells`` at globals ``base``: per cell the
+    paper's C1 and, per activity, the fit (C1, cost, AIC, BIC, CI) and its replay's status."""
+    from vertexpulse.paper import FitProblem
+
+    jobs = [(r["cell"], a, float(r[a]["x"][0])) for r in cells
+            for a in ("perimeter", "medial") if r[a].get("x")]
+    futs = [client.submit(cell_status, tracked, base, c, a, x, pure=False) for c, a, x in jobs]
+    stat = dict(zip([(c, a) for c, a, _ in jobs], client.gather(futs)))
+    paper_c1 = {p.cell: p.amplitude for p in FitProblem(tracked, base,
+                                                        global_names=GLOBALS4).pulses}
+    rows = []
+    for r in cells:
+        row = {"cell": r["cell"], "best": r["best"], "C1_paper": paper_c1[r["cell"]]}
+        for a in ("perimeter", "medial"):
+            f = r[a]
+            row[a] = {"cost": f.get("cost"), "cost0": f.get("cost0"),
+                      "aic": f.get("aic"), "bic": f.get("bic"),
+                      "C1": (f.get("x") or [np.nan])[0],
+                      "ci": (f.get("table") or [{}])[0].get("ci_low", np.nan),
+                      "ci_high": (f.get("table") or [{}])[0].get("ci_high", np.nan),
+                      "n": f.get("n"), "fit_status": f.get("status"),
+                      **stat.get((r["cell"], a), {})}
+        rows.append(row)
+    return rows
 
 
 def params_dict(p):
@@ -102,13 +169,15 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--data", type=Path, default=DEFAULT_DATA)
     ap.add_argument("--out", type=Path, default=HERE / "output")
-    ap.add_argument("--stages", default=",".join(STAGES),
-                    help=f"comma-separated subset of {','.join(STAGES)}")
+    ap.add_argument("--stages", default=",".join(DEFAULT_STAGES),
+                    help=f"comma-separated subset of {','.join(STAGES)} (default: all but the "
+                         "T1 stages)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--max-nfev", type=int, default=15, help="global fit (4 parameters)")
     ap.add_argument("--max-nfev-extra", type=int, default=8,
                     help="global6 / passive fits")
     ap.add_argument("--max-nfev-joint", type=int, default=4)
+    ap.add_argument("--max-nfev-refit", type=int, default=12, help="refit with T1s")
     args = ap.parse_args(argv)
     if not (args.data / "pos_time_sindrift_esfera.txt").exists():
         sys.exit(f"run.py: killifish data not found in {args.data} (give --data DIR; the data "
@@ -145,11 +214,7 @@ def main(argv=None):
                                      ("paper_first_stage_inner", PAPER_FIRST_STAGE, "inner"),
                                      ("paper_first_stage_passive", PAPER_FIRST_STAGE,
                                       "passive")):
-                prob = FitProblem(tracked, base, global_names=GLOBALS4, free=free)
-                s, ds = score(prob, prob.x0(), nc_path=out / f"{name}.nc")
-                s["params"] = params_dict(base)
-                R["ref"][name] = s
-                describe(name, s)
+                R["ref"][name], ds = score_set(tracked, name, base, out / f"{name}.nc", free)
                 if name == "paper_final_inner":
                     save_replay_figure(ds, HERE / "replay_paper.png")
             save()
@@ -197,27 +262,7 @@ def main(argv=None):
             cells = compare_activities(tracked, fitted, pulse_names=("amplitude",),
                                        client=client, out_dir=out / "cells")
             wall = time.perf_counter() - t0
-            futs = [client.submit(cell_status, tracked, fitted, r["cell"], a,
-                                  float(r[a]["x"][0]), pure=False)
-                    for r in cells for a in ("perimeter", "medial") if r[a].get("x")]
-            keys = [(r["cell"], a) for r in cells for a in ("perimeter", "medial")
-                    if r[a].get("x")]
-            stat = dict(zip(keys, client.gather(futs)))
-            paper_c1 = {p.cell: p.amplitude for p in FitProblem(
-                tracked, fitted, global_names=GLOBALS4).pulses}
-            rows = []
-            for r in cells:
-                row = {"cell": r["cell"], "best": r["best"], "C1_paper": paper_c1[r["cell"]]}
-                for a in ("perimeter", "medial"):
-                    f = r[a]
-                    row[a] = {"cost": f.get("cost"), "cost0": f.get("cost0"),
-                              "aic": f.get("aic"), "bic": f.get("bic"),
-                              "C1": (f.get("x") or [np.nan])[0],
-                              "ci": (f.get("table") or [{}])[0].get("ci_low", np.nan),
-                              "ci_high": (f.get("table") or [{}])[0].get("ci_high", np.nan),
-                              "n": f.get("n"), "fit_status": f.get("status"),
-                              **stat.get((r["cell"], a), {})}
-                rows.append(row)
+            rows = cell_rows(cells, tracked, fitted, client)
             if "cells" in R:             # a rerun reads the fits back: keep the first run's time
                 wall = max(wall, R["cells"]["wall_s"])
             R["cells"] = {"rows": rows, "wall_s": wall}
@@ -299,13 +344,220 @@ def main(argv=None):
             print(f"  {dict(zip(vals, prof))}, at fit {g4.cost:.5g}; {wall:.0f} s", flush=True)
             save()
             plot_profile(R["profile"], HERE / "profile_nu_A.png")
+        if any(s in stages for s in T1_STAGES):
+            t1_stages(args, stages, tracked, client, out)
+    if not any(s in stages for s in DEFAULT_STAGES):
+        return
     R["total_wall_s"] = time.perf_counter() - t_all
     save()
     print(f"done in {R['total_wall_s']:.0f} s; tables: {HERE / 'tables.md'}")
 
 
+# ------------------------------------------------------------------------------ with T1s
+def paper_distance(fit_dict, cov, x_paper):
+    """The paper's set against an optimum: per-parameter ``(x_paper - x_opt) / se`` and the
+    Mahalanobis distance ``sqrt(d^T cov^-1 d)`` (in standard errors of the Jacobian CI; 95 %
+    of a 4-parameter normal lies within 3.08)."""
+    x = np.asarray(fit_dict["x"], float)
+    cov = np.asarray(cov, float)
+    d = np.asarray(x_paper, float) - x
+    se = np.sqrt(np.clip(np.diag(cov), 0, None))
+    try:
+        maha = float(np.sqrt(d @ np.linalg.solve(cov, d)))
+    except np.linalg.LinAlgError:
+        maha = float("nan")
+    return {"z": (d / se).tolist(), "mahalanobis": maha}
+
+
+def t1_stages(args, stages, tracked, client, out):
+    """The stages with T1 transitions allowed (module docstring); results in
+    ``out/results_t1.json`` and ``tables_t1.md``."""
+    from vertexpulse.paper import (PAPER_FIRST_STAGE, PAPER_PARAMETERS, FitProblem,
+                                   compare_activities, fit)
+    from vertexpulse.plot import save_replay_figure
+
+    earlier = replace(PAPER_PARAMETERS, **EARLIER_FIT)
+    path = out / "results_t1.json"
+    R = json.loads(path.read_text()) if path.exists() else {}
+
+    def save(stage=None, t0=None):
+        if stage is not None:     # a rerun from the caches keeps the first run's time
+            R.setdefault("stage_wall_s", {}).setdefault(stage, time.perf_counter() - t0)
+        path.write_text(json.dumps(R, indent=1, default=float))
+        write_tables_t1(R, HERE / "tables_t1.md")
+
+    t_all = time.perf_counter()
+    if "t1ref" in stages:
+        print("[t1ref] the paper's sets and our earlier fit, inner, T1s allowed", flush=True)
+        R["t1ref"] = {}
+        for name, base in (("paper_final", PAPER_PARAMETERS),
+                           ("paper_first_stage", PAPER_FIRST_STAGE),
+                           ("earlier_fit", earlier)):
+            R["t1ref"][name], ds = score_set(tracked, name, base, out / f"t1_{name}.nc")
+            if name == "paper_final":
+                save_replay_figure(ds, HERE / "replay_paper_t1.png")
+        save("t1ref", t_all)
+
+    if "refit" in stages:
+        t_stage = time.perf_counter()
+        R.setdefault("refit", {})
+        drawn = {}
+        for key, base in (("from_paper", PAPER_PARAMETERS), ("from_earlier", earlier)):
+            print(f"[refit] {key}: global fit of {list(GLOBALS4)} with T1s, from "
+                  f"{params_dict(base)} (max_nfev {args.max_nfev_refit})", flush=True)
+            prob = FitProblem(tracked, base, global_names=GLOBALS4, bounds=NONNEG_M)
+            t0 = time.perf_counter()
+            g = fit(prob, client=client, cache=out / f"refit_{key}_cache.npz",
+                    max_nfev=args.max_nfev_refit)
+            wall = time.perf_counter() - t0
+            s, ds = score(prob, g.x, nc_path=out / f"refit_{key}.nc")
+            d = g.to_dict()
+            d.pop("base", None)
+            if g.n_evaluations == 0 and key in R["refit"]:      # all cached: keep the first
+                wall = R["refit"][key]["wall_s"]                  # run's time and count
+                d["n_evaluations"] = R["refit"][key]["fit"]["n_evaluations"]
+            cov = g.covariance()
+            R["refit"][key] = {
+                "fit": d, "wall_s": wall, "score": s, "params": params_dict(g.problem.unpack(
+                    g.x)[0]), "cov": cov.tolist(), "jac_cond": float(np.linalg.cond(g.jac)),
+                "paper_distance": paper_distance(d, cov, [getattr(PAPER_PARAMETERS, n)
+                                                          for n in GLOBALS4]),
+                "earlier_distance": paper_distance(d, cov, [EARLIER_FIT[n] for n in GLOBALS4])}
+            print(f"  E1+E2 {g.cost0:.5g} -> {g.cost:.5g}, {g.n_evaluations} new replays, "
+                  f"{wall:.0f} s; {g.message}", flush=True)
+            for row in g.table():
+                print(f"    {row['name']:>9s} {row['start']:.4g} -> {row['fit']:.4g} "
+                      f"[{row['ci_low']:.4g}, {row['ci_high']:.4g}]")
+            describe(f"refit {key}", s)
+            drawn[key] = ds
+            save()
+        if drawn:           # the better refit of this call, all 15 pulses and its T1s
+            best = min(drawn, key=lambda k: R["refit"][k]["fit"]["cost"])
+            save_replay_figure(drawn[best], HERE / "replay_refit_t1.png")
+        save("refit", t_stage)
+
+    if "t1cells" in stages:
+        if len(R.get("refit", {})) < 2:
+            sys.exit("run.py: stage t1cells needs the refit stage's two fits first")
+        best = min(R["refit"], key=lambda k: R["refit"][k]["fit"]["cost"])
+        base = replace(PAPER_PARAMETERS, **{n: R["refit"][best]["params"][n] for n in GLOBALS4})
+        print(f"[t1cells] per-pulse C1, perimeter and medial, at the refit {best}, T1s allowed",
+              flush=True)
+        t0 = time.perf_counter()
+        cells = compare_activities(tracked, base, pulse_names=("amplitude",), client=client,
+                                   out_dir=out / "cells_t1")
+        wall = time.perf_counter() - t0
+        rows = cell_rows(cells, tracked, base, client)
+        if "t1cells" in R:
+            wall = max(wall, R["t1cells"]["wall_s"])
+        R["t1cells"] = {"rows": rows, "wall_s": wall, "globals_from": best,
+                        "params": params_dict(base)}
+        print(f"  {len(rows)} cells x 2 activities in {wall:.0f} s; perimeter wins "
+              f"{sum(r['best'] == 'perimeter' for r in rows)}", flush=True)
+        save("t1cells", t0)
+        plot_cells(rows, HERE / "cells_medial_vs_perimeter_t1.png",
+                   title="cell-by-cell fits of C1 at the refit globals, T1s allowed "
+                         "(hatched: replay stopped early)")
+    save()
+    print(f"T1 stages done in {time.perf_counter() - t_all:.0f} s; tables: "
+          f"{HERE / 'tables_t1.md'}")
+
+
+def _t1_list(s):
+    if not s.get("t1"):
+        return "none"
+    return "; ".join(f"{e['time']:.4f} h, edge {e['vertices'][0]}–{e['vertices'][1]}, cells "
+                     f"{e['cells'][0]}, {e['cells'][1]} lose / {e['cells'][2]}, "
+                     f"{e['cells'][3]} gain" for e in s["t1"])
+
+
+def _cells_table(rows, t1=False):
+    """Lines of the cell-by-cell table (``compare_activities`` rows) and its summary; ``t1``:
+    with the n_t1 of each replay."""
+    t = " n_t1 |" if t1 else ""
+    L = [f"| cell | C1 paper | C1 perim. | E1+E2 perim. | reached |{t} AIC perim. | C1 medial | "
+         f"E1+E2 medial | reached |{t} AIC medial | best (AIC) |",
+         "|---|" + "---|" * (10 + 2 * t1)]
+    for r in rows:
+        cols = [str(r["cell"]), f"{r['C1_paper']:.3g}"]
+        for a in ("perimeter", "medial"):
+            f = r[a]
+            cols += [f"{f['C1']:.3g}", f"{f['cost']:.4g}", _stop(f) if "status" in f else "-"]
+            cols += [str(f.get("n_t1", "-"))] if t1 else []
+            cols.append(f"{f['aic']:.1f}")
+        L.append("| " + " | ".join(cols + [r["best"]]) + " |")
+    aic_p = sum(r["perimeter"]["aic"] for r in rows)
+    aic_m = sum(r["medial"]["aic"] for r in rows)
+    cp = sum(r["perimeter"]["cost"] for r in rows)
+    cm = sum(r["medial"]["cost"] for r in rows)
+    both = [r for r in rows if r["perimeter"].get("status") == "success"
+            and r["medial"].get("status") == "success"]
+    n_t1 = sum(r[a].get("n_t1", 0) for r in rows for a in ("perimeter", "medial"))
+    return L + ["", f"Perimeter wins {sum(r['best'] == 'perimeter' for r in rows)} of "
+                f"{len(rows)} cells (on the {len(both)} cells where both runs reach 11 h: "
+                f"{sum(r['best'] == 'perimeter' for r in both)}). Summed AIC: perimeter "
+                f"{aic_p:.1f}, medial {aic_m:.1f} (difference {aic_m - aic_p:.1f}); summed "
+                f"cost perimeter {cp:.4g}, medial {cm:.4g}."
+                + (f" T1s in the cell-by-cell replays: {n_t1}." if t1 else ""), ""]
+
+
+def write_tables_t1(R, path):
+    L = ["# killifish_fit with T1 transitions (written by run.py, stages t1ref, refit, "
+         "t1cells)", "",
+         "Every replay here swaps an edge that shrinks below l_T1 (the `[t1]` defaults: "
+         "l_T1 = 0.01, l_new = 0.015 × the mean initial edge); scores as in `tables.md` "
+         "(frames 1..55, 39 inner cells, held frames after a stop).", ""]
+    rows = []
+    for k, s in R.get("t1ref", {}).items():
+        rows.append((k, s))
+    for k, r in R.get("refit", {}).items():
+        rows.append((f"refit {k}", r["score"]))
+    if rows:
+        L += ["## E1 + E2 with T1s", "",
+              "| parameter set | E1 + E2 | E1 | E2 | reached | n_t1 | T1s (time, edge, cells) |",
+              "|---|---|---|---|---|---|---|"]
+        for k, s in rows:
+            L.append(f"| {k} | {s['cost']:.5g} | {s['E1_held']:.4g} | {s['E2_held']:.4g} | "
+                     f"{_stop(s)} | {s.get('n_t1', 0)} | {_t1_list(s)} |")
+        L.append("")
+    for k, r in R.get("refit", {}).items():
+        f = r["fit"]
+        pdist, edist = r["paper_distance"], r["earlier_distance"]
+        L += [f"## Refit `{k}`: E1+E2 {f['cost0']:.5g} -> {f['cost']:.5g}", "",
+              f"{f['n_evaluations']} new replays, {r['wall_s']:.0f} s; optimiser: "
+              f"{f['message']}; AIC {f['aic']:.1f} (n = {f['n']}, k = {f['k']}); Jacobian "
+              f"cond {r['jac_cond']:.3g}", "",
+              "| parameter | start | fit | 95 % CI (Jacobian) | (paper − fit) / se | "
+              "(earlier − fit) / se |", "|---|---|---|---|---|---|"]
+        for row, zp, ze in zip(f["table"], pdist["z"], edist["z"]):
+            L.append(f"| {row['name']} | {row['start']:.4g} | {row['fit']:.4g} | "
+                     f"[{row['ci_low']:.4g}, {row['ci_high']:.4g}] | {zp:+.2f} | {ze:+.2f} |")
+        L += ["", f"Mahalanobis distance from this optimum (in standard errors; 95 % of a "
+              f"4-parameter normal within 3.08): paper's set {pdist['mahalanobis']:.3g}, "
+              f"earlier fit {edist['mahalanobis']:.3g}.", ""]
+    if "t1cells" in R:
+        rows = R["t1cells"]["rows"]
+        L += [f"## Cell by cell with T1s: C1 fitted with perimeter and medial activity "
+              f"(globals of refit `{R['t1cells']['globals_from']}`)", "",
+              f"{R['t1cells']['wall_s']:.0f} s for {2 * len(rows)} fits. Per-cell E1 + E2 over "
+              "frames 1..55 (held after a stop), n = 110, k = 1; n_t1 of the replay at the "
+              "fitted C1.", "",
+              *_cells_table(rows, t1=True)]
+        stops = [(r["cell"], a, r[a]["message"]) for r in rows for a in ("perimeter", "medial")
+                 if r[a].get("status") not in (None, "success")]
+        if stops:
+            L += ["Replays that stop at the fitted C1:", ""]
+            L += [f"- cell {c}, {a}: {msg}" for c, a, msg in stops]
+            L.append("")
+    if R.get("stage_wall_s"):
+        L.append("Wall time of the first call that ran each stage: " + ", ".join(
+            f"{k} {v:.0f} s" for k, v in R["stage_wall_s"].items()) + ".")
+    Path(path).write_text("\n".join(L) + "\n")
+
+
 # ------------------------------------------------------------------------------ figures
-def plot_cells(rows, path):
+def plot_cells(rows, path, title="cell-by-cell fits of C1 at our globals (hatched: replay "
+                                  "stopped early)"):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -324,8 +576,7 @@ def plot_cells(rows, path):
     ax.set_xticks(x, [str(c) for c in cells])
     ax.set_xlabel("pulsing cell (0-based id)")
     ax.set_ylabel("per-cell E1 + E2 at fitted C1")
-    ax.set_title("cell-by-cell fits of C1 at our globals (hatched: replay stopped early)",
-                 fontsize=9)
+    ax.set_title(title, fontsize=9)
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
@@ -405,26 +656,7 @@ def write_tables(R, path):
         L += ["## Cell by cell: C1 fitted with perimeter and with medial activity (our globals)",
               "", f"{R['cells']['wall_s']:.0f} s for 30 fits. Per-cell E1 + E2 over frames 1..55 "
               "(held frames after a stop), n = 110 residuals, k = 1.", "",
-              "| cell | C1 paper | C1 perim. | E1+E2 perim. | reached | AIC perim. | C1 medial |"
-              " E1+E2 medial | reached | AIC medial | best (AIC) |",
-              "|---|---|---|---|---|---|---|---|---|---|---|"]
-        for r in rows:
-            p, m = r["perimeter"], r["medial"]
-            L.append(f"| {r['cell']} | {r['C1_paper']:.3g} | {p['C1']:.3g} | {p['cost']:.4g} | "
-                     f"{_stop(p) if 'status' in p else '-'} | {p['aic']:.1f} | {m['C1']:.3g} | "
-                     f"{m['cost']:.4g} | {_stop(m) if 'status' in m else '-'} | "
-                     f"{m['aic']:.1f} | {r['best']} |")
-        aic_p = sum(r["perimeter"]["aic"] for r in rows)
-        aic_m = sum(r["medial"]["aic"] for r in rows)
-        cp = sum(r["perimeter"]["cost"] for r in rows)
-        cm = sum(r["medial"]["cost"] for r in rows)
-        both = [r for r in rows if r["perimeter"].get("status") == "success"
-                and r["medial"].get("status") == "success"]
-        L += ["", f"Perimeter wins {sum(r['best'] == 'perimeter' for r in rows)} of "
-              f"{len(rows)} cells (on the {len(both)} cells where both runs reach 11 h: "
-              f"{sum(r['best'] == 'perimeter' for r in both)}). Summed AIC: perimeter "
-              f"{aic_p:.1f}, medial {aic_m:.1f} (difference {aic_m - aic_p:.1f}); summed cost "
-              f"perimeter {cp:.4g}, medial {cm:.4g}.", ""]
+              *_cells_table(rows)]
     if "profile" in R:
         p = R["profile"]
         L += [f"## Profile of E1 + E2 in {p['name']} ({p['wall_s']:.0f} s)", "",
