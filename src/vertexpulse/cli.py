@@ -1,8 +1,19 @@
 """Command-line interface: ``vertexpulse run | plot | animate | sweep | killifish | fit``.
 
 Exit codes: 0 success; 1 the run failed part-way (what was computed is still written, and the
-message names the time and the cell or vertex); 2 bad input (scene, tissue, file, option or
-parameter), with one error line and nothing written.
+message names the time and the cell or vertex); 2 bad input (scene, tissue, file, option,
+parameter or output path), with one error line and nothing written.
+
+One boundary: every subcommand checks all its arguments before any work (before a dask cluster,
+a tissue or an integration): numbers and names of the flags, the input files (read as UTF-8
+text where they are text: bad bytes are one line naming the file and the byte offset), a
+``--scheduler`` that answers, and every output target (:mod:`vertexpulse.io.locks`): its folder
+exists, it is not a directory (``-o out/`` or ``-o existing_dir`` is refused with the file name
+to give), not a device or fifo, not one of the inputs; then it is locked (``.NAME.lock`` beside
+it, holding the pid: a second writer exits 2 at once naming the lock and that pid), and the
+temporary files of a killed writer of the same target are removed. Nothing reaches the user as a
+traceback: an unexpected exception is one line ``internal error: ...`` with exit 1, and
+``--debug`` (or ``VERTEXPULSE_DEBUG=1``) prints the traceback as well.
 
 The choices and defaults of the options come from the library's definitions (solver options:
 :data:`vertexpulse.solve.OPTIONS` through the scene schema; replays and fits:
@@ -16,8 +27,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
 import tomllib
+import traceback
 from contextlib import ExitStack, contextmanager
 from dataclasses import replace
 from pathlib import Path
@@ -25,6 +39,7 @@ from pathlib import Path
 from vertexpulse.app.runner import run_built
 from vertexpulse.app.scene import SCHEMA, build, load_scene, set_keys
 from vertexpulse.app.sweep import (
+    check_scheduler,
     combine,
     default_workers,
     load_sweep,
@@ -40,8 +55,11 @@ from vertexpulse.errors import (
     SceneError,
     TissueError,
     VertexPulseError,
+    check_integer,
+    check_number,
 )
 from vertexpulse.io.formats import atomic_path, read_dataset, write_dataset
+from vertexpulse.io.locks import OutputError, check_output, output_lock
 from vertexpulse.paper.fit import (
     GLOBAL_NAMES,
     GRADIENTS,
@@ -70,12 +88,18 @@ from vertexpulse.solve.options import T1_OPTION, T1Options
 __all__ = ["main", "make_parser"]
 
 #: Errors of bad input: exit 2.
-BAD_INPUT = (SceneError, TissueError, ParameterError, ReplayError, FitError)
+BAD_INPUT = (SceneError, TissueError, ParameterError, ReplayError, FitError, OutputError)
+#: Environment variable that, set to anything but "" or "0", acts as ``--debug``.
+DEBUG_ENV = "VERTEXPULSE_DEBUG"
+#: Variables ``plot``/``animate`` need in a run dataset, and ``killifish plot`` in a replay.
+RUN_VARIABLES = ("time", "position", "cell_vertices", "cell_area", "cell_anisotropy")
+REPLAY_VARIABLES = ("time", "area", "perimeter", "position", "cell_vertices")
 #: Library parameter names -> the flags of ``killifish replay`` and ``fit`` that set them.
 REPLAY_FLAGS = {"only_cell": "--only-cell", "t_final": "--t-final", "free": "--free",
                 "activity": "--activity", "method": "--method", "solver.rtol": "--rtol",
                 "solver.atol": "--rtol", "solver.dt": "--dt", "gradient": "--gradient",
-                "t1.threshold": "--t1-threshold", "t1.new_length": "--t1-new-length"}
+                "t1.threshold": "--t1-threshold", "t1.new_length": "--t1-new-length",
+                "max_nfev": "--max-nfev"}
 
 
 @contextmanager
@@ -93,6 +117,15 @@ def _flags(flags: dict):
         raise
 
 
+#: ``--debug``, accepted before or after the subcommand (absent unless given).
+_DEBUG = argparse.ArgumentParser(add_help=False)
+_DEBUG.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                    help=f"print the traceback of an error (or set {DEBUG_ENV}=1)")
+#: What every ``-o`` help says about folders.
+_O_FOLDER = ("; its folder must exist, and a directory (-o out/ or an existing one) is refused "
+             "with the file name to give")
+
+
 def _parse_value(text: str):
     """A ``--set`` value: TOML syntax (numbers, strings in quotes, lists), else a bare string."""
     try:
@@ -101,8 +134,141 @@ def _parse_value(text: str):
         return text
 
 
+# ================================================================================================
+# the boundary: checks before any work
+# ================================================================================================
+def _number(flag: str, value, bound: str = "positive") -> None:
+    """A flag's number: finite and within ``bound`` (:data:`vertexpulse.errors.BOUNDS`)."""
+    if value is not None:
+        check_number(flag, value, bound, ParameterError)
+
+
+def _integer(flag: str, value, bound: str = "positive") -> None:
+    if value is not None:
+        check_integer(flag, value, bound, ParameterError)
+
+
+def _input_file(flag: str, path, *, folder_ok: bool = False) -> Path:
+    """An input given on the command line: it exists (a file, or with ``folder_ok`` a folder)."""
+    p = Path(path)
+    if p.is_file() or (folder_ok and p.is_dir()):
+        return p
+    what = "is a directory, not a file" if p.is_dir() else "no such file"
+    raise SceneError(f"{flag} {path}: {what}" if flag else f"{path}: {what}")
+
+
+def _undecodable(paths, exc: UnicodeDecodeError) -> str:
+    """The message for text that does not decode: which of ``paths`` (files, or folders of
+    files) holds the bad bytes, and at which byte offset."""
+    files = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            files += sorted(f for f in p.iterdir() if f.is_file())
+        elif p.is_file():
+            files.append(p)
+    chunk = exc.object if isinstance(exc.object, bytes) else b""
+    # the file holding the chunk that failed first; else the first file that does not decode
+    for want_chunk in (True, False):
+        for f in files:
+            try:
+                data = f.read_bytes()
+            except OSError:
+                continue
+            if want_chunk and chunk not in data:
+                continue
+            try:
+                data.decode(exc.encoding)
+            except UnicodeDecodeError as e:
+                return (f"{f}: not {exc.encoding} text: byte {data[e.start]:#04x} at offset "
+                        f"{e.start} ({e.reason})")
+    where = ", ".join(map(str, paths)) or "input"
+    return f"{where}: not {exc.encoding} text ({exc.reason} at byte {exc.start})"
+
+
+@contextmanager
+def _decoding(*paths, error: type[Exception] = SceneError):
+    """Turn a :class:`UnicodeDecodeError` raised while reading ``paths`` into one ``error``
+    naming the file and the byte offset (the readers decode; this names what they read)."""
+    try:
+        yield
+    except UnicodeDecodeError as exc:
+        raise error(_undecodable([p for p in paths if p], exc)) from None
+
+
+def _figure_format(out: Path, flag: str = "-o") -> None:
+    """A figure's suffix must be a format matplotlib writes (checked before anything is read)."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    kinds = FigureCanvasBase.get_supported_filetypes()
+    if out.suffix[1:].lower() not in kinds:
+        raise OutputError(f"{flag} {out}: matplotlib cannot write a figure with the suffix "
+                          f"{out.suffix!r} (give one of {', '.join(sorted(kinds))})")
+
+
+def _output(stack: ExitStack, out, *, inputs=(), where: str = "-o", default_name=None,
+            folder: bool = False) -> Path:
+    """Check an output target and hold its lock until ``stack`` closes (module notes)."""
+    out = check_output(out, inputs=[p for p in inputs if p], where=where,
+                       default_name=default_name, folder=folder)
+    stack.enter_context(output_lock(out, folder=folder, where=where))
+    return out
+
+
+def _client(stack: ExitStack, workers: int, scheduler: str | None):
+    """A dask client for ``sweep`` and ``fit`` (closed with ``stack``); a scheduler that does not
+    take the connection is a bad ``--scheduler`` (exit 2)."""
+    try:
+        return stack.enter_context(open_client(workers, scheduler))
+    except (OSError, TimeoutError, ValueError) as exc:
+        if not scheduler:
+            raise
+        raise SceneError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
+
+
+def _open_dataset(path, required, what: str):
+    """Read a dataset given on the command line and check that it holds ``required``."""
+    p = _input_file("", path)
+    try:
+        ds = read_dataset(p)
+    except OSError as exc:
+        raise SceneError(str(exc)) from None
+    missing = [v for v in required if v not in ds.variables]
+    if missing:
+        if "area" in ds.variables and "E1" in ds.attrs:
+            hint = "it is a killifish replay: draw it with 'vertexpulse killifish plot'"
+        elif "cell_area" in ds.variables:
+            hint = "it is a run: draw it with 'vertexpulse plot' or 'vertexpulse animate'"
+        elif what == "run dataset":
+            hint = "write one with 'vertexpulse run'"
+        else:
+            hint = "write one with 'vertexpulse killifish replay'"
+        raise SceneError(f"{path}: not a {what} (no variable {missing[0]!r}; {hint})")
+    return ds
+
+
+def _check_times(times, ds, flag: str = "--times") -> None:
+    """``plot --times``: finite and inside the run's output times."""
+    if times is None:
+        return
+    t = [float(v) for v in ds["time"].values]
+    if not t:
+        raise SceneError(f"{flag}: the run has no output times")
+    lo, hi = min(t), max(t)
+    slack = 1e-9 * max(abs(lo), abs(hi), 1.0)
+    for v in times:
+        if not math.isfinite(v):
+            raise ParameterError(f"{flag} {v!r}: must be finite")
+        if not lo - slack <= v <= hi + slack:
+            raise ParameterError(f"{flag} {v:g}: outside the run's output times {lo:g} .. "
+                                 f"{hi:g}")
+
+
+# ================================================================================================
+# subcommands
+# ================================================================================================
 def cmd_run(args) -> int:
-    scene = load_scene(args.scene)
+    with _decoding(args.scene):
+        scene = load_scene(args.scene)
     overrides = {}
     for item in args.set or []:
         key, sep, value = item.partition("=")
@@ -110,18 +276,20 @@ def cmd_run(args) -> int:
             raise SceneError(f"--set {item!r}: expected TABLE.KEY=VALUE")
         overrides[key.strip()] = _parse_value(value.strip())
     scene = set_keys(scene, overrides, what="--set")
-    out = Path(args.output) if args.output else Path(
-        (Path(args.scene).stem if args.scene else "vertexpulse_default") + ".nc")
-    if not out.parent.exists():
-        raise SceneError(f"-o {out}: the folder {out.parent} does not exist")
-    built = build(scene)
-    t = built.tissue
-    where = "default scene" if args.scene is None else args.scene
-    print(f"vertexpulse: {where}: {t.n_cells} cells, {t.n_vertices} vertices, "
-          f"targets {built.scene['activity']['cells']}, solver {built.options.label}, "
-          f"state {built.model.layout.describe()}", file=sys.stderr)
-    traj, ds = run_built(built, progress=want_progress())
-    write_dataset(ds, out)
+    default = (Path(args.scene).stem if args.scene else "vertexpulse_default") + ".nc"
+    tissue_file = scene["tissue"]["file"] if scene["tissue"]["kind"] == "file" else None
+    with ExitStack() as stack:
+        out = _output(stack, args.output or default, inputs=[args.scene, tissue_file],
+                      default_name=default, where="-o" if args.output else "output")
+        with _decoding(tissue_file, error=TissueError):
+            built = build(scene)
+        t = built.tissue
+        where = "default scene" if args.scene is None else args.scene
+        print(f"vertexpulse: {where}: {t.n_cells} cells, {t.n_vertices} vertices, "
+              f"targets {built.scene['activity']['cells']}, solver {built.options.label}, "
+              f"state {built.model.layout.describe()}", file=sys.stderr)
+        traj, ds = run_built(built, progress=want_progress())
+        write_dataset(ds, out)
     c = traj.counters
     print(f"vertexpulse: {traj.status}: {traj.message}; {c['steps']} steps, {c['rhs_evals']} "
           f"RHS and {c['jac_evals']} Jacobian evaluations in {traj.wall_time:.2f} s",
@@ -130,27 +298,44 @@ def cmd_run(args) -> int:
     return 0 if traj.success else 1
 
 
-def _open_run(path):
-    try:
-        return read_dataset(path)
-    except OSError as exc:
-        raise SceneError(str(exc)) from None
+def _gif_format(out: Path, flag: str = "-o") -> None:
+    if out.suffix.lower() != ".gif":
+        raise OutputError(f"{flag} {out}: animations are written as GIF; the suffix must be "
+                          f"'.gif', got {out.suffix!r}")
+
+
+def _draw(src, output, suffix: str, required, what: str, draw, check_format=_figure_format):
+    """``plot``, ``animate``, ``killifish plot``: check the output (format, path, lock), then
+    read ``src`` as a ``what`` holding ``required`` and ``draw(ds, out)``."""
+    default = Path(src).with_suffix(suffix)
+    out = Path(output) if output else default
+    where = "-o" if output else "output"
+    check_format(out, where)
+    with ExitStack() as stack:
+        out = _output(stack, out, inputs=[src], default_name=default.name, where=where)
+        draw(_open_dataset(src, required, what), out)
+    print(f"wrote {out.resolve()}")
+    return 0
 
 
 def cmd_plot(args) -> int:
-    ds = _open_run(args.run)
-    out = Path(args.output) if args.output else Path(args.run).with_suffix(".png")
-    save_run_figure(ds, out, times=args.times)
-    print(f"wrote {out.resolve()}")
-    return 0
+    def draw(ds, out):
+        _check_times(args.times, ds)
+        save_run_figure(ds, out, times=args.times)
+
+    return _draw(args.run, args.output, ".png", RUN_VARIABLES, "run dataset", draw)
 
 
 def cmd_animate(args) -> int:
-    ds = _open_run(args.run)
-    out = Path(args.output) if args.output else Path(args.run).with_suffix(".gif")
-    save_animation(ds, out, fps=args.fps)
-    print(f"wrote {out.resolve()}")
-    return 0
+    _integer("--fps", args.fps)
+    return _draw(args.run, args.output, ".gif", RUN_VARIABLES[:4], "run dataset",
+                 lambda ds, out: save_animation(ds, out, fps=args.fps), _gif_format)
+
+
+def _data_inputs(data) -> list:
+    """The files of ``--data`` (a folder's files, or the file), for the output checks."""
+    p = Path(data)
+    return sorted(f for f in p.iterdir() if f.is_file()) if p.is_dir() else [p]
 
 
 def _load_tracked(data):
@@ -165,29 +350,46 @@ def _load_tracked(data):
                       "e.g. ../shared/data/killifish, or a tracked-tissue netCDF file)")
 
 
+def _check_data(args) -> None:
+    """``--data`` and ``--pulses`` exist."""
+    if not Path(args.data).exists():
+        _load_tracked(args.data)                      # raises, naming --data
+    if args.pulses:
+        _input_file("--pulses", args.pulses)
+
+
 def cmd_killifish_replay(args) -> int:
-    tracked = _load_tracked(args.data)
-    out = Path(args.output) if args.output else Path("killifish_replay.nc")
-    if not out.parent.exists():
-        raise SceneError(f"-o {out}: the folder {out.parent} does not exist")
-    table = read_pulse_table(args.pulses, tracked.n_cells) if args.pulses else None
+    _number("--t-final", args.t_final)
+    _number("--rtol", args.rtol)
+    _number("--dt", args.dt)
+    _integer("--only-cell", args.only_cell, "nonnegative")
     with _flags(REPLAY_FLAGS):
-        params = replace(PAPER_PARAMETERS, activity=args.activity)
-        rep = build_replay(tracked, params, t_final=args.t_final, only_cell=args.only_cell,
-                           free=args.free, pulse_table=table)
         options = replay_options(args.method, args.rtol, args.dt)
         t1 = T1Options(enabled=not args.no_t1, threshold=args.t1_threshold,
                        new_length=args.t1_new_length)
-    if table is None and "perimeter" not in tracked.pulses:
-        print("vertexpulse: no pulse table (give --pulses FILE): replaying without pulses",
+    _check_data(args)
+    default = "killifish_replay.nc"
+    with ExitStack() as stack:
+        out = _output(stack, args.output or default, default_name=default,
+                      inputs=[*_data_inputs(args.data), args.pulses],
+                      where="-o" if args.output else "output")
+        with _decoding(args.data, args.pulses, error=TissueError):
+            tracked = _load_tracked(args.data)
+            table = read_pulse_table(args.pulses, tracked.n_cells) if args.pulses else None
+        with _flags(REPLAY_FLAGS):
+            params = replace(PAPER_PARAMETERS, activity=args.activity)
+            rep = build_replay(tracked, params, t_final=args.t_final, only_cell=args.only_cell,
+                               free=args.free, pulse_table=table)
+        if table is None and "perimeter" not in tracked.pulses:
+            print("vertexpulse: no pulse table (give --pulses FILE): replaying without pulses",
+                  file=sys.stderr)
+        lay = rep.model.layout
+        print(f"vertexpulse: replay of {args.data}: {len(rep.free)} free vertices, "
+              f"{len(rep.cells)} modelled cells, {len(rep.pulses)} pulses ({args.activity}), "
+              f"0..{args.t_final:g} h, solver {options.label}, state {lay.describe()}",
               file=sys.stderr)
-    lay = rep.model.layout
-    print(f"vertexpulse: replay of {args.data}: {len(rep.free)} free vertices, "
-          f"{len(rep.cells)} modelled cells, {len(rep.pulses)} pulses ({args.activity}), "
-          f"0..{args.t_final:g} h, solver {options.label}, state {lay.describe()}",
-          file=sys.stderr)
-    traj, ds = replay(rep, options, progress=want_progress(), t1=t1)
-    write_dataset(ds, out)
+        traj, ds = replay(rep, options, progress=want_progress(), t1=t1)
+        write_dataset(ds, out)
     c = traj.counters
     print(f"vertexpulse: {traj.status}: {traj.message}; {c['steps']} steps in "
           f"{traj.wall_time:.2f} s; drift off the sphere {traj.max_drift:.2g} R",
@@ -206,26 +408,22 @@ def cmd_killifish_replay(args) -> int:
 
 
 def cmd_killifish_plot(args) -> int:
-    ds = _open_run(args.replay)
-    for var in ("area", "perimeter", "position", "cell_vertices"):
-        if var not in ds:
-            raise SceneError(f"{args.replay}: not a replay (no variable {var!r}; write one with "
-                             "'vertexpulse killifish replay')")
-    out = Path(args.output) if args.output else Path(args.replay).with_suffix(".png")
-    save_replay_figure(ds, out)
-    print(f"wrote {out.resolve()}")
-    return 0
+    return _draw(args.replay, args.output, ".png", REPLAY_VARIABLES, "replay",
+                 save_replay_figure)
 
 
 def _add_killifish_parser(sub):
-    k = sub.add_parser("killifish", help="replay tracked killifish (or your own) tissue on "
+    k = sub.add_parser("killifish", parents=[_DEBUG],
+                       help="replay tracked killifish (or your own) tissue on "
                        "the sphere, and draw it")
     ksub = k.add_subparsers(dest="killifish_command", required=True)
-    r = ksub.add_parser("replay", help="run the paper's final model against the tracks and "
+    r = ksub.add_parser("replay", parents=[_DEBUG],
+                        help="run the paper's final model against the tracks and "
                         "print E1, E2")
     r.add_argument("--data", required=True,
                    help="killifish data directory, or a tracked-tissue netCDF file")
-    r.add_argument("-o", "--output", help="netCDF output (default: killifish_replay.nc)")
+    r.add_argument("-o", "--output",
+                   help="netCDF output (default: killifish_replay.nc)" + _O_FOLDER)
     r.add_argument("--only-cell", type=int, metavar="N",
                    help="free only the vertices of cell N (0-based); all else follows the data")
     r.add_argument("--free", choices=FREE_MODES, default=FREE_MODES[0],
@@ -254,69 +452,94 @@ def _add_killifish_parser(sub):
                    metavar="X", help="l_new relative to the mean initial edge (default "
                                      f"{T1_OPTION['new_length'].default:g})")
     r.set_defaults(func=cmd_killifish_replay)
-    pl = ksub.add_parser("plot", help="draw a replay: 15 pulsing cells and the tissue")
+    pl = ksub.add_parser("plot", parents=[_DEBUG],
+                         help="draw a replay: 15 pulsing cells and the tissue")
     pl.add_argument("replay", help="netCDF written by 'vertexpulse killifish replay'")
-    pl.add_argument("-o", "--output", help="PNG (default: <replay>.png)")
+    pl.add_argument("-o", "--output", help="figure, format from the suffix (default: "
+                    "<replay>.png)" + _O_FOLDER)
     pl.set_defaults(func=cmd_killifish_plot)
 
 
+def _fit_names(flag: str, text, known) -> tuple:
+    names = tuple(n.strip() for n in (text or "").split(",") if n.strip())
+    bad = [n for n in names if n not in known]
+    if bad:
+        raise FitError(f"{flag} {','.join(bad)}: unknown parameter name(s) (known: "
+                       f"{', '.join(known)})")
+    return names
+
+
 def cmd_fit(args) -> int:
-    tracked = _load_tracked(args.data)
-    if args.pulses:
-        tracked = replace(tracked, pulses={**tracked.pulses, "perimeter": read_pulse_table(
-            args.pulses, tracked.n_cells)})
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    _integer("--workers", args.workers)
+    _integer("--max-nfev", args.max_nfev)
+    _number("--t-final", args.t_final)
+    _number("--rtol", args.rtol)
+    names = _fit_names("--global", args.globals, GLOBAL_NAMES)
+    pulse_names = _fit_names("--pulse-params", args.pulse_params, PULSE_NAMES)
+    if not (names or args.compare or pulse_names):
+        raise FitError("nothing to fit: give --global NAMES, --pulse-params NAMES or "
+                       "--compare")
     base = PAPER_FIRST_STAGE if args.start == "first-stage" else PAPER_PARAMETERS
     with _flags(REPLAY_FLAGS):
         base = replace(base, activity=args.activity)
         options = replay_options(REPLAY_OPTIONS.method, args.rtol)
-    names = tuple(n for n in (args.globals or "").split(",") if n)
-    pulse_names = tuple(n for n in (args.pulse_params or "").split(",") if n)
-    if not (names or args.compare or pulse_names):
-        raise FitError("nothing to fit: give --global NAMES, --pulse-params NAMES or "
-                       "--compare")
+    if args.scheduler:
+        check_scheduler(args.scheduler, where="--scheduler")
+    _check_data(args)
     g = cells = None
     progress = want_progress()
-    with open_client(args.workers, args.scheduler) as client, _flags(REPLAY_FLAGS):
-        if names:
-            prob = FitProblem(tracked, base, global_names=names, free=args.free,
-                              t_final=args.t_final, options=options)
-            print(f"vertexpulse: global fit of {list(names)} on {len(prob.cells)} cells x "
-                  f"{len(prob.frames)} frames ({args.free} vertices free)", file=sys.stderr)
-            g = fit(prob, client=client, cache=out / "global_cache.npz", progress=progress,
-                    max_nfev=args.max_nfev, gradient=args.gradient)
-            with atomic_path(out / "global.json") as tmp:
-                Path(tmp).write_text(json.dumps(g.to_dict(), indent=1))
-            print(f"E1 + E2: start {g.cost0:.6g} -> fit {g.cost:.6g} ({g.n_evaluations} "
-                  f"replays; {g.message})")
-            for row in g.table():
-                print(f"  {row['name']:>10s} = {row['fit']:.4g}  [{row['ci_low']:.4g}, "
-                      f"{row['ci_high']:.4g}]  (start {row['start']:.4g})")
-            base = replace(g.problem.unpack(g.x)[0], activity=args.activity)
-        if args.compare or pulse_names:
-            kw = dict(pulse_names=pulse_names or ("amplitude",), t_final=args.t_final,
-                      options=options, client=client, out_dir=out / "cells", progress=progress)
-            cells = compare_activities(tracked, base, **kw) if args.compare else \
-                fit_cells(tracked, base, activities=(args.activity,), **kw)
-            for r in cells:
-                line = "  ".join(f"{a}: E1+E2 {r[a]['cost']:.4g} AIC {r[a]['aic']:.1f}"
-                                 for a in ("perimeter", "medial") if a in r)
-                print(f"cell {r['cell']:3d}  {line}" + (f"  -> {r['best']}" if "best" in r
-                                                        else ""))
-            if args.compare:
-                n_p = sum(r["best"] == "perimeter" for r in cells)
-                tot = {a: sum(float(r[a]["aic"]) for r in cells) for a in ("perimeter",
-                                                                          "medial")}
-                print(f"perimeter activity better in {n_p} of {len(cells)} cells; summed AIC "
-                      f"perimeter {tot['perimeter']:.1f}, medial {tot['medial']:.1f}")
-    write_dataset(fit_dataset(g, cells), out / "fit.nc")
+    with ExitStack() as stack:
+        out = _output(stack, args.out, folder=True, where="--out",
+                      inputs=[*_data_inputs(args.data), args.pulses])
+        out.mkdir(exist_ok=True)
+        with _decoding(args.data, args.pulses, error=TissueError):
+            tracked = _load_tracked(args.data)
+            if args.pulses:
+                tracked = replace(tracked, pulses={**tracked.pulses, "perimeter":
+                                                   read_pulse_table(args.pulses,
+                                                                    tracked.n_cells)})
+        client = _client(stack, args.workers, args.scheduler)
+        with _flags(REPLAY_FLAGS):
+            if names:
+                prob = FitProblem(tracked, base, global_names=names, free=args.free,
+                                  t_final=args.t_final, options=options)
+                print(f"vertexpulse: global fit of {list(names)} on {len(prob.cells)} cells x "
+                      f"{len(prob.frames)} frames ({args.free} vertices free)", file=sys.stderr)
+                g = fit(prob, client=client, cache=out / "global_cache.npz", progress=progress,
+                        max_nfev=args.max_nfev, gradient=args.gradient)
+                with atomic_path(out / "global.json") as tmp:
+                    Path(tmp).write_text(json.dumps(g.to_dict(), indent=1))
+                print(f"E1 + E2: start {g.cost0:.6g} -> fit {g.cost:.6g} ({g.n_evaluations} "
+                      f"replays; {g.message})")
+                for row in g.table():
+                    print(f"  {row['name']:>10s} = {row['fit']:.4g}  [{row['ci_low']:.4g}, "
+                          f"{row['ci_high']:.4g}]  (start {row['start']:.4g})")
+                base = replace(g.problem.unpack(g.x)[0], activity=args.activity)
+            if args.compare or pulse_names:
+                kw = dict(pulse_names=pulse_names or ("amplitude",), t_final=args.t_final,
+                          options=options, client=client, out_dir=out / "cells",
+                          progress=progress)
+                cells = compare_activities(tracked, base, **kw) if args.compare else \
+                    fit_cells(tracked, base, activities=(args.activity,), **kw)
+                for r in cells:
+                    line = "  ".join(f"{a}: E1+E2 {r[a]['cost']:.4g} AIC {r[a]['aic']:.1f}"
+                                     for a in ("perimeter", "medial") if a in r)
+                    print(f"cell {r['cell']:3d}  {line}" + (f"  -> {r['best']}" if "best" in r
+                                                            else ""))
+                if args.compare:
+                    n_p = sum(r["best"] == "perimeter" for r in cells)
+                    tot = {a: sum(float(r[a]["aic"]) for r in cells) for a in ("perimeter",
+                                                                              "medial")}
+                    print(f"perimeter activity better in {n_p} of {len(cells)} cells; summed "
+                          f"AIC perimeter {tot['perimeter']:.1f}, medial {tot['medial']:.1f}")
+        write_dataset(fit_dataset(g, cells), out / "fit.nc")
     print(f"wrote {(out / 'fit.nc').resolve()}")
     return 0
 
 
 def _add_fit_parser(sub):
-    f = sub.add_parser("fit", help="fit global and per-pulse parameters to tracked cells; "
+    f = sub.add_parser("fit", parents=[_DEBUG],
+                       help="fit global and per-pulse parameters to tracked cells; "
                        "medial against perimeter activity")
     f.add_argument("--data", required=True,
                    help="killifish data directory, or a tracked-tissue netCDF file")
@@ -338,53 +561,74 @@ def _add_fit_parser(sub):
     f.add_argument("--t-final", type=float, default=11.0)
     f.add_argument("--rtol", type=float,
                    help="tolerance of every replay (default: the replay's own)")
-    f.add_argument("--max-nfev", type=int, default=50, help="optimiser evaluations at most")
+    f.add_argument("--max-nfev", type=int, default=50,
+                   help="optimiser evaluations at most (>= 1)")
     f.add_argument("--gradient", choices=GRADIENTS, default=GRADIENTS[0],
                    help="Jacobian of the global fit: forward differences on the workers "
                         "(default, faster here: benchmarks/bench_gradients.py) or forward "
                         "sensitivities through the exact Jacobian")
-    f.add_argument("--workers", type=int, default=2, help="local dask workers")
-    f.add_argument("--scheduler", help="address of a running dask scheduler")
+    f.add_argument("--workers", type=int, default=2, help="local dask workers (>= 1)")
+    f.add_argument("--scheduler", help="address of a running dask scheduler (checked to answer "
+                   "before anything runs)")
     f.add_argument("--out", default="fit_out",
                    help="output folder: fit.nc, global.json, cells/*.json, the evaluation "
-                        "cache (a rerun with the same folder resumes)")
+                        "cache (a rerun with the same folder resumes); its parent must exist; "
+                        "locked while the fit runs")
     f.set_defaults(func=cmd_fit)
+
+
+def _sweep_inputs(path) -> list:
+    """The sweep file and the scene it names (for decoding errors and the output checks)."""
+    found = [Path(path)]
+    try:
+        scene = tomllib.loads(Path(path).read_text(encoding="utf-8")).get("scene")
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return found
+    if isinstance(scene, str):
+        found.append(Path(path).parent / scene)
+    return found
 
 
 def cmd_sweep(args) -> int:
     """``vertexpulse sweep SWEEP.toml``: run (or resume) a sweep and combine it.
 
     Returns 0 when every point succeeded, 1 when some point failed (all are still written),
-    and raises :class:`SceneError` (exit 2) for a bad sweep file or scheduler address.
+    and raises :class:`SceneError` (exit 2) for a bad sweep file or scheduler address, and
+    :class:`~vertexpulse.io.locks.OutputError` for an output that cannot be written or is being
+    written by another sweep.
     """
-    sweep = load_sweep(args.sweep)
     if args.scheduler and args.workers is not None:
         raise SceneError("--workers sets the size of the LocalCluster; with --scheduler the "
                          "cluster is yours")
     if args.workers is not None and args.workers < 1:
         raise SceneError(f"--workers must be >= 1, got {args.workers}")
-    sweep.claim_output()
+    if args.scheduler:
+        check_scheduler(args.scheduler, where="--scheduler")
+    inputs = _sweep_inputs(args.sweep)
+    with _decoding(*inputs):
+        sweep = load_sweep(args.sweep)
     n = len(sweep.points)
-    done = sum(point_done(p, sweep.output) for p in sweep.points)
-    workers = args.workers or default_workers()
-    where = args.scheduler or f"a LocalCluster of {workers} workers"
-    todo = f"running {n - done} on {where}" if done < n else "nothing to run"
-    print(f"vertexpulse: sweep {args.sweep}: {n} points, {done} already in {sweep.output}; "
-          f"{todo}", file=sys.stderr)
-    if done < n:
-        with ExitStack() as stack:
-            try:
-                client = stack.enter_context(open_client(workers, args.scheduler))
-            except (OSError, TimeoutError, ValueError) as exc:
-                raise SceneError(f"--scheduler {args.scheduler}: cannot connect ({exc})") \
-                    from None
-            run_points(sweep.points, sweep.task, sweep.output, client=client,
-                       progress=want_progress())
-    if args.no_combine:
-        print(f"wrote {sweep.output.resolve()}")
-        return 0
-    ds = combine(sweep.points, sweep.output)
-    write_dataset(ds, sweep.combined)
+    with ExitStack() as stack:
+        if not args.no_combine:
+            _output(stack, sweep.combined, inputs=inputs, where="combined")
+        _output(stack, sweep.output, inputs=inputs, where="sweep output", folder=True)
+        sweep.claim_output()
+        done = sum(point_done(p, sweep.output) for p in sweep.points)
+        workers = args.workers or default_workers()
+        where = args.scheduler or f"a LocalCluster of {workers} workers"
+        todo = f"running {n - done} on {where}" if done < n else "nothing to run"
+        print(f"vertexpulse: sweep {args.sweep}: {n} points, {done} already in {sweep.output}; "
+              f"{todo}", file=sys.stderr)
+        if done < n:
+            with ExitStack() as cluster:
+                client = _client(cluster, workers, args.scheduler)
+                run_points(sweep.points, sweep.task, sweep.output, client=client,
+                           progress=want_progress())
+        if args.no_combine:
+            print(f"wrote {sweep.output.resolve()}")
+            return 0
+        ds = combine(sweep.points, sweep.output)
+        write_dataset(ds, sweep.combined)
     failed = int((ds["status"] != "success").sum())
     if failed:
         print(f"vertexpulse: {failed} of {n} points failed (see the status and message "
@@ -395,8 +639,8 @@ def cmd_sweep(args) -> int:
 
 def add_sweep_parser(subparsers):
     """Add the ``sweep`` subcommand to an ``argparse`` subparsers object; returns its parser."""
-    s = subparsers.add_parser(
-        "sweep", help="run a parameter sweep, one task per point on dask.distributed",
+    s = subparsers.add_parser("sweep", parents=[_DEBUG],
+        help="run a parameter sweep, one task per point on dask.distributed",
         description="Run every point of a sweep file as a dask task, one netCDF per point "
                     "(points already written are skipped: rerun to resume), then combine them "
                     "into one dataset with the swept keys as coordinates.")
@@ -412,24 +656,34 @@ def add_sweep_parser(subparsers):
 
 
 def make_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="vertexpulse", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="vertexpulse", description=__doc__.splitlines()[0],
+                                parents=[_DEBUG],
+                                epilog="Exit codes: 0 success, 1 failed part-way, 2 bad input "
+                                       "(one line, nothing written). Every output is locked "
+                                       "while written (.NAME.lock beside it): a second writer "
+                                       "exits 2 at once.")
     sub = p.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("run", help="run a scene (the embedded default without one)")
+    r = sub.add_parser("run", parents=[_DEBUG],
+                       help="run a scene (the embedded default without one)")
     r.add_argument("scene", nargs="?", help="TOML scene file")
-    r.add_argument("-o", "--output", help="netCDF output (default: <scene>.nc)")
+    r.add_argument("-o", "--output", help="netCDF output (default: <scene>.nc, or "
+                   "vertexpulse_default.nc)" + _O_FOLDER)
     r.add_argument("--set", action="append", metavar="TABLE.KEY=VALUE",
                    help="override one scene key (repeatable), e.g. --set solver.method='euler' "
                         f"(solver methods: {', '.join(SCHEMA['solver']['method'][2])})")
     r.set_defaults(func=cmd_run)
-    pl = sub.add_parser("plot", help="draw a run: tissue at chosen times, targets' R(t), Q(t)")
+    pl = sub.add_parser("plot", parents=[_DEBUG],
+                        help="draw a run: tissue at chosen times, targets' R(t), Q(t)")
     pl.add_argument("run", help="netCDF written by 'vertexpulse run'")
-    pl.add_argument("-o", "--output", help="PNG (default: <run>.png)")
-    pl.add_argument("--times", type=float, nargs="+", help="times of the tissue panels")
+    pl.add_argument("-o", "--output", help="figure, format from the suffix (default: "
+                    "<run>.png)" + _O_FOLDER)
+    pl.add_argument("--times", type=float, nargs="+",
+                    help="times of the tissue panels (inside the run's output times)")
     pl.set_defaults(func=cmd_plot)
-    an = sub.add_parser("animate", help="write a GIF of a run")
+    an = sub.add_parser("animate", parents=[_DEBUG], help="write a GIF of a run")
     an.add_argument("run")
-    an.add_argument("-o", "--output", help="GIF (default: <run>.gif)")
-    an.add_argument("--fps", type=int, default=10)
+    an.add_argument("-o", "--output", help="GIF (default: <run>.gif)" + _O_FOLDER)
+    an.add_argument("--fps", type=int, default=10, help="frames per second (>= 1)")
     an.set_defaults(func=cmd_animate)
     add_sweep_parser(sub)
     _add_killifish_parser(sub)
@@ -437,19 +691,38 @@ def make_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _one_line(exc: BaseException) -> str:
+    return " ".join(line.strip() for line in str(exc).splitlines() if line.strip())
+
+
 def main(argv=None) -> int:
+    """Run the command line; returns the exit code (module notes). Nothing is raised: every
+    error is one line on stderr (with ``--debug`` or ``VERTEXPULSE_DEBUG=1`` the traceback
+    before it)."""
     args = make_parser().parse_args(argv)
+    debug = getattr(args, "debug", False) or os.environ.get(DEBUG_ENV, "") not in ("", "0")
+
+    def fail(code: int, text: str) -> int:
+        if debug:
+            traceback.print_exc()
+        print(f"vertexpulse: {text}", file=sys.stderr)
+        return code
+
     try:
         return args.func(args)
     except BAD_INPUT as exc:
-        print(f"vertexpulse: error: {exc}", file=sys.stderr)
-        return 2
+        return fail(2, f"error: {_one_line(exc)}")
     except VertexPulseError as exc:
-        print(f"vertexpulse: error: {exc}", file=sys.stderr)
-        return 1
+        return fail(1, f"error: {_one_line(exc)}")
     except KeyboardInterrupt:
-        print("vertexpulse: interrupted", file=sys.stderr)
-        return 130
+        return fail(130, "interrupted")
+    except MemoryError as exc:
+        return fail(1, f"error: out of memory ({_one_line(exc) or type(exc).__name__})")
+    except OSError as exc:                  # the system failed under us: a full disk, a lost mount
+        return fail(1, f"error: {_one_line(exc) or type(exc).__name__}")
+    except Exception as exc:  # noqa: BLE001 - the top-level handler: one line, never a traceback
+        return fail(1, f"internal error: {type(exc).__name__}: {_one_line(exc)} (rerun with "
+                       f"--debug or {DEBUG_ENV}=1 for the traceback)")
 
 
 if __name__ == "__main__":  # pragma: no cover

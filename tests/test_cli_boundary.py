@@ -1,0 +1,287 @@
+"""The command-line boundary (issue 15, items 1 and 3): every bad argument or path exits 2 with
+one line before any work, nothing is written or replaced, no traceback reaches the user, and an
+output is locked so that two writers cannot lose a result.
+
+Each case of the issue that used to end in a traceback is one parametrized row below; the work
+the command would have done (building a tissue, integrating, starting dask, drawing) is replaced
+by a function that fails loudly, so a check that came too late shows up as exit 1.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import xarray as xr
+
+import vertexpulse.cli as cli
+from vertexpulse.cli import main
+from vertexpulse.io import atomic_path, lock_path, output_lock
+from vertexpulse.paper import synthetic_tracks, write_tracks
+
+from test_cli import SMALL
+
+SCENE = SMALL            # the 48-cell scene of test_cli (9 outputs to t = 2)
+#: what the commands would do once their checks passed; none of it may run for bad input
+WORK = ("build", "run_built", "build_replay", "replay", "open_client", "fit", "fit_cells",
+        "compare_activities", "save_run_figure", "save_animation", "save_replay_figure")
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    """A scene, its run, synthetic tracks and their replay (a few seconds, once)."""
+    d = tmp_path_factory.mktemp("inputs")
+    scene = d / "scene.toml"
+    scene.write_text(SCENE)
+    assert main(["run", str(scene), "-o", str(d / "run.nc")]) == 0
+    tracks = write_tracks(synthetic_tracks(n_cells=30, t_final=2.0, n_pulses=1, seed=2),
+                          d / "tracks.nc")
+    assert main(["killifish", "replay", "--data", str(tracks), "--t-final", "1", "-o",
+                 str(d / "replay.nc")]) == 0
+    (d / "scene_bad_bytes.toml").write_bytes(b'[tissue]\nkind = "hexagon\xff"\n')
+    (d / "pulses_bad_bytes.txt").write_bytes(b"# cell t0 dT C1 fraction\n3 0.5 1.6\xfe 0.4\n")
+    return {"dir": d, "scene": scene, "run": d / "run.nc", "tracks": tracks,
+            "replay": d / "replay.nc", "bad_scene": d / "scene_bad_bytes.toml",
+            "bad_pulses": d / "pulses_bad_bytes.txt"}
+
+
+@pytest.fixture
+def no_work(monkeypatch):
+    """Replace the work of every subcommand by a function that fails (exit 1, not 2)."""
+    def work(*args, **kwargs):
+        raise AssertionError("work started before the arguments were checked")
+
+    for name in WORK:
+        monkeypatch.setattr(cli, name, work)
+
+
+def _snapshot(*folders):
+    """Every file of ``folders`` (hidden ones included) with its size and mtime."""
+    return {p: (p.stat().st_size, p.stat().st_mtime_ns) for d in folders
+            for p in Path(d).rglob("*") if p.is_file()}
+
+
+def _one_line(err: str, needle: str):
+    assert err.count("\n") == 1 and err.startswith("vertexpulse: error: "), err
+    assert "Traceback" not in err and needle in err, err
+
+
+#: (argv with {placeholders}, the words of the one line)
+CASES = {
+    "scene not UTF-8": (["run", "{bad_scene}", "-o", "{out}/o.nc"],
+                        "scene_bad_bytes.toml: not utf-8 text: byte 0xff at offset 24"),
+    "pulses not UTF-8": (["killifish", "replay", "--data", "{tracks}", "--pulses",
+                          "{bad_pulses}", "-o", "{out}/k.nc"],
+                         "pulses_bad_bytes.txt: not utf-8 text: byte 0xfe at offset 34"),
+    "-o existing directory": (["run", "{scene}", "-o", "{out}"],
+                              "names an existing directory; give the output file's name (e.g. "
+                              "-o {out}/scene.nc)"),
+    "-o dir/": (["run", "{scene}", "-o", "{out}/new/"], "names a directory (trailing slash)"),
+    "-o unwritable place": (["run", "{scene}", "-o", "/proc/vertexpulse-test.nc"],
+                            "cannot write in the folder /proc"),
+    "-o the input scene": (["run", "{scene}", "-o", "{scene}"], "is the input"),
+    "-o a device": (["run", "{scene}", "-o", "/dev/null"], "/dev/null: is a character device"),
+    "plot a replay": (["plot", "{replay}", "-o", "{out}/p.png"],
+                      "not a run dataset (no variable 'cell_area'; it is a killifish replay"),
+    "plot a scene": (["plot", "{scene}", "-o", "{out}/p.png"], "cannot read a netCDF"),
+    "plot -o p.xyz": (["plot", "{run}", "-o", "{out}/p.xyz"],
+                      "matplotlib cannot write a figure with the suffix '.xyz'"),
+    "plot -o nodir/p.png": (["plot", "{run}", "-o", "{out}/nodir/p.png"],
+                            "nodir does not exist"),
+    "plot --times 100": (["plot", "{run}", "-o", "{out}/p.png", "--times", "100"],
+                         "--times 100: outside the run's output times 0 .. 2"),
+    "plot --times nan": (["plot", "{run}", "-o", "{out}/p.png", "--times", "nan"],
+                         "--times nan: must be finite"),
+    "animate --fps 0": (["animate", "{run}", "-o", "{out}/a.gif", "--fps", "0"],
+                        "--fps must be > 0, got 0"),
+    "killifish plot a run": (["killifish", "plot", "{run}", "-o", "{out}/k.png"],
+                             "not a replay (no variable 'area'; it is a run"),
+    "replay --rtol 0": (["killifish", "replay", "--data", "{tracks}", "--rtol", "0", "-o",
+                         "{out}/k.nc"], "--rtol must be > 0, got 0.0"),
+    "replay euler --dt 0": (["killifish", "replay", "--data", "{tracks}", "--method", "euler",
+                             "--dt", "0", "-o", "{out}/k.nc"], "--dt must be > 0, got 0.0"),
+    "replay -o its data": (["killifish", "replay", "--data", "{tracks}", "-o", "{tracks}"],
+                           "is the input"),
+    "fit --workers 0": (["fit", "--data", "{tracks}", "--global", "K_P", "--workers", "0",
+                         "--out", "{out}/fit"], "--workers must be > 0, got 0"),
+    "fit --max-nfev 0": (["fit", "--data", "{tracks}", "--global", "K_P", "--max-nfev", "0",
+                          "--out", "{out}/fit"], "--max-nfev must be > 0, got 0"),
+    "fit dead --scheduler": (["fit", "--data", "{tracks}", "--global", "K_P", "--scheduler",
+                              "tcp://127.0.0.1:9", "--out", "{out}/fit"],
+                             "--scheduler tcp://127.0.0.1:9: cannot connect"),
+    "fit --pulse-params colour": (["fit", "--data", "{tracks}", "--pulse-params", "colour",
+                                   "--out", "{out}/fit"],
+                                  "--pulse-params colour: unknown parameter name(s)"),
+    "fit --out a file": (["fit", "--data", "{tracks}", "--global", "K_P", "--out", "{scene}"],
+                         "is a file, not a folder"),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_bad_input_exits_2_with_one_line_before_any_work(case, files, tmp_path, no_work,
+                                                         capsys):
+    argv, needle = CASES[case]
+    fill = {k: str(v) for k, v in files.items()} | {"out": str(tmp_path)}
+    argv = [a.format(**fill) for a in argv]
+    before = _snapshot(files["dir"], tmp_path)
+    start = time.perf_counter()
+    assert main(argv) == 2
+    elapsed = time.perf_counter() - start
+    _one_line(capsys.readouterr().err, needle.format(**fill))
+    assert _snapshot(files["dir"], tmp_path) == before      # nothing written, nothing replaced
+    assert elapsed < 2.0, elapsed                             # checked before any work
+    assert not (tmp_path / "fit").exists()                    # no cache file, no folder
+    assert Path("/dev/null").is_char_device()
+
+
+def test_killifish_folder_with_bad_bytes_names_the_file(killifish_data, tmp_path, capsys):
+    """A copy of the data folder with one byte of pulsoPer.txt made invalid."""
+    data = tmp_path / "killifish"
+    shutil.copytree(killifish_data, data)
+    raw = bytearray((data / "pulsoPer.txt").read_bytes())
+    raw[10] = 0xFF
+    (data / "pulsoPer.txt").write_bytes(bytes(raw))
+    assert main(["killifish", "replay", "--data", str(data), "-o", str(tmp_path / "k.nc")]) == 2
+    _one_line(capsys.readouterr().err, "pulsoPer.txt: not utf-8 text: byte 0xff at offset 10")
+    assert not (tmp_path / "k.nc").exists() and not lock_path(tmp_path / "k.nc").exists()
+
+
+def test_unexpected_error_is_one_line_and_debug_gives_the_traceback(files, tmp_path,
+                                                                    monkeypatch, capsys):
+    def broken(*args, **kwargs):
+        raise RuntimeError("boom\nsecond line")
+
+    monkeypatch.setattr(cli, "build", broken)
+    argv = ["run", str(files["scene"]), "-o", str(tmp_path / "o.nc")]
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert err == ("vertexpulse: internal error: RuntimeError: boom second line (rerun with "
+                   "--debug or VERTEXPULSE_DEBUG=1 for the traceback)\n")
+    for debug_argv, env in ((["--debug", *argv], None), ([*argv, "--debug"], None), (argv, "1")):
+        if env:
+            monkeypatch.setenv("VERTEXPULSE_DEBUG", env)
+        assert main(debug_argv) == 1
+        err = capsys.readouterr().err
+        assert err.startswith("Traceback") and "RuntimeError: boom" in err
+        assert err.splitlines()[-1].startswith("vertexpulse: internal error: RuntimeError")
+    assert list(tmp_path.iterdir()) == []                     # no output, no lock, no temporary
+
+
+WRITER = """
+import sys, time
+import vertexpulse.cli as cli
+run_built = cli.run_built
+def slow(*args, **kwargs):          # hold the lock long enough for the second writer to try
+    print("running", flush=True)
+    time.sleep(float(sys.argv[1]))
+    return run_built(*args, **kwargs)
+cli.run_built = slow
+sys.exit(cli.main(sys.argv[2:]))
+"""
+
+
+def test_two_writers_one_wins_the_other_exits_2_naming_the_lock(files, tmp_path, capsys):
+    out = tmp_path / "run.nc"
+    argv = ["run", str(files["scene"]), "-o", str(out)]
+    a = subprocess.Popen([sys.executable, "-c", WRITER, "0.5", *argv], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        assert a.stdout.readline() == "running\n"            # A holds the lock and computes
+        assert lock_path(out).read_text().split() == [str(a.pid)]
+        start = time.perf_counter()
+        assert main(argv) == 2                                # B, at once
+        assert time.perf_counter() - start < 1.0
+        _one_line(capsys.readouterr().err, f"another writer (pid {a.pid}) is writing it "
+                                           f"(lock {lock_path(out)})")
+    finally:
+        rest, err = a.communicate(timeout=60)
+    assert a.returncode == 0, err
+    assert f"wrote {out.resolve()}" in rest
+    with xr.open_dataset(out) as ds:                          # A's complete result
+        assert ds.sizes["time"] == 9 and ds.attrs["status"] == "success"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.nc"]   # lock removed
+
+
+KILLED = """
+import sys, time
+from vertexpulse.io import atomic_path, output_lock
+with output_lock(sys.argv[1]), atomic_path(sys.argv[1]) as tmp:
+    open(tmp, "wb").write(b"half a netCDF file")
+    print("writing", flush=True)
+    time.sleep(60)
+"""
+
+
+def test_a_killed_writers_temporary_file_is_removed_by_the_next_run(files, tmp_path, capsys):
+    out = tmp_path / "run.nc"
+    w = subprocess.Popen([sys.executable, "-c", KILLED, str(out)], stdout=subprocess.PIPE,
+                         text=True)
+    assert w.stdout.readline() == "writing\n"
+    os.kill(w.pid, signal.SIGKILL)
+    w.wait(timeout=30)
+    w.stdout.close()
+    left = sorted(p.name for p in tmp_path.iterdir() if p.name != ".run.nc.lock")
+    assert lock_path(out).exists() and len(left) == 1          # the dead writer's lock, unlocked,
+    assert left[0].startswith(".run.nc.") and left[0].endswith(".tmp.nc")   # and its temporary
+    assert main(["run", str(files["scene"]), "-o", str(out)]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.nc"]
+    with xr.open_dataset(out) as ds:
+        assert ds.sizes["time"] == 9
+
+
+def test_a_live_writers_temporary_file_is_kept(tmp_path):
+    """Only a lock holder cleans: a temporary file next to a held lock is not touched."""
+    from filelock import FileLock
+
+    out = tmp_path / "x.nc"
+    with atomic_path(out) as tmp:
+        Path(tmp).write_bytes(b"in progress")
+        with FileLock(lock_path(out), timeout=0):
+            with pytest.raises(cli.OutputError, match="is writing it"):
+                with output_lock(out):
+                    pass
+            assert Path(tmp).exists()
+
+
+@pytest.mark.parametrize("command", ["fit", "sweep"])
+def test_fit_folder_and_sweep_output_are_locked_too(command, files, tmp_path, no_work, capsys):
+    from filelock import FileLock
+
+    if command == "fit":
+        target = tmp_path / "fit_out"
+        argv = ["fit", "--data", str(files["tracks"]), "--global", "K_P", "--out", str(target)]
+    else:
+        (tmp_path / "s.toml").write_text('[base]\ntissue = {kind = "hexagon"}\n'
+                                         '[product]\n"mechanics.J" = [0.1]\n')
+        target = tmp_path / "s.nc"
+        argv = ["sweep", str(tmp_path / "s.toml"), "--workers", "1"]
+    with FileLock(lock_path(target), timeout=0):
+        start = time.perf_counter()
+        assert main(argv) == 2
+        assert time.perf_counter() - start < 2.0
+    _one_line(capsys.readouterr().err, f"is writing it (lock {lock_path(target)})")
+    assert not target.exists() and not (tmp_path / "s_points").exists()
+
+
+def test_fit_checks_its_cache_and_arguments(files, tmp_path):
+    """The library's fit: max_nfev and the cache lock are checked before any replay."""
+    from filelock import FileLock
+
+    from vertexpulse.errors import FitError
+    from vertexpulse.paper import FitProblem, PAPER_PARAMETERS, fit, read_tracks
+
+    prob = FitProblem(read_tracks(files["tracks"]), PAPER_PARAMETERS, global_names=("K_P",),
+                      t_final=1.0)
+    cache = tmp_path / "cache.npz"
+    with pytest.raises(FitError, match="max_nfev must be > 0, got 0"):
+        fit(prob, cache=cache, max_nfev=0)
+    with FileLock(lock_path(cache), timeout=0):
+        with pytest.raises(cli.OutputError, match="is writing it"):
+            fit(prob, cache=cache)
+    assert not cache.exists()
