@@ -285,3 +285,29 @@ def test_fit_checks_its_cache_and_arguments(files, tmp_path):
         with pytest.raises(cli.OutputError, match="is writing it"):
             fit(prob, cache=cache)
     assert not cache.exists()
+
+
+def test_sweep_combine_removes_dead_writers_temporaries(tmp_path, monkeypatch, capsys):
+    """Points already written (no dask needed), a killed combine's and a killed point's
+    temporary files: the next sweep removes both and writes the combined dataset."""
+    from vertexpulse.app.sweep import load_sweep, run_point
+
+    (tmp_path / "s.toml").write_text(
+        '[base]\ntissue = {kind = "hexagon"}\n'
+        'protocol = {t_relax = 0.5, t_final = 1.0, output_dt = 0.5}\n'
+        '[product]\n"mechanics.J" = [0.1, 0.2]\n')
+    sweep = load_sweep(tmp_path / "s.toml")
+    sweep.claim_output()
+    for p in sweep.points:
+        run_point(sweep.task, p, sweep.output)
+    stale = [tmp_path / ".s.nc.abcdefgh.tmp.nc",
+             sweep.output / f".{sweep.points[1].filename}.abcdefgh.tmp.nc"]
+    for f in stale:
+        f.write_bytes(b"what a killed writer leaves")
+    monkeypatch.setattr(cli, "open_client", None)             # nothing to run: no cluster
+    assert main(["sweep", str(tmp_path / "s.toml")]) == 0
+    assert "nothing to run" in capsys.readouterr().err
+    assert not any(f.exists() for f in stale)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.nc", "s.toml", "s_points"]
+    with xr.open_dataset(tmp_path / "s.nc") as ds:
+        assert ds.sizes["mechanics.J"] == 2 and (ds.status.values == "success").all()
