@@ -23,6 +23,16 @@ What one kernel call does, cell by cell in corner order (the order of the per-co
 3. ``A - A0``, ``P - P0``, the cell's energy terms, the corner gradient, and its scatter onto the
    vertices, in the same loop (the cell's corners are still in the L1 cache).
 
+Besides: :func:`planar_hessian_vector` (the exact ``H v`` from a state's geometry, what
+``VertexModel.jtimes`` computes with numpy) and :func:`edge_lengths` (straight-line edge lengths,
+for the T1 events and the health checks).
+
+The numbers are the numpy path's up to round-off, not to the bit (``tests/test_kernels.py``: all
+within 5e-15 relative): lengths are ``sqrt(x^2 + y^2)`` where numpy's complex ``abs`` scales by
+the larger component, and per-cell sums and the energy's dot products run in another order. A
+test that asks for bitwise equality of a state that is an exact minimum under numpy (``A = A0``,
+``P = P0`` to the bit, so no force at all) sees forces of order 1e-16 here.
+
 Formulas (paper Eq. 1 and its derivative; the model note, "Geometry and shape")
 -----------------------------------------------------------------------------------------------
 
