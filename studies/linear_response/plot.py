@@ -15,6 +15,12 @@ Writes, in DIR (default: next to the dataset), with a ``_quick`` suffix for a --
   Q_perimeter < 0, and the residual force of the relaxed state, for both tissues.
 - ``check.png``: the small-alpha check, |nonlinear - linear| / |linear| against alpha.
 - ``claims.md``: the paper's claims of Sec. IV.A against the numbers of the maps.
+
+    python studies/linear_response/plot.py linear_response.nc --about-equilibrium EQ.nc
+
+also writes ``about_equilibrium.png`` and ``about_equilibrium.md``: the first-order maps about the
+paper's state at t = 1 against those about the relaxed equilibrium (``run.py --about
+equilibrium``), the protocol's systematic error, where both exist.
 """
 
 from __future__ import annotations
@@ -525,6 +531,104 @@ def claims_markdown(ds):
     return "\n".join(lines)
 
 
+# ----------------------------------------------------------------- t = 1 against equilibrium
+def _first_order_means(ds):
+    """<R_linear>, <Q_linear> over the cells, shape (tissue, activity, p, j) each."""
+    return _stats(ds.R_linear.values)[0], _stats(ds.Q_linear.values)[0]
+
+
+def _both_valid(ds_t1, ds_eq):
+    """Points (tissue, p, j) where neither linearisation point breaks (BREAKS)."""
+    return ((ds_t1.point_flag.values & BREAKS) == 0) & ((ds_eq.point_flag.values & BREAKS) == 0)
+
+
+def _about_errors(ds_t1, ds_eq):
+    """Relative error of the t = 1 protocol against the equilibrium, first order:
+    {name: (tissue, p, j) array}, NaN where either point breaks."""
+    rt, qt = _first_order_means(ds_t1)
+    re, qe = _first_order_means(ds_eq)
+    ok = _both_valid(ds_t1, ds_eq)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        err = {"<R_A>": rt[:, 0] / re[:, 0] - 1, "<R_P>": rt[:, 1] / re[:, 1] - 1,
+               "<R_P>/<R_A>": (rt[:, 1] / rt[:, 0]) / (re[:, 1] / re[:, 0]) - 1,
+               "<Q_A>": qt[:, 0] / qe[:, 0] - 1, "<Q_P>": qt[:, 1] / qe[:, 1] - 1}
+    return {k: np.where(ok, v, np.nan) for k, v in err.items()}, ok
+
+
+def about_figure(ds_t1, ds_eq):
+    """Per tissue: <R_P>/<R_A> about the equilibrium (first order) and the relative error of
+    the t = 1 protocol for the ratio, <R_A>, <R_P>, <Q_A>, <Q_P>. Black: the equilibrium (or the
+    t = 1 state) breaks there (failed or not equilibrated, degenerate, negative curvature)."""
+    names = list(ds_t1.tissue.values)
+    err, ok = _about_errors(ds_t1, ds_eq)
+    re, _ = _first_order_means(ds_eq)
+    fig = Figure(figsize=(24, 4.0 * len(names)), layout="constrained")
+    axes = np.atleast_2d(fig.subplots(len(names), 6))
+    pe, je = _edges_log(ds_t1.p.values), _edges_j(ds_t1.j.values)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio_eq = np.where(ok, re[:, 1] / re[:, 0], np.nan)
+    for it, name in enumerate(names):
+        panels = [(ratio_eq[it], r"$\langle R_P\rangle/\langle R_A\rangle$ about equilibrium",
+                   LogNorm(0.02, 20), "PuOr_r")]
+        panels += [(err[k][it], f"t = 1 vs equilibrium: {k} rel. error",
+                    TwoSlopeNorm(0.0, -1.0, 1.0), "RdBu_r") for k in err]
+        for c, (z, label, norm, cmap) in enumerate(panels):
+            ax = axes[it, c]
+            ax.set_facecolor("k")
+            mesh = ax.pcolormesh(pe, je, np.clip(z, -1, None).T if c else z.T, cmap=cmap,
+                                 norm=norm, shading="flat")
+            _setup_axes(ax, ds_t1)
+            ax.set_title(f"{name}: {label}", fontsize=9)
+            fig.colorbar(mesh, ax=ax, shrink=0.85)
+    return fig
+
+
+def about_markdown(ds_t1, ds_eq):
+    """The protocol's systematic error as a table (first order, points valid in both)."""
+    err, ok = _about_errors(ds_t1, ds_eq)
+    rt, qt = _first_order_means(ds_t1)
+    re, qe = _first_order_means(ds_eq)
+    lines = ["# Linear response about t = 1 (the paper's protocol) against the relaxed "
+             "equilibrium", "",
+             "First order (R_linear, Q_linear, mean over the 48 targets), alpha = 0.1. "
+             "Equilibrium: the same generated tissue relaxed without activity to "
+             f"t = {ds_eq_t(ds_eq):g} (`run.py --about equilibrium`), accepted where "
+             "max |dE/dr| < 1e-8 there. Relative error = value about t = 1 / value about the "
+             "equilibrium - 1; min / median / max of |error| over the points where both states "
+             "are usable.", ""]
+    for it, name in enumerate(ds_t1.tissue.values):
+        f_eq = ds_eq.point_flag.values[it]
+        msg = ds_eq.relax_message.values[it]
+        n = f_eq.size
+        deg = int(((f_eq & FLAGS["degenerate"]) > 0).sum())
+        noeq = int(np.char.startswith(msg.astype(str), "no equilibrium").sum())
+        failed = int(((f_eq & FLAGS["relaxation_failed"]) > 0).sum()) - noeq
+        neg = int(((f_eq & FLAGS["negative_curvature"]) > 0).sum())
+        lines += [f"## {name}", "",
+                  f"Equilibrium states: {int(ok[it].sum())} of {n} points usable in both; at "
+                  f"equilibrium {deg} degenerate (more than the 2 translation modes cut), "
+                  f"{noeq} still moving at the end (max |dE/dr| >= 1e-8), {failed} failed (an "
+                  f"edge collapses: no T1s), {neg} with negative curvature.", "",
+                  "| quantity | abs rel. error min / median / max | points with error > 10 % |",
+                  "|---|---|---|"]
+        for k, v in err.items():
+            a = np.abs(v[it][ok[it]])
+            q = _q(a)
+            frac = float(np.mean(a > 0.1)) if a.size else np.nan
+            lines.append(f"| {k} | {q[0]:.3g} / {q[1]:.3g} / {q[2]:.3g} | {frac:.0%} |")
+        with np.errstate(invalid="ignore"):
+            same = np.sign(qt[it, 1][ok[it]]) == np.sign(qe[it, 1][ok[it]])
+        lines += ["", f"Sign of <Q_P> the same about both states at {float(np.mean(same)):.0%} "
+                  "of the usable points.", ""]
+    return "\n".join(lines)
+
+
+def ds_eq_t(ds_eq):
+    import tomllib
+
+    return float(tomllib.loads(ds_eq.attrs["config"])["model"]["t_equilibrium"])
+
+
 def _save(fig, path):
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110)
@@ -534,11 +638,21 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("dataset", nargs="?", type=Path, default=HERE / "linear_response.nc")
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--about-equilibrium", type=Path, default=None, metavar="EQ.nc",
+                    help="also compare with the maps about the equilibrium (run.py --about "
+                         "equilibrium): about_equilibrium.png and .md")
     args = ap.parse_args(argv)
     ds = xr.open_dataset(args.dataset, engine="netcdf4").load()
     out = args.out or args.dataset.parent
     out.mkdir(parents=True, exist_ok=True)
     sfx = "_quick" if int(ds.attrs.get("quick", 0)) else ""
+    if args.about_equilibrium is not None:
+        eq = xr.open_dataset(args.about_equilibrium, engine="netcdf4").load()
+        _save(about_figure(ds, eq), out / f"about_equilibrium{sfx}.png")
+        text = about_markdown(ds, eq)
+        with atomic_path(out / f"about_equilibrium{sfx}.md") as tmp:
+            Path(tmp).write_text(text + "\n", encoding="utf-8")
+        print(text)
     for name in ds.tissue.values:
         _save(maps_figure(ds, str(name)), out / f"maps_{name}{sfx}.png")
         _save(maps_figure(ds, str(name), "linear"), out / f"maps_{name}_first_order{sfx}.png")

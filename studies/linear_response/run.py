@@ -1,7 +1,7 @@
 """Linear response study (paper Sec. IV.A): maps over p-j of the linearised response to a step
 activity alpha = 0.1 on every cell of 48-cell irregular and noisy-regular tissues.
 
-    python studies/linear_response/run.py [--quick] [--out DIR]
+    python studies/linear_response/run.py [--quick] [--out DIR] [--about t1|equilibrium]
 
 For each tissue and each (p, j) of the grid, the generated tissue is relaxed once with CVODE to
 t = 1 (no activity); the Hessian there is decomposed once (SVD) and the linearised equilibrium
@@ -21,7 +21,10 @@ end state. The beyond-linear probe runs the nonlinear dynamics at the maps' alph
 points where that step is not small, next to the maps' and the first-order values.
 
 Writes ``linear_response.nc`` (``linear_response_quick.nc`` with ``--quick``) in DIR (default:
-this folder).
+this folder). ``--about equilibrium`` linearises about the relaxed equilibrium instead of the
+paper's state at t = 1 (relaxed to ``EQUILIBRIUM_T``; points still moving there, max |dE/dr| >=
+``EQUILIBRIUM_FORCE``, are flagged as failed relaxations), runs the maps only and writes
+``linear_response[_quick]_equilibrium.nc``; ``plot.py --about-equilibrium`` compares the two.
 """
 
 from __future__ import annotations
@@ -45,6 +48,7 @@ import xarray as xr  # noqa: E402
 import vertexpulse  # noqa: E402
 from vertexpulse import Protocol, SolverOptions, VertexEnergy, VertexModel, integrate  # noqa: E402
 from vertexpulse import io  # noqa: E402
+from vertexpulse.solve import T1Options  # noqa: E402
 from vertexpulse.tissue import regular_tissue, voronoi_tissue  # noqa: E402
 from vertexpulse.space import cell_areas  # noqa: E402
 from vertexpulse.paper import nonlinear_response, tissue_linear_response  # noqa: E402
@@ -80,19 +84,31 @@ def build_tissue(spec: dict):
     raise ValueError(f"unknown tissue builder {spec['builder']!r}")
 
 
+#: ``--about equilibrium``: relax to this time instead of ``t_relax`` and accept the state as an
+#: equilibrium only when max |dE/dr| is below ``EQUILIBRIUM_FORCE`` there (the check's
+#: re-equilibrated runs reach 5e-15 .. 4e-14 by t = 1e4).
+EQUILIBRIUM_T = 1e4
+EQUILIBRIUM_FORCE = 1e-8
+
+
 def relax(tissue, p: float, j: float, cfg: dict):
-    """Relax the generated tissue to ``t_relax`` without activity.
+    """Relax the generated tissue without activity: to ``t_relax`` (the paper's protocol, default)
+    or, with ``cfg["model"]["about"] == "equilibrium"``, to ``t_equilibrium``.
 
     Returns
     -------
     energy, model, trajectory
     """
     energy = VertexEnergy(tissue, cfg["model"]["K_A"], p, j)
-    t_relax = cfg["model"]["t_relax"]
+    eq = cfg["model"].get("about") == "equilibrium"
+    t_relax = cfg["model"]["t_equilibrium"] if eq else cfg["model"]["t_relax"]
     model = VertexModel(tissue, energy, Protocol(t_final=t_relax))
     rc = cfg["relax"]
+    # the equilibrium of the generated topology: no T1s (none happens before t = 1 on this grid,
+    # so the t = 1 maps are on that topology too); an edge that collapses fails the relaxation
     traj = integrate(model, SolverOptions(method=rc["method"], linear_solver="sparse",
-                                          rtol=rc["rtol"], atol=rc["atol"]), [t_relax])
+                                          rtol=rc["rtol"], atol=rc["atol"]), [t_relax],
+                     t1=T1Options(enabled=False) if eq else None)
     return energy, model, traj
 
 
@@ -136,6 +152,16 @@ def run_maps(tissues: dict, cfg: dict) -> xr.Dataset:
                     row.append("F")
                     continue
                 r = model.positions(traj.times[-1], traj.states[-1]).copy()
+                if cfg["model"].get("about") == "equilibrium":
+                    force = float(np.abs(energy.evaluate(r, model.A0_init,
+                                                         model.P0_init).gradient).max())
+                    if not force < cfg["model"]["equilibrium_force"]:
+                        # e.g. an edge held at zero length (no T1s): not an equilibrium
+                        message[it, ip, ij] = (f"no equilibrium by t = {traj.times[-1]:g}: "
+                                               f"max |dE/dr| = {force:.3g}")
+                        flag[it, ip, ij] |= FLAGS["relaxation_failed"]
+                        row.append("F")
+                        continue
                 positions[it, ip, ij] = r
                 t0 = time.perf_counter()
                 res = tissue_linear_response(energy, r, model.A0_init, model.P0_init,
@@ -522,20 +548,30 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small grid and check (CI, < 2 min)")
     ap.add_argument("--out", type=Path, default=HERE, help="output folder")
+    ap.add_argument("--about", choices=("t1", "equilibrium"), default="t1",
+                    help="linearise about the paper's relaxed state at t = t_relax (default) or "
+                         f"about the equilibrium (relaxed to t = {EQUILIBRIUM_T:g}, max |dE/dr| < "
+                         f"{EQUILIBRIUM_FORCE:g}); equilibrium runs the maps only and writes "
+                         "*_equilibrium.nc")
     args = ap.parse_args(argv)
     cfg, cfg_text = load_config(args.quick)
+    if args.about == "equilibrium":
+        cfg["model"].update(about="equilibrium", t_equilibrium=EQUILIBRIUM_T,
+                            equilibrium_force=EQUILIBRIUM_FORCE)
+        cfg_text = tomli_w.dumps(cfg)
     wall0 = time.perf_counter()
     tissues = {name: build_tissue(spec) for name, spec in cfg["tissues"].items()}
     print(f"tissues built in {time.perf_counter() - wall0:.1f} s; maps over "
           f"{len(cfg['grid']['p'])} p x {len(cfg['grid']['j'])} j", flush=True)
     ds = run_maps(tissues, cfg)
     t_maps = time.perf_counter() - wall0
-    print(f"maps done in {t_maps:.1f} s; small-alpha check", flush=True)
-    ds = ds.merge(run_check(tissues, cfg))
-    print("beyond-linear probe", flush=True)
-    probe = run_probe(tissues, cfg)
-    ds = ds.merge(probe)
-    ds.attrs.update(probe.attrs)
+    if args.about == "t1":
+        print(f"maps done in {t_maps:.1f} s; small-alpha check", flush=True)
+        ds = ds.merge(run_check(tissues, cfg))
+        print("beyond-linear probe", flush=True)
+        probe = run_probe(tissues, cfg)
+        ds = ds.merge(probe)
+        ds.attrs.update(probe.attrs)
     for name, tissue in tissues.items():
         ds = ds.merge(mesh_variables(name, tissue))
     import sksundae
@@ -547,6 +583,7 @@ def main(argv=None):
         "Conventions": "CF-1.10 UGRID-1.0",
         "config": cfg_text,
         "quick": int(args.quick),
+        "about": args.about,
         "vertexpulse_version": vertexpulse.__version__,
         "sksundae_version": sksundae.__version__,
         "sundials_version": str(sksundae.SUNDIALS_VERSION),
@@ -561,8 +598,10 @@ def main(argv=None):
         "wall_time_s": wall, "wall_time_maps_s": t_maps,
     })
     args.out.mkdir(parents=True, exist_ok=True)
-    path = io.write_dataset(ds, args.out / ("linear_response_quick.nc" if args.quick
-                                            else "linear_response.nc"))
+    stem = "linear_response_quick" if args.quick else "linear_response"
+    if args.about == "equilibrium":
+        stem += "_equilibrium"
+    path = io.write_dataset(ds, args.out / f"{stem}.nc")
     print(f"wrote {path} in {wall:.1f} s", flush=True)
     return path
 
