@@ -10,6 +10,7 @@ import math
 import numpy as np
 import pytest
 
+from vertexpulse import VertexModel
 from vertexpulse.errors import ReplayError
 from vertexpulse.paper import PAPER_PARAMETERS, build_replay, load_killifish, replay
 from vertexpulse.paper.pulse_emulation import (
@@ -78,7 +79,7 @@ def test_rate_on_the_step_grid():
     assert np.all(ap.rate(5.0, "A", 3) == 0.0)
 
 
-def test_one_pulse_per_cell_and_known_names():
+def test_one_pulse_per_cell():
     with pytest.raises(ReplayError, match="one P pulse"):
         AuthorsPulses.from_pulses([Pulse(1, "P", 2.0, 1.2, 0.4), Pulse(1, "P", 5.0, 1.2, 0.4)],
                                   11.0)
@@ -109,7 +110,7 @@ def test_euler_on_the_grid_uses_the_authors_rates(synth):
     assert P0[-1] / P0[0] - 1 == pytest.approx(DT * H[1:].sum(), rel=1e-10)
     # the paper's pulse: the default, a plain VertexModel, and no net change of P0
     rep_p = build_replay(tracks, PAPER_PARAMETERS, t_final=2.0, pulse_table=table)
-    assert type(rep_p.model).__name__ == "VertexModel" and rep_p.pulse_handling == "paper"
+    assert type(rep_p.model) is VertexModel and rep_p.pulse_handling == "paper"
     _, ds_p = replay(rep_p, replay_options("euler", dt=DT))
     assert abs(ds_p["P0"].values[-1, cell] / ds_p["P0"].values[0, cell] - 1) < 1e-3
     with pytest.raises(ReplayError, match="pulse_handling"):

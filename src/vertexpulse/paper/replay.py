@@ -417,7 +417,8 @@ def replay(rep: Replay, options: SolverOptions = REPLAY_OPTIONS, *, progress: bo
         ``area``, ``perimeter`` (time, cell) of the simulated tissue (projected fan, chords);
         ``measured_area``, ``measured_perimeter``; ``A0``, ``P0`` (NaN for cells not modelled);
         flags ``modelled``, ``border``, ``pulsing`` (cell) and ``free`` (vertex); pulse table
-        ``pulse_*`` (pulse); attributes ``E1``, ``E2`` and ``E_frames`` (the frames scored:
+        ``pulse_*`` (pulse); attributes ``pulse_handling`` (:func:`build_replay`), ``E1``, ``E2``
+        and ``E_frames`` (the frames scored:
         those reached when the run stopped early, ``status`` then says "failed"), the
         parameters, the solver and its counters. The T1s in tracked ids: ``t1_time`` (t1) [h],
         ``t1_vertices`` (t1, two), ``t1_cells`` (t1, four: the two cells that lose the
