@@ -163,3 +163,22 @@ def test_killifish_emulation_against_the_authors_code(tracked):
     assert paper.attrs["E2"] == pytest.approx(0.00272104, rel=1e-4)
     assert np.allclose(paper["P0"].values[-1, pulsing], paper["P0"].values[0, pulsing],
                        rtol=2e-3)
+
+
+def test_cli_pulse_handling_flag(killifish_data, tmp_path, capsys):
+    """`killifish replay --pulse-handling authors-code --method euler --dt 0.01` is the API's
+    emulated replay with the authors' m_A (the same E1 as the API test above)."""
+    from vertexpulse.cli import main
+
+    out = tmp_path / "authors.nc"
+    assert main(["killifish", "replay", "--data", str(killifish_data), "--pulse-handling",
+                 "authors-code", "--method", "euler", "--dt", "0.01", "-o", str(out)]) == 0
+    cap = capsys.readouterr()
+    assert "m_A = 0.051" in cap.err
+    e1 = float(cap.out.split("E1 = ")[1].split()[0])
+    assert e1 / AUTHORS_E1 - 1 == pytest.approx(0.0070, abs=5e-4)
+    with pytest.raises(SystemExit) as exc:          # argparse's own choice check: exit 2
+        main(["killifish", "replay", "--data", str(killifish_data), "--pulse-handling",
+              "colour", "-o", str(tmp_path / "x.nc")])
+    assert exc.value.code == 2
+    assert not (tmp_path / "x.nc").exists()

@@ -72,7 +72,9 @@ from vertexpulse.paper.fit import (
 )
 from vertexpulse.paper.replay import (
     ACTIVITIES,
+    AUTHORS_CODE_PARAMETERS,
     FREE_MODES,
+    PULSE_HANDLINGS,
     PAPER_FIRST_STAGE,
     PAPER_PARAMETERS,
     REPLAY_METHODS,
@@ -377,9 +379,16 @@ def cmd_killifish_replay(args) -> int:
             tracked = _load_tracked(args.data)
             table = read_pulse_table(args.pulses, tracked.n_cells) if args.pulses else None
         with _flags(REPLAY_FLAGS):
-            params = replace(PAPER_PARAMETERS, activity=args.activity)
+            authors = args.pulse_handling == "authors-code"
+            params = replace(AUTHORS_CODE_PARAMETERS if authors else PAPER_PARAMETERS,
+                             activity=args.activity)
             rep = build_replay(tracked, params, t_final=args.t_final, only_cell=args.only_cell,
-                               free=args.free, pulse_table=table)
+                               free=args.free, pulse_table=table,
+                               pulse_handling=args.pulse_handling)
+        if authors:
+            print(f"vertexpulse: emulating the authors' published code: their pulse sampling "
+                  f"(last sample held after each window) and their m_A = {params.m_A:g}",
+                  file=sys.stderr)
         if table is None and "perimeter" not in tracked.pulses:
             print("vertexpulse: no pulse table (give --pulses FILE): replaying without pulses",
                   file=sys.stderr)
@@ -432,6 +441,12 @@ def _add_killifish_parser(sub):
                         "first-stage fit)")
     r.add_argument("--activity", choices=ACTIVITIES, default=PAPER_PARAMETERS.activity,
                    help="the pulses drive P0 (perimeter, the paper's final model) or A0")
+    r.add_argument("--pulse-handling", choices=PULSE_HANDLINGS, default=PULSE_HANDLINGS[0],
+                   help="paper (default): the pulse of Eqs. 6-7, zero outside its window; "
+                        "authors-code: the authors' published code's pulses, sampled on its "
+                        "0.01 h step grid with the last sample held after the window, and its "
+                        "m_A = 0.051 (with --method euler --dt 0.01 it reproduces the E1/E2 "
+                        "their code prints to 0.7 %%/2 %%)")
     r.add_argument("--pulses", metavar="FILE",
                    help="pulse table (pulsoPer.txt format); default: the data's own")
     r.add_argument("--t-final", type=float, default=11.0, help="end time [h] (default 11)")

@@ -40,6 +40,8 @@ from vertexpulse.paper.replay import (
     replay_options,
     ACTIVITIES,
     FREE_MODES,
+    PULSE_HANDLINGS,
+    AUTHORS_CODE_PARAMETERS,
     pulses_from_table,
     synthetic_tracks,
 )
