@@ -9,11 +9,12 @@ command line says which flag it passed the value to.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from numbers import Integral, Real
 
 __all__ = ["VertexPulseError", "TissueError", "T1Error", "SceneError", "ParameterError",
-           "ReplayError", "FitError", "SolverError", "check_choice", "check_number",
-           "check_integer", "BOUNDS"]
+           "ReplayError", "FitError", "SolverError", "OutputError", "OutputLockedError",
+           "check_choice", "check_number", "check_integer", "BOUNDS"]
 
 
 class VertexPulseError(Exception):
@@ -47,6 +48,28 @@ class ReplayError(VertexPulseError, ValueError):
 class FitError(VertexPulseError, ValueError):
     """A fit is ill-posed: unknown parameter names, nothing to fit, no measured data to fit,
     no pulse on the fitted cells."""
+
+
+class OutputError(VertexPulseError, ValueError):
+    """An output target cannot be written: its folder is missing or not writable, it names a
+    directory, a device, a fifo or one of the inputs."""
+
+
+class OutputLockedError(OutputError):
+    """Another live writer holds the target's lock.
+
+    Attributes
+    ----------
+    lock : pathlib.Path
+        The lock file (see :mod:`vertexpulse.io.locks`).
+    pid : int or None
+        The other writer's process id, as written in the lock file (None if unreadable).
+    """
+
+    def __init__(self, message: str, lock: Path, pid: int | None):
+        super().__init__(message)
+        self.lock = lock
+        self.pid = pid
 
 
 class SolverError(VertexPulseError, RuntimeError):

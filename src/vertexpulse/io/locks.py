@@ -31,32 +31,10 @@ import stat
 from contextlib import contextmanager
 from pathlib import Path
 
-from vertexpulse.errors import VertexPulseError
+from vertexpulse.errors import OutputError, OutputLockedError
 
 __all__ = ["OutputError", "OutputLockedError", "check_output", "lock_path", "output_lock",
            "stale_temporaries", "remove_stale_temporaries"]
-
-
-class OutputError(VertexPulseError, ValueError):
-    """An output target cannot be written: its folder is missing or not writable, it names a
-    directory, a device, a fifo or one of the inputs."""
-
-
-class OutputLockedError(OutputError):
-    """Another live writer holds the target's lock.
-
-    Attributes
-    ----------
-    lock : pathlib.Path
-        The lock file.
-    pid : int or None
-        The other writer's process id, as written in the lock file (None if unreadable).
-    """
-
-    def __init__(self, message: str, lock: Path, pid: int | None):
-        super().__init__(message)
-        self.lock = lock
-        self.pid = pid
 
 
 #: What a file of :func:`vertexpulse.io.formats.atomic_path` is called while it is written:
