@@ -10,12 +10,13 @@ For each tissue it times ``VertexEnergy.evaluate`` (energy, gradient and geometr
 and ``VertexModel.rhs`` (a protocol with ``nu_A = 1``, so ``A0`` is a state) with
 ``kernels="numpy"`` and ``kernels="numba"``, and on the plane the exact Jacobian-vector product
 (``VertexModel.jtimes`` against the compiled ``planar_hessian_vector``, coefficients set up
-once), repeat by repeat in turn (so that both see the same load), and keeps the best of
-``--repeats``; each repeat runs enough calls to last ``--min-time`` seconds (of wall time, or with
-``--clock cpu`` of the process's CPU time). Then it measures the first ``evaluate`` of a fresh
-process with ``kernels="numba"`` (import of numba, compilation or cache load, one call) with an
-empty on-disk cache (cold) and again with the cache the cold process wrote (warm), in a temporary
-``NUMBA_CACHE_DIR``. It prints markdown tables. Nothing is asserted: the machine may be shared
+once) and ``VertexEnergy.hessian_values`` (the Jacobian's values), repeat by repeat in turn (so
+that both see the same load), and keeps the best of ``--repeats``; each repeat runs enough calls
+to last ``--min-time`` seconds (of wall time, or with ``--clock cpu`` of the process's CPU
+time). Then it measures the first ``evaluate`` of a fresh process with ``kernels="numba"``
+(import of numba, compilation or cache load, one call) with an empty on-disk cache (cold) and
+again with the cache the cold process wrote (warm), in a temporary ``NUMBA_CACHE_DIR``. It prints
+markdown tables. Nothing is asserted: the machine may be shared
 and noisy.
 """
 
@@ -76,6 +77,9 @@ def callables(tissue, kernels: str) -> dict:
            "rhs": lambda: model.rhs(0.0, y, seg, out)}
     if tissue.space.dim == 2:
         fns["jvp"] = jvp(tissue, energy, model, y, seg, kernels)
+        state = energy.evaluate(r, A0, P0)
+        values = np.empty(len(energy.hessian_positions()[0]))
+        fns["hess"] = lambda: energy.hessian_values(state, out=values)
     return fns
 
 
@@ -123,7 +127,7 @@ def measure(tissue, min_time: float, repeats: int) -> dict:
     fns = {k: callables(tissue, k) for k in KERNELS}
     V = tissue.n_vertices
     res = {}
-    for metric in [m for m in ("forces", "rhs", "jvp") if m in fns["numpy"]]:
+    for metric in [m for m in ("forces", "rhs", "jvp", "hess") if m in fns["numpy"]]:
         calls = {}
         for k in KERNELS:
             fn = fns[k][metric]
@@ -170,8 +174,9 @@ def main(argv=None) -> int:
           "numpy and numba in turn")
     print()
     print("| space | cells | vertices | forces numpy | forces numba | speed-up | "
-          "rhs numpy | rhs numba | speed-up | J v numpy | J v numba | J v / rhs, numba |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "rhs numpy | rhs numba | speed-up | J v numpy | J v numba | J v / rhs, numba | "
+          "H values numpy | H values numba |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     worst = 0.0
     for space, sizes in (("plane", args.plane), ("sphere", args.sphere)):
         for size in sizes:
@@ -180,7 +185,9 @@ def main(argv=None) -> int:
             worst = max(worst, res["forces", "numba"]) if space == "plane" else worst
             f0, f1, r0, r1 = (res[m, k] for m in ("forces", "rhs") for k in KERNELS)
             jv = (f"{res['jvp', 'numpy']:.0f} ns | {res['jvp', 'numba']:.1f} ns | "
-                  f"{res['jvp', 'numba'] / r1:.2f}" if ("jvp", "numba") in res else "- | - | -")
+                  f"{res['jvp', 'numba'] / r1:.2f} | {res['hess', 'numpy']:.0f} ns | "
+                  f"{res['hess', 'numba']:.0f} ns" if ("jvp", "numba") in res
+                  else "- | - | - | - | -")
             print(f"| {space} | {t.n_cells} | {t.n_vertices} | {f0:.0f} ns | {f1:.1f} ns | "
                   f"{f0 / f1:.1f}x | {r0:.0f} ns | {r1:.1f} ns | {r0 / r1:.1f}x | {jv} |",
                   flush=True)

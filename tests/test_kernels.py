@@ -1,8 +1,9 @@
 """The compiled (numba) kernels against the numpy reference path of
 :meth:`vertexpulse.physics.VertexEnergy.evaluate`: every geometry array, the energy and the
-gradient to 1e-12 relative, the gradient against central finite differences, the Hessian from a
-compiled state, the selection (argument, environment variable, recorded fallback) and one
-integration that agrees with the numpy path within the solver's tolerance."""
+gradient to 1e-12 relative, the gradient against central finite differences, the Hessian values
+(from a compiled state, and compiled), the Hessian-vector product and the edge lengths, the
+selection (argument, environment variable, recorded fallback), and integrations on the plane and
+the sphere that agree with the numpy path within the solver's tolerance."""
 
 from __future__ import annotations
 
@@ -115,8 +116,16 @@ def test_compiled_state_equals_numpy(case, moduli, J):
     assert abs(s1.energy - s0.energy) <= REL * abs(s0.energy)
     if name == "short-edge":
         assert s1.geometry.length.min() == pytest.approx(1e-4, rel=1e-6)
-    # the Hessian from a compiled state is the Hessian
-    assert max_rel(ref.hessian_values(s1), ref.hessian_values(s0)) <= REL
+    # the Hessian from a compiled state is the Hessian, and so is the compiled Hessian (planar;
+    # numpy's on the sphere), into ``out`` and scaled as the model asks for it
+    h0 = ref.hessian_values(s0)
+    assert max_rel(ref.hessian_values(s1), h0) <= REL
+    assert max_rel(nb.hessian_values(s1), h0) <= REL
+    buf = np.full(len(h0) + 3, np.nan)
+    nb.hessian_values(s1, out=buf[:len(h0)], scale=-1.0)
+    assert max_rel(buf[:len(h0)], -h0) <= REL and np.isnan(buf[len(h0):]).all()
+    with pytest.raises(ValueError, match="out must be"):
+        nb.hessian_values(s1, out=buf[1:])
     # fresh arrays: a later call does not overwrite a kept state
     g = s1.gradient.copy()
     nb.evaluate(r + 0.01, A0, P0)
@@ -231,15 +240,19 @@ def _runs_agree(tissue, energy_kw, protocol, opt, times):
     return err.max(), np.abs(ref[-1] - ref[0]).max()
 
 
-def test_dynamics_agree_within_solver_tolerance():
-    """The default solver (rtol = atol = 1e-6) on a 48-cell periodic tissue with a perimeter
-    step and plasticity: the compiled path's trajectory is the numpy path's within the solver's
-    tolerance (error / (atol + rtol |y|) <= 1 at every output; measured: 2e-9). The two differ
-    by round-off only, which the adaptive steps may amplify, never to the tolerance's size."""
+@pytest.mark.parametrize("opt", [SolverOptions(),
+                                 SolverOptions(method="cvode-bdf", linear_solver="sparse")],
+                         ids=lambda o: o.label)
+def test_dynamics_agree_within_solver_tolerance(opt):
+    """The default solver (rtol = atol = 1e-6), and BDF with the sparse Jacobian (the compiled
+    Hessian values), on a 48-cell periodic tissue with a perimeter step and plasticity: the
+    compiled path's trajectory is the numpy path's within the solver's tolerance
+    (error / (atol + rtol |y|) <= 1 at every output; measured: 2e-9). The two differ by
+    round-off only, which the adaptive steps may amplify, never to the tolerance's size."""
     err, moved = _runs_agree(
         builders.regular_tissue(6, 8, seed=3), dict(K_A=1.0, K_P=0.5, J=0.1),
         Protocol(t_final=2.0, t_relax=1.0, target_cells=(20,), alpha_P=0.5, nu_P=0.5),
-        SolverOptions(), np.linspace(0.0, 2.0, 9))
+        opt, np.linspace(0.0, 2.0, 9))
     assert err <= 1.0, err
     assert moved > 1e-2                                    # the tissue did move
 

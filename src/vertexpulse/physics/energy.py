@@ -169,14 +169,16 @@ class VertexEnergy:
         Implementation of :meth:`evaluate` (energy, gradient and geometry): the numpy reference,
         or the compiled one-pass kernels of :mod:`vertexpulse.physics.kernels` (equal to it to
         round-off, ``tests/test_kernels.py``). None reads the environment variable
-        ``VERTEXPULSE_KERNELS`` (:func:`resolve_kernels`; default ``"numpy"``). The Hessian is
-        the same code either way.
+        ``VERTEXPULSE_KERNELS`` (:func:`resolve_kernels`; default ``"numpy"``). With ``"numba"``
+        the planar :meth:`hessian_values` are compiled too.
 
     Attributes
     ----------
     kernels : str
         The implementation :meth:`evaluate` runs: ``"numba"`` only if it was asked for and the
-        space has a compiled kernel (plane, periodic box, sphere), else ``"numpy"``.
+        space has a compiled kernel (plane, periodic box, sphere), else ``"numpy"``. With
+        ``"numba"``, :meth:`hessian_values` is compiled too on the plane and the periodic box
+        (on the sphere it stays numpy's: the normal's curvature terms are not compiled).
     kernels_requested : str
         What was asked for.
     kernels_note : str or None
@@ -222,7 +224,8 @@ class VertexEnergy:
         """Set :attr:`kernels`, :attr:`kernels_requested`, :attr:`kernels_note` and, for the
         numba path, its kernel and contiguous inputs (numba is imported here, only then)."""
         self.kernels_requested = requested
-        self.kernels, self.kernels_note, self._kernel = "numpy", None, None
+        self.kernels, self.kernels_note = "numpy", None
+        self._kernel = self._hess_kernel = None
         if requested != "numba":
             return
         name = _NUMBA_KERNELS.get(type(self._space))
@@ -237,22 +240,33 @@ class VertexEnergy:
         self._nb_off = off if self._nb_has_off else np.zeros((0, self._dim))
         self._nb_cell_offsets = np.ascontiguousarray(topo.cell_offsets, dtype=np.intp)
         self._nb_sizes = (topo.n_corners, topo.n_cells, topo.n_vertices, self._dim)
+        if self._dim == 2:
+            # the Hessian's cell blocks in output order, and where each starts
+            order = np.concatenate([cells for groups in self._groups
+                                    for _, cells, _, _ in groups]).astype(np.intp)
+            size = 2 * np.diff(topo.cell_offsets)[order]
+            self._nb_hess_order = order
+            self._nb_hess_starts = np.concatenate([[0], np.cumsum(size * size)[:-1]]
+                                                  ).astype(np.intp)
+            self._hess_kernel = _load_kernel("planar_hessian_values")
 
     def __getstate__(self):
         state = self.__dict__.copy()
         del state["_work"], state["_pool"]              # buffers: rebuilt, never shipped
-        state["_kernel"] = None                         # the compiled function: loaded again
+        state["_kernel"] = state["_hess_kernel"] = None  # compiled functions: loaded again
         return state
 
     def __setstate__(self, state):
         # (an energy pickled before the kernels existed ran numpy)
         state = {"kernels": "numpy", "kernels_requested": "numpy", "kernels_note": None,
-                 **state, "_kernel": None}
+                 **state, "_kernel": None, "_hess_kernel": None}
         self.__dict__.update(state)
         self._work = self._space.geometry_work(self._plan.max_chunk, self._plan.max_chunk_cells)
         self._pool = ArrayPool()
         if self.kernels == "numba":
             self._kernel = _load_kernel(_NUMBA_KERNELS[type(self._space)])
+            if self._dim == 2:
+                self._hess_kernel = _load_kernel("planar_hessian_values")
 
     # ------------------------------------------------------------------ evaluation
     def corner_positions(self, r: np.ndarray) -> np.ndarray:
@@ -489,8 +503,13 @@ class VertexEnergy:
         and ``a`` (the upper triangle of ``t M`` of the corner's edge, and the strictly upper
         entries of ``K_A (A - A_0) B_c``), so for all cells they are ``k`` matrix products with
         constant ``(2 dim^2, dim^2 k)`` matrices (:func:`_local_weights`), added to the blocks
-        in one pass; the space's rest of ``nabla^2 A``, if any, is added last.
+        in one pass; the space's rest of ``nabla^2 A``, if any, is added last. With
+        :attr:`kernels` ``"numba"`` on the plane or the periodic box the same values come from
+        one compiled pass over the cells
+        (:func:`~vertexpulse.physics.kernels.planar_hessian_values`).
         """
+        if self._hess_kernel is not None:
+            return self._hessian_values_compiled(state, out, scale)
         g = state.geometry
         space = self._space
         dim = self._dim
@@ -560,6 +579,25 @@ class VertexEnergy:
                         space.add_area_curvature(g, cells[b0:b1], ch.k0 + corners[b0:b1],
                                                  coef[cells[b0:b1]], blk)
         return out
+
+    def _hessian_values_compiled(self, state: EnergyState, out, scale) -> np.ndarray:
+        """:meth:`hessian_values` by the compiled planar kernel."""
+        M = len(self._hess_rows)
+        if out is None:
+            out = self._pool.empty(M)
+        elif out.shape != (M,) or out.dtype != np.float64 or not out.flags.c_contiguous:
+            raise ValueError(f"out must be a contiguous float64 array of shape ({M},)")
+        g = state.geometry
+        lam = self.line_tension
+        if not (type(lam) is np.ndarray and lam.dtype == np.float64 and lam.flags.c_contiguous):
+            lam = np.ascontiguousarray(np.broadcast_to(np.asarray(lam, dtype=float),
+                                                       (self.topology.n_corners,)))
+        return self._hess_kernel(self._nb_hess_order, self._nb_hess_starts,
+                                 self._nb_cell_offsets, self.K_A, self.K_P, lam,
+                                 _contiguous_per_cell(state.area_residual, len(self.K_A)),
+                                 _contiguous_per_cell(state.perimeter_residual, len(self.K_A)),
+                                 g.unit, g.length, g.grad_area, g.grad_perimeter, float(scale),
+                                 out)
 
     def hessian(self, r, A0, P0):
         """The exact Hessian ``d^2E / dr dr`` over all vertices as ``scipy.sparse.csc_matrix``

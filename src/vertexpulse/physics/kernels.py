@@ -68,7 +68,7 @@ import numpy as np
 from numba import njit, types
 
 __all__ = ["compiled", "planar_energy_gradient", "sphere_energy_gradient",
-           "planar_hessian_vector", "edge_lengths"]
+           "planar_hessian_vector", "planar_hessian_values", "edge_lengths"]
 
 #: ``mode`` of the line tension: none, one value for every corner, one per corner
 LAMBDA_NONE, LAMBDA_COMMON, LAMBDA_PER_CORNER = 0, 1, 2
@@ -496,6 +496,104 @@ def planar_hessian_vector(v, cv, cell_offsets, K_A, K_P, lam, area_residual,
     return out
 
 
+def planar_hessian_values(cells, starts, cell_offsets, K_A, K_P, lam, area_residual,
+                          perimeter_residual, unit, length, grad_area, grad_perimeter, scale,
+                          out):
+    """Values of the exact planar Hessian, cell by cell, in the order of
+    :meth:`~vertexpulse.physics.VertexEnergy.hessian_positions`.
+
+    Parameters
+    ----------
+    cells : ndarray of intp, shape (C,)
+        The cells in the order of their blocks.
+    starts : ndarray of intp, shape (C,)
+        Where each of those blocks starts in ``out``.
+    cell_offsets : ndarray of intp, shape (C + 1,)
+    K_A, K_P : ndarray of shape (C,)
+    lam : ndarray of shape (K,)
+        Line tension per corner.
+    area_residual, perimeter_residual : ndarray of shape (C,)
+    unit, grad_area, grad_perimeter : ndarray of shape (K, 2)
+    length : ndarray of shape (K,)
+        The state's geometry (an :class:`~vertexpulse.physics.EnergyState`).
+    scale : float
+        Factor applied to every value.
+    out : ndarray of shape (M,)
+        Written: the block of a cell of ``k`` corners is ``(2k, 2k)``, row-major,
+        ``B[2 a + alpha, 2 b + beta]``.
+
+    Returns
+    -------
+    ndarray of shape (M,)
+        ``out``.
+
+    Notes
+    -----
+    Per cell (paper Eq. 1; :meth:`~vertexpulse.physics.VertexEnergy.hessian_values`):
+
+    .. math::
+
+        H_c = K_A g_A g_A^T + K_P g_P g_P^T + K_A (A - A_0) \\nabla^2 A
+              + \\sum_i t_i \\nabla^2 l_i ,
+
+    with ``nabla^2 l_i`` equal to ``M_i = (I - u_i u_i^T) / l_i`` on the diagonal blocks of
+    corners ``i``, ``i + 1`` and ``-M_i`` off the diagonal, and ``nabla^2 A`` the coupling
+    ``B = 1/2 [[0, 1], [-1, 0]]`` at ``(i, i + 1)`` (``B^T`` at ``(i + 1, i)``).
+    """
+    kmax = 0
+    for c in range(len(cell_offsets) - 1):
+        kmax = max(kmax, cell_offsets[c + 1] - cell_offsets[c])
+    ga = np.empty(2 * kmax)
+    gp = np.empty(2 * kmax)
+    for n in range(len(cells)):
+        c = cells[n]
+        k0, k1 = cell_offsets[c], cell_offsets[c + 1]
+        k = k1 - k0
+        m = 2 * k
+        o = starts[n]
+        ka = K_A[c] * scale
+        kp = K_P[c] * scale
+        # rank-one terms K_A g_A g_A^T + K_P g_P g_P^T
+        for a in range(k):
+            ga[2 * a], ga[2 * a + 1] = grad_area[k0 + a, 0], grad_area[k0 + a, 1]
+            gp[2 * a], gp[2 * a + 1] = grad_perimeter[k0 + a, 0], grad_perimeter[k0 + a, 1]
+        for a in range(m):
+            fa = ka * ga[a]
+            fp = kp * gp[a]
+            row = o + a * m
+            for b in range(m):
+                out[row + b] = fa * ga[b] + fp * gp[b]
+        # local terms of every edge (corner a to a + 1)
+        h = 0.5 * K_A[c] * area_residual[c] * scale
+        tc = K_P[c] * perimeter_residual[c]
+        for a in range(k):
+            i = k0 + a
+            b = a + 1 if a + 1 < k else 0
+            ux, uy = unit[i, 0], unit[i, 1]
+            s = (tc + lam[i]) / length[i] * scale
+            mxx = s * (1.0 - ux * ux)
+            mxy = -s * ux * uy
+            myy = s * (1.0 - uy * uy)
+            aa = o + 2 * a * m + 2 * a                     # block (a, a)
+            bb = o + 2 * b * m + 2 * b                     # block (b, b)
+            ab = o + 2 * a * m + 2 * b                     # block (a, b): h B - M
+            ba = o + 2 * b * m + 2 * a                     # block (b, a): h B^T - M
+            for q in (aa, bb):
+                out[q] += mxx
+                out[q + 1] += mxy
+                out[q + m] += mxy
+                out[q + m + 1] += myy
+            out[ab] -= mxx
+            out[ab + 1] += h - mxy
+            out[ab + m] += -h - mxy
+            out[ab + m + 1] -= myy
+            out[ba] -= mxx
+            out[ba + 1] += -h - mxy
+            out[ba + m] += h - mxy
+            out[ba + m + 1] -= myy
+    return out
+
+
 def edge_lengths(r, a, b, offsets, has_offsets, out):
     """Straight-line lengths ``|r_b - r_a + o|`` of edges given by their end vertices.
 
@@ -549,6 +647,9 @@ SIGNATURES = {
     "planar_hessian_vector": _OUT2(
         _IN2, _IDX, _IDX, _IN1, _IN1, _IN1, _IN1, _IN1, _IN2, _IN1, _IN2, _IN2, _IN1, _IN1, _OUT2,
         _OUT1, _OUT1),
+    "planar_hessian_values": _OUT1(
+        _IDX, _IDX, _IDX, _IN1, _IN1, _IN1, _IN1, _IN1, _IN2, _IN1, _IN2, _IN2, types.float64,
+        _OUT1),
     "edge_lengths": _OUT1(_IN2, _IDX, _IDX, _IN2, types.boolean, _OUT1),
 }
 
