@@ -225,7 +225,7 @@ class VertexEnergy:
         numba path, its kernel and contiguous inputs (numba is imported here, only then)."""
         self.kernels_requested = requested
         self.kernels, self.kernels_note = "numpy", None
-        self._kernel = self._hess_kernel = None
+        self._kernel, self._hess_compiled = None, False
         if requested != "numba":
             return
         name = _NUMBA_KERNELS.get(type(self._space))
@@ -248,25 +248,23 @@ class VertexEnergy:
             self._nb_hess_order = order
             self._nb_hess_starts = np.concatenate([[0], np.cumsum(size * size)[:-1]]
                                                   ).astype(np.intp)
-            self._hess_kernel = _load_kernel("planar_hessian_values")
+            self._hess_compiled = True          # (its kernel compiled at the first Hessian)
 
     def __getstate__(self):
         state = self.__dict__.copy()
         del state["_work"], state["_pool"]              # buffers: rebuilt, never shipped
-        state["_kernel"] = state["_hess_kernel"] = None  # compiled functions: loaded again
+        state["_kernel"] = None                         # the compiled function: loaded again
         return state
 
     def __setstate__(self, state):
         # (an energy pickled before the kernels existed ran numpy)
         state = {"kernels": "numpy", "kernels_requested": "numpy", "kernels_note": None,
-                 **state, "_kernel": None, "_hess_kernel": None}
+                 "_hess_compiled": False, **state, "_kernel": None}
         self.__dict__.update(state)
         self._work = self._space.geometry_work(self._plan.max_chunk, self._plan.max_chunk_cells)
         self._pool = ArrayPool()
         if self.kernels == "numba":
             self._kernel = _load_kernel(_NUMBA_KERNELS[type(self._space)])
-            if self._dim == 2:
-                self._hess_kernel = _load_kernel("planar_hessian_values")
 
     # ------------------------------------------------------------------ evaluation
     def corner_positions(self, r: np.ndarray) -> np.ndarray:
@@ -508,7 +506,7 @@ class VertexEnergy:
         one compiled pass over the cells
         (:func:`~vertexpulse.physics.kernels.planar_hessian_values`).
         """
-        if self._hess_kernel is not None:
+        if self._hess_compiled:
             return self._hessian_values_compiled(state, out, scale)
         g = state.geometry
         space = self._space
@@ -592,12 +590,11 @@ class VertexEnergy:
         if not (type(lam) is np.ndarray and lam.dtype == np.float64 and lam.flags.c_contiguous):
             lam = np.ascontiguousarray(np.broadcast_to(np.asarray(lam, dtype=float),
                                                        (self.topology.n_corners,)))
-        return self._hess_kernel(self._nb_hess_order, self._nb_hess_starts,
-                                 self._nb_cell_offsets, self.K_A, self.K_P, lam,
-                                 _contiguous_per_cell(state.area_residual, len(self.K_A)),
-                                 _contiguous_per_cell(state.perimeter_residual, len(self.K_A)),
-                                 g.unit, g.length, g.grad_area, g.grad_perimeter, float(scale),
-                                 out)
+        kernel = _load_kernel("planar_hessian_values")        # (cached after the first call)
+        return kernel(self._nb_hess_order, self._nb_hess_starts, self._nb_cell_offsets, self.K_A,
+                      self.K_P, lam, _contiguous_per_cell(state.area_residual, len(self.K_A)),
+                      _contiguous_per_cell(state.perimeter_residual, len(self.K_A)), g.unit,
+                      g.length, g.grad_area, g.grad_perimeter, float(scale), out)
 
     def hessian(self, r, A0, P0):
         """The exact Hessian ``d^2E / dr dr`` over all vertices as ``scipy.sparse.csc_matrix``
