@@ -211,7 +211,115 @@ class _AreaBox(PeriodicBox):
         return super().area() * self._factor
 
 
+def test_box_much_wider_than_the_vertices_is_refused():
+    """The 48-cell tiling in a box three times as wide: the cells across the seam stretch over
+    the box (their areas still sum to the box area, so only the span check sees it)."""
+    t = builders.regular_tissue(6, 8, seed=1)
+    lx, ly = t.box
+    wide = Tissue(t.topology, t.vertices, PeriodicBox((3 * lx, ly)))
+    areas = cell_areas(wide.corner_positions(), wide.topology)
+    assert areas.sum() == pytest.approx(3 * lx * ly, rel=1e-12)
+    with pytest.raises(TissueError, match=r"cell \d+ spans 2\d\.\d+ along x, more than half the "
+                       r"periodic box \(31\.1769\)"):
+        check_tissue(wide)
+
+
+def test_smallest_lattices():
+    """Each hexagon is sqrt(3) wide and 2 high: 3 columns (box 3 sqrt(3)) and 4 rows (box 6)
+    are the fewest that keep every cell within half the box."""
+    check_tissue(builders.regular_tissue(3, 4, noise=0.1, seed=2), require_threefold=True)
+    with pytest.raises(TissueError, match="at least 3 columns and 4 rows"):
+        builders.regular_tissue(2, 4)
+    with pytest.raises(TissueError, match="at least 3 columns and 4 rows"):
+        builders.regular_tissue(4, 2)
+
+
+# -- overlap of an open patch ----------------------------------------------------------------------
+ANG = np.pi / 2 + np.arange(6) * np.pi / 3
+HEXA = np.stack([np.cos(ANG), np.sin(ANG)], axis=1)
+
+
+def test_crossing_cells_are_named():
+    t = unchecked(np.concatenate([HEXA, HEXA + (0.5, 0.0)]), [list(range(6)), list(range(6, 12))])
+    with pytest.raises(TissueError, match=r"cells overlap: the edge between vertices \d+ and \d+ "
+                       r"\(cell 0\) meets the edge between vertices \d+ and \d+ \(cell 1\)"):
+        check_tissue(t)
+
+
+def test_a_cell_inside_another_is_found():
+    t = unchecked(np.concatenate([HEXA, 0.3 * HEXA + (0.1, 0.05)]),
+                  [list(range(6)), list(range(6, 12))])
+    with pytest.raises(TissueError, match="vertex 6 .* lies inside cell 0"):
+        check_tissue(t)
+
+
+def test_corners_overlapping_at_a_shared_vertex_are_found():
+    """A small quadrilateral inside a square, sharing only its corner vertex 0: no edges cross,
+    but the two corners at vertex 0 cover the same angle."""
+    verts = [[0, 0], [1, 0], [1, 1], [0, 1], [0.5, 0.1], [0.6, 0.6], [0.1, 0.5]]
+    t = unchecked(verts, [[0, 1, 2, 3], [0, 4, 5, 6]])
+    with pytest.raises(TissueError, match="cells 0 and 1 overlap at vertex 0"):
+        check_tissue(t)
+
+
+def test_patch_folded_over_itself_is_found():
+    """Five right-angled triangles around vertex 0 cover 450 degrees: the first and the last
+    overlap (every cell is simple and counter-clockwise, every edge is manifold)."""
+    ang = np.pi / 2 * np.arange(6)
+    rad = 1.0 + 0.1 * np.arange(6)
+    verts = np.concatenate([[[0.0, 0.0]], rad[:, None] * np.stack([np.cos(ang), np.sin(ang)], 1)])
+    t = unchecked(verts, [[0, k + 1, k + 2] for k in range(5)])
+    with pytest.raises(TissueError, match=r"cells 0 and 4 overlap at vertex 0: their corners there "
+                       r"cover the same angle \(a fold of the patch\)"):
+        check_tissue(t)
+    check_tissue(unchecked(verts[:5], [[0, k + 1, k + 2] for k in range(3)]))   # 270: fine
+
+
+def test_coincident_vertices_with_distinct_ids_touch_but_do_not_overlap():
+    """Two squares side by side drawn with their own corners: the shared side twice."""
+    verts = [[0, 0], [1, 0], [1, 1], [0, 1], [1, 0], [2, 0], [2, 1], [1, 1]]
+    check_tissue(unchecked(verts, [[0, 1, 2, 3], [4, 5, 6, 7]]))
+
+
+def test_half_square_on_a_square_is_an_overlap():
+    """The lower half of the square drawn again with distinct ids: no edges cross properly,
+    but its corner (1, 0.5) lies inside the square's right side."""
+    verts = [[0, 0], [1, 0], [1, 1], [0, 1], [0, 0], [1, 0], [1, 0.5], [0, 0.5]]
+    with pytest.raises(TissueError, match=r"cells overlap: the edge between vertices \d+ and \d+ "
+                       r"\(cell \d\) meets"):
+        check_tissue(unchecked(verts, [[0, 1, 2, 3], [4, 5, 6, 7]]))
+
+
+def test_disjoint_pieces_and_a_touching_patch_pass():
+    two = unchecked(np.concatenate([HEXA, HEXA + (5.0, 0.0)]), [list(range(6)), list(range(6, 12))])
+    check_tissue(two)
+    check_tissue(builders.flower(noise=0.05, seed=3))
+
+
 # -- performance ----------------------------------------------------------------------------------
+def test_fifty_thousand_cell_open_patch_validates():
+    """The overlap check stays vectorised: the 49 551 cells of the 50 000-cell lattice that do
+    not cross its seam, as an open patch, pass; one cell moved onto its neighbour is found."""
+    big = builders.regular_tissue(250, 200, seed=3)
+    topo = big.topology
+    inside = np.flatnonzero([not s.any() for s in np.split(topo.corner_shift,
+                                                           topo.cell_offsets[1:-1])])
+    all_cells = topo.cells()
+    cells = [all_cells[c] for c in inside]
+    used, remap = np.unique(np.concatenate(cells), return_inverse=True)
+    offsets = np.cumsum([0] + [len(c) for c in cells])
+    patch = unchecked(big.vertices[used], [remap[offsets[i]:offsets[i + 1]].tolist()
+                                           for i in range(len(cells))])
+    assert patch.n_cells > 49_000
+    check_tissue(patch)
+    c0 = patch.topology.cells()[1000]
+    n = patch.n_vertices
+    extra = unchecked(np.concatenate([patch.vertices, patch.vertices[c0] + (0.3, 0.0)]),
+                      [c.tolist() for c in patch.topology.cells()] + [list(range(n, n + 6))])
+    with pytest.raises(TissueError, match=rf"cells overlap: .*\(cell {patch.n_cells}\)"):
+        check_tissue(extra)                    # a copy of cell 1000 slid over it
+
+
 def test_fifty_thousand_cells_validate():
     """The vectorised checks run on a 50 000-cell tissue (speed: benchmarks, not a test)."""
     big = builders.regular_tissue(250, 200, seed=3)

@@ -6,7 +6,10 @@ from vertexpulse.tissue.builders import (
     regular_tissue,
     regular_box,
     from_polygons,
+    voronoi_box,
     voronoi_tissue,
+    EMBEDDED_CENTRES,
+    embedded_centres_key,
 )
 from vertexpulse.tissue.cap import spherical_cap_tissue
 from vertexpulse.tissue.t1 import T1Swap, swap_refusal, swappable_edges, t1_swap
@@ -25,7 +28,10 @@ __all__ = [
     "regular_tissue",
     "regular_box",
     "from_polygons",
+    "voronoi_box",
     "voronoi_tissue",
+    "EMBEDDED_CENTRES",
+    "embedded_centres_key",
     "spherical_cap_tissue",
     "Tissue",
     "T1Swap",
