@@ -11,6 +11,13 @@ one definition, :data:`vertexpulse.solve.OPTIONS`; ``[[pulses]]`` quantities are
 :data:`vertexpulse.physics.METHODS`. :func:`resolve` fills the
 defaults; the resolved scene is stored with every run so that it can be rerun exactly.
 
+Resources are bounded before anything is built: :func:`resolve` estimates the memory of the run's
+outputs (:func:`output_size_gib`, from the output times and the tissue's vertices and cells) and
+refuses a run above ``output.max_gib`` (default 4 GiB) with the estimate and that key; a tissue
+file is counted when :func:`build` reads it. A Voronoi tissue of any ``tissue.cells`` gets the box
+of :func:`vertexpulse.tissue.voronoi_box` (mean cell area ``3 sqrt(3) / 2``), or
+``tissue.box = [Lx, Ly]``.
+
 The embedded default scene (:data:`DEFAULT_SCENE`) is the 494-cell irregular tissue with
 perimeter activity on its most central cell.
 """
@@ -35,7 +42,8 @@ from vertexpulse.solve.options import OPTIONS, T1_OPTIONS, SolverOptions, T1Opti
 from vertexpulse.tissue.builders import hexagon, regular_tissue, voronoi_tissue
 
 __all__ = ["SCHEMA", "PULSE_SCHEMA", "TISSUE_KINDS", "DEFAULT_SCENE", "load_scene", "parse_scene",
-           "resolve", "to_toml", "BuiltScene", "build", "build_tissue", "set_key", "set_keys"]
+           "resolve", "to_toml", "BuiltScene", "build", "build_tissue", "set_key", "set_keys",
+           "output_size_gib", "check_output_size"]
 
 _NUM = (int, float)
 #: Tissue builders of ``tissue.kind``.
@@ -58,6 +66,8 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "rows": (int, 0, "nonnegative", "hexagonal: rows (0: from cells)"),
         "noise": (_NUM, 0.1, "nonnegative", "hexagonal: vertex noise sigma"),
         "phi": (_NUM, 0.71, "fraction", "voronoi: hard-disk area fraction"),
+        "box": (list, [], None, "voronoi: periodic box [Lx, Ly] (empty: from the cell count, "
+                "mean cell area 3 sqrt(3)/2)"),
         "sweeps": (int, 1000, "nonnegative", "voronoi: Monte Carlo sweeps at fixed phi"),
         "side": (_NUM, 1.0, "positive", "hexagon: side"),
         "seed": (int, 1, "nonnegative", "random seed"),
@@ -91,6 +101,8 @@ SCHEMA: dict[str, dict[str, tuple]] = {
            for o in T1_OPTIONS if o.in_scene},
     "output": {
         "shape": (str, "area", SHAPE_METHODS, "ellipse fit for anisotropy"),
+        "max_gib": (_NUM, 4.0, "positive", "largest estimated memory of the run's outputs "
+                    "(GiB); a larger run is refused before it starts"),
     },
 }
 PULSE_SCHEMA = {
@@ -221,11 +233,89 @@ def resolve(data: dict) -> dict:
     t = out["tissue"]
     if t["kind"] == "file" and not t["file"]:
         raise SceneError("tissue.kind = 'file' needs tissue.file")
+    t["box"] = _check_box(t["box"], t["kind"])
+    for key in ("cols", "rows"):
+        if t[key] and t["kind"] != "hexagonal":
+            raise SceneError(f"tissue.{key} applies to kind = 'hexagonal', not {t['kind']!r}")
     pr = out["protocol"]
     if pr["t_relax"] > pr["t_final"]:
         raise SceneError(f"protocol.t_relax ({pr['t_relax']}) is after protocol.t_final "
                          f"({pr['t_final']})")
+    size = _tissue_size(t)
+    if size is not None:
+        check_output_size(out, *size)
     return out
+
+
+def _check_box(box: list, kind: str) -> list:
+    """``tissue.box``: empty, or two positive finite lengths (voronoi only)."""
+    if not box:
+        return []
+    if kind != "voronoi":
+        raise SceneError(f"tissue.box applies to kind = 'voronoi', not {kind!r}")
+    if len(box) != 2 or not all(isinstance(x, _NUM) and not isinstance(x, bool)
+                                and np.isfinite(x) and x > 0 for x in box):
+        raise SceneError(f"tissue.box must be two positive lengths [Lx, Ly], got {box!r}")
+    return [float(x) for x in box]
+
+
+#: Bytes of a run per vertex and per cell at every output time: the recorded state (2 floats per
+#: vertex, A0 and P0 per cell), its copy in the dataset (positions; area, perimeter, anisotropy,
+#: A0, P0 per cell), 8 bytes each.
+_BYTES_PER_VERTEX, _BYTES_PER_CELL = 4 * 8, 7 * 8
+#: Bytes per cell that do not grow with the output times (topology, Jacobian pattern and
+#: factorisation, tissue checks): a generous estimate.
+_STATIC_BYTES_PER_CELL = 4096
+
+
+def _tissue_size(spec: dict) -> tuple[int, int] | None:
+    """``(vertices, cells)`` of a resolved ``[tissue]`` table without building it (None for a
+    tissue file: counted when read). Periodic tissues with three-fold vertices have
+    ``V = 2 C``."""
+    kind = spec["kind"]
+    if kind == "hexagon":
+        return 6, 1
+    if kind == "file":
+        return None
+    cells = spec["cells"]
+    if kind == "hexagonal" and spec["cols"] and spec["rows"]:
+        cells = spec["cols"] * spec["rows"]
+    return 2 * cells, cells
+
+
+def output_size_gib(scene: dict, n_vertices: int, n_cells: int) -> float:
+    """Estimated memory of a run of a resolved scene, in GiB (``2**30`` bytes).
+
+    ``T (32 V + 56 C) + 4096 C`` bytes: ``T = t_final / output_dt + 1`` output times, each
+    holding the recorded state and its copy in the dataset (:data:`_BYTES_PER_VERTEX`,
+    :data:`_BYTES_PER_CELL`), plus the per-cell structures of the model and the solver.
+    """
+    pr = scene["protocol"]
+    n_times = pr["t_final"] / pr["output_dt"] + 2.0
+    per_time = _BYTES_PER_VERTEX * float(n_vertices) + _BYTES_PER_CELL * float(n_cells)
+    return (n_times * per_time + _STATIC_BYTES_PER_CELL * float(n_cells)) / 2.0 ** 30
+
+
+def check_output_size(scene: dict, n_vertices: int, n_cells: int) -> None:
+    """Refuse a run whose estimated memory (:func:`output_size_gib`) exceeds
+    ``output.max_gib``, before anything is allocated.
+
+    Raises
+    ------
+    SceneError
+        Giving the estimate, the output times, vertices and cells, and the key that raises the
+        limit.
+    """
+    gib = output_size_gib(scene, n_vertices, n_cells)
+    limit = scene["output"]["max_gib"]
+    if gib > limit:
+        pr = scene["protocol"]
+        n_times = pr["t_final"] / pr["output_dt"] + 1.0
+        raise SceneError(
+            f"the run would need about {gib:.3g} GiB ({n_times:.4g} output times of "
+            f"{n_vertices} vertices and {n_cells} cells), more than output.max_gib = {limit:g}; "
+            "raise output.max_gib, or make protocol.output_dt larger, protocol.t_final smaller "
+            "or the tissue smaller")
 
 
 def load_scene(path: str | Path | None) -> dict:
@@ -234,9 +324,14 @@ def load_scene(path: str | Path | None) -> dict:
         return parse_scene(tomllib.loads(DEFAULT_SCENE), "default scene")
     path = Path(path)
     try:
-        text = path.read_text()
+        raw = path.read_bytes()
     except OSError as exc:
         raise SceneError(f"{path}: cannot read the scene ({exc.strerror})") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise SceneError(f"{path}: not a TOML scene (not UTF-8 text: byte {exc.start} is "
+                         f"{raw[exc.start]:#04x})") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -308,8 +403,8 @@ def build_tissue(spec: dict):
             cols, rows = known[spec["cells"]]
         return regular_tissue(cols, rows, noise=spec["noise"], seed=spec["seed"])
     if kind == "voronoi":
-        return voronoi_tissue(spec["cells"], phi=spec["phi"], seed=spec["seed"],
-                              sweeps=spec["sweeps"])
+        return voronoi_tissue(spec["cells"], box=spec["box"] or None, phi=spec["phi"],
+                              seed=spec["seed"], sweeps=spec["sweeps"])
     path = spec["file"]
     if not Path(path).is_file():
         raise SceneError(f"tissue.file: {path} does not exist or is not a file")
@@ -328,6 +423,7 @@ def build(scene: dict, tissue=None) -> BuiltScene:
             tissue = build_tissue(scene["tissue"])
         except TissueError as exc:
             raise SceneError(f"tissue: {exc}") from None
+    check_output_size(scene, tissue.n_vertices, tissue.n_cells)
     act = scene["activity"]
     if act["cells"] == "central":
         act["cells"] = [tissue.central_cell()]

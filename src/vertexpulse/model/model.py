@@ -666,31 +666,78 @@ class VertexModel:
         return self.residual_assembler.matrix(self.residual_jacobian_values(t, Y, Yp, cj, seg))
 
     # ------------------------------------------------------------------ health
+    def _cid(self, c: int) -> int:
+        """The id of model cell ``c`` in the caller's tissue (the tracked id in a replay)."""
+        return int(c if self.cell_ids is None else self.cell_ids[c])
+
+    def _vid(self, v: int) -> int:
+        """The id of model vertex ``v`` in the caller's tissue."""
+        return int(v if self.vertex_ids is None else self.vertex_ids[v])
+
+    def _state_entry(self, i: int) -> str:
+        """What state entry ``i`` is: a coordinate of a vertex, ``A0``/``P0`` of a cell or a
+        multiplier of a vertex."""
+        lay = self.layout
+        if i < lay.positions.stop:
+            v = int(self.tissue.free[i // lay.dim])
+            return f"coordinate {'xyz'[i % lay.dim]} of vertex {self._vid(v)}"
+        for name in ("A0", "P0"):
+            sl = getattr(lay, name)
+            if sl.start <= i < sl.stop:
+                return f"{name} of cell {self._cid(i - sl.start)}"
+        v = int(self.tissue.free[i - lay.multipliers.start])
+        return f"the multiplier of vertex {self._vid(v)}"
+
     def check_state(self, t: float, y: np.ndarray, min_edge: float) -> str | None:
         """A message naming what broke at ``(t, y)``, or None when the tissue is healthy.
 
-        Checks, in order: non-finite state; a cell whose signed area is not positive (inverted);
-        an edge shorter than ``min_edge`` (collapsing).
+        Checks, in order: non-finite state (naming the vertex or cell of the first such entry);
+        a cell whose signed area is not positive (inverted); an edge shorter than ``min_edge``
+        (collapsing).
         """
         if not np.all(np.isfinite(y)):
             i = int(np.flatnonzero(~np.isfinite(y))[0])
-            return f"state entry {i} became NaN or infinite at t = {t:.6g}"
+            return f"{self._state_entry(i)} (state entry {i}) became NaN or infinite at t = {t:.6g}"
         g = self.geometry(self.positions(t, y))
-
-        def cid(c):
-            return int(c if self.cell_ids is None else self.cell_ids[c])
-
-        def vid(v):
-            return int(v if self.vertex_ids is None else self.vertex_ids[v])
-
         if (g.area <= 0).any():
             c = int(np.argmin(g.area))
-            return f"cell {cid(c)} inverted (area {g.area[c]:.3g}) at t = {t:.6g}"
+            return f"cell {self._cid(c)} inverted (area {g.area[c]:.3g}) at t = {t:.6g}"
         k = int(np.argmin(g.length))
         if g.length[k] < min_edge:
-            a = vid(self.topology.corner_vertex[k])
-            b = vid(self.topology.corner_vertex[self.topology.corner_next[k]])
+            a = self._vid(self.topology.corner_vertex[k])
+            b = self._vid(self.topology.corner_vertex[self.topology.corner_next[k]])
             return (f"edge between vertices {a} and {b} of cell "
-                    f"{cid(self.topology.corner_cell[k])} shrank to {g.length[k]:.3g} at "
+                    f"{self._cid(self.topology.corner_cell[k])} shrank to {g.length[k]:.3g} at "
                     f"t = {t:.6g}; the vertex model has no T1 transitions")
         return None
+
+    def locate_failure(self, t: float, y: np.ndarray, seg: Switches | None = None) -> str:
+        """Where a run that failed at ``(t, y)`` (a solver error, an energy rise) is worst:
+        the vertex that moves fastest and the cell of smallest area relative to its reference
+        ``A0``, as one phrase for the failure message.
+
+        Parameters
+        ----------
+        t : float
+        y : ndarray of shape (size,)
+            The last state the solver reached.
+        seg : Switches, optional
+        """
+        bad = self.check_state(t, y, 0.0)
+        if bad is not None:
+            return bad
+        r = self.positions(t, y)
+        g = self.geometry(r)
+        A0, _ = self.references(y, self._seg(t, seg))
+        c = int(np.argmin(g.area / A0))
+        msg = f"cell {self._cid(c)} is the most compressed (area/A0 = {g.area[c] / A0[c]:.3g})"
+        try:
+            rate = self.layout.free_positions(self.rhs(t, y, seg))
+        except (ArithmeticError, ValueError):
+            return msg
+        speed = np.sqrt(np.einsum("ij,ij->i", rate, rate))
+        if speed.size and np.all(np.isfinite(speed)):
+            k = int(np.argmax(speed))
+            msg += (f", vertex {self._vid(int(self.tissue.free[k]))} the fastest "
+                    f"(|dr/dt| = {speed[k]:.3g})")
+        return msg + f" at t = {t:.6g}"

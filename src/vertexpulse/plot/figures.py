@@ -24,7 +24,7 @@ from vertexpulse.io.formats import atomic_path
 
 __all__ = ["cell_polygons", "cell_color_values", "plot_tissue", "plot_response", "plot_pj_map",
            "save_run_figure", "save_animation", "plot_tracked_cell", "plot_sphere_tissue",
-           "save_replay_figure", "COLOR_QUANTITIES"]
+           "save_replay_figure", "COLOR_QUANTITIES", "color_label", "run_title"]
 
 #: Cell quantities that :func:`plot_tissue` can colour by, with their colour-bar labels.
 COLOR_QUANTITIES = {
@@ -33,7 +33,8 @@ COLOR_QUANTITIES = {
     "R": "net contraction R = (A$_{relax}$ − A) / A$_{relax}$",
     "Q": "change of anisotropy Q = (b/a)$_{relax}$ − b/a",
 }
-_RESPONSE_LABELS = {"R": "net contraction R", "Q": "change of anisotropy Q"}
+_RESPONSE_LABELS = {"R": "net contraction R (baseline: t$_{relax}$)",
+                    "Q": "change of anisotropy Q (baseline: t$_{relax}$)"}
 _DEFAULT_CMAP = "RdBu_r"
 
 
@@ -55,7 +56,9 @@ def _mesh(ds, k: int | None = None):
     i = _topology_index(ds, k)
     var = ds["cell_vertices"] if i is None else ds["topology_cell_vertices"][i]
     raw = np.asarray(var.values)
-    fill = var.attrs.get("_FillValue", var.encoding.get("_FillValue", -1))
+    fill = var.attrs.get("_FillValue", var.attrs.get("padding_value",
+                                                     var.encoding.get("_FillValue")))
+    fill = -1 if fill is None else fill
     if np.issubdtype(raw.dtype, np.floating):
         valid = np.isfinite(raw)
         raw = np.where(valid, raw, fill)
@@ -207,6 +210,60 @@ def _time_label(t: float) -> str:
     return f"t = {t:.6g}"
 
 
+#: Axis labels with the dataset's units (the run dataset's ``length_unit``/``time_unit``).
+_X_LABEL, _Y_LABEL = "x [a]", "y [a]"
+_TIME_AXIS = "time [1/(k a²)]"
+
+
+def color_label(ds, quantity: str) -> str:
+    """The colour-bar label of ``quantity`` for the run ``ds``, with its baseline stated:
+    ``A(t_0)`` is the area at the first output ``t_0``; ``R`` and ``Q`` are measured from
+    ``t_relax`` (the dataset's attribute)."""
+    base = COLOR_QUANTITIES[quantity]
+    if quantity == "area_change":
+        return f"{base}, t$_0$ = {float(ds['time'].values[0]):.6g} (first output)"
+    if quantity in ("R", "Q"):
+        t_relax = ds.attrs.get("t_relax")
+        when = f"{float(t_relax):.6g}" if t_relax is not None else "undefined"
+        return f"{base}, relax: t = t$_{{relax}}$ = {when}"
+    return base
+
+
+def run_title(ds) -> str:
+    """A one-line title of a run dataset naming its scene (tissue), activity and status, from
+    the resolved scene stored in the ``scene`` attribute."""
+    import tomllib
+
+    title = ds.attrs.get("title", "vertexpulse run")
+    try:
+        scene = tomllib.loads(str(ds.attrs.get("scene", "")))
+    except tomllib.TOMLDecodeError:
+        scene = {}
+    parts = []
+    tissue = scene.get("tissue", {})
+    if tissue:
+        kind = tissue.get("kind", "?")
+        what = f"{tissue.get('file', '')}" if kind == "file" else \
+            f"{kind} tissue of {ds.sizes.get('cell', '?')} cells (seed {tissue.get('seed', '?')})"
+        parts.append(what)
+    act = scene.get("activity", {})
+    named = [f"{k} = {act[k]:g}" for k in ("alpha_A", "alpha_P") if act.get(k)]
+    targets = [int(c) for c in _target_cells(ds)]
+    if named:
+        on = ", ".join(map(str, targets[:5])) + (" ..." if len(targets) > 5 else "")
+        t_relax = ds.attrs.get("t_relax")
+        parts.append(f"{', '.join(named)} on cell{'s' if len(targets) > 1 else ''} {on}"
+                     + (f" from t = {float(t_relax):.6g}" if t_relax is not None else ""))
+    n_pulses = len(scene.get("pulses", []))
+    if n_pulses:
+        parts.append(f"{n_pulses} pulse{'s' if n_pulses > 1 else ''}")
+    if scene and not named and not n_pulses:
+        parts.append("no activity")
+    status = ds.attrs.get("status")
+    return f"{title}: " * bool(parts) + ("; ".join(parts) if parts else title) + \
+        (f" ({status})" if status else "")
+
+
 # ================================================================================================
 # plots
 # ================================================================================================
@@ -258,7 +315,7 @@ def plot_tissue(ds, time, ax=None, color="area_change", cmap=_DEFAULT_CMAP,
     if isinstance(color, str):
         all_values = cell_color_values(ds, color)
         values = all_values[k]
-        label = COLOR_QUANTITIES[color]
+        label = color_label(ds, color)
     else:
         values = np.asarray(color, dtype=float).reshape(-1)
         if values.shape != (n_cells,):
@@ -289,8 +346,8 @@ def plot_tissue(ds, time, ax=None, color="area_change", cmap=_DEFAULT_CMAP,
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
     ax.set_aspect("equal")
-    ax.set_xlabel("x")
-    ax.set_ylabel("y")
+    ax.set_xlabel(_X_LABEL)
+    ax.set_ylabel(_Y_LABEL)
     ax.set_title(_time_label(t))
     if colorbar:
         ax.figure.colorbar(pc, ax=ax, label=label)
@@ -400,7 +457,7 @@ def plot_response(ds, ax=None, quantity: str = "R", *, cells=None, t_relax: floa
     for c in cells:
         (line,) = ax.plot(times, resp[quantity].isel(cell=int(c)).values, label=f"cell {c}")
         lines.append(line)
-    ax.set_xlabel("time")
+    ax.set_xlabel(_TIME_AXIS)
     ax.set_ylabel(_RESPONSE_LABELS[quantity])
     if len(cells) <= 10:
         ax.legend(loc="best", fontsize="small")
@@ -480,7 +537,7 @@ def save_run_figure(ds, path, times=None, *, color: str = "area_change", dpi: in
     pc = None
     for ax, t in zip(axes, times):
         pc = plot_tissue(ds, t, ax=ax, color=color, vlim=half, colorbar=False)
-    top.colorbar(pc, ax=list(axes), label=COLOR_QUANTITIES[color], shrink=0.85)
+    top.colorbar(pc, ax=list(axes), label=color_label(ds, color), shrink=0.85)
     ax_r, ax_q = bottom.subplots(1, 2)
     relaxed = _relax_reached(ds)
     for ax, quantity in ((ax_r, "R"), (ax_q, "Q")):
@@ -490,11 +547,10 @@ def save_run_figure(ds, path, times=None, *, color: str = "area_change", dpi: in
             ax.text(0.5, 0.5, f"no output at t_relax = {ds.attrs.get('t_relax')!r}:\n"
                     f"{_RESPONSE_LABELS[quantity]} is not defined", transform=ax.transAxes,
                     ha="center", va="center")
-            ax.set_xlabel("time")
+            ax.set_xlabel(_TIME_AXIS)
             ax.set_ylabel(_RESPONSE_LABELS[quantity])
-    title = ds.attrs.get("title", "vertexpulse run")
-    status = ds.attrs.get("status")
-    fig.suptitle(f"{title}" + (f" ({status})" if status else ""))
+    fig.suptitle(run_title(ds) + "\nlengths in units of a (hexagon side), time in 1/(k a²)"
+                 if "length_unit" in ds.attrs else run_title(ds))
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format=fmt, dpi=dpi)
 

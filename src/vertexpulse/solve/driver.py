@@ -6,7 +6,9 @@ segment's switches and jumped state (:meth:`~vertexpulse.model.SegmentedModel.se
 the solver there, steps it internally, samples the requested output times by interpolation inside
 the last step, checks the tissue's health after every accepted step (cheaply, from the last
 right-hand side evaluation) and fully at every output, and keeps counters. A failure of any kind
-stops the run with a message naming the time and the cell or vertex; what was computed up to then
+stops the run with a message naming the time and the cell or vertex (a solver's own failure gets
+the model's :meth:`~vertexpulse.model.VertexModel.locate_failure` at its last state: the most
+compressed cell and the fastest vertex); what was computed up to then
 is returned in the :class:`~vertexpulse.solve.Trajectory` (status ``"failed"``).
 
 T1 transitions (``t1``, :class:`~vertexpulse.solve.T1Options`; on by default) are terminal events
@@ -292,7 +294,7 @@ def integrate(model, options: SolverOptions, output_times, *, t_start: float = 0
             segments.append(Segment(float(a), float(b), solver.counters["steps"] - steps0,
                                     "final" if b == t_final else "breakpoint"))
     except SolverError as exc:
-        status, message = "failed", str(exc)
+        status, message = "failed", _named(str(exc), model, solver)
         t_fail = exc.time if exc.time is not None else t
         segments.append(Segment(seg_start, float(t_fail), solver.counters["steps"] - steps0,
                                 "failed"))
@@ -316,6 +318,23 @@ def integrate(model, options: SolverOptions, output_times, *, t_start: float = 0
                       max_drift=float(solver.max_drift), t1_events=book.events,
                       n_flip_flops=book.n_flip_flops, topologies=topologies,
                       time_topology=np.asarray(rec_topo, dtype=np.int64))
+
+
+def _named(message: str, model, solver: Solver) -> str:
+    """A failure message that names a cell or vertex: the solver's own messages (CVODE, IDA,
+    DOP853, Euler's energy guard, too much work) get the model's
+    :meth:`~vertexpulse.model.VertexModel.locate_failure` at the solver's last state."""
+    if "cell" in message or "vertex" in message or "vertices" in message:
+        return message
+    locate = getattr(model, "locate_failure", None)
+    if locate is None or solver.y is None or solver.model is not model or \
+            not np.isfinite(solver.t):
+        return message
+    try:
+        where = locate(float(solver.t), solver.y, solver.seg)
+    except (ArithmeticError, ValueError, IndexError):
+        return message
+    return f"{message}; {where}"
 
 
 def _quick_check(model, solver: Solver, t: float, min_edge: float) -> str | None:

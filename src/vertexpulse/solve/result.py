@@ -239,9 +239,11 @@ class Trajectory:
         dims_c = ("time", "cell")
         cell_attrs = {"mesh": "mesh", "location": "face"}
         ds = mesh_dataset(tissue)
+        _integer_connectivity(ds["cell_vertices"])
         spatial = ["x", "y", "z"][: tissue.space.dim]
         ds = ds.assign_coords(time=("time", self.times, {"units": "1", "long_name": "time",
-                                                           "standard_name": "time"}))
+                                                           "standard_name": "time",
+                                                           "comment": TIME_UNIT}))
         if "spatial" not in ds.coords:
             ds = ds.assign_coords(spatial=("spatial", spatial))
         ds["position"] = (("time", "vertex", "spatial"), self.positions,
@@ -258,6 +260,10 @@ class Trajectory:
         ds["P0"] = (dims_c, P0, {"units": "1", "long_name": "reference perimeter", **cell_attrs})
         ds["energy"] = (("time",), meas["energy"], {"units": "1",
                                                     "long_name": "vertex-model energy (Eq. 1)"})
+        for name, unit in (("position", "a"), ("cell_area", "a^2"), ("cell_perimeter", "a"),
+                           ("A0", "a^2"), ("P0", "a"), ("energy", "k a^4")):
+            ds[name].attrs["comment"] = (f"in units of {unit} (see the dataset's length_unit "
+                                         "and energy_unit)")
         ds["segment_start"] = (("segment",), [s.t_start for s in self.segments],
                                {"units": "1", "long_name": "segment start time"})
         ds["segment_end"] = (("segment",), [s.t_end for s in self.segments],
@@ -274,6 +280,9 @@ class Trajectory:
         attrs = {
             "title": "vertexpulse run",
             "Conventions": "CF-1.8 UGRID-1.0",
+            "length_unit": LENGTH_UNIT,
+            "time_unit": TIME_UNIT,
+            "energy_unit": ENERGY_UNIT,
             "vertexpulse_version": __version__,
             "sksundae_version": sksundae.__version__,
             "sundials_version": str(sksundae.SUNDIALS_VERSION),
@@ -336,3 +345,29 @@ class Trajectory:
                                {"long_name": "index of the topology in force at the output"})
         attrs["n_t1"] = n
         attrs["n_flip_flops"] = int(self.n_flip_flops)
+
+
+#: What a length of 1 is in a run dataset (model note, "Units").
+LENGTH_UNIT = ("a, the side of the regular hexagon of the reference tissue: a cell of the default "
+               "tissues has mean area 3 sqrt(3)/2 a^2 (lengths, areas and perimeters are in "
+               "units of a, a^2 and a)")
+#: What a time of 1 is in a run dataset (model note, "Units": overdamped dynamics, mobility 1).
+TIME_UNIT = ("1/(mu k a^2): the mobility mu = 1 and k the unit of mechanics.K_A (K_A = 1 in "
+             "the model note); overdamped dynamics dr/dt = -dE/dr")
+#: What an energy of 1 is in a run dataset.
+ENERGY_UNIT = ("k a^4 (mechanics.K_A, K_P and J are in units of k, k a^2 and k a^3: "
+               "p = K_P/(a^2 K_A), j = J/(a^3 K_A) in the model note)")
+
+
+def _integer_connectivity(var) -> None:
+    """Write ``cell_vertices`` as int32 without a ``_FillValue`` attribute, so that a plain
+    ``xarray.open_dataset`` gives integers (xarray turns an integer variable with a
+    ``_FillValue`` into floats with NaN); the padding ``-1`` is documented in ``padding_value``
+    and ``comment``."""
+    fill = int(var.attrs.pop("_FillValue", -1))
+    var.encoding["_FillValue"] = None
+    var.encoding["dtype"] = "int32"
+    var.attrs["padding_value"] = np.int32(fill)
+    var.attrs["comment"] = (f"cells with fewer corners than max_cell_vertices are padded with "
+                            f"{fill}; no _FillValue, so that xarray.open_dataset keeps the "
+                            "integers")

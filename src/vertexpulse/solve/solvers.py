@@ -188,7 +188,9 @@ class EulerSolver(Solver):
     """Fixed-step explicit Euler, ``y_{n+1} = y_n + h f(t_n, y_n)`` (the paper's scheme).
 
     Each segment ``[t0, t_stop]`` is cut into ``n = ceil((t_stop - t0) / dt)`` equal steps and
-    time is ``t0 + k h`` from the integer step count ``k`` (no accumulated round-off). Output
+    time is ``t0 + k h`` from the integer step count ``k`` (no accumulated round-off): a step
+    never crosses a breakpoint, and a segment shorter than ``dt`` is one step of its own length
+    (``h = min(dt, t_stop - t0)`` at most). Output
     between steps is linear interpolation (consistent with first order). On a constrained model
     (the sphere) every step is followed by the radial projection ``r <- R r / |r|`` (the paper's
     scheme; the constrained right-hand side is tangential, so this equals projecting the plain
