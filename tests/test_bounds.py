@@ -15,7 +15,8 @@ from vertexpulse.cli import main
 from vertexpulse.errors import SceneError
 from vertexpulse.plot.figures import color_label, run_title
 from vertexpulse.tissue import (EMBEDDED_CENTRES, builders, disk_diameter, hard_disk_centres,
-                                min_pair_distance, regular_box, voronoi_box, voronoi_tissue)
+                                lattice_shape, min_pair_distance, regular_box, voronoi_box,
+                                voronoi_tissue)
 from vertexpulse.space import cell_areas
 
 HEX_AREA = 1.5 * np.sqrt(3.0)
@@ -96,6 +97,17 @@ def test_voronoi_box_keeps_the_paper_boxes_and_the_mean_cell_area():
         lx, ly = voronoi_box(n)
         assert lx * ly / n == pytest.approx(HEX_AREA, rel=1e-14)
         assert disk_diameter(n, (lx, ly)) == pytest.approx(1.5325342066318892, rel=1e-12)
+
+
+def test_lattice_shape_and_hexagonal_scenes_of_any_size():
+    assert [lattice_shape(n) for n in (48, 494, 100, 12, 24)] == [
+        (6, 8), (19, 26), (10, 10), (3, 4), (4, 6)]
+    assert lattice_shape(101) is None and lattice_shape(1000) is None   # 25 x 40: aspect 0.72
+    tissue = build(set_keys(default(), {"tissue.kind": "hexagonal", "tissue.cells": 100})).tissue
+    assert tissue.n_cells == 100
+    np.testing.assert_allclose(tissue.box, regular_box(10, 10), rtol=0, atol=0)
+    with pytest.raises(SceneError, match="tissue.cells = 101: no hexagonal lattice"):
+        build(set_keys(default(), {"tissue.kind": "hexagonal", "tissue.cells": 101}))
 
 
 def test_scene_with_100_voronoi_cells_runs():

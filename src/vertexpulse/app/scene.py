@@ -39,7 +39,7 @@ from vertexpulse.physics.activity import PULSE_QUANTITIES, Protocol, Pulse
 from vertexpulse.physics.energy import VertexEnergy
 from vertexpulse.physics.shape import METHODS as SHAPE_METHODS
 from vertexpulse.solve.options import OPTIONS, T1_OPTIONS, SolverOptions, T1Options
-from vertexpulse.tissue.builders import hexagon, regular_tissue, voronoi_tissue
+from vertexpulse.tissue.builders import hexagon, lattice_shape, regular_tissue, voronoi_tissue
 
 __all__ = ["SCHEMA", "PULSE_SCHEMA", "TISSUE_KINDS", "DEFAULT_SCENE", "load_scene", "parse_scene",
            "resolve", "to_toml", "BuiltScene", "build", "build_tissue", "set_key", "set_keys",
@@ -61,7 +61,8 @@ def _solver_table() -> dict[str, tuple]:
 SCHEMA: dict[str, dict[str, tuple]] = {
     "tissue": {
         "kind": (str, "voronoi", TISSUE_KINDS, "tissue builder"),
-        "cells": (int, 494, "positive", "number of cells (voronoi; hexagonal 48 or 494)"),
+        "cells": (int, 494, "positive", "number of cells (voronoi; hexagonal: see "
+                  "vertexpulse.tissue.lattice_shape)"),
         "cols": (int, 0, "nonnegative", "hexagonal: cells per row (0: from cells)"),
         "rows": (int, 0, "nonnegative", "hexagonal: rows (0: from cells)"),
         "noise": (_NUM, 0.1, "nonnegative", "hexagonal: vertex noise sigma"),
@@ -330,8 +331,8 @@ def load_scene(path: str | Path | None) -> dict:
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise SceneError(f"{path}: not a TOML scene (not UTF-8 text: byte {exc.start} is "
-                         f"{raw[exc.start]:#04x})") from None
+        raise SceneError(f"{path}: not utf-8 text: byte {raw[exc.start]:#04x} at offset "
+                         f"{exc.start}") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -396,11 +397,12 @@ def build_tissue(spec: dict):
     if kind == "hexagonal":
         cols, rows = spec["cols"], spec["rows"]
         if not cols or not rows:
-            known = {48: (6, 8), 494: (19, 26)}
-            if spec["cells"] not in known:
-                raise SceneError(f"tissue.cells = {spec['cells']}: give tissue.cols and "
-                                 "tissue.rows for a hexagonal tissue other than 48 or 494 cells")
-            cols, rows = known[spec["cells"]]
+            shape = lattice_shape(spec["cells"])
+            if shape is None:
+                raise SceneError(f"tissue.cells = {spec['cells']}: no hexagonal lattice of that "
+                                 "many cells (3 or more columns, an even number of 4 or more "
+                                 "rows) is nearly square; give tissue.cols and tissue.rows")
+            cols, rows = shape
         return regular_tissue(cols, rows, noise=spec["noise"], seed=spec["seed"])
     if kind == "voronoi":
         return voronoi_tissue(spec["cells"], box=spec["box"] or None, phi=spec["phi"],

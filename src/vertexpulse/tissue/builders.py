@@ -21,7 +21,8 @@ from vertexpulse.tissue.validation import check_tissue
 from vertexpulse.tissue.voronoi import hard_disk_centres, periodic_voronoi_polygons
 
 __all__ = ["hexagon", "flower", "regular_tissue", "regular_box", "from_polygons",
-           "voronoi_box", "voronoi_tissue", "EMBEDDED_CENTRES", "embedded_centres_key"]
+           "lattice_shape", "voronoi_box", "voronoi_tissue", "EMBEDDED_CENTRES",
+           "embedded_centres_key"]
 
 SQRT3 = np.sqrt(3.0)
 
@@ -167,6 +168,34 @@ EMBEDDED_CENTRES = {
 }
 
 
+def lattice_shape(n_cells: int) -> tuple[int, int] | None:
+    """Columns and rows of the periodic hexagonal lattice of ``n_cells`` cells whose box is
+    nearest a square.
+
+    Parameters
+    ----------
+    n_cells : int
+
+    Returns
+    -------
+    (int, int) or None
+        ``(cols, rows)`` with ``cols rows = n_cells``, ``cols >= 3``, ``rows >= 4`` even (what
+        :func:`regular_tissue` accepts), minimising ``|log(Lx / Ly)|`` of
+        :func:`regular_box`, when that aspect lies in ``[3/4, 4/3]``; else None. 48 cells give
+        ``(6, 8)`` and 494 cells ``(19, 26)``, the paper's lattices (Sec. IV).
+    """
+    n = int(n_cells)
+    best = None
+    for rows in range(4, n // 3 + 1, 2):
+        if n % rows:
+            continue
+        lx, ly = regular_box(n // rows, rows)
+        err = abs(float(np.log(lx / ly)))
+        if best is None or err < best[0]:
+            best = (err, (n // rows, rows))
+    return best[1] if best is not None and best[0] <= np.log(4.0 / 3.0) else None
+
+
 def voronoi_box(n_cells: int) -> tuple[float, float]:
     """Default periodic box of a Voronoi tissue of ``n_cells`` cells: mean cell area
     ``3 sqrt(3) / 2`` (the side-1 hexagon).
@@ -178,10 +207,9 @@ def voronoi_box(n_cells: int) -> tuple[float, float]:
     Returns
     -------
     (float, float)
-        The box ``(cols sqrt(3), 1.5 rows)`` of the hexagonal lattice ``cols x rows = n_cells``
-        (``rows`` even) whose aspect ``Lx / Ly`` is nearest 1, when that aspect lies in
-        ``[3/4, 4/3]`` (48 cells: ``6 sqrt(3) x 12``; 494 cells: ``19 sqrt(3) x 39``, the paper's
-        boxes, Sec. IV); otherwise the square of area ``n_cells 3 sqrt(3) / 2``.
+        The box of the hexagonal lattice of :func:`lattice_shape` when there is one
+        (48 cells: ``6 sqrt(3) x 12``; 494 cells: ``19 sqrt(3) x 39``, the paper's boxes,
+        Sec. IV); otherwise the square of area ``n_cells 3 sqrt(3) / 2``.
 
     Notes
     -----
@@ -192,16 +220,10 @@ def voronoi_box(n_cells: int) -> tuple[float, float]:
     n = int(n_cells)
     if n < 1:
         raise TissueError(f"a tissue needs at least one cell, got {n_cells!r}")
-    best = None
-    for rows in range(2, n + 1, 2):
-        if n % rows:
-            continue
-        box = regular_box(n // rows, rows)
-        err = abs(np.log(box[0] / box[1]))
-        if best is None or err < best[0]:
-            best = (err, box)
-    if best is not None and best[0] <= np.log(4.0 / 3.0):
-        return (float(best[1][0]), float(best[1][1]))
+    shape = lattice_shape(n)
+    if shape is not None:
+        lx, ly = regular_box(*shape)
+        return (float(lx), float(ly))
     side = float(np.sqrt(n * CELL_AREA))
     return (side, side)
 
