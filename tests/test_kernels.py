@@ -323,3 +323,26 @@ def test_edge_lengths(name):
     out = kernels.compiled("edge_lengths")(np.ascontiguousarray(t.vertices), a, b, off,
                                            bool(off.any()), np.empty(len(a)))
     assert max_rel(out, g.length) <= REL
+
+
+@pytest.mark.parametrize("name", ["hex48", "border", "voronoi"])
+def test_model_jtimes_compiled_equals_numpy(name):
+    """``VertexModel.jtimes`` with ``kernels = "numba"`` (the compiled product) equals the numpy
+    product on the whole state vector, A0 and P0 evolving (nu_A, nu_P) and a pulse active, to
+    1e-12 relative; ``with_tissue`` (the model rebuilt after a T1) keeps the kernels."""
+    t = tissue(name)
+    A0, P0 = references(t)
+    protocol = Protocol(t_final=1.0, t_relax=0.0, target_cells=(1,), alpha_P=0.3, nu_A=0.7,
+                        nu_P=0.4)
+    models = {k: VertexModel(t, VertexEnergy(t, 1.0, 0.8, 0.1, kernels=k), protocol,
+                             A0_init=A0, P0_init=P0) for k in ("numpy", "numba")}
+    assert models["numba"].energy.kernels == "numba"
+    r = perturbed(t)
+    products = {}
+    for k, m in models.items():
+        y = m.layout.pack(r[t.free], A0 * 1.01, P0 * 0.99)
+        w = np.random.default_rng(5).standard_normal(m.layout.size)
+        products[k] = m.jtimes(m.jtimes_setup(0.5, y), w)
+    assert max_rel(products["numba"], products["numpy"]) <= REL
+    rebuilt = models["numba"].with_tissue(t)
+    assert rebuilt.energy.kernels == "numba"

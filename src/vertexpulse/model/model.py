@@ -52,6 +52,9 @@ class JTimesCoefficients:
     mxy: np.ndarray
     myy: np.ndarray
     active: bool
+    #: the energy state, when the product is the compiled kernel's (``energy.kernels ==
+    #: "numba"``; then the per-corner fields above are None)
+    state: object = None
 
 
 class VertexModel:
@@ -115,6 +118,10 @@ class VertexModel:
         self.vertex_ids: np.ndarray | None = vertex_ids
         self._build_jacobian_pattern()
         self._t1_plan = self._build_t1_plan()
+        # index arrays of the compiled Jacobian-vector product (built once; never written later)
+        self._jv_index = (np.ascontiguousarray(topo.corner_vertex, dtype=np.intp),
+                          np.ascontiguousarray(topo.cell_offsets, dtype=np.intp),
+                          np.zeros(topo.n_cells))
         self.dae_layout: StateLayout | None = None
         if self.constraint is not None:
             self.dae_layout = self.constraint.dae_layout(self.layout)
@@ -132,7 +139,8 @@ class VertexModel:
                 or not np.array_equal(tissue.prescribed, self.tissue.prescribed):
             raise ValueError("with_tissue needs the same vertices, cells and prescribed vertices")
         en = self.energy
-        return VertexModel(tissue, VertexEnergy(tissue, en.K_A, en.K_P, en.J), self.protocol,
+        return VertexModel(tissue, VertexEnergy(tissue, en.K_A, en.K_P, en.J,
+                                                kernels=en.kernels_requested), self.protocol,
                            self.motion, self.A0_init, self.P0_init, cell_ids=self.cell_ids,
                            vertex_ids=self.vertex_ids, mean_edge=self._mean_edge)
 
@@ -496,6 +504,8 @@ class VertexModel:
         if st is None:
             A0, P0 = self.references(y, seg)
             st = self.energy.evaluate(self.positions(t, y), A0, P0)
+        if self.energy.kernels == "numba":
+            return JTimesCoefficients(None, None, None, None, None, None, seg.active, st)
         g = st.geometry
         topo = self.topology
         cell = topo.corner_cell
@@ -528,6 +538,8 @@ class VertexModel:
         lay, topo, en = self.layout, self.topology, self.energy
         if out is None:
             out = np.empty(lay.size)
+        if jv.state is not None:
+            return self._jtimes_compiled(jv, v, out)
         cv, nxt, prv, cell = topo.corner_vertex, topo.corner_next, topo.corner_prev, \
             topo.corner_cell
         vp = np.ascontiguousarray(v[lay.positions])
@@ -561,6 +573,37 @@ class VertexModel:
         res[:, 0] = np.bincount(cv, weights=-hv.real, minlength=V)
         res[:, 1] = np.bincount(cv, weights=-hv.imag, minlength=V)
         out[lay.positions] = (res if self._all_free else res[self.tissue.free]).ravel()
+        return out
+
+    def _jtimes_compiled(self, jv: JTimesCoefficients, v: np.ndarray, out: np.ndarray):
+        """:meth:`jtimes` by :func:`vertexpulse.physics.kernels.planar_hessian_vector` (the same
+        formula, one compiled pass over the cells)."""
+        from vertexpulse.physics.kernels import compiled
+
+        lay, topo, en, st = self.layout, self.topology, self.energy, jv.state
+        g = st.geometry
+        V, C = topo.n_vertices, topo.n_cells
+        cv, offsets, zeros = self._jv_index
+        vp = v[lay.positions].reshape(-1, 2)
+        if self._all_free:
+            vz = np.ascontiguousarray(vp)
+        else:
+            vz = np.zeros((V, 2))
+            vz[self.tissue.free] = vp
+        vA0 = np.ascontiguousarray(v[lay.A0]) if lay.evolve_A0 else zeros
+        vP0 = np.ascontiguousarray(v[lay.P0]) if lay.evolve_P0 else zeros
+        hv, dA, dP = np.empty((V, 2)), np.empty(C), np.empty(C)
+        compiled("planar_hessian_vector")(
+            vz, cv, offsets, en.K_A, en.K_P, np.ascontiguousarray(en.line_tension, dtype=float),
+            st.area_residual, st.perimeter_residual, g.unit, g.length, g.grad_area,
+            g.grad_perimeter, vA0, vP0, hv, dA, dP)
+        pr = self.protocol
+        act = 1.0 if jv.active else 0.0
+        if lay.evolve_A0:
+            out[lay.A0] = act * pr.nu_A * (dA - v[lay.A0])
+        if lay.evolve_P0:
+            out[lay.P0] = act * pr.nu_P * (dP - v[lay.P0])
+        out[lay.positions] = -(hv if self._all_free else hv[self.tissue.free]).ravel()
         return out
 
     # ------------------------------------------------------------------ DAE (constrained)
