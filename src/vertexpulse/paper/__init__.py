@@ -83,6 +83,11 @@ from vertexpulse.paper.single_cell import (
     minimise,
     minimise_all_modes,
     default_starts,
+    FREE_KINDS,
+    FreeHexagonShape,
+    free_hexagon_shape,
+    FreeMinimumFamily,
+    free_minimum_family,
 )
 from vertexpulse.paper.tracks import (
     TrackedTissue,
@@ -174,6 +179,11 @@ __all__ = [
     "minimise",
     "minimise_all_modes",
     "default_starts",
+    "FREE_KINDS",
+    "FreeHexagonShape",
+    "free_hexagon_shape",
+    "FreeMinimumFamily",
+    "free_minimum_family",
     "TrackedTissue",
     "load_killifish",
     "read_pulse_table",

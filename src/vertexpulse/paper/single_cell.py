@@ -66,8 +66,13 @@ from functools import cached_property
 import numpy as np
 from scipy.optimize import minimize, minimize_scalar
 
+from vertexpulse.model.model import VertexModel
+from vertexpulse.physics.activity import Protocol
+from vertexpulse.physics.energy import VertexEnergy
 from vertexpulse.physics.shape import fit_ellipse
-from vertexpulse.space.polygon import cell_areas
+from vertexpulse.solve.driver import integrate
+from vertexpulse.solve.options import SolverOptions, T1Options
+from vertexpulse.space.polygon import cell_areas, cell_perimeters
 from vertexpulse.tissue.builders import hexagon
 
 __all__ = [
@@ -76,7 +81,8 @@ __all__ = [
     "isotropic_branch", "isotropic_cubic", "instability_threshold", "AnisotropicBranch",
     "anisotropic_branch", "ClosedFormMinimum", "closed_form_minimum", "collapse_infimum",
     "OrientationScan", "orientation_scan", "SingleCellMinimum", "minimise", "minimise_all_modes",
-    "default_starts",
+    "default_starts", "FREE_KINDS", "FreeHexagonShape", "free_hexagon_shape",
+    "FreeMinimumFamily", "free_minimum_family",
 ]
 
 #: The four affine modes of paper Eq. (3), shape (4, 2, 2).
@@ -923,3 +929,286 @@ def minimise_all_modes(cell: SingleCell, x0, gtol: float = 1e-11) -> np.ndarray:
     res = minimize(fun, np.asarray(x0, float), jac=jac, hess=hess, method="trust-exact",
                    options=dict(gtol=gtol, maxiter=500))
     return _newton_polish(res.x, jac, hess)
+
+
+# ================================================================================================
+# free vertices: the hexagon beyond the affine modes
+# ================================================================================================
+#: Kinds of a free hexagon's relaxed shape (:attr:`FreeHexagonShape.kind`).
+FREE_KINDS = ("regular", "ellipse", "star", "bowtie", "other", "collapsed")
+
+
+@dataclass(frozen=True)
+class FreeHexagonShape:
+    """The relaxed isolated hexagon with all six vertices free (:func:`free_hexagon_shape`).
+
+    Attributes
+    ----------
+    vertices : ndarray of shape (6, 2)
+        Final vertex positions, counter-clockwise, translated so that their mean is the origin
+        (units ``a``).
+    energy : float
+        ``e = [E - E(I)] / E_hat``, the normalisation of :meth:`SingleCell.energy`, so that it
+        can be compared with the affine minimum.
+    gradient_norm : float
+        ``max |dE/dr|`` at ``vertices`` (units ``K_A a^3``).
+    area, perimeter : float
+        ``A / A_ref`` and ``P / P_ref``.
+    radii : ndarray of shape (6,)
+        Distances of the vertices from their mean (units ``a``).
+    Q : float
+        ``b / a`` of the area-moment ellipse (:func:`shape.fit_ellipse`).
+    spread : float
+        ``(max r - min r) / mean r`` of ``radii``.
+    alternation : float
+        ``|sum_k (-1)^k r_k| / sum_k r_k``: ``(r1 - r2)/(r1 + r2)`` for a three-pointed star with
+        radii alternating between ``r1`` and ``r2``; zero to first order for an affine image of
+        the regular hexagon (its radii vary as ``cos 2 theta``).
+    affine_residual : float
+        ``min_{F, c} |r - F r0 - c| / |r - mean r|``: how far the shape is from every affine image
+        of the regular hexagon ``r0`` (0 for the affine family of Sec. III).
+    central_asymmetry : float
+        ``|r_k + r_{k+3} - 2 c| / |r - c|`` (``c`` the vertices' mean): 0 for a centrally
+        symmetric hexagon (every affine image, and the bow-tie).
+    kind : {"regular", "ellipse", "star", "bowtie", "other", "collapsed"}
+        ``"regular"``: ``spread < regular_tol``; ``"ellipse"``: ``affine_residual < affine_tol``
+        (an affine image, the shapes of Sec. III); ``"star"``: ``2 alternation / spread > 0.5``
+        (a three-pointed star: the radii alternate); ``"bowtie"``: nearly centrally symmetric
+        (``central_asymmetry < affine_tol``) but not affine (two opposite reflex vertices, an
+        elongated "Z"); ``"collapsed"``: the area fell below ``1e-3 A_ref`` or an edge
+        below the driver's ``min_edge`` (the fields then describe the last output before
+        that); ``"other"`` otherwise.
+    success : bool
+        The relaxation reached ``t_final`` (False when it stopped at a collapse).
+    message : str
+        The trajectory's message (why it stopped).
+    t_last : float
+        Time of the state described (``t_final``, or the last output before a collapse).
+    """
+
+    vertices: np.ndarray = field(repr=False)
+    energy: float
+    gradient_norm: float
+    area: float
+    perimeter: float
+    radii: np.ndarray = field(repr=False)
+    Q: float
+    spread: float
+    alternation: float
+    affine_residual: float
+    central_asymmetry: float
+    kind: str
+    success: bool
+    message: str = ""
+    t_last: float = math.nan
+
+
+def _shape_descriptors(r: np.ndarray, r0: np.ndarray):
+    """Radii (6,), spread, alternation, affine residual and central asymmetry of vertices ``r``
+    (6, 2) against the reference ``r0`` (6, 2) (see :class:`FreeHexagonShape`)."""
+    c = r.mean(0)
+    rad = np.linalg.norm(r - c, axis=1)
+    spread = float((rad.max() - rad.min()) / rad.mean())
+    alternation = float(abs(np.sum((-1.0) ** np.arange(6) * rad)) / rad.sum())
+    X = np.c_[r0, np.ones(6)]
+    coef = np.linalg.lstsq(X, r, rcond=None)[0]
+    norm = np.linalg.norm(r - c)
+    residual = float(np.linalg.norm(r - X @ coef) / norm)
+    asym = float(np.linalg.norm(r[:3] + r[3:] - 2 * c) / norm)
+    return rad, spread, alternation, residual, asym
+
+
+def free_hexagon_shape(cell: SingleCell, perturbation: float = 1e-3, seed=0,
+                       t_final: float = 1e5, rtol: float = 1e-10, atol: float = 1e-12,
+                       regular_tol: float = 1e-6, affine_tol: float = 0.05) -> FreeHexagonShape:
+    """Relax the isolated hexagon with all six vertices free after the activity step.
+
+    Parameters
+    ----------
+    cell : SingleCell
+        ``p``, ``j``, ``alpha_A``, ``alpha_P`` (units ``K_A``, ``a``).
+    perturbation : float
+        Standard deviation of the Gaussian displacement (units ``a``) added to each coordinate
+        of the regular hexagon's vertices at ``t = 0``: it breaks the hexagonal symmetry, which
+        an unstable regular hexagon would otherwise keep for ever.
+    seed : int or numpy.random.Generator
+        Seed of the perturbation.
+    t_final : float
+        End of the relaxation (units ``eta / (K_A a^2)``).
+    rtol, atol : float
+        CVODE BDF tolerances.
+    regular_tol, affine_tol : float
+        Thresholds of :attr:`FreeHexagonShape.kind`.
+
+    Returns
+    -------
+    FreeHexagonShape
+
+    Notes
+    -----
+    The energy is paper Eq. (1) for one cell,
+    ``E = K_A/2 (A - A0)^2 + K_P/2 (P - P0)^2 + J P`` with ``A0 = (1 - alpha_A) A_ref`` and
+    ``P0 = (1 - alpha_P) P_ref`` (:class:`~vertexpulse.physics.energy.VertexEnergy` on
+    :func:`~vertexpulse.tissue.builders.hexagon`; the references are those of the *unperturbed*
+    hexagon). The relaxation is the model's overdamped dynamics ``eta dr/dt = -dE/dr`` (paper
+    Eq. 2) after the step activity at ``t = 0``, integrated by
+    :func:`~vertexpulse.solve.integrate` (CVODE BDF, T1 transitions off: the cell has no
+    neighbours), then polished by Newton steps on the gradient with the pseudo-inverse Hessian.
+
+    As in Sec. III, ``E`` depends on the vertices only through ``(A, P)``, and every hexagon has
+    ``P >= sqrt(8 sqrt(3) A)`` (equality only for the regular one), the same pairs the affine
+    images reach. So the free and the affine minima have the same energy and the same threshold
+    ``j_c`` (:func:`instability_threshold`); for ``j < j_c`` the free minimum is every hexagon
+    with ``A = A0`` and ``P = P0 - J/K_P`` (a 7-parameter family of shapes, rigid motions
+    removed), which contains the affine ellipses of Sec. III (``b/a ~ 0.22-0.25``) and the
+    three-fold symmetric stars (``b/a = 1`` exactly). Which member the relaxation reaches depends
+    on the dynamics and on the perturbation, not on the energy.
+
+    References
+    ----------
+    Pérez-Verdugo et al., arXiv:2106.00824, Eqs. (1)-(2) and Sec. III.
+    """
+    tissue = hexagon(cell.side)
+    energy = VertexEnergy(tissue, cell.K_A, cell.K_P, cell.J)
+    protocol = Protocol(t_final=t_final, t_relax=0.0, target_cells=(0,), alpha_A=cell.alpha_A,
+                        alpha_P=cell.alpha_P)
+    model = VertexModel(tissue, energy, protocol, A0_init=np.array([cell.A_ref]),
+                        P0_init=np.array([cell.P_ref]))
+    rng = np.random.default_rng(seed)
+    y0 = np.array(model.initial_state(), dtype=float)
+    n = 2 * tissue.n_vertices
+    y0[:n] += perturbation * cell.side * rng.standard_normal(n)
+    options = SolverOptions(method="cvode-bdf", linear_solver="dense", rtol=rtol, atol=atol)
+    outputs = np.geomspace(1e-2, t_final, 15)          # the last one before a collapse is kept
+    traj = integrate(model, options, outputs, y0=y0, t1=T1Options(enabled=False))
+    t_last = float(traj.times[-1]) if len(traj.times) else 0.0
+    y_last = traj.states[-1] if len(traj.states) else y0
+    r = np.array(model.positions(t_last, y_last), dtype=float)
+    A0, P0 = np.array([cell.A0]), np.array([cell.P0])
+    A = float(cell_areas(r[tissue.topology.corner_vertex], tissue.topology)[0])
+    collapsed = (not traj.success) or A < 1e-3 * cell.A_ref
+    if not collapsed:                      # Newton on the gradient (pseudo-inverse Hessian)
+        x = _newton_polish(r.ravel(), lambda x: energy.gradient(x.reshape(-1, 2), A0, P0).ravel(),
+                           lambda x: energy.hessian(x.reshape(-1, 2), A0, P0).toarray())
+        r = x.reshape(-1, 2)
+    r = r - r.mean(0)
+    state = energy.evaluate(r, A0, P0)
+    A = float(state.area_residual[0]) + cell.A0
+    P = float(state.perimeter_residual[0]) + cell.P0
+    e = (float(state.energy) - cell._E_undeformed) / cell.energy_scale
+    r0 = cell.reference_vertices
+    rad, spread, alt, res, asym = _shape_descriptors(r, r0)
+    if collapsed:
+        kind, Q = "collapsed", math.nan
+    else:
+        Q = float(fit_ellipse(r[tissue.topology.corner_vertex], tissue.topology).Q[0])
+        if spread < regular_tol:
+            kind = "regular"
+        elif res < affine_tol:
+            kind = "ellipse"
+        elif 2.0 * alt > 0.5 * spread:
+            kind = "star"
+        elif asym < affine_tol:
+            kind = "bowtie"
+        else:
+            kind = "other"
+    return FreeHexagonShape(r, e, float(np.abs(state.gradient).max()), A / cell.A_ref,
+                            P / cell.P_ref, rad, Q, spread, alt, res, asym, kind, not collapsed,
+                            str(traj.message), t_last)
+
+
+@dataclass(frozen=True)
+class FreeMinimumFamily:
+    """The set of free-vertex minima for ``j < j_c`` (:func:`free_minimum_family`): every
+    hexagon with ``A = A0`` and ``P = P0 - J/K_P``.
+
+    Attributes
+    ----------
+    reachable : bool
+        ``j < j_c`` (otherwise the minimum is the regular hexagon or the collapse, and the other
+        fields are NaN).
+    area, perimeter : float
+        ``A0`` and ``P0 - J/K_P`` (units ``a^2``, ``a``).
+    star_radii : tuple of float
+        ``(r1, r2)`` of the three-fold star in the set (vertices at 60 degrees, radii
+        alternating): ``r1 r2 = beta a^2`` and ``(r1 - r2)^2 = (P/6)^2 - beta a^2``.
+    star_vertices : ndarray of shape (6, 2)
+        That star, pointy-top orientation; ``b/a = 1`` exactly (three-fold symmetry makes the
+        second-moment tensor isotropic).
+    Q_min : float
+        The least ``b/a`` found over the set (SLSQP from several starts; an upper bound of the
+        true minimum).
+    min_vertices : ndarray of shape (6, 2)
+        The hexagon that reaches ``Q_min``.
+    """
+
+    reachable: bool
+    area: float
+    perimeter: float
+    star_radii: tuple
+    star_vertices: np.ndarray = field(repr=False)
+    Q_min: float = math.nan
+    min_vertices: np.ndarray = field(repr=False, default=None)
+
+
+def free_minimum_family(cell: SingleCell, n_starts: int = 4, seed=0) -> FreeMinimumFamily:
+    """The range of ``b/a`` over the degenerate free-vertex minimum (``j < j_c``).
+
+    Parameters
+    ----------
+    cell : SingleCell
+    n_starts : int
+        Random starts of the SLSQP search for the least ``b/a``, besides the affine minimum of
+        :func:`minimise`.
+    seed : int or numpy.random.Generator
+
+    Returns
+    -------
+    FreeMinimumFamily
+
+    Notes
+    -----
+    The energy (paper Eq. 1, see :func:`free_hexagon_shape`) depends on the vertices only through
+    ``(A, P)``, and ``(A0, P0 - J/K_P)`` is reachable by some hexagon exactly when ``j < j_c``
+    (:func:`anisotropic_branch`), so the minimum is the whole set ``A = A0, P = P0 - J/K_P``.
+    It holds the three-fold star (``b/a = 1``; the star's area is ``3 sqrt(3) r1 r2 / 2`` and
+    its six equal edges ``sqrt(r1^2 + r2^2 - r1 r2)``), the affine ellipses of Sec. III and the
+    least ``b/a`` found here: the free energy does not select the anisotropy.
+    """
+    branch = anisotropic_branch(cell, [0.0])
+    nan6 = np.full((6, 2), np.nan)
+    if not branch.reachable:
+        return FreeMinimumFamily(False, cell.A0, branch.perimeter, (math.nan, math.nan), nan6,
+                                 math.nan, nan6)
+    a = cell.side
+    b = cell.beta * a * a
+    h = (branch.perimeter / 6.0) ** 2
+    d, ssum = math.sqrt(h - b), math.sqrt(h + 3.0 * b)
+    r1, r2 = 0.5 * (ssum + d), 0.5 * (ssum - d)
+    ang = np.pi / 2 + np.arange(6) * np.pi / 3
+    rad = np.where(np.arange(6) % 2 == 0, r1, r2)
+    star = rad[:, None] * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    topo = hexagon(a).topology
+    cv = topo.corner_vertex
+
+    def Q(x):                      # an iterate with A <= 0 (inverted) is pushed back by 2
+        with np.errstate(invalid="ignore", divide="ignore"):
+            q = float(fit_ellipse(x.reshape(6, 2)[cv], topo).Q[0])
+        return q if np.isfinite(q) else 2.0
+
+    cons = [dict(type="eq", fun=lambda x: cell_areas(x.reshape(6, 2)[cv], topo)[0] - cell.A0),
+            dict(type="eq",
+                 fun=lambda x: cell_perimeters(x.reshape(6, 2)[cv], topo)[0] - branch.perimeter)]
+    rng = np.random.default_rng(seed)
+    m = minimise(cell, scan=False)
+    r0 = cell.reference_vertices
+    starts = [cell.vertices(m.v)] + [r0 * [1.5, 0.6] + 0.05 * a * rng.standard_normal((6, 2))
+                                     for _ in range(n_starts)]
+    best, best_x = math.inf, nan6
+    for x0 in starts:
+        res = minimize(Q, np.ravel(x0), method="SLSQP", constraints=cons,
+                       options=dict(maxiter=500, ftol=1e-12))
+        ok = all(abs(c["fun"](res.x)) < 1e-8 for c in cons)
+        if ok and np.isfinite(res.fun) and res.fun < best:
+            best, best_x = float(res.fun), res.x.reshape(6, 2)
+    return FreeMinimumFamily(True, cell.A0, branch.perimeter, (r1, r2), star, best, best_x)
