@@ -152,7 +152,7 @@ def test_dataset_has_the_t1_and_the_topologies(reference):
 
 def test_disabled_t1_keeps_the_collapse_check():
     tr = integrate(planar_model(), cvode(), OUTS, t1=T1Options(enabled=False))
-    assert tr.status == "failed" and "no T1 transitions" in tr.message
+    assert tr.status == "failed" and "no T1 transition swaps it" in tr.message
     assert tr.t1_events == [] and tr.to_xarray().attrs["n_t1"] == 0
 
 

@@ -751,7 +751,8 @@ class VertexModel:
             b = self._vid(self.topology.corner_vertex[self.topology.corner_next[k]])
             return (f"edge between vertices {a} and {b} of cell "
                     f"{self._cid(self.topology.corner_cell[k])} shrank to {g.length[k]:.3g} at "
-                    f"t = {t:.6g}; the vertex model has no T1 transitions")
+                    f"t = {t:.6g}; no T1 transition swaps it (T1 transitions are off, or the edge "
+                    f"is on the border or has a prescribed or non-three-fold end)")
         return None
 
     def locate_failure(self, t: float, y: np.ndarray, seg: Switches | None = None) -> str:
