@@ -406,3 +406,14 @@ def test_killifish_goodness_of_fit(killifish):
 def test_killifish_netcdf_round_trip(killifish, tmp_path):
     back = read_tracks(write_tracks(killifish, tmp_path / "killifish.nc"))
     assert_same(killifish, back)
+
+
+def test_text_table_with_bad_bytes_is_a_tissue_error(tmp_path):
+    """A pulse table (any whitespace table of the tracks format) with bytes that are not UTF-8
+    is one TissueError naming the file, the byte and its offset (not a UnicodeDecodeError)."""
+    from vertexpulse.paper import read_pulse_table
+
+    path = tmp_path / "pulsoPer.txt"
+    path.write_bytes(b"1 2.0 3.0 0.5 0.5\n\xff 1\n")
+    with pytest.raises(TissueError, match=r"pulsoPer\.txt: not utf-8 text: byte 0xff at offset 18"):
+        read_pulse_table(path, 10)

@@ -376,25 +376,29 @@ def _read_rows(path: Path, ncols: int, int_cols=()):
     if not path.is_file():
         raise TissueError(f"{path}: missing file")
     rows, lines = [], []
-    with open(path, encoding="utf-8") as fh:
-        for lineno, line in enumerate(fh, 1):
-            parts = line.split()
-            if not parts or parts[0].startswith("#"):
-                continue
-            if len(parts) != ncols:
-                raise TissueError(f"{path} line {lineno}: expected {ncols} columns, got "
-                                  f"{len(parts)}: {line.strip()!r}")
-            try:
-                vals = [float(p) for p in parts]
-            except ValueError:
-                raise TissueError(f"{path} line {lineno}: not a number in {line.strip()!r}") \
-                    from None
-            for k in int_cols:
-                if not (np.isfinite(vals[k]) and vals[k] == int(vals[k])):
-                    raise TissueError(f"{path} line {lineno}: column {k + 1} must be an integer "
-                                      f"id, got {parts[k]!r}")
-            rows.append(vals)
-            lines.append(lineno)
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise TissueError(f"{path}: not utf-8 text: byte 0x{exc.object[exc.start]:02x} at "
+                          f"offset {exc.start}") from None
+    for lineno, line in enumerate(text.splitlines(), 1):
+        parts = line.split()
+        if not parts or parts[0].startswith("#"):
+            continue
+        if len(parts) != ncols:
+            raise TissueError(f"{path} line {lineno}: expected {ncols} columns, got "
+                              f"{len(parts)}: {line.strip()!r}")
+        try:
+            vals = [float(p) for p in parts]
+        except ValueError:
+            raise TissueError(f"{path} line {lineno}: not a number in {line.strip()!r}") \
+                from None
+        for k in int_cols:
+            if not (np.isfinite(vals[k]) and vals[k] == int(vals[k])):
+                raise TissueError(f"{path} line {lineno}: column {k + 1} must be an integer "
+                                  f"id, got {parts[k]!r}")
+        rows.append(vals)
+        lines.append(lineno)
     if not rows:
         raise TissueError(f"{path}: no data rows")
     return np.array(rows, dtype=float), np.array(lines)
