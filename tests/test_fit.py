@@ -162,6 +162,7 @@ def test_perimeter_pulses_choose_perimeter(compared, perimeter_tracks):
         assert per["x"][0] == pytest.approx(0.4, rel=5e-3)      # measured 0.40024
 
 
+@pytest.mark.slow   # ~7 s; the other way round (test_perimeter_pulses_choose_perimeter) runs by default
 def test_medial_pulses_choose_medial():
     medial = dataclasses.replace(PAPER_FIRST_STAGE, activity="medial")
     tracked = synthetic_tracks(medial, t_final=T_FINAL, n_pulses=1, seed=2)

@@ -80,6 +80,7 @@ def test_plasticity_quick(pj_quick, tmp_path):
         assert (tmp_path / name).stat().st_size > 0
 
 
+@pytest.mark.slow   # ~14 s; quick equivalents: tests/test_sphere_model.py (the same solvers and drift checks)
 def test_sphere_quick(tmp_path):
     _run("sphere/run.py", "--quick", "--out", tmp_path)
     _run("sphere/plot.py", tmp_path / "results_quick.nc")

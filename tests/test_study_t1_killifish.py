@@ -6,9 +6,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 SCRIPT = Path(__file__).resolve().parents[1] / "studies" / "t1" / "killifish.py"
 
 
+@pytest.mark.slow   # ~10 s; quick equivalents: the T1 replays of tests/test_replay_t1.py (synthetic tracks)
 def test_t1_killifish_quick(killifish_data, tmp_path):
     res = subprocess.run([sys.executable, str(SCRIPT), "--quick", "--data", str(killifish_data),
                           "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
