@@ -311,3 +311,24 @@ def test_sweep_combine_removes_dead_writers_temporaries(tmp_path, monkeypatch, c
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.nc", "s.toml", "s_points"]
     with xr.open_dataset(tmp_path / "s.nc") as ds:
         assert ds.sizes["mechanics.J"] == 2 and (ds.status.values == "success").all()
+
+
+def test_only_the_targets_own_temporaries_are_stale(tmp_path):
+    """A target claims only temporaries with exactly its name and suffix (``run`` never takes
+    ``run.nc``'s); a folder target takes those of files directly inside it, not of its
+    subfolders and not of a file that another writer holds under its own lock."""
+    from filelock import FileLock
+
+    from vertexpulse.io.locks import stale_temporaries
+
+    for name in (".run.nc.abcdefgh.tmp.nc", ".run.q1w2e3r4.tmp", ".other.nc.zz99yy88.tmp.nc",
+                 "d/.point-0.nc.abcdefgh.tmp.nc", "d/.held.nc.abcdefgh.tmp.nc",
+                 "d/sub/.deep.nc.abcdefgh.tmp.nc"):
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_bytes(b"x")
+    assert [p.name for p in stale_temporaries(tmp_path / "run.nc")] == \
+        [".run.nc.abcdefgh.tmp.nc"]
+    assert [p.name for p in stale_temporaries(tmp_path / "run")] == [".run.q1w2e3r4.tmp"]
+    with FileLock(lock_path(tmp_path / "d" / "held.nc"), timeout=0):
+        found = stale_temporaries(tmp_path / "d", folder=True)
+    assert [p.name for p in found] == [".point-0.nc.abcdefgh.tmp.nc"]

@@ -118,15 +118,41 @@ def lock_path(path) -> Path:
     return path.parent / f".{path.name}.lock"
 
 
+def _temporary_of(tmp: Path) -> Path | None:
+    """The target that the :func:`~vertexpulse.io.formats.atomic_path` temporary ``tmp``
+    (``.NAME.RANDOM.tmpSUFFIX`` beside ``NAME``) belongs to, or None if it is not one."""
+    m = TEMPORARY.match(tmp.name)
+    if m is None or Path(m["name"]).suffix != (m["suffix"] or ""):
+        return None
+    return tmp.parent / m["name"]
+
+
 def stale_temporaries(path, *, folder: bool = False) -> list[Path]:
-    """The temporary files of :func:`~vertexpulse.io.formats.atomic_path` for ``path`` (beside
-    it), and with ``folder`` every such file inside the folder ``path`` (recursively)."""
+    """The temporary files that :func:`~vertexpulse.io.formats.atomic_path` left for ``path``.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        An output target (a file, or with ``folder`` a folder).
+    folder : bool
+        Also the temporaries of the files directly inside the folder ``path`` (not of its
+        subfolders), except those whose target has a lock file of its own (:func:`lock_path`):
+        a file in the folder that another writer is writing under its own lock.
+
+    Returns
+    -------
+    list of pathlib.Path
+        Only temporaries whose name carries exactly the target's name and suffix, so that
+        ``x`` never claims the temporary of ``x.nc``.
+    """
     path = Path(path)
-    found = [Path(p) for p in glob.glob(os.path.join(glob.escape(os.fspath(path.parent)),
-                                                     f".{glob.escape(path.name)}.*.tmp*"))
-             if TEMPORARY.match(Path(p).name)]
+    pattern = os.path.join(glob.escape(os.fspath(path.parent)), f".{glob.escape(path.name)}.*.tmp*")
+    found = [Path(p) for p in glob.glob(pattern) if _temporary_of(Path(p)) == path]
     if folder and path.is_dir():
-        found += [p for p in path.rglob(".*.tmp*") if TEMPORARY.match(p.name) and p.is_file()]
+        for p in path.glob(".*.tmp*"):
+            target = _temporary_of(p)
+            if target is not None and p.is_file() and not lock_path(target).exists():
+                found.append(p)
     return found
 
 
@@ -158,8 +184,13 @@ def _read_pid(lock: Path) -> int | None:
 def _acquire(lock: Path, target: str):
     from filelock import FileLock, Timeout
 
+    created = not lock.exists()
     try:   # probe the folder: filelock reads an uncreatable lock file as a held lock
         os.close(os.open(lock, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644))
+    except PermissionError as exc:
+        where = (f"the lock {lock} belongs to someone else" if lock.exists()
+                 else f"cannot write in the folder {lock.parent}")
+        raise OutputError(f"{target}: {where} ({exc.strerror})") from None
     except OSError as exc:
         raise OutputError(f"{target}: cannot write in the folder {lock.parent} "
                           f"({exc.strerror})") from None
@@ -176,6 +207,8 @@ def _acquire(lock: Path, target: str):
             raise OutputLockedError(f"{target}: {who} is writing it (lock {lock}); wait for it "
                                     "to finish or choose another output", lock, pid) from None
         except OSError as exc:
+            if created:                 # leave nothing behind that this probe made
+                lock.unlink(missing_ok=True)
             raise OutputError(f"{target}: cannot lock {lock} ({exc.strerror})") from None
     raise AssertionError("unreachable")  # pragma: no cover
 
