@@ -346,3 +346,20 @@ def test_model_jtimes_compiled_equals_numpy(name):
     assert max_rel(products["numba"], products["numpy"]) <= REL
     rebuilt = models["numba"].with_tissue(t)
     assert rebuilt.energy.kernels == "numba"
+
+
+def test_replaced_moduli_of_a_wrong_shape_are_refused_or_broadcast():
+    """The compiled kernels do not check bounds: moduli replaced after construction go through
+    ``moduli_arrays`` (a scalar or a non-contiguous array works as in numpy; a wrong shape
+    raises ValueError instead of reading past the array's end)."""
+    t = tissue("hex48")
+    A0, P0 = references(t)
+    r = perturbed(t)
+    ref = VertexEnergy(t, 1.0, 0.8, 0.1, kernels="numpy").evaluate(r, A0, P0).energy
+    e = VertexEnergy(t, 1.0, 0.8, 0.1, kernels="numba")
+    e.K_A = 1.0                                                  # a scalar
+    e.K_P = np.full(2 * t.n_cells, 0.8)[::2]                     # non-contiguous
+    assert e.evaluate(r, A0, P0).energy == pytest.approx(ref, rel=1e-12)
+    e.line_tension = np.linspace(0.1, 0.3, t.n_cells)            # per cell, not per corner
+    with pytest.raises(ValueError):
+        e.evaluate(r, A0, P0)

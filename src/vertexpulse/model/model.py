@@ -594,7 +594,7 @@ class VertexModel:
         vP0 = np.ascontiguousarray(v[lay.P0]) if lay.evolve_P0 else zeros
         hv, dA, dP = np.empty((V, 2)), np.empty(C), np.empty(C)
         compiled("planar_hessian_vector")(
-            vz, cv, offsets, en.K_A, en.K_P, np.ascontiguousarray(en.line_tension, dtype=float),
+            vz, cv, offsets, *en.moduli_arrays(),
             st.area_residual, st.perimeter_residual, g.unit, g.length, g.grad_area,
             g.grad_perimeter, vA0, vP0, hv, dA, dP)
         pr = self.protocol

@@ -36,6 +36,7 @@ import numpy as np
 from vertexpulse.space.plane import PeriodicBox, Plane
 from vertexpulse.space.polygon import ArrayPool, PolygonGeometry, corner_plan
 from vertexpulse.space.sphere import Sphere, SphereGeometry
+from vertexpulse.errors import ParameterError
 from vertexpulse.physics.sparse import CSCAssembler
 from vertexpulse.tissue.tissue import Tissue
 
@@ -60,8 +61,9 @@ def resolve_kernels(kernels: str | None = None) -> str:
 
     Raises
     ------
-    ValueError
-        If the value is not one of :data:`KERNELS` (the message names where it came from).
+    ParameterError
+        If the value is not one of :data:`KERNELS` (the message names where it came from; a
+        ``ValueError``).
     """
     if kernels is None:
         value = os.environ.get(KERNELS_ENV, "") or "numpy"
@@ -69,7 +71,7 @@ def resolve_kernels(kernels: str | None = None) -> str:
     else:
         value, where = kernels, "kernels"
     if value not in KERNELS:
-        raise ValueError(f"{where} = {value!r} is not one of "
+        raise ParameterError(f"{where} = {value!r} is not one of "
                          f"{', '.join(repr(k) for k in KERNELS)}")
     return value
 
@@ -381,21 +383,34 @@ class VertexEnergy:
         has_j, lam_c = self._line_tension_kind()
         mode = 0 if not has_j else (1 if lam_c is not None else 2)
         lam_c = 0.0 if lam_c is None else lam_c
-        lam = self.line_tension                     # (may have been replaced: any array-like)
-        if not (type(lam) is np.ndarray and lam.dtype == np.float64 and lam.flags.c_contiguous):
-            lam = np.ascontiguousarray(np.broadcast_to(np.asarray(lam, dtype=float), (K,)))
+        K_A, K_P, lam = self.moduli_arrays()        # (may have been replaced: any array-like)
         if dim == 2:
             e = self._kernel(r, self._cv, self._nb_off, self._nb_has_off, self._nb_cell_offsets,
-                             self.K_A, self.K_P, A0, P0, lam, lam_c, mode, vec, length, cells,
-                             grad)
+                             K_A, K_P, A0, P0, lam, lam_c, mode, vec, length, cells, grad)
             g = PolygonGeometry(vec[0], length, vec[1], cells[0], cells[1], vec[2], vec[3])
         else:
             cell_vec = block[o + 4 * C:o + 4 * C + n_cv].reshape(3, C, dim)
-            e = self._kernel(r, self._cv, self._nb_cell_offsets, self.K_A, self.K_P, A0, P0, lam,
+            e = self._kernel(r, self._cv, self._nb_cell_offsets, K_A, K_P, A0, P0, lam,
                              lam_c, mode, vec, length, cells, cell_vec, grad)
             g = SphereGeometry(vec[0], length, vec[1], cells[0], cells[1], vec[2], vec[3],
                                cell_vec[0], cell_vec[1], cell_vec[2])
         return EnergyState(g, float(e), vec[4], grad, cells[2], cells[3])
+
+    def moduli_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``K_A`` (C,), ``K_P`` (C,) and ``line_tension`` (K,) as contiguous float64 arrays of
+        exactly those shapes, what the compiled kernels take (they do not check bounds).
+
+        The attributes may have been replaced after construction by any array-like: a value
+        that does not broadcast to its shape raises ``ValueError``, as the numpy path does.
+        """
+        C, K = self.topology.n_cells, self.topology.n_corners
+        out = []
+        for x, n in ((self.K_A, C), (self.K_P, C), (self.line_tension, K)):
+            if not (type(x) is np.ndarray and x.dtype == np.float64 and x.shape == (n,)
+                    and x.flags.c_contiguous):
+                x = np.ascontiguousarray(np.broadcast_to(np.asarray(x, dtype=float), (n,)))
+            out.append(x)
+        return out[0], out[1], out[2]
 
     def _line_tension_kind(self) -> tuple[bool, float | None]:
         """Whether any edge has a line tension, and the common value when all edges have the
@@ -586,14 +601,11 @@ class VertexEnergy:
         elif out.shape != (M,) or out.dtype != np.float64 or not out.flags.c_contiguous:
             raise ValueError(f"out must be a contiguous float64 array of shape ({M},)")
         g = state.geometry
-        lam = self.line_tension
-        if not (type(lam) is np.ndarray and lam.dtype == np.float64 and lam.flags.c_contiguous):
-            lam = np.ascontiguousarray(np.broadcast_to(np.asarray(lam, dtype=float),
-                                                       (self.topology.n_corners,)))
+        K_A, K_P, lam = self.moduli_arrays()
         kernel = _load_kernel("planar_hessian_values")        # (cached after the first call)
-        return kernel(self._nb_hess_order, self._nb_hess_starts, self._nb_cell_offsets, self.K_A,
-                      self.K_P, lam, _contiguous_per_cell(state.area_residual, len(self.K_A)),
-                      _contiguous_per_cell(state.perimeter_residual, len(self.K_A)), g.unit,
+        return kernel(self._nb_hess_order, self._nb_hess_starts, self._nb_cell_offsets, K_A,
+                      K_P, lam, _contiguous_per_cell(state.area_residual, len(K_A)),
+                      _contiguous_per_cell(state.perimeter_residual, len(K_A)), g.unit,
                       g.length, g.grad_area, g.grad_perimeter, float(scale), out)
 
     def hessian(self, r, A0, P0):
