@@ -219,19 +219,20 @@ def test_box_much_wider_than_the_vertices_is_refused():
     wide = Tissue(t.topology, t.vertices, PeriodicBox((3 * lx, ly)))
     areas = cell_areas(wide.corner_positions(), wide.topology)
     assert areas.sum() == pytest.approx(3 * lx * ly, rel=1e-12)
-    with pytest.raises(TissueError, match=r"cell \d+ spans 2\d\.\d+ along x, more than half the "
-                       r"periodic box \(31\.1769\)"):
+    with pytest.raises(TissueError, match=r"cell \d+: its edge from vertex \d+ to vertex \d+ "
+                       r"spans 2\d\.\d+ along x, more than half the periodic box \(31\.1769\)"):
         check_tissue(wide)
 
 
-def test_smallest_lattices():
-    """Each hexagon is sqrt(3) wide and 2 high: 3 columns (box 3 sqrt(3)) and 4 rows (box 6)
-    are the fewest that keep every cell within half the box."""
-    check_tissue(builders.regular_tissue(3, 4, noise=0.1, seed=2), require_threefold=True)
-    with pytest.raises(TissueError, match="at least 3 columns and 4 rows"):
-        builders.regular_tissue(2, 4)
-    with pytest.raises(TissueError, match="at least 3 columns and 4 rows"):
-        builders.regular_tissue(4, 2)
+def test_small_periodic_tissues_are_valid():
+    """A cell may span more than half the box (only its edges must not): the 2 x 2 lattice and
+    Voronoi tissues of a few cells (4 and 7 cells span 0.63 and 0.53 of their boxes; 6 and 9
+    cells once failed in the hard-disk moves on an empty sub-lattice) pass."""
+    check_tissue(builders.regular_tissue(2, 2, noise=0.1, seed=2))
+    for n in (4, 6, 7, 9):
+        check_tissue(builders.voronoi_tissue(n, seed=1))
+    with pytest.raises(TissueError, match="at least 2 columns and 2 rows"):
+        builders.regular_tissue(1, 4)
 
 
 # -- overlap of an open patch ----------------------------------------------------------------------

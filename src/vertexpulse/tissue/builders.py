@@ -118,7 +118,7 @@ def regular_tissue(n_cols: int = 6, n_rows: int = 8, noise: float = 0.1, seed=0)
     Parameters
     ----------
     n_cols, n_rows : int
-        Cells per row (at least 3) and number of rows (even, at least 4). 6 x 8 gives the
+        Cells per row (at least 2) and number of rows (even, at least 2). 6 x 8 gives the
         paper's 48 cells in ``6 sqrt(3) x 12``; 19 x 26 the 494 cells in ``19 sqrt(3) x 39``
         (Sec. IV).
     noise : float
@@ -133,10 +133,9 @@ def regular_tissue(n_cols: int = 6, n_rows: int = 8, noise: float = 0.1, seed=0)
     if n_rows % 2:
         raise TissueError(f"the periodic hexagonal lattice needs an even number of rows, got "
                           f"{n_rows}")
-    if n_cols < 3 or n_rows < 4:
-        raise TissueError(f"the periodic hexagonal lattice needs at least 3 columns and 4 rows "
-                          f"(a cell is sqrt(3) wide and 2 high and must span at most half the "
-                          f"box), got {n_cols} x {n_rows}")
+    if n_cols < 2 or n_rows < 2:
+        raise TissueError(f"the periodic hexagonal lattice needs at least 2 columns and 2 rows, "
+                          f"got {n_cols} x {n_rows}")
     rng = np.random.default_rng(seed)
     box = regular_box(n_cols, n_rows)
     jj, ii = np.meshgrid(np.arange(n_rows), np.arange(n_cols), indexing="ij")

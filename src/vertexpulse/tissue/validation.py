@@ -252,22 +252,20 @@ def _segments_meet(a, b, c, d, ltol, ends: bool = True) -> np.ndarray:
 
 # -- periodic span -------------------------------------------------------------------------------
 def _check_span(p: np.ndarray, topo, box: np.ndarray) -> None:
-    """Raise if a cell's unwrapped corners (``p``, shape (K, 2)) span more than half the box
-    (shape (2,)) along an axis: its edges would no longer be minimum images, and a box much wider
-    than the tissue stretches the cells across it."""
-    lo = np.full((topo.n_cells, 2), np.inf)
-    hi = np.full((topo.n_cells, 2), -np.inf)
-    np.minimum.at(lo, topo.corner_cell, p)
-    np.maximum.at(hi, topo.corner_cell, p)
-    ratio = (hi - lo) / box
-    bad = np.flatnonzero((ratio > 0.5 + 1e-12).any(axis=1))
-    if bad.size:
-        c = int(bad[0])
-        ax = int(np.argmax(ratio[c]))
+    """Raise if an edge of a cell (unwrapped corners ``p``, shape (K, 2)) is longer than half
+    the periodic box (shape (2,)) along an axis: it is then no longer the minimum image, and a
+    box much wider than the tissue stretches the cells across it. (A cell as a whole may span
+    more than half the box: a tissue of a few cells is legitimate.)"""
+    e = p[topo.corner_next] - p
+    ratio = np.abs(e) / box
+    k, ax = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
+    if ratio[k, ax] > 0.5 + 1e-12:
+        v = topo.corner_vertex
         raise TissueError(
-            f"cell {c} spans {hi[c, ax] - lo[c, ax]:.6g} along {'xy'[ax]}, more than half the "
-            f"periodic box ({box[ax]:.6g}): the box does not fit the vertices (or the tissue has "
-            "too few cells for its box)")
+            f"cell {int(topo.corner_cell[k])}: its edge from vertex {int(v[k])} to vertex "
+            f"{int(v[topo.corner_next[k]])} spans {abs(e[k, ax]):.6g} along {'xy'[ax]}, more "
+            f"than half the periodic box ({box[ax]:.6g}): the box does not fit the vertices "
+            "(or the tissue has too few cells for its box)")
 
 
 # -- overlap of an open patch --------------------------------------------------------------------

@@ -159,6 +159,8 @@ def _try_moves(pos, cell, grid, table, pick, disp, sigma, monotone):
     at least the old distance. ``pos`` and ``cell`` are updated in place; returns the number
     accepted.
     """
+    if len(pick) == 0:                  # an empty sub-lattice (a grid of few cells)
+        return 0
     box = grid.box
     old = pos[pick]
     new = _wrap(old + disp, box)
