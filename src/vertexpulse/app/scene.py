@@ -287,7 +287,8 @@ def _tissue_size(spec: dict) -> tuple[int, int] | None:
 def output_size_gib(scene: dict, n_vertices: int, n_cells: int) -> float:
     """Estimated memory of a run of a resolved scene, in GiB (``2**30`` bytes).
 
-    ``T (32 V + 56 C) + 4096 C`` bytes: ``T = t_final / output_dt + 1`` output times, each
+    ``T (32 V + 56 C) + 4096 C`` bytes: ``T = t_final / output_dt + 2`` output times (one more
+    than the grid has, for the rounding of the last one), each
     holding the recorded state and its copy in the dataset (:data:`_BYTES_PER_VERTEX`,
     :data:`_BYTES_PER_CELL`), plus the per-cell structures of the model and the solver.
     """
@@ -311,7 +312,7 @@ def check_output_size(scene: dict, n_vertices: int, n_cells: int) -> None:
     limit = scene["output"]["max_gib"]
     if gib > limit:
         pr = scene["protocol"]
-        n_times = pr["t_final"] / pr["output_dt"] + 1.0
+        n_times = pr["t_final"] / pr["output_dt"] + 2.0        # as output_size_gib counts them
         raise SceneError(
             f"the run would need about {gib:.3g} GiB ({n_times:.4g} output times of "
             f"{n_vertices} vertices and {n_cells} cells), more than output.max_gib = {limit:g}; "

@@ -56,6 +56,7 @@ cells using the vertex model", J. R. Soc. Interface 19:20210851 (2022), Section 
 
 from __future__ import annotations
 
+import io
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -381,7 +382,7 @@ def _read_rows(path: Path, ncols: int, int_cols=()):
     except UnicodeDecodeError as exc:
         raise TissueError(f"{path}: not utf-8 text: byte 0x{exc.object[exc.start]:02x} at "
                           f"offset {exc.start}") from None
-    for lineno, line in enumerate(text.splitlines(), 1):
+    for lineno, line in enumerate(io.StringIO(text, newline=None), 1):   # as a text file
         parts = line.split()
         if not parts or parts[0].startswith("#"):
             continue
