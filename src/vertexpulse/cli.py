@@ -57,6 +57,7 @@ from vertexpulse.errors import (
     VertexPulseError,
     check_integer,
     check_number,
+    undecodable,
 )
 from vertexpulse.io.formats import atomic_path, read_dataset, write_dataset
 from vertexpulse.io.locks import OutputError, check_output, output_lock
@@ -181,8 +182,7 @@ def _undecodable(paths, exc: UnicodeDecodeError) -> str:
             try:
                 data.decode(exc.encoding)
             except UnicodeDecodeError as e:
-                return (f"{f}: not {exc.encoding} text: byte {data[e.start]:#04x} at offset "
-                        f"{e.start} ({e.reason})")
+                return undecodable(f, e)
     where = ", ".join(map(str, paths)) or "input"
     return f"{where}: not {exc.encoding} text ({exc.reason} at byte {exc.start})"
 

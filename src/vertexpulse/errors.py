@@ -14,7 +14,7 @@ from numbers import Integral, Real
 
 __all__ = ["VertexPulseError", "TissueError", "T1Error", "SceneError", "ParameterError",
            "ReplayError", "FitError", "SolverError", "OutputError", "OutputLockedError",
-           "check_choice", "check_number", "check_integer", "BOUNDS"]
+           "check_choice", "check_number", "check_integer", "undecodable", "BOUNDS"]
 
 
 class VertexPulseError(Exception):
@@ -78,6 +78,21 @@ class SolverError(VertexPulseError, RuntimeError):
     def __init__(self, message: str, time: float | None = None):
         super().__init__(message)
         self.time = time
+
+
+def undecodable(path, exc: UnicodeDecodeError) -> str:
+    """The one message for a file whose bytes do not decode as text: ``PATH: not utf-8 text:
+    byte 0xff at offset 24``.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file.
+    exc : UnicodeDecodeError
+        The error of decoding the file's whole content (``exc.object``).
+    """
+    return (f"{path}: not {exc.encoding} text: byte {exc.object[exc.start]:#04x} at offset "
+            f"{exc.start}")
 
 
 #: Range checks of :func:`check_number`: name -> (test of a bad value, what a good one is).

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import tomli_w
 
-from vertexpulse.errors import SceneError, TissueError, check_choice, check_number
+from vertexpulse.errors import SceneError, TissueError, check_choice, check_number, undecodable
 from vertexpulse.io.formats import read_tissue_json, read_tissue_netcdf
 from vertexpulse.model.model import VertexModel
 from vertexpulse.physics.activity import PULSE_QUANTITIES, Protocol, Pulse
@@ -332,8 +332,7 @@ def load_scene(path: str | Path | None) -> dict:
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise SceneError(f"{path}: not utf-8 text: byte {raw[exc.start]:#04x} at offset "
-                         f"{exc.start}") from None
+        raise SceneError(undecodable(path, exc)) from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

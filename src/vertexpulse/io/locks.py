@@ -31,6 +31,8 @@ import stat
 from contextlib import contextmanager
 from pathlib import Path
 
+from filelock import FileLock, Timeout
+
 from vertexpulse.errors import OutputError, OutputLockedError
 
 __all__ = ["OutputError", "OutputLockedError", "check_output", "lock_path", "output_lock",
@@ -182,8 +184,6 @@ def _read_pid(lock: Path) -> int | None:
 
 
 def _acquire(lock: Path, target: str):
-    from filelock import FileLock, Timeout
-
     created = not lock.exists()
     try:   # probe the folder: filelock reads an uncreatable lock file as a held lock
         os.close(os.open(lock, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644))

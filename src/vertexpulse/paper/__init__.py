@@ -142,6 +142,8 @@ __all__ = [
     "replay_options",
     "ACTIVITIES",
     "FREE_MODES",
+    "PULSE_HANDLINGS",
+    "AUTHORS_CODE_PARAMETERS",
     "pulses_from_table",
     "synthetic_tracks",
     "ResponseSetup",

@@ -33,7 +33,8 @@ ways, which this module reproduces (and nothing else of that code):
    .. math::
 
        H_\\infty = C_1 (d_1 / d_2) \\sin(\\pi\\, dt / d_2)
-                 \\approx C_1 \\pi\\, dt\\, d_1 / d_2^2 \\ (= C_1 \\pi dt / d_2 \\text{ at } \\phi = 1/2),
+                 \\approx C_1 \\pi\\, dt\\, d_1 / d_2^2
+                 \\ (= C_1 \\pi dt / d_2 \\text{ at } \\phi = 1/2),
 
    so ``X0`` grows by ``H_inf X0(0)`` per hour after the pulse (``nu = 0``): P0 of cell 32 of the
    killifish data (``C1 = 0.43``, ``dT = 1.2`` h) by 17.6 % by 11 h.

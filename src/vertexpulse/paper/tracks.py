@@ -64,7 +64,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from vertexpulse.errors import TissueError
+from vertexpulse.errors import TissueError, undecodable
 from vertexpulse.io.formats import atomic_path
 from vertexpulse.mesh.topology import Topology
 from vertexpulse.space.sphere import fan_vector_areas, sphere_geometry
@@ -380,8 +380,7 @@ def _read_rows(path: Path, ncols: int, int_cols=()):
     try:
         text = path.read_bytes().decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise TissueError(f"{path}: not utf-8 text: byte 0x{exc.object[exc.start]:02x} at "
-                          f"offset {exc.start}") from None
+        raise TissueError(undecodable(path, exc)) from None
     for lineno, line in enumerate(io.StringIO(text, newline=None), 1):   # as a text file
         parts = line.split()
         if not parts or parts[0].startswith("#"):

@@ -15,6 +15,7 @@ periodic box each whole cell is then moved by a box vector that brings its verte
 from __future__ import annotations
 
 import os
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -232,8 +233,6 @@ def color_label(ds, quantity: str) -> str:
 def run_title(ds) -> str:
     """A one-line title of a run dataset naming its scene (tissue), activity and status, from
     the resolved scene stored in the ``scene`` attribute."""
-    import tomllib
-
     title = ds.attrs.get("title", "vertexpulse run")
     try:
         scene = tomllib.loads(str(ds.attrs.get("scene", "")))

@@ -8,6 +8,8 @@ with three-fold vertices required for the periodic tissues).
 
 from __future__ import annotations
 
+from importlib.resources import files
+
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
@@ -237,8 +239,6 @@ def embedded_centres_key(n_cells, box, phi, seed, sweeps):
 
 
 def _embedded_centres(key) -> np.ndarray:
-    from importlib.resources import files
-
     with files("vertexpulse.tissue").joinpath("data", "hard_disks.npz").open("rb") as f:
         with np.load(f) as data:
             return np.array(data[EMBEDDED_CENTRES[key]])
