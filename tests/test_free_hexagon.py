@@ -31,7 +31,7 @@ def test_issue_point_is_a_three_pointed_star(star):
     assert np.all(big[::2] != big[1::2])          # long and short radii alternate
     assert f.Q == pytest.approx(0.96874, abs=1e-4)
     assert f.alternation == pytest.approx(0.4345, abs=1e-3)
-    assert f.affine_residual > 0.3
+    assert f.affine_residual == pytest.approx(0.999, abs=2e-3)   # orthogonal to the affine modes
 
 
 def test_issue_point_affine_is_elongated(star):

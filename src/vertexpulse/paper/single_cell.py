@@ -965,8 +965,10 @@ class FreeHexagonShape:
         radii alternating between ``r1`` and ``r2``; zero to first order for an affine image of
         the regular hexagon (its radii vary as ``cos 2 theta``).
     affine_residual : float
-        ``min_{F, c} |r - F r0 - c| / |r - mean r|``: how far the shape is from every affine image
-        of the regular hexagon ``r0`` (0 for the affine family of Sec. III).
+        ``min_{F, c} |r - F r0 - c| / min_{s, R, c} |r - s R r0 - c|``: the part of the shape's
+        departure from every regular hexagon (similarity images of ``r0``) that no affine image
+        of ``r0`` accounts for; 0 for the affine family of Sec. III, 1 for a departure
+        orthogonal to the affine modes (a perfect star).
     central_asymmetry : float
         ``|r_k + r_{k+3} - 2 c| / |r - c|`` (``c`` the vertices' mean): 0 for a centrally
         symmetric hexagon (every affine image, and the bow-tie).
@@ -974,7 +976,7 @@ class FreeHexagonShape:
         ``"regular"``: ``spread < regular_tol``; ``"ellipse"``: ``affine_residual < affine_tol``
         (an affine image, the shapes of Sec. III); ``"star"``: ``2 alternation / spread > 0.5``
         (a three-pointed star: the radii alternate); ``"bowtie"``: nearly centrally symmetric
-        (``central_asymmetry < affine_tol``) but not affine (two opposite reflex vertices, an
+        (``central_asymmetry < bowtie_tol``) but not affine (two opposite reflex vertices, an
         elongated "Z"); ``"collapsed"``: the area fell below ``1e-3 A_ref`` or an edge
         below the driver's ``min_edge`` (the fields then describe the last output before
         that); ``"other"`` otherwise.
@@ -1013,14 +1015,24 @@ def _shape_descriptors(r: np.ndarray, r0: np.ndarray):
     X = np.c_[r0, np.ones(6)]
     coef = np.linalg.lstsq(X, r, rcond=None)[0]
     norm = np.linalg.norm(r - c)
-    residual = float(np.linalg.norm(r - X @ coef) / norm)
+    # similarity images a r0 + b (J r0) + c: rows (x, y) -> 4 unknowns (a, b, cx, cy)
+    rot = np.c_[-r0[:, 1], r0[:, 0]]
+    S = np.zeros((12, 4))
+    S[0::2, 0], S[1::2, 0] = r0[:, 0], r0[:, 1]
+    S[0::2, 1], S[1::2, 1] = rot[:, 0], rot[:, 1]
+    S[0::2, 2], S[1::2, 3] = 1.0, 1.0
+    sim = np.linalg.lstsq(S, r.ravel(), rcond=None)[0]
+    d_sim = float(np.linalg.norm(r.ravel() - S @ sim))
+    d_aff = float(np.linalg.norm(r - X @ coef))
+    residual = d_aff / d_sim if d_sim > 1e-12 * norm else 0.0
     asym = float(np.linalg.norm(r[:3] + r[3:] - 2 * c) / norm)
     return rad, spread, alternation, residual, asym
 
 
 def free_hexagon_shape(cell: SingleCell, perturbation: float = 1e-3, seed=0,
                        t_final: float = 1e5, rtol: float = 1e-10, atol: float = 1e-12,
-                       regular_tol: float = 1e-6, affine_tol: float = 0.05) -> FreeHexagonShape:
+                       regular_tol: float = 1e-6, affine_tol: float = 0.1,
+                       bowtie_tol: float = 0.25) -> FreeHexagonShape:
     """Relax the isolated hexagon with all six vertices free after the activity step.
 
     Parameters
@@ -1037,8 +1049,9 @@ def free_hexagon_shape(cell: SingleCell, perturbation: float = 1e-3, seed=0,
         End of the relaxation (units ``eta / (K_A a^2)``).
     rtol, atol : float
         CVODE BDF tolerances.
-    regular_tol, affine_tol : float
-        Thresholds of :attr:`FreeHexagonShape.kind`.
+    regular_tol, affine_tol, bowtie_tol : float
+        Thresholds of :attr:`FreeHexagonShape.kind` (stars have ``central_asymmetry >= 0.37``
+        and bow-ties ``<= 0.17`` on the study's points).
 
     Returns
     -------
@@ -1108,7 +1121,7 @@ def free_hexagon_shape(cell: SingleCell, perturbation: float = 1e-3, seed=0,
             kind = "ellipse"
         elif 2.0 * alt > 0.5 * spread:
             kind = "star"
-        elif asym < affine_tol:
+        elif asym < bowtie_tol:
             kind = "bowtie"
         else:
             kind = "other"
