@@ -111,8 +111,8 @@ def test_labels_name_what_the_method_uses():
     labels = {SolverOptions(method=m, linear_solver=ls, preconditioner=pc, jtimes=jt).label
               for m, ls, pc, jt in itertools.product(METHODS, LINEAR_SOLVERS, PRECONDITIONERS,
                                                      JTIMES)}
-    # Euler (its step), DOP853, CVODE x (2 direct + 3 preconditioners x 2 products), IDA x 3
-    assert len(labels) == 1 + 1 + 2 * (2 + 3 * 2) + 3
+    # Euler (its step), DOP853, CVODE x (2 direct + 4 preconditioners x 3 products), IDA x 3
+    assert len(labels) == 1 + 1 + 2 * (2 + 4 * 3) + 3
     assert SolverOptions().label == "cvode-adams/gmres+none/dq"
     # the studies' labels keep their meaning: no "/dq" is exact products
     assert SolverOptions.from_label("cvode-bdf/gmres+none", 1e-8).jtimes == "exact"

@@ -94,12 +94,19 @@ OPTIONS: tuple[SolverOption, ...] = (
     SolverOption(
         "preconditioner", str, "none",
         "CVODE with GMRES: incomplete or complete LU of ``I - gamma J`` (refactored when "
-        "CVODE asks), or none.", choices=("ilu", "lu", "none")),
+        "CVODE asks), the inverses of each free vertex's ``dim x dim`` diagonal block of "
+        "``I - gamma J`` (and of the scalar diagonal of the ``A0``/``P0`` rows) "
+        "(\"block-jacobi\", planar only), or none. ``J`` is assembled only when CVODE asks "
+        "for a Jacobian update.", choices=("ilu", "lu", "none", "block-jacobi")),
     SolverOption(
         "jtimes", str, "dq",
         "CVODE with GMRES: Jacobian-vector products exact and matrix-free from the state's "
-        "geometry (:meth:`VertexModel.jtimes`), or SUNDIALS' difference quotients (one RHS "
-        "each).", choices=("exact", "dq")),
+        "geometry (:meth:`VertexModel.jtimes`), SUNDIALS' difference quotients (one RHS "
+        "each), or \"lagged\": one sparse product with a Jacobian assembled only at the "
+        "first product setup of a segment, every 10th after it and at a preconditioner's "
+        "Jacobian update (shared), as a modified Newton method (planar only; see "
+        ":class:`~vertexpulse.solve.solvers.CVODESolver`).",
+        choices=("exact", "dq", "lagged")),
     SolverOption("rtol", float, 1e-6, "Relative tolerance (CVODE, IDA, DOP853).",
                  bound="positive"),
     SolverOption(
@@ -200,7 +207,8 @@ class SolverOptions:
         """A short name of the numerical method: ``"euler(dt=0.01)"``, ``"scipy-dop853"``,
         ``"cvode-bdf/sparse"``, ``"ida/dense"``, ``"ida/gmres"`` (IDA's GMRES is
         unpreconditioned with difference quotients), ``"cvode-adams/gmres+ilu"`` (exact
-        Jacobian-vector products) or ``"cvode-adams/gmres+none/dq"`` (difference quotients).
+        Jacobian-vector products), ``"cvode-adams/gmres+none/dq"`` (difference quotients) or
+        ``"cvode-adams/gmres+block-jacobi/lagged"`` (lagged sparse products).
         :meth:`from_label` is its inverse."""
         if self.method == "euler":
             dt = f"{self.dt:g}"
@@ -209,8 +217,8 @@ class SolverOptions:
             return self.method
         if "preconditioner" not in self.label_fields:
             return f"{self.method}/{self.linear_solver}"
-        dq = "/dq" if self.jtimes == "dq" else ""
-        return f"{self.method}/gmres+{self.preconditioner}{dq}"
+        products = {"dq": "/dq", "lagged": "/lagged"}.get(self.jtimes, "")
+        return f"{self.method}/gmres+{self.preconditioner}{products}"
 
     @classmethod
     def from_label(cls, label: str, rtol: float | None = None, atol: float | None = None,

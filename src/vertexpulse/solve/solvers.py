@@ -56,7 +56,7 @@ from scipy.integrate import DOP853
 from scipy.optimize import brentq
 from sksundae.cvode import CVODEJacTimes, CVODEPrecond
 
-from vertexpulse.errors import SolverError
+from vertexpulse.errors import ParameterError, SolverError
 from vertexpulse.solve.options import SolverOptions
 
 __all__ = ["Solver", "EulerSolver", "CVODESolver", "IDASolver", "ScipySolver",
@@ -464,16 +464,52 @@ class CVODESolver(_SundialsSolver):
 
     On a constrained model the Jacobian of the constrained ODE is not assembled: CVODE needs
     GMRES with difference-quotient products there.
+
+    Lagged Jacobian (``jtimes = "lagged"``, ``preconditioner = "block-jacobi"``): the sparse
+    ``J = df/dy`` (:meth:`~vertexpulse.model.ODEModel.jacobian_matrix`) is assembled only at a
+    Jacobian update and reused until the next one, as a modified Newton method would; the
+    products are ``J_lag v`` (one sparse product, counted in ``jtimes``; assemblies in
+    ``jac_evals``, product setups in ``jtimes_setups``). A Jacobian update is the first product
+    setup of a segment, every :attr:`LAG_SETUPS`-th product setup after it, and, with a
+    preconditioner, its setup with ``jok`` false (one ``J`` shared by both). CVODE tells the
+    product setup neither ``jok`` nor ``gamma`` (it is called at every Newton solve, one or two
+    per step), and its own Jacobian updates (``jok`` false, at most every 51 steps) were too
+    rare for the products on the 494-cell protocol: error / (atol + rtol |y|) 28.7 with an
+    update every 50 setups, 3.5 every 20, 0.6 every 10 (the default solver: 0.5), at the same
+    wall time, hence 10. Block-Jacobi: ``P = blockdiag(I - gamma J_lag)``, one ``dim x dim``
+    block per free vertex and ``1 - gamma J_ii`` for every other state (``A0``, ``P0``),
+    inverted once per preconditioner setup and applied as one batched product (left
+    preconditioning, as ILU/LU).
     """
 
     _name = "CVODE"
 
+    #: product setups between two assemblies of the lagged Jacobian without a preconditioner
+    LAG_SETUPS = 10
+
     def __init__(self, options: SolverOptions):
         super().__init__(options)
         self.counters.update({"prec_setups": 0, "prec_solves": 0, "jtimes": 0})
+        if options.jtimes == "lagged" and options.linear_solver == "gmres":
+            self.counters["jtimes_setups"] = 0
+        self._lag = {"J": None, "setups": 0, "blocks": None}
+
+    def _check_lagged(self, model):
+        opt = self.options
+        uses = [f"{k} = {getattr(opt, k)!r}" for k, v in (("jtimes", "lagged"),
+                                                           ("preconditioner", "block-jacobi"))
+                if getattr(opt, k) == v]
+        if uses and model.constrained:
+            raise ParameterError(
+                f"{type(model).__name__}: {' and '.join(uses)} need the assembled Jacobian of "
+                "a planar tissue; on a constrained model (the sphere) CVODE allows "
+                "linear_solver = 'gmres', preconditioner = 'none', jtimes = 'dq' (or method = "
+                "'ida')")
 
     def _problem(self, model, guard):
         opt = self.options
+        if opt.linear_solver == "gmres":
+            self._check_lagged(model)
         if model.constrained and (opt.linear_solver != "gmres" or opt.jtimes == "exact"):
             raise SolverError(f"{type(model).__name__}: CVODE on a constrained model needs "
                               "linear_solver = 'gmres' with jtimes = 'dq' (its Jacobian is not "
@@ -495,6 +531,8 @@ class CVODESolver(_SundialsSolver):
                 krylov["precond"] = self._preconditioner(model, guard)
             if opt.jtimes == "exact":
                 krylov["jactimes"] = self._jactimes(model, guard)
+            elif opt.jtimes == "lagged":
+                krylov["jactimes"] = self._lagged_jactimes(guard)
         self._keep_last = opt.linear_solver == "gmres" and opt.jtimes == "exact"
         return dict(cls=sksundae.cvode.CVODE, fn=rhsfn, atol=model.atol(opt.atol),
                     pattern=model.jacobian_pattern if opt.linear_solver == "sparse" else None,
@@ -504,8 +542,16 @@ class CVODESolver(_SundialsSolver):
     def _initial(self, t0, y0):
         return (y0,)
 
+    def _start(self, t0, y0):
+        if self.options.jtimes == "lagged":
+            # a new segment (new switches): the lagged Jacobian is assembled again
+            self._lag.update(J=None, setups=0, blocks=None)
+        super()._start(t0, y0)
+
     def _preconditioner(self, model, guard):
-        state = {"J": None, "solve": None}
+        lagged = self.options.jtimes == "lagged"
+        # shared with the lagged products when both are on (one assembly for both)
+        state = self._lag if lagged else {"J": None}
         eye = sp.identity(model.layout.size, format="csc")
         kind = self.options.preconditioner
         counters = self.counters
@@ -514,9 +560,14 @@ class CVODESolver(_SundialsSolver):
             def work(out):
                 if not jok or state["J"] is None:
                     state["J"] = self._jacobian_matrix(t, y)
+                    state["blocks"] = None
                     jnew[0] = 1
                 else:
                     jnew[0] = 0
+                if kind == "block-jacobi":
+                    state["solve"] = self._block_jacobi(model, state, gamma)
+                    counters["prec_setups"] += 1
+                    return
                 m = (eye - gamma * state["J"]).tocsc()
                 if kind == "lu":
                     state["solve"] = sla.splu(m).solve
@@ -532,6 +583,60 @@ class CVODESolver(_SundialsSolver):
             guard(work, zvec)
 
         return CVODEPrecond(setup, solve, side="left")
+
+    @staticmethod
+    def block_indices(layout):
+        """The state indices of each free vertex's block, shape (n_blocks, dim), and of every
+        other state (``A0``, ``P0``, a partly prescribed vertex's free dof), shape (n_rest,)."""
+        dof = np.asarray(layout.vertex_dof).reshape(-1, layout.dim)
+        blocks = dof[(dof >= 0).all(axis=1)]
+        rest = np.setdiff1d(np.arange(layout.size), blocks.ravel())
+        return blocks, rest
+
+    def _block_jacobi(self, model, state, gamma):
+        """The block-Jacobi solve ``z = P^-1 r`` with ``P = blockdiag(I - gamma J_lag)``
+        (see the class docstring); the blocks of ``J_lag`` are gathered once per assembly."""
+        if state["blocks"] is None:
+            blocks, rest = self.block_indices(model.layout)
+            d = blocks.shape[1]
+            J = state["J"].tocsr()
+            rows = np.repeat(blocks, d, axis=1).ravel()            # (n, a, b) -> blocks[n, a]
+            cols = np.tile(blocks, (1, d)).ravel()                 # (n, a, b) -> blocks[n, b]
+            jb = np.asarray(J[rows, cols]).reshape(len(blocks), d, d)
+            state["blocks"] = (blocks, rest, jb, J.diagonal()[rest])
+        blocks, rest, jb, jdiag = state["blocks"]
+        inv = np.linalg.inv(np.eye(blocks.shape[1]) - gamma * jb)   # (n_blocks, dim, dim)
+        drest = 1.0 / (1.0 - gamma * jdiag)
+
+        def solve(r):
+            z = np.empty_like(r)
+            z[blocks] = np.einsum("nij,nj->ni", inv, r[blocks])
+            z[rest] = drest * r[rest]
+            return z
+        return solve
+
+    def _lagged_jactimes(self, guard):
+        """Lagged products ``J_lag v`` (see the class docstring): ``J_lag`` assembled here every
+        :attr:`LAG_SETUPS` setups, or by the preconditioner's setup in between."""
+        counters = self.counters
+        lag = self._lag
+
+        def setup(t, y, yp):
+            def work(out):
+                counters["jtimes_setups"] += 1
+                if lag["J"] is None or lag["setups"] % self.LAG_SETUPS == 0:
+                    lag["J"] = self._jacobian_matrix(t, y)
+                    lag["blocks"] = None
+                lag["setups"] += 1
+            guard(work, np.zeros(1))
+
+        def solve(t, y, yp, v, Jv):
+            def work(out):
+                out[:] = lag["J"] @ np.asarray(v)
+                counters["jtimes"] += 1
+            guard(work, Jv)
+
+        return CVODEJacTimes(setup, solve)
 
     def _jactimes(self, model, guard):
         """Exact products: the coefficients at the state CVODE asks for, from the last
