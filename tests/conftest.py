@@ -31,6 +31,14 @@ import os
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+#: Property-based tests (tests/test_properties.py) draw the same examples on every default run
+#: and in CI, so a landing is never blocked by a newly drawn one; ``--hypothesis-profile=explore``
+#: draws fresh, more examples (keep what it finds as a fixed test).
+settings.register_profile("fixed", derandomize=True, max_examples=50)
+settings.register_profile("explore", derandomize=False, max_examples=500)
+settings.load_profile("fixed")
 
 #: environment variable naming the killifish data folder ("" = no data)
 DATA_ENV = "VERTEXPULSE_KILLIFISH_DATA"

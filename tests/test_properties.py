@@ -9,6 +9,7 @@ killifish text format (:func:`vertexpulse.paper.read_pulse_table`).
 
 from __future__ import annotations
 
+import copy
 import json
 import re
 import warnings
@@ -26,7 +27,9 @@ from vertexpulse.paper import (fan_areas_perimeters, read_pulse_table, read_trac
                                validate_tracks, write_tracks)
 from vertexpulse.tissue import Tissue, builders
 
-SETTINGS = settings(max_examples=50, deadline=None,
+#: The profile (tests/conftest.py) decides whether examples are fixed ("fixed", the default) or
+#: freshly drawn ("explore": ``--hypothesis-profile=explore``, 500 examples).
+SETTINGS = settings(deadline=None,
                     suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 #: Values a mutation may put in place of a value (TOML/JSON spellings).
@@ -163,6 +166,9 @@ def test_structurally_mutated_tissue_json_is_a_tissue_or_a_tissue_error(folder, 
                                                                         edits):
     data = json.loads(tissue_json)
     for i, j, value, how in edits:
+        # a fresh copy: the sampled values are shared objects, and a 'swap' of a value set
+        # by an earlier edit into itself made a circular structure (json.dumps failed)
+        value = copy.deepcopy(value)
         keys = sorted(data) if isinstance(data, dict) else []
         if not keys:
             break
