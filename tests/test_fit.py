@@ -162,7 +162,7 @@ def test_perimeter_pulses_choose_perimeter(compared, perimeter_tracks):
         assert per["x"][0] == pytest.approx(0.4, rel=5e-3)      # measured 0.40024
 
 
-@pytest.mark.slow   # ~7 s; the other way round (test_perimeter_pulses_choose_perimeter) runs by default
+@pytest.mark.slow   # ~7 s; the other way round (test_perimeter_pulses_choose_perimeter) is quick
 def test_medial_pulses_choose_medial():
     medial = dataclasses.replace(PAPER_FIRST_STAGE, activity="medial")
     tracked = synthetic_tracks(medial, t_final=T_FINAL, n_pulses=1, seed=2)
@@ -178,6 +178,21 @@ def test_medial_pulses_choose_medial():
 
 
 # ---------------------------------------------------------------------- resume
+def test_profile_refits_the_others_and_returns_them(twin):
+    """A profile point of three globals at the optimum gives back the optimum's cost and
+    parameters; one 10 % off holds that value, refits the other two (they move) and costs
+    more, by less than the plain cost curve there."""
+    _, res, _ = twin
+    v = res.x[0]
+    costs, xs = profile(res, 0, [v, 1.1 * v], max_nfev=2, return_x=True)
+    assert xs.shape == (2, 3)
+    assert costs[0] == pytest.approx(res.cost, rel=1e-3)
+    np.testing.assert_allclose(xs[0], res.x, rtol=1e-3)
+    assert xs[1, 0] == 1.1 * v and np.all(xs[1, 1:] != res.x[1:])
+    plain = res.problem.residuals(np.r_[1.1 * v, res.x[1:]])
+    assert res.cost < costs[1] <= plain @ plain
+
+
 def test_fit_resumes_from_its_cache(twin):
     prob, res, cache = twin
     assert cache.is_file() and res.n_evaluations > 5
@@ -287,6 +302,30 @@ def test_bad_fit_problems(perimeter_tracks):
                           - set(perimeter_tracks.pulses["perimeter"]["cell"].tolist()))[0])
     with pytest.raises(FitError, match="no pulse on the fitted cells"):
         FitProblem(perimeter_tracks, pulse_names=("amplitude",), only_cell=no_pulse)
+
+
+def test_fit_problem_with_the_authors_pulse_handling(perimeter_tracks):
+    """``pulse_handling`` reaches the replay (residuals equal to those of a replay built with
+    it, and different from the paper's: the held last sample changes P0 after each pulse); a
+    bad value and sensitivities with the emulation are refused before any replay."""
+    from vertexpulse import SolverOptions
+    from vertexpulse.paper import build_replay, replay
+
+    with pytest.raises(FitError, match="pulse_handling must be one of 'paper', 'authors-code'"):
+        FitProblem(perimeter_tracks, global_names=("K_P",), pulse_handling="authors")
+    euler = SolverOptions(method="euler", dt=0.01)
+    kw = dict(global_names=("K_P",), t_final=T_FINAL, options=euler)
+    authors = FitProblem(perimeter_tracks, PAPER_FIRST_STAGE, pulse_handling="authors-code",
+                         **kw)
+    with pytest.raises(FitError, match="gradient='sensitivity' needs pulse_handling='paper'"):
+        fit(authors, gradient="sensitivity")
+    paper = FitProblem(perimeter_tracks, PAPER_FIRST_STAGE, **kw)
+    r_authors, r_paper = authors.residuals(authors.x0()), paper.residuals(paper.x0())
+    rep = build_replay(perimeter_tracks, PAPER_FIRST_STAGE, t_final=T_FINAL,
+                       pulse_handling="authors-code")
+    _, ds = replay(rep, euler, frames=authors.frames)
+    np.testing.assert_array_equal(r_authors, authors.residuals_of(ds))
+    assert np.abs(r_authors - r_paper).max() > 1e-4
 
 
 # ---------------------------------------------------------------------- dataset and CLI

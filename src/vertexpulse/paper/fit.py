@@ -51,6 +51,7 @@ from vertexpulse.paper.replay import (
     pulses_from_table,
     replay,
 )
+from vertexpulse.paper.pulse_emulation import PULSE_HANDLINGS
 from vertexpulse.paper.sensitivity import sensitivity_jacobian
 from vertexpulse.paper.tracks import TrackedTissue
 from vertexpulse.solve.options import SolverOptions
@@ -101,12 +102,16 @@ class FitProblem:
     options : SolverOptions
     bounds : dict, optional
         Overrides of :data:`DEFAULT_BOUNDS`.
+    pulse_handling : {"paper", "authors-code"}
+        Of :func:`~vertexpulse.paper.build_replay`: the paper's pulses (default) or the
+        emulation of the authors' published code (``studies/fit_checks``: is the paper's set
+        an optimum of its own scheme?).
 
     Raises
     ------
     FitError
-        Unknown parameter names, nothing to fit, an unknown ``free``, no measured
-        areas/perimeters, no pulse on the fitted cells.
+        Unknown parameter names, nothing to fit, an unknown ``free`` or ``pulse_handling``, no
+        measured areas/perimeters, no pulse on the fitted cells.
     """
 
     tracked: TrackedTissue
@@ -121,6 +126,7 @@ class FitProblem:
     t_final: float = 11.0
     options: SolverOptions = REPLAY_OPTIONS
     bounds: dict = field(default_factory=dict)
+    pulse_handling: str = "paper"
 
     def __post_init__(self):
         bad = [n for n in self.global_names if n not in GLOBAL_NAMES]
@@ -129,6 +135,7 @@ class FitProblem:
             raise FitError(f"unknown fit parameter(s) {bad}; globals: {list(GLOBAL_NAMES)}, "
                              f"per pulse: {list(PULSE_NAMES)}")
         check_choice("free", self.free, FREE_MODES, FitError)
+        check_choice("pulse_handling", self.pulse_handling, PULSE_HANDLINGS, FitError)
         if self.tracked.areas is None or self.tracked.perimeters is None:
             raise FitError("the tracked tissue has no measured areas/perimeters to fit")
         q = "P" if self.base.activity == "perimeter" else "A"
@@ -204,7 +211,7 @@ class FitProblem:
         """The replay at parameter vector ``x``: (trajectory, dataset)."""
         params, pulses = self.unpack(x)
         rep = build_replay(self.tracked, params, t_final=self.t_final, only_cell=self.only_cell,
-                           free=self.free, pulses=pulses)
+                           free=self.free, pulses=pulses, pulse_handling=self.pulse_handling)
         return replay(rep, self.options, frames=self.frames)
 
     def residuals(self, x) -> np.ndarray:
@@ -392,12 +399,17 @@ def fit(problem: FitProblem, x0=None, *, client=None, cache=None, diff_step: flo
     Raises
     ------
     FitError
-        An unknown ``gradient``, ``max_nfev < 1``, ``diff_step``, ``ftol`` or ``xtol`` not
+        An unknown ``gradient`` (or ``"sensitivity"`` with the authors' pulse handling),
+        ``max_nfev < 1``, ``diff_step``, ``ftol`` or ``xtol`` not
         positive (before any replay).
     OutputError, OutputLockedError
         ``cache`` names a directory or a device, or another fit holds its lock.
     """
     check_choice("gradient", gradient, GRADIENTS, FitError)
+    if gradient == "sensitivity" and problem.pulse_handling != "paper":
+        raise FitError("gradient='sensitivity' needs pulse_handling='paper' (the emulation of "
+                       "the authors' code holds pulse samples the sensitivities do not "
+                       "follow); use gradient='fd'")
     check_integer("max_nfev", max_nfev, "positive", FitError)
     for name, value in (("diff_step", diff_step), ("ftol", ftol), ("xtol", xtol)):
         check_number(name, value, "positive", FitError)
@@ -474,30 +486,47 @@ def _fit(problem, x0, client, cache, diff_step, max_nfev, ftol, xtol, progress, 
                      bool(res.success), str(res.message), problem)
 
 
-def profile(result: FitResult, index: int, values, *, max_nfev: int = 20) -> np.ndarray:
+def profile(result: FitResult, index: int, values, *, max_nfev: int = 20,
+            return_x: bool = False):
     """Profile of ``E1 + E2`` along parameter ``index``: at each value the other parameters are
     refitted from the optimum (a fit of one parameter gives the plain cost curve).
 
+    Parameters
+    ----------
+    result : FitResult
+        Its ``problem`` and ``x`` (the optimum the refits start from) are used.
+    index : int
+    values : array_like of shape (m,)
+    max_nfev : int
+        Of each refit's ``scipy.optimize.least_squares``.
+    return_x : bool
+        Also return the refitted parameter vectors.
+
     Returns
     -------
-    ndarray of shape (len(values),)
+    costs : ndarray of shape (m,)
+    xs : ndarray of shape (m, k)
+        Only with ``return_x``: the parameter vector at each profile point.
     """
     prob = result.problem
     lo, hi = prob.bounds_arrays()
     keep = [i for i in range(result.k) if i != index]
-    out = []
+    out, xs = [], []
     for v in values:
-        x = result.x.copy()
+        x = np.array(result.x, dtype=float)
         x[index] = float(v)
         if not keep:
             r = prob.residuals(x)
             out.append(float(r @ r))
+            xs.append(x)
             continue
         sub = _SubProblem(prob, x, keep)
         res = least_squares(sub.fun, x[keep], bounds=(lo[keep], hi[keep]), max_nfev=max_nfev,
                             diff_step=1e-3, x_scale="jac")
         out.append(float(2 * res.cost))
-    return np.array(out)
+        x[keep] = res.x
+        xs.append(x)
+    return (np.array(out), np.array(xs)) if return_x else np.array(out)
 
 
 class _SubProblem:
