@@ -8,9 +8,9 @@ killifish's size, about 68 cells, and one of about 50 000 vertices); ``K_A = 1``
 
 For each tissue it times ``VertexEnergy.evaluate`` (energy, gradient and geometry: the forces)
 and ``VertexModel.rhs`` (a protocol with ``nu_A = 1``, so ``A0`` is a state) with
-``kernels="numpy"`` and ``kernels="numba"``, and on the plane the exact Jacobian-vector product
+``kernels="numpy"`` and ``kernels="numba"``, on the plane the exact Jacobian-vector product
 (``VertexModel.jtimes`` against the compiled ``planar_hessian_vector``, coefficients set up
-once) and ``VertexEnergy.hessian_values`` (the Jacobian's values), repeat by repeat in turn (so
+once), and ``VertexEnergy.hessian_values`` (the Jacobian's values), repeat by repeat in turn (so
 that both see the same load), and keeps the best of ``--repeats``; each repeat runs enough calls
 to last ``--min-time`` seconds (of wall time, or with ``--clock cpu`` of the process's CPU
 time). Then it measures the first ``evaluate`` of a fresh process with ``kernels="numba"``
@@ -77,9 +77,9 @@ def callables(tissue, kernels: str) -> dict:
            "rhs": lambda: model.rhs(0.0, y, seg, out)}
     if tissue.space.dim == 2:
         fns["jvp"] = jvp(tissue, energy, model, y, seg, kernels)
-        state = energy.evaluate(r, A0, P0)
-        values = np.empty(len(energy.hessian_positions()[0]))
-        fns["hess"] = lambda: energy.hessian_values(state, out=values)
+    state = energy.evaluate(r, A0, P0)
+    values = np.empty(len(energy.hessian_positions()[0]))
+    fns["hess"] = lambda: energy.hessian_values(state, out=values)
     return fns
 
 
@@ -185,9 +185,9 @@ def main(argv=None) -> int:
             worst = max(worst, res["forces", "numba"]) if space == "plane" else worst
             f0, f1, r0, r1 = (res[m, k] for m in ("forces", "rhs") for k in KERNELS)
             jv = (f"{res['jvp', 'numpy']:.0f} ns | {res['jvp', 'numba']:.1f} ns | "
-                  f"{res['jvp', 'numba'] / r1:.2f} | {res['hess', 'numpy']:.0f} ns | "
-                  f"{res['hess', 'numba']:.0f} ns" if ("jvp", "numba") in res
-                  else "- | - | - | - | -")
+                  f"{res['jvp', 'numba'] / r1:.2f}" if ("jvp", "numba") in res
+                  else "- | - | -")
+            jv += f" | {res['hess', 'numpy']:.0f} ns | {res['hess', 'numba']:.0f} ns"
             print(f"| {space} | {t.n_cells} | {t.n_vertices} | {f0:.0f} ns | {f1:.1f} ns | "
                   f"{f0 / f1:.1f}x | {r0:.0f} ns | {r1:.1f} ns | {r0 / r1:.1f}x | {jv} |",
                   flush=True)

@@ -116,8 +116,8 @@ def test_compiled_state_equals_numpy(case, moduli, J):
     assert abs(s1.energy - s0.energy) <= REL * abs(s0.energy)
     if name == "short-edge":
         assert s1.geometry.length.min() == pytest.approx(1e-4, rel=1e-6)
-    # the Hessian from a compiled state is the Hessian, and so is the compiled Hessian (planar;
-    # numpy's on the sphere), into ``out`` and scaled as the model asks for it
+    # the Hessian from a compiled state is the Hessian, and so is the compiled Hessian (plane,
+    # box and sphere), into ``out`` and scaled as the model asks for it
     h0 = ref.hessian_values(s0)
     assert max_rel(ref.hessian_values(s1), h0) <= REL
     assert max_rel(nb.hessian_values(s1), h0) <= REL

@@ -242,15 +242,14 @@ class VertexEnergy:
         self._nb_off = off if self._nb_has_off else np.zeros((0, self._dim))
         self._nb_cell_offsets = np.ascontiguousarray(topo.cell_offsets, dtype=np.intp)
         self._nb_sizes = (topo.n_corners, topo.n_cells, topo.n_vertices, self._dim)
-        if self._dim == 2:
-            # the Hessian's cell blocks in output order, and where each starts
-            order = np.concatenate([cells for groups in self._groups
-                                    for _, cells, _, _ in groups]).astype(np.intp)
-            size = 2 * np.diff(topo.cell_offsets)[order]
-            self._nb_hess_order = order
-            self._nb_hess_starts = np.concatenate([[0], np.cumsum(size * size)[:-1]]
-                                                  ).astype(np.intp)
-            self._hess_compiled = True          # (its kernel compiled at the first Hessian)
+        # the Hessian's cell blocks in output order, and where each starts
+        order = np.concatenate([cells for groups in self._groups
+                                for _, cells, _, _ in groups]).astype(np.intp)
+        size = self._dim * np.diff(topo.cell_offsets)[order]
+        self._nb_hess_order = order
+        self._nb_hess_starts = np.concatenate([[0], np.cumsum(size * size)[:-1]]
+                                              ).astype(np.intp)
+        self._hess_compiled = True              # (its kernel compiled at the first Hessian)
 
     def __getstate__(self):
         state = self.__dict__.copy()
@@ -517,9 +516,9 @@ class VertexEnergy:
         entries of ``K_A (A - A_0) B_c``), so for all cells they are ``k`` matrix products with
         constant ``(2 dim^2, dim^2 k)`` matrices (:func:`_local_weights`), added to the blocks
         in one pass; the space's rest of ``nabla^2 A``, if any, is added last. With
-        :attr:`kernels` ``"numba"`` on the plane or the periodic box the same values come from
-        one compiled pass over the cells
-        (:func:`~vertexpulse.physics.kernels.planar_hessian_values`).
+        :attr:`kernels` ``"numba"`` the same values come from one compiled pass over the cells
+        (:func:`~vertexpulse.physics.kernels.planar_hessian_values`,
+        :func:`~vertexpulse.physics.kernels.sphere_hessian_values`).
         """
         if self._hess_compiled:
             return self._hessian_values_compiled(state, out, scale)
@@ -594,7 +593,9 @@ class VertexEnergy:
         return out
 
     def _hessian_values_compiled(self, state: EnergyState, out, scale) -> np.ndarray:
-        """:meth:`hessian_values` by the compiled planar kernel."""
+        """:meth:`hessian_values` by the compiled kernel of the space
+        (:func:`~vertexpulse.physics.kernels.planar_hessian_values` or
+        :func:`~vertexpulse.physics.kernels.sphere_hessian_values`)."""
         M = len(self._hess_rows)
         if out is None:
             out = self._pool.empty(M)
@@ -602,11 +603,20 @@ class VertexEnergy:
             raise ValueError(f"out must be a contiguous float64 array of shape ({M},)")
         g = state.geometry
         K_A, K_P, lam = self.moduli_arrays()
-        kernel = _load_kernel("planar_hessian_values")        # (cached after the first call)
-        return kernel(self._nb_hess_order, self._nb_hess_starts, self._nb_cell_offsets, K_A,
-                      K_P, lam, _contiguous_per_cell(state.area_residual, len(K_A)),
-                      _contiguous_per_cell(state.perimeter_residual, len(K_A)), g.unit,
-                      g.length, g.grad_area, g.grad_perimeter, float(scale), out)
+        C = len(K_A)
+        dA = _contiguous_per_cell(state.area_residual, C)
+        dP = _contiguous_per_cell(state.perimeter_residual, C)
+        if self._dim == 2:
+            kernel = _load_kernel("planar_hessian_values")    # (cached after the first call)
+            return kernel(self._nb_hess_order, self._nb_hess_starts, self._nb_cell_offsets,
+                          K_A, K_P, lam, dA, dP, g.unit, g.length, g.grad_area,
+                          g.grad_perimeter, float(scale), out)
+        kernel = _load_kernel("sphere_hessian_values")
+        c3 = np.ascontiguousarray
+        return kernel(self._nb_hess_order, self._nb_hess_starts, self._nb_cell_offsets, K_A, K_P,
+                      lam, dA, dP, c3(g.edge), c3(g.unit), c3(g.length), c3(g.grad_area),
+                      c3(g.grad_perimeter), c3(g.normal), c3(g.centroid), c3(g.vector_area),
+                      _contiguous_per_cell(g.area, C), float(scale), out)
 
     def hessian(self, r, A0, P0):
         """The exact Hessian ``d^2E / dr dr`` over all vertices as ``scipy.sparse.csc_matrix``

@@ -594,6 +594,151 @@ def planar_hessian_values(cells, starts, cell_offsets, K_A, K_P, lam, area_resid
     return out
 
 
+def sphere_hessian_values(cells, starts, cell_offsets, K_A, K_P, lam, area_residual,
+                          perimeter_residual, edge, unit, length, grad_area, grad_perimeter,
+                          normal, centroid, vector_area, area, scale, out):
+    """Values of the exact Hessian on the sphere, cell by cell, in the order of
+    :meth:`~vertexpulse.physics.VertexEnergy.hessian_positions` (3-D corners).
+
+    Parameters
+    ----------
+    cells : ndarray of intp, shape (C,)
+        The cells in the order of their blocks.
+    starts : ndarray of intp, shape (C,)
+        Where each of those blocks starts in ``out``.
+    cell_offsets : ndarray of intp, shape (C + 1,)
+    K_A, K_P : ndarray of shape (C,)
+    lam : ndarray of shape (K,)
+        Line tension per corner.
+    area_residual, perimeter_residual : ndarray of shape (C,)
+    edge, unit, grad_area, grad_perimeter : ndarray of shape (K, 3)
+    length : ndarray of shape (K,)
+    normal, centroid, vector_area : ndarray of shape (C, 3)
+    area : ndarray of shape (C,)
+        The state's geometry (a :class:`~vertexpulse.space.SphereGeometry`).
+    scale : float
+        Factor applied to every value.
+    out : ndarray of shape (M,)
+        Written: the block of a cell of ``k`` corners is ``(3k, 3k)``, row-major,
+        ``B[3 a + alpha, 3 b + beta]``.
+
+    Returns
+    -------
+    ndarray of shape (M,)
+        ``out``.
+
+    Notes
+    -----
+    The terms of :func:`planar_hessian_values` in 3-D (paper Eq. 1), with the sphere's
+    ``nabla^2 A`` (:mod:`vertexpulse.space.sphere`, module docstring): block ``(a, b)`` is
+
+    .. math::
+
+        \\nabla^2_{ab} A = \\frac{1}{k^2} H_n[S] + \\frac1k (N D_b + D_a^T N)
+            + n \\cdot \\partial^2 S / \\partial p_a \\partial p_b ,
+
+    ``H_n[S] = -(S n^T + n S^T + (S.n)(I - 3 n n^T)) / rho^2``, ``N = (I - n n^T) / rho``,
+    ``D_i = -1/2 [w_i]_x`` with ``w_i = p_{i+1} - p_{i-1}``, and the last term ``-1/2 [n]_x``
+    at ``(a, a + 1)``, ``+1/2 [n]_x`` at ``(a + 1, a)``. The same values as the numpy path
+    (:meth:`~vertexpulse.space.Sphere.area_coupling` and
+    :meth:`~vertexpulse.space.Sphere.add_area_curvature`), in one pass.
+    """
+    kmax = 0
+    for c in range(len(cell_offsets) - 1):
+        kmax = max(kmax, cell_offsets[c + 1] - cell_offsets[c])
+    ga = np.empty(3 * kmax)
+    gp = np.empty(3 * kmax)
+    nd = np.empty((kmax, 3, 3))
+    hk = np.empty((3, 3))
+    nmat = np.empty((3, 3))
+    for n in range(len(cells)):
+        c = cells[n]
+        k0, k1 = cell_offsets[c], cell_offsets[c + 1]
+        k = k1 - k0
+        m = 3 * k
+        o = starts[n]
+        ka = K_A[c] * scale
+        kp = K_P[c] * scale
+        # rank-one terms K_A g_A g_A^T + K_P g_P g_P^T
+        for a in range(k):
+            for d in range(3):
+                ga[3 * a + d] = grad_area[k0 + a, d]
+                gp[3 * a + d] = grad_perimeter[k0 + a, d]
+        for a in range(m):
+            fa = ka * ga[a]
+            fp = kp * gp[a]
+            row = o + a * m
+            for b in range(m):
+                out[row + b] = fa * ga[b] + fp * gp[b]
+        coef = K_A[c] * area_residual[c] * scale
+        n0, n1, n2 = normal[c, 0], normal[c, 1], normal[c, 2]
+        # the normal's terms: Hk = coef H_n[S] / k^2 on every block, N D_b / k per corner
+        rho2 = centroid[c, 0] ** 2 + centroid[c, 1] ** 2 + centroid[c, 2] ** 2
+        f = coef / (k * k * rho2)
+        g = coef / math.sqrt(rho2)
+        sn = area[c]
+        for i in range(3):
+            ni = normal[c, i]
+            for j in range(3):
+                nij = ni * normal[c, j]
+                eye = 1.0 if i == j else 0.0
+                hk[i, j] = -f * (vector_area[c, i] * normal[c, j] + ni * vector_area[c, j]
+                                 + sn * (eye - 3.0 * nij))
+                nmat[i, j] = g * (eye - nij)
+        for b in range(k):
+            bp = b - 1 if b > 0 else k - 1
+            w0 = edge[k0 + b, 0] + edge[k0 + bp, 0]
+            w1 = edge[k0 + b, 1] + edge[k0 + bp, 1]
+            w2 = edge[k0 + b, 2] + edge[k0 + bp, 2]
+            for i in range(3):
+                # (N [w]_x)[i, :] with [w]_x = [[0, -w2, w1], [w2, 0, -w0], [-w1, w0, 0]]
+                x0 = nmat[i, 1] * w2 - nmat[i, 2] * w1
+                x1 = -nmat[i, 0] * w2 + nmat[i, 2] * w0
+                x2 = nmat[i, 0] * w1 - nmat[i, 1] * w0
+                nd[b, i, 0] = -0.5 / k * x0
+                nd[b, i, 1] = -0.5 / k * x1
+                nd[b, i, 2] = -0.5 / k * x2
+        for a in range(k):
+            for b in range(k):
+                q = o + 3 * a * m + 3 * b
+                for i in range(3):
+                    for j in range(3):
+                        out[q + i * m + j] += hk[i, j] + nd[b, i, j] + nd[a, j, i]
+        # local terms of every edge (corner a to a + 1): tension and the area coupling
+        tc = K_P[c] * perimeter_residual[c]
+        h = 0.5 * coef
+        for a in range(k):
+            i0 = k0 + a
+            b = a + 1 if a + 1 < k else 0
+            s = (tc + lam[i0]) / length[i0] * scale
+            aa = o + 3 * a * m + 3 * a
+            bb = o + 3 * b * m + 3 * b
+            ab = o + 3 * a * m + 3 * b
+            ba = o + 3 * b * m + 3 * a
+            for i in range(3):
+                for j in range(3):
+                    mij = s * ((1.0 if i == j else 0.0) - unit[i0, i] * unit[i0, j])
+                    out[aa + i * m + j] += mij
+                    out[bb + i * m + j] += mij
+                    out[ab + i * m + j] -= mij
+                    out[ba + i * m + j] -= mij
+            # -1/2 [n]_x = 1/2 [[0, n2, -n1], [-n2, 0, n0], [n1, -n0, 0]] at (a, b); its
+            # transpose at (b, a)
+            out[ab + 1] += h * n2
+            out[ab + 2] -= h * n1
+            out[ab + m] -= h * n2
+            out[ab + m + 2] += h * n0
+            out[ab + 2 * m] += h * n1
+            out[ab + 2 * m + 1] -= h * n0
+            out[ba + 1] -= h * n2
+            out[ba + 2] += h * n1
+            out[ba + m] += h * n2
+            out[ba + m + 2] -= h * n0
+            out[ba + 2 * m] -= h * n1
+            out[ba + 2 * m + 1] += h * n0
+    return out
+
+
 def edge_lengths(r, a, b, offsets, has_offsets, out):
     """Straight-line lengths ``|r_b - r_a + o|`` of edges given by their end vertices.
 
@@ -650,6 +795,9 @@ SIGNATURES = {
     "planar_hessian_values": _OUT1(
         _IDX, _IDX, _IDX, _IN1, _IN1, _IN1, _IN1, _IN1, _IN2, _IN1, _IN2, _IN2, types.float64,
         _OUT1),
+    "sphere_hessian_values": _OUT1(
+        _IDX, _IDX, _IDX, _IN1, _IN1, _IN1, _IN1, _IN1, _IN2, _IN2, _IN1, _IN2, _IN2, _IN2,
+        _IN2, _IN2, _IN1, types.float64, _OUT1),
     "edge_lengths": _OUT1(_IN2, _IDX, _IDX, _IN2, types.boolean, _OUT1),
 }
 
