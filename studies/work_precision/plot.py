@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import matplotlib
 import numpy as np
 import xarray as xr
 from matplotlib.figure import Figure
@@ -33,7 +34,10 @@ def chart(ds, activity):
     fig = Figure(figsize=(13, 3.8 * len(tissues)), layout="constrained")
     axes = fig.subplots(len(tissues), 3, squeeze=False)
     methods = list(dict.fromkeys(str(m).split("(")[0] for m in ds.method.values))
-    colors = dict(zip(methods, [f"C{i}" for i in range(len(methods))]))
+    # one colour per method: the default cycle repeats after 10, tab20 after 20
+    palette = [f"C{i}" for i in range(10)] if len(methods) <= 10 else \
+        [matplotlib.colormaps["tab20"](i) for i in range(20)]
+    colors = dict(zip(methods, palette * (len(methods) // len(palette) + 1)))
     for row, n_cells in zip(axes, tissues):
         cs = sel.where(sel.cells == n_cells, drop=True)
         for col, (err, label) in zip(row, ERRORS.items()):
@@ -44,7 +48,8 @@ def chart(ds, activity):
                 wall = cs.wall.values[mask]
                 e = cs[err].values[mask]
                 order = np.argsort(-cs.setting.values[mask])      # loose to tight
-                col.loglog(wall[order], np.maximum(e[order], 1e-16), "o-", ms=3,
+                style = "o--" if m.endswith("/lagged") else "o-"     # lagged products dashed
+                col.loglog(wall[order], np.maximum(e[order], 1e-16), style, ms=3,
                            color=colors[m], label=m)
             col.xaxis.set_minor_formatter(NullFormatter())
             col.set_xlabel("wall time [s]")

@@ -99,7 +99,8 @@ def main(argv=None):
                            rhs_evals=traj.counters["rhs_evals"],
                            jac_evals=traj.counters["jac_evals"],
                            prec_setups=traj.counters.get("prec_setups", 0),
-                           prec_solves=traj.counters.get("prec_solves", 0))
+                           prec_solves=traj.counters.get("prec_solves", 0),
+                           jtimes=traj.counters.get("jtimes", 0))
                 if traj.success:
                     r, q = target_response(model, traj, target)
                     row.update(err_position=np.abs(traj.states[-1] - ref.states[-1]).max(),
