@@ -50,22 +50,33 @@ def response(model, traj, target):
     return (a[0] - a[1]) / a[0], q[0] - q[1]
 
 
+def protocol_model(tissue, target, activity):
+    """The protocol of (a): relax to 5, a step alpha = 0.5 of ``activity`` ("perimeter" or
+    "medial") on ``target``, to 10; K_A = 1, K_P = 0.5, J = 0.1."""
+    key = "alpha_P" if activity == "perimeter" else "alpha_A"
+    return VertexModel(tissue, VertexEnergy(tissue, 1.0, 0.5, 0.1),
+                       Protocol(t_final=10.0, t_relax=5.0, target_cells=(target,), **{key: 0.5}))
+
+
+def reference(model):
+    """The tight CVODE BDF reference of (a) at t = 5 and 10."""
+    return integrate(model, SolverOptions(method="cvode-bdf", linear_solver="sparse", rtol=1e-11,
+                                          atol=1e-11), [5.0, 10.0])
+
+
 def part_a(repeats):
     tissue = voronoi_tissue(494, seed=1)
     target = tissue.central_cell()
-    energy = VertexEnergy(tissue, 1.0, 0.5, 0.1)
     dflt = default_options()
     print(f"(a) default solver {dflt.label} rtol={dflt.rtol:g} atol={dflt.atol:g} vs Euler "
           f"dt=0.01, 494-cell irregular tissue, target {target}")
     print(f"{'activity':10s} {'solver':24s} {'wall [s]':>9s} {'pos err':>9s} {'R err':>9s} "
           f"{'Q err':>9s} {'steps':>6s}")
     ratios = {}
-    for activity, key in (("perimeter", "alpha_P"), ("medial", "alpha_A")):
-        m = VertexModel(tissue, energy, Protocol(t_final=10.0, t_relax=5.0,
-                                                 target_cells=(target,), **{key: 0.5}))
+    for activity in ("perimeter", "medial"):
+        m = protocol_model(tissue, target, activity)
         outs = [5.0, 10.0]
-        ref = integrate(m, SolverOptions(method="cvode-bdf", linear_solver="sparse", rtol=1e-11,
-                                          atol=1e-11), outs)
+        ref = reference(m)
         r_ref, q_ref = response(m, ref, target)
         res = {}
         for name, opt in (("euler", SolverOptions(method="euler", dt=0.01)), ("default", dflt)):

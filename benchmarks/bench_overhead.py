@@ -1,0 +1,148 @@
+"""Where a run's time goes: the model's callbacks, the SUNDIALS solver, and the driver's own
+per-step Python work (issue 13, item 3).
+
+    python benchmarks/bench_overhead.py [--kernels numpy numba] [--data DIR]
+
+Runs, under ``cProfile``, (a) the 494-cell protocol of ``bench_protocol.py`` (a) with the default
+solver (CVODE/GMRES, both activities) and (b) the killifish replay (IDA, 0 -> 11 h, T1s; skipped
+when the tracks are absent), and splits the profiled time by where the code lives:
+
+- ``model``: self time in ``vertexpulse.physics``, ``.space``, ``.model``, ``.tissue`` (the
+  right-hand side, Jacobian and products, T1 edge lengths, pulse rates) and in numpy/numba
+  called from there;
+- ``solver``: self time in scikit-sundae (its Cython ``step``: SUNDIALS' C code, the dense or
+  sparse linear algebra and the callback glue);
+- ``driver``: self time in ``vertexpulse.solve`` (the segment loop, output interpolation, health
+  checks, counters, event location) and ``vertexpulse.paper`` (the replay's segments);
+- ``other``: the rest (Python's own functions, imports).
+
+numpy and built-in functions are charged to the nearest layer up their chain of callers
+(their self time split by the share of calls from each). The profiler adds a few hundred ns to
+every Python call, so ``driver`` and ``model`` are overstated against ``solver`` by about that
+much per call; the unprofiled wall time is printed next to the profiled one, and the per-step
+figure of the driver is its profiled self time over the steps taken.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import os
+import pstats
+import time
+import warnings
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+DEFAULT_DATA = HERE.parents[1] / "shared" / "data" / "killifish"
+LAYERS = {"model": ("vertexpulse/physics", "vertexpulse/space", "vertexpulse/model",
+                    "vertexpulse/tissue"),
+          "driver": ("vertexpulse/solve", "vertexpulse/paper", "vertexpulse/io"),
+          "solver": ("sksundae",)}
+
+
+def layer_of(filename: str) -> str:
+    for name, keys in LAYERS.items():
+        if any(k in filename for k in keys):
+            return name
+    return "other"
+
+
+def split(profile: cProfile.Profile) -> dict:
+    """Self time by layer; a function outside the layers (numpy, builtins) is charged to the
+    nearest layers up its chain of callers, in proportion to the calls from each."""
+    stats = pstats.Stats(profile).stats
+    memo: dict = {}
+
+    def shares(func, seen=()):
+        if func in memo:
+            return memo[func]
+        own = layer_of(func[0])
+        callers = stats[func][4] if func in stats else {}
+        if own != "other" or not callers or func in seen:
+            out = {own: 1.0}
+        else:
+            out, total = {}, 0
+            for cf, c in callers.items():
+                n = c[0] if isinstance(c, tuple) else c
+                total += n
+                for lay, w in shares(cf, seen + (func,)).items():
+                    out[lay] = out.get(lay, 0.0) + n * w
+            out = {k: v / max(total, 1) for k, v in out.items()}
+        if not seen:
+            memo[func] = out
+        return out
+
+    out = {k: 0.0 for k in (*LAYERS, "other")}
+    for func, (_, _, tt, _, _) in stats.items():
+        for lay, w in shares(func).items():
+            out[lay] += tt * w
+    return out
+
+
+def profiled(fn):
+    t0 = time.perf_counter()
+    fn()
+    wall = time.perf_counter() - t0
+    pr = cProfile.Profile()
+    pr.enable()
+    t0 = time.perf_counter()
+    res = fn()
+    prof_wall = time.perf_counter() - t0
+    pr.disable()
+    return wall, prof_wall, split(pr), res
+
+
+def report(name, wall, prof_wall, parts, steps):
+    tot = sum(parts.values())
+    cells = "  ".join(f"{k} {100 * v / tot:4.1f} %" for k, v in parts.items())
+    print(f"{name:34s} wall {wall:7.3f} s (profiled {prof_wall:7.3f})  {cells}  driver "
+          f"{1e6 * parts['driver'] / max(steps, 1):6.1f} us/step over {steps} steps", flush=True)
+
+
+def protocol_runs():
+    """The two runs of ``bench_protocol.py`` (a) with the default solver (the energy is built
+    here, after ``VERTEXPULSE_KERNELS`` is set)."""
+    from bench_protocol import default_options, protocol_model
+
+    from vertexpulse import integrate
+    from vertexpulse.tissue import voronoi_tissue
+    tissue = voronoi_tissue(494, seed=1)
+    target = tissue.central_cell()
+    opts = default_options()
+    for activity in ("perimeter", "medial"):
+        m = protocol_model(tissue, target, activity)
+        yield f"494-cell protocol, {activity}", lambda m=m: integrate(m, opts, [5.0, 10.0])
+
+
+def replay_run(data):
+    from vertexpulse.paper import PAPER_PARAMETERS, build_replay, load_killifish, replay
+    tracked = load_killifish(data)
+
+    def run():
+        rep = build_replay(tracked, PAPER_PARAMETERS, t_final=11.0)
+        return replay(rep, frames=range(1, 56))[0]
+    return "killifish replay (IDA, T1s)", run
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--kernels", nargs="*", default=["numpy", "numba"])
+    ap.add_argument("--data", default=str(DEFAULT_DATA))
+    args = ap.parse_args(argv)
+    warnings.simplefilter("ignore", RuntimeWarning)
+    for kernels in args.kernels:
+        os.environ["VERTEXPULSE_KERNELS"] = kernels
+        print(f"-- kernels = {kernels}")
+        runs = list(protocol_runs())
+        if Path(args.data, "README.md").exists() or Path(args.data).is_dir():
+            runs.append(replay_run(args.data))
+        else:
+            print(f"   (no tracks in {args.data}: killifish replay skipped)")
+        for name, fn in runs:
+            wall, prof_wall, parts, traj = profiled(fn)
+            report(name, wall, prof_wall, parts, traj.counters["steps"])
+
+
+if __name__ == "__main__":
+    main()
