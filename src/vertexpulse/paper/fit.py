@@ -104,8 +104,8 @@ class FitProblem:
         Overrides of :data:`DEFAULT_BOUNDS`.
     pulse_handling : {"paper", "authors-code"}
         Of :func:`~vertexpulse.paper.build_replay`: the paper's pulses (default) or the
-        emulation of the authors' published code (``studies/fit_checks``: is the paper's set
-        an optimum of its own scheme?).
+        emulation of the authors' published code (``studies/killifish_fit/scheme.py``: is the
+        paper's set an optimum of its own scheme?).
 
     Raises
     ------

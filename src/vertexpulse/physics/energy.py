@@ -179,8 +179,8 @@ class VertexEnergy:
     kernels : str
         The implementation :meth:`evaluate` runs: ``"numba"`` only if it was asked for and the
         space has a compiled kernel (plane, periodic box, sphere), else ``"numpy"``. With
-        ``"numba"``, :meth:`hessian_values` is compiled too on the plane and the periodic box
-        (on the sphere it stays numpy's: the normal's curvature terms are not compiled).
+        ``"numba"``, :meth:`hessian_values` is compiled too (plane, periodic box and sphere,
+        the normal's curvature terms included).
     kernels_requested : str
         What was asked for.
     kernels_note : str or None

@@ -23,7 +23,9 @@ What one kernel call does, cell by cell in corner order (the order of the per-co
 3. ``A - A0``, ``P - P0``, the cell's energy terms, the corner gradient, and its scatter onto the
    vertices, in the same loop (the cell's corners are still in the L1 cache).
 
-Besides: :func:`planar_hessian_vector` (the exact ``H v`` from a state's geometry, what
+Besides: :func:`planar_hessian_values` and :func:`sphere_hessian_values` (the exact Hessian's
+values cell by cell, what :meth:`~vertexpulse.physics.VertexEnergy.hessian_values` computes with
+numpy), :func:`planar_hessian_vector` (the exact ``H v`` from a state's geometry, what
 ``VertexModel.jtimes`` computes with numpy) and :func:`edge_lengths` (straight-line edge lengths,
 for the T1 events and the health checks).
 
