@@ -68,8 +68,9 @@ def test_medial_isotropic_regime_stays_regular():
 
 
 def test_some_perturbations_give_a_bowtie():
-    """Seed 4 at the issue's point: a nearly centrally symmetric, non-affine "Z" (two reflex vertices),
-    b/a 0.43, at the same minimum energy: the endpoint depends on the perturbation."""
+    """Seed 4 at the issue's point: a nearly centrally symmetric, non-affine "Z" (two reflex
+    vertices), b/a 0.43, at the same minimum energy: the endpoint depends on the
+    perturbation."""
     cell = SingleCell(1.0, 0.1, alpha_A=0.5)
     f = free_hexagon_shape(cell, seed=4)
     assert f.kind == "bowtie"

@@ -96,8 +96,8 @@ def synth():
 
 def test_euler_on_the_grid_uses_the_authors_rates(synth):
     """With nu_P = m_P = 0, P0 of the pulsing cell after Euler at dt = 0.01 is P0(0) (1 + dt sum
-    of H_k): the model takes step k's rate at the step's start (0.2 h start: d1 = 0.6000000000000001,
-    an extra sample, so the held value shows by 2 h)."""
+    of H_k): the model takes step k's rate at the step's start (0.2 h start:
+    d1 = 0.6000000000000001, an extra sample, so the held value shows by 2 h)."""
     tracks, table, cell = synth
     rep = build_replay(tracks, PAPER_PARAMETERS, t_final=2.0, pulse_table=table,
                        pulse_handling="authors-code")

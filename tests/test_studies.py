@@ -50,7 +50,8 @@ def pj_quick(tmp_path_factory):
     return out
 
 
-@pytest.mark.slow   # ~28 s with the shared pj_quick sweep; the sweep engine is tested quickly in test_sweep.py
+# ~28 s with the shared pj_quick sweep; the sweep engine is tested quickly in test_sweep.py
+@pytest.mark.slow
 def test_nonlinear_quick(pj_quick, tmp_path):
     maps = pj_quick / "sweep" / "maps.nc"
     _run("nonlinear/plot.py", maps, "--out", tmp_path)
@@ -65,7 +66,8 @@ def test_nonlinear_quick(pj_quick, tmp_path):
     assert (tmp_path / "nonlinear_voronoi.png").stat().st_size > 0
 
 
-@pytest.mark.slow   # shares the ~21 s pj_quick sweep; the sweep engine is tested quickly in test_sweep.py
+# shares the ~21 s pj_quick sweep; the sweep engine is tested quickly in test_sweep.py
+@pytest.mark.slow
 def test_plasticity_quick(pj_quick, tmp_path):
     _run("plasticity/plot.py", "--maps", pj_quick / "sweep" / "maps.nc", "--evolution",
          pj_quick / "evolution.nc", "--out", tmp_path)
@@ -80,7 +82,8 @@ def test_plasticity_quick(pj_quick, tmp_path):
         assert (tmp_path / name).stat().st_size > 0
 
 
-@pytest.mark.slow   # ~14 s; quick equivalents: tests/test_sphere_model.py (the same solvers and drift checks)
+# ~14 s; quick equivalents: tests/test_sphere_model.py (the same solvers and drift checks)
+@pytest.mark.slow
 def test_sphere_quick(tmp_path):
     _run("sphere/run.py", "--quick", "--out", tmp_path)
     _run("sphere/plot.py", tmp_path / "results_quick.nc")

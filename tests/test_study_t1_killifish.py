@@ -11,7 +11,8 @@ import pytest
 SCRIPT = Path(__file__).resolve().parents[1] / "studies" / "t1" / "killifish.py"
 
 
-@pytest.mark.slow   # ~10 s; quick equivalents: the T1 replays of tests/test_replay_t1.py (synthetic tracks)
+# ~10 s; quick equivalents: the T1 replays of tests/test_replay_t1.py (synthetic tracks)
+@pytest.mark.slow
 def test_t1_killifish_quick(killifish_data, tmp_path):
     res = subprocess.run([sys.executable, str(SCRIPT), "--quick", "--data", str(killifish_data),
                           "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)

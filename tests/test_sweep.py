@@ -249,7 +249,9 @@ def test_resume_after_a_partial_run(client, points, reference, tmp_path):
     xr.testing.assert_identical(_strip(combine(points, out)), _strip(reference[1]))
 
 
-@pytest.mark.slow   # ~25 s (real processes, waits for workers to exit); quick equivalent: test_resume_after_a_partial_run
+# ~25 s (real processes, waits for workers to exit); quick equivalent:
+# test_resume_after_a_partial_run
+@pytest.mark.slow
 def test_resume_after_killing_the_process(client, points, reference, tmp_path):
     import psutil
 

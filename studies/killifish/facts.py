@@ -69,7 +69,8 @@ def measure(data) -> dict:
              for i in range(len(c))}
     e = np.array(list(edges))
     lengths = np.linalg.norm(x0[e[:, 0]] - x0[e[:, 1]], axis=1)
-    out = dict(n_frames=tr.n_frames, dt=float(np.diff(t).mean()), dt_spread=float(np.ptp(np.diff(t))),
+    out = dict(n_frames=tr.n_frames, dt=float(np.diff(t).mean()),
+               dt_spread=float(np.ptp(np.diff(t))),
                t_last=float(t[-1]), k_end=k_end, t_end=float(t[k_end]), n_cells=len(tr.cells),
                n_vertices=tr.n_vertices, n_inner=len(tr.inner_cells),
                n_border=len(tr.border_cells), n_free=int(tr.n_vertices - len(tr.prescribed)),
@@ -106,7 +107,8 @@ def table(m: dict) -> str:
         ("Vertices on the sphere", "(implied: the tissue lies on the sphere)",
          f"all vertices: rms {f['rms']:.1e} µm at 0 h, {e['rms']:.1f} µm at {e['t']:g} h, "
          f"{la['rms']:.1f} µm at {la['t']:g} h (largest distance from the centre "
-         f"{e['r_max']:.0f} and {la['r_max']:.0f} µm); inner-cell vertices: rms {e['rms_inner']:.1e} µm at "
+         f"{e['r_max']:.0f} and {la['r_max']:.0f} µm); inner-cell vertices: rms "
+         f"{e['rms_inner']:.1e} µm at "
          f"{e['t']:g} h", "**Agree** for the inner tissue; border vertices leave the sphere "
          "(prescribed from the data in the replay)."),
         ("Coverage at the start", "~12 % of the spherical surface",

@@ -273,7 +273,8 @@ def main(argv=None):
     print("\n".join(lines) + "\n\n" + summary)
     if not args.quick:
         src = sorted({r["source"] for r in res.values()})
-        head = ["# Fig. 10 analogue: per-cell E1+E2, perimeter against medial (written by fig10.py)",
+        head = ["# Fig. 10 analogue: per-cell E1+E2, perimeter against medial "
+                "(written by fig10.py)",
                 "", f"Each cell alone (only_cell), IDA rtol 1e-6, T1s on, frames 1..{n - 1} "
                 f"(held after a stop); globals K_A l0² {GLOBALS.K_A_l0sq:.4g}, K_P "
                 f"{GLOBALS.K_P:.4g}, m_A {GLOBALS.m_A:.4g} /h; C1 refitted per activity "

@@ -90,8 +90,8 @@ def point_record(cell: SingleCell, fopts: dict, seed) -> dict:
     """Every field of FIELDS at one (activity, p, j) and seed."""
     f = free_hexagon_shape(cell, perturbation=fopts["perturbation"], seed=seed,
                            t_final=fopts["t_final"])
-    return dict(affine_record(cell), Q_free=f.Q, kind_free=FREE_KINDS.index(f.kind), e_free=f.energy,
-                grad_free=f.gradient_norm, A_free=f.area, P_free=f.perimeter,
+    return dict(affine_record(cell), Q_free=f.Q, kind_free=FREE_KINDS.index(f.kind),
+                e_free=f.energy, grad_free=f.gradient_norm, A_free=f.area, P_free=f.perimeter,
                 spread_free=f.spread, alternation_free=f.alternation,
                 affine_residual_free=f.affine_residual,
                 central_asymmetry_free=f.central_asymmetry, r_max_free=f.radii.max(),
