@@ -1,20 +1,28 @@
 """Profile likelihoods of the four globals with the accurate simulator (IDA rtol 1e-6, T1
-transitions on), about the refit with T1s (issue 14, item 6: "profile likelihoods for all four
-globals, the K_A-K_P direction is flat, so that the intervals are honest").
+transitions on) (issue 14, item 6: "profile likelihoods for all four globals, the K_A-K_P
+direction is flat, so that the intervals are honest").
 
-    python studies/killifish_fit/profiles_t1.py [--params NAME ...] [--data DIR] [--out DIR]
+    # round 1, about stage `refit` of run.py (one process per core)
+    python studies/killifish_fit/profiles_t1.py --params K_A_l0sq nu_A
+    python studies/killifish_fit/profiles_t1.py --params K_P m_A
+    # the 4-global fit from the lowest point round 1 found
+    python studies/killifish_fit/profiles_t1.py --refit-best
+    # round 2, about that fit
+    python studies/killifish_fit/profiles_t1.py --about best --params K_A_l0sq nu_A
+    python studies/killifish_fit/profiles_t1.py --about best --params K_P m_A
     python studies/killifish_fit/profiles_t1.py --report        # tables and figure only
 
-Each profile point holds one global at a multiple of the optimum and refits the other three
-(``vertexpulse.paper.profile``, bounded least squares from the optimum, ``--max-nfev`` function
-evaluations, default 8, plus their finite-difference Jacobians). The optimum is stage ``refit``
-of ``run.py`` (from our earlier fit, E1 + E2 = 0.020445; its values are in ``fig10.py`` of
-``studies/killifish``, copied below). Each global's profile is cached as JSON in ``--out``
-(default ``output/profiles_t1/``, git-ignored); two processes with different ``--params`` run
-side by side (one per core). ``--report`` writes ``tables_profiles_t1.md`` and
-``profiles_t1.png`` from the cache. The 95 % interval is that of ``scheme.py``
-(:func:`scheme.profile_interval`: the likelihood-ratio threshold ``c_min (1 + 3.84 / (n - k))``,
-interpolated in ``sqrt(cost - c_min)``), next to the Jacobian interval at the optimum.
+(``VERTEXPULSE_KERNELS=numba`` halves the time.) Each profile point holds one global at a
+multiple of the centre and refits the other three (``vertexpulse.paper.profile``, bounded least
+squares from the centre, ``--max-nfev`` function evaluations, default 8, plus their
+finite-difference Jacobians). Round 1's centre is stage ``refit`` of ``run.py`` (from our
+earlier fit, E1 + E2 = 0.020445, with the T1; its values are in ``fig10.py`` of
+``studies/killifish``, copied below); it found lower points without a T1, and round 2 profiles
+about the fit from the lowest of them. Profiles and fits are cached as JSON in ``--out``
+(default ``output/profiles_t1/``, git-ignored). ``--report`` writes ``tables_profiles_t1.md``
+and ``profiles_t1.png`` from the cache. The profile jumps where the T1 sets in, so the 95 %
+interval is read off the evaluated points (:func:`envelope_interval`: the likelihood-ratio
+threshold ``c_min (1 + 3.84 / (n - k))``), next to the Jacobian intervals at the fits.
 """
 
 from __future__ import annotations
@@ -27,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from scheme import GLOBALS4, LABELS, cached, profile_interval
+from scheme import GLOBALS4, LABELS, cached
 from vertexpulse.paper import (PAPER_PARAMETERS, FitProblem, FitResult, fit, load_killifish,
                                profile)
 
@@ -248,7 +256,7 @@ def plot_profile(p, fits, c_min, n, name, ax=None):
     (line,) = ax.plot(v, c, "o", ms=4, label="profile points")
     ax.plot([f["x"][i] for f in fits], [f["cost"] for f in fits], "*", ms=9, color="tab:red",
             label="fits")
-    _, _, thr = profile_interval(v, c, c_min, n, 4)
+    thr = c_min * (1 + 3.84 / (n - 4))
     ax.axhline(thr, color="0.5", ls=":", lw=0.8, label="95 % threshold")
     ax.axvline(getattr(PAPER_PARAMETERS, name), color="k", ls="--", lw=0.8,
                label="paper's value")
