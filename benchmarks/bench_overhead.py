@@ -135,7 +135,7 @@ def main(argv=None):
         os.environ["VERTEXPULSE_KERNELS"] = kernels
         print(f"-- kernels = {kernels}")
         runs = list(protocol_runs())
-        if Path(args.data, "README.md").exists() or Path(args.data).is_dir():
+        if Path(args.data).is_dir():
             runs.append(replay_run(args.data))
         else:
             print(f"   (no tracks in {args.data}: killifish replay skipped)")

@@ -40,6 +40,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from vertexpulse import SolverOptions
+from vertexpulse.io import atomic_path
 from vertexpulse.paper import (
     AUTHORS_CODE_PARAMETERS,
     PAPER_PARAMETERS,
@@ -104,14 +105,15 @@ def profile_interval(values, costs, c_min, n, k, level=0.95):
 
 
 def cached(path, compute):
+    """The JSON at ``path``, or ``compute()`` written there (atomically: a killed run leaves no
+    half-written cache) and returned."""
     path = Path(path)
     if path.is_file():
         return json.loads(path.read_text())
     out = compute()
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(out, indent=1))
-    tmp.replace(path)
+    with atomic_path(path) as tmp:
+        Path(tmp).write_text(json.dumps(out, indent=1))
     return out
 
 

@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vertexpulse.io import atomic_path
 from vertexpulse.paper import PAPER_PARAMETERS, FitProblem, fit, synthetic_tracks
 
 HERE = Path(__file__).resolve().parent
@@ -307,7 +308,8 @@ def main(argv=None):
             else:
                 rec = fit_record(noisy_tracks(clean, lev, s), lev, s,
                                  cache=out / f"evals_{100 * lev:g}pct_s{s}.npz", t_final=t_final)
-                path.write_text(json.dumps(rec, indent=1))
+                with atomic_path(path) as tmp:       # a killed run leaves no half-written fit
+                    Path(tmp).write_text(json.dumps(rec, indent=1))
             records.append(rec)
             tag = "failed" if rec["failed"] else " ".join(f"{100 * v:+.2f}" for v in rec["rel"])
             print(f"noise {100 * lev:5g} % s{s}: rel err [%] {tag}  ({rec['wall_s']:.1f} s)",

@@ -137,7 +137,10 @@ class EnergyState:
 
 
 def _contiguous_per_cell(x, C: int) -> np.ndarray:
-    """``x`` as a contiguous float array of shape (C,) (what the compiled kernels take)."""
+    """``x`` as a contiguous float64 array of shape (C,), what the compiled kernels take (they
+    do not check bounds): ``x`` itself when it is one, else broadcast and copied (a value that
+    does not broadcast raises ``ValueError``, as the numpy path does). Also used for the
+    per-corner line tension, with C the number of corners."""
     if type(x) is np.ndarray and x.dtype == np.float64 and x.shape == (C,) \
             and x.flags.c_contiguous:
         return x
@@ -403,13 +406,8 @@ class VertexEnergy:
         that does not broadcast to its shape raises ``ValueError``, as the numpy path does.
         """
         C, K = self.topology.n_cells, self.topology.n_corners
-        out = []
-        for x, n in ((self.K_A, C), (self.K_P, C), (self.line_tension, K)):
-            if not (type(x) is np.ndarray and x.dtype == np.float64 and x.shape == (n,)
-                    and x.flags.c_contiguous):
-                x = np.ascontiguousarray(np.broadcast_to(np.asarray(x, dtype=float), (n,)))
-            out.append(x)
-        return out[0], out[1], out[2]
+        return (_contiguous_per_cell(self.K_A, C), _contiguous_per_cell(self.K_P, C),
+                _contiguous_per_cell(self.line_tension, K))
 
     def _line_tension_kind(self) -> tuple[bool, float | None]:
         """Whether any edge has a line tension, and the common value when all edges have the

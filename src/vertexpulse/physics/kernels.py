@@ -70,7 +70,8 @@ import numpy as np
 from numba import njit, types
 
 __all__ = ["compiled", "planar_energy_gradient", "sphere_energy_gradient",
-           "planar_hessian_vector", "planar_hessian_values", "edge_lengths"]
+           "planar_hessian_vector", "planar_hessian_values", "sphere_hessian_values",
+           "edge_lengths"]
 
 #: ``mode`` of the line tension: none, one value for every corner, one per corner
 LAMBDA_NONE, LAMBDA_COMMON, LAMBDA_PER_CORNER = 0, 1, 2
@@ -91,6 +92,33 @@ def _cell_terms(c, a, per, K_A, K_P, A0, P0, cells):
     ka = K_A[c]
     kp = K_P[c]
     return ka * (da * da), kp * (dp * dp), ka * da, kp * dp
+
+
+@njit(inline="always", cache=True)
+def _max_cell_size(cell_offsets):
+    """The largest number of corners of a cell (the size of the per-cell work arrays)."""
+    kmax = 0
+    for c in range(len(cell_offsets) - 1):
+        kmax = max(kmax, cell_offsets[c + 1] - cell_offsets[c])
+    return kmax
+
+
+@njit(inline="always", cache=True)
+def _rank_one_block(out, o, k0, k, dim, ka, kp, grad_area, grad_perimeter, ga, gp):
+    """Write the rank-one terms ``K_A g_A g_A^T + K_P g_P g_P^T`` of a cell's ``(dim k, dim k)``
+    Hessian block (corners ``k0 .. k0 + k - 1``) row-major at ``out[o:]``; ``ga``, ``gp`` are
+    work arrays of at least ``dim k`` entries (the cell's gradients, flattened)."""
+    m = dim * k
+    for a in range(k):
+        for d in range(dim):
+            ga[dim * a + d] = grad_area[k0 + a, d]
+            gp[dim * a + d] = grad_perimeter[k0 + a, d]
+    for a in range(m):
+        fa = ka * ga[a]
+        fp = kp * gp[a]
+        row = o + a * m
+        for b in range(m):
+            out[row + b] = fa * ga[b] + fp * gp[b]
 
 
 def planar_energy_gradient(r, cv, offsets, has_offsets, cell_offsets, K_A, K_P, A0, P0,
@@ -455,9 +483,7 @@ def planar_hessian_vector(v, cv, cell_offsets, K_A, K_P, lam, area_residual,
     """
     out[:] = 0.0
     C = len(cell_offsets) - 1
-    kmax = 0
-    for c in range(C):
-        kmax = max(kmax, cell_offsets[c + 1] - cell_offsets[c])
+    kmax = _max_cell_size(cell_offsets)
     d = np.empty((kmax, 2))
     md = np.empty((kmax, 2))
     for c in range(C):
@@ -542,9 +568,7 @@ def planar_hessian_values(cells, starts, cell_offsets, K_A, K_P, lam, area_resid
     corners ``i``, ``i + 1`` and ``-M_i`` off the diagonal, and ``nabla^2 A`` the coupling
     ``B = 1/2 [[0, 1], [-1, 0]]`` at ``(i, i + 1)`` (``B^T`` at ``(i + 1, i)``).
     """
-    kmax = 0
-    for c in range(len(cell_offsets) - 1):
-        kmax = max(kmax, cell_offsets[c + 1] - cell_offsets[c])
+    kmax = _max_cell_size(cell_offsets)
     ga = np.empty(2 * kmax)
     gp = np.empty(2 * kmax)
     for n in range(len(cells)):
@@ -555,16 +579,7 @@ def planar_hessian_values(cells, starts, cell_offsets, K_A, K_P, lam, area_resid
         o = starts[n]
         ka = K_A[c] * scale
         kp = K_P[c] * scale
-        # rank-one terms K_A g_A g_A^T + K_P g_P g_P^T
-        for a in range(k):
-            ga[2 * a], ga[2 * a + 1] = grad_area[k0 + a, 0], grad_area[k0 + a, 1]
-            gp[2 * a], gp[2 * a + 1] = grad_perimeter[k0 + a, 0], grad_perimeter[k0 + a, 1]
-        for a in range(m):
-            fa = ka * ga[a]
-            fp = kp * gp[a]
-            row = o + a * m
-            for b in range(m):
-                out[row + b] = fa * ga[b] + fp * gp[b]
+        _rank_one_block(out, o, k0, k, 2, ka, kp, grad_area, grad_perimeter, ga, gp)
         # local terms of every edge (corner a to a + 1)
         h = 0.5 * K_A[c] * area_residual[c] * scale
         tc = K_P[c] * perimeter_residual[c]
@@ -645,9 +660,7 @@ def sphere_hessian_values(cells, starts, cell_offsets, K_A, K_P, lam, area_resid
     (:meth:`~vertexpulse.space.Sphere.area_coupling` and
     :meth:`~vertexpulse.space.Sphere.add_area_curvature`), in one pass.
     """
-    kmax = 0
-    for c in range(len(cell_offsets) - 1):
-        kmax = max(kmax, cell_offsets[c + 1] - cell_offsets[c])
+    kmax = _max_cell_size(cell_offsets)
     ga = np.empty(3 * kmax)
     gp = np.empty(3 * kmax)
     nd = np.empty((kmax, 3, 3))
@@ -661,17 +674,7 @@ def sphere_hessian_values(cells, starts, cell_offsets, K_A, K_P, lam, area_resid
         o = starts[n]
         ka = K_A[c] * scale
         kp = K_P[c] * scale
-        # rank-one terms K_A g_A g_A^T + K_P g_P g_P^T
-        for a in range(k):
-            for d in range(3):
-                ga[3 * a + d] = grad_area[k0 + a, d]
-                gp[3 * a + d] = grad_perimeter[k0 + a, d]
-        for a in range(m):
-            fa = ka * ga[a]
-            fp = kp * gp[a]
-            row = o + a * m
-            for b in range(m):
-                out[row + b] = fa * ga[b] + fp * gp[b]
+        _rank_one_block(out, o, k0, k, 3, ka, kp, grad_area, grad_perimeter, ga, gp)
         coef = K_A[c] * area_residual[c] * scale
         n0, n1, n2 = normal[c, 0], normal[c, 1], normal[c, 2]
         # the normal's terms: Hk = coef H_n[S] / k^2 on every block, N D_b / k per corner
