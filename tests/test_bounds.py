@@ -163,18 +163,28 @@ def test_embedded_centres_are_an_equilibrated_hard_disk_fluid():
         assert min_pair_distance(c, box) >= disk_diameter(n, box, phi)
 
 
-def test_embedded_48_cell_centres_regenerate_bit_for_bit():
+#: How close a fresh run of the hard-disk sampler comes to the shipped centres. Bit for bit on
+#: the CPU that made them; numpy's SIMD code paths differ between CPUs in the last bits (an AMD
+#: EPYC without AVX-512: 2.8e-13 at 48 cells, 1.4e-9 at 494, on boxes of 12 and 39), which the
+#: 1000 sweeps carry along. A change of the sampler, its seed or its sweeps moves a centre by
+#: the order of a disk diameter (~1.6). The shipped centres are what every machine uses.
+CENTRES_ATOL = 1e-7
+
+
+def test_embedded_48_cell_centres_regenerate():
     key = (48, regular_box(6, 8), 0.71, 1, 1000)
     fresh = hard_disk_centres(48, key[1], phi=0.71, rng=np.random.default_rng(1), sweeps=1000)
-    np.testing.assert_array_equal(fresh, builders._embedded_centres(key))
+    np.testing.assert_allclose(fresh, builders._embedded_centres(key), rtol=0,
+                               atol=CENTRES_ATOL)
 
 
 @pytest.mark.slow
-def test_embedded_494_cell_centres_regenerate_bit_for_bit():
+def test_embedded_494_cell_centres_regenerate():
     """About 4 s: the default scene's centres are those hard_disk_centres computes."""
     key = (494, regular_box(19, 26), 0.71, 1, 1000)
     fresh = hard_disk_centres(494, key[1], phi=0.71, rng=np.random.default_rng(1), sweeps=1000)
-    np.testing.assert_array_equal(fresh, builders._embedded_centres(key))
+    np.testing.assert_allclose(fresh, builders._embedded_centres(key), rtol=0,
+                               atol=CENTRES_ATOL)
 
 
 def test_a_generator_seed_is_never_embedded():

@@ -221,10 +221,13 @@ def test_irregular_tissue_494(tissue494):
 
 
 def test_irregular_tissue_is_the_voronoi_of_the_seeded_centres(tissue494, centres494):
-    """voronoi_tissue(seed=1) uses default_rng(1) for the centres; from_polygons is faithful."""
+    """voronoi_tissue(seed=1) uses default_rng(1) for the centres; from_polygons is faithful.
+    (The tissue is built from the shipped centres; fresh ones agree with them to the last bits
+    of the CPU's SIMD paths, ``test_bounds.CENTRES_ATOL``: the same topology, vertices within
+    1e-7.)"""
     p, _ = centres494
     rebuilt = from_polygons(periodic_voronoi_polygons(p, BOX494), box=BOX494)
-    np.testing.assert_array_equal(rebuilt.vertices, tissue494.vertices)
+    np.testing.assert_allclose(rebuilt.vertices, tissue494.vertices, rtol=0, atol=1e-7)
     np.testing.assert_array_equal(rebuilt.topology.corner_vertex,
                                   tissue494.topology.corner_vertex)
 
