@@ -325,6 +325,37 @@ def test_edge_lengths(name):
     assert max_rel(out, g.length) <= REL
 
 
+@pytest.mark.parametrize("name", ["hex48", "border", "sphere-cap"])
+def test_model_t1_edge_lengths_compiled_equals_numpy(name):
+    """``VertexModel.t1_edge_lengths`` (what the T1 events evaluate at every step) is the same
+    with ``kernels = "numba"`` (the compiled :func:`edge_lengths`) as with numpy, and both are
+    the geometry's lengths of the watched edges (an independent computation: per corner, from
+    the corner positions); a pickled model (sweeps ship models to workers) still computes it."""
+    t = tissue(name)
+    A0, P0 = references(t)
+    models = {k: VertexModel(t, VertexEnergy(t, 1.0, 0.8, 0.1, kernels=k),
+                             Protocol(t_final=1.0), A0_init=A0, P0_init=P0)
+              for k in ("numpy", "numba")}
+    r = perturbed(t)
+    y = models["numpy"].layout.pack(r[t.free], A0, P0)
+    lengths = {k: m.t1_edge_lengths(0.0, y) for k, m in models.items()}
+    assert len(lengths["numpy"]) > 0
+    assert max_rel(lengths["numba"], lengths["numpy"]) <= REL
+    # the geometry's length of each watched edge, found through one of its corners
+    topo = t.topology
+    g = t.space.geometry(t.corner_positions(models["numpy"].positions(0.0, y)), topo)
+    nxt = topo.corner_next
+    by_pair = {}
+    for k in range(topo.n_corners):
+        a, b = int(topo.corner_vertex[k]), int(topo.corner_vertex[nxt[k]])
+        by_pair.setdefault((min(a, b), max(a, b)), g.length[k])
+    expected = np.array([by_pair[(int(a), int(b))] for a, b in models["numpy"].t1_edges])
+    assert max_rel(lengths["numpy"], expected) <= REL
+    out = np.empty(len(expected))
+    assert pickle.loads(pickle.dumps(models["numba"])).t1_edge_lengths(0.0, y, out) is out
+    assert max_rel(out, expected) <= REL
+
+
 @pytest.mark.parametrize("name", ["hex48", "border", "voronoi"])
 def test_model_jtimes_compiled_equals_numpy(name):
     """``VertexModel.jtimes`` with ``kernels = "numba"`` (the compiled product) equals the numpy

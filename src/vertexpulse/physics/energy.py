@@ -254,6 +254,13 @@ class VertexEnergy:
                                               ).astype(np.intp)
         self._hess_compiled = True              # (its kernel compiled at the first Hessian)
 
+    def compiled_kernel(self, name: str):
+        """The compiled kernel ``name`` of :mod:`vertexpulse.physics.kernels` (one of its
+        ``SIGNATURES``, e.g. ``"edge_lengths"``) when this energy runs ``kernels = "numba"``,
+        else None (the numpy path: numba is not imported). Compiled, or loaded from the disk
+        cache, on the first request in a process."""
+        return _load_kernel(name) if self.kernels == "numba" else None
+
     def __getstate__(self):
         state = self.__dict__.copy()
         del state["_work"], state["_pool"]              # buffers: rebuilt, never shipped
