@@ -204,6 +204,26 @@ def test_ida_counters_equal_the_calls_made(sphere, linear_solver):
     assert tr.counters["jac_evals"] == m.calls["jac"] > 0
 
 
+def test_dense_jacobian_scatter_equals_the_sparse_matrix(plane, sphere):
+    """The dense linear solvers get the Jacobian as the model's CSC values scattered through
+    precomputed flat positions (no scipy matrix per update): the same matrix as scipy's
+    ``toarray`` of those values on the real patterns (CVODE's ``df/dy``, IDA's iteration
+    matrix), entry for entry."""
+    import scipy.sparse as sp
+
+    from vertexpulse.solve.solvers import _dense_positions
+
+    rng = np.random.default_rng(3)
+    for pattern in (plane.jacobian_pattern, sphere.residual_pattern):
+        data = rng.standard_normal(pattern.nnz)
+        dense = np.zeros(pattern.shape)
+        np.put(dense, _dense_positions(pattern), data)
+        expected = sp.csc_matrix((data, pattern.indices, pattern.indptr),
+                                 shape=pattern.shape).toarray()
+        np.testing.assert_array_equal(dense, expected)
+        assert np.count_nonzero(dense) == pattern.nnz
+
+
 # -- max_steps ------------------------------------------------------------------------------------
 @pytest.mark.parametrize("opt", [
     SolverOptions(method="cvode-bdf", linear_solver="sparse", rtol=1e-8, atol=1e-8, max_steps=7),

@@ -128,7 +128,10 @@ AUTHORS_CODE_PARAMETERS = replace(PAPER_PARAMETERS, m_A=0.051)
 PAPER_FIRST_STAGE = ReplayParameters(K_A_l0sq=5.75, K_P=5.16, nu_A=0.72, nu_P=1.14, m_A=0.05,
                                      m_P=0.01)
 #: Solver of a replay: IDA on the DAE with the exact iteration matrix, dense (a few hundred
-#: unknowns: SuperLU_MT through scikit-sundae costs ~2 ms a step more), Baumgarte
+#: unknowns). SuperLU_MT (``linear_solver = "sparse"``) is faster in a process alone (killifish
+#: replay 2.3 s against 3.4 s, compiled kernels) but collapses when the cores are shared: with
+#: two replays at once on two cores it took 6.6 s each against dense's 3.2 s, and fits and
+#: sweeps run one replay per core (measured side by side, issue 13). Baumgarte
 #: stabilisation gamma = 100 /h, rtol = atol = 1e-6 (positions in µm: 6e-4 µm on |r| = 594 µm;
 #: drift off the sphere ~1e-9 R on the killifish replay, 1e-8 R at rtol 1e-5).
 REPLAY_OPTIONS = SolverOptions(method="ida", linear_solver="dense", rtol=1e-6, atol=1e-6,

@@ -88,6 +88,8 @@ class Solver:
         #: event functions of the segment (see the module docstring) and the event a step ended at
         self.events = None
         self.event: int | None = None
+        #: (pattern, flat positions, CSC values) of the dense Jacobian (:meth:`_dense`)
+        self._dense_plan = (None, None, None)
         #: the last right-hand side evaluation ``(t, y, energy state)``, kept when asked
         #: (exact Jacobian-vector products reuse it)
         self._keep_last = False
@@ -140,6 +142,19 @@ class Solver:
     def _residual_jacobian_matrix(self, t, Y, Yp, cj):
         self.counters["jac_evals"] += 1
         return self.model.residual_jacobian_matrix(t, Y, Yp, cj, self.seg)
+
+    def _dense(self, fill, pattern, out):
+        """A dense Jacobian into ``out`` (n, n): ``fill(data)`` writes the CSC values of
+        ``pattern`` (the model's ``jacobian`` / ``residual_jacobian``), scattered through flat
+        row-major positions computed once per pattern (no sparse matrix is built)."""
+        key, flat, data = self._dense_plan
+        if key is not pattern:
+            flat = _dense_positions(pattern)
+            data = np.empty(len(flat))
+            self._dense_plan = (pattern, flat, data)
+        fill(data)
+        out.fill(0.0)
+        np.put(out, flat, data)
 
     # ------------------------------------------------------------------ constraint
     def _drift(self, y):
@@ -323,6 +338,14 @@ class ScipySolver(Solver):
     def interpolate(self, t):
         y = self.y.copy() if t == self.t else self._solver.dense_output()(t)
         return self._output(y)
+
+
+def _dense_positions(pattern) -> np.ndarray:
+    """Flat row-major positions in the dense ``(n, m)`` matrix of each stored entry of the CSC
+    ``pattern``, in CSC order, shape (nnz,)."""
+    n_rows, n_cols = pattern.shape
+    cols = np.repeat(np.arange(n_cols, dtype=np.int64), np.diff(pattern.indptr))
+    return pattern.indices.astype(np.int64) * n_cols + cols
 
 
 class _Guard:
@@ -521,8 +544,10 @@ class CVODESolver(_SundialsSolver):
         def sparse_jac(t, y, yp, JJ):
             guard(lambda out: self._jacobian(t, y, out), JJ)
 
+        pattern = model.jacobian_pattern if opt.linear_solver == "dense" else None
+
         def dense_jac(t, y, yp, JJ):
-            guard(lambda out: out.__setitem__(Ellipsis, self._jacobian_matrix(t, y).toarray()),
+            guard(lambda out: self._dense(lambda data: self._jacobian(t, y, data), pattern, out),
                   JJ)
 
         krylov = {}
@@ -690,9 +715,11 @@ class IDASolver(_SundialsSolver):
         def sparse_jac(t, y, yp, res, cj, JJ):
             guard(lambda out: self._residual_jacobian(t, y, yp, cj, out), JJ)
 
+        pattern = model.residual_pattern if opt.linear_solver == "dense" else None
+
         def dense_jac(t, y, yp, res, cj, JJ):
-            guard(lambda out: out.__setitem__(
-                Ellipsis, self._residual_jacobian_matrix(t, y, yp, cj).toarray()), JJ)
+            guard(lambda out: self._dense(
+                lambda data: self._residual_jacobian(t, y, yp, cj, data), pattern, out), JJ)
 
         return dict(cls=sksundae.ida.IDA, fn=resfn,
                     atol=model.dae_atol(opt.atol, stabilisation_rate(opt)),
