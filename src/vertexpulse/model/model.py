@@ -23,6 +23,7 @@ adds the multipliers to the ODE and supplies the DAE residual that IDA solves.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse.linalg as sla
@@ -488,9 +489,14 @@ class VertexModel:
             d = blk.start + np.arange(topo.n_cells)
             rows.append(d)
             cols.append(d)
-        rows, cols = np.concatenate(rows), np.concatenate(cols)
-        self._jac_rows, self._jac_cols = rows, cols
-        self.assembler = CSCAssembler(rows, cols, (lay.size, lay.size))
+        self._jac_rows, self._jac_cols = np.concatenate(rows), np.concatenate(cols)
+
+    @cached_property
+    def assembler(self) -> CSCAssembler:
+        """The CSC assembler of ``df/dy`` (:attr:`jacobian_pattern`), built at its first use:
+        4 of the model's 7 ms to build on 494 cells, and runs with GMRES and difference-quotient
+        products (the default solver, the sweeps) never assemble a Jacobian."""
+        return CSCAssembler(self._jac_rows, self._jac_cols, (self.layout.size,) * 2)
 
     @property
     def jacobian_pattern(self):
