@@ -1,7 +1,7 @@
 """Where a run's time goes: the model's callbacks, the SUNDIALS solver, and the driver's own
 per-step Python work (issue 13, item 3).
 
-    python benchmarks/bench_overhead.py [--kernels numpy numba] [--data DIR]
+    python benchmarks/bench_overhead.py [--kernels numpy numba] [--data DIR] [--repeats 3]
 
 Runs, under ``cProfile``, (a) the 494-cell protocol of ``bench_protocol.py`` (a) with the default
 solver (CVODE/GMRES, both activities) and (b) the killifish replay (IDA, 0 -> 11 h, T1s; skipped
@@ -19,8 +19,13 @@ when the tracks are absent), and splits the profiled time by where the code live
 numpy and built-in functions are charged to the nearest layer up their chain of callers
 (their self time split by the share of calls from each). The profiler adds a few hundred ns to
 every Python call, so ``driver`` and ``model`` are overstated against ``solver`` by about that
-much per call; the unprofiled wall time is printed next to the profiled one, and the per-step
-figure of the driver is its profiled self time over the steps taken.
+much per call; the unprofiled wall time (best of ``--repeats`` after a warm-up run) is printed
+next to the profiled one, and the per-step figure of the driver is its profiled self time over
+the steps taken.
+
+Last, the floor under the protocol: the default solver stepped one step at a time on a linear
+problem of the protocol's size with a one-line right-hand side (:func:`sundials_floor`), its
+cost per step without the RHS, and what the protocol's 63 steps cost at that rate.
 """
 
 from __future__ import annotations
@@ -80,10 +85,15 @@ def split(profile: cProfile.Profile) -> dict:
     return out
 
 
-def profiled(fn):
-    t0 = time.perf_counter()
+def profiled(fn, repeats=3):
+    """Best unprofiled wall of ``repeats`` calls after a first one (which compiles and fills the
+    caches), then one profiled call."""
     fn()
-    wall = time.perf_counter() - t0
+    wall = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        wall = min(wall, time.perf_counter() - t0)
     pr = cProfile.Profile()
     pr.enable()
     t0 = time.perf_counter()
@@ -125,10 +135,44 @@ def replay_run(data):
     return "killifish replay (IDA, T1s)", run
 
 
+def sundials_floor(n: int, repeats: int = 5) -> tuple[float, int, int, float]:
+    """CVODE Adams/GMRES (the default solver) stepped one step at a time, as the driver does,
+    on ``y' = -lambda y`` with ``n`` unknowns and a one-line numpy right-hand side: what the
+    solver, scikit-sundae's callback glue and the step loop cost with nearly no model.
+
+    Returns the best wall of ``repeats`` runs to t = 5 [s], the steps and RHS calls it took, and
+    the cost of one such RHS call [s] (to subtract)."""
+    import numpy as np
+    from sksundae.cvode import CVODE
+
+    lam = np.linspace(1.0, 3.0, n)
+
+    def rhs(t, y, yp):
+        np.multiply(y, -lam, out=yp)
+
+    solver = CVODE(rhs, method="Adams", linsolver="gmres", rtol=1e-6, atol=1e-8)
+    best, steps, res = float("inf"), 0, None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        solver.init_step(0.0, np.ones(n))
+        steps, t = 0, 0.0
+        while t < 5.0:
+            res = solver.step(5.0, method="onestep", tstop=5.0)
+            t, steps = res.t, steps + 1
+        best = min(best, time.perf_counter() - t0)
+    yp = np.empty(n)
+    t0 = time.perf_counter()
+    for _ in range(1000):
+        rhs(0.0, res.y, yp)
+    return best, steps, int(res.nfev), (time.perf_counter() - t0) / 1000
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--kernels", nargs="*", default=["numpy", "numba"])
     ap.add_argument("--data", default=str(DEFAULT_DATA))
+    ap.add_argument("--repeats", type=int, default=3,
+                    help="unprofiled runs after a warm-up one; the best is printed")
     args = ap.parse_args(argv)
     warnings.simplefilter("ignore", RuntimeWarning)
     for kernels in args.kernels:
@@ -140,8 +184,15 @@ def main(argv=None):
         else:
             print(f"   (no tracks in {args.data}: killifish replay skipped)")
         for name, fn in runs:
-            wall, prof_wall, parts, traj = profiled(fn)
+            wall, prof_wall, parts, traj = profiled(fn, args.repeats)
             report(name, wall, prof_wall, parts, traj.counters["steps"])
+    n = 2 * 988                                     # the 494-cell protocol's unknowns
+    wall, steps, nfev, per_rhs = sundials_floor(n)
+    per_step = (wall - nfev * per_rhs) / steps
+    print(f"-- floor: CVODE Adams/GMRES stepped one by one on y' = -lambda y, {n} unknowns: "
+          f"{steps} steps, {nfev} RHS in {1e3 * wall:.2f} ms, {1e6 * per_step:.0f} us a step "
+          f"without the RHS; the 494-cell protocol's 63 steps cost {63e3 * per_step:.1f} ms "
+          "before any model work")
 
 
 if __name__ == "__main__":
