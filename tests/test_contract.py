@@ -224,6 +224,27 @@ def test_dense_jacobian_scatter_equals_the_sparse_matrix(plane, sphere):
         assert np.count_nonzero(dense) == pattern.nnz
 
 
+def test_sundials_blas_runs_one_thread(sphere):
+    """Once a direct linear solver is built, the OpenBLAS bundled in scikit-sundae (SUNDIALS'
+    LAPACK dense and SuperLU_MT) runs one thread, and numpy's own BLAS is left as it was; IDA
+    dense (LAPACK) and sparse (SuperLU_MT) give the same trajectory to the tolerance."""
+    threadpoolctl = pytest.importorskip("threadpoolctl")
+
+    def blas_threads():
+        return {i["filepath"]: i["num_threads"] for i in threadpoolctl.threadpool_info()
+                if i["user_api"] == "blas"}
+
+    before = blas_threads()
+    runs = {ls: integrate(sphere, SolverOptions(method="ida", linear_solver=ls, rtol=1e-9,
+                                                atol=1e-9), [0.5, 1.0])
+            for ls in ("dense", "sparse")}
+    after = blas_threads()
+    bundled = [f for f in after if "scikit_sundae" in f]
+    assert bundled and all(after[f] == 1 for f in bundled)
+    assert all(after[f] == n for f, n in before.items() if "scikit_sundae" not in f)
+    np.testing.assert_allclose(runs["dense"].states, runs["sparse"].states, rtol=0, atol=1e-7)
+
+
 # -- max_steps ------------------------------------------------------------------------------------
 @pytest.mark.parametrize("opt", [
     SolverOptions(method="cvode-bdf", linear_solver="sparse", rtol=1e-8, atol=1e-8, max_steps=7),

@@ -64,14 +64,16 @@ def compared(perimeter_tracks, tmp_path_factory):
 
 # ---------------------------------------------------------------------- twin experiments
 def test_twin_fit_recovers_the_globals(twin):
-    """Globals recovered from +-35 % off (20 replays). Measured on this realisation: errors
-    K_P -1.4 %, nu_A +2.7 %, m_A -4.0 %; Jacobian standard errors 1.8 %, 3.7 %, 3.8 %;
-    E1 + E2 7.0e-5 -> 4.1e-5 (the noise floor). Without noise the same fit is exact (errors
-    < 2e-6). Tolerance 8 %: about twice the largest standard error; over 8 other noise
-    realisations (0..4 h tracks, same noise) the errors had rms 2.9 %, 3.9 %, 2.8 % and at most
-    6.0 %, 5.7 %, 6.6 %. The truth lies in this realisation's 95 % Jacobian intervals, but those
-    intervals are somewhat narrow: over the 8 realisations 20 of 24 held the truth, and
-    |error| / standard error had rms 1.4 instead of 1."""
+    """Globals recovered from +-35 % off (26 replays; 20 with SUNDIALS' own dense LU, before "dense"
+    became LAPACK's: the round-off takes the optimiser another way to the same optimum, K_P,
+    nu_A, m_A within 0.06 %). Measured on this realisation: errors K_P -1.4 %, nu_A +2.7 %, m_A
+    -4.0 %; Jacobian standard errors 1.8 %, 3.7 %, 3.8 %; E1 + E2 7.0e-5 -> 4.1e-5 (the noise
+    floor). Without noise the same fit is exact (errors < 2e-6). Tolerance 8 %: about twice the
+    largest standard error; over 8 other noise realisations (0..4 h tracks, same noise) the
+    errors had rms 2.9 %, 3.9 %, 2.8 % and at most 6.0 %, 5.7 %, 6.6 %. The truth lies in this
+    realisation's 95 % Jacobian intervals, but those intervals are somewhat narrow: over the 8
+    realisations 20 of 24 held the truth, and |error| / standard error had rms 1.4 instead of
+    1."""
     prob, res, _ = twin
     truth = _truth(TWIN_NAMES)
     assert res.names == list(TWIN_NAMES)

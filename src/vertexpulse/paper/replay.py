@@ -127,13 +127,14 @@ AUTHORS_CODE_PARAMETERS = replace(PAPER_PARAMETERS, m_A=0.051)
 #: The paper's first-stage global fit (data README).
 PAPER_FIRST_STAGE = ReplayParameters(K_A_l0sq=5.75, K_P=5.16, nu_A=0.72, nu_P=1.14, m_A=0.05,
                                      m_P=0.01)
-#: Solver of a replay: IDA on the DAE with the exact iteration matrix, dense (a few hundred
-#: unknowns). SuperLU_MT (``linear_solver = "sparse"``) is faster in a process alone (killifish
-#: replay 2.3 s against 3.4 s, compiled kernels) but collapses when the cores are shared: with
-#: two replays at once on two cores it took 6.6 s each against dense's 3.2 s, and fits and
-#: sweeps run one replay per core (measured side by side, issue 13). Baumgarte
-#: stabilisation gamma = 100 /h, rtol = atol = 1e-6 (positions in µm: 6e-4 µm on |r| = 594 µm;
-#: drift off the sphere ~1e-9 R on the killifish replay, 1e-8 R at rtol 1e-5).
+#: Solver of a replay: IDA on the DAE with the exact iteration matrix, dense (LAPACK, a few
+#: hundred unknowns), Baumgarte stabilisation gamma = 100 /h, rtol = atol = 1e-6 (positions in
+#: µm: 6e-4 µm on |r| = 594 µm; drift off the sphere ~1e-9 R on the killifish replay, 1e-8 R at
+#: rtol 1e-5). The killifish replay to 11 h with the compiled kernels (issue 13, 2026-12-23):
+#: 2.6-2.8 s alone and 3.1 s each with two at once on two cores, against 3.4-3.7 s with
+#: SUNDIALS' own dense LU; SuperLU_MT (``linear_solver = "sparse"``) is about as fast (2.4 s,
+#: 2.5-2.9 s) once its BLAS runs one thread (:func:`vertexpulse.solve.solvers
+#: .sundials_blas_single_threaded`; with two threads, two replays at once took 6.6 s each).
 REPLAY_OPTIONS = SolverOptions(method="ida", linear_solver="dense", rtol=1e-6, atol=1e-6,
                                constraint="stabilise", stabilisation=100.0)
 #: The methods a replay offers: IDA on the DAE, CVODE and Euler on the constrained ODE.

@@ -45,6 +45,7 @@ largest drift off the manifold seen at its accepted steps before any projection 
 
 from __future__ import annotations
 
+import functools
 import math
 import warnings
 
@@ -60,7 +61,7 @@ from vertexpulse.errors import ParameterError, SolverError
 from vertexpulse.solve.options import SolverOptions
 
 __all__ = ["Solver", "EulerSolver", "CVODESolver", "IDASolver", "ScipySolver",
-           "make_solver", "stabilisation_rate"]
+           "make_solver", "stabilisation_rate", "sundials_blas_single_threaded"]
 
 
 def stabilisation_rate(options: SolverOptions) -> float:
@@ -340,6 +341,36 @@ class ScipySolver(Solver):
         return self._output(y)
 
 
+#: scikit-sundae's name of each linear solver: "dense" is SUNDIALS' LAPACK dense solver
+#: (``dgetrf`` of the OpenBLAS bundled in scikit-sundae), not its own unblocked LU ("dense"
+#: there): the killifish replay (249 unknowns, 806 factorisations) in 2.6 s against 3.4 s.
+_SUNDIALS_LINSOLVER = {"dense": "lapackdense"}
+#: the linear solvers that run on that OpenBLAS (SuperLU_MT calls its BLAS too)
+_SUNDIALS_LINSOLVER_BLAS = ("dense", "sparse")
+
+
+@functools.cache
+def sundials_blas_single_threaded() -> int:
+    """Limit the OpenBLAS bundled in scikit-sundae to one thread, once per process; returns the
+    number of libraries limited.
+
+    That copy of OpenBLAS serves only SUNDIALS' LAPACK dense solver and SuperLU_MT (numpy and
+    SciPy carry their own, left alone). At a few hundred unknowns its threads cost more than
+    they bring, and when every core runs a replay (fits, sweeps, the test run) they wait for
+    each other: two killifish replays at once on two cores took 9.9-10.6 s each with LAPACK
+    dense and 6.6 s with SuperLU_MT, against 3.1 s and 2.5-2.9 s with one thread (2026-12-23,
+    issue 13). Uses threadpoolctl, which finds the library loaded in the process.
+    """
+    from threadpoolctl import ThreadpoolController
+
+    limited = 0
+    for lib in ThreadpoolController().lib_controllers:
+        if lib.user_api == "blas" and "scikit_sundae" in str(lib.filepath):
+            lib.set_num_threads(1)
+            limited += 1
+    return limited
+
+
 def _dense_positions(pattern) -> np.ndarray:
     """Flat row-major positions in the dense ``(n, m)`` matrix of each stored entry of the CSC
     ``pattern``, in CSC order, shape (nnz,)."""
@@ -400,9 +431,12 @@ class _SundialsSolver(Solver):
         opt = self.options
         guard = _Guard(self)
         pb = self._problem(model, guard)
+        if opt.linear_solver in _SUNDIALS_LINSOLVER_BLAS:
+            sundials_blas_single_threaded()
         kw = dict(rtol=opt.rtol, atol=pb["atol"],
                   max_num_steps=max(1, int(opt.max_steps) - self.counters["steps"]),
-                  linsolver=opt.linear_solver, **pb.get("extra", {}))
+                  linsolver=_SUNDIALS_LINSOLVER.get(opt.linear_solver, opt.linear_solver),
+                  **pb.get("extra", {}))
         events = self.events
         if events is not None:
             state = self._event_state
