@@ -128,6 +128,22 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(skip)
 
 
+@pytest.fixture(scope="module")
+def compiled_kernels():
+    """Run a module's models on the compiled kernels (``VERTEXPULSE_KERNELS=numba``, restored
+    after the module). For the fit modules, whose replays on small spherical caps spend half
+    their time in the numpy sphere path's per-call overhead: the twin fit 30 s -> 17 s. The
+    kernels equal the numpy path to round-off (``test_kernels.py``), which moves a fit's path by
+    a few evaluations, not its optimum."""
+    old = os.environ.get("VERTEXPULSE_KERNELS")
+    os.environ["VERTEXPULSE_KERNELS"] = "numba"
+    yield
+    if old is None:
+        del os.environ["VERTEXPULSE_KERNELS"]
+    else:
+        os.environ["VERTEXPULSE_KERNELS"] = old
+
+
 @pytest.fixture(scope="session")
 def killifish_data(pytestconfig) -> Path:
     """The killifish data folder (module docstring); skips the test when the data are absent."""

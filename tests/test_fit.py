@@ -17,6 +17,9 @@ from vertexpulse.paper import FitProblem, compare_activities, fit, fit_cells, fi
 from vertexpulse.paper import PAPER_FIRST_STAGE, PAPER_PARAMETERS, synthetic_tracks
 from vertexpulse.paper import PULSE_DTYPE, write_tracks
 
+# the fits' replays on the compiled kernels (tests/conftest.py: compiled_kernels)
+pytestmark = pytest.mark.usefixtures("compiled_kernels")
+
 T_FINAL = 3.0
 TWIN_NAMES = ("K_P", "nu_A", "m_A")
 #: relative noise (area, perimeter) of the fast twin experiment
@@ -64,9 +67,9 @@ def compared(perimeter_tracks, tmp_path_factory):
 
 # ---------------------------------------------------------------------- twin experiments
 def test_twin_fit_recovers_the_globals(twin):
-    """Globals recovered from +-35 % off (26 replays; 20 with SUNDIALS' own dense LU, before "dense"
-    became LAPACK's: the round-off takes the optimiser another way to the same optimum, K_P,
-    nu_A, m_A within 0.06 %). Measured on this realisation: errors K_P -1.4 %, nu_A +2.7 %, m_A
+    """Globals recovered from +-35 % off (20-28 replays: the round-off of the LU and of the kernels,
+    compiled here, takes the optimiser other ways to the same optimum, K_P, nu_A, m_A within
+    0.06 %). Measured on this realisation: errors K_P -1.4 %, nu_A +2.7 %, m_A
     -4.0 %; Jacobian standard errors 1.8 %, 3.7 %, 3.8 %; E1 + E2 7.0e-5 -> 4.1e-5 (the noise
     floor). Without noise the same fit is exact (errors < 2e-6). Tolerance 8 %: about twice the
     largest standard error; over 8 other noise realisations (0..4 h tracks, same noise) the
@@ -385,14 +388,17 @@ def test_cli_fit_and_resume(tmp_path, capsys):
 
 def test_sensitivity_jacobian_matches_central_differences(one_pulse):
     """Forward sensitivities through the exact DAE Jacobian (globals and a pulse amplitude)
-    agree with central differences of whole replays (measured: 1.5e-4 relative per column on
-    the 48-cell cap; tolerance 1e-2, the central differences' own error at step 1e-4 with the
-    replays' rtol 1e-6 being ~1e-3)."""
-    from vertexpulse.paper import sensitivity_jacobian
+    agree with central differences of whole replays, both at rtol = atol = 1e-7 (measured:
+    <= 5e-6 relative per column on the 48-cell cap; tolerance 1e-2). At the replays' default
+    rtol 1e-6 a replay's residuals carry ~1e-7 of solver noise, 2 % of the amplitude column's
+    central difference at step 1e-4: whether that column passed depended on the step sequence
+    (it failed with the compiled kernels, 2.1e-2, and passed with numpy, 6.5e-5)."""
+    from vertexpulse.paper import REPLAY_OPTIONS, sensitivity_jacobian
 
     tracks = one_pulse
     prob = FitProblem(tracks, PAPER_PARAMETERS, global_names=("K_P", "nu_A"),
-                      pulse_names=("amplitude",), t_final=2.0)
+                      pulse_names=("amplitude",), t_final=2.0,
+                      options=dataclasses.replace(REPLAY_OPTIONS, rtol=1e-7, atol=1e-7))
     x = prob.x0()
     r, J, info = sensitivity_jacobian(prob, x)
     assert info["status"] == "success"

@@ -12,6 +12,9 @@ import pytest
 
 from vertexpulse.paper import FitProblem, fit, synthetic_tracks
 
+# the fits' replays on the compiled kernels (tests/conftest.py: compiled_kernels)
+pytestmark = pytest.mark.usefixtures("compiled_kernels")
+
 RUN = Path(__file__).resolve().parents[1] / "studies" / "twin_noise" / "run.py"
 
 
