@@ -140,10 +140,6 @@ class Solver:
         self.counters["jac_evals"] += 1
         return self.model.residual_jacobian(t, Y, Yp, cj, self.seg, out)
 
-    def _residual_jacobian_matrix(self, t, Y, Yp, cj):
-        self.counters["jac_evals"] += 1
-        return self.model.residual_jacobian_matrix(t, Y, Yp, cj, self.seg)
-
     def _dense(self, fill, pattern, out):
         """A dense Jacobian into ``out`` (n, n): ``fill(data)`` writes the CSC values of
         ``pattern`` (the model's ``jacobian`` / ``residual_jacobian``), scattered through flat
