@@ -17,9 +17,11 @@ import numpy as np
 import xarray as xr
 
 from vertexpulse.analysis import exponential_fit
+from vertexpulse.mesh.topology import Topology
 from vertexpulse.model.model import VertexModel
 from vertexpulse.physics.activity import Protocol
 from vertexpulse.physics.energy import VertexEnergy
+from vertexpulse.physics.shape import anisotropy
 from vertexpulse.solve.driver import integrate
 from vertexpulse.solve.options import SolverOptions
 from vertexpulse.space.polygon import cell_areas, cell_perimeters
@@ -102,6 +104,12 @@ def degeneracy(tissue, energy: VertexEnergy) -> str:
     return ""
 
 
+@functools.lru_cache(maxsize=16)
+def _copies_topology(n: int, k: int) -> Topology:
+    """``n`` disjoint ``k``-gons, corners ``i k .. (i + 1) k - 1`` for cell ``i``."""
+    return Topology.from_cells(n * k, np.arange(n * k).reshape(n, k).tolist())
+
+
 def _series(model, traj, target, times):
     """R(t) and Q(t) of ``target`` on ``times``, relative to ``times[0]`` (NaN after a failure:
     a failed run records the outputs before it broke, plus possibly its last state)."""
@@ -112,10 +120,16 @@ def _series(model, traj, target, times):
                                                               rtol=0, atol=1e-9), True])[0])
     if n == 0:
         return R, Q
-    pos = traj.positions[:n]
-    a = np.array([cell_areas(model.tissue.corner_positions(r), model.topology)[target]
-                  for r in pos])
-    q = np.array([model.shape(r)[target] for r in pos])
+    # the target's corners at every output time, as the cells of a topology of n disjoint
+    # copies of it: one area and one ellipse fit per time, not one for every cell of the tissue
+    topo = model.topology
+    k0, k1 = int(topo.cell_offsets[target]), int(topo.cell_offsets[target + 1])
+    k = k1 - k0
+    corners = (traj.positions[:n][:, topo.corner_vertex[k0:k1]]
+               + model.tissue.corner_offsets[k0:k1]).reshape(n * k, -1)
+    frames = _copies_topology(n, k)
+    a = cell_areas(corners, frames)
+    q = anisotropy(model.tissue.space.planar_corners(corners, frames), frames)
     R[:n] = (a[0] - a) / a[0]
     Q[:n] = q[0] - q
     return R, Q
