@@ -25,7 +25,7 @@ the steps taken.
 
 Last, the floor under the protocol: the default solver stepped one step at a time on a linear
 problem of the protocol's size with a one-line right-hand side (:func:`sundials_floor`), its
-cost per step without the RHS, and what the protocol's 63 steps cost at that rate.
+cost per step without the RHS, and what the protocol's steps cost at that rate.
 """
 
 from __future__ import annotations
@@ -175,6 +175,7 @@ def main(argv=None):
                     help="unprofiled runs after a warm-up one; the best is printed")
     args = ap.parse_args(argv)
     warnings.simplefilter("ignore", RuntimeWarning)
+    protocol = None                                 # (unknowns, steps) of the 494 protocol
     for kernels in args.kernels:
         os.environ["VERTEXPULSE_KERNELS"] = kernels
         print(f"-- kernels = {kernels}")
@@ -186,13 +187,15 @@ def main(argv=None):
         for name, fn in runs:
             wall, prof_wall, parts, traj = profiled(fn, args.repeats)
             report(name, wall, prof_wall, parts, traj.counters["steps"])
-    n = 2 * 988                                     # the 494-cell protocol's unknowns
+            if protocol is None:                    # the first run: the protocol, perimeter
+                protocol = (traj.states.shape[1], traj.counters["steps"])
+    n, protocol_steps = protocol
     wall, steps, nfev, per_rhs = sundials_floor(n)
     per_step = (wall - nfev * per_rhs) / steps
     print(f"-- floor: CVODE Adams/GMRES stepped one by one on y' = -lambda y, {n} unknowns: "
           f"{steps} steps, {nfev} RHS in {1e3 * wall:.2f} ms, {1e6 * per_step:.0f} us a step "
-          f"without the RHS; the 494-cell protocol's 63 steps cost {63e3 * per_step:.1f} ms "
-          "before any model work")
+          f"without the RHS; the 494-cell protocol's {protocol_steps} steps cost "
+          f"{1e3 * protocol_steps * per_step:.1f} ms before any model work")
 
 
 if __name__ == "__main__":

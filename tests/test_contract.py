@@ -234,6 +234,13 @@ def test_sundials_blas_runs_one_thread(sphere):
         return {i["filepath"]: i["num_threads"] for i in threadpoolctl.threadpool_info()
                 if i["user_api"] == "blas"}
 
+    # start from two threads and a fresh limiter, whatever earlier tests of this process did
+    from vertexpulse.solve.solvers import sundials_blas_single_threaded
+
+    for lib in threadpoolctl.ThreadpoolController().lib_controllers:
+        if lib.user_api == "blas" and "scikit_sundae" in str(lib.filepath):
+            lib.set_num_threads(2)
+    sundials_blas_single_threaded.cache_clear()
     before = blas_threads()
     runs = {ls: integrate(sphere, SolverOptions(method="ida", linear_solver=ls, rtol=1e-9,
                                                 atol=1e-9), [0.5, 1.0])

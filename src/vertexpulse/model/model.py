@@ -31,7 +31,7 @@ import scipy.sparse.linalg as sla
 from vertexpulse.model.constraint import SphereConstraint, constraint_for
 from vertexpulse.model.contract import Switches
 from vertexpulse.model.layout import StateLayout
-from vertexpulse.physics.activity import PrescribedMotion, Protocol
+from vertexpulse.physics.activity import PrescribedMotion, Protocol, pulse_shape
 from vertexpulse.physics.energy import VertexEnergy
 from vertexpulse.physics.shape import anisotropy
 from vertexpulse.physics.sparse import CSCAssembler
@@ -56,16 +56,6 @@ class JTimesCoefficients:
     #: the energy state, when the product is the compiled kernel's (``energy.kernels ==
     #: "numba"``; then the per-corner fields above are None)
     state: object = None
-
-
-def _pulse_pieces(cells, t0, duration, fraction, amplitude):
-    """The pulses' arrays as :meth:`VertexModel._pulse_rates` reads them: cells, start,
-    duration, the two half-cycle durations ``d1 = phi dT`` and ``d2 = dT - d1`` (both positive: a
-    :class:`~vertexpulse.physics.Pulse` has ``0 < phi < 1``, ``dT > 0``), ``d1 / d2`` and the
-    amplitude (paper Eqs. 6-7)."""
-    d1 = fraction * duration
-    d2 = duration - d1
-    return cells, t0, duration, d1, d2, d1 / np.where(d2 > 0, d2, 1.0), amplitude
 
 
 class VertexModel:
@@ -125,13 +115,10 @@ class VertexModel:
             self._pulses[q] = (np.array([p.cell for p in ps], dtype=np.int64),
                                *(np.array([getattr(p, a) for p in ps], dtype=float)
                                  for a in ("t0", "duration", "fraction", "amplitude")))
-        self._pulse_pieces = {q: _pulse_pieces(*self._pulses[q]) for q in "AP"}
         self.cell_ids: np.ndarray | None = cell_ids
         self.vertex_ids: np.ndarray | None = vertex_ids
         self._build_jacobian_pattern()
         self._t1_plan = self._build_t1_plan()
-        self._t1_has_off = bool(self._t1_plan[3].any())
-        self._kernel_cache: dict = {}
         # index arrays of the compiled Jacobian-vector product (built once; never written later)
         self._jv_index = (np.ascontiguousarray(topo.corner_vertex, dtype=np.intp),
                           np.ascontiguousarray(topo.cell_offsets, dtype=np.intp),
@@ -141,16 +128,6 @@ class VertexModel:
             self.dae_layout = self.constraint.dae_layout(self.layout)
             self.residual_assembler, self._lam_src = self.constraint.residual_assembler(
                 self.dae_layout, self.layout.size, self._jac_rows, self._jac_cols)
-
-    def __getstate__(self):
-        state = self.__dict__.copy()
-        state["_kernel_cache"] = {}                     # compiled functions: looked up again
-        return state
-
-    def __setstate__(self, state):
-        self.__dict__.update({"_kernel_cache": {}, **state})
-        if "_t1_has_off" not in state:                  # (pickled before it existed)
-            self._t1_has_off = bool(self._t1_plan[3].any())
 
     def with_tissue(self, tissue: Tissue) -> "VertexModel":
         """The same model on another topology of the same cells and vertices (after a T1):
@@ -181,9 +158,9 @@ class VertexModel:
         return self._t1_plan[0]
 
     def _build_t1_plan(self):
-        """Watched edges (E_w, 2), their end vertices' arrays and the offset of the second end's
-        corner from the first's (E_w, dim): ``l = |r_b - r_a + offset|`` (image shifts in a
-        periodic box; chords on the sphere)."""
+        """Watched edges (E_w, 2), their end vertices' arrays, the offset of the second end's
+        corner from the first's (E_w, dim) and whether any offset is non-zero:
+        ``l = |r_b - r_a + offset|`` (image shifts in a periodic box; chords on the sphere)."""
         topo = self.topology
         ed = topo.edges
         free = np.zeros(topo.n_vertices, dtype=bool)
@@ -198,36 +175,26 @@ class VertexModel:
         c1 = topo.corner_next[c0]
         off = self.tissue.corner_offsets
         a, b = topo.corner_vertex[c0], topo.corner_vertex[c1]
+        d_off = np.ascontiguousarray(off[c1] - off[c0], dtype=np.float64)
         return (ed.vertices[idx].astype(np.int64), np.ascontiguousarray(a, dtype=np.intp),
-                np.ascontiguousarray(b, dtype=np.intp),
-                np.ascontiguousarray(off[c1] - off[c0], dtype=np.float64))
+                np.ascontiguousarray(b, dtype=np.intp), d_off, bool(d_off.any()))
 
     def t1_edge_lengths(self, t: float, y: np.ndarray, out: np.ndarray | None = None
                         ) -> np.ndarray:
         """Lengths of the :attr:`t1_edges` at ``(t, y)``, shape (E_w,) (straight lines: chords
         on the sphere, through the image shift in a periodic box)."""
-        _, a, b, off = self._t1_plan
+        _, a, b, off, has_off = self._t1_plan
         r = self.positions(t, y)
         if out is None:
             out = np.empty(len(a))
-        kernel = self._compiled("edge_lengths")
+        kernel = self.energy.compiled_kernel("edge_lengths")
         if kernel is not None and out.dtype == np.float64 and out.flags.c_contiguous:
-            return kernel(np.ascontiguousarray(r, dtype=np.float64), a, b, off, self._t1_has_off,
-                          out)
+            return kernel(np.ascontiguousarray(r, dtype=np.float64), a, b, off, has_off, out)
         d = np.take(r, b, axis=0)
         d -= np.take(r, a, axis=0)
-        if self._t1_has_off:
+        if has_off:
             d += off
         return np.sqrt(np.einsum("ij,ij->i", d, d), out=out)
-
-    def _compiled(self, name: str):
-        """The energy's compiled kernel ``name`` (:meth:`VertexEnergy.compiled_kernel`: None
-        on the numpy path), looked up once per model."""
-        try:
-            return self._kernel_cache[name]
-        except KeyError:
-            kernel = self._kernel_cache[name] = self.energy.compiled_kernel(name)
-            return kernel
 
     def t1_refusal(self, a: int, b: int) -> str | None:
         """Why the watched edge between vertices ``a`` and ``b`` cannot be swapped, or None
@@ -393,24 +360,12 @@ class VertexModel:
         return A0, P0
 
     def _pulse_rates(self, t, q, x0):
-        """``f_q(t) = sum over pulses of C1 X0 s(t)`` per cell (paper Eqs. 6-7), shape (C,).
-
-        ``s`` is :func:`~vertexpulse.physics.pulse_shape`'s formula, evaluated for the pulses
-        on at ``t`` only (a right-hand side is called thousands of times a run, and most pulses
-        are off at any one time)."""
-        cells, t0, dur, d1, d2, ratio, amp = self._pulse_pieces[q]
-        n = self.topology.n_cells
+        """``f_q(t) = sum over pulses of C1 X0 s(t)`` per cell (paper Eqs. 6-7), shape (C,)."""
+        cells, t0, dur, frac, amp = self._pulses[q]
         if not len(cells):
-            return np.zeros(n)
-        tau = t - t0
-        on = np.flatnonzero((tau >= 0) & (tau <= dur))
-        if not len(on):
-            return np.zeros(n)
-        tau = tau[on]
-        a, b = d1[on], d2[on]
-        s = np.where(tau < a, -np.sin(np.pi * tau / a), ratio[on] * np.sin(np.pi * (tau - a) / b))
-        c = cells[on]
-        return np.bincount(c, weights=amp[on] * x0[c] * s, minlength=n)
+            return np.zeros(self.topology.n_cells)
+        w = amp * x0[cells] * pulse_shape(t, t0, dur, frac)
+        return np.bincount(cells, weights=w, minlength=self.topology.n_cells)
 
     # ------------------------------------------------------------------ right-hand side
     def _flow(self, t: float, y: np.ndarray, seg: Switches, out: np.ndarray):
@@ -650,7 +605,7 @@ class VertexModel:
         vA0 = np.ascontiguousarray(v[lay.A0]) if lay.evolve_A0 else zeros
         vP0 = np.ascontiguousarray(v[lay.P0]) if lay.evolve_P0 else zeros
         hv, dA, dP = np.empty((V, 2)), np.empty(C), np.empty(C)
-        self._compiled("planar_hessian_vector")(
+        en.compiled_kernel("planar_hessian_vector")(
             vz, cv, offsets, *en.moduli_arrays(),
             st.area_residual, st.perimeter_residual, g.unit, g.length, g.grad_area,
             g.grad_perimeter, vA0, vP0, hv, dA, dP)

@@ -133,8 +133,8 @@ PAPER_FIRST_STAGE = ReplayParameters(K_A_l0sq=5.75, K_P=5.16, nu_A=0.72, nu_P=1.
 #: rtol 1e-5). The killifish replay to 11 h with the compiled kernels (issue 13, 2026-12-23):
 #: 2.6-2.8 s alone and 3.1 s each with two at once on two cores, against 3.4-3.7 s with
 #: SUNDIALS' own dense LU; SuperLU_MT (``linear_solver = "sparse"``) is about as fast (2.4 s,
-#: 2.5-2.9 s) once its BLAS runs one thread (:func:`vertexpulse.solve.solvers
-#: .sundials_blas_single_threaded`; with two threads, two replays at once took 6.6 s each).
+#: 2.5-2.9 s) once its BLAS runs one thread (``solve.solvers.sundials_blas_single_threaded``;
+#: with two threads, two replays at once took 6.6 s each).
 REPLAY_OPTIONS = SolverOptions(method="ida", linear_solver="dense", rtol=1e-6, atol=1e-6,
                                constraint="stabilise", stabilisation=100.0)
 #: The methods a replay offers: IDA on the DAE, CVODE and Euler on the constrained ODE.

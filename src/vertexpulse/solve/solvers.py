@@ -89,8 +89,6 @@ class Solver:
         #: event functions of the segment (see the module docstring) and the event a step ended at
         self.events = None
         self.event: int | None = None
-        #: (pattern, flat positions, CSC values) of the dense Jacobian (:meth:`_dense`)
-        self._dense_plan = (None, None, None)
         #: the last right-hand side evaluation ``(t, y, energy state)``, kept when asked
         #: (exact Jacobian-vector products reuse it)
         self._keep_last = False
@@ -139,19 +137,6 @@ class Solver:
     def _residual_jacobian(self, t, Y, Yp, cj, out):
         self.counters["jac_evals"] += 1
         return self.model.residual_jacobian(t, Y, Yp, cj, self.seg, out)
-
-    def _dense(self, fill, pattern, out):
-        """A dense Jacobian into ``out`` (n, n): ``fill(data)`` writes the CSC values of
-        ``pattern`` (the model's ``jacobian`` / ``residual_jacobian``), scattered through flat
-        row-major positions computed once per pattern (no sparse matrix is built)."""
-        key, flat, data = self._dense_plan
-        if key is not pattern:
-            flat = _dense_positions(pattern)
-            data = np.empty(len(flat))
-            self._dense_plan = (pattern, flat, data)
-        fill(data)
-        out.fill(0.0)
-        np.put(out, flat, data)
 
     # ------------------------------------------------------------------ constraint
     def _drift(self, y):
@@ -375,6 +360,14 @@ def _dense_positions(pattern) -> np.ndarray:
     return pattern.indices.astype(np.int64) * n_cols + cols
 
 
+def _scatter_dense(out: np.ndarray, flat: np.ndarray, data: np.ndarray) -> None:
+    """The dense Jacobian into ``out`` (n, n) from its CSC values ``data`` at the flat positions
+    ``flat`` (:func:`_dense_positions`, computed once per solver build): no sparse matrix per
+    update."""
+    out.fill(0.0)
+    np.put(out, flat, data)
+
+
 class _Guard:
     """Runs a callback; an exception is stored (never raised into SUNDIALS) and the output is
     filled with finite zeros (scikit-sundae note: exceptions under the sparse solver can kill the
@@ -574,11 +567,13 @@ class CVODESolver(_SundialsSolver):
         def sparse_jac(t, y, yp, JJ):
             guard(lambda out: self._jacobian(t, y, out), JJ)
 
-        pattern = model.jacobian_pattern if opt.linear_solver == "dense" else None
+        flat = data = None
+        if opt.linear_solver == "dense":
+            flat = _dense_positions(model.jacobian_pattern)
+            data = np.empty(len(flat))
 
         def dense_jac(t, y, yp, JJ):
-            guard(lambda out: self._dense(lambda data: self._jacobian(t, y, data), pattern, out),
-                  JJ)
+            guard(lambda out: _scatter_dense(out, flat, self._jacobian(t, y, data)), JJ)
 
         krylov = {}
         if opt.linear_solver == "gmres":
@@ -745,11 +740,14 @@ class IDASolver(_SundialsSolver):
         def sparse_jac(t, y, yp, res, cj, JJ):
             guard(lambda out: self._residual_jacobian(t, y, yp, cj, out), JJ)
 
-        pattern = model.residual_pattern if opt.linear_solver == "dense" else None
+        flat = data = None
+        if opt.linear_solver == "dense":
+            flat = _dense_positions(model.residual_pattern)
+            data = np.empty(len(flat))
 
         def dense_jac(t, y, yp, res, cj, JJ):
-            guard(lambda out: self._dense(
-                lambda data: self._residual_jacobian(t, y, yp, cj, data), pattern, out), JJ)
+            guard(lambda out: _scatter_dense(out, flat,
+                                             self._residual_jacobian(t, y, yp, cj, data)), JJ)
 
         return dict(cls=sksundae.ida.IDA, fn=resfn,
                     atol=model.dae_atol(opt.atol, stabilisation_rate(opt)),
