@@ -1,4 +1,5 @@
-"""Tests of vertexpulse.analysis: R and Q against hand computation, the exponential fit."""
+"""Tests of vertexpulse.analysis: R and Q against hand computation, the exponential fit, and the
+batched fit against the single one (curve_fit)."""
 
 from __future__ import annotations
 
@@ -6,8 +7,9 @@ import math
 
 import numpy as np
 import pytest
+from scipy.optimize import least_squares
 
-from vertexpulse.analysis import exponential_fit, relax_index, response
+from vertexpulse.analysis import exponential_fit, exponential_fits, relax_index, response
 
 TARGET = 20
 
@@ -168,3 +170,89 @@ def test_exponential_fit_of_the_run(run):
     assert 0.05 < fit["tau"] < 1.0
     assert fit["offset"] + fit["amplitude"] == pytest.approx(r[-1], abs=0.02)
     assert fit["r2"] > 0.98
+
+
+# -- many fits at once ----------------------------------------------------------------------------
+FIT_KEYS = ("amplitude", "tau", "offset", "rmse", "r2", "tau_stderr")
+
+
+def _series(run):
+    """R and Q of every cell of the run from t_relax (the target's response and its neighbours'
+    small ones), noisy exponentials, and the cases that must be rejected: (times, rows)."""
+    resp = response(run).sel(time=slice(5.0, None))
+    t = resp["time"].values
+    s = t - t[0]
+    rng = np.random.default_rng(11)
+    rows = [resp["R"].values.T, resp["Q"].values.T]
+    noisy = zip(rng.uniform(-0.5, 0.5, 40), np.exp(rng.uniform(-3, 1.5, 40)),
+                rng.uniform(-0.05, 0.05, 40))
+    rows.append(np.array([a * (1 - np.exp(-s / tau)) + off
+                          + 0.01 * abs(a) * rng.standard_normal(s.size) for a, tau, off in noisy]))
+    rows.append(np.array([np.where(s > 0, 1.0, 0.0), 0.01 * s, 0.3 + 0.02 * s,   # step, linear
+                          np.zeros_like(s), np.full_like(s, 0.2),                # constant
+                          rng.standard_normal(s.size)]))                          # noise
+    return t, np.concatenate(rows)
+
+
+@pytest.mark.parametrize("fit_offset", [False, True])
+def test_exponential_fits_agree_with_curve_fit(run, fit_offset):
+    """The batched fit accepts and rejects exactly the series that curve_fit does, and agrees on
+    every estimate to curve_fit's own accuracy (tolerances 1e-14: tau to a few 1e-7)."""
+    t, rows = _series(run)
+    many = exponential_fits(t, rows, fit_offset=fit_offset)
+    one = [exponential_fit(t, r, fit_offset=fit_offset) for r in rows]
+    success = np.array([f["success"] for f in one])
+    assert 0.5 * len(rows) < success.sum() < len(rows) - 5       # both kinds are exercised
+    np.testing.assert_array_equal(many["success"], success)
+    for key, rtol in zip(FIT_KEYS, (1e-6, 1e-6, 1e-4, 1e-9, 1e-9, 1e-5)):
+        ref = np.array([f[key] for f in one])
+        np.testing.assert_allclose(many[key][success], ref[success], rtol=rtol, atol=1e-12,
+                                   err_msg=key)
+    # the rejected estimates are kept as exponential_fit keeps them (NaN for constant data)
+    ref_r2 = np.array([f["r2"] for f in one])
+    np.testing.assert_array_equal(np.isnan(many["r2"]), np.isnan(ref_r2))
+
+
+@pytest.mark.parametrize("fit_offset", [False, True])
+def test_exponential_fits_reach_the_optimum_of_an_independent_solver(run, fit_offset):
+    """MINPACK's Levenberg-Marquardt (scipy least_squares, method "lm", tolerances 1e-15)
+    started from each accepted batched fit moves tau by less than 1e-5 of its standard error."""
+    t, rows = _series(run)
+    s = t - t[0]
+    fits = exponential_fits(t, rows, fit_offset=fit_offset)
+    worst = 0.0
+    for i in np.flatnonzero(fits["success"]):
+        def resid(p, y=rows[i]):
+            return y - (p[2] if fit_offset else 0.0) - p[0] * -np.expm1(-s / p[1])
+        p0 = [fits["amplitude"][i], fits["tau"][i], fits["offset"][i]][:2 + fit_offset]
+        polished = least_squares(resid, p0, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15)
+        worst = max(worst, abs(polished.x[1] - fits["tau"][i]) / fits["tau_stderr"][i])
+    assert worst < 1e-5
+
+
+def test_exponential_fits_recover_exact_data_and_keep_shape():
+    t = np.linspace(5.0, 10.0, 51)
+    taus = np.array([[0.05, 0.3, 1.0], [2.0, 4.0, 0.7]])
+    amps = np.array([[0.4, -0.2, 0.1], [1.5, 0.05, -0.8]])
+    x = 0.02 + amps[..., None] * (1 - np.exp(-(t - 5.0) / taus[..., None]))
+    fits = exponential_fits(t, x)
+    assert fits["tau"].shape == (2, 3) and fits["success"].all()
+    np.testing.assert_allclose(fits["tau"], taus, rtol=1e-10)
+    np.testing.assert_allclose(fits["amplitude"], amps, rtol=1e-10)
+    np.testing.assert_allclose(fits["offset"], 0.02, rtol=1e-10)
+
+
+def test_exponential_fits_take_series_with_gaps_one_by_one():
+    t = np.linspace(0.0, 3.0, 31)
+    x = np.tile(0.2 * (1 - np.exp(-t / 0.5)), (3, 1))
+    x[1, [4, 17]] = np.nan
+    x[2] = np.nan
+    fits = exponential_fits(t, x)
+    assert fits["success"].tolist() == [True, True, False]
+    np.testing.assert_allclose(fits["tau"][:2], 0.5, rtol=1e-8)
+    assert fits["tau"][1] == exponential_fit(t, x[1])["tau"]
+
+
+def test_exponential_fits_shape_mismatch_raises():
+    with pytest.raises(ValueError, match="last axis"):
+        exponential_fits(np.arange(5.0), np.zeros((3, 4)))

@@ -47,3 +47,33 @@ def test_zero_line_tension_is_flagged_degenerate():
     tissue = regular_tissue(6, 8, seed=4)
     assert degeneracy(tissue, VertexEnergy(tissue, 1.0, 0.5, 0.0)) != ""
     assert degeneracy(tissue, VertexEnergy(tissue, 1.0, 0.5, 0.1)) == ""
+
+
+def test_summarise_fits_every_target_as_exponential_fit_does(run48):
+    """summarise's batched relaxation times: the same accepted fits as exponential_fit one
+    series at a time, tau to 1e-6; a run that stopped early is counted failed and not fitted."""
+    import xarray as xr
+
+    from vertexpulse.analysis import exponential_fit
+    from vertexpulse.paper.responses import summarise
+
+    resp = response(run48).sel(time=slice(5.0, None))
+    R, Q = resp.R.values.T.copy(), resp.Q.values.T.copy()      # (target = cell, time)
+    status = np.full(R.shape[0], "success", dtype=object)
+    R[7, 30:] = Q[7, 30:] = np.nan
+    status[7] = "failed"
+    ds = xr.Dataset({"R": (("target", "time"), R), "Q": (("target", "time"), Q),
+                     "status": ("target", status.astype(str))},
+                    coords={"time": resp.time.values, "target": np.arange(R.shape[0])})
+    out = summarise(ds)
+    t = resp.time.values
+    for name, x in (("R", R), ("Q", Q)):
+        one = [exponential_fit(t, row, fit_offset=False) if np.isfinite(row).all() else None
+               for row in x]
+        ok = np.array([f is not None and f["success"] for f in one])
+        assert 10 < ok.sum() < len(one)
+        np.testing.assert_array_equal(out[f"fit_{name}_ok"].values, ok)
+        np.testing.assert_allclose(out[f"tau_{name}"].values[ok],
+                                   [f["tau"] for f, k in zip(one, ok) if k], rtol=1e-6)
+        assert np.isnan(out[f"tau_{name}"].values[~ok]).all()
+    assert int(out.n_failed) == 1 and int(out.n_ok) == R.shape[0] - 1

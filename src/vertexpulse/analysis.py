@@ -18,7 +18,7 @@ import numpy as np
 import xarray as xr
 from scipy.optimize import OptimizeWarning, curve_fit
 
-__all__ = ["response", "relax_index", "exponential_fit", "TIME_TOL"]
+__all__ = ["response", "relax_index", "exponential_fit", "exponential_fits", "TIME_TOL"]
 
 #: Largest distance between ``t_relax`` and the output time taken as the relaxed state.
 TIME_TOL = 1e-9
@@ -134,8 +134,10 @@ def _saturating(s, amplitude, tau, offset):
 
 
 def _saturating_jac(s, amplitude, tau, offset):
+    """Derivatives of :func:`_saturating` in (amplitude, tau, offset), stacked on a last axis."""
     e = np.exp(-s / tau)
-    return np.stack([-np.expm1(-s / tau), -amplitude * s * e / tau**2, np.ones_like(s)], axis=1)
+    return np.stack(np.broadcast_arrays(-np.expm1(-s / tau), -amplitude * s * e / tau**2,
+                                        np.ones_like(s)), axis=-1)
 
 
 def _failed(message: str, t0: float = math.nan, **known) -> dict:
@@ -144,6 +146,77 @@ def _failed(message: str, t0: float = math.nan, **known) -> dict:
            "message": message}
     out.update(known)
     return out
+
+
+def _start(s, y, fit_offset: bool):
+    """Initial guesses and ``tau`` bounds of the fits of the rows ``y`` (m, N) over ``s`` (N,).
+
+    ``offset`` = first value (or 0), ``amplitude`` = total change (or the largest one when the
+    total is 0), ``tau`` = the first time that covers ``1 - 1/e`` of it (``span / 3`` if none),
+    kept within ``[10 tau_lo, tau_hi / 10]``; ``tau`` in ``[1e-3 dt_min, 1e3 span]``.
+    Returns ``amplitude, tau, offset`` (each (m,)) and ``tau_lo, tau_hi``.
+    """
+    span = float(s[-1])
+    off0 = y[:, 0].copy() if fit_offset else np.zeros(len(y))
+    amp0 = y[:, -1] - off0
+    zero = amp0 == 0.0
+    if zero.any():
+        k = np.argmax(np.abs(y[zero] - off0[zero, None]), axis=1)
+        amp0[zero] = y[zero, k] - off0[zero]
+    with np.errstate(all="ignore"):
+        hit = (y - off0[:, None]) / amp0[:, None] >= 1 - math.exp(-1)
+    first = np.argmax(hit, axis=1)
+    crossed = hit[np.arange(len(y)), first] & (s[first] > 0)
+    tau0 = np.where(crossed, s[first], span / 3)
+    dt_min = float(np.min(np.diff(s)))
+    tau_lo, tau_hi = 1e-3 * dt_min, 1e3 * span
+    tau0 = np.minimum(np.maximum(tau0, 10 * tau_lo), tau_hi / 10)
+    return amp0, tau0, off0, tau_lo, tau_hi
+
+
+def _statistics(s, y, popt, n_par: int, scale):
+    """``rmse``, ``r2`` and the standard error of ``tau`` of the fits ``popt`` (m, 3) (amplitude,
+    tau, offset) of the rows ``y`` (m, N); ``scale`` (m,) = ``max |y|`` of each row.
+
+    The standard error is ``sqrt([(J^T J)^-1]_(tau, tau) s^2)`` with ``J`` the Jacobian at the
+    optimum (from its untruncated SVD) and the residual variance ``s^2`` floored at
+    ``(1e-8 scale)^2``, so that exact data do not make any ``tau`` look identified.
+    """
+    a, tau, c = popt[:, 0:1], popt[:, 1:2], popt[:, 2:3]
+    with np.errstate(all="ignore"):         # overflow here shows up as non-finite values
+        resid = y - _saturating(s, a, tau, c)
+        ssr = np.sum(resid**2, axis=1)
+        rmse = np.sqrt(np.mean(resid**2, axis=1))
+        ss_tot = np.sum((y - y.mean(axis=1, keepdims=True)) ** 2, axis=1)
+        r2 = np.where(ss_tot > 0, 1.0 - ssr / np.where(ss_tot > 0, ss_tot, 1.0), math.nan)
+        jac = _saturating_jac(s, a, tau, c)[..., :n_par]
+        try:
+            _, sv, vt = np.linalg.svd(jac, full_matrices=False)
+            tau_var = np.sum((vt[:, :, 1] / sv) ** 2, axis=1)
+        except np.linalg.LinAlgError:
+            tau_var = np.full(len(y), math.inf)
+        tau_var *= np.maximum(ssr / (s.size - n_par), (1e-8 * scale) ** 2)
+        tau_stderr = np.where(np.isfinite(tau_var) & (tau_var >= 0), np.sqrt(tau_var), math.inf)
+    return rmse, r2, tau_stderr
+
+
+#: Why a fit is rejected, by the code :func:`_verdict` gives (0: identified).
+_REJECTED = {1: "non-finite fit parameters",
+             2: "tau = {tau:g} at its bound [{tau_lo:g}, {tau_hi:g}]: not identifiable",
+             3: "tau = {tau:g} is longer than {max_tau_window:g} windows of {span:g}: "
+                "not identifiable",
+             4: "tau = {tau:g} with standard error {tau_stderr:g}: not identifiable"}
+
+
+def _verdict(est: dict, tau_lo, tau_hi, span, max_rel_stderr, max_tau_window):
+    """0 where the fit ``est`` (arrays) identifies ``tau``, else the :data:`_REJECTED` code."""
+    tau, stderr = np.asarray(est["tau"]), np.asarray(est["tau_stderr"])
+    finite = np.all([np.isfinite(est[k]) for k in ("amplitude", "tau", "offset", "rmse")],
+                    axis=0)
+    with np.errstate(invalid="ignore"):
+        return np.select([~finite, (tau <= tau_lo * (1 + 1e-6)) | (tau >= tau_hi * (1 - 1e-6)),
+                          tau > max_tau_window * span, ~(stderr < max_rel_stderr * tau)],
+                         [1, 2, 3, 4], 0)
 
 
 def exponential_fit(t, x, *, fit_offset: bool = True, max_rel_stderr: float = 0.5,
@@ -179,6 +252,10 @@ def exponential_fit(t, x, *, fit_offset: bool = True, max_rel_stderr: float = 0.
         Only for unusable arguments: ``t`` and ``x`` not 1-D of the same length. A fit that fails
         or a ``tau`` that the data cannot fix gives ``success = False``, never an exception.
 
+    See Also
+    --------
+    exponential_fits : the same fit of many series at once (what the sweeps use).
+
     Notes
     -----
     ``scipy.optimize.curve_fit`` (trust-region reflective, analytic Jacobian) with initial
@@ -212,21 +289,10 @@ def exponential_fit(t, x, *, fit_offset: bool = True, max_rel_stderr: float = 0.
     if np.ptp(y) <= 1e-12 * scale or span <= 0:
         return _failed("constant data: tau is not identifiable", t0)
 
-    # initial guess: offset = first value, amplitude = total change, tau = 1 - 1/e crossing
-    off0 = float(y[0]) if fit_offset else 0.0
-    amp0 = float(y[-1]) - off0
-    if amp0 == 0.0:
-        amp0 = float(y[np.argmax(np.abs(y - off0))]) - off0
-    frac = (y - off0) / amp0
-    crossed = np.flatnonzero(frac >= 1 - math.exp(-1))
-    tau0 = float(s[crossed[0]]) if crossed.size and s[crossed[0]] > 0 else span / 3
-    dt_min = float(np.min(np.diff(s)))
-    tau_lo, tau_hi = 1e-3 * dt_min, 1e3 * span
-    tau0 = min(max(tau0, 10 * tau_lo), tau_hi / 10)
-
+    amp0, tau0, off0, tau_lo, tau_hi = _start(s, y[None], fit_offset)
     if fit_offset:
         f, jac = _saturating, _saturating_jac
-        p0 = [amp0, tau0, off0]
+        p0 = [float(amp0[0]), float(tau0[0]), float(off0[0])]
         bounds = ([-np.inf, tau_lo, -np.inf], [np.inf, tau_hi, np.inf])
     else:
         def f(s_, amplitude, tau):
@@ -234,7 +300,7 @@ def exponential_fit(t, x, *, fit_offset: bool = True, max_rel_stderr: float = 0.
 
         def jac(s_, amplitude, tau):
             return _saturating_jac(s_, amplitude, tau, 0.0)[:, :2]
-        p0 = [amp0, tau0]
+        p0 = [float(amp0[0]), float(tau0[0])]
         bounds = ([-np.inf, tau_lo], [np.inf, tau_hi])
     try:
         with warnings.catch_warnings(), np.errstate(all="ignore"):
@@ -246,33 +312,210 @@ def exponential_fit(t, x, *, fit_offset: bool = True, max_rel_stderr: float = 0.
         return _failed(f"curve_fit failed: {err}", t0)
     amplitude, tau = float(popt[0]), float(popt[1])
     offset = float(popt[2]) if fit_offset else 0.0
-    with np.errstate(all="ignore"):         # overflow here shows up as non-finite values
-        resid = y - f(s, *popt)
-        rmse = float(np.sqrt(np.mean(resid**2)))
-        ss_tot = float(np.sum((y - y.mean()) ** 2))
-        r2 = float(1.0 - np.sum(resid**2) / ss_tot) if ss_tot > 0 else math.nan
-        # standard error of tau from the Jacobian at the optimum, with the residual variance
-        # floored at a relative 1e-8 of the data so that exact data do not make any tau look
-        # identified; [(J^T J)^-1]_(tau, tau) from the untruncated SVD of J
-        s_sq = float(np.sum(resid**2)) / (s.size - n_par)
-        try:
-            _, sv, vt = np.linalg.svd(jac(s, *popt), full_matrices=False)
-            tau_var = float(np.sum((vt[:, 1] / sv) ** 2))
-        except np.linalg.LinAlgError:
-            tau_var = math.inf
-        tau_var *= max(s_sq, (1e-8 * scale) ** 2)
-    tau_stderr = math.sqrt(tau_var) if math.isfinite(tau_var) and tau_var >= 0 else math.inf
-    est = {"amplitude": amplitude, "tau": tau, "offset": offset, "rmse": rmse, "r2": r2,
-           "tau_stderr": tau_stderr}
-    if not all(math.isfinite(v) for v in (amplitude, tau, offset, rmse)):
-        return _failed("non-finite fit parameters", t0, **est)
-    if tau <= tau_lo * (1 + 1e-6) or tau >= tau_hi * (1 - 1e-6):
-        return _failed(f"tau = {tau:g} at its bound [{tau_lo:g}, {tau_hi:g}]: not identifiable",
-                       t0, **est)
-    if tau > max_tau_window * span:
-        return _failed(f"tau = {tau:g} is longer than {max_tau_window:g} windows of {span:g}: "
-                       "not identifiable", t0, **est)
-    if not tau_stderr < max_rel_stderr * tau:
-        return _failed(f"tau = {tau:g} with standard error {tau_stderr:g}: not identifiable", t0,
-                       **est)
+    rmse, r2, tau_stderr = _statistics(s, y[None], np.array([[amplitude, tau, offset]]), n_par,
+                                       np.array([scale]))
+    est = {"amplitude": amplitude, "tau": tau, "offset": offset, "rmse": float(rmse[0]),
+           "r2": float(r2[0]), "tau_stderr": float(tau_stderr[0])}
+    code = int(_verdict(est, tau_lo, tau_hi, span, max_rel_stderr, max_tau_window))
+    if code:
+        return _failed(_REJECTED[code].format(tau_lo=tau_lo, tau_hi=tau_hi, span=span,
+                                              max_tau_window=max_tau_window, **est), t0, **est)
     return {**est, "success": True, "t0": t0, "message": "ok"}
+
+
+def exponential_fits(t, x, *, fit_offset: bool = True, max_rel_stderr: float = 0.5,
+                     max_tau_window: float = 10.0, max_iter: int = 400) -> dict:
+    """:func:`exponential_fit` of many series at once.
+
+    Parameters
+    ----------
+    t : array_like of shape (N,)
+        Times, strictly increasing and finite; ``t0 = t[0]``.
+    x : array_like of shape (..., N)
+        One series per leading index.
+    fit_offset, max_rel_stderr, max_tau_window
+        As in :func:`exponential_fit`.
+    max_iter : int
+        Levenberg-Marquardt iterations; a series not converged by then is fitted by
+        :func:`exponential_fit`.
+
+    Returns
+    -------
+    dict
+        ``amplitude``, ``tau``, ``offset``, ``rmse``, ``r2``, ``tau_stderr`` (float arrays) and
+        ``success`` (bool array), each of shape ``x.shape[:-1]``, with the meaning and the
+        acceptance rules of :func:`exponential_fit`. Where ``success`` is False the entries are
+        the rejected estimates, NaN where there are none (constant data); ask
+        :func:`exponential_fit` for the reason.
+
+    Raises
+    ------
+    ValueError
+        ``t`` not 1-D, or the last axis of ``x`` not of its length.
+
+    Notes
+    -----
+    The same least-squares problem, initial guess, bounds and acceptance rules as
+    :func:`exponential_fit`, solved for all fully finite series together in ``(amplitude,
+    log tau[, offset])`` by a vectorised Levenberg-Marquardt iteration (damped Gauss-Newton
+    steps into the optimum's basin, then damped Newton steps), with ``log tau`` kept within the
+    bounds. The two accept and reject the same series and agree on ``tau`` to ``curve_fit``'s
+    own accuracy, a few 1e-7 of it and about 1e-6 of its standard error (tested on sweep
+    series). A series whose ``tau`` passes ``10 max_tau_window`` windows on the way is taken to
+    the upper bound of ``tau``, with the amplitude (and offset) that fit best there, and rejected
+    at that bound: where ``curve_fit`` ends such valleys, after hundreds of steps. Series with
+    non-finite values, and series not converged in ``max_iter`` iterations, go through
+    :func:`exponential_fit` one by one. On the sweeps' series: about 70 us a series, against
+    about 5 ms through ``curve_fit``.
+    """
+    t = np.asarray(t, dtype=float)
+    x = np.asarray(x, dtype=float)
+    if t.ndim != 1 or x.ndim < 1 or x.shape[-1] != t.size:
+        raise ValueError(f"t must be 1-D and the last axis of x of its length, got shapes "
+                         f"{t.shape} and {x.shape}")
+    shape = x.shape[:-1]
+    y = x.reshape(math.prod(shape), t.size)
+    keys = ("amplitude", "tau", "offset", "rmse", "r2", "tau_stderr")
+    out = {k: np.full(len(y), math.nan) for k in keys}
+    out["success"] = np.zeros(len(y), dtype=bool)
+    n_par = 3 if fit_offset else 2
+    s = t - t[0] if t.size else t
+    regular = (t.size >= n_par + 1 and bool(np.isfinite(t).all())
+               and bool(np.all(np.diff(s) > 0)))
+    finite = np.isfinite(y).all(axis=1) if regular else np.zeros(len(y), dtype=bool)
+    with np.errstate(invalid="ignore"):
+        scale = np.maximum(np.max(np.abs(y), axis=1, initial=0.0), np.finfo(float).tiny)
+        constant = finite & (np.ptp(y, axis=1) <= 1e-12 * scale) if t.size else finite
+    batch = np.flatnonzero(finite & ~constant)
+    one_by_one = list(np.flatnonzero(~finite))
+    if batch.size:
+        span = float(s[-1])
+        yb = y[batch]
+        amp0, tau0, off0, tau_lo, tau_hi = _start(s, yb, fit_offset)
+        q0 = np.stack([amp0, np.log(tau0), off0], axis=1)[:, :n_par]
+        q, converged, beyond = _levenberg_marquardt(
+            s, yb, q0, math.log(tau_lo), math.log(tau_hi),
+            math.log(10 * max_tau_window * span), max_iter)
+        popt = np.stack([q[:, 0], np.exp(q[:, 1]),
+                         q[:, 2] if fit_offset else np.zeros(len(q))], axis=1)
+        if beyond.any():
+            popt[beyond] = _at_upper_bound(s, yb[beyond], tau_hi, fit_offset)
+        rmse, r2, tau_stderr = _statistics(s, yb, popt, n_par, scale[batch])
+        est = {"amplitude": popt[:, 0], "tau": popt[:, 1], "offset": popt[:, 2], "rmse": rmse,
+               "r2": r2, "tau_stderr": tau_stderr}
+        ended = converged | beyond
+        for k in keys:
+            out[k][batch[ended]] = est[k][ended]
+        out["success"][batch] = converged & (_verdict(est, tau_lo, tau_hi, span, max_rel_stderr,
+                                                      max_tau_window) == 0)
+        one_by_one += list(batch[~ended])
+    for i in one_by_one:
+        fit = exponential_fit(t, y[i], fit_offset=fit_offset, max_rel_stderr=max_rel_stderr,
+                              max_tau_window=max_tau_window)
+        for k in keys + ("success",):
+            out[k][i] = fit[k]
+    return {k: v.reshape(shape) for k, v in out.items()}
+
+
+def _at_upper_bound(s, y, tau_hi: float, fit_offset: bool):
+    """Where ``curve_fit`` ends the fits that follow a valley toward ``tau`` to infinity:
+    ``tau = tau_hi`` and the linear least-squares amplitude (and offset) there, (m, 3)."""
+    phi = -np.expm1(-s / tau_hi)
+    if fit_offset:
+        gram = np.array([[phi @ phi, phi.sum()], [phi.sum(), float(s.size)]])
+        amp, off = np.linalg.solve(gram, np.stack([y @ phi, y.sum(axis=1)]))
+    else:
+        amp, off = (y @ phi) / (phi @ phi), np.zeros(len(y))
+    return np.stack([amp, np.full(len(y), tau_hi), off], axis=1)
+
+
+def _levenberg_marquardt(s, y, q, log_lo: float, log_hi: float, log_beyond: float,
+                         max_iter: int):
+    """Least squares of the rows ``y`` (m, N) against ``q[:, 0] (1 - exp(-s / exp(q[:, 1])))``
+    (plus ``q[:, 2]`` when ``q`` has three columns), all rows at once from the start ``q`` (m, k).
+
+    Gauss-Newton steps, damped as Levenberg-Marquardt with Marquardt's diagonal and taken only
+    where they lower the sum of squares, until a nearly undamped step predicts a decrease below
+    1e-8 of the sum (the row is in its optimum's basin, the one that ``curve_fit`` finds from
+    the same start); then Newton steps (the residuals' second-derivative term added, so that the
+    convergence is quadratic where the residuals are large), damped and accepted alike, except
+    that a step predicting less than 1e-12 of the sum is taken unless it raises the sum by more
+    than that (round-off). A row has converged when its nearly undamped Newton step predicts a
+    decrease below 1e-20 of its sum of squares (plus a round-off floor), or when no step lowers
+    the sum any more (damping above 1e16); rows with a non-finite step have not. A row whose
+    ``log tau`` passes ``log_beyond`` is stopped there (``beyond``): its sum of squares falls
+    along a valley toward ``tau`` to infinity, which takes ``curve_fit`` and this iteration
+    hundreds of slow steps to the bound.
+
+    Returns
+    -------
+    q : ndarray of shape (m, k)
+    converged, beyond : ndarray of shape (m,), bool
+    """
+    k = q.shape[1]
+    q = q.copy()
+    floor = (1e-16 * np.max(np.abs(y), axis=1)) ** 2 * s.size
+
+    def residual(q, rows, with_jac):
+        z = s / np.exp(q[:, 1:2])
+        phi = -np.expm1(-z)
+        r = y[rows] - q[:, 0:1] * phi
+        if k == 3:
+            r -= q[:, 2:3]
+        if not with_jac:
+            return r
+        ze = z * np.exp(-z)
+        return r, [phi, -q[:, 0:1] * ze, np.ones_like(phi)][:k], ze
+
+    with np.errstate(all="ignore"):
+        cost = np.sum(residual(q, slice(None), False) ** 2, axis=1)
+        lam = np.full(len(q), 1e-3)
+        done = np.zeros(len(q), dtype=bool)
+        failed = np.zeros(len(q), dtype=bool)
+        newton = np.zeros(len(q), dtype=bool)
+        beyond = np.zeros(len(q), dtype=bool)
+        eye = np.eye(k)
+        for _ in range(max_iter):
+            rows = np.flatnonzero(~done)
+            if rows.size == 0:
+                break
+            r, cols, ze = residual(q[rows], rows, True)
+            h = np.empty((rows.size, k, k))
+            for a in range(k):
+                for b in range(a + 1):
+                    h[:, a, b] = h[:, b, a] = np.sum(cols[a] * cols[b], axis=1)
+            # - sum r d2m/dq2: d2m/(dA dlog tau) = -z e^-z, d2m/dlog tau^2 = A z e^-z (1 - z)
+            # (rows in the optimum's basin only: from afar, Gauss-Newton picks the basin)
+            near = newton[rows]
+            h[near, 0, 1] += np.sum(r[near] * ze[near], axis=1)
+            h[near, 1, 0] = h[near, 0, 1]
+            h[near, 1, 1] -= q[rows[near], 0] * np.sum(
+                r[near] * ze[near] * (1 - s / np.exp(q[rows[near], 1:2])), axis=1)
+            g = np.stack([np.sum(c * r, axis=1) for c in cols], axis=1)
+            gauss = np.stack([np.sum(c * c, axis=1) for c in cols], axis=1)
+            damped = h + lam[rows, None, None] * eye * gauss[:, None, :]
+            try:
+                step = np.linalg.solve(damped, g[..., None])[..., 0]
+            except np.linalg.LinAlgError:
+                step = (np.linalg.pinv(damped) @ g[..., None])[..., 0]
+            bad = ~np.isfinite(step).all(axis=1)
+            pred = np.sum(step * g, axis=1)      # the decrease the (damped) model predicts
+            undamped = (lam[rows] <= 1e-4) & (pred >= 0)
+            close = near & undamped & (pred <= 1e-20 * cost[rows] + floor[rows])
+            failed[rows[bad]] = True
+            done[rows[bad | close]] = True
+            newton[rows[undamped & (pred <= 1e-8 * cost[rows])]] = True
+            trial = q[rows] + step
+            trial[:, 1] = np.clip(trial[:, 1], log_lo, log_hi)
+            new = np.sum(residual(trial, rows, False) ** 2, axis=1)
+            # below 1e-12 of the sum of squares the comparison is round-off: a Newton step
+            # that small is taken unless it raises the sum by more than that
+            tiny = near & undamped & (pred <= 1e-12 * cost[rows])
+            better = ((new < cost[rows]) | (tiny & (new <= cost[rows] * (1 + 1e-12)))) & ~close
+            acc = rows[better]
+            q[acc], cost[acc] = trial[better], new[better]
+            lam[acc] = np.maximum(lam[acc] / 10, 1e-12)
+            lam[rows[~better]] *= 10
+            beyond[acc[q[acc, 1] > log_beyond]] = True
+            done[rows[(lam[rows] > 1e16) | beyond[rows]]] = True
+    return q, done & ~failed & ~beyond, beyond

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import xarray as xr
 
-from vertexpulse.analysis import exponential_fit
+from vertexpulse.analysis import exponential_fits
 from vertexpulse.mesh.topology import Topology
 from vertexpulse.model.model import VertexModel
 from vertexpulse.physics.activity import Protocol
@@ -257,7 +257,7 @@ def summarise(ds: xr.Dataset) -> xr.Dataset:
     xarray.Dataset
         Per target: ``R_final``, ``Q_final``, ``R_max``, ``Q_max``, ``t_R_max``, ``t_Q_max``
         (time after ``t_relax`` at which the maximum is reached), ``tau_R``, ``tau_Q`` (from
-        :func:`~vertexpulse.analysis.exponential_fit` of ``x_inf (1 - exp(-(t - t_relax)/tau))``,
+        :func:`~vertexpulse.analysis.exponential_fits` of ``x_inf (1 - exp(-(t - t_relax)/tau))``,
         NaN where the fit fails), ``fit_R_ok``, ``fit_Q_ok``, ``fit_R_r2``, ``fit_Q_r2``; means
         and standard deviations over the targets that ran to the end (``mean_*``, ``std_*``),
         ``n_ok`` and ``n_failed``.
@@ -272,16 +272,13 @@ def summarise(ds: xr.Dataset) -> xr.Dataset:
         out[f"{name}_max"] = ds[name].max("time")
         out[f"t_{name}_max"] = xr.DataArray(t[x.argmax("time").values], dims=x.isel(time=0).dims)
         flat = ds[name].values.reshape(-1, t.size)
+        whole = np.isfinite(flat).all(axis=1)           # runs that stopped early are not fitted
+        fits = exponential_fits(t, flat[whole], fit_offset=False)
         tau = np.full(flat.shape[0], np.nan)
         r2 = np.full(flat.shape[0], np.nan)
         good = np.zeros(flat.shape[0], dtype=bool)
-        for i, series in enumerate(flat):
-            if np.isfinite(series).all():
-                fit = exponential_fit(t, series, fit_offset=False)
-                good[i] = fit["success"]
-                r2[i] = fit["r2"]
-                if fit["success"]:
-                    tau[i] = fit["tau"]
+        tau[whole] = np.where(fits["success"], fits["tau"], np.nan)
+        r2[whole], good[whole] = fits["r2"], fits["success"]      # r2 also of rejected fits
         dims = out["R_final"].dims
         shape = out["R_final"].shape
         out[f"tau_{name}"] = (dims, tau.reshape(shape))
