@@ -429,23 +429,37 @@ def _at_upper_bound(s, y, tau_hi: float, fit_offset: bool):
     return np.stack([amp, np.full(len(y), tau_hi), off], axis=1)
 
 
+def _solve_each(a, b):
+    """``a[i] x[i] = b[i]`` for a stack (m, k, k), (m, k); NaN rows where ``a[i]`` is singular."""
+    try:
+        return np.linalg.solve(a, b[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        x = np.full(b.shape, math.nan)
+        for i in range(len(a)):
+            try:
+                x[i] = np.linalg.solve(a[i], b[i])
+            except np.linalg.LinAlgError:
+                pass
+        return x
+
+
 def _levenberg_marquardt(s, y, q, log_lo: float, log_hi: float, log_beyond: float,
                          max_iter: int):
     """Least squares of the rows ``y`` (m, N) against ``q[:, 0] (1 - exp(-s / exp(q[:, 1])))``
     (plus ``q[:, 2]`` when ``q`` has three columns), all rows at once from the start ``q`` (m, k).
 
-    Gauss-Newton steps, damped as Levenberg-Marquardt with Marquardt's diagonal and taken only
-    where they lower the sum of squares, until a nearly undamped step predicts a decrease below
-    1e-8 of the sum (the row is in its optimum's basin, the one that ``curve_fit`` finds from
-    the same start); then Newton steps (the residuals' second-derivative term added, so that the
-    convergence is quadratic where the residuals are large), damped and accepted alike, except
-    that a step predicting less than 1e-12 of the sum is taken unless it raises the sum by more
-    than that (round-off). A row has converged when its nearly undamped Newton step predicts a
-    decrease below 1e-20 of its sum of squares (plus a round-off floor), or when no step lowers
-    the sum any more (damping above 1e16); rows with a non-finite step have not. A row whose
-    ``log tau`` passes ``log_beyond`` is stopped there (``beyond``): its sum of squares falls
-    along a valley toward ``tau`` to infinity, which takes ``curve_fit`` and this iteration
-    hundreds of slow steps to the bound.
+    Gauss-Newton steps, damped as Levenberg-Marquardt with Marquardt's diagonal, shortened to
+    change ``log tau`` by at most 1, and taken only where they lower the sum of squares, until a
+    nearly undamped step predicts a decrease below 1e-8 of the sum (the row is in its optimum's
+    basin, the one that ``curve_fit`` finds from the same start); then Newton steps (the
+    residuals' second-derivative term added, so that the convergence is quadratic where the
+    residuals are large), damped and accepted alike, except that a step predicting less than
+    1e-12 of the sum is taken unless it raises the sum by more than that (round-off). A row has
+    converged when its nearly undamped Newton step predicts a decrease below 1e-20 of its sum of
+    squares (plus a round-off floor), or when no step lowers the sum any more (damping above
+    1e16); rows with a non-finite step have not. A row whose ``log tau`` passes ``log_beyond``
+    is stopped there (``beyond``): its sum of squares falls along a valley toward ``tau`` to
+    infinity, which takes ``curve_fit`` and this iteration hundreds of slow steps to the bound.
 
     Returns
     -------
@@ -494,10 +508,10 @@ def _levenberg_marquardt(s, y, q, log_lo: float, log_hi: float, log_beyond: floa
             g = np.stack([np.sum(c * r, axis=1) for c in cols], axis=1)
             gauss = np.stack([np.sum(c * c, axis=1) for c in cols], axis=1)
             damped = h + lam[rows, None, None] * eye * gauss[:, None, :]
-            try:
-                step = np.linalg.solve(damped, g[..., None])[..., 0]
-            except np.linalg.LinAlgError:
-                step = (np.linalg.pinv(damped) @ g[..., None])[..., 0]
+            step = _solve_each(damped, g)
+            # at most a factor e on tau per step, as a trust region would: a first step from a
+            # crude start must not jump into another basin (a step faster than the sampling)
+            step *= np.minimum(1.0, 1.0 / np.abs(step[:, 1:2]))
             bad = ~np.isfinite(step).all(axis=1)
             pred = np.sum(step * g, axis=1)      # the decrease the (damped) model predicts
             undamped = (lam[rows] <= 1e-4) & (pred >= 0)
