@@ -394,3 +394,58 @@ def test_replaced_moduli_of_a_wrong_shape_are_refused_or_broadcast():
     e.line_tension = np.linspace(0.1, 0.3, t.n_cells)            # per cell, not per corner
     with pytest.raises(ValueError):
         e.evaluate(r, A0, P0)
+
+
+@pytest.mark.parametrize("name", ["hex48", "voronoi", "border", "short-edge"])
+def test_planar_extremes_are_the_geometry_minima(name):
+    """``VertexEnergy.extremes`` (the compiled :func:`planar_extremes`): the smallest area and
+    edge of the numpy geometry, at the same cell and corner, and the mean |A|; None on the numpy
+    path and the sphere."""
+    t = tissue(name)
+    r = perturbed(t)
+    g = t.space.geometry(t.corner_positions(r), t.topology)
+    ext = VertexEnergy(t, 1.0, 0.5, 0.1, kernels="numba").extremes(r)
+    assert ext[0] == pytest.approx(g.area.min(), rel=REL) and int(ext[1]) == np.argmin(g.area)
+    assert ext[2] == pytest.approx(g.length.min(), rel=REL)
+    assert int(ext[3]) == np.argmin(g.length)
+    assert ext[4] == pytest.approx(np.abs(g.area).mean(), rel=REL)
+    assert VertexEnergy(t, 1.0, 0.5, 0.1, kernels="numpy").extremes(r) is None
+    cap = tissue("sphere-cap")
+    assert VertexEnergy(cap, 1.0, 0.5, 0.1, kernels="numba").extremes(cap.vertices) is None
+
+
+@pytest.mark.parametrize("damage", ["none", "short", "inverted", "at-threshold",
+                                    "just-below-threshold"])
+def test_check_state_compiled_equals_numpy(damage):
+    """The health check gives the same verdict and message with the compiled pre-check as with
+    the numpy geometry: healthy, an edge below min_edge, an inverted cell, and the shortest edge
+    exactly at min_edge (healthy) or 1e-13 below it (collapsing): within round-off of the
+    threshold the geometry decides."""
+    t = tissue("hex48")
+    models = {k: VertexModel(t, VertexEnergy(t, 1.0, 0.5, 0.1, kernels=k),
+                             Protocol(t_final=1.0)) for k in ("numpy", "numba")}
+    m = models["numpy"]
+    y = m.initial_state().copy()
+    pos = m.layout.free_positions(y)
+    topo = t.topology
+    a, b = topo.corner_vertex[0], topo.corner_vertex[1]
+    min_edge = 1e-6
+    if damage == "short":
+        pos[b] = pos[a] + t.corner_offsets[0] - t.corner_offsets[1] + 1e-9
+    elif damage == "inverted":
+        c = topo.corner_cell[0]
+        ks = np.flatnonzero(topo.corner_cell == c)
+        centre = (t.corner_positions(m.positions(0.0, y))[ks]).mean(axis=0)
+        for k in ks:      # mirror the cell's corners through its centre's x: orientation flips
+            v = topo.corner_vertex[k]
+            pos[v, 0] = 2 * (centre[0] - t.corner_offsets[k, 0]) - pos[v, 0] \
+                + 2 * t.corner_offsets[k, 0]
+    elif damage.endswith("threshold"):
+        min_edge = float(m.geometry(m.positions(0.0, y)).length.min())
+        if damage.startswith("just-below"):
+            min_edge *= 1 + 1e-13
+    msgs = {k: mm.check_state(1.0, y, min_edge) for k, mm in models.items()}
+    assert msgs["numba"] == msgs["numpy"]
+    assert (msgs["numpy"] is None) == (damage in ("none", "at-threshold"))
+    if damage == "inverted":
+        assert "inverted" in msgs["numpy"]

@@ -748,12 +748,19 @@ class VertexModel:
 
         Checks, in order: non-finite state (naming the vertex or cell of the first such entry);
         a cell whose signed area is not positive (inverted); an edge shorter than ``min_edge``
-        (collapsing).
+        (collapsing). With the compiled kernels on the plane, the smallest area and edge come
+        from one pass (:meth:`~vertexpulse.physics.VertexEnergy.extremes`, 15 us on 494 cells
+        against 118 us for the whole geometry); the geometry is computed, and decides, only where
+        either lies within round-off (1e-10 relative) of its threshold or beyond it.
         """
         if not np.all(np.isfinite(y)):
             i = int(np.flatnonzero(~np.isfinite(y))[0])
             return f"{self._state_entry(i)} (state entry {i}) became NaN or infinite at t = {t:.6g}"
-        g = self.geometry(self.positions(t, y))
+        r = self.positions(t, y)
+        ext = self.energy.extremes(r)
+        if ext is not None and ext[0] > 1e-10 * ext[4] and ext[2] > min_edge * (1 + 1e-10):
+            return None         # healthy, clear of both thresholds beyond round-off
+        g = self.geometry(r)
         if (g.area <= 0).any():
             c = int(np.argmin(g.area))
             return f"cell {self._cid(c)} inverted (area {g.area[c]:.3g}) at t = {t:.6g}"

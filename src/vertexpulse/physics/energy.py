@@ -261,6 +261,21 @@ class VertexEnergy:
         cache, on the first request in a process."""
         return _load_kernel(name) if self.kernels == "numba" else None
 
+    def extremes(self, r: np.ndarray) -> np.ndarray | None:
+        """The smallest signed cell area, its cell, the shortest edge, its corner and the mean
+        ``|A|`` for vertex positions ``r`` (V, 2), shape (5,), by the compiled
+        :func:`~vertexpulse.physics.kernels.planar_extremes`; None on the numpy path and on the
+        sphere (compute the geometry instead)."""
+        if self.kernels != "numba" or self._dim != 2:
+            return None
+        K, C, V, dim = self._nb_sizes
+        if np.shape(r) != (V, dim):
+            raise ValueError(f"expected vertex positions of shape ({V}, {dim}), got "
+                             f"{np.shape(r)}")
+        return _load_kernel("planar_extremes")(
+            np.ascontiguousarray(r, dtype=np.float64), self._cv, self._nb_off,
+            self._nb_has_off, self._nb_cell_offsets, np.empty(5))
+
     def __getstate__(self):
         state = self.__dict__.copy()
         del state["_work"], state["_pool"]              # buffers: rebuilt, never shipped

@@ -27,7 +27,8 @@ Besides: :func:`planar_hessian_values` and :func:`sphere_hessian_values` (the ex
 values cell by cell, what :meth:`~vertexpulse.physics.VertexEnergy.hessian_values` computes with
 numpy), :func:`planar_hessian_vector` (the exact ``H v`` from a state's geometry, what
 ``VertexModel.jtimes`` computes with numpy) and :func:`edge_lengths` (straight-line edge lengths,
-for the T1 events and the health checks).
+for the T1 events) and :func:`planar_extremes` (the smallest area and edge, for the health
+checks).
 
 The numbers are the numpy path's up to round-off, not to the bit (``tests/test_kernels.py``: all
 within 5e-15 relative): lengths are ``sqrt(x^2 + y^2)`` where numpy's complex ``abs`` scales by
@@ -71,7 +72,7 @@ from numba import njit, types
 
 __all__ = ["compiled", "planar_energy_gradient", "sphere_energy_gradient",
            "planar_hessian_vector", "planar_hessian_values", "sphere_hessian_values",
-           "edge_lengths"]
+           "edge_lengths", "planar_extremes"]
 
 #: ``mode`` of the line tension: none, one value for every corner, one per corner
 LAMBDA_NONE, LAMBDA_COMMON, LAMBDA_PER_CORNER = 0, 1, 2
@@ -101,6 +102,18 @@ def _max_cell_size(cell_offsets):
     for c in range(len(cell_offsets) - 1):
         kmax = max(kmax, cell_offsets[c + 1] - cell_offsets[c])
     return kmax
+
+
+@njit(inline="always", cache=True)
+def _corner_position(r, cv, offsets, has_offsets, k):
+    """Position ``r_{v(k)} + o_k`` of planar corner ``k`` (``o_k`` read only with offsets)."""
+    v = cv[k]
+    x = r[v, 0]
+    y = r[v, 1]
+    if has_offsets:
+        x += offsets[k, 0]
+        y += offsets[k, 1]
+    return x, y
 
 
 @njit(inline="always", cache=True)
@@ -164,12 +177,7 @@ def planar_energy_gradient(r, cv, offsets, has_offsets, cell_offsets, K_A, K_P, 
     e2 = e_line = 0.0                   # sum of K (X - X0)^2 over both terms; sum lambda l
     for c in range(len(cell_offsets) - 1):
         k0, k1 = cell_offsets[c], cell_offsets[c + 1]
-        v = cv[k0]
-        x0 = r[v, 0]
-        y0 = r[v, 1]
-        if has_offsets:
-            x0 += offsets[k0, 0]
-            y0 += offsets[k0, 1]
+        x0, y0 = _corner_position(r, cv, offsets, has_offsets, k0)
         # pass 1: edges, lengths, units; dA/dp and dP/dp of every corner but the first
         xi, yi = x0, y0
         ex_prev = ey_prev = ux_prev = uy_prev = 0.0
@@ -778,6 +786,69 @@ def edge_lengths(r, a, b, offsets, has_offsets, out):
     return out
 
 
+def planar_extremes(r, cv, offsets, has_offsets, cell_offsets, out):
+    """The smallest signed cell area and the shortest edge of a planar tissue, one pass.
+
+    Parameters
+    ----------
+    r, cv, offsets, has_offsets, cell_offsets
+        As in :func:`planar_energy_gradient`.
+    out : ndarray of shape (5,)
+        Written and returned: the smallest area, its cell, the shortest edge length, its corner
+        (the edge from that corner to the next), and the mean ``|A|`` over the cells.
+
+    Returns
+    -------
+    ndarray of shape (5,)
+
+    Notes
+    -----
+    The shoelace area ``A = 1/2 sum_i q_i x q_{i+1}`` with ``q_i = p_i - p_0`` relative to the
+    cell's first corner, and straight edge lengths: the numbers of
+    :func:`vertexpulse.space.polygon_geometry` up to round-off (what the health check of
+    ``VertexModel.check_state`` reads when it needs no message).
+    """
+    a_min = l_min = math.inf
+    c_min = k_min = -1
+    a_abs = 0.0
+    n_cells = len(cell_offsets) - 1
+    for c in range(n_cells):
+        k0, k1 = cell_offsets[c], cell_offsets[c + 1]
+        x0, y0 = _corner_position(r, cv, offsets, has_offsets, k0)
+        qx = qy = 0.0
+        a = 0.0
+        for i in range(k0, k1):
+            if i + 1 < k1:
+                vn = cv[i + 1]
+                nx = r[vn, 0] - x0
+                ny = r[vn, 1] - y0
+                if has_offsets:
+                    nx += offsets[i + 1, 0]
+                    ny += offsets[i + 1, 1]
+            else:
+                nx = ny = 0.0
+            ex = nx - qx
+            ey = ny - qy
+            le = math.sqrt(ex * ex + ey * ey)
+            if le < l_min:
+                l_min = le
+                k_min = i
+            a += qx * ny - qy * nx
+            qx = nx
+            qy = ny
+        a *= 0.5
+        a_abs += abs(a)
+        if a < a_min:
+            a_min = a
+            c_min = c
+    out[0] = a_min
+    out[1] = c_min
+    out[2] = l_min
+    out[3] = k_min
+    out[4] = a_abs / max(n_cells, 1)
+    return out
+
+
 def _array(ndim: int, dtype=types.float64, readonly: bool = False):
     return types.Array(dtype, ndim, "C", readonly=readonly)
 
@@ -804,6 +875,7 @@ SIGNATURES = {
         _IDX, _IDX, _IDX, _IN1, _IN1, _IN1, _IN1, _IN1, _IN2, _IN2, _IN1, _IN2, _IN2, _IN2,
         _IN2, _IN2, _IN1, types.float64, _OUT1),
     "edge_lengths": _OUT1(_IN2, _IDX, _IDX, _IN2, types.boolean, _OUT1),
+    "planar_extremes": _OUT1(_IN2, _IDX, _IN2, types.boolean, _IDX, _OUT1),
 }
 
 
