@@ -117,7 +117,6 @@ class VertexModel:
                                  for a in ("t0", "duration", "fraction", "amplitude")))
         self.cell_ids: np.ndarray | None = cell_ids
         self.vertex_ids: np.ndarray | None = vertex_ids
-        self._build_jacobian_pattern()
         self._t1_plan = self._build_t1_plan()
         # index arrays of the compiled Jacobian-vector product (built once; never written later)
         self._jv_index = (np.ascontiguousarray(topo.corner_vertex, dtype=np.intp),
@@ -127,7 +126,7 @@ class VertexModel:
         if self.constraint is not None:
             self.dae_layout = self.constraint.dae_layout(self.layout)
             self.residual_assembler, self._lam_src = self.constraint.residual_assembler(
-                self.dae_layout, self.layout.size, self._jac_rows, self._jac_cols)
+                self.dae_layout, self.layout.size, *self._jacobian_index[:2])
 
     def with_tissue(self, tissue: Tissue) -> "VertexModel":
         """The same model on another topology of the same cells and vertices (after a T1):
@@ -418,7 +417,11 @@ class VertexModel:
                                          f[lay.positions].reshape(-1, 3), seg.stabilisation)
 
     # ------------------------------------------------------------------ Jacobian
-    def _build_jacobian_pattern(self):
+    @cached_property
+    def _jacobian_index(self) -> tuple[np.ndarray, np.ndarray, int]:
+        """Rows and columns of every contribution to ``df/dy`` (-1: dropped) and how many of
+        them come from the Hessian; built at the first use (half of building a model on 494
+        cells, and GMRES with difference-quotient products never needs it)."""
         lay = self.layout
         topo = self.topology
         dof = lay.vertex_dof
@@ -430,7 +433,6 @@ class VertexModel:
         dim = lay.dim
         cdof = dof[(dim * cv[:, None] + np.arange(dim)).ravel()]             # (dim K,)
         ccell = np.repeat(topo.corner_cell, dim)
-        self._n_hess = len(hr)
         for evolve, blk in ((lay.evolve_A0, lay.A0), (lay.evolve_P0, lay.P0)):
             if not evolve:
                 continue
@@ -444,14 +446,15 @@ class VertexModel:
             d = blk.start + np.arange(topo.n_cells)
             rows.append(d)
             cols.append(d)
-        self._jac_rows, self._jac_cols = np.concatenate(rows), np.concatenate(cols)
+        return np.concatenate(rows), np.concatenate(cols), len(hr)
 
     @cached_property
     def assembler(self) -> CSCAssembler:
         """The CSC assembler of ``df/dy`` (:attr:`jacobian_pattern`), built at its first use:
-        4 of the model's 7 ms to build on 494 cells, and runs with GMRES and difference-quotient
-        products (the default solver, the sweeps) never assemble a Jacobian."""
-        return CSCAssembler(self._jac_rows, self._jac_cols, (self.layout.size,) * 2)
+        runs with GMRES and difference-quotient products (the default solver, the sweeps) never
+        assemble a Jacobian."""
+        rows, cols, _ = self._jacobian_index
+        return CSCAssembler(rows, cols, (self.layout.size,) * 2)
 
     @property
     def jacobian_pattern(self):
@@ -477,8 +480,8 @@ class VertexModel:
         pr = self.protocol
         A0, P0 = self.references(y, seg)
         st = self.energy.evaluate(self.positions(t, y), A0, P0)
-        buf = np.empty(len(self._jac_rows))
-        n_h = self._n_hess
+        rows, _, n_h = self._jacobian_index
+        buf = np.empty(len(rows))
         self.energy.hessian_values(st, out=buf[:n_h], scale=-1.0)
         act = 1.0 if seg.active else 0.0
         cell = self.topology.corner_cell
