@@ -225,29 +225,31 @@ def test_dense_jacobian_scatter_equals_the_sparse_matrix(plane, sphere):
 
 
 def test_sundials_blas_runs_one_thread(sphere):
-    """Once a direct linear solver is built, the OpenBLAS bundled in scikit-sundae (SUNDIALS'
-    LAPACK dense and SuperLU_MT) runs one thread, and numpy's own BLAS is left as it was; IDA
-    dense (LAPACK) and sparse (SuperLU_MT) give the same trajectory to the tolerance."""
+    """Once a direct linear solver is built, the OpenBLAS and the OpenMP runtime bundled in
+    scikit-sundae (SUNDIALS' LAPACK dense and SuperLU_MT) run one thread, and numpy's own BLAS
+    is left as it was; IDA dense (LAPACK) and sparse (SuperLU_MT) give the same trajectory to
+    the tolerance."""
     threadpoolctl = pytest.importorskip("threadpoolctl")
 
-    def blas_threads():
+    def threads():
         return {i["filepath"]: i["num_threads"] for i in threadpoolctl.threadpool_info()
-                if i["user_api"] == "blas"}
+                if i["user_api"] in ("blas", "openmp")}
 
     # start from two threads and a fresh limiter, whatever earlier tests of this process did
     from vertexpulse.solve.solvers import sundials_blas_single_threaded
 
     for lib in threadpoolctl.ThreadpoolController().lib_controllers:
-        if lib.user_api == "blas" and "scikit_sundae" in str(lib.filepath):
+        if lib.user_api in ("blas", "openmp") and "scikit_sundae" in str(lib.filepath):
             lib.set_num_threads(2)
     sundials_blas_single_threaded.cache_clear()
-    before = blas_threads()
+    before = threads()
     runs = {ls: integrate(sphere, SolverOptions(method="ida", linear_solver=ls, rtol=1e-9,
                                                 atol=1e-9), [0.5, 1.0])
             for ls in ("dense", "sparse")}
-    after = blas_threads()
+    after = threads()
     bundled = [f for f in after if "scikit_sundae" in f]
-    assert bundled and all(after[f] == 1 for f in bundled)
+    assert any("gomp" in f for f in bundled) and any("openblas" in f for f in bundled)
+    assert all(after[f] == 1 for f in bundled)
     assert all(after[f] == n for f, n in before.items() if "scikit_sundae" not in f)
     np.testing.assert_allclose(runs["dense"].states, runs["sparse"].states, rtol=0, atol=1e-7)
 

@@ -332,21 +332,25 @@ _SUNDIALS_LINSOLVER_BLAS = ("dense", "sparse")
 
 @functools.cache
 def sundials_blas_single_threaded() -> int:
-    """Limit the OpenBLAS bundled in scikit-sundae to one thread, once per process; returns the
-    number of libraries limited.
+    """Limit the OpenBLAS and the OpenMP runtime bundled in scikit-sundae to one thread, once
+    per process; returns the number of libraries limited.
 
-    That copy of OpenBLAS serves only SUNDIALS' LAPACK dense solver and SuperLU_MT (numpy and
-    SciPy carry their own, left alone). At a few hundred unknowns its threads cost more than
-    they bring, and when every core runs a replay (fits, sweeps, the test run) they wait for
-    each other: two killifish replays at once on two cores took 9.9-10.6 s each with LAPACK
-    dense and 6.6 s with SuperLU_MT, against 3.1 s and 2.5-2.9 s with one thread (2026-12-23,
-    issue 13). Uses threadpoolctl, which finds the library loaded in the process.
+    That copy of OpenBLAS serves only SUNDIALS' LAPACK dense solver and SuperLU_MT, and that
+    OpenMP only SuperLU_MT's factorisation (numpy and SciPy carry their own, left alone). At a
+    few hundred unknowns their threads cost more than they bring, and when every core runs a
+    replay (fits, sweeps, the test run) they wait for each other: two killifish replays at once
+    on two cores took 9.9-10.6 s each with LAPACK dense and 6.6 s with SuperLU_MT, against
+    3.1 s and 2.5-2.9 s with one thread (2026-12-23, issue 13). A process that forks after
+    SuperLU_MT ran with an OpenMP team deadlocks in the child's first factorisation (the
+    team's threads are not copied; seen with a process pool of the linear-response study under
+    pytest): with one thread there is no team. Uses threadpoolctl, which finds the libraries
+    loaded in the process.
     """
     from threadpoolctl import ThreadpoolController
 
     limited = 0
     for lib in ThreadpoolController().lib_controllers:
-        if lib.user_api == "blas" and "scikit_sundae" in str(lib.filepath):
+        if lib.user_api in ("blas", "openmp") and "scikit_sundae" in str(lib.filepath):
             lib.set_num_threads(1)
             limited += 1
     return limited
