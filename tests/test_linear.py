@@ -238,3 +238,25 @@ def test_quick_study_writes_the_dataset(tmp_path):
     for name in ("maps_irregular_quick.png", "maps_regular_quick.png", "ratio_quick.png",
                  "check_quick.png", "claims_quick.md"):
         assert (tmp_path / name).stat().st_size > 0
+
+
+def test_study_maps_do_not_depend_on_the_workers():
+    """The study's maps on two worker processes equal those computed in this process, bitwise
+    (each point is computed alone): 2 tissues x 2 p x 1 j of the quick configuration."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("linear_response_run", STUDY / "run.py")
+    run = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = run                    # the workers unpickle its functions
+    try:
+        spec.loader.exec_module(run)
+        cfg, _ = run.load_config(True)
+        cfg["grid"].update(p=[0.5, 2.0], j=[0.1])
+        tissues = {name: run.build_tissue(s) for name, s in cfg["tissues"].items()}
+        serial, pooled = run.run_maps(tissues, cfg, jobs=1), run.run_maps(tissues, cfg, jobs=2)
+    finally:
+        del sys.modules[spec.name]
+    assert np.isfinite(serial.R.values).all()
+    for name, var in serial.data_vars.items():
+        if not name.endswith("_wall"):
+            np.testing.assert_array_equal(pooled[name].values, var.values, err_msg=name)

@@ -1,7 +1,7 @@
 """Linear response study (paper Sec. IV.A): maps over p-j of the linearised response to a step
 activity alpha = 0.1 on every cell of 48-cell irregular and noisy-regular tissues.
 
-    python studies/linear_response/run.py [--quick] [--out DIR] [--about t1|equilibrium]
+    python studies/linear_response/run.py [--quick] [--out DIR] [--jobs N] [--about t1|equilibrium]
 
 For each tissue and each (p, j) of the grid, the generated tissue is relaxed once with CVODE to
 t = 1 (no activity); the Hessian there is decomposed once (SVD) and the linearised equilibrium
@@ -20,9 +20,11 @@ activity, both to ``t_final`` where the tissue has re-equilibrated; the nonlinea
 end state. The beyond-linear probe runs the nonlinear dynamics at the maps' alpha = 0.1 at a few
 points where that step is not small, next to the maps' and the first-order values.
 
-Writes ``linear_response.nc`` (``linear_response_quick.nc`` with ``--quick``) in DIR (default:
-this folder). ``--about equilibrium`` linearises about the relaxed equilibrium instead of the
-paper's state at t = 1 (relaxed to ``EQUILIBRIUM_T``; points still moving there, max |dE/dr| >=
+The maps' rows (tissue, p) run on ``--jobs`` worker processes (default: every CPU); each point
+is computed alone, so the numbers do not depend on it. Writes ``linear_response.nc``
+(``linear_response_quick.nc`` with ``--quick``) in DIR (default: this folder).
+``--about equilibrium`` linearises about the relaxed equilibrium instead of the paper's state at
+t = 1 (relaxed to ``EQUILIBRIUM_T``; points still moving there, max |dE/dr| >=
 ``EQUILIBRIUM_FORCE``, are flagged as failed relaxations), runs the maps only and writes
 ``linear_response[_quick]_equilibrium.nc``; ``plot.py --about-equilibrium`` compares the two.
 """
@@ -38,6 +40,7 @@ for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import time  # noqa: E402
+from concurrent.futures import ProcessPoolExecutor  # noqa: E402
 import tomllib  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -112,8 +115,63 @@ def relax(tissue, p: float, j: float, cfg: dict):
     return energy, model, traj
 
 
-def run_maps(tissues: dict, cfg: dict) -> xr.Dataset:
-    """Every (tissue, p, j) point: relax, SVD, linear response of every cell, both activities."""
+def map_point(tissue, p: float, j: float, cfg: dict) -> dict:
+    """One (p, j) point of a tissue: relax, SVD, linear response of every cell, both
+    activities. Returns the point's values (what :func:`run_maps` stores), with ``char`` its
+    letter in the progress line."""
+    lin = cfg["linear"]
+    rec = {"flag": 0}
+    t0 = time.perf_counter()
+    energy, model, traj = relax(tissue, p, j, cfg)
+    rec["relax_wall"] = time.perf_counter() - t0
+    rec["message"] = traj.message
+    if not traj.success:
+        return {**rec, "flag": FLAGS["relaxation_failed"], "char": "F"}
+    r = model.positions(traj.times[-1], traj.states[-1]).copy()
+    if cfg["model"].get("about") == "equilibrium":
+        force = float(np.abs(energy.evaluate(r, model.A0_init, model.P0_init).gradient).max())
+        if not force < cfg["model"]["equilibrium_force"]:
+            # e.g. an edge held at zero length (no T1s): not an equilibrium
+            return {**rec, "message": f"no equilibrium by t = {traj.times[-1]:g}: max |dE/dr| "
+                                      f"= {force:.3g}",
+                    "flag": FLAGS["relaxation_failed"], "char": "F"}
+    rec["positions"] = r
+    t0 = time.perf_counter()
+    res = tissue_linear_response(energy, r, model.A0_init, model.P0_init, lin["alpha"],
+                                 lin["rcond"], quantities=tuple(ACTIVITIES.values()),
+                                 shape_method=lin["shape"])
+    rec["linear_wall"] = time.perf_counter() - t0
+    for key in ("R", "Q", "R_linear", "Q_linear", "max_displacement", "residual", "inverted"):
+        rec[key] = np.array([getattr(res[q], key) for q in ACTIVITIES.values()])
+    first = res["A"]
+    rec.update(n_cut=first.n_cut, n_negative=first.n_negative, area_relax=first.area_relax,
+               anisotropy_relax=first.anisotropy_relax,
+               **{k: getattr(first, k) for k in ("force_residual", "sigma_max",
+                                                  "sigma_kept_min", "sigma_cut_max")})
+    if first.degenerate:
+        rec["flag"] |= FLAGS["degenerate"]
+    if first.n_negative:
+        rec["flag"] |= FLAGS["negative_curvature"]
+    if rec["inverted"].any():
+        rec["flag"] |= FLAGS["inverted_cell"]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        dev = [np.nanmedian(np.abs(rec[k] - rec[f"{k}_linear"]) / np.abs(rec[f"{k}_linear"]),
+                            axis=-1) for k in ("R", "Q")]
+    if np.any(np.asarray(dev) > lin["beyond_linear"]):
+        rec["flag"] |= FLAGS["beyond_linear"]
+    rec["char"] = "D" if first.degenerate else ("N" if first.n_negative else ".")
+    return rec
+
+
+def _map_row(args) -> list[dict]:
+    """:func:`map_point` for every j of one (tissue, p)."""
+    tissue, p, js, cfg = args
+    return [map_point(tissue, p, j, cfg) for j in js]
+
+
+def run_maps(tissues: dict, cfg: dict, jobs: int = 1) -> xr.Dataset:
+    """Every (tissue, p, j) point (:func:`map_point`), the rows of the map on ``jobs`` worker
+    processes (each point is computed alone, so the result does not depend on ``jobs``)."""
     ps, js = np.asarray(cfg["grid"]["p"], float), np.asarray(cfg["grid"]["j"], float)
     names = list(tissues)
     C = {tissues[n].n_cells for n in names}
@@ -138,65 +196,31 @@ def run_maps(tissues: dict, cfg: dict) -> xr.Dataset:
     q_relax = np.full((nt, npp, nj, C), np.nan)
     positions = np.full((nt, npp, nj, V, 2), np.nan)
     message = np.full(pt, "", dtype=object)
-    for it, name in enumerate(names):
-        tissue = tissues[name]
-        for ip, p in enumerate(ps):
-            row = []
-            for ij, j in enumerate(js):
-                t0 = time.perf_counter()
-                energy, model, traj = relax(tissue, p, j, cfg)
-                scal["relax_wall"][it, ip, ij] = time.perf_counter() - t0
-                message[it, ip, ij] = traj.message
-                if not traj.success:
-                    flag[it, ip, ij] |= FLAGS["relaxation_failed"]
-                    row.append("F")
+    tasks = [(tissues[name], p, js, cfg) for name in names for p in ps]
+    pool = ProcessPoolExecutor(jobs) if jobs > 1 else None
+    try:
+        rows = pool.map(_map_row, tasks) if pool is not None else map(_map_row, tasks)
+        for n, recs in enumerate(rows):
+            it, ip = divmod(n, npp)
+            for ij, rec in enumerate(recs):
+                message[it, ip, ij] = rec["message"]
+                flag[it, ip, ij] = rec["flag"]
+                for key in ("relax_wall", "linear_wall", "force_residual", "sigma_max",
+                            "sigma_kept_min", "sigma_cut_max"):
+                    scal[key][it, ip, ij] = rec.get(key, np.nan)
+                if "R" not in rec:
                     continue
-                r = model.positions(traj.times[-1], traj.states[-1]).copy()
-                if cfg["model"].get("about") == "equilibrium":
-                    force = float(np.abs(energy.evaluate(r, model.A0_init,
-                                                         model.P0_init).gradient).max())
-                    if not force < cfg["model"]["equilibrium_force"]:
-                        # e.g. an edge held at zero length (no T1s): not an equilibrium
-                        message[it, ip, ij] = (f"no equilibrium by t = {traj.times[-1]:g}: "
-                                               f"max |dE/dr| = {force:.3g}")
-                        flag[it, ip, ij] |= FLAGS["relaxation_failed"]
-                        row.append("F")
-                        continue
-                positions[it, ip, ij] = r
-                t0 = time.perf_counter()
-                res = tissue_linear_response(energy, r, model.A0_init, model.P0_init,
-                                             lin["alpha"], lin["rcond"],
-                                             quantities=tuple(ACTIVITIES.values()),
-                                             shape_method=lin["shape"])
-                scal["linear_wall"][it, ip, ij] = time.perf_counter() - t0
-                for ia, q in enumerate(ACTIVITIES.values()):
-                    lr = res[q]
-                    for key in ("R", "Q", "R_linear", "Q_linear", "max_displacement",
-                                "residual"):
-                        out[key][it, ia, ip, ij] = getattr(lr, key)
-                    out["inverted"][it, ia, ip, ij] = lr.inverted
-                first = res["A"]
-                n_cut[it, ip, ij] = first.n_cut
-                n_neg[it, ip, ij] = first.n_negative
-                for key in ("force_residual", "sigma_max", "sigma_kept_min", "sigma_cut_max"):
-                    scal[key][it, ip, ij] = getattr(first, key)
-                area_relax[it, ip, ij] = first.area_relax
-                q_relax[it, ip, ij] = first.anisotropy_relax
-                if first.degenerate:
-                    flag[it, ip, ij] |= FLAGS["degenerate"]
-                if first.n_negative:
-                    flag[it, ip, ij] |= FLAGS["negative_curvature"]
-                if out["inverted"][it, :, ip, ij].any():
-                    flag[it, ip, ij] |= FLAGS["inverted_cell"]
-                with np.errstate(invalid="ignore", divide="ignore"):
-                    dev = [np.nanmedian(np.abs(out[k][it, :, ip, ij] - out[f"{k}_linear"][
-                        it, :, ip, ij]) / np.abs(out[f"{k}_linear"][it, :, ip, ij]), axis=-1)
-                        for k in ("R", "Q")]
-                if np.any(np.asarray(dev) > lin["beyond_linear"]):
-                    flag[it, ip, ij] |= FLAGS["beyond_linear"]
-                row.append("D" if first.degenerate else ("N" if first.n_negative else "."))
-            print(f"  {name:9s} p = {p:<7.4g} {''.join(row)}   (. ok, D degenerate, N negative "
-                  f"curvature, F relaxation failed)", flush=True)
+                positions[it, ip, ij] = rec["positions"]
+                for key in out:
+                    out[key][it, :, ip, ij] = rec[key]
+                n_cut[it, ip, ij], n_neg[it, ip, ij] = rec["n_cut"], rec["n_negative"]
+                area_relax[it, ip, ij] = rec["area_relax"]
+                q_relax[it, ip, ij] = rec["anisotropy_relax"]
+            print(f"  {names[it]:9s} p = {ps[ip]:<7.4g} {''.join(r['char'] for r in recs)}   "
+                  f"(. ok, D degenerate, N negative curvature, F relaxation failed)", flush=True)
+    finally:
+        if pool is not None:
+            pool.shutdown()
 
     # statistics over the targets (population std over the cells; NaN targets left out)
     stats = {}
@@ -548,6 +572,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small grid and check (CI, < 2 min)")
     ap.add_argument("--out", type=Path, default=HERE, help="output folder")
+    ap.add_argument("--jobs", type=int, default=None,
+                    help="worker processes for the maps (default: every CPU)")
     ap.add_argument("--about", choices=("t1", "equilibrium"), default="t1",
                     help="linearise about the paper's relaxed state at t = t_relax (default) or "
                          f"about the equilibrium (relaxed to t = {EQUILIBRIUM_T:g}, max |dE/dr| < "
@@ -563,7 +589,7 @@ def main(argv=None):
     tissues = {name: build_tissue(spec) for name, spec in cfg["tissues"].items()}
     print(f"tissues built in {time.perf_counter() - wall0:.1f} s; maps over "
           f"{len(cfg['grid']['p'])} p x {len(cfg['grid']['j'])} j", flush=True)
-    ds = run_maps(tissues, cfg)
+    ds = run_maps(tissues, cfg, jobs=args.jobs or os.cpu_count() or 1)
     t_maps = time.perf_counter() - wall0
     if args.about == "t1":
         print(f"maps done in {t_maps:.1f} s; small-alpha check", flush=True)
