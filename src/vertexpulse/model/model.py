@@ -377,14 +377,18 @@ class VertexModel:
         np.negative(grad.reshape(-1), out=out[lay.positions])
         pr = self.protocol
         act = 1.0 if seg.active else 0.0
-        if lay.evolve_A0:
-            out[lay.A0] = (act * pr.nu_A * st.area_residual
-                           + self._pulse_rates(t, "A", self.A0_init)
-                           + act * pr.m_A * self.A0_init)
-        if lay.evolve_P0:
-            out[lay.P0] = (act * pr.nu_P * st.perimeter_residual
-                           + self._pulse_rates(t, "P", self.P0_init)
-                           + act * pr.m_P * self.P0_init)
+        # X0 rates nu (X - X0) + pulses + m X0_init (paper Eqs. 4-7), the terms that vanish
+        # left out (sweeps run plasticity without pulses or expansion)
+        for evolve, q, nu, m, residual, x0 in (
+                (lay.evolve_A0, "A", pr.nu_A, pr.m_A, st.area_residual, self.A0_init),
+                (lay.evolve_P0, "P", pr.nu_P, pr.m_P, st.perimeter_residual, self.P0_init)):
+            if not evolve:
+                continue
+            rate = np.multiply(residual, act * nu, out=out[getattr(lay, q + "0")])
+            if len(self._pulses[q][0]):
+                rate += self._pulse_rates(t, q, x0)
+            if act * m != 0.0:
+                rate += (act * m) * x0
         return st
 
     def evaluate(self, t: float, y: np.ndarray, seg: Switches, out: np.ndarray):

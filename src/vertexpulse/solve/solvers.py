@@ -84,8 +84,8 @@ class Solver:
         #: largest drift off the manifold at accepted steps, before projection (constrained)
         self.max_drift = 0.0
         self.last_drift = 0.0
-        self.last_min_area = math.inf
-        self.last_min_edge = math.inf
+        #: geometry of the last right-hand side evaluation (None before the first)
+        self._last_geometry = None
         #: event functions of the segment (see the module docstring) and the event a step ended at
         self.events = None
         self.event: int | None = None
@@ -94,10 +94,22 @@ class Solver:
         self._keep_last = False
         self._last = None
 
+    @property
+    def last_min_area(self) -> float:
+        """Smallest cell area of the last right-hand side evaluation (inf before the first);
+        computed when asked: the driver asks once a step, the solver evaluates 1-3 times."""
+        g = self._last_geometry
+        return math.inf if g is None else float(g.area.min())
+
+    @property
+    def last_min_edge(self) -> float:
+        """Shortest edge of the last right-hand side evaluation (inf before the first)."""
+        g = self._last_geometry
+        return math.inf if g is None else float(g.length.min())
+
     # ------------------------------------------------------------------ counted evaluations
     def _health(self, st):
-        self.last_min_area = float(st.geometry.area.min())
-        self.last_min_edge = float(st.geometry.length.min())
+        self._last_geometry = st.geometry
 
     def _rhs(self, t, y, out=None):
         """``f(t, y; seg)`` into ``out`` (a new array when None); returns the energy state."""
