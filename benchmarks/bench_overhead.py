@@ -25,7 +25,8 @@ the steps taken.
 
 Last, the floor under the protocol: the default solver stepped one step at a time on a linear
 problem of the protocol's size with a one-line right-hand side (:func:`sundials_floor`), its
-cost per step without the RHS, and what the protocol's steps cost at that rate.
+cost per step without the RHS, and what the protocol's steps cost at that rate; and the same
+run in CVODE's normal mode (its own step loop), what stepping from Python costs over it.
 """
 
 from __future__ import annotations
@@ -135,13 +136,14 @@ def replay_run(data):
     return "killifish replay (IDA, T1s)", run
 
 
-def sundials_floor(n: int, repeats: int = 5) -> tuple[float, int, int, float]:
+def sundials_floor(n: int, repeats: int = 5) -> tuple[float, int, int, float, float]:
     """CVODE Adams/GMRES (the default solver) stepped one step at a time, as the driver does,
     on ``y' = -lambda y`` with ``n`` unknowns and a one-line numpy right-hand side: what the
     solver, scikit-sundae's callback glue and the step loop cost with nearly no model.
 
-    Returns the best wall of ``repeats`` runs to t = 5 [s], the steps and RHS calls it took, and
-    the cost of one such RHS call [s] (to subtract)."""
+    Returns the best wall of ``repeats`` runs to t = 5 [s], the steps and RHS calls it took, the
+    cost of one such RHS call [s] (to subtract), and the best wall of the same run in one call
+    of CVODE's normal mode (its own step loop in C, no return to Python between steps) [s]."""
     import numpy as np
     from sksundae.cvode import CVODE
 
@@ -160,11 +162,17 @@ def sundials_floor(n: int, repeats: int = 5) -> tuple[float, int, int, float]:
             res = solver.step(5.0, method="onestep", tstop=5.0)
             t, steps = res.t, steps + 1
         best = min(best, time.perf_counter() - t0)
+    normal = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        solver.init_step(0.0, np.ones(n))
+        solver.step(5.0, method="normal", tstop=5.0)
+        normal = min(normal, time.perf_counter() - t0)
     yp = np.empty(n)
     t0 = time.perf_counter()
     for _ in range(1000):
         rhs(0.0, res.y, yp)
-    return best, steps, int(res.nfev), (time.perf_counter() - t0) / 1000
+    return best, steps, int(res.nfev), (time.perf_counter() - t0) / 1000, normal
 
 
 def main(argv=None):
@@ -190,12 +198,14 @@ def main(argv=None):
             if protocol is None:                    # the first run: the protocol, perimeter
                 protocol = (traj.states.shape[1], traj.counters["steps"])
     n, protocol_steps = protocol
-    wall, steps, nfev, per_rhs = sundials_floor(n)
+    wall, steps, nfev, per_rhs, normal = sundials_floor(n)
     per_step = (wall - nfev * per_rhs) / steps
     print(f"-- floor: CVODE Adams/GMRES stepped one by one on y' = -lambda y, {n} unknowns: "
           f"{steps} steps, {nfev} RHS in {1e3 * wall:.2f} ms, {1e6 * per_step:.0f} us a step "
           f"without the RHS; the 494-cell protocol's {protocol_steps} steps cost "
-          f"{1e3 * protocol_steps * per_step:.1f} ms before any model work")
+          f"{1e3 * protocol_steps * per_step:.1f} ms before any model work; the same run in "
+          f"CVODE's own loop (normal mode) {1e3 * normal:.2f} ms, "
+          f"{1e6 * (wall - normal) / steps:.0f} us a step less")
 
 
 if __name__ == "__main__":

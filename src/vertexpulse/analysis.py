@@ -394,7 +394,7 @@ def exponential_fits(t, x, *, fit_offset: bool = True, max_rel_stderr: float = 0
         amp0, tau0, off0, tau_lo, tau_hi = _start(s, yb, fit_offset)
         q0 = np.stack([amp0, np.log(tau0), off0], axis=1)[:, :n_par]
         q, converged, beyond = _levenberg_marquardt(
-            s, yb, q0, math.log(tau_lo), math.log(tau_hi),
+            s, yb, scale[batch], q0, math.log(tau_lo), math.log(tau_hi),
             math.log(10 * max_tau_window * span), max_iter)
         popt = np.stack([q[:, 0], np.exp(q[:, 1]),
                          q[:, 2] if fit_offset else np.zeros(len(q))], axis=1)
@@ -443,10 +443,11 @@ def _solve_each(a, b):
         return x
 
 
-def _levenberg_marquardt(s, y, q, log_lo: float, log_hi: float, log_beyond: float,
+def _levenberg_marquardt(s, y, scale, q, log_lo: float, log_hi: float, log_beyond: float,
                          max_iter: int):
     """Least squares of the rows ``y`` (m, N) against ``q[:, 0] (1 - exp(-s / exp(q[:, 1])))``
-    (plus ``q[:, 2]`` when ``q`` has three columns), all rows at once from the start ``q`` (m, k).
+    (plus ``q[:, 2]`` when ``q`` has three columns), all rows at once from the start ``q`` (m, k);
+    ``scale`` (m,) is ``max |y|`` of each row.
 
     Gauss-Newton steps, damped as Levenberg-Marquardt with Marquardt's diagonal, shortened to
     change ``log tau`` by at most 1, and taken only where they lower the sum of squares, until a
@@ -468,7 +469,7 @@ def _levenberg_marquardt(s, y, q, log_lo: float, log_hi: float, log_beyond: floa
     """
     k = q.shape[1]
     q = q.copy()
-    floor = (1e-16 * np.max(np.abs(y), axis=1)) ** 2 * s.size
+    floor = (1e-16 * scale) ** 2 * s.size
 
     def residual(q, rows, with_jac):
         z = s / np.exp(q[:, 1:2])
@@ -479,7 +480,7 @@ def _levenberg_marquardt(s, y, q, log_lo: float, log_hi: float, log_beyond: floa
         if not with_jac:
             return r
         ze = z * np.exp(-z)
-        return r, [phi, -q[:, 0:1] * ze, np.ones_like(phi)][:k], ze
+        return r, [phi, -q[:, 0:1] * ze, np.ones_like(phi)][:k], z, ze
 
     with np.errstate(all="ignore"):
         cost = np.sum(residual(q, slice(None), False) ** 2, axis=1)
@@ -493,20 +494,20 @@ def _levenberg_marquardt(s, y, q, log_lo: float, log_hi: float, log_beyond: floa
             rows = np.flatnonzero(~done)
             if rows.size == 0:
                 break
-            r, cols, ze = residual(q[rows], rows, True)
+            r, cols, z, ze = residual(q[rows], rows, True)
             h = np.empty((rows.size, k, k))
             for a in range(k):
                 for b in range(a + 1):
                     h[:, a, b] = h[:, b, a] = np.sum(cols[a] * cols[b], axis=1)
+            gauss = np.diagonal(h, axis1=1, axis2=2).copy()     # Marquardt's scaling: J^T J
             # - sum r d2m/dq2: d2m/(dA dlog tau) = -z e^-z, d2m/dlog tau^2 = A z e^-z (1 - z)
             # (rows in the optimum's basin only: from afar, Gauss-Newton picks the basin)
             near = newton[rows]
             h[near, 0, 1] += np.sum(r[near] * ze[near], axis=1)
             h[near, 1, 0] = h[near, 0, 1]
-            h[near, 1, 1] -= q[rows[near], 0] * np.sum(
-                r[near] * ze[near] * (1 - s / np.exp(q[rows[near], 1:2])), axis=1)
+            h[near, 1, 1] -= q[rows[near], 0] * np.sum(r[near] * ze[near] * (1 - z[near]),
+                                                       axis=1)
             g = np.stack([np.sum(c * r, axis=1) for c in cols], axis=1)
-            gauss = np.stack([np.sum(c * c, axis=1) for c in cols], axis=1)
             damped = h + lam[rows, None, None] * eye * gauss[:, None, :]
             step = _solve_each(damped, g)
             # at most a factor e on tau per step, as a trust region would: a first step from a

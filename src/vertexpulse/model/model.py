@@ -379,12 +379,13 @@ class VertexModel:
         act = 1.0 if seg.active else 0.0
         # X0 rates nu (X - X0) + pulses + m X0_init (paper Eqs. 4-7), the terms that vanish
         # left out (sweeps run plasticity without pulses or expansion)
-        for evolve, q, nu, m, residual, x0 in (
-                (lay.evolve_A0, "A", pr.nu_A, pr.m_A, st.area_residual, self.A0_init),
-                (lay.evolve_P0, "P", pr.nu_P, pr.m_P, st.perimeter_residual, self.P0_init)):
+        for evolve, blk, q, nu, m, residual, x0 in (
+                (lay.evolve_A0, lay.A0, "A", pr.nu_A, pr.m_A, st.area_residual, self.A0_init),
+                (lay.evolve_P0, lay.P0, "P", pr.nu_P, pr.m_P, st.perimeter_residual,
+                 self.P0_init)):
             if not evolve:
                 continue
-            rate = np.multiply(residual, act * nu, out=out[getattr(lay, q + "0")])
+            rate = np.multiply(residual, act * nu, out=out[blk])
             if len(self._pulses[q][0]):
                 rate += self._pulse_rates(t, q, x0)
             if act * m != 0.0:

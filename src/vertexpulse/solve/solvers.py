@@ -338,7 +338,7 @@ class ScipySolver(Solver):
 #: (``dgetrf`` of the OpenBLAS bundled in scikit-sundae), not its own unblocked LU ("dense"
 #: there): the killifish replay (249 unknowns, 806 factorisations) in 2.6 s against 3.4 s.
 _SUNDIALS_LINSOLVER = {"dense": "lapackdense"}
-#: the linear solvers that run on that OpenBLAS (SuperLU_MT calls its BLAS too)
+#: the linear solvers that run on that OpenBLAS (SuperLU_MT calls its BLAS too, and its OpenMP)
 _SUNDIALS_LINSOLVER_BLAS = ("dense", "sparse")
 
 
@@ -371,7 +371,7 @@ def sundials_blas_single_threaded() -> int:
 def _dense_positions(pattern) -> np.ndarray:
     """Flat row-major positions in the dense ``(n, m)`` matrix of each stored entry of the CSC
     ``pattern``, in CSC order, shape (nnz,)."""
-    n_rows, n_cols = pattern.shape
+    n_cols = pattern.shape[1]
     cols = np.repeat(np.arange(n_cols, dtype=np.int64), np.diff(pattern.indptr))
     return pattern.indices.astype(np.int64) * n_cols + cols
 
