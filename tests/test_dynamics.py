@@ -37,10 +37,13 @@ def test_cvode_lies_within_euler_error_and_bdf_agrees_with_adams(small):
     e1 = _final(small, SolverOptions(method="euler", dt=0.01))
     e2 = _final(small, SolverOptions(method="euler", dt=0.005))
     euler_error = 2.0 * np.abs(e1 - e2).max()          # Richardson estimate for order 1
-    bdf = _final(small, SolverOptions(method="cvode-bdf", linear_solver="sparse", rtol=1e-8,
-                                      atol=1e-8))
-    adams = _final(small, SolverOptions(method="cvode-adams", linear_solver="sparse", rtol=1e-8,
-                                        atol=1e-8))
+    runs = {m: integrate(small, SolverOptions(method=f"cvode-{m}", linear_solver="sparse",
+                                              rtol=1e-8, atol=1e-8), [2.0])
+            for m in ("bdf", "adams")}
+    assert all(tr.success for tr in runs.values())
+    bdf, adams = (runs[m].states[-1] for m in ("bdf", "adams"))
+    # two methods really ran (which one is which: test_plumbing_solvers.py)
+    assert runs["bdf"].counters["steps"] != runs["adams"].counters["steps"]
     assert np.abs(bdf - e1).max() <= 1.2 * euler_error
     assert np.abs(bdf - e1).max() >= 0.5 * euler_error  # Euler's error is real, not zero
     # BDF and Adams agree in tolerance units
@@ -67,6 +70,40 @@ def test_energy_never_increases_without_activity(opt):
     assert np.all(np.diff(e) <= 1e-12 * e[0])
 
 
+def _paper_pulse(t, t0, duration, phi):
+    """The pulse shape s(t) = f(t) / (C1 X0) of the paper's Eqs. 6-7 as the model note writes
+    it ("Pulse: two sine half-cycles ..."), coded here independently of the library: with
+    d1 = phi dT and d2 = dT - d1, s = -sin(pi (t - t0) / d1) on [t0, t0 + d1),
+    +(d1 / d2) sin(pi (t - t0 - d1) / d2) on [t0 + d1, t0 + dT], zero elsewhere."""
+    d1 = phi * duration
+    d2 = duration - d1
+    if t0 <= t < t0 + d1:
+        return -np.sin(np.pi * (t - t0) / d1)
+    if t0 + d1 <= t <= t0 + duration:
+        return (d1 / d2) * np.sin(np.pi * (t - t0 - d1) / d2)
+    return 0.0
+
+
+@pytest.mark.parametrize("phi", [0.3, 0.5, 0.6])
+def test_pulse_shape_is_the_papers_two_half_cycles(phi):
+    """The library's pulse shape equals the hand-coded Eqs. 6-7 at points in and around both
+    half-cycles; its integral is zero, and phi = 0.5 gives -sin(2 pi (t - t0) / dT)."""
+    from vertexpulse.physics import pulse_shape
+
+    t0, dur = 1.5, 2.0
+    ts = np.concatenate([np.linspace(0.0, 4.5, 181), [t0, t0 + phi * dur, t0 + dur]])
+    np.testing.assert_allclose(pulse_shape(ts, t0, dur, phi),
+                               [_paper_pulse(t, t0, dur, phi) for t in ts], rtol=0, atol=1e-15)
+    kink = t0 + phi * dur
+    total = (quad(lambda t: float(pulse_shape(t, t0, dur, phi)), t0, kink)[0]
+             + quad(lambda t: float(pulse_shape(t, t0, dur, phi)), kink, t0 + dur)[0])
+    assert abs(total) < 1e-12
+    if phi == 0.5:
+        inside = ts[(ts >= t0) & (ts <= t0 + dur)]
+        np.testing.assert_allclose(pulse_shape(inside, t0, dur, phi),
+                                   -np.sin(2 * np.pi * (inside - t0) / dur), rtol=0, atol=1e-15)
+
+
 def _hexagon_scalar_rhs(k_a, k_p, j, pr, a0_init, p0_init):
     """The regular hexagon stays regular; its side s obeys
     ds/dt = -[K_A (A - A0) (sqrt(3)/2) s + K_P (P - P0) + J] (each vertex's force is radial)."""
@@ -80,8 +117,7 @@ def _hexagon_scalar_rhs(k_a, k_p, j, pr, a0_init, p0_init):
         da = act * (pr.nu_A * (area - a0) + pr.m_A * a0_init)
         dp = act * (pr.nu_P * (perim - p0) + pr.m_P * p0_init)
         for pu in pr.pulses:
-            from vertexpulse.physics import pulse_shape
-            rate = pu.amplitude * float(pulse_shape(t, pu.t0, pu.duration, pu.fraction))
+            rate = pu.amplitude * _paper_pulse(t, pu.t0, pu.duration, pu.fraction)
             if pu.quantity == "A":
                 da += rate * a0_init
             else:
@@ -144,16 +180,47 @@ def test_reference_dynamics_of_a_clamped_cell_against_closed_form_and_quadrature
                        area + ((0.5 * area - area) - m_a * area / nu_a) * np.exp(-nu_a * tau)
                        + m_a * area / nu_a)
     assert np.allclose(A0[:, 0], a_exact, rtol=0, atol=1e-8)
-    from vertexpulse.physics import pulse_shape
 
     def p_exact(t):
         if t <= 1.0:
             return perim
-        g = lambda s: np.exp(-nu_p * (t - s)) * pulse.amplitude * perim * float(  # noqa: E731
-            pulse_shape(s, pulse.t0, pulse.duration, pulse.fraction))
+        g = lambda s: np.exp(-nu_p * (t - s)) * pulse.amplitude * perim * (  # noqa: E731
+            _paper_pulse(s, pulse.t0, pulse.duration, pulse.fraction))
         pts = [p for p in pulse.breakpoints() if 1.0 < p < t]
         return perim + quad(g, 1.0, t, points=pts or None, limit=200, epsabs=1e-13)[0]
     assert np.allclose(P0[:, 0], [p_exact(t) for t in times], rtol=0, atol=1e-8)
+
+
+@pytest.mark.parametrize("free", [False, True], ids=["clamped", "flower"])
+def test_perimeter_expansion_on_its_own(free):
+    """m_P with m_A = 0 and no plasticity (killifish model, paper Eq. 7): P0 is a state and
+    dP0/dt = m_P P0(0) on every cell from t_relax on, 0 before; A0 stays a constant. With every
+    vertex clamped P0(t) = P0(0) (1 + m_P (t - t_relax)) exactly."""
+    m_p, t_relax = 0.05, 0.5
+    base = _flower() if free else hexagon(1.0)
+    prescribed = np.array([], dtype=int) if free else np.arange(6)
+    tissue = type(base)(base.topology, base.vertices, base.space, prescribed)
+    m = VertexModel(tissue, VertexEnergy(tissue, 1.0, 0.6, 0.05),
+                    Protocol(t_final=2.0, t_relax=t_relax, m_P=m_p))
+    lay = m.layout
+    assert lay.evolve_P0 and not lay.evolve_A0
+    assert lay.size == 2 * len(tissue.free) + tissue.n_cells
+    assert np.allclose(m.breakpoints(0.0, 2.0), [t_relax])
+    y = m.initial_state()
+    p0 = np.array([np.sum(np.linalg.norm(np.roll(c, -1, axis=0) - c, axis=1))
+                   for c in (base.vertices[cyc] for cyc in base.topology.cells())])
+    np.testing.assert_allclose(y[lay.P0], p0, rtol=1e-14)      # P0(0) = the initial perimeter
+    for t, rate in ((0.2, 0.0), (1.0, m_p)):
+        seg, y_seg = m.segment(t, t + 0.1, y)
+        np.testing.assert_allclose(m.rhs(t, y_seg, seg)[lay.P0], rate * p0, rtol=1e-14,
+                                   atol=1e-15, err_msg=f"t = {t}")
+    if not free:
+        times = np.array([0.0, 0.25, 0.5, 1.0, 2.0])
+        tr = integrate(m, TIGHT, times)
+        assert tr.success, tr.message
+        _, P0 = tr.references
+        np.testing.assert_allclose(P0[:, 0], p0[0] * (1 + m_p * np.clip(times - t_relax, 0, None)),
+                                   rtol=1e-10)
 
 
 def test_split_run_matches_straight_run_with_tstop(small):

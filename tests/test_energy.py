@@ -77,7 +77,9 @@ def test_gradient_against_finite_differences(tissues, name, moduli):
         fd[i] = (en.energy(rp.reshape(r.shape), A0, P0)
                  - en.energy(rm.reshape(r.shape), A0, P0)) / (2 * h)
     assert max_rel(st.gradient.ravel(), fd) < 1e-6
-    assert np.array_equal(st.gradient, en.gradient(r, A0, P0))
+    # the gradient-only entry point against the same finite differences (not against
+    # evaluate(), which it calls)
+    assert max_rel(en.gradient(r, A0, P0).ravel(), fd) < 1e-6
 
 
 @pytest.mark.parametrize("moduli", ["scalar", "per-cell"])

@@ -354,6 +354,58 @@ def test_netcdf_not_tiling(tmp_path, periodic):
     expect_nc_error(path, r"hole\.nc: edge between vertices \d+ and \d+ borders only cell")
 
 
+# -- hand-made UGRID files ------------------------------------------------------------------------
+def write_hand_made_ugrid(path, cells, start_index, fill=-1):
+    """The house (a unit square with a triangle on top) as a UGRID file written with netCDF4
+    directly (not with the package's writer): ``cells`` as stored, ``start_index`` on the
+    connectivity variable, padding ``fill``."""
+    x = [0.0, 1.0, 1.0, 0.0, 0.5]
+    y = [0.0, 0.0, 1.0, 1.0, 1.7]
+    with netCDF4.Dataset(path, "w", format="NETCDF4") as nc:
+        nc.createDimension("vertex", 5)
+        nc.createDimension("cell", len(cells))
+        nc.createDimension("max_cell_vertices", 4)
+        mesh = nc.createVariable("mesh", "i4")
+        mesh.setncatts({"cf_role": "mesh_topology", "topology_dimension": np.int32(2),
+                        "node_coordinates": "node_x node_y",
+                        "face_node_connectivity": "cell_vertices",
+                        "face_dimension": "cell", "node_dimension": "vertex"})
+        for name, values in (("node_x", x), ("node_y", y)):
+            nc.createVariable(name, "f8", ("vertex",))[:] = values
+        cv = nc.createVariable("cell_vertices", "i4", ("cell", "max_cell_vertices"),
+                               fill_value=np.int32(fill))
+        cv.setncatts({"cf_role": "face_node_connectivity", "start_index": np.int32(start_index)})
+        cv.set_auto_mask(False)
+        cv[:] = np.array(cells, dtype=np.int32)
+
+
+@pytest.mark.parametrize("decoded", [False, True], ids=["integers", "xarray-decoded"])
+def test_netcdf_one_based_ugrid_file(tmp_path, decoded):
+    """A UGRID file with ``start_index = 1`` (vertex ids 1..5, padding -1) reads as the house
+    with 0-based cycles [0, 1, 2, 3] and [3, 2, 4]: areas 1 and 0.35. Read as 0-based it would
+    name a vertex 5 that does not exist."""
+    path = tmp_path / "one_based.nc"
+    write_hand_made_ugrid(path, [[1, 2, 3, 4], [4, 3, 5, -1]], start_index=1)
+    if decoded:
+        with xr.open_dataset(path, engine="netcdf4") as ds:
+            t = io.tissue_from_dataset(ds.load())
+    else:
+        t = io.read_tissue_netcdf(path)
+    assert [c.tolist() for c in t.topology.cells()] == [[0, 1, 2, 3], [3, 2, 4]]
+    np.testing.assert_array_equal(t.vertices, house().vertices)
+    np.testing.assert_allclose(cell_areas(t.corner_positions(), t.topology), [1.0, 0.35],
+                               rtol=1e-14)
+    assert t.space == house().space and t.prescribed.size == 0
+
+
+def test_netcdf_zero_based_hand_made_file_and_a_one_based_one_agree(tmp_path):
+    zero, one = tmp_path / "zero.nc", tmp_path / "one.nc"
+    write_hand_made_ugrid(zero, [[0, 1, 2, 3], [3, 2, 4, -1]], start_index=0)
+    write_hand_made_ugrid(one, [[1, 2, 3, 4], [4, 3, 5, -1]], start_index=1)
+    assert_same_tissue(io.read_tissue_netcdf(zero), io.read_tissue_netcdf(one))
+    assert_same_tissue(house(), io.read_tissue_netcdf(one))
+
+
 # -- failed writes leave nothing behind -----------------------------------------------------------
 def clockwise_tissue():
     return Tissue.from_cells([[0, 0], [1, 0], [1, 1], [0, 1]], [[3, 2, 1, 0]], validate=False)

@@ -417,6 +417,49 @@ def test_triangle_refused_four_sided_allowed(patch):
     assert not any({a, b} == set(x) for x in swappable_edges(tissue).tolist())
 
 
+def _triangle_flower(patch, last: bool):
+    """The flower with its centre cell taken to a triangle by three swaps; with ``last`` the
+    cells are relabelled so that the triangle has the highest id (it is then the second cell
+    of each of its edges instead of the first). Returns the tissue, positions and its id."""
+    tissue, r = patch, patch.vertices
+    centre = _centre_cell(patch)
+    cyc = [int(v) for v in patch.topology.cells()[centre]]
+    for i in (0, 2, 4):
+        tissue, r, _ = t1_swap(tissue, r, cyc[i], cyc[i + 1], 0.3)
+    if not last:
+        return tissue, r, centre
+    cells = [c.tolist() for c in tissue.topology.cells()]
+    order = [c for c in range(len(cells)) if c != centre] + [centre]
+    relabelled = Tissue.from_cells(r, [cells[c] for c in order])
+    return relabelled, r, len(cells) - 1
+
+
+@pytest.mark.parametrize("last", [False, True], ids=["triangle-first", "triangle-last"])
+def test_no_edge_of_a_triangle_is_swapped_from_either_side(patch, last):
+    """Every edge of a three-sided cell is refused whichever cell is 'left' of it (both
+    vertex orders) and whatever its id, by swap_refusal, t1_swap and swappable_edges alike;
+    every other edge of that tissue is swappable exactly when swap_refusal says so."""
+    tissue, r, tri_id = _triangle_flower(patch, last)
+    check_tissue(tissue)
+    topo = tissue.topology
+    assert topo.cell_sizes[tri_id] == 3
+    tri = [int(v) for v in topo.cells()[tri_id]]
+    tri_edges = {frozenset((tri[i], tri[(i + 1) % 3])) for i in range(3)}
+    for edge in tri_edges:
+        a, b = sorted(edge)
+        for u, v in ((a, b), (b, a)):
+            msg = swap_refusal(tissue, u, v)
+            assert msg is not None and f"cell {tri_id} has 3 sides and would keep 2" in msg
+            with pytest.raises(T1Error, match=f"cell {tri_id} has 3 sides"):
+                t1_swap(tissue, r, u, v, 0.05)
+    swappable = {frozenset(e) for e in swappable_edges(tissue).tolist()}
+    assert not swappable & tri_edges
+    edges = topo.edges.vertices
+    allowed = {frozenset((int(a), int(b))) for a, b in edges
+               if swap_refusal(tissue, int(a), int(b)) is None}
+    assert swappable == allowed and len(allowed) > 0
+
+
 def _centre_cell(tissue):
     topo = tissue.topology
     interior = [c for c in range(tissue.n_cells)

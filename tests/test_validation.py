@@ -56,8 +56,25 @@ def test_regular_periodic_tissue_passes_with_threefold():
 
 
 def test_open_patch_passes():
-    check_tissue(unchecked(**TWO_SQUARES))
-    check_tissue(builders.hexagon(2.0))
+    """Two unit squares sharing the edge 1-4 (7 edges, 6 on the border) and a hexagon of side
+    2 (area 6 sqrt(3), 6 border edges) pass; the squares with vertex 4 pulled below the
+    bottom side (a near miss of the same patch) do not."""
+    t = unchecked(**TWO_SQUARES)
+    assert check_tissue(t) is None
+    np.testing.assert_array_equal(cell_areas(t.corner_positions(), t.topology), [1.0, 1.0])
+    e = t.topology.edges
+    assert e.n_edges == 7 and int(e.is_border.sum()) == 6
+    np.testing.assert_array_equal(e.vertices[~e.is_border], [[1, 4]])
+    np.testing.assert_array_equal(e.cells[~e.is_border], [[0, 1]])
+    h = builders.hexagon(2.0)
+    assert check_tissue(h) is None
+    assert cell_areas(h.corner_positions(), h.topology)[0] == pytest.approx(6 * np.sqrt(3.0),
+                                                                           rel=1e-14)
+    assert int(h.topology.edges.is_border.sum()) == h.topology.edges.n_edges == 6
+    moved = np.array(TWO_SQUARES["vertices"], dtype=float)
+    moved[4] = (1.0, -0.2)
+    with pytest.raises(TissueError, match="cell 0 is self-intersecting"):
+        check_tissue(unchecked(moved, TWO_SQUARES["cells"]))
 
 
 def test_collinear_vertices_on_one_side_are_simple():
@@ -68,8 +85,14 @@ def test_collinear_vertices_on_one_side_are_simple():
 
 
 def test_far_from_origin_is_fine():
+    """A unit square at (1e7, 1e7) passes with area exactly 1 (no cancellation in the
+    shoelace sum), and the same four vertices as a bow-tie are still refused there."""
     v = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], dtype=float) + 1e7
-    check_tissue(unchecked(v, [[0, 1, 2, 3]]))
+    t = unchecked(v, [[0, 1, 2, 3]])
+    assert check_tissue(t) is None
+    assert cell_areas(t.corner_positions(), t.topology)[0] == 1.0
+    with pytest.raises(TissueError, match="cell 0 is self-intersecting"):
+        check_tissue(unchecked(v[[0, 2, 1, 3]], [[0, 1, 2, 3]]))
 
 
 # -- orientation ----------------------------------------------------------------------------------
@@ -277,9 +300,18 @@ def test_patch_folded_over_itself_is_found():
 
 
 def test_coincident_vertices_with_distinct_ids_touch_but_do_not_overlap():
-    """Two squares side by side drawn with their own corners: the shared side twice."""
-    verts = [[0, 0], [1, 0], [1, 1], [0, 1], [1, 0], [2, 0], [2, 1], [1, 1]]
-    check_tissue(unchecked(verts, [[0, 1, 2, 3], [4, 5, 6, 7]]))
+    """Two squares side by side drawn with their own corners: the shared side twice. They
+    pass (areas 1 and 1, 8 edges, all on the border: no edge is shared), and slid into each
+    other by 1e-6 they overlap."""
+    verts = np.array([[0, 0], [1, 0], [1, 1], [0, 1], [1, 0], [2, 0], [2, 1], [1, 1]],
+                     dtype=float)
+    t = unchecked(verts, [[0, 1, 2, 3], [4, 5, 6, 7]])
+    assert check_tissue(t) is None
+    np.testing.assert_array_equal(cell_areas(t.corner_positions(), t.topology), [1.0, 1.0])
+    assert t.topology.edges.n_edges == 8 and t.topology.edges.is_border.all()
+    verts[4:] -= (1e-6, 0.0)
+    with pytest.raises(TissueError, match=r"cells overlap: .*\(cell 0\) meets .*\(cell 1\)"):
+        check_tissue(unchecked(verts, [[0, 1, 2, 3], [4, 5, 6, 7]]))
 
 
 def test_half_square_on_a_square_is_an_overlap():
@@ -292,9 +324,24 @@ def test_half_square_on_a_square_is_an_overlap():
 
 
 def test_disjoint_pieces_and_a_touching_patch_pass():
-    two = unchecked(np.concatenate([HEXA, HEXA + (5.0, 0.0)]), [list(range(6)), list(range(6, 12))])
-    check_tissue(two)
-    check_tissue(builders.flower(noise=0.05, seed=3))
+    """Two hexagons of circumradius 1 (width sqrt(3)) 5 and 1.8 apart pass (areas
+    3 sqrt(3)/2, 12 border edges), 1.7 apart they overlap; the seven-cell flower passes with
+    30 edges, 18 of them on its border, and its areas summing to 7 hexagons' up to noise."""
+    cells = [list(range(6)), list(range(6, 12))]
+    for dx in (5.0, 1.8):
+        two = unchecked(np.concatenate([HEXA, HEXA + (dx, 0.0)]), cells)
+        assert check_tissue(two) is None
+        np.testing.assert_allclose(cell_areas(two.corner_positions(), two.topology),
+                                   HEX_AREA, rtol=1e-14)
+        assert two.topology.edges.n_edges == 12 and two.topology.edges.is_border.all()
+    with pytest.raises(TissueError, match=r"cells overlap: .*\(cell 0\) meets .*\(cell 1\)"):
+        check_tissue(unchecked(np.concatenate([HEXA, HEXA + (1.7, 0.0)]), cells))
+    f = builders.flower(noise=0.05, seed=3)
+    assert check_tissue(f) is None
+    e = f.topology.edges
+    assert (f.n_cells, f.n_vertices, e.n_edges, int(e.is_border.sum())) == (7, 24, 30, 18)
+    assert cell_areas(f.corner_positions(), f.topology).sum() == pytest.approx(7 * HEX_AREA,
+                                                                               rel=0.05)
 
 
 # -- performance ----------------------------------------------------------------------------------
