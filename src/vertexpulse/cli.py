@@ -366,7 +366,8 @@ def cmd_killifish_replay(args) -> int:
     _number("--dt", args.dt)
     _integer("--only-cell", args.only_cell, "nonnegative")
     with _flags(REPLAY_FLAGS):
-        options = replay_options(args.method, args.rtol, args.dt)
+        options = replay_options(args.method, args.rtol, args.dt,
+                                 pulse_handling=args.pulse_handling)
         t1 = T1Options(enabled=not args.no_t1, threshold=args.t1_threshold,
                        new_length=args.t1_new_length)
     _check_data(args)
@@ -386,8 +387,10 @@ def cmd_killifish_replay(args) -> int:
                                free=args.free, pulse_table=table,
                                pulse_handling=args.pulse_handling)
         if authors:
+            order = (", and their Euler order (A0/P0 advanced before the vertices)"
+                     if options.euler_order == "references-first" else "")
             print(f"vertexpulse: emulating the authors' published code: their pulse sampling "
-                  f"(last sample held after each window) and their m_A = {params.m_A:g}",
+                  f"(last sample held after each window), their m_A = {params.m_A:g}{order}",
                   file=sys.stderr)
         if table is None and "perimeter" not in tracked.pulses:
             print("vertexpulse: no pulse table (give --pulses FILE): replaying without pulses",
@@ -445,8 +448,9 @@ def _add_killifish_parser(sub):
                    help="paper (default): the pulse of Eqs. 6-7, zero outside its window; "
                         "authors-code: the authors' published code's pulses, sampled on its "
                         "0.01 h step grid with the last sample held after the window, and its "
-                        "m_A = 0.051 (with --method euler --dt 0.01 it reproduces the E1/E2 "
-                        "their code prints to 0.7 %%/2 %%)")
+                        "m_A = 0.051; with --method euler also its order of updates (A0/P0 "
+                        "advanced before the vertices); with --method euler --dt 0.01 it "
+                        "reproduces the E1/E2 their code prints to 0.1 %%")
     r.add_argument("--pulses", metavar="FILE",
                    help="pulse table (pulsoPer.txt format); default: the data's own")
     r.add_argument("--t-final", type=float, default=11.0, help="end time [h] (default 11)")

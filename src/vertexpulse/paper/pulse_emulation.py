@@ -43,8 +43,19 @@ The emulated rate is right-continuous and piecewise constant on the grid: ``f(t)
 for ``(k-1) dt <= t < k dt``, so explicit Euler at step ``dt`` on the same grid (which evaluates
 the right-hand side at ``(k-1) dt`` for the step to ``k dt``) uses exactly the authors' ``H_k``.
 The authors' code also advances ``A0``/``P0`` before the positions within a step (the positions'
-step sees the new references) and moves vertices in 3-D before projecting them on the sphere;
-that is the integrator, not the pulse, and is not emulated.
+step sees the new references: ``Tissue.evol_vertex`` runs ``A0_P0_nuevas_vertex()`` before
+``pos_nuevas_vertex()``). That is the integrator, not the pulse: it is Euler's
+``euler_order = "references-first"`` (:class:`~vertexpulse.solve.solvers.EulerSolver`), which
+:func:`~vertexpulse.paper.replay_options` selects for ``pulse_handling = "authors-code"`` with
+``method = "euler"``. With both, Euler at ``dt = 0.01`` gives E1/E2 within +0.08 % / +0.05 % of
+what their code prints (``studies/killifish/tables_authors_code.md``). What is left is their
+code's other departures from our model, not emulated here: it moves the vertices with the
+unconstrained 3-D force and then projects them on the sphere (``pos_nuevas_vertex`` then
+``colaps``), where our Euler steps with the tangential (constrained) force and projects; its area
+force ``-K_A/2 (A - A0) k x (r_next - r_prev)`` (``Vertex.v_nuevas``) leaves out the derivative
+of the centroid normal ``k``; its ``A0(0)`` is the data file's frame-1 area
+(``APinicial_m_3.txt``, an unprojected fan, up to 0.28 % above the model's projected one), and
+its ``E2`` divides by ``P̄ = 334.5`` µm (``MainFile.py``), ours by the frame-1 mean 334.5106.
 """
 
 from __future__ import annotations

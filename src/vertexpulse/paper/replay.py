@@ -142,7 +142,7 @@ REPLAY_METHODS = ("ida", "cvode-bdf", "cvode-adams", "euler")
 
 
 def replay_options(method: str = "ida", rtol: float | None = None,
-                   dt: float | None = None) -> SolverOptions:
+                   dt: float | None = None, *, pulse_handling: str = "paper") -> SolverOptions:
     """Solver options of a replay with ``method`` (one of :data:`REPLAY_METHODS`).
 
     IDA is :data:`REPLAY_OPTIONS`; CVODE on the constrained ODE needs GMRES with
@@ -150,18 +150,28 @@ def replay_options(method: str = "ida", rtol: float | None = None,
     :data:`REPLAY_OPTIONS`). ``rtol`` (default: that of :data:`REPLAY_OPTIONS`) is also the
     absolute tolerance (positions in µm).
 
+    ``pulse_handling = "authors-code"`` (:func:`build_replay`) with Euler also copies the
+    authors' order of updates within a step, ``euler_order = "references-first"``: ``A0`` and
+    ``P0`` are advanced first and the vertices move with the new references (their
+    ``Tissue.evol_vertex``: ``A0_P0_nuevas_vertex()`` before ``pos_nuevas_vertex()``;
+    :class:`~vertexpulse.solve.solvers.EulerSolver`). The other methods and the paper's pulse
+    handling keep plain Euler's order (both from the old state).
+
     Raises
     ------
     ReplayError
-        An unknown ``method``.
+        An unknown ``method`` or ``pulse_handling``.
     ParameterError
         A bad tolerance or step.
     """
     check_choice("method", method, REPLAY_METHODS, ReplayError)
+    check_pulse_handling(pulse_handling)
     rtol = REPLAY_OPTIONS.rtol if rtol is None else rtol
     kw = dict(method=method, rtol=rtol, atol=rtol)
     if dt is not None:
         kw["dt"] = dt
+    if method == "euler" and pulse_handling == "authors-code":
+        kw["euler_order"] = "references-first"
     if method.startswith("cvode"):
         kw.update(linear_solver="gmres", preconditioner="none", jtimes="dq",
                   constraint="project")
@@ -262,8 +272,9 @@ def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = PAPER_PA
         of the window held for the rest of the run, ``H_inf ~ C1 pi dt d1 / d2**2`` (C1 pi dt /
         d2 at fraction 1/2); :mod:`vertexpulse.paper.pulse_emulation` gives the formulas. With
         Euler at ``dt = authors_dt`` the rates are exactly theirs; with
-        :data:`AUTHORS_CODE_PARAMETERS` the replay reproduces the E1/E2 their code prints (killifish
-        study README).
+        :data:`AUTHORS_CODE_PARAMETERS` and their order of updates
+        (``replay_options("euler", dt=authors_dt, pulse_handling="authors-code")``) the replay
+        reproduces the E1/E2 their code prints to 0.1 % (killifish study README).
     authors_dt : float
         The authors' step [h] that "authors-code" samples on (0.01, as in their ``MainFile.py``).
 

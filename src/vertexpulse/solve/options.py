@@ -132,6 +132,14 @@ OPTIONS: tuple[SolverOption, ...] = (
     SolverOption("stabilisation", float, 100.0,
                  "Baumgarte rate ``gamma`` (1/time) of a constrained model.",
                  bound="nonnegative", in_scene=False),
+    SolverOption(
+        "euler_order", str, "simultaneous",
+        "Euler only: \"simultaneous\" takes the positions' and the references' (``A0``, "
+        "``P0``) rates from the same old state (plain explicit Euler); \"references-first\" "
+        "advances the references first and moves the positions with the new ones, as the "
+        "authors' published killifish code does (the replay's authors'-code emulation; see "
+        ":class:`~vertexpulse.solve.solvers.EulerSolver`).",
+        choices=("simultaneous", "references-first"), in_scene=False),
 )
 #: The definitions by name.
 OPTION: dict[str, SolverOption] = {o.name: o for o in OPTIONS}
@@ -174,6 +182,7 @@ class SolverOptions:
     euler_guard: bool = _default("euler_guard")
     constraint: str = _default("constraint")
     stabilisation: float = _default("stabilisation")
+    euler_order: str = _default("euler_order")
 
     def __post_init__(self):
         for opt in OPTIONS:
@@ -193,8 +202,10 @@ class SolverOptions:
     def label_fields(self) -> tuple[str, ...]:
         """The options :attr:`label` names: the method, and those it uses of the linear
         solver (CVODE, IDA), the preconditioner and the Jacobian-vector products (CVODE with
-        GMRES) and the step (Euler)."""
+        GMRES) and the step, with ``euler_order`` when not the default (Euler)."""
         if self.method == "euler":
+            if self.euler_order != _default("euler_order"):
+                return ("method", "dt", "euler_order")
             return ("method", "dt")
         if self.method == "scipy-dop853":
             return ("method",)
@@ -204,7 +215,8 @@ class SolverOptions:
 
     @property
     def label(self) -> str:
-        """A short name of the numerical method: ``"euler(dt=0.01)"``, ``"scipy-dop853"``,
+        """A short name of the numerical method: ``"euler(dt=0.01)"`` (with the references
+        advanced first: ``"euler(dt=0.01,references-first)"``), ``"scipy-dop853"``,
         ``"cvode-bdf/sparse"``, ``"ida/dense"``, ``"ida/gmres"`` (IDA's GMRES is
         unpreconditioned with difference quotients), ``"cvode-adams/gmres+ilu"`` (exact
         Jacobian-vector products), ``"cvode-adams/gmres+none/dq"`` (difference quotients) or
@@ -212,7 +224,8 @@ class SolverOptions:
         :meth:`from_label` is its inverse."""
         if self.method == "euler":
             dt = f"{self.dt:g}"
-            return f"euler(dt={dt if float(dt) == self.dt else repr(self.dt)})"
+            order = "" if "euler_order" not in self.label_fields else f",{self.euler_order}"
+            return f"euler(dt={dt if float(dt) == self.dt else repr(self.dt)}{order})"
         if self.method == "scipy-dop853":
             return self.method
         if "preconditioner" not in self.label_fields:
@@ -239,13 +252,16 @@ class SolverOptions:
         """
         rtol = _default("rtol") if rtol is None else rtol
         kw = {"rtol": rtol, "atol": rtol if atol is None else atol, **options}
-        m = re.fullmatch(r"euler\(dt=([^()]+)\)", label)
+        m = re.fullmatch(r"euler\(dt=([^(),]+)(?:,([^(),]+))?\)", label)
         if m:
             try:
                 dt = float(m[1])
             except ValueError:
                 raise ParameterError(f"solver label {label!r}: dt = {m[1]!r} is not a "
                                      "number") from None
+            if m[2] is not None:
+                OPTION["euler_order"].check(m[2], f"solver label {label!r}: euler_order")
+                kw["euler_order"] = m[2]
             return cls(method="euler", dt=dt, **kw)
         named = _LABELS.get(label)
         if named is None:

@@ -194,7 +194,8 @@ class Solver:
 
 
 class EulerSolver(Solver):
-    """Fixed-step explicit Euler, ``y_{n+1} = y_n + h f(t_n, y_n)`` (the paper's scheme).
+    """Fixed-step explicit Euler, ``y_{n+1} = y_n + h f(t_n, y_n)`` (the paper's scheme), or
+    the authors' killifish code's order of updates (``euler_order = "references-first"``).
 
     Each segment ``[t0, t_stop]`` is cut into ``n = ceil((t_stop - t0) / dt)`` equal steps and
     time is ``t0 + k h`` from the integer step count ``k`` (no accumulated round-off): a step
@@ -208,6 +209,39 @@ class EulerSolver(Solver):
     With ``euler_guard`` the first start warns when ``dt > 2 / lambda_max`` (a Lanczos estimate
     of the Hessian's largest eigenvalue, not counted as a Jacobian evaluation of the run), and a
     step stops the run when the energy rises in a segment that is a pure gradient flow.
+
+    Order of the updates (``SolverOptions.euler_order``). With the state split by the model's
+    layout into the positions ``r`` (``layout.positions``, shape ``(Vf * dim,)``) and the
+    references ``y_ref = (A0, P0)`` (``layout.A0``, ``layout.P0``, shape ``(C,)`` each, where
+    they are states), "simultaneous" (the default) is plain explicit Euler, both blocks from
+    the old state:
+
+    .. math::
+
+        y_{ref,n+1} = y_{ref,n} + h f_{ref}(t_n, r_n, y_{ref,n}), \\qquad
+        r_{n+1} = r_n + h f_r(t_n, r_n, y_{ref,n}).
+
+    "references-first" advances the references first and moves the positions with the new
+    ones, as the authors' published killifish code does (repository
+    FernandaPerezV/Annual-Killifish-Interface, ``classes_and_functions.py``:
+    ``Tissue.evol_vertex`` runs ``A0_P0_nuevas_vertex()``, ``A0 += dt (-nu_A (A0 - A) + m_A
+    A0(0) + Pulso A0(0))`` with the area ``A`` of the old positions, before
+    ``pos_nuevas_vertex()``, whose forces read the new ``A0``/``P0``; then ``colaps()``, the
+    radial projection):
+
+    .. math::
+
+        y_{ref,n+1} = y_{ref,n} + h f_{ref}(t_n, r_n, y_{ref,n}), \\qquad
+        r_{n+1} = r_n + h f_r(t_n, r_n, y_{ref,n+1}),
+
+    two right-hand side evaluations a step (both at ``t_n``, the second at the state
+    ``(r_n, y_{ref,n+1})``; the prescribed vertices at ``t_n`` in both, as their forces use
+    the positions before the step). It is first order too, and differs from the simultaneous
+    step by ``h^2 (df_r/dy_ref) f_ref`` a step. On a constrained model the projection follows
+    the position update as above. A model whose references are not states (no ``A0``/``P0``
+    block) takes the plain step either way. It is the replay's emulation of the authors' code
+    (:func:`vertexpulse.paper.replay_options` with ``pulse_handling = "authors-code"``), not a
+    better integrator of the model.
     """
 
     #: relative energy rise tolerated per step before the guard stops the run
@@ -229,6 +263,16 @@ class EulerSolver(Solver):
         self.y = y0
         self._y_prev, self._t_prev = self.y.copy(), t0
         self._f = np.empty_like(self.y)
+        lay = self.model.layout
+        self._references_first = (self.options.euler_order == "references-first"
+                                  and (lay.evolve_A0 or lay.evolve_P0))
+        if self._references_first:
+            # the references' block (A0 then P0, contiguous after the positions)
+            self._ref = slice(lay.A0.start if lay.evolve_A0 else lay.P0.start,
+                              lay.P0.stop if lay.evolve_P0 else lay.A0.stop)
+            self._pos = lay.positions
+            self._z = np.empty_like(self.y)         # (r_n, y_ref_{n+1})
+            self._f_r = np.empty_like(self.y)
         if self.events is not None:
             self._g = np.empty(self.events.n)
             self.events(t0, y0, self._g)
@@ -256,7 +300,10 @@ class EulerSolver(Solver):
                     f"the stability limit (2/lambda_max = {getattr(self, 'dt_max', math.nan):.4g})",
                     time=self.t)
             self._e_prev = e
-        self.y += self._h * self._f
+        if self._references_first:
+            self._advance_references_first()
+        else:
+            self.y += self._h * self._f
         if self.model.constrained:
             self._drift(self.y)
             self.y = self.model.project(self.y)
@@ -270,6 +317,17 @@ class EulerSolver(Solver):
             if crossed.any():
                 self.event = int(np.argmin(np.where(crossed, g, np.inf)))
         return self.t
+
+    def _advance_references_first(self):
+        """``y`` to the "references-first" step (class docstring), ``f(t_n, y_n)`` being in
+        ``self._f``: the references from it, then the positions' rate at ``(r_n,
+        y_ref_{n+1})``."""
+        h, ref, pos, z = self._h, self._ref, self._pos, self._z
+        z[:] = self.y
+        z[ref] += h * self._f[ref]
+        self._rhs(self.t, z, self._f_r)
+        self.y[ref] = z[ref]
+        self.y[pos] += h * self._f_r[pos]
 
     def interpolate(self, t):
         if self.t == self._t_prev:
