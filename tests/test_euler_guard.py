@@ -1,12 +1,14 @@
 """Euler's guard: a warning before running above 2/lambda_max, and a clear stop when the energy
 rises without activity."""
 
+import re
 import warnings
 
 import numpy as np
 import pytest
 
 from vertexpulse import Protocol, SolverOptions, VertexEnergy, VertexModel, integrate
+from vertexpulse.solve import T1Options
 from vertexpulse.tissue import regular_tissue
 
 
@@ -38,14 +40,22 @@ def test_warns_above_the_limit_and_stops_when_energy_rises(stiff):
     assert tr.status == "failed"
     assert "energy rose" in tr.message and "without any activity" in tr.message
     assert 0 < tr.times[-1] < 5.0                       # kept what it computed
-    # with the guard off the same run "succeeds": bounded, finite, and wrong, with forces far
-    # from equilibrium -- the failure users do not notice
-    off = integrate(stiff, SolverOptions(method="euler", dt=dt, euler_guard=False), [5.0])
+    # with the guard (and the T1s) off the same run "succeeds": bounded, finite, and wrong, with
+    # forces far from equilibrium -- the failure users do not notice
+    off = integrate(stiff, SolverOptions(method="euler", dt=dt, euler_guard=False), [5.0],
+                    t1=T1Options(enabled=False))
     ref = integrate(stiff, SolverOptions(method="cvode-bdf", rtol=1e-9, atol=1e-9), [5.0])
     assert off.success and np.all(np.isfinite(off.states))
     assert np.abs(off.states[-1] - ref.states[-1]).max() > 0.1
     assert np.abs(stiff.rhs(5.0, off.states[-1])).max() > 1.0
     assert np.abs(stiff.rhs(5.0, ref.states[-1])).max() < 0.05
+    # with the T1s on (the default) the oscillation is not passed over: an edge that reverses
+    # within one step is a missed T1, and its swap in the oscillating tissue is refused, with
+    # the step named
+    on = integrate(stiff, SolverOptions(method="euler", dt=dt, euler_guard=False), [5.0])
+    assert on.status == "failed"
+    assert re.search(r"the edge reversed within the solver's step from t = [\d.]+ to [\d.]+ "
+                     r"\(for explicit Euler: a dt too long", on.message), on.message
 
 
 def test_guard_ignores_energy_changes_from_activity():

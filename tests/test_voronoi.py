@@ -8,7 +8,8 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from vertexpulse.tissue import from_polygons, regular_box, voronoi_tissue
+from vertexpulse.tissue import (BUILD_MIN_EDGE, edge_lengths, from_polygons, regular_box,
+                               regular_tissue, swap_short_edges, t1_swap, voronoi_tissue)
 from vertexpulse.space import cell_areas
 from vertexpulse.tissue.voronoi import PHI_CLOSE_PACKED
 from vertexpulse.tissue import (
@@ -226,10 +227,41 @@ def test_irregular_tissue_is_the_voronoi_of_the_seeded_centres(tissue494, centre
     of the CPU's SIMD paths, ``test_bounds.CENTRES_ATOL``: the same topology, vertices within
     1e-7.)"""
     p, _ = centres494
-    rebuilt = from_polygons(periodic_voronoi_polygons(p, BOX494), box=BOX494)
+    voronoi = from_polygons(periodic_voronoi_polygons(p, BOX494), box=BOX494)
+    # the builder's rule: the one edge shorter than 0.02 of the mean (7.6e-4 of it, four cells
+    # nearly meeting at a point) is T1-swapped to 0.03 of the mean; nothing else moves
+    mean = edge_lengths(voronoi).mean()
+    short = np.flatnonzero(edge_lengths(voronoi) < BUILD_MIN_EDGE * mean)
+    assert len(short) == 1 and edge_lengths(voronoi)[short[0]] < 1e-3 * mean
+    a, b = voronoi.topology.edges.vertices[short[0]]
+    rebuilt, r, _ = t1_swap(voronoi, voronoi.vertices, int(a), int(b), 1.5 * BUILD_MIN_EDGE * mean)
     np.testing.assert_allclose(rebuilt.vertices, tissue494.vertices, rtol=0, atol=1e-7)
     np.testing.assert_array_equal(rebuilt.topology.corner_vertex,
                                   tissue494.topology.corner_vertex)
+    moved = np.flatnonzero(np.any(tissue494.vertices != voronoi.vertices, axis=1))
+    assert set(moved) <= {int(a), int(b)}
+    lengths = edge_lengths(tissue494)
+    assert lengths.min() > BUILD_MIN_EDGE * mean
+    np.testing.assert_allclose(np.sort(lengths)[:3] / mean, [0.0226, 0.0280, 0.03], atol=1e-3)
+
+
+def test_short_edges_are_swapped_shortest_first():
+    """swap_short_edges on a regular tissue with two edges squeezed to 0.1 % and 0.5 % of their
+    length: both swapped, the shorter one first, each to the new length; longer edges left."""
+    t = regular_tissue(4, 4, noise=0.0)
+    r = t.vertices.copy()
+    ev = t.topology.edges.vertices
+    for k, f in ((3, 0.005), (20, 0.001)):
+        a, b = ev[k]
+        mid = 0.5 * (r[a] + r[b])            # the edge is 1 long: shrink it to f about its middle
+        r[a] = mid + (r[a] - mid) * f
+        r[b] = mid + (r[b] - mid) * f
+    t = t.with_vertices(r)
+    mean = edge_lengths(t).mean()
+    out, swaps = swap_short_edges(t, 0.02 * mean, 0.03 * mean)
+    assert [s.vertices for s in swaps] == [tuple(map(int, ev[20])), tuple(map(int, ev[3]))]
+    assert edge_lengths(out).min() == pytest.approx(0.03 * mean, rel=1e-9)
+    assert np.sort(edge_lengths(t))[2] > 0.9
 
 
 def test_irregular_tissue_is_reproducible(tissue48):

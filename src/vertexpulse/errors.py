@@ -12,9 +12,10 @@ import math
 from pathlib import Path
 from numbers import Integral, Real
 
-__all__ = ["VertexPulseError", "TissueError", "T1Error", "SceneError", "ParameterError",
-           "ReplayError", "FitError", "SolverError", "OutputError", "OutputLockedError",
-           "check_choice", "check_number", "check_integer", "undecodable", "BOUNDS"]
+__all__ = ["VertexPulseError", "TissueError", "T1Error", "T1Warning", "SceneError",
+           "ParameterError", "ReplayError", "FitError", "SolverError", "OutputError",
+           "OutputLockedError", "check_choice", "check_number", "check_integer", "undecodable",
+           "BOUNDS"]
 
 
 class VertexPulseError(Exception):
@@ -29,6 +30,11 @@ class T1Error(TissueError):
     """A T1 transition is refused: the edge is not swappable (a border edge, a prescribed or
     non-three-fold vertex, a losing cell that would keep fewer than three sides) or the new edge
     does not fit; the message names the vertices and cells."""
+
+
+class T1Warning(UserWarning):
+    """A T1 event the run survived but a user should know of: the first flip-flop (an edge
+    swapped back before it grew past ``l_new``), with its time, edge and cells."""
 
 
 class SceneError(VertexPulseError, ValueError):

@@ -201,6 +201,10 @@ class T1Model(SegmentedModel, Protocol):
                         ) -> np.ndarray:
         """Lengths of the watched edges at ``(t, y)``, shape (E_w,)."""
 
+    def t1_edge_vectors(self, r: np.ndarray, index: np.ndarray | None = None) -> np.ndarray:
+        """Vectors of the watched edges (all, or rows ``index``) for positions ``r``, shape
+        (E_w, dim)."""
+
     def positions(self, t: float, y: np.ndarray) -> np.ndarray:
         """All vertex positions at ``(t, y)``, shape (V, dim)."""
 

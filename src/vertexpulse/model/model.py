@@ -195,6 +195,19 @@ class VertexModel:
             d += off
         return np.sqrt(np.einsum("ij,ij->i", d, d), out=out)
 
+    def t1_edge_vectors(self, r: np.ndarray, index: np.ndarray | None = None) -> np.ndarray:
+        """Vectors ``r_b - r_a + offset`` of the :attr:`t1_edges` (all, or rows ``index``) for
+        vertex positions ``r`` (V, dim), shape (E_w, dim) or (len(index), dim): the straight
+        lines whose lengths :meth:`t1_edge_lengths` gives (the driver follows them over a step
+        to find an edge that passed through ``l_T1`` between two step ends)."""
+        _, a, b, off, has_off = self._t1_plan
+        if index is not None:
+            a, b, off = a[index], b[index], off[index]
+        d = r[b] - r[a]
+        if has_off:
+            d += off
+        return d
+
     def t1_refusal(self, a: int, b: int) -> str | None:
         """Why the watched edge between vertices ``a`` and ``b`` cannot be swapped, or None
         (:func:`~vertexpulse.tissue.t1.swap_refusal`)."""
@@ -324,9 +337,11 @@ class VertexModel:
         """Largest eigenvalue of the Hessian of E over the free positions at ``(t, y)``.
 
         A few Lanczos iterations (``scipy.sparse.linalg.eigsh``); explicit Euler on the gradient
-        flow is stable for ``dt < 2 / lambda_max``.
+        flow is stable for ``dt < 2 / lambda_max``. 0 for a model without free vertices.
         """
         n = self.layout.positions.stop
+        if n == 0:
+            return 0.0                  # no free vertex: nothing moves, any dt is stable
         hess = -self.jacobian_matrix(t, y, seg)[:n, :n]
         if n <= 2:
             return float(np.max(np.linalg.eigvalsh(hess.toarray())))

@@ -402,6 +402,7 @@ def _add_t1(ds: xr.Dataset, rep: Replay, traj, nt: int, t1: T1Options) -> None:
                                          "before the T1 at a frame that coincides with one)"})
     scale = rep.model.mean_edge_length()
     ds.attrs.update({"n_t1": n, "n_flip_flops": int(traj.n_flip_flops),
+                     "warnings": "\n".join(traj.warnings),
                      "t1_enabled": int(t1.enabled), "t1_threshold": t1.threshold,
                      "t1_new_length": t1.new_length, "l_T1_um": t1.threshold * scale,
                      "l_new_um": t1.new_length * scale})

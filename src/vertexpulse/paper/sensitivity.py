@@ -168,6 +168,9 @@ class SensitivitySystem:
     def t1_edge_lengths(self, t, y, out=None):
         return self.model.t1_edge_lengths(t, y[:self.n_ode], out)
 
+    def t1_edge_vectors(self, r, index=None):
+        return self.model.t1_edge_vectors(r, index)
+
     def positions(self, t, y):
         return self.model.positions(t, y[:self.n_ode])
 

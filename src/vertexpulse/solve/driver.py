@@ -21,9 +21,23 @@ and restarts the solver at ``t*`` in the same segment (IDA: a consistent initial
 every segment start; CVODE: a plain restart with a solver rebuilt for the new number of events).
 An edge that may not be swapped stops the run at ``t*`` (status "failed", the refusal's message
 with the time). A T1 on the edge just created, before it has grown past ``l_new`` (checked at
-the end of every step), is a *flip-flop*; a set of four cells that flip-flops more than
+the end of every step), is a *flip-flop*: the first one of a run warns
+(:class:`~vertexpulse.errors.T1Warning` when the run ends, and ``Trajectory.warnings``, the
+dataset's ``warnings`` attribute), and a set of four cells that flip-flops more than
 ``max_flip_flops`` times stops the run (no chattering). A model that is no
 :class:`~vertexpulse.model.T1Model` (the sensitivity DAE) has no T1 events.
+
+Two kinds of T1 no solver reports are the driver's own (model note, "T1 transitions"), the same
+for Euler, CVODE, IDA and DOP853:
+
+- **Edges at or below l_T1 when a segment starts** (at ``t_start``, at every breakpoint and
+  after every swap: a second junction that closed at the same located time, or in the same
+  Euler step) have no positive ``g_e`` to cross from; they are swapped before the segment
+  starts, shortest first (:func:`_swap_due`), and recorded at that time.
+- **An edge that goes through l_T1 inside a step** and ends it longer (shrinks and reverses
+  within one Euler step, or dips between the ends of an adaptive step) is found on the straight
+  path between the step's ends and located on the solver's interpolant; the step ends there, as
+  at a located event (:class:`_EdgeTrack`).
 
 Observers see the run without subclassing anything (in the spirit of diffrax's
 ``SaveAt(fn=...)`` and PyBaMM's callbacks): ``on_step`` is called with a :class:`StepInfo` at
@@ -33,12 +47,14 @@ every accepted internal step, ``on_output`` with an :class:`OutputInfo` at every
 from __future__ import annotations
 
 import time as _time
+import warnings
 from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
+from scipy.optimize import brentq
 
-from vertexpulse.errors import SolverError, T1Error
+from vertexpulse.errors import SolverError, T1Error, T1Warning
 from vertexpulse.model.contract import T1Model
 from vertexpulse.solve.result import Segment, T1Event, Trajectory
 from vertexpulse.solve.options import SolverOptions, T1Options
@@ -118,6 +134,8 @@ class _T1Book:
         self.n_flip_flops = 0
         #: edges made by a T1 that have not yet grown past l_new: (a, b) -> cells
         self.fresh: dict[tuple[int, int], frozenset] = {}
+        #: what the run warns about (the first flip-flop), in the order said
+        self.warnings: list[str] = []
 
     def grow(self, model, t, y):
         """Forget the fresh edges that have grown past ``l_new`` at ``(t, y)``."""
@@ -137,9 +155,10 @@ def _ids(ids, v):
     return int(v if ids is None else ids[v])
 
 
-def _t1_step(model, book: _T1Book, k: int, t: float, y: np.ndarray):
+def _t1_step(model, book: _T1Book, k: int, t: float, y: np.ndarray, note: str = ""):
     """Swap watched edge ``k`` of ``model`` at ``(t, y)``; returns the new model and state.
-    Raises SolverError for a refused swap or a chattering edge."""
+    Raises SolverError for a refused swap (its message ends with ``note``) or a chattering
+    edge."""
     a, b = (int(v) for v in model.t1_edges[k])
     key = (min(a, b), max(a, b))
     vid = [_ids(model.vertex_ids, v) for v in key]
@@ -149,21 +168,28 @@ def _t1_step(model, book: _T1Book, k: int, t: float, y: np.ndarray):
         named = "" if model.vertex_ids is None and model.cell_ids is None else (
             f" (model ids; vertices {vid[0]} and {vid[1]} of the tracked tissue)")
         raise SolverError(f"at t = {t:.6g} the edge between vertices {a} and {b} shrank to "
-                          f"l_T1 = {book.l_t1:.3g}: {exc}{named}", time=t) from exc
+                          f"l_T1 = {book.l_t1:.3g}: {exc}{named}{note}", time=t) from exc
     cells = frozenset(swap.lose + swap.gain)
     flip = book.fresh.pop(key, None) == cells
     if flip:
         n = book.flip_flops.get(cells, 0) + 1
-        book.flip_flops[cells] = n
-        book.n_flip_flops += 1
+        cid = sorted(_ids(model.cell_ids, c) for c in cells)
         if n > book.opt.max_flip_flops:
-            cid = sorted(_ids(model.cell_ids, c) for c in cells)
             raise SolverError(
                 f"T1 flip-flop: the edge between vertices {vid[0]} and {vid[1]} (cells "
                 f"{', '.join(map(str, cid))}) shrank below l_T1 = {book.l_t1:.3g} again before "
                 f"growing past l_new = {book.l_new:.3g}, {n} times (more than max_flip_flops = "
                 f"{book.opt.max_flip_flops}) at t = {t:.6g}; a larger t1.new_length keeps the "
                 "new edge from chattering", time=t)
+        book.flip_flops[cells] = n
+        book.n_flip_flops += 1
+        if book.n_flip_flops == 1:
+            msg = (f"T1 flip-flop at t = {t:.6g}: the edge between vertices {vid[0]} and "
+                   f"{vid[1]} (cells {', '.join(map(str, cid))}) was swapped back before it grew "
+                   f"past l_new = {book.l_new:.3g}; the run goes on (it stops after "
+                   f"max_flip_flops = {book.opt.max_flip_flops} on one set of cells), and the "
+                   "dataset flags every flip-flop (t1_flip_flop)")
+            book.warnings.append(msg)
     reversal = any(frozenset(e.cells) == cells for e in book.events)
     book.events.append(T1Event(float(t), (a, b), tuple(int(c) for c in swap.lose + swap.gain),
                                reversal, flip))
@@ -172,6 +198,110 @@ def _t1_step(model, book: _T1Book, k: int, t: float, y: np.ndarray):
     y = np.array(y, dtype=float)
     new.layout.free_positions(y)[:] = r[model.tissue.free]
     return new, y
+
+
+#: an edge within this relative distance above ``l_T1`` at a segment start counts as at it: a
+#: located root leaves a second edge that closes at the same time within the root tolerance of
+#: ``l_T1`` on either side, where a solver's rootfinding would not reliably see it again
+DUE_RTOL = 1e-9
+
+
+def _swap_due(model, book: _T1Book, t: float, y: np.ndarray, topologies: list):
+    """Swap, shortest first, every watched edge of ``model`` at or below ``l_T1`` at ``(t, y)``
+    (``DUE_RTOL``): at the start of a run, at every restart and after every swap. Such an edge
+    is no event of the segment that starts there (its ``g_e`` is not positive, so no solver
+    would see it cross), so it is swapped before the segment starts; each swap is recorded like
+    a located one (and counted as a flip-flop when it undoes a fresh edge). Returns the model
+    and the state. Raises SolverError for a refused swap, or when the swaps do not end."""
+    for _ in range(len(model.t1_edges) + 1):
+        lengths = model.t1_edge_lengths(t, y)
+        due = lengths <= book.l_t1 * (1.0 + DUE_RTOL)
+        if not due.any():
+            return model, y
+        k = int(np.argmin(np.where(due, lengths, np.inf)))
+        model, y = _t1_step(model, book, k, t, y)
+        topologies.append((float(t), model))
+    raise SolverError(f"at t = {t:.6g} the swaps of the edges at or below l_T1 = "
+                      f"{book.l_t1:.3g} did not end ({len(model.t1_edges) + 1} swaps)", time=t)
+
+
+class _EdgeTrack:
+    """The watched edges between two step ends: finds an edge that went through ``l_T1``
+    within a step without ending below it, which no solver reports (``g_e`` is positive at both
+    ends): an edge that shrinks past the threshold and grows again, or reverses, within one
+    Euler step, or dips between the two ends of an adaptive step.
+
+    **The rule.** With ``v0``, ``v1`` the edge's vectors at the step's two ends, the step missed
+    a T1 on the edge when the straight path ``v0 + w (v1 - v0)``, ``0 <= w <= 1`` (Euler's own
+    path) comes within ``l_T1`` of zero, or when the edge reversed (``v0 . v1 < 0``: it turned
+    by more than a right angle in one step, as an edge does when it passes through zero between
+    two step ends). Either way the edge's length along its direction at the step's start,
+    ``s(t) = v(t) . v0 / |v0|``, is above ``l_T1`` at the start and at or below it at the end
+    (``s <= |v|``; it is linear in ``w`` on the path), so the crossing is located on the solver's
+    own interpolant (linear for Euler, the dense output otherwise) as the first root of
+    ``s(t) = l_T1`` (Brent's method), and the step ends there as at a located event. On a
+    shrinking edge that keeps its direction, ``s`` is the edge's length.
+
+    The test runs only on the edges that the bounds ``|v(w)| >= (l0 + l1)/2 - d`` and
+    ``|v1 - v0| <= 2 d`` (``d`` the largest vertex displacement of the step; a reversal needs
+    ``|v1 - v0| > l0``) do not clear, so a step without a short edge costs a length sweep and a
+    displacement sweep."""
+
+    def __init__(self, l_t1: float):
+        self.l_t1 = float(l_t1)
+
+    def reset(self, model, t: float, y: np.ndarray) -> None:
+        """Start from the state ``(t, y)`` of ``model`` (a segment start, a restart)."""
+        self.model = model
+        self.r = np.array(model.positions(t, y), dtype=float)
+        self.lengths = np.array(model.t1_edge_lengths(t, y), dtype=float)
+
+    def advance(self, solver: Solver, t_prev: float, t_new: float, y_new: np.ndarray):
+        """Check the step ``(t_prev, t_new]`` that ended at ``y_new``; returns
+        ``(t*, k, y*, note)`` for the earliest missed crossing (watched edge ``k`` at
+        ``s = l_T1`` at ``t*``, the state ``y*`` there, a note for a refusal's message), or None
+        (the track then moves on to ``(t_new, y_new)``)."""
+        model, l_t1 = self.model, self.l_t1
+        r1 = np.array(model.positions(t_new, y_new), dtype=float)
+        l1 = np.array(model.t1_edge_lengths(t_new, y_new), dtype=float)
+        dr = r1 - self.r
+        d = float(np.sqrt(np.max(np.einsum("ij,ij->i", dr, dr), initial=0.0)))
+        found = None
+        if np.isfinite(d):
+            l0 = self.lengths
+            near = np.flatnonzero(((0.5 * (l0 + l1) - d <= l_t1) | (l0 <= 2.0 * d))
+                                  & (l1 > l_t1))
+            if near.size:
+                v0 = model.t1_edge_vectors(self.r, near)
+                dv = model.t1_edge_vectors(r1, near) - v0
+                dd = np.einsum("ij,ij->i", dv, dv)
+                w = np.clip(-np.einsum("ij,ij->i", v0, dv) / np.where(dd > 0, dd, 1.0), 0, 1)
+                dip = np.linalg.norm(v0 + w[:, None] * dv, axis=1) <= l_t1
+                turn = np.einsum("ij,ij->i", v0, v0 + dv) < 0
+                for k, u, rev in zip(near[dip | turn], v0[dip | turn], turn[dip | turn]):
+                    hit = self._locate(solver, int(k), u / np.linalg.norm(u), t_prev, t_new)
+                    if hit is not None and (found is None or hit[0] < found[0]):
+                        how = "reversed" if rev else "went through l_T1 and grew again"
+                        found = (*hit, f"; the edge {how} within the solver's step from "
+                                 f"t = {t_prev:.6g} to {t_new:.6g} (for explicit Euler: a dt "
+                                 "too long for the motion, above its stability limit?)")
+        if found is None:
+            self.r, self.lengths = r1, l1
+        return found
+
+    def _locate(self, solver, k, u, t_prev, t_new):
+        """The first root of ``s(t) = v(t) . u = l_T1`` in ``(t_prev, t_new]`` on the solver's
+        interpolant; None when the interpolant does not bracket one."""
+        model, idx = self.model, np.array([k])
+
+        def g(s):
+            y = solver.interpolate(float(s))
+            return float(model.t1_edge_vectors(model.positions(s, y), idx)[0] @ u) - self.l_t1
+
+        if not (g(t_prev) > 0 and g(t_new) <= 0):
+            return None
+        t_star = brentq(g, t_prev, t_new, xtol=1e-14, rtol=4 * np.finfo(float).eps)
+        return float(t_star), k, solver.interpolate(float(t_star))
 
 
 def integrate(model, options: SolverOptions, output_times, *, t_start: float = 0.0,
@@ -253,11 +383,24 @@ def integrate(model, options: SolverOptions, output_times, *, t_start: float = 0
     wall0 = _time.perf_counter()
     t = t_start
     seg_start, steps0 = t_start, 0
+    track = _EdgeTrack(book.l_t1)
+
+    def restart(m, seg, t0, y0, b):
+        """Swap the edges at or below l_T1, then start the solver at ``t0``; returns the model
+        and its events."""
+        if use_t1:
+            m, y0 = _swap_due(m, book, t0, y0, topologies)
+        ev = events_of(m)
+        solver.start(m, seg, t0, y0, b, ev)
+        if use_t1:
+            track.reset(m, t0, solver.y)
+        return m, ev
+
     try:
         for a, b in zip(bounds[:-1], bounds[1:]):
             seg, y = model.segment(a, b, y, gamma)
             seg_start, steps0 = float(a), solver.counters["steps"]
-            solver.start(model, seg, a, y, b, events)
+            model, events = restart(model, seg, a, y, b)
             t = a
             while t < b:
                 if solver.counters["steps"] >= options.max_steps:
@@ -267,9 +410,16 @@ def integrate(model, options: SolverOptions, output_times, *, t_start: float = 0
                 _raise_callback_error(solver, t)
                 if not t_new > t:
                     raise SolverError(f"time stopped advancing at t = {t:.6g}", time=t)
+                event, y_new, note = solver.event, solver.y, ""
+                missed = track.advance(solver, t, t_new, y_new) if use_t1 else None
+                if missed is not None:
+                    # an edge went through l_T1 inside the step: the step ends there
+                    t_new, event, y_new, note = missed
+                    _raise_callback_error(solver, t_new)
                 if on_step is not None:
-                    on_step(StepInfo(t_new, _readonly(solver.y), solver.last_drift, seg))
-                msg = _quick_check(model, solver, t_new, min_edge)
+                    on_step(StepInfo(t_new, _readonly(y_new), solver.last_drift, seg))
+                msg = _quick_check(model, solver, t_new, min_edge) if missed is None else \
+                    model.check_state(t_new, y_new, min_edge)
                 if msg is not None:
                     raise SolverError(msg, time=t_new)
                 while k < outs.size and outs[k] <= t_new:
@@ -284,12 +434,11 @@ def integrate(model, options: SolverOptions, output_times, *, t_start: float = 0
                     bar.update(t_new - t)
                 t = t_new
                 if use_t1:
-                    book.grow(model, t, solver.y)
-                if solver.event is not None:
-                    model, y = _t1_step(model, book, solver.event, t, solver.y)
+                    book.grow(model, t, y_new)
+                if event is not None:
+                    model, y = _t1_step(model, book, event, t, y_new, note)
                     topologies.append((float(t), model))
-                    events = events_of(model)
-                    solver.start(model, seg, t, y, b, events)
+                    model, events = restart(model, seg, t, y, b)
             y = solver.y.copy()
             segments.append(Segment(float(a), float(b), solver.counters["steps"] - steps0,
                                     "final" if b == t_final else "breakpoint"))
@@ -301,7 +450,8 @@ def integrate(model, options: SolverOptions, output_times, *, t_start: float = 0
         # keep the solver's last state too when it is later than the last output and healthy
         t_last = solver.t
         if solver.y is not None and np.isfinite(t_last) and (not rec_t or t_last > rec_t[-1]) \
-                and solver.model is model and model.check_state(t_last, solver.y, min_edge) is None:
+                and t_last <= t_fail and solver.model is model \
+                and model.check_state(t_last, solver.y, min_edge) is None:
             rec_t.append(float(t_last))
             rec_y.append(solver.y.copy())
             rec_topo.append(len(topologies) - 1)
@@ -309,6 +459,8 @@ def integrate(model, options: SolverOptions, output_times, *, t_start: float = 0
         if bar is not None:
             bar.close()
     wall = _time.perf_counter() - wall0
+    for msg in book.warnings:
+        warnings.warn(msg, T1Warning, stacklevel=2)
     counters = dict(solver.counters)
     counters["segments"] = len(segments)
     return Trajectory(model=topologies[0][1], options=options, times=np.asarray(rec_t),
@@ -317,6 +469,7 @@ def integrate(model, options: SolverOptions, output_times, *, t_start: float = 0
                       message=message, counters=counters, segments=segments, wall_time=wall,
                       max_drift=float(solver.max_drift), t1_events=book.events,
                       n_flip_flops=book.n_flip_flops, topologies=topologies,
+                      warnings=list(book.warnings),
                       time_topology=np.asarray(rec_topo, dtype=np.int64))
 
 

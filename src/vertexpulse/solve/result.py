@@ -135,6 +135,9 @@ class Trajectory:
     time_topology : ndarray of int, shape (T,)
         Index into ``topologies`` of the topology in force at each output (the one before the
         T1 at an output that coincides with one).
+    warnings : list of str
+        What the run warned about and survived (the first T1 flip-flop), in the order said;
+        the dataset's ``warnings`` attribute.
     """
 
     model: object
@@ -151,6 +154,7 @@ class Trajectory:
     n_flip_flops: int = 0
     topologies: list = field(default_factory=list)
     time_topology: np.ndarray | None = None
+    warnings: list = field(default_factory=list)
 
     def __post_init__(self):
         if not self.topologies:
@@ -345,6 +349,7 @@ class Trajectory:
                                {"long_name": "index of the topology in force at the output"})
         attrs["n_t1"] = n
         attrs["n_flip_flops"] = int(self.n_flip_flops)
+        attrs["warnings"] = "\n".join(self.warnings)
 
 
 #: What a length of 1 is in a run dataset (model note, "Units").

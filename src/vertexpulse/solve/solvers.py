@@ -19,9 +19,10 @@ Contract of a :class:`Solver` (the driver in :mod:`vertexpulse.solve.driver` own
    ``events`` rebuilds it), DOP853 detects a sign change at the end of a step and locates it on
    its dense output (Brent's method, as SciPy's ``solve_ivp``), Euler takes the end of the first
    step at which a ``g_i`` has become negative (the most negative one; the peers' scheme: no
-   location). A ``g_i`` already negative at the start of a segment is no event for any of them
-   (an edge shorter than ``l_T1`` in the initial tissue is left alone; so is a second edge that
-   crossed in the same Euler step as the one swapped).
+   location). A ``g_i`` already negative at the start of a segment is no event for any of them,
+   and a ``g_i`` that dips below zero and comes back within one step is none either: the
+   driver swaps the first kind before the segment starts and finds the second kind itself
+   (:mod:`vertexpulse.solve.driver`).
 
 Implementers write ``_start(t0, y0)``, ``_step() -> t`` and :meth:`Solver.interpolate`, and
 evaluate the model only through the base class's :meth:`Solver._rhs`, :meth:`Solver._residual`,

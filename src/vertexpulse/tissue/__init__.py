@@ -13,7 +13,8 @@ from vertexpulse.tissue.builders import (
     embedded_centres_key,
 )
 from vertexpulse.tissue.cap import spherical_cap_tissue
-from vertexpulse.tissue.t1 import T1Swap, swap_refusal, swappable_edges, t1_swap
+from vertexpulse.tissue.t1 import (BUILD_MIN_EDGE, T1Swap, edge_lengths, swap_refusal,
+                                   swap_short_edges, swappable_edges, t1_swap)
 from vertexpulse.tissue.tissue import Tissue
 from vertexpulse.tissue.validation import check_tissue, check_simple
 from vertexpulse.tissue.voronoi import (
@@ -35,6 +36,9 @@ __all__ = [
     "EMBEDDED_CENTRES",
     "embedded_centres_key",
     "spherical_cap_tissue",
+    "swap_short_edges",
+    "edge_lengths",
+    "BUILD_MIN_EDGE",
     "Tissue",
     "T1Swap",
     "swap_refusal",

@@ -18,6 +18,7 @@ from scipy.spatial import cKDTree
 from vertexpulse.errors import TissueError
 from vertexpulse.mesh.topology import Topology
 from vertexpulse.space.plane import PeriodicBox, Plane
+from vertexpulse.tissue.t1 import BUILD_MIN_EDGE, edge_lengths, swap_short_edges
 from vertexpulse.tissue.tissue import Tissue
 from vertexpulse.tissue.validation import check_tissue
 from vertexpulse.tissue.voronoi import hard_disk_centres, periodic_voronoi_polygons
@@ -270,6 +271,13 @@ def voronoi_tissue(n_cells: int = 48, box=None, phi: float = 0.71, seed=0,
     -----
     The centres of :data:`EMBEDDED_CENTRES` (the default scene's 494 cells, seed 1) are read from
     the package instead of recomputed (about 4 s): the same numbers, bit for bit.
+
+    Edges shorter than :data:`~vertexpulse.tissue.t1.BUILD_MIN_EDGE` (0.02) times the mean edge,
+    where four cells nearly meet at a point, are T1-swapped to 1.5 times that
+    (:func:`~vertexpulse.tissue.t1.swap_short_edges`): a run then starts with no edge at its
+    ``l_T1`` (0.01 of the mean edge by default, up to 0.02), and explicit Euler's stability
+    limit is set by the cells, not by one near-degenerate junction (the default 494-cell tissue
+    had an edge of 7.8e-4 of a mean 1.02, swapped here).
     """
     box = voronoi_box(n_cells) if box is None else tuple(float(x) for x in box)
     key = embedded_centres_key(n_cells, box, phi, seed, sweeps)
@@ -284,4 +292,6 @@ def voronoi_tissue(n_cells: int = 48, box=None, phi: float = 0.71, seed=0,
         raise TissueError(f"Voronoi tissue of {n_cells} cells in the box {box}: {exc}") from None
     tissue = from_polygons(polygons, box=box)
     check_tissue(tissue, require_threefold=True)
+    mean = float(np.mean(edge_lengths(tissue)))
+    tissue, _ = swap_short_edges(tissue, BUILD_MIN_EDGE * mean, 1.5 * BUILD_MIN_EDGE * mean)
     return tissue

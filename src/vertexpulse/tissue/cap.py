@@ -8,6 +8,7 @@ from scipy.spatial import SphericalVoronoi
 from vertexpulse.errors import TissueError
 from vertexpulse.mesh.topology import Topology
 from vertexpulse.space.sphere import Sphere, sphere_geometry
+from vertexpulse.tissue.t1 import BUILD_MIN_EDGE, edge_lengths, swap_short_edges
 from vertexpulse.tissue.tissue import Tissue
 
 __all__ = ["spherical_cap_tissue"]
@@ -22,7 +23,10 @@ def spherical_cap_tissue(n_cells: int = 40, radius: float = 1.0, cap_angle: floa
     steps; the spherical Voronoi diagram of all points (``scipy.spatial.SphericalVoronoi``); the
     cells whose generator lies in the cap and whose vertices all lie in it are kept, oriented
     counter-clockwise seen from outside (``A > 0``), with merged vertices. The vertices of the
-    cells on the patch border (cells with a border edge) are ``prescribed``.
+    cells on the patch border (cells with a border edge) are ``prescribed``. Swappable edges
+    shorter than :data:`~vertexpulse.tissue.t1.BUILD_MIN_EDGE` (0.02) times the mean edge are
+    T1-swapped (:func:`~vertexpulse.tissue.t1.swap_short_edges`), so a run starts with no edge
+    at its ``l_T1``; short edges at the prescribed border stay.
 
     Returns
     -------
@@ -106,4 +110,6 @@ def spherical_cap_tissue(n_cells: int = 40, radius: float = 1.0, cap_angle: floa
     g = sphere_geometry(tissue.corner_positions(), topo)
     if (topo.cell_sizes < 3).any() or not (g.area > 0).all():
         raise TissueError("spherical cap tissue has a degenerate or clockwise cell")
+    mean = float(np.mean(edge_lengths(tissue)))
+    tissue, _ = swap_short_edges(tissue, BUILD_MIN_EDGE * mean, 1.5 * BUILD_MIN_EDGE * mean)
     return tissue

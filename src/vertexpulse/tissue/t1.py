@@ -23,7 +23,8 @@ from vertexpulse.space.sphere import Sphere
 from vertexpulse.tissue.tissue import Tissue
 from vertexpulse.tissue.validation import check_simple
 
-__all__ = ["T1Swap", "swap_refusal", "swappable_edges", "t1_swap"]
+__all__ = ["T1Swap", "swap_refusal", "swappable_edges", "t1_swap", "edge_lengths",
+           "swap_short_edges", "BUILD_MIN_EDGE"]
 
 
 @dataclass(frozen=True)
@@ -385,3 +386,72 @@ def _check_cells(tissue: Tissue, cells, what: str) -> None:
             raise T1Error(f"{what} refused: after the swap cell {c} would be clockwise or "
                           f"degenerate (area {area:.3g}); l_new is too long for the cells "
                           "around the edge")
+
+
+#: Shortest edge a tissue built by the package keeps, relative to its mean edge: the top of the
+#: model note's range for ``l_T1`` (0.01-0.02 of the mean edge), so that a run at the default
+#: threshold (0.01) or up to 0.02 starts with no edge at or below it. Builders swap the
+#: shorter ones (:func:`swap_short_edges`) to ``1.5`` times this (``l_new = 1.5 l_T1``).
+BUILD_MIN_EDGE = 0.02
+
+
+def edge_lengths(tissue: Tissue, positions: np.ndarray | None = None) -> np.ndarray:
+    """Length of every edge of ``tissue.topology.edges`` (straight lines: chords on the sphere,
+    through the corners' image shifts in a periodic box), shape (E,).
+
+    Parameters
+    ----------
+    tissue : Tissue
+    positions : ndarray of shape (V, dim), optional
+        Vertex positions (default ``tissue.vertices``).
+    """
+    topo = tissue.topology
+    cp = tissue.corner_positions(positions)
+    per_corner = np.linalg.norm(cp[topo.corner_next] - cp, axis=1)
+    out = np.empty(topo.edges.n_edges)
+    out[topo.edges.corner_edge] = per_corner
+    return out
+
+
+def swap_short_edges(tissue: Tissue, min_length: float, new_length: float
+                     ) -> tuple[Tissue, list[T1Swap]]:
+    """T1-swap, shortest first, every swappable edge (:func:`swappable_edges`) shorter than
+    ``min_length``, each to a new edge of ``new_length`` (:func:`t1_swap`), until none is left.
+
+    A builder's rule (a Voronoi tessellation of a hard-disk fluid has edges of any length down
+    to zero, where four cells nearly meet at a point): an edge far shorter than the others is a
+    T1 about to happen, sets the Hessian's largest eigenvalue (and so explicit Euler's stability
+    limit) and would be swapped by the driver at ``t = 0`` anyway (model note, "T1
+    transitions"). Edges that may not be swapped (a border or prescribed vertex) are left as
+    they are.
+
+    Parameters
+    ----------
+    tissue : Tissue
+    min_length, new_length : float
+        In the tissue's length unit; ``new_length > min_length > 0``.
+
+    Returns
+    -------
+    tissue : Tissue
+        The swapped tissue (the same object when nothing was short).
+    swaps : list of T1Swap
+    """
+    if not new_length > min_length > 0:
+        raise ValueError("swap_short_edges needs new_length > min_length > 0")
+    swaps: list[T1Swap] = []
+    for _ in range(tissue.topology.edges.n_edges):
+        ok = swappable_edges(tissue)
+        if not len(ok):
+            break
+        lengths = edge_lengths(tissue)
+        ev = tissue.topology.edges.vertices
+        index = {(int(a), int(b)): i for i, (a, b) in enumerate(ev)}
+        ln = np.array([lengths[index[(int(a), int(b))]] for a, b in ok])
+        k = int(np.argmin(ln))
+        if not ln[k] < min_length:
+            break
+        tissue, _, swap = t1_swap(tissue, tissue.vertices, int(ok[k, 0]), int(ok[k, 1]),
+                                  new_length)
+        swaps.append(swap)
+    return tissue, swaps
