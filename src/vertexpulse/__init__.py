@@ -4,7 +4,7 @@ Reproduces and extends Pérez-Verdugo, Reig, Cerda, Concha & Soto, "Modelling of
 contraction pulses in epithelial cells using the vertex model" (arXiv 2106.00824).
 """
 
-from vertexpulse._meta import __version__
+from vertexpulse._meta import PROVENANCE_PREFIX, __version__, provenance, provenance_attrs
 from vertexpulse.errors import (FitError, ParameterError, ReplayError, SceneError, SolverError,
                                 TissueError, VertexPulseError)
 from vertexpulse.mesh.topology import Topology
@@ -18,7 +18,8 @@ from vertexpulse.space.plane import PeriodicBox, Plane
 from vertexpulse.tissue.tissue import Tissue
 
 __all__ = [
-    "__version__", "Tissue", "Topology", "Plane", "PeriodicBox", "VertexEnergy", "VertexModel",
+    "__version__", "provenance", "provenance_attrs", "PROVENANCE_PREFIX", "Tissue", "Topology",
+    "Plane", "PeriodicBox", "VertexEnergy", "VertexModel",
     "Protocol", "Pulse", "PrescribedMotion", "SolverOptions", "integrate", "Trajectory",
     "TissueError", "SceneError", "SolverError", "VertexPulseError", "ParameterError",
     "ReplayError", "FitError",

@@ -14,12 +14,16 @@ Only numbers are written, never the data.
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
 
 from vertexpulse.io import atomic_path
 from vertexpulse.paper import fan_areas_perimeters, load_killifish
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import artefacts  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
@@ -163,8 +167,10 @@ def main(argv=None):
     args = ap.parse_args(argv)
     text = table(measure(args.data))
     print(text)
+    prov = artefacts.provenance(t1="not applicable: measurements of the tracked data, no "
+                                "simulation", solver="none", data=str(args.data))
     with atomic_path(args.out) as tmp:
-        Path(tmp).write_text(text)
+        Path(tmp).write_text(artefacts.with_footer(text, prov))
     return text
 
 

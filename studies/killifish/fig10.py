@@ -28,6 +28,7 @@ What is simulated here, and what was refitted (README, section "Fig. 10 analogue
 from __future__ import annotations
 
 import argparse
+import sys
 import json
 import time
 from dataclasses import replace
@@ -42,6 +43,10 @@ from vertexpulse.paper import (
     load_killifish,
     replay,
 )
+from vertexpulse.solve import T1Options
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import artefacts  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 DATA = HERE.parents[1].parent / "shared" / "data" / "killifish"
@@ -192,7 +197,7 @@ def table(tracked, cells, res, n):
     return lines
 
 
-def plot(tracked, cells, res, n, path):
+def plot(tracked, cells, res, n, path, prov=None):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -224,7 +229,7 @@ def plot(tracked, cells, res, n, path):
                  f"{nu['perimeter']:.3g}), dashed: medial (ν_A = {nu['medial']:.3g}); C1 refitted "
                  "per activity; grey band: pulse; vertical line: run stopped", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    fig.savefig(path, dpi=100, metadata=artefacts.png_metadata(prov) if prov else None)
     plt.close(fig)
 
 
@@ -285,9 +290,13 @@ def main(argv=None):
                 f"(perimeter {res[cells[0], 'perimeter']['nu_A']:.4g}, medial "
                 f"{res[cells[0], 'medial']['nu_A']:.4g}). Minima over the pulse window of "
                 "`pulsoPer.txt`.", ""]
-        Path(args.out, "fig10.md").write_text(
-            "\n".join(head + scan_lines + [""] + lines + ["", summary]) + "\n")
-        plot(tracked, cells, res, n, Path(args.out, "fig10.png"))
+        prov = artefacts.provenance(
+            t1=T1Options(), solver="the replay default (IDA rtol 1e-6), each cell alone "
+            "(only_cell)", data=str(args.data), fits=str(args.fits),
+            globals=f"{GLOBALS}")
+        Path(args.out, "fig10.md").write_text(artefacts.with_footer(
+            "\n".join(head + scan_lines + [""] + lines + ["", summary]), prov))
+        plot(tracked, cells, res, n, Path(args.out, "fig10.png"), prov)
     return res
 
 

@@ -17,6 +17,7 @@ area fitted there (``vertexpulse.physics.anisotropy``, method "area"). A and P a
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +26,9 @@ from vertexpulse import Topology
 from vertexpulse.paper import load_killifish
 from vertexpulse.physics import anisotropy
 from vertexpulse.space import Sphere
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import artefacts  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 DATA = HERE.parents[1].parent / "shared" / "data" / "killifish"
@@ -108,7 +112,7 @@ def table(rows):
     return out
 
 
-def plot(times, Q, A, P, windows, cells, path):
+def plot(times, Q, A, P, windows, cells, path, prov=None):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -132,7 +136,7 @@ def plot(times, Q, A, P, windows, cells, path):
     axes.flat[0].legend(fontsize=6, loc="lower left")
     fig.suptitle("Fig. 1B analogue: measured pulsing cells (grey: pulse window of pulsoPer.txt)",
                  fontsize=10)
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, metadata=artefacts.png_metadata(prov) if prov else None)
     plt.close(fig)
 
 
@@ -149,7 +153,9 @@ def main(argv=None):
     rows = pulse_statistics(times, Q, A, P, windows, cells)
     out = Path(args.out)
     suffix = "" if args.cells is None else "_" + "_".join(map(str, cells))
-    plot(times, Q, A, P, windows, cells, out / f"fig1b{suffix}.png")
+    prov = artefacts.provenance(t1="not applicable: measured shapes, no simulation",
+                                solver="none", data=str(args.data))
+    plot(times, Q, A, P, windows, cells, out / f"fig1b{suffix}.png", prov)
     lines = ["# Fig. 1B analogue: measured Q = b/a, A, P of the pulsing cells "
              "(written by fig1b.py)", "",
              "Frames 1..56 (0–11 h); Q on each cell's tangent plane (area-moment ellipse); "
@@ -159,7 +165,7 @@ def main(argv=None):
         lines += ["", f"{what} over the {len(rows)} cells: mean {dq.mean():+.4f}, median "
                   f"{np.median(dq):+.4f}, {int((dq < 0).sum())} negative, "
                   f"{int((dq > 0).sum())} positive."]
-    (out / f"fig1b{suffix}.md").write_text("\n".join(lines) + "\n")
+    (out / f"fig1b{suffix}.md").write_text(artefacts.with_footer("\n".join(lines), prov))
     print("\n".join(lines))
     return rows
 

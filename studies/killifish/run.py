@@ -3,6 +3,7 @@ of the default replay, an Euler dt ladder, and medial against perimeter activity
 
     python studies/killifish/run.py [--data DIR] [--out DIR]    # ~2 min: figures, tables.md
     python studies/killifish/run.py --quick                     # (a) only, < 10 s: *_quick.*
+    python studies/killifish/run.py --quick --out DIR           # the same, everything in DIR
 
 The data are read from ``--data`` (default ``../shared/data/killifish`` next to the repository)
 and never copied here. The replay netCDF files carry the measured areas and perimeters, so they
@@ -18,11 +19,18 @@ Runs (paper's final parameters unless said; IDA/dense rtol = atol = 1e-6, ``REPL
     that cell;
 (f) Euler dt = 0.02, 0.01, 0.005, 0.002, 0.001 on inner, and IDA / CVODE BDF references: the
     length of the edge between tracked vertices 21 and 0 (cell 7) at every step, E1/E2.
+
+T1 transitions: on, at the package defaults (``T1Options()``: l_T1 = 0.01, l_new = 0.015 x the
+mean initial edge of the modelled cells), in every run (the replay's default); the tables say
+which runs made T1s. ``--quick`` writes ``results_quick.json`` (the row of (a): scores, counters,
+status; no measured values), ``tables_quick.md`` and ``replay_inner_quick.png``, into ``--out``
+when it is given, else next to this script.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from dataclasses import replace
@@ -40,8 +48,16 @@ from vertexpulse.paper import (
     build_replay,
     replay,
 )
-from vertexpulse.solve import SolverOptions
+from vertexpulse.solve import SolverOptions, T1Options
 from vertexpulse.paper import goodness_of_fit, load_killifish
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import artefacts  # noqa: E402
+
+#: The T1 settings of every replay (the replay's default).
+T1 = T1Options()
+#: The provenance of this run's artefacts (set in main).
+PROV: dict = {}
 
 HERE = Path(__file__).resolve().parent
 DEFAULT_DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "killifish"
@@ -69,10 +85,10 @@ def run_one(tracked, name, out_dir, *, params=PAPER_PARAMETERS, free="inner", on
             options=REPLAY_OPTIONS, t_final=11.0, write=True):
     t0 = time.perf_counter()
     rep = build_replay(tracked, params, t_final=t_final, free=free, only_cell=only_cell)
-    traj, ds = replay(rep, options)
+    traj, ds = replay(rep, options, t1=T1)
     wall = time.perf_counter() - t0
     if write:
-        io.write_dataset(ds, out_dir / f"{name}.nc")
+        io.write_dataset(artefacts.stamp(ds, PROV), out_dir / f"{name}.nc")
     row = {"name": name, "free": free if only_cell is None else f"cell {only_cell}",
            "n_free": len(rep.free), "solver": options.label if options.method != "euler"
            else f"euler dt={options.dt:g}", "rtol": options.rtol, "wall": wall,
@@ -158,7 +174,7 @@ def write_tables(path, rows, ladder=None, cells=None, total=None):
                   f"in {len(cells) - n_p}."]
     if total is not None:
         lines += ["", f"Total wall time of this run: {total:.1f} s."]
-    path.write_text("\n".join(lines) + "\n")
+    path.write_text(artefacts.with_footer("\n".join(lines), PROV))
     print(f"wrote {path}")
 
 
@@ -184,7 +200,7 @@ def edge_figure(path, series):
     fig.suptitle("inner replay, final parameters: length of the edge between vertices 21 and 0",
                  fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=130)
+    fig.savefig(path, dpi=130, metadata=artefacts.png_metadata(PROV))
     plt.close(fig)
     print(f"wrote {path}")
 
@@ -204,7 +220,7 @@ def cells_figure(path, cells):
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, axis="y")
     fig.tight_layout()
-    fig.savefig(path, dpi=130)
+    fig.savefig(path, dpi=130, metadata=artefacts.png_metadata(PROV))
     plt.close(fig)
     print(f"wrote {path}")
 
@@ -214,14 +230,21 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=DEFAULT_DATA,
                     help="killifish data directory (default: %(default)s)")
-    ap.add_argument("--out", type=Path, default=HERE / "output",
-                    help="folder of the replay netCDF files (git-ignored; default %(default)s)")
+    ap.add_argument("--out", type=Path, default=None,
+                    help="folder of the replay netCDF files (git-ignored; default "
+                         f"{HERE / 'output'}); with --quick, of every output")
     ap.add_argument("--quick", action="store_true", help="run (a) only; *_quick.* outputs")
     args = ap.parse_args(argv)
     if not (args.data / "pos_time_sindrift_esfera.txt").is_file():
         sys.exit(f"studies/killifish/run.py: no killifish data at {args.data} (give --data DIR, "
                  "the directory of /work/shared/data/killifish/README.md); nothing run")
+    dest = args.out if (args.quick and args.out is not None) else HERE
+    args.out = args.out or HERE / "output"
     args.out.mkdir(parents=True, exist_ok=True)
+    PROV.update(artefacts.provenance(t1=T1, solver="per run (column solver); default "
+                                     f"{REPLAY_OPTIONS.label} rtol {REPLAY_OPTIONS.rtol:g}",
+                                     data=str(args.data), parameters="PAPER_PARAMETERS unless "
+                                     "the run's name says first_stage (PAPER_FIRST_STAGE)"))
     t_all = time.perf_counter()
     t0 = time.perf_counter()
     tracked = load_killifish(args.data)
@@ -232,9 +255,13 @@ def main(argv=None):
     rows = []
     row, rep_a, _, ds = run_one(tracked, f"inner{sfx}", args.out)
     rows.append(row)
-    save_replay_figure(ds, HERE / f"replay_inner{sfx}.png")
+    save_replay_figure(ds, dest / f"replay_inner{sfx}.png")
+    artefacts.stamp_png(dest / f"replay_inner{sfx}.png", PROV)
     if args.quick:
-        write_tables(HERE / "tables_quick.md", rows, total=time.perf_counter() - t_all)
+        write_tables(dest / "tables_quick.md", rows, total=time.perf_counter() - t_all)
+        res = artefacts.with_provenance({"rows": rows}, PROV)
+        (dest / "results_quick.json").write_text(json.dumps(res, indent=1, default=float))
+        print(f"wrote {dest / 'results_quick.json'}")
         return
     for name, kw, fig in (
             ("euler_dt0.01", dict(options=euler(0.01)), "replay_euler.png"),
@@ -248,6 +275,7 @@ def main(argv=None):
         rows.append(row)
         if fig:
             save_replay_figure(ds, HERE / fig)
+            artefacts.stamp_png(HERE / fig, PROV)
 
     print("(f) edge 21-0 of cell 7: Euler dt ladder and references (inner)")
     ladder, series = [], {}

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -36,6 +37,9 @@ from pathlib import Path
 import numpy as np
 
 from scheme import GLOBALS4, LABELS, cached
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import artefacts  # noqa: E402
 from vertexpulse.paper import (PAPER_PARAMETERS, FitProblem, FitResult, fit, load_killifish,
                                profile)
 
@@ -227,7 +231,10 @@ def report(tracked, out):
         pts = [f"{v:.4g}: {c:.6f} ({', '.join(f'{x:.4g}' for x in xx)})"
                for v, c, xx in zip(p["values"], p["costs"], p["x"])]
         lines.append(f"- {name}: " + "; ".join(pts))
-    (HERE / "tables_profiles_t1.md").write_text("\n".join(lines) + "\n")
+    from vertexpulse.solve import T1Options
+    prov = artefacts.provenance(t1=T1Options(), solver="the replay default (IDA rtol 1e-6)",
+                                cache=str(out))
+    (HERE / "tables_profiles_t1.md").write_text(artefacts.with_footer("\n".join(lines), prov))
     print("\n".join(lines))
     if prof:
         import matplotlib
@@ -240,7 +247,7 @@ def report(tracked, out):
         fig.suptitle("Profiles of E1 + E2 with the accurate model (IDA, T1s), others refitted",
                      fontsize=10)
         fig.tight_layout()
-        fig.savefig(HERE / "profiles_t1.png", dpi=110)
+        fig.savefig(HERE / "profiles_t1.png", dpi=110, metadata=artefacts.png_metadata(prov))
         plt.close(fig)
 
 

@@ -35,9 +35,17 @@ the README's sections after "With T1 transitions"); ``replay`` and so ``FitProbl
 T1s by default, so rerunning them gives the numbers *with* T1s under the old labels (and
 rewrites ``tables.md``): the T1 stages above are the ones to run.
 
-Scores: ``E1 + E2 = |r|^2`` of ``FitProblem.residuals`` over frames 1..55 and the 39 inner
-cells; a replay that stops early (edge collapse) holds its last simulated frame for the frames
-it did not reach (``E1_held``/``E2_held``). ``replay()``'s own E1/E2 attributes, on the frames
+``--quick`` runs no fit: the fit's objective (``FitProblem.residuals``, T1s on) at three fixed
+parameter sets (the paper's final set, our earlier fit, the refit with T1s) over 0-3 h (frames
+1..15), into ``--out``/``results_quick.json`` (scores, T1s, status; no measured values), ~20 s.
+
+T1 transitions: on (``FitProblem`` replays with the package defaults) in every stage run now;
+the stages ``ref`` ... ``profile`` behind ``tables.md`` and the README's sections after "With T1
+transitions" were run before T1 transitions existed (no T1s: an edge collapse stopped the run).
+
+Scores: ``E1 + E2 = |r|^2`` of ``FitProblem.residuals`` over frames 1..55 (t = 0-10.8 h) and
+the 39 inner cells; a replay that stops early (edge collapse) holds its last simulated frame for
+the frames it did not reach (``E1_held``/``E2_held``). ``replay()``'s own E1/E2 attributes, on the frames
 reached only (``E_frames``), are listed next to them.
 """
 
@@ -53,6 +61,9 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import artefacts  # noqa: E402
+
 HERE = Path(__file__).resolve().parent
 DEFAULT_DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "killifish"
 GLOBALS4 = ("K_A_l0sq", "K_P", "nu_A", "m_A")
@@ -64,6 +75,40 @@ STAGES = ("ref", "global", "cells", "combined", "euler", "global6", "passive", "
 DEFAULT_STAGES = STAGES[:-len(T1_STAGES)]
 #: Our earlier 4-parameter fit (made without T1s; ``tables.md``, stage ``global``).
 EARLIER_FIT = {"K_A_l0sq": 8.732, "K_P": 15.89, "nu_A": 1.031, "m_A": 0.05569}
+#: The refit with T1s from our earlier fit (stage ``refit``, ``tables_t1.md``).
+REFIT_T1 = {"K_A_l0sq": 22.71007159122549, "K_P": 22.828994333665545,
+            "nu_A": 1.8991725707703992, "m_A": 0.04399351659171909}
+#: The quick variant's window [h].
+QUICK_T_FINAL = 3.0
+#: The provenance of this call's artefacts (set in main).
+PROV: dict = {}
+
+
+def _save_replay(ds, path):
+    """``vertexpulse.plot.save_replay_figure``, then the provenance into the PNG."""
+    from vertexpulse.plot import save_replay_figure
+    save_replay_figure(ds, path)
+    artefacts.stamp_png(path, PROV)
+
+
+def quick(args):
+    """The fit's objective at three fixed parameter sets over 0 .. QUICK_T_FINAL h."""
+    from vertexpulse.paper import PAPER_PARAMETERS, FitProblem, load_killifish
+
+    tracked = load_killifish(args.data)
+    out = {"t_final": QUICK_T_FINAL, "sets": {}}
+    for name, base in (("paper_final", PAPER_PARAMETERS),
+                       ("earlier_fit", replace(PAPER_PARAMETERS, **EARLIER_FIT)),
+                       ("refit_t1", replace(PAPER_PARAMETERS, **REFIT_T1))):
+        prob = FitProblem(tracked, base, global_names=GLOBALS4, t_final=QUICK_T_FINAL)
+        s, _ = score(prob, prob.x0())
+        s["params"] = params_dict(base)
+        describe(name, s)
+        out["sets"][name] = s
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / "results_quick.json"
+    path.write_text(json.dumps(artefacts.with_provenance(out, PROV), indent=1, default=float))
+    print(f"wrote {path}")
 
 
 def stop_time(status, message, t_last):
@@ -82,7 +127,7 @@ def score(problem, x, *, nc_path=None):
     n = len(r) // 2
     nan_cells = int(np.isnan(np.asarray(ds["area"].values)[:, list(problem.cells)]).sum())
     if nc_path is not None:
-        io.write_dataset(ds, nc_path)
+        io.write_dataset(artefacts.stamp(ds, PROV), nc_path)
     return {**t1_summary(ds), "cost": float(r @ r), "E1_held": float(r[:n] @ r[:n]),
             "E2_held": float(r[n:] @ r[n:]), "E1": float(ds.attrs["E1"]),
             "E2": float(ds.attrs["E2"]), "E_frames": ds.attrs["E_frames"],
@@ -178,17 +223,26 @@ def main(argv=None):
                     help="global6 / passive fits")
     ap.add_argument("--max-nfev-joint", type=int, default=4)
     ap.add_argument("--max-nfev-refit", type=int, default=12, help="refit with T1s")
+    ap.add_argument("--quick", action="store_true",
+                    help=f"no fit: the objective at three sets over 0-{QUICK_T_FINAL:g} h")
     args = ap.parse_args(argv)
     if not (args.data / "pos_time_sindrift_esfera.txt").exists():
         sys.exit(f"run.py: killifish data not found in {args.data} (give --data DIR; the data "
                  "are never copied into the repository)")
+    from vertexpulse.paper import REPLAY_OPTIONS
+    from vertexpulse.solve import T1Options
+    PROV.update(artefacts.provenance(
+        t1=T1Options(), solver=f"every replay: {REPLAY_OPTIONS.label} rtol "
+        f"{REPLAY_OPTIONS.rtol:g} unless a stage says otherwise (euler: Euler dt 0.01)",
+        data=str(args.data), stages=args.stages if not args.quick else "quick"))
+    if args.quick:
+        return quick(args)
     stages = [s for s in args.stages.split(",") if s]
     bad = [s for s in stages if s not in STAGES]
     if bad:
         sys.exit(f"run.py: unknown stage(s) {bad}; choose from {STAGES}")
 
     from vertexpulse.paper import FitProblem, compare_activities, fit, profile
-    from vertexpulse.plot import save_replay_figure
     from vertexpulse.paper import PAPER_FIRST_STAGE, PAPER_PARAMETERS
     from vertexpulse.app import open_client
     from vertexpulse.paper import load_killifish
@@ -216,7 +270,7 @@ def main(argv=None):
                                       "passive")):
                 R["ref"][name], ds = score_set(tracked, name, base, out / f"{name}.nc", free)
                 if name == "paper_final_inner":
-                    save_replay_figure(ds, HERE / "replay_paper.png")
+                    _save_replay(ds, HERE / "replay_paper.png")
             save()
 
         # ----------------------------------------------------------------- global fit
@@ -252,7 +306,7 @@ def main(argv=None):
                                      "profile")):
             g4, fitted, ds = global_fit("global", GLOBALS4, PAPER_PARAMETERS, "inner",
                                         args.max_nfev)
-            save_replay_figure(ds, HERE / "replay_global_fit.png")
+            _save_replay(ds, HERE / "replay_global_fit.png")
 
         # ----------------------------------------------------------------- per-cell C1
         cells = None
@@ -284,7 +338,7 @@ def main(argv=None):
             R["combined"] = {"score": s, "params": params_dict(fitted),
                              "C1": {str(p.cell): p.amplitude for p in pulses}}
             describe("combined (our globals + C1s)", s)
-            save_replay_figure(ds, HERE / "replay_our_fit.png")
+            _save_replay(ds, HERE / "replay_our_fit.png")
             save()
 
         # ----------------------------------------------------------------- Euler dt = 0.01
@@ -328,7 +382,7 @@ def main(argv=None):
             print(f"  E1+E2 {gj.cost0:.5g} -> {gj.cost:.5g}, {gj.n_evaluations} new replays, "
                   f"{wall:.0f} s; {gj.message}", flush=True)
             describe("joint", s)
-            save_replay_figure(ds, HERE / "replay_joint_fit.png")
+            _save_replay(ds, HERE / "replay_joint_fit.png")
             save()
 
         if "profile" in stages and g4 is not None:
@@ -374,8 +428,6 @@ def t1_stages(args, stages, tracked, client, out):
     ``out/results_t1.json`` and ``tables_t1.md``."""
     from vertexpulse.paper import (PAPER_FIRST_STAGE, PAPER_PARAMETERS, FitProblem,
                                    compare_activities, fit)
-    from vertexpulse.plot import save_replay_figure
-
     earlier = replace(PAPER_PARAMETERS, **EARLIER_FIT)
     path = out / "results_t1.json"
     R = json.loads(path.read_text()) if path.exists() else {}
@@ -395,7 +447,7 @@ def t1_stages(args, stages, tracked, client, out):
                            ("earlier_fit", earlier)):
             R["t1ref"][name], ds = score_set(tracked, name, base, out / f"t1_{name}.nc")
             if name == "paper_final":
-                save_replay_figure(ds, HERE / "replay_paper_t1.png")
+                _save_replay(ds, HERE / "replay_paper_t1.png")
         save("t1ref", t_all)
 
     if "refit" in stages:
@@ -433,7 +485,7 @@ def t1_stages(args, stages, tracked, client, out):
             save()
         if drawn:           # the better refit of this call, all 15 pulses and its T1s
             best = min(drawn, key=lambda k: R["refit"][k]["fit"]["cost"])
-            save_replay_figure(drawn[best], HERE / "replay_refit_t1.png")
+            _save_replay(drawn[best], HERE / "replay_refit_t1.png")
         save("refit", t_stage)
 
     if "t1cells" in stages:
@@ -552,7 +604,7 @@ def write_tables_t1(R, path):
     if R.get("stage_wall_s"):
         L.append("Wall time of the first call that ran each stage: " + ", ".join(
             f"{k} {v:.0f} s" for k, v in R["stage_wall_s"].items()) + ".")
-    Path(path).write_text("\n".join(L) + "\n")
+    Path(path).write_text(artefacts.with_footer("\n".join(L), PROV))
 
 
 # ------------------------------------------------------------------------------ figures
@@ -579,7 +631,7 @@ def plot_cells(rows, path, title="cell-by-cell fits of C1 at our globals (hatche
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=130)
+    fig.savefig(path, dpi=130, metadata=artefacts.png_metadata(PROV))
     plt.close(fig)
 
 
@@ -594,7 +646,7 @@ def plot_profile(p, path):
     ax.set_xlabel(r"$\nu_A$ [1/h] (held)")
     ax.set_ylabel("E1 + E2 (others refitted)")
     fig.tight_layout()
-    fig.savefig(path, dpi=130)
+    fig.savefig(path, dpi=130, metadata=artefacts.png_metadata(PROV))
     plt.close(fig)
 
 
@@ -666,7 +718,7 @@ def write_tables(R, path):
         L.append("")
     if "total_wall_s" in R:
         L.append(f"Total wall time of the last run.py call: {R['total_wall_s']:.0f} s.")
-    Path(path).write_text("\n".join(L) + "\n")
+    Path(path).write_text(artefacts.with_footer("\n".join(L), PROV))
 
 
 if __name__ == "__main__":

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -50,6 +51,9 @@ from vertexpulse.paper import (
     load_killifish,
     profile,
 )
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import artefacts  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 DEFAULT_DATA = HERE.parents[1].parent / "shared" / "data" / "killifish"
@@ -281,7 +285,15 @@ def main(argv=None):
     prof = stage_profile(tracked, fits, out) if {"profile", "accurate"} & set(args.stages) \
         else {}
     acc = stage_accurate(tracked, prof, out) if "accurate" in args.stages else {}
-    (HERE / "tables_scheme.md").write_text("\n".join(tables(fits, prof, acc)) + "\n")
+    from vertexpulse.solve import T1Options
+    prov = artefacts.provenance(
+        t1=T1Options(),
+        solver="fits and profiles: Euler dt = 0.01 h (the paper's pulses; one fit with the "
+        "authors' pulse handling emulated); "
+        "stage accurate: the replay default IDA rtol 1e-6", data=str(args.data),
+        stages=args.stages, cache=str(out))
+    (HERE / "tables_scheme.md").write_text(artefacts.with_footer(
+        "\n".join(tables(fits, prof, acc)), prov))
     if prof:
         import matplotlib
         matplotlib.use("Agg")
@@ -291,7 +303,8 @@ def main(argv=None):
         fig.suptitle("Profiles of E1 + E2 in each global (others refitted with Euler dt = "
                      "0.01 h, paper's pulses)", fontsize=10)
         fig.tight_layout()
-        fig.savefig(HERE / "profiles_scheme.png", dpi=110)
+        fig.savefig(HERE / "profiles_scheme.png", dpi=110,
+                    metadata=artefacts.png_metadata(prov))
         plt.close(fig)
     print("\n".join(tables(fits, prof, acc)))
 

@@ -26,6 +26,7 @@ equilibrium``), the protocol's systematic error, where both exist.
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +37,9 @@ from matplotlib.patches import Rectangle
 from matplotlib.scale import SymmetricalLogTransform
 
 from vertexpulse.io import atomic_path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import artefacts  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 FLAGS = {"degenerate": 1, "negative_curvature": 2, "relaxation_failed": 4, "inverted_cell": 8,
@@ -629,9 +633,10 @@ def ds_eq_t(ds_eq):
     return float(tomllib.loads(ds_eq.attrs["config"])["model"]["t_equilibrium"])
 
 
-def _save(fig, path):
+def _save(fig, path, prov=None):
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110)
+        fig.savefig(tmp, dpi=110, format="png",
+                    metadata=artefacts.png_metadata(prov) if prov else None)
 
 
 def main(argv=None):
@@ -646,22 +651,25 @@ def main(argv=None):
     out = args.out or args.dataset.parent
     out.mkdir(parents=True, exist_ok=True)
     sfx = "_quick" if int(ds.attrs.get("quick", 0)) else ""
+    prov = artefacts.derived(args.dataset)
     if args.about_equilibrium is not None:
         eq = xr.open_dataset(args.about_equilibrium, engine="netcdf4").load()
-        _save(about_figure(ds, eq), out / f"about_equilibrium{sfx}.png")
+        p_eq = artefacts.derived(args.dataset, args.about_equilibrium)
+        _save(about_figure(ds, eq), out / f"about_equilibrium{sfx}.png", p_eq)
         text = about_markdown(ds, eq)
         with atomic_path(out / f"about_equilibrium{sfx}.md") as tmp:
-            Path(tmp).write_text(text + "\n", encoding="utf-8")
+            Path(tmp).write_text(artefacts.with_footer(text, p_eq), encoding="utf-8")
         print(text)
     for name in ds.tissue.values:
-        _save(maps_figure(ds, str(name)), out / f"maps_{name}{sfx}.png")
-        _save(maps_figure(ds, str(name), "linear"), out / f"maps_{name}_first_order{sfx}.png")
-    _save(ratio_figure(ds), out / f"ratio{sfx}.png")
+        _save(maps_figure(ds, str(name)), out / f"maps_{name}{sfx}.png", prov)
+        _save(maps_figure(ds, str(name), "linear"), out / f"maps_{name}_first_order{sfx}.png",
+              prov)
+    _save(ratio_figure(ds), out / f"ratio{sfx}.png", prov)
     if "rel_diff_R" in ds:
-        _save(check_figure(ds), out / f"check{sfx}.png")
+        _save(check_figure(ds), out / f"check{sfx}.png", prov)
     text = claims_markdown(ds)
     with atomic_path(out / f"claims{sfx}.md") as tmp:
-        Path(tmp).write_text(text + "\n", encoding="utf-8")
+        Path(tmp).write_text(artefacts.with_footer(text, prov), encoding="utf-8")
     print(text)
     print(f"wrote figures and claims.md in {out}")
 

@@ -27,6 +27,11 @@ is computed alone, so the numbers do not depend on it. Writes ``linear_response.
 t = 1 (relaxed to ``EQUILIBRIUM_T``; points still moving there, max |dE/dr| >=
 ``EQUILIBRIUM_FORCE``, are flagged as failed relaxations), runs the maps only and writes
 ``linear_response[_quick]_equilibrium.nc``; ``plot.py --about-equilibrium`` compares the two.
+
+T1 transitions: on, at the package defaults, in the relaxation to t = 1 and in the nonlinear
+check and probe runs (none happens before t = 1 on this grid, so the maps are on the generated
+topology); off in the relaxation to the equilibrium (``--about equilibrium``: the equilibrium of
+the generated topology, whose Hessian is linearised; an edge that collapses fails the point).
 """
 
 from __future__ import annotations
@@ -42,6 +47,7 @@ import argparse  # noqa: E402
 import time  # noqa: E402
 from concurrent.futures import ProcessPoolExecutor  # noqa: E402
 import tomllib  # noqa: E402
+import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -56,6 +62,9 @@ from vertexpulse.tissue import regular_tissue, voronoi_tissue  # noqa: E402
 from vertexpulse.space import cell_areas  # noqa: E402
 from vertexpulse.paper import nonlinear_response, tissue_linear_response  # noqa: E402
 from vertexpulse.physics import anisotropy  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import artefacts  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 ACTIVITIES = {"medial": "A", "perimeter": "P"}
@@ -623,6 +632,12 @@ def main(argv=None):
                       "breaks",
         "wall_time_s": wall, "wall_time_maps_s": t_maps,
     })
+    t1 = (T1Options(enabled=False) if args.about == "equilibrium" else
+          {"relaxation, check and probe runs": T1Options()})
+    artefacts.stamp(ds, artefacts.provenance(
+        t1=t1, solver=SolverOptions(method=rc["method"], linear_solver="sparse",
+                                    rtol=rc["rtol"], atol=rc["atol"]),
+        linearisation="SVD pseudo-inverse of the Hessian (config [model])"))
     args.out.mkdir(parents=True, exist_ok=True)
     stem = "linear_response_quick" if args.quick else "linear_response"
     if args.about == "equilibrium":

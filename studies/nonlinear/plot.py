@@ -5,14 +5,15 @@
 For each tissue: rows = medial and perimeter activity, columns = <R>, std R, <tau_R>, <Q>,
 std Q, <tau_Q> over the 25 targets at t_final, no plasticity. Degenerate points (j = 0, the
 initial tissue is an exact minimum) are hatched; points where target runs failed (an edge
-collapsed: no T1 transitions) show the number of failed runs; on the tau maps, the number of
-targets whose exponential fit failed follows a slash. Also writes ``tables.md`` with the
+collapsed or a T1 was refused, a cell inverted) show the number of failed runs; on the tau maps,
+the number of targets whose exponential fit failed follows a slash. Also writes ``tables.md`` with the
 claim-by-claim numbers.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +23,9 @@ from matplotlib.figure import Figure
 from vertexpulse.io import atomic_path
 from vertexpulse.plot import plot_pj_map
 from vertexpulse.paper import failure_marks
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import artefacts  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 COLUMNS = [("mean_R_final", "⟨R⟩"), ("std_R_final", "std R"), ("mean_tau_R", "⟨τ_R⟩"),
@@ -93,11 +97,13 @@ def main(argv=None):
     out = args.out or HERE
     with xr.open_dataset(args.maps) as ds:
         maps = ds.load()
+    prov = artefacts.derived(args.maps)
     for tissue in maps.tissue.values:
         with atomic_path(out / f"nonlinear_{tissue}.png") as tmp:
-            figure(maps, str(tissue)).savefig(tmp, dpi=100)
+            figure(maps, str(tissue)).savefig(tmp, dpi=100, format="png",
+                                              metadata=artefacts.png_metadata(prov))
     with atomic_path(out / "tables.md") as tmp:
-        Path(tmp).write_text(tables(maps))
+        Path(tmp).write_text(artefacts.with_footer(tables(maps), prov))
     print(f"wrote {out}/nonlinear_*.png and tables.md")
 
 

@@ -28,6 +28,7 @@ grows monotonically to its end value has overshoot 0. A series that rises and th
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 import tomllib
 from pathlib import Path
@@ -42,6 +43,9 @@ from vertexpulse.io import atomic_path, write_dataset
 from vertexpulse.paper import ResponseSetup, choose_targets, pj_sweep_config, target_responses
 from vertexpulse.plot import plot_pj_map
 from vertexpulse.tissue import voronoi_tissue
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import artefacts  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 NONLINEAR = HERE.parent / "nonlinear"
@@ -360,6 +364,12 @@ def main(argv=None):
     args = ap.parse_args(argv)
     nl_cfg = tomllib.loads((NONLINEAR / "config.toml").read_text())
     _, spec, _ = pj_sweep_config(nl_cfg)
+    t1, solver = artefacts.load_script(NONLINEAR / "run.py", "nonlinear_run").sweep_settings(
+        nl_cfg, False)
+    prov = artefacts.provenance(t1=t1, solver=solver, sources={
+        "maps.nc": artefacts.read_provenance(NONLINEAR / "maps.nc")},
+        points=f"{OUT.relative_to(artefacts.ROOT)}/ (cached; each point file has its own "
+        "provenance_* attributes)")
     tissue = voronoi_tissue(spec["cells"], seed=spec["seed"])
     targets = choose_targets(tissue.n_cells, spec["targets"], spec["target_seed"])
     OUT.mkdir(parents=True, exist_ok=True)
@@ -373,7 +383,7 @@ def main(argv=None):
                     continue
                 t0 = time.perf_counter()
                 ex = run_point(tissue, targets, spec, p, j)
-                write_dataset(ex, path)
+                write_dataset(artefacts.stamp(ex, prov), path)
                 done += 1
                 print(f"p = {p:g}, j = {j:g}: {time.perf_counter() - t0:.1f} s, "
                       f"{int((~ex.ok).sum())} runs failed", flush=True)
@@ -397,12 +407,13 @@ def main(argv=None):
         if ser is None or list(ser.label.values) != [e[0] for e in examples] or \
                 list(ser.cell.values) != [e[3] for e in examples]:
             ser = series_runs(tissue, spec, examples)
-            write_dataset(ser, spath)
+            write_dataset(artefacts.stamp(ser, prov), spath)
         with atomic_path(HERE / "extremes.png") as tmp:
-            figure(wide, ser).savefig(tmp, dpi=80, format="png")
+            figure(wide, ser).savefig(tmp, dpi=80, format="png",
+                                      metadata=artefacts.png_metadata(prov))
         md += "\n" + series_table(ser)
     with atomic_path(HERE / "extremes.md") as tmp:
-        Path(tmp).write_text(md)
+        Path(tmp).write_text(artefacts.with_footer(md, prov))
     print("wrote extremes.md" + (", extremes.png" if len(wide.p) > 1 else ""))
 
 

@@ -12,6 +12,7 @@ and t_final. ``tables.md``: the contour fits and the claim-by-claim numbers.
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +22,9 @@ from matplotlib.figure import Figure
 from vertexpulse.io import atomic_path
 from vertexpulse.plot import plot_pj_map
 from vertexpulse.paper import failure_marks
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import artefacts  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 
@@ -174,12 +178,14 @@ def main(argv=None):
     with xr.open_dataset(args.evolution) as ds:
         ev = ds.load()
     fig, fits = maps_figure(maps)
+    p_maps, p_ev = artefacts.derived(args.maps), artefacts.derived(args.evolution)
     with atomic_path(args.out / "plasticity_maps.png") as tmp:
-        fig.savefig(tmp, dpi=90)
+        fig.savefig(tmp, dpi=90, format="png", metadata=artefacts.png_metadata(p_maps))
     with atomic_path(args.out / "plasticity_evolution.png") as tmp:
-        evolution_figure(ev).savefig(tmp, dpi=90)
+        evolution_figure(ev).savefig(tmp, dpi=90, format="png",
+                                     metadata=artefacts.png_metadata(p_ev))
     with atomic_path(args.out / "tables.md") as tmp:
-        Path(tmp).write_text(tables(maps, fits))
+        Path(tmp).write_text(artefacts.with_footer(tables(maps, fits), p_maps))
     print(f"wrote {args.out}/plasticity_maps.png, plasticity_evolution.png and tables.md")
 
 

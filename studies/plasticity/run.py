@@ -8,11 +8,15 @@
 2. At two (p, j) points, follows one target cell through the whole protocol with no plasticity,
    nu_A = 1 and nu_P = 1, for both activities, and keeps the runs (``evolution.nc``) so that the
    cell's outline at t_relax and t_final can be drawn (the paper's Figs. 8-9).
+
+T1 transitions are on, at the package defaults, in the sweep (``studies/nonlinear``'s ``[t1]``)
+and in the evolutions (``T1Options()``).
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import tomllib
 from pathlib import Path
 
@@ -23,11 +27,20 @@ from vertexpulse import Protocol, SolverOptions, VertexEnergy, VertexModel, inte
 from vertexpulse import io
 from vertexpulse.analysis import response
 from vertexpulse.paper import ACTIVITY_KEYS, PLASTICITY_CASES, pj_sweep_config, run_pj_sweep
+from vertexpulse.solve import T1Options
 from vertexpulse.tissue import voronoi_tissue
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import artefacts  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 #: The nonlinear study, whose sweep (configuration, point files, maps) this study reads.
 NONLINEAR = HERE.parent / "nonlinear"
+#: The T1 and solver settings of the sweep (the nonlinear study's run.py says them).
+sweep_settings = artefacts.load_script(NONLINEAR / "run.py", "nonlinear_run").sweep_settings
+
+#: T1 settings of the evolutions: the package defaults, as in the sweep.
+T1 = T1Options()
 
 
 def evolutions(cfg, spec, points):
@@ -46,7 +59,7 @@ def evolutions(cfg, spec, points):
                 model = VertexModel(tissue, energy, Protocol(
                     t_final=spec["t_final"], t_relax=spec["t_relax"], target_cells=(cell,),
                     nu_A=nu_a, nu_P=nu_p, **{key: spec["alpha"]}))
-                ds = integrate(model, opt, times).to_xarray()
+                ds = integrate(model, opt, times, t1=T1).to_xarray()
                 resp = response(ds, spec["t_relax"]).isel(cell=cell)
                 keep = xr.Dataset({
                     "R": resp.R, "Q": resp.Q,
@@ -54,7 +67,8 @@ def evolutions(cfg, spec, points):
                     "snapshot_position": ds.position.sel(time=[spec["t_relax"],
                                                                spec["t_final"]]).rename(
                         time="snapshot_time"),
-                    "status": ((), ds.attrs["status"])}).drop_attrs(deep=False)
+                    "status": ((), ds.attrs["status"]),
+                    "n_t1": ((), ds.attrs["n_t1"])}).drop_attrs(deep=False)
                 runs.append(keep.expand_dims(point=[f"p={p:g}, j={j:g}"], case=[case],
                                              activity=[activity]))
                 print(f"  p = {p:g}, j = {j:g}, {case:4s} {activity:9s}: {ds.attrs['status']}",
@@ -62,6 +76,7 @@ def evolutions(cfg, spec, points):
     out = xr.combine_by_coords(runs)
     out = xr.merge([out, io.mesh_dataset(tissue)], combine_attrs="override")
     out.attrs.update(cell=cell, t_relax=spec["t_relax"], t_final=spec["t_final"])
+    artefacts.stamp(out, artefacts.provenance(t1=T1, solver=opt))
     return out
 
 
@@ -76,9 +91,11 @@ def main(argv=None):
     sweep_out = (args.out / "sweep") if args.out else None
     nl_text = (NONLINEAR / "config.toml").read_text()
     nl_cfg = tomllib.loads(nl_text)
+    t1, solver = sweep_settings(nl_cfg, args.quick)
     summary = run_pj_sweep(nl_cfg, sweep_out or NONLINEAR / ("quick" if args.quick else "output"),
                            quick=args.quick, workers=args.workers)
     summary.attrs.update(config=nl_text, quick=int(args.quick))
+    artefacts.stamp(summary, artefacts.provenance(t1=t1, solver=solver))
     maps_dir = sweep_out or (NONLINEAR / "quick" if args.quick else NONLINEAR)
     print(f"wrote {io.write_dataset(summary, maps_dir / 'maps.nc')}")
     _, spec, _ = pj_sweep_config(nl_cfg, args.quick)

@@ -13,6 +13,7 @@ in ``run.py`` (:func:`vertexpulse.paper.minimise`). Writes ``free_hexagon.nc``,
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 import tomllib
 from concurrent.futures import ProcessPoolExecutor
@@ -38,6 +39,13 @@ from vertexpulse.paper import (
 )
 from vertexpulse.physics.shape import fit_ellipse
 from vertexpulse.tissue.builders import hexagon
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import artefacts  # noqa: E402
+
+#: What the relaxations record as their T1 settings (vertexpulse.paper.free_hexagon_shape runs
+#: them with T1Options(enabled=False)).
+T1_SETTINGS = {"enabled": False, "why": artefacts.T1_NONE}
 
 HERE = Path(__file__).resolve().parent
 AFFINE_KINDS = ("isotropic", "anisotropic", "collapsed")
@@ -190,7 +198,7 @@ def compute(quick: bool, jobs: int) -> xr.Dataset:
     return ds
 
 
-def plot(ds: xr.Dataset, path: Path) -> None:
+def plot(ds: xr.Dataset, path: Path, prov=None) -> None:
     """b/a maps (affine, free), the free kinds (medial), and the example shapes."""
     fig = Figure(figsize=(13, 8), layout="constrained")
     axs = fig.subplots(2, 3)
@@ -235,7 +243,8 @@ def plot(ds: xr.Dataset, path: Path) -> None:
         ax.set(title=f"medial, p = {p:g}, j = {j:g} (seed {int(ds.seed[0])})", aspect="equal")
         ax.legend(fontsize=8, loc="lower left")
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110)
+        fig.savefig(tmp, dpi=110, format="png",
+                    metadata=artefacts.png_metadata(prov) if prov else None)
 
 
 def tables(ds: xr.Dataset) -> str:
@@ -311,11 +320,14 @@ def main(argv=None):
     ds.attrs["wall_seconds"] = time.perf_counter() - t0
     out = args.out or (HERE / "quick" if args.quick else HERE)
     out.mkdir(parents=True, exist_ok=True)
-    path = io.write_dataset(ds, out / "free_hexagon.nc")
-    plot(ds, out / "free_hexagon.png")
+    prov = artefacts.provenance(t1=T1_SETTINGS, solver="CVODE BDF / dense relaxations of the "
+                                "free hexagon (vertexpulse.paper.free_hexagon_shape), then the "
+                                "affine minimiser of Sec. III")
+    path = io.write_dataset(artefacts.stamp(ds, prov), out / "free_hexagon.nc")
+    plot(ds, out / "free_hexagon.png", prov)
     text = tables(ds)
     with atomic_path(out / "free_tables.md") as tmp:
-        Path(tmp).write_text(text)
+        Path(tmp).write_text(artefacts.with_footer(text, prov))
     print(text)
     print(f"{time.perf_counter() - t0:.1f} s; wrote {path}, free_hexagon.png, free_tables.md")
     return path

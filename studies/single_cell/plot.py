@@ -18,6 +18,7 @@ Writes, next to the dataset (or to ``--out``):
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +27,9 @@ from matplotlib.colors import BoundaryNorm, ListedColormap
 from matplotlib.figure import Figure
 
 from vertexpulse.io import atomic_path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import artefacts  # noqa: E402
 from vertexpulse.paper import (
     SingleCell,
     anisotropic_branch,
@@ -350,15 +354,16 @@ def main(argv=None):
     with xr.open_dataset(args.results) as ds:
         ds = ds.load()
     written = []
+    prov = artefacts.derived(args.results)
     for name, make in (("single_cell_maps.png", maps_figure),
                        ("single_cell_regimes.png", regimes_figure),
                        ("single_cell_cuts.png", cuts_figure),
                        ("single_cell_orientation.png", orientation_figure)):
         with atomic_path(out / name) as tmp:
-            make(ds).savefig(tmp, dpi=110)
+            make(ds).savefig(tmp, dpi=110, format="png", metadata=artefacts.png_metadata(prov))
         written.append(name)
     with atomic_path(out / "tables.md") as tmp:
-        Path(tmp).write_text(tables(ds))
+        Path(tmp).write_text(artefacts.with_footer(tables(ds), prov))
     written.append("tables.md")
     print(f"wrote {', '.join(written)} to {out}")
 

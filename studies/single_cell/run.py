@@ -10,12 +10,16 @@ and compared with the closed-form minimum
 Writes ``single_cell.nc`` to ``--out`` (default: this folder; ``quick/`` with ``--quick``) with
 variables over (activity, p, j), plus the README's (p, j) points, the orientation profiles of
 one anisotropic minimum and a gauge demonstration (minimisation over all four modes).
+
+T1 transitions: not applicable (an isolated hexagon has no three-fold vertex, so no edge can
+swap; and nothing is integrated in time here: the minima are found by minimisation).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
 import tomllib
 from concurrent.futures import ProcessPoolExecutor
@@ -36,6 +40,9 @@ from vertexpulse.paper import (
     orientation_scan,
     polar_gauge,
 )
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import artefacts  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 KINDS = ("isotropic", "anisotropic", "collapsed")
@@ -275,6 +282,9 @@ def main(argv=None):
                     energy_convention="e = [E(F) - E(I)] / (K_A A_ref^2 / 2), both with the "
                     "active references A0 = (1 - alpha_A) A_ref, P0 = (1 - alpha_P) P_ref; "
                     "J counts each of the six edges once")
+    artefacts.stamp(ds, artefacts.provenance(
+        t1=artefacts.T1_NONE, solver="no time integration: e(v1, v2, v4) minimised "
+        f"(trust-exact to gtol {mopts['gtol']:g}, then Newton), {jobs} processes"))
     out.mkdir(parents=True, exist_ok=True)
     path = io.write_dataset(ds, out / "single_cell.nc")
     n_an = int(ds.anisotropic.sum())

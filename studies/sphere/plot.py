@@ -20,6 +20,7 @@ list of artists it made (``artists[0].axes.figure`` is the figure).
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import matplotlib
@@ -29,6 +30,9 @@ import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
 from vertexpulse.io import atomic_path, read_dataset
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import artefacts  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 FLOOR = 1e-17          # zero drift (exact projection) is drawn at this floor
@@ -159,13 +163,14 @@ def plot_gamma_time(ds, var="gamma_drift_out_t", rtol_index=0, ax=None):
     return artists
 
 
-def _save(fig, path):
+def _save(fig, path, prov=None):
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110)
+        fig.savefig(tmp, dpi=110, format="png",
+                    metadata=artefacts.png_metadata(prov) if prov else None)
     return path
 
 
-def figures(ds, out, suffix=""):
+def figures(ds, out, suffix="", prov=None):
     cap = (f"{ds.attrs['n_cells']} cells, R = {ds.attrs['radius']:g}, reference "
            f"{ds.attrs['reference']} at {ds.attrs['reference_rtol']:g}")
     paths = []
@@ -175,7 +180,7 @@ def figures(ds, out, suffix=""):
     plot_cost(ds, "err", "rhs_evals", ax=b)
     a.legend(fontsize=7)
     fig.suptitle(f"Work–precision on the sphere ({cap})", fontsize=10)
-    paths.append(_save(fig, out / f"sphere_work_precision{suffix}.png"))
+    paths.append(_save(fig, out / f"sphere_work_precision{suffix}.png", prov))
 
     fig = Figure(figsize=(12, 4.4), layout="constrained")
     a, b = fig.subplots(1, 2)
@@ -185,7 +190,7 @@ def figures(ds, out, suffix=""):
     b.set_title(f"at the outputs (exact projection drawn at {FLOOR:g})", fontsize=9)
     a.legend(fontsize=7)
     fig.suptitle(f"Constraint drift against cost ({cap})", fontsize=10)
-    paths.append(_save(fig, out / f"sphere_drift_cost{suffix}.png"))
+    paths.append(_save(fig, out / f"sphere_drift_cost{suffix}.png", prov))
 
     fig = Figure(figsize=(15, 4.4), layout="constrained")
     axs = fig.subplots(1, 3)
@@ -193,7 +198,7 @@ def figures(ds, out, suffix=""):
         plot_time(ds, var, ax=ax)
     axs[0].legend(fontsize=7)
     fig.suptitle(f"Against time, one representative setting per method ({cap})", fontsize=10)
-    paths.append(_save(fig, out / f"sphere_time{suffix}.png"))
+    paths.append(_save(fig, out / f"sphere_time{suffix}.png", prov))
 
     fig = Figure(figsize=(16, 8), layout="constrained")
     axs = fig.subplots(2, 3).ravel()
@@ -205,7 +210,7 @@ def figures(ds, out, suffix=""):
     fig.suptitle(f"IDA/sparse with Baumgarte stabilisation against γ ({cap}; "
                  f"max_steps {ds.attrs.get('gamma_max_steps', ds.attrs['max_steps'])})",
                  fontsize=10)
-    paths.append(_save(fig, out / f"sphere_gamma{suffix}.png"))
+    paths.append(_save(fig, out / f"sphere_gamma{suffix}.png", prov))
     return paths
 
 
@@ -282,6 +287,75 @@ def tables(ds) -> str:
     return "\n".join(lines)
 
 
+#: The README's "Numbers" rows: (method, rtol or dt).
+README_ROWS = (("ida-stabilise", 1e-6), ("ida-project", 1e-6), ("cvode-bdf", 1e-6),
+               ("cvode-adams", 1e-6), ("euler", 0.01), ("euler", 5e-4), ("ida-stabilise", 1e-10),
+               ("ida-project", 1e-10), ("cvode-bdf", 1e-10), ("cvode-adams", 1e-9))
+SHORT = {"ida-stabilise": "IDA Baumgarte", "ida-project": "IDA project", "cvode-bdf": "CVODE BDF",
+         "cvode-adams": "CVODE Adams", "euler": "Euler"}
+
+
+def _g(v, spec=".1e"):
+    """1.5e-8 style (no zero-padded exponent); '—' for NaN."""
+    v = float(v)
+    if not np.isfinite(v):
+        return "—"
+    mant, exp = format(v, spec).split("e")
+    return f"{mant}e{int(exp)}"
+
+
+def _n(v):
+    return f"{int(v):,}".replace(",", " ")
+
+
+def readme_blocks(ds) -> dict[str, str]:
+    """The README's tables "numbers", "cheapest" and "gamma", from a full ``results.nc``."""
+    num = ["| method | rtol / dt | wall [s] | steps | RHS | drift before proj. | drift at outputs "
+           "| error |", "|---|---|---|---|---|---|---|---|"]
+    for m, x in README_ROWS:
+        sub = ds.sel({"method": m})
+        j = int(np.argmin(np.abs(np.log(sub.setting_value.values / x))))
+        r = sub.isel(setting=j)
+        name = SHORT[m] + (f" γ={ds.attrs['ladder_gamma']:g}" if m == "ida-stabilise" else "")
+        st = "" if str(r.status.values) == "success" else f" ({r.status.values})"
+        num.append(f"| {name} | {'dt ' if m == 'euler' else ''}{_g(x, '.0e')} | "
+                   f"{float(r.wall):.2f} | {_n(r.steps)} | {_n(r.rhs_evals)} | "
+                   f"{_g(r.max_drift)} | {_g(r.drift_out)} | {_g(r.err, '.2e')}{st} |")
+    cheap = ["| error ≤ | " + " | ".join(SHORT[m] for m in ds.method.values) + " |",
+             "|---|" + "---|" * ds.sizes["method"]]
+    for target in (1e-3, 1e-4, 1e-5, 1e-6):
+        cells = []
+        for m in ds.method.values:
+            sub = ds.sel({"method": m})
+            good = sub.status.values == "success"
+            ok = good & (sub.err.values <= target)
+            pre = "dt " if m == "euler" else ""
+            if ok.any():
+                j = np.flatnonzero(ok)[np.argmin(sub.wall.values[ok])]
+                cells.append(f"{float(sub.wall[j]):.2f} s ({pre}"
+                             f"{_g(sub.setting_value[j], '.0e')})")
+            elif good.any():
+                j = np.flatnonzero(good)[np.nanargmin(sub.err.values[good])]
+                cells.append(f"— ({pre}{_g(sub.setting_value[j], '.0e')} gives "
+                             f"{_g(sub.err[j])})")
+            else:
+                cells.append("—")
+        cheap.append(f"| {_g(target, '.0e')} | " + " | ".join(cells) + " |")
+    gam = ["| rtol | " + " | ".join(("γ = " if j == 0 else "") + f"{g:g}"
+                                     for j, g in enumerate(ds.gamma.values)) + " |",
+           "|---|" + "---|" * ds.sizes["gamma"]]
+    for i, rt in enumerate(ds.gamma_rtol.values):
+        r = ds.isel(gamma_rtol=i)
+        ok = r.gamma_status.values == "success"
+        gam.append(f"| {_g(rt, '.0e')}: drift at outputs | " + " | ".join(
+            _g(d) if o else "**failed**" for d, o in zip(r.gamma_drift_out.values, ok)) + " |")
+        gam.append(f"| {_g(rt, '.0e')}: steps / error | " + " | ".join(
+            f"{_n(st)} / {_g(e, '.2e')}" if o else f"{_n(st)} at t = {float(t):.2g}"
+            for st, e, o, t in zip(r.gamma_steps.values, r.gamma_err.values, ok,
+                                   r.gamma_t_reached.values)) + " |")
+    return {"numbers": "\n".join(num), "cheapest": "\n".join(cheap), "gamma": "\n".join(gam)}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("results", nargs="?", type=Path, default=HERE / "results.nc")
@@ -292,10 +366,15 @@ def main(argv=None):
     out = args.out or args.results.parent
     out.mkdir(parents=True, exist_ok=True)
     suffix = "_quick" if int(ds.attrs.get("quick", 0)) else ""
-    paths = figures(ds, out, suffix)
+    prov = artefacts.derived(args.results)
+    paths = figures(ds, out, suffix, prov)
     with atomic_path(out / f"tables{suffix}.md") as tmp:
-        Path(tmp).write_text(tables(ds))
+        Path(tmp).write_text(artefacts.with_footer(tables(ds), prov))
     paths.append(out / f"tables{suffix}.md")
+    if not suffix and out.resolve() == HERE:
+        for name, text in readme_blocks(ds).items():
+            artefacts.write_block(HERE / "README.md", name, text,
+                                  source=f"studies/sphere/plot.py from {args.results.name}")
     for p in paths:
         print(f"wrote {p}")
 

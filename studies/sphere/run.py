@@ -24,6 +24,7 @@ and tables come from ``plot.py``.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 import tomllib
 import warnings
@@ -35,13 +36,18 @@ import xarray as xr
 from vertexpulse import io
 from vertexpulse.physics import Protocol, Pulse
 from vertexpulse.solve import integrate
-from vertexpulse.solve import SolverOptions
+from vertexpulse.solve import SolverOptions, T1Options
 from vertexpulse.physics import VertexEnergy
 from vertexpulse.space import sphere_geometry
 from vertexpulse.tissue import spherical_cap_tissue
 from vertexpulse.model import VertexModel
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import artefacts  # noqa: E402
+
 HERE = Path(__file__).resolve().parent
+#: T1 transitions: the package defaults (none happens on this cap: n_t1 is recorded per run).
+T1 = T1Options()
 METHODS = ("ida-stabilise", "ida-project", "cvode-bdf", "cvode-adams", "euler")
 
 
@@ -96,7 +102,7 @@ def run_once(model, opt, outs, repeats):
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             t0 = time.perf_counter()
-            traj = integrate(model, opt, outs,
+            traj = integrate(model, opt, outs, t1=T1,
                              on_step=lambda s: step_log.append((float(s.t), s.drift)))
             wall = time.perf_counter() - t0
         best = min(best, wall)
@@ -134,11 +140,12 @@ def measure(model, traj, log, wall, outs, ref_pos, free):
                      max_drift=traj.max_drift,
                      drift_out=np.nanmax(drift_out) if ok else np.nan,
                      err=np.nanmax(err) if ok else np.nan,
-                     t_reached=float(traj.times[-1]) if len(traj.times) else 0.0),
+                     t_reached=float(traj.times[-1]) if len(traj.times) else 0.0,
+                     n_t1=len(traj.t1_events)),
         series=dict(drift_out_t=drift_out, err_t=err, drift_step_t=drift_step))
 
 
-SCALAR_UNITS = {"wall": "s", "steps": "1", "rhs_evals": "1", "jac_evals": "1",
+SCALAR_UNITS = {"n_t1": "1", "wall": "s", "steps": "1", "rhs_evals": "1", "jac_evals": "1",
                 "max_drift": "1", "drift_out": "1", "err": "length", "t_reached": "time"}
 LONG = {"wall": "wall time (best of repeats)", "steps": "accepted internal steps",
         "rhs_evals": "right-hand side / residual evaluations (difference quotients included)",
@@ -147,6 +154,7 @@ LONG = {"wall": "wall time (best of repeats)", "steps": "accepted internal steps
         "drift_out": "max | |r| - R | / R over the output positions",
         "err": "max |r - r_ref| over outputs, vertices and coordinates",
         "t_reached": "last time reached", "status": "success or failed",
+        "n_t1": "T1 transitions made (package defaults l_T1 0.01, l_new 0.015)",
         "message": "driver message",
         "drift_out_t": "max | |r| - R | / R of the output positions at each output time",
         "err_t": "max |r - r_ref| at each output time",
@@ -283,6 +291,10 @@ def main(argv=None):
     ds.attrs.update(reference_wall=ref_wall, reference_steps=ref.counters["steps"],
                     reference_rhs_evals=ref.counters["rhs_evals"],
                     reference_max_drift=ref.max_drift, total_wall=time.perf_counter() - t_start)
+    artefacts.stamp(ds, artefacts.provenance(
+        t1=T1, solver="per run: coordinates method and setting (variable setting_value: rtol = "
+        "atol or Euler's dt), the gamma sweep's gamma_rtol and gamma; reference "
+        f"{ref_opt.label} constraint=project at rtol {rtol_ref:g}"))
     args.out.mkdir(parents=True, exist_ok=True)
     path = io.write_dataset(ds, args.out / ("results_quick.nc" if args.quick else "results.nc"))
     print(f"wrote {path} ({ds.attrs['total_wall']:.1f} s)")

@@ -9,6 +9,7 @@ oscillation just above the limit; CVODE's steps against p) and ``tables.md``.
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +18,9 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import NullFormatter
 
 from vertexpulse.io import atomic_path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import artefacts  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 
@@ -82,6 +86,17 @@ def tables(ds) -> str:
     return "\n".join(out) + "\n"
 
 
+def readme_table(ds) -> str:
+    """The README's table "Measured": Euler's limits against p."""
+    out = ["| p | 2/λ_max (initial) | largest correct dt | blow-up dt | silently wrong window "
+           "(dt_correct, dt_blowup): its width / dt_correct |", "|---|---|---|---|---|"]
+    for i, p in enumerate(ds.p.values):
+        ok, blow = float(ds.dt_correct.values[i]), float(ds.dt_blowup.values[i])
+        out.append(f"| {p:g} | {ds.dt_predicted.values[i]:.3g} | {ok:.3g} | {blow:.3g} | "
+                   f"({ok:.3g}, {blow:.3g}): {100 * (blow / ok - 1):.0f} % |")
+    return "\n".join(out)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("results", nargs="?", type=Path, default=HERE / "results.nc")
@@ -90,10 +105,14 @@ def main(argv=None):
     out = args.out or args.results.parent
     with xr.open_dataset(args.results) as ds:
         ds = ds.load()
+    prov = artefacts.derived(args.results)
     with atomic_path(out / "stability.png") as tmp:
-        figure(ds).savefig(tmp, dpi=110)
+        figure(ds).savefig(tmp, dpi=110, format="png", metadata=artefacts.png_metadata(prov))
     with atomic_path(out / "tables.md") as tmp:
-        Path(tmp).write_text(tables(ds))
+        Path(tmp).write_text(artefacts.with_footer(tables(ds), prov))
+    if out.resolve() == HERE and not int(ds.attrs.get("quick", 0)):
+        artefacts.write_block(HERE / "README.md", "measured", readme_table(ds),
+                              source=f"studies/stability/plot.py from {args.results.name}")
     print(f"wrote {out / 'stability.png'} and {out / 'tables.md'}")
 
 

@@ -15,6 +15,7 @@ without any error and is wrong. Results go to ``results.nc``.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 import tomllib
 import warnings
@@ -27,6 +28,9 @@ from vertexpulse import Protocol, SolverOptions, VertexEnergy, VertexModel, inte
 from vertexpulse import io
 from vertexpulse.solve import T1Options
 from vertexpulse.tissue import voronoi_tissue
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import artefacts  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 
@@ -148,6 +152,10 @@ def main(argv=None):
     for name in ds.data_vars:
         ds[name].attrs.setdefault("units", "s" if name.endswith("wall") else "1")
         ds[name].attrs.setdefault("long_name", name.replace("_", " "))
+    artefacts.stamp(ds, artefacts.provenance(
+        t1=NO_T1, solver="per run: Euler (guard off) bisected on dt; reference CVODE BDF/sparse "
+        "rtol = atol = 1e-10; CVODE runs: variable cvode_method at rtol = atol = "
+        f"{cv['rtol']:g}"))
     args.out.mkdir(parents=True, exist_ok=True)
     path = io.write_dataset(ds, args.out / ("results_quick.nc" if args.quick else "results.nc"))
     print(f"wrote {path}")

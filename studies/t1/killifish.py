@@ -52,6 +52,9 @@ from vertexpulse.solve import T1Options
 # the planar study's least-squares order (this script's folder is first on sys.path)
 from run import order
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import artefacts  # noqa: E402
+
 HERE = Path(__file__).resolve().parent
 DEFAULT_DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "killifish"
 
@@ -279,8 +282,98 @@ def tables(R) -> str:
     return "\n".join(L) + "\n"
 
 
+# ---------------------------------------------------------------------- README blocks
+def _e(x, spec="+.1e"):
+    """+1.0e-4, −6.4e-6 (the README's style); '—' for NaN."""
+    if x is None or not np.isfinite(x):
+        return "—"
+    mant, exp = format(x, spec).split("e")
+    return f"{mant.replace('-', '−')}e{int(exp)}"
+
+
+def readme_blocks(R) -> dict[str, str]:
+    """The README's killifish tables (a) rtol, (a) dt, (b), (c), from the JSON of a full run."""
+    a = R["a"]
+    names = {"ida": "IDA: t − t_ref [h]", "cvode-bdf": "CVODE BDF"}
+    rts = [r["x"] for r in next(iter(a["rtol"].values()))["runs"]]
+    rt = ["| rtol | " + " | ".join(_e(x, ".0e").replace("+", "") for x in rts)
+          + f" | order ({_e(max(rts), '.0e')} … {_e(min(rts), '.0e')}) |".replace("+", ""),
+          "|---|" + "---|" * (len(rts) + 1)]
+    for m, d in a["rtol"].items():
+        cells = [_e(r["error"][0]) if r["n_t1"] == 1 else f"n_t1 = {r['n_t1']}"
+                 for r in d["runs"]]
+        rt.append(f"| {names.get(m, m)} | " + " | ".join(cells) + f" | **{d['order'][0]:.2f}** |")
+    runs = a["dt"]["runs"]
+    head = [f"**{r['x']:g} (paper)**" if r["x"] == 0.01 else f"{r['x']:g}" for r in runs]
+    dt = ["| dt [h] | " + " | ".join(head) + " |", "|---|" + "---|" * len(runs)]
+    ok = [r["status"] == "success" for r in runs]
+    dt.append("| n_t1 | " + " | ".join(str(r["n_t1"]) if o else "—"
+                                       for r, o in zip(runs, ok)) + " |")
+    cells = []
+    for r, o in zip(runs, ok):
+        if not o:
+            what = "cell inverted" if "inverted" in (r["message"] or "") else "stopped"
+            cells.append(f"unstable ({what} at {r['t_end']:g} h)")
+        elif not r["n_t1"]:
+            cells.append("no T1")
+        else:
+            cells.append(f"{_e(r['error'][0])} ({abs(r['error'][0]) / r['x']:.2f} dt)")
+    dt.append("| t − t_ref [h] | " + " | ".join(cells) + " |")
+    dt.append("| E1 + E2 | " + " | ".join(f"{r['E1'] + r['E2']:.6f}" if o else ""
+                                          for r, o in zip(runs, ok)) + " |")
+    b = R["b"]
+    l_t1 = sorted({r["l_T1"] for r in b})
+    ratios = sorted({r["ratio"] for r in b})
+    um = {r["l_T1"]: r["l_T1_um"] for r in b}
+    pick = {(r["solver"], r["l_T1"], r["ratio"]): r for r in b}
+
+    def score(r):
+        if r["status"] != "success":
+            ff = f", {r['n_flip_flops']} flip-flops" if r["n_flip_flops"] else ""
+            return f"stops {r['t_end']:.2f} h{ff}"
+        return f"{r['E1'] + r['E2']:.6f}" + (f" ({r['n_t1']} T1s)" if r["n_t1"] > 1 else "")
+
+    sens = ["| l_T1 (µm) | " + " | ".join(f"{x:g} ({um[x]:.2f})" for x in l_t1) + " |",
+            "|---|" + "---|" * len(l_t1)]
+    for solver, label in (("ida 1e-6", "IDA"), ("euler 0.01", "Euler 0.01")):
+        if not any(k[0] == solver for k in pick):
+            continue
+        first = []
+        for x in l_t1:
+            r = pick.get((solver, x, 1.5))
+            first.append("—" if r is None or not r["t1_time"] else
+                         f"{r['t1_time'][0]:.4f}" + (f" ({r['n_t1']} T1s)" if r["n_t1"] > 1
+                                                      else ""))
+        sens.append(f"| {label}: first T1 time [h], l_new = 1.5 l_T1 | " + " | ".join(first)
+                    + " |")
+        sens.append(f"| {label}: E1 + E2, l_new = " + " / ".join(f"{q:g}" for q in ratios)
+                    + " l_T1 | " + " | ".join(
+                        " / ".join(score(pick[(solver, x, q)]) if (solver, x, q) in pick
+                                   else "—" for q in ratios) for x in l_t1) + " |")
+    cost = ["| T1 events | to | reached | n_t1 | steps | RHS | replay CPU [s] | replay wall [s] |",
+            "|---|---|---|---|---|---|---|---|"]
+    for r in R["c"]:
+        reached = (f"{r['t_end']:g} h" + (f" (T1 at {r['t1_time'][0]:.4f} h)" if r["t1_time"]
+                                          else "")
+                   if r["status"] == "success" else f"**stops {r['t_end']:.4g} h**")
+        cost.append(f"| {'on' if r['t1_on'] else 'off'} | {r['t_final']:g} h | {reached} | "
+                    f"{r['n_t1']} | {r['steps']} | {r['rhs_evals']} | {r['cpu_best_s']:.2f} | "
+                    f"{r['wall_s']:.2f} |")
+    return {"killifish-rtol": "\n".join(rt), "killifish-dt": "\n".join(dt),
+            "killifish-sensitivity": "\n".join(sens), "killifish-cost": "\n".join(cost)}
+
+
+#: What the study records as its T1 and solver settings.
+T1_SETTINGS = ("package defaults (enabled, l_T1 0.01, l_new 0.015 x the mean initial edge) in "
+               "(a); (b) varies l_T1 and l_new (keys l_T1, ratio); (c) compares on and off "
+               "(key t1_on)")
+SOLVER_SETTINGS = ("per run (keys method and x: rtol = atol, or Euler's dt): IDA on the DAE, "
+                   "CVODE BDF on the constrained ODE (GMRES, dq, projection), Euler; reference "
+                   "IDA rtol 1e-10")
+
+
 # ------------------------------------------------------------------------------ figure
-def figure(R, path):
+def figure(R, path, prov=None):
     from matplotlib.figure import Figure
     from matplotlib.ticker import NullFormatter
 
@@ -341,7 +434,7 @@ def figure(R, path):
     ax3.set_ylabel("E1 + E2 (frames 1..55)")
     ax3.set_title("outcome against l_T1 and l_new (labels: n_t1)", fontsize=9)
     ax3.legend(fontsize=7)
-    fig.savefig(path, dpi=130)
+    fig.savefig(path, dpi=130, metadata=artefacts.png_metadata(prov) if prov else None)
 
 
 def main(argv=None):
@@ -393,9 +486,20 @@ def main(argv=None):
             R["c"] = cost(tracked, q.get("t_cost", (t_final, T_COST)), R["repeats"])
             walls["c"] = time.perf_counter() - t0
         R["compute_s"] = sum(walls.values())
+        R = artefacts.with_provenance(R, artefacts.provenance(
+            t1=T1_SETTINGS, solver=SOLVER_SETTINGS, data=str(args.data),
+            parameters="PAPER_PARAMETERS, free = inner"))
         js.write_text(json.dumps(R, indent=1))
-    md.write_text(tables(R))
-    figure(R, png)
+    made = R.get("provenance") or {}
+    prov = artefacts.provenance(t1=made.get("t1", T1_SETTINGS),
+                                solver=made.get("solver", SOLVER_SETTINGS),
+                                source={"file": js.name, "provenance": made})
+    md.write_text(artefacts.with_footer(tables(R), prov))
+    figure(R, png, prov)
+    if not args.quick and args.out.resolve() == HERE:
+        for name, text in readme_blocks(R).items():
+            artefacts.write_block(HERE / "README.md", name, text,
+                                  source=f"studies/t1/killifish.py from {js.name}")
     print(f"wrote {js.name}, {md.name}, {png.name} in {args.out} ({R['compute_s']:.0f} s)")
 
 

@@ -9,6 +9,7 @@ its default solver (0.3 s) for the picture of the tissue before and after the fi
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -18,12 +19,15 @@ from matplotlib.figure import Figure
 from vertexpulse.app import load_scene, run_scene
 from vertexpulse.plot import cell_polygons, plot_tissue
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import artefacts  # noqa: E402
+
 HERE = Path(__file__).resolve().parent
 SCENE = HERE.parent / "examples" / "t1.toml"
 MARKERS = ("o", "s", "^", "v", "D")
 
 
-def t1_times_figure(ds, path):
+def t1_times_figure(ds, path, prov=None):
     t_ref = ds.t_ref.values
     fig = Figure(figsize=(10, 4.2), layout="constrained")
     ax1, ax2 = fig.subplots(1, 2)
@@ -52,10 +56,10 @@ def t1_times_figure(ds, path):
     ax2.set_ylabel("|t_T1 − t_ref|")
     ax2.set_title("Euler T1 time (detected at step ends)")
     ax2.legend(fontsize=7)
-    fig.savefig(path, dpi=150)
+    fig.savefig(path, dpi=150, metadata=artefacts.png_metadata(prov) if prov else None)
 
 
-def rearrangement_figure(run_ds, path):
+def rearrangement_figure(run_ds, path, prov=None):
     """Top row: the whole tissue just before and just after the first T1 and at t_final; bottom
     row: a zoom on the one T1 away from the periodic seam (the last, in the middle cluster),
     before and after it and at t_final."""
@@ -88,7 +92,7 @@ def rearrangement_figure(run_ds, path):
                  "20, 21, 26 and 44, 45, 2 from t = 1 (thick outlines); new edges in amber "
                  f"(T1 {zoom}: cells {cells[0]}, {cells[1]} lose, {cells[2]}, {cells[3]} "
                  "gain)", fontsize=10)
-    fig.savefig(path, dpi=130)
+    fig.savefig(path, dpi=130, metadata=artefacts.png_metadata(prov) if prov else None)
 
 
 def main(argv=None):
@@ -96,9 +100,10 @@ def main(argv=None):
     ap.add_argument("--out", type=Path, default=HERE)
     args = ap.parse_args(argv)
     ds = xr.open_dataset(args.out / "results.nc")
-    t1_times_figure(ds, args.out / "t1_times.png")
-    _, run_ds, _ = run_scene(load_scene(SCENE))
-    rearrangement_figure(run_ds, args.out / "rearrangement.png")
+    t1_times_figure(ds, args.out / "t1_times.png", artefacts.derived(args.out / "results.nc"))
+    _, run_ds, built = run_scene(load_scene(SCENE))
+    prov = artefacts.provenance(t1=built.t1, solver=built.options, scene=SCENE.read_text())
+    rearrangement_figure(run_ds, args.out / "rearrangement.png", prov)
     print(f"wrote {args.out / 't1_times.png'} and {args.out / 'rearrangement.png'}")
 
 

@@ -21,13 +21,21 @@ cells (three T1s by t = 1.3):
 
 Writes ``results.nc`` and ``tables.md`` next to this file (or in ``--out``; ``--quick``: two
 values of each sweep, ``results_quick.nc``, ``tables_quick.md``, a few seconds); the figures are
-``plot.py``'s. The whole study takes about 20 s on one core.
+``plot.py``'s. The whole study takes about 20 s on one core. A full run into this folder also
+rewrites the README's generated tables (blocks ``rtol``, ``dt``, ``sensitivity``, ``cost``);
+``--tables-only`` rewrites them and ``tables.md`` from the ``results.nc`` there, running nothing.
+
+T1 transitions: the subject of the study, so on (the scene's ``[t1]`` table, the package
+defaults l_T1 = 0.01, l_new = 0.015 x the mean initial edge), varied in (b), off in (c)'s
+comparison runs.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import re
+import sys
 import time
 import warnings
 from pathlib import Path
@@ -35,7 +43,11 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from vertexpulse import io
 from vertexpulse.app import build, load_scene, run_built, set_keys
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import artefacts  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 SCENE = HERE.parent / "examples" / "t1.toml"
@@ -285,12 +297,130 @@ def tables(ds) -> str:
     return "\n".join(out) + "\n"
 
 
+def sci(x, spec="+.2e"):
+    """``x`` as the README writes it: +1.01e-03 -> +1.01e-03 with a typographic minus."""
+    return "—" if not np.isfinite(x) else format(x, spec).replace("-", "−", 1) \
+        if x < 0 else format(x, spec)
+
+
+def small(x) -> str:
+    """2.3e-4, 0 (the README's style for a nonnegative difference)."""
+    if x == 0:
+        return "0"
+    mant, exp = f"{x:.1e}".split("e")
+    return f"{mant}e{int(exp)}"
+
+
+def readme_blocks(ds) -> dict[str, str]:
+    """The README's tables (a) rtol, (a) dt, (b) and (c), from a full ``results.nc``."""
+    t_ref = ds.t_ref.values
+    n = len(t_ref)
+    head = " | ".join(f"T1 {k}" for k in range(n))
+    label = {"cvode-bdf": "BDF", "cvode-adams": "Adams"}
+    rt = [f"| method | rtol | {head} |", "|---|---|" + "---|" * n]
+    for m in ds.solver_method.values:
+        for r in ds.rtol.values:
+            e = ds.t1_time_rtol.sel(solver_method=m, rtol=r).values - t_ref
+            nt = int(ds.n_t1_rtol.sel(solver_method=m, rtol=r))
+            rt.append(f"| {label.get(str(m), m)} | {r:.0e} | "
+                      .replace("e-0", "e-") + " | ".join(sci(x) for x in e)
+                      + ("" if nt == n else f" (n_t1 = {nt})") + " |")
+    for m in ds.solver_method.values:
+        rt.append(f"| fitted order in rtol, {label.get(str(m), m)} | | " + " | ".join(
+            f"{x:.2f}" for x in ds.order_rtol.sel(solver_method=m).values) + " |")
+    dts = ds.dt.values
+    dt = [f"| dt | n_t1 | {head} |", "|---|---|" + "---|" * n]
+    for k, step in enumerate(dts):
+        e = ds.t1_time_dt.values[k] - t_ref
+        nt = int(ds.n_t1_dt.values[k])
+        status = str(ds.status_dt.values[k])
+        failed = status != "reached the final time"
+        cells = ["—" if failed and not np.isfinite(x) else
+                 ("**missed**" if not np.isfinite(x) else sci(x)) for x in e]
+        if failed:
+            at = re.search(r"at t = ([0-9.]+)", status)
+            cells[-1] += f" (stops at t = {at.group(1)})" if at else " (stopped)"
+        dt.append(f"| {step:g} | {nt if nt == n else f'**{nt}**'} | " + " | ".join(cells) + " |")
+    ran = dts[np.isfinite(ds.t1_time_dt.values).any(axis=1)]      # the steps that found T1s
+    brief = ran[ran >= dts[:4].min()]
+    dt.append(f"| fitted order, dt {brief.max():g} … {brief.min():g} (the brief's steps that "
+              "ran) | | " + " | ".join(f"{x:.2f}" for x in ds.order_dt_brief.values) + " |")
+    dt.append(f"| fitted order, dt {ran.max():g} … {ran.min():g} | | "
+              + " | ".join(f"{x:.2f}" for x in ds.order_dt.values) + " |")
+    sens = ["| solver | l_T1 | n_t1 (l_new/l_T1 = "
+            + ", ".join(f"{r:g}" for r in ds.l_new_ratio.values)
+            + ") | first T1 time | final mean anisotropy | max \\|ΔA\\| ("
+            + f"{ds.l_new_ratio.values[0]:g} … {ds.l_new_ratio.values[-1]:g}) |",
+            "|---|---|---|---|---|---|"]
+    names = {"cvode-bdf 1e-8": "CVODE BDF 1e-8", "euler 0.01": "Euler dt 0.01"}
+    for s_ in ds.solver.values:
+        for lt in ds.l_T1.values:
+            p = ds.sel(solver=s_, l_T1=lt)
+            first = p.first_t1_time.values
+            an = p.final_mean_anisotropy.values
+            da = p.final_area_change.values
+            ft = (f"{np.nanmin(first):.6f}" if np.nanmin(first) == np.nanmax(first)
+                  else f"{np.nanmin(first):.6f} … {np.nanmax(first):.6f}")
+            sens.append(f"| {names.get(str(s_), s_)} | {lt:g} | "
+                        + ", ".join(str(int(x)) for x in p.n_t1_sens.values)
+                        + f" | {ft} | {an[0]:.6f} … {an[-1]:.6f} | "
+                        + f"{small(np.nanmin(da))} … {small(np.nanmax(da))} |")
+    cost = ["| solver | T1s on (s) | T1s off (s) | on / off | steps | RHS evaluations |",
+            "|---|---|---|---|---|---|"]
+    cnames = {"cvode-adams 1e-6": "CVODE Adams 1e-6 (default)", "cvode-bdf 1e-8": "CVODE BDF 1e-8",
+              "euler 0.005": "Euler dt 0.005"}
+    for s_ in ds.cost_solver.values:
+        w = ds.wall_best.sel(cost_solver=s_).values
+        st = ds.n_steps.sel(cost_solver=s_).values
+        rh = ds.n_rhs_evals.sel(cost_solver=s_).values
+        cost.append(f"| {cnames.get(str(s_), s_)} | {w[0]:.4f} | {w[1]:.4f} | {w[0] / w[1]:.2f} "
+                    f"| {st[0]} / {st[1]} | {rh[0]} / {rh[1]} |")
+    return {"rtol": "\n".join(rt), "dt": "\n".join(dt), "sensitivity": "\n".join(sens),
+            "cost": "\n".join(cost)}
+
+
+def write_outputs(ds, out: Path, quick: bool, prov: dict | None) -> tuple[Path, Path]:
+    """``results[_quick].nc`` (unless ``prov`` is None: it is there already), ``tables.md`` and,
+    for a full run in this folder, the README blocks."""
+    suffix = "_quick" if quick else ""
+    nc, md = out / f"results{suffix}.nc", out / f"tables{suffix}.md"
+    if prov is not None:
+        io.write_dataset(artefacts.stamp(ds, prov), nc)
+    made = (artefacts.read_provenance(nc) or {}) if prov is None else prov
+    md_prov = artefacts.provenance(t1=made.get("t1", T1_SETTINGS),
+                                   solver=made.get("solver", SOLVER_SETTINGS),
+                                   source={"file": nc.name, "provenance": made})
+    md.write_text(artefacts.with_footer(tables(ds), md_prov))
+    if not quick and out.resolve() == HERE:
+        for name, text in readme_blocks(ds).items():
+            artefacts.write_block(HERE / "README.md", name, text,
+                                  source=f"studies/t1/run.py from {nc.name}")
+    return nc, md
+
+
+#: What the study records as its T1 and solver settings.
+T1_SETTINGS = ("the scene's [t1] (package defaults: enabled, l_T1 0.01, l_new 0.015 x the mean "
+               "initial edge) except (b), which varies l_T1 and l_new (coordinates l_T1, "
+               "l_new_ratio), and (c)'s 't1 off' runs")
+SOLVER_SETTINGS = ("per part: (a) CVODE BDF and Adams, GMRES, rtol = atol over the coordinate "
+                   "rtol, Euler over dt, reference CVODE BDF rtol 1e-10; (b) CVODE BDF 1e-8 and "
+                   "Euler dt 0.01; (c) the coordinate cost_solver")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=HERE)
     ap.add_argument("--quick", action="store_true", help="two values of each sweep")
+    ap.add_argument("--tables-only", action="store_true",
+                    help="tables.md and the README blocks from the results.nc in --out")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
+    if args.tables_only:
+        nc = args.out / ("results_quick.nc" if args.quick else "results.nc")
+        with xr.open_dataset(nc) as ds:
+            nc, md = write_outputs(ds.load(), args.out, args.quick, None)
+        print(f"wrote {md} from {nc}")
+        return
     scene = load_scene(SCENE)
     t0 = time.perf_counter()
     print("(a) T1 times against rtol and dt")
@@ -304,10 +434,9 @@ def main(argv=None):
     ds = xr.merge([conv, sens, cst], combine_attrs="no_conflicts")
     ds.attrs.update(scene=str(SCENE.relative_to(HERE.parent.parent)), rtol_ref=RTOL_REF,
                     compute_s=time.perf_counter() - t0)
-    suffix = "_quick" if args.quick else ""
-    nc, md = args.out / f"results{suffix}.nc", args.out / f"tables{suffix}.md"
-    ds.to_netcdf(nc)
-    md.write_text(tables(ds))
+    prov = artefacts.provenance(t1=T1_SETTINGS, solver=SOLVER_SETTINGS,
+                                scene=SCENE.read_text())
+    nc, md = write_outputs(ds, args.out, args.quick, prov)
     print(f"wrote {nc} and {md} "
           f"({ds.attrs['compute_s']:.0f} s)")
 

@@ -22,8 +22,12 @@ redraw the cap and the pulses with the seed.
 Each fit: ``FitProblem(tracks, start, global_names=NAMES, t_final=3.0)``, ``fit(max_nfev=50)``
 from the truth times (1.35, 0.65, 1.35, 0.65). Per-fit results (JSON) and evaluation caches
 go to ``--out`` (default ``studies/twin_noise/output/``, git-ignored), so a rerun resumes;
-``tables.md`` and ``recovery.png`` are written next to this script (``--quick``: a tiny run
-into ``--out``/quick, nothing written here).
+``tables.md``, ``recovery.png`` and ``results.json`` (every fit record, the per-level table and
+the 5 % crossings: synthetic tracks only, no killifish data) are written next to this script
+(``--quick``: a tiny run into ``--out``/quick, nothing written here).
+
+T1 transitions: on, at the package defaults (``FitProblem`` replays with ``T1Options()``), in
+the synthetic tracks and in every fit's replays.
 """
 
 from __future__ import annotations
@@ -31,13 +35,19 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 from vertexpulse.io import atomic_path
-from vertexpulse.paper import PAPER_PARAMETERS, FitProblem, fit, synthetic_tracks
+from vertexpulse.paper import PAPER_PARAMETERS, REPLAY_OPTIONS, FitProblem, fit, \
+    synthetic_tracks
+from vertexpulse.solve import T1Options
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import artefacts  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 #: The globals of the real four-parameter fit.
@@ -323,7 +333,14 @@ def main(argv=None):
                        f"{min(seeds, args.high_seeds)} above"}
     md = tables_markdown(table, records, crossings, meta)
     dest = out if args.quick else HERE
-    (dest / "tables.md").write_text(md)
+    prov = artefacts.provenance(t1=T1Options(), solver=REPLAY_OPTIONS,
+                                fit=f"least squares, max_nfev {MAX_NFEV}", truth=str(TRUTH_SET),
+                                cache=str(out))
+    plain = {k: (v.tolist() if hasattr(v, "tolist") else v) for k, v in table.items()}
+    (dest / "results.json").write_text(json.dumps(artefacts.with_provenance(
+        {"meta": meta, "table": plain, "crossings": crossings, "records": records}, prov),
+        indent=1, default=float))
+    (dest / "tables.md").write_text(artefacts.with_footer(md, prov))
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -331,7 +348,7 @@ def main(argv=None):
     plot_recovery(table, ax=ax)
     ax.set_title("twin experiment: recovery of the 4 globals against noise")
     fig.tight_layout()
-    fig.savefig(dest / "recovery.png", dpi=120)
+    fig.savefig(dest / "recovery.png", dpi=120, metadata=artefacts.png_metadata(prov))
     for n, (lev, how) in crossings.items():
         print(f"5 % reached by {n} at area noise {100 * lev:.2f} % ({how})")
     print(f"{meta['n_fits']} fits, {meta['compute_s']:.0f} s of fitting")

@@ -12,6 +12,7 @@ their tolerance).
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import matplotlib
@@ -21,6 +22,9 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import NullFormatter
 
 from vertexpulse.io import atomic_path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import artefacts  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 ERRORS = {"err_position": "max |r - r_ref| at t = 10", "err_R": "|R - R_ref| of the target",
@@ -103,13 +107,14 @@ def main(argv=None):
     out = args.out or args.results.parent
     with xr.open_dataset(args.results) as ds:
         ds = ds.load()
+    prov = artefacts.derived(args.results)
     for activity in ("medial", "perimeter"):
         fig = chart(ds, activity)
         with atomic_path(out / f"wp_{activity}.png") as tmp:
-            fig.savefig(tmp, dpi=110)
+            fig.savefig(tmp, dpi=110, format="png", metadata=artefacts.png_metadata(prov))
         print(f"wrote {out / f'wp_{activity}.png'}")
     with atomic_path(out / "tables.md") as tmp:
-        Path(tmp).write_text(tables(ds))
+        Path(tmp).write_text(artefacts.with_footer(tables(ds), prov))
     print(f"wrote {out / 'tables.md'}")
 
 

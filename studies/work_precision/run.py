@@ -7,11 +7,16 @@ t = 5, step activity alpha = 0.5 on the central cell, run to t = 10), every solv
 range of tolerances or steps. Errors are against the tightest CVODE run, which is cross-checked by
 SciPy's DOP853 at the same tolerance. Results go to ``results.nc`` (one row per run); the charts
 come from ``plot.py``.
+
+T1 transitions: on, at the package defaults (l_T1 = 0.01, l_new = 0.015 x the mean initial
+edge), the model every solver integrates; ``n_t1`` of every run is recorded (none happens in
+this protocol: a T1 in one run and not in another would show as an error, not as noise).
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 import tomllib
 from pathlib import Path
@@ -23,6 +28,13 @@ from vertexpulse import Protocol, SolverOptions, VertexEnergy, VertexModel, inte
 from vertexpulse import io
 from vertexpulse.tissue import voronoi_tissue
 from vertexpulse.space import cell_areas
+from vertexpulse.solve import T1Options
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import artefacts  # noqa: E402
+
+#: The T1 settings of every run: the package defaults.
+T1 = T1Options()
 
 HERE = Path(__file__).resolve().parent
 ACTIVITIES = {"medial": "alpha_A", "perimeter": "alpha_P"}
@@ -42,7 +54,7 @@ def timed(model, opt, outs, repeats):
     best, traj = np.inf, None
     for _ in range(repeats):
         t0 = time.perf_counter()
-        traj = integrate(model, opt, outs)
+        traj = integrate(model, opt, outs, t1=T1)
         best = min(best, time.perf_counter() - t0)
         if best > 2.0:
             break
@@ -80,6 +92,7 @@ def main(argv=None):
             r_chk, q_chk = target_response(model, chk, target)
             refs.append(dict(cells=n_cells, activity=activity, target=target,
                              R=r_ref, Q=q_ref, wall=ref_wall, dop853_wall=chk_wall,
+                             n_t1=len(ref.t1_events), dop853_n_t1=len(chk.t1_events),
                              dop853_position=np.abs(chk.states[-1] - ref.states[-1]).max(),
                              dop853_R=abs(r_chk - r_ref), dop853_Q=abs(q_chk - q_ref)))
             print(f"[{n_cells} cells, {activity}] target {target}: R = {r_ref:.6f}, "
@@ -100,7 +113,7 @@ def main(argv=None):
                            jac_evals=traj.counters["jac_evals"],
                            prec_setups=traj.counters.get("prec_setups", 0),
                            prec_solves=traj.counters.get("prec_solves", 0),
-                           jtimes=traj.counters.get("jtimes", 0))
+                           jtimes=traj.counters.get("jtimes", 0), n_t1=len(traj.t1_events))
                 if traj.success:
                     r, q = target_response(model, traj, target)
                     row.update(err_position=np.abs(traj.states[-1] - ref.states[-1]).max(),
@@ -121,6 +134,9 @@ def main(argv=None):
     for name in ds.data_vars:
         ds[name].attrs.setdefault("units", units.get(name, "1"))
         ds[name].attrs.setdefault("long_name", name.replace("_", " "))
+    artefacts.stamp(ds, artefacts.provenance(
+        t1=T1, solver="per run: the variables method (label) and setting (rtol = atol, or "
+        "Euler's dt); reference CVODE BDF/sparse rtol = atol = 1e-12, cross-check DOP853"))
     args.out.mkdir(parents=True, exist_ok=True)
     path = io.write_dataset(ds, args.out / ("results_quick.nc" if args.quick else "results.nc"))
     print(f"wrote {path}")

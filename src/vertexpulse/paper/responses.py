@@ -3,9 +3,16 @@
 For one parameter point ``(p, j)`` the tissue is relaxed once, without activity, to ``t_relax``;
 every target cell, activity and plasticity case then starts from that same relaxed state and
 runs to ``t_final``. The result is one small dataset of the targets' net contraction ``R_c(t)``
-and change of anisotropy ``Q_c(t)`` with the status of every run: a run that breaks (an edge
-collapses — the vertex model has no T1 transitions — or a cell inverts) is kept, marked, and its
-series is NaN from the failure on. Nothing here reads or writes files.
+and change of anisotropy ``Q_c(t)`` with the status of every run: a run that breaks (a cell
+inverts, an edge collapses that no T1 transition may swap, a set of cells flip-flops) is kept,
+marked, and its series is NaN from the failure on. Nothing here reads or writes files.
+
+T1 transitions are on in every run, at the package defaults: the relaxation and the target runs
+call :func:`~vertexpulse.solve.integrate` without ``t1``, i.e. with ``T1Options()`` (l_T1 = 0.01,
+l_new = 0.015 times the mean initial edge). Two limits follow: the datasets do not record the
+T1s a run made, and a target's R and Q are measured on its corners in the topology the run
+started from (``_series`` uses the caller's model), so after a swap that gives the target a side
+or takes one away they are not those of its new outline.
 """
 
 from __future__ import annotations
