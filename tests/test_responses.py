@@ -77,3 +77,28 @@ def test_summarise_fits_every_target_as_exponential_fit_does(run48):
                                    [f["tau"] for f, k in zip(one, ok) if k], rtol=1e-6)
         assert np.isnan(out[f"tau_{name}"].values[~ok]).all()
     assert int(out.n_failed) == 1 and int(out.n_ok) == R.shape[0] - 1
+
+
+def test_the_target_is_measured_on_its_outline_in_force_after_a_t1():
+    """Cells 5 and 6 of the noise-free 16-cell patch contract their perimeters and lose their
+    shared junction at t = 0.3965 (tests/test_t1_events.py): after it, cell 5's R is that of
+    its new outline (one corner fewer), here compared with the space's own area of the cell in
+    the topology in force at each output; the outline the run started with gives another
+    number."""
+    from vertexpulse.paper.responses import _series
+
+    t = regular_tissue(4, 4, noise=0.0)
+    pr = Protocol(t_final=1.0, t_relax=0.0, target_cells=(5, 6), alpha_P=0.9)
+    m = VertexModel(t, VertexEnergy(t, 1.0, 1.0, 0.0), pr)
+    times = np.linspace(0.0, 1.0, 11)
+    tr = integrate(m, SolverOptions(method="cvode-bdf", linear_solver="sparse"), times)
+    assert tr.success and len(tr.t1_events) == 1 and 5 in tr.t1_events[0].cells[:2]
+    R, _ = _series(tr, 5, times)
+    area = np.array([tr.topologies[i][1].geometry(
+        tr.topologies[i][1].positions(tt, y)).area[5]
+        for tt, y, i in zip(tr.times, tr.states, tr.time_topology)])
+    np.testing.assert_allclose(R, (area[0] - area) / area[0], rtol=1e-12, atol=1e-14)
+    assert tr.time_topology[-1] == 1
+    old = m.geometry(m.positions(1.0, tr.states[-1])).area[5]      # the starting outline
+    assert abs((area[0] - old) / area[0] - R[-1]) > 1e-3
+

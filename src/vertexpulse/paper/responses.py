@@ -9,10 +9,10 @@ marked, and its series is NaN from the failure on. Nothing here reads or writes 
 
 T1 transitions are on in every run, at the package defaults: the relaxation and the target runs
 call :func:`~vertexpulse.solve.integrate` without ``t1``, i.e. with ``T1Options()`` (l_T1 = 0.01,
-l_new = 0.015 times the mean initial edge). Two limits follow: the datasets do not record the
-T1s a run made, and a target's R and Q are measured on its corners in the topology the run
-started from (``_series`` uses the caller's model), so after a swap that gives the target a side
-or takes one away they are not those of its new outline.
+l_new = 0.015 times the mean initial edge). The target runs start from the relaxed tissue, in the
+topology the relaxation ended with; a target's R and Q are measured on its outline in the
+topology in force at each output; the dataset counts the T1s of every target run (``n_t1``) and
+of the relaxation (attribute ``relax_n_t1``).
 """
 
 from __future__ import annotations
@@ -82,18 +82,22 @@ def choose_targets(n_cells: int, n_targets: int, seed: int) -> np.ndarray:
 
 
 def relaxed_state(tissue, energy: VertexEnergy, setup: ResponseSetup):
-    """Relax ``tissue`` without activity to ``t_relax``.
+    """Relax ``tissue`` without activity to ``t_relax`` (T1s on, at the package defaults).
 
     Returns
     -------
-    positions : ndarray of shape (V, 2)
+    relaxed : Tissue or None
+        The tissue at ``t_relax``: the topology in force then (after the relaxation's T1s, if
+        any) with the relaxed positions as its vertices; None when the relaxation failed.
     trajectory : Trajectory
     """
     model = VertexModel(tissue, energy, Protocol(t_final=setup.t_relax))
     traj = integrate(model, setup.options, [setup.t_relax])
     if not traj.success:
         return None, traj
-    return model.positions(setup.t_relax, traj.states[-1]).copy(), traj
+    last = traj.topologies[-1][1]
+    r = last.positions(setup.t_relax, traj.states[-1]).copy()
+    return last.tissue.with_vertices(r), traj
 
 
 def degeneracy(tissue, energy: VertexEnergy) -> str:
@@ -117,9 +121,11 @@ def _copies_topology(n: int, k: int) -> Topology:
     return Topology.from_cells(n * k, np.arange(n * k).reshape(n, k).tolist())
 
 
-def _series(model, traj, target, times):
+def _series(traj, target, times):
     """R(t) and Q(t) of ``target`` on ``times``, relative to ``times[0]`` (NaN after a failure:
-    a failed run records the outputs before it broke, plus possibly its last state)."""
+    a failed run records the outputs before it broke, plus possibly its last state), each
+    measured on the target's outline in the topology in force at that output
+    (``traj.time_topology``: a T1 that gives the target a side or takes one away changes it)."""
     R = np.full(times.size, np.nan)
     Q = np.full(times.size, np.nan)
     m = min(len(traj.times), times.size)
@@ -127,16 +133,23 @@ def _series(model, traj, target, times):
                                                               rtol=0, atol=1e-9), True])[0])
     if n == 0:
         return R, Q
-    # the target's corners at every output time, as the cells of a topology of n disjoint
-    # copies of it: one area and one ellipse fit per time, not one for every cell of the tissue
-    topo = model.topology
-    k0, k1 = int(topo.cell_offsets[target]), int(topo.cell_offsets[target + 1])
-    k = k1 - k0
-    corners = (traj.positions[:n][:, topo.corner_vertex[k0:k1]]
-               + model.tissue.corner_offsets[k0:k1]).reshape(n * k, -1)
-    frames = _copies_topology(n, k)
-    a = cell_areas(corners, frames)
-    q = anisotropy(model.tissue.space.planar_corners(corners, frames), frames)
+    a = np.empty(n)
+    q = np.empty(n)
+    which = np.asarray(traj.time_topology[:n])
+    for i in np.unique(which):
+        rows = np.flatnonzero(which == i)
+        model = traj.topologies[int(i)][1]
+        # the target's corners at these output times, as the cells of a topology of disjoint
+        # copies of it: one area and one ellipse fit per time, not one for every cell
+        topo = model.topology
+        k0, k1 = int(topo.cell_offsets[target]), int(topo.cell_offsets[target + 1])
+        k = k1 - k0
+        pos = np.stack([model.positions(float(traj.times[j]), traj.states[j]) for j in rows])
+        corners = (pos[:, topo.corner_vertex[k0:k1]]
+                   + model.tissue.corner_offsets[k0:k1]).reshape(rows.size * k, -1)
+        frames = _copies_topology(rows.size, k)
+        a[rows] = cell_areas(corners, frames)
+        q[rows] = anisotropy(model.tissue.space.planar_corners(corners, frames), frames)
     R[:n] = (a[0] - a) / a[0]
     Q[:n] = q[0] - q
     return R, Q
@@ -169,9 +182,14 @@ def target_responses(tissue, K_A: float, K_P: float, J: float, targets, setup: R
     status = np.full(shape, "not run", dtype=object)
     message = np.full(shape, "", dtype=object)
     steps = np.zeros(shape, dtype=np.int64)
-    r_relax, relax = relaxed_state(tissue, energy, setup)
+    n_t1 = np.zeros(shape, dtype=np.int64)
+    relaxed, relax = relaxed_state(tissue, energy, setup)
     degenerate = degeneracy(tissue, energy)
-    if r_relax is not None:
+    if relaxed is not None:
+        # the target runs start from the relaxed tissue (its topology, if the relaxation made
+        # T1s); A0(0), P0(0) and the T1 length scale stay those of the generated tissue
+        base = VertexModel(tissue, energy, Protocol(t_final=setup.t_relax))
+        energy_relaxed = VertexEnergy(relaxed, K_A, K_P, J)
         for ic, case in enumerate(setup.cases):
             nu_a, nu_p = PLASTICITY_CASES[case]
             for ia, activity in enumerate(setup.activities):
@@ -179,13 +197,15 @@ def target_responses(tissue, K_A: float, K_P: float, J: float, targets, setup: R
                     pr = Protocol(t_final=setup.t_final, t_relax=setup.t_relax,
                                   target_cells=(int(c),), nu_A=nu_a, nu_P=nu_p,
                                   **{ACTIVITY_KEYS[activity]: setup.alpha})
-                    model = VertexModel(tissue, energy, pr)
-                    y0 = model.layout.pack(r_relax[tissue.free], model.A0_init, model.P0_init)
-                    tr = integrate(model, setup.options, times, t_start=setup.t_relax, y0=y0)
-                    R[ic, ia, it], Q[ic, ia, it] = _series(model, tr, int(c), times)
+                    model = VertexModel(relaxed, energy_relaxed, pr, A0_init=base.A0_init,
+                                        P0_init=base.P0_init,
+                                        mean_edge=base.mean_edge_length())
+                    tr = integrate(model, setup.options, times, t_start=setup.t_relax)
+                    R[ic, ia, it], Q[ic, ia, it] = _series(tr, int(c), times)
                     status[ic, ia, it] = tr.status
                     message[ic, ia, it] = "" if tr.success else tr.message
                     steps[ic, ia, it] = tr.counters["steps"]
+                    n_t1[ic, ia, it] = len(tr.t1_events)
     else:
         status[...] = "failed"
         message[...] = f"relaxation failed: {relax.message}"
@@ -195,12 +215,15 @@ def target_responses(tissue, K_A: float, K_P: float, J: float, targets, setup: R
          "Q": (dims + ("time",), Q, {"units": "1", "long_name": "change of anisotropy Q_c(t)"}),
          "status": (dims, status.astype(str), {"long_name": "run status"}),
          "message": (dims, message.astype(str), {"long_name": "why the run failed"}),
-         "steps": (dims, steps, {"units": "1", "long_name": "internal steps"})},
+         "steps": (dims, steps, {"units": "1", "long_name": "internal steps"}),
+         "n_t1": (dims, n_t1, {"units": "1", "long_name": "T1 transitions of the target run "
+                                                       "(after t_relax)"})},
         coords={"case": list(setup.cases), "activity": list(setup.activities),
                 "target": np.arange(targets.size), "time": ("time", times, {"units": "1"}),
                 "target_cell": ("target", targets, {"long_name": "target cell id"})})
     ds["degenerate"] = ((), degenerate, {"long_name": "why the point is degenerate ('' if not)"})
-    ds.attrs.update(relax_status=relax.status, relax_message=relax.message, K_A=K_A, K_P=K_P,
+    ds.attrs.update(relax_status=relax.status, relax_message=relax.message,
+                    relax_n_t1=len(relax.t1_events), K_A=K_A, K_P=K_P,
                     J=J, alpha=setup.alpha,
                     solver=setup.options.label, rtol=setup.options.rtol, atol=setup.options.atol)
     return ds
