@@ -217,12 +217,28 @@ def sweep_extremes(maps: xr.Dataset) -> xr.Dataset:
     """The same observables as :func:`target_extremes` (without ``Q_min``) from the sweep's
     per-target maps (``studies/nonlinear/maps.nc``, irregular tissue)."""
     m = maps.sel(tissue="voronoi", drop=True)
-    ok = (m.degenerate.astype(str) == "") & np.isfinite(m.Q_final)
+    live = m.degenerate.astype(str) == ""
+    ok = live & np.isfinite(m.Q_final)
     out = xr.Dataset({k: m[k].where(ok) for k in ("R_final", "R_max", "Q_final", "Q_max",
                                                   "t_Q_max")})
     out["ok"] = ok
-    out["failed"] = xr.zeros_like(ok, dtype=bool)  # maps.nc: 0 failed runs (n_failed)
+    # a failed target run has no Q(10) in maps.nc (its n_failed counts it)
+    out["failed"] = live & ~np.isfinite(m.Q_final)
     return overshoots(out)
+
+
+def _sweep_failures(sweep: xr.Dataset) -> str:
+    """The sweep's failed target runs, in words (left out of every number of section 1)."""
+    f = sweep.failed
+    n = int(f.sum())
+    if not n:
+        return "0 failed"
+    where = []
+    for idx in np.argwhere(f.values):
+        c = dict(zip(f.dims, idx))
+        where.append(", ".join(f"{d} {f[d].values[i]}" for d, i in c.items()
+                               if d in ("p", "j", "case", "activity", "target")))
+    return f"{n} failed (left out: {'; '.join(where)})"
 
 
 def _where(da, fn):
@@ -459,7 +475,7 @@ def report(sweep, wide, targets) -> str:
              "t_Q_max, but not Q_min, so the overshoot of a run that ends with Q(10) < 0 (most "
              "perimeter runs) is not available here (NaN; see the wide grid, which keeps Q_min). "
              "56 non-degenerate points (j = 0 left out) × 25 targets = 1400 runs per case and "
-             "activity, 0 failed.", "", HEADER]
+             f"activity; {_sweep_failures(sweep)}.", "", HEADER]
     lines += claim_rows(sweep)
     lines += ["", "Medial activity, sweep: runs with Q(10) < 0 of 25 per point", ""]
     for case in CASES:
