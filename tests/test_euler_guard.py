@@ -64,3 +64,37 @@ def test_guard_ignores_energy_changes_from_activity():
                     Protocol(t_final=3.0, t_relax=1.0, target_cells=(3,), alpha_P=0.5, nu_A=1.0))
     tr = integrate(m, SolverOptions(method="euler", dt=0.01), [3.0])
     assert tr.success
+
+
+@pytest.mark.parametrize("kernels", ["numpy", "numba"])
+def test_round_off_at_an_exact_minimum_is_not_a_rise(kernels):
+    """A tissue at an exact minimum (every cell at its reference area and perimeter, no line
+    tension) has an energy of round-off size, ~1e-29, that wanders up and down by its own size
+    from step to step: the guard's floor, 1e-13 of the energy scale
+    (1/2) sum (K_A A^2 + K_P P^2), lets it run. Found by studies/t1/run.py on this tissue (the T1
+    scene before its pulse, Euler dt = 0.005, 25 times below the limit) with the compiled
+    kernels, which a relative test alone stopped at the second step with "the energy rose from
+    1.10440526731e-29 to 1.11426602862e-29"."""
+    if kernels == "numba":
+        pytest.importorskip("numba")
+    t = regular_tissue(6, 8, noise=0.1, seed=1)
+    model = VertexModel(t, VertexEnergy(t, 1.0, 1.0, 0.0, kernels=kernels),
+                        Protocol(t_final=1.0))
+    assert np.abs(model.rhs(0.0, model.initial_state())).max() < 1e-12   # an exact minimum
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        tr = integrate(model, SolverOptions(method="euler", dt=0.005), [1.0],
+                       t1=T1Options(enabled=False))
+    assert tr.success, tr.message
+
+
+def test_a_rise_below_the_limit_says_the_limit_fell():
+    """The message of a stop does not claim dt is above the limit when it was below it at the
+    start (it names the limit measured there and says the limit fell)."""
+    from vertexpulse.solve.solvers import EulerSolver
+    s = EulerSolver(SolverOptions(method="euler", dt=0.01))
+    s.dt_max, s._e_prev = 0.1, 1.0
+    msg = s._rise_message(2.0)
+    assert "was below the stability limit 2/lambda_max = 0.1" in msg and "fallen" in msg
+    s.dt_max = 0.005
+    assert "dt = 0.01 is above the stability limit 2/lambda_max = 0.005" in s._rise_message(2.0)

@@ -247,6 +247,12 @@ class EulerSolver(Solver):
 
     #: relative energy rise tolerated per step before the guard stops the run
     ENERGY_RTOL = 1e-10
+    #: and the rise tolerated in any case, relative to the energy's scale
+    #: ``(1/2) sum_c (K_A A_c^2 + K_P P_c^2)`` at the segment's first step: the round-off of
+    #: a sum of squared residuals whose terms are of that size. Near an exact minimum the energy
+    #: itself is round-off (1e-29 on a relaxed tissue without line tension), and a relative test
+    #: alone stops a stable run there.
+    ENERGY_ROUNDOFF = 1e-13
 
     def start(self, model, seg, t0, y0, t_stop, events=None):
         if self.options.euler_guard and not getattr(self, "_stability_checked", False):
@@ -256,6 +262,7 @@ class EulerSolver(Solver):
 
     def _start(self, t0, y0):
         self._e_prev = math.inf
+        self._e_floor = None
         t_stop = self._t_stop
         n = max(1, math.ceil((t_stop - t0) / self.options.dt - 1e-9))
         self._t0, self._n, self._k = t0, n, 0
@@ -288,18 +295,35 @@ class EulerSolver(Solver):
                 "run may blow up or settle into a bounded, wrong oscillation; use a smaller dt or "
                 "an adaptive CVODE method", RuntimeWarning, stacklevel=4)
 
+    def _energy_scale(self, st) -> float:
+        """``(1/2) sum_c (K_A A_c^2 + K_P P_c^2)`` at ``st`` (0 for a model without moduli)."""
+        en = getattr(self.model, "energy", None)
+        if en is None or not hasattr(en, "K_A"):
+            return 0.0
+        g = st.geometry
+        return 0.5 * float(np.dot(en.K_A, g.area ** 2) + np.dot(en.K_P, g.perimeter ** 2))
+
+    def _rise_message(self, e: float) -> str:
+        dt, dt_max = self.options.dt, getattr(self, "dt_max", math.nan)
+        why = (f"dt = {dt:g} is above the stability limit 2/lambda_max = {dt_max:.4g}"
+               if dt > dt_max else
+               f"dt = {dt:g} was below the stability limit 2/lambda_max = {dt_max:.4g} at the "
+               "run's start, so the limit has fallen since (an edge shortening stiffens the "
+               "tissue)")
+        return (f"Euler: the energy rose from {self._e_prev:.12g} to {e:.12g} at "
+                f"t = {self.t:.6g} without any activity: {why}; use a smaller dt or an adaptive "
+                "CVODE method")
+
     def _step(self):
         self._y_prev[:] = self.y
         self._t_prev = self.t
         st = self._rhs(self.t, self.y, self._f)
         if self.options.euler_guard and self.seg.gradient_flow:
             e = st.energy
-            if e > self._e_prev + self.ENERGY_RTOL * abs(self._e_prev):
-                raise SolverError(
-                    f"Euler: the energy rose from {self._e_prev:.12g} to {e:.12g} at "
-                    f"t = {self.t:.6g} without any activity: dt = {self.options.dt:g} is above "
-                    f"the stability limit (2/lambda_max = {getattr(self, 'dt_max', math.nan):.4g})",
-                    time=self.t)
+            if self._e_floor is None:
+                self._e_floor = self.ENERGY_ROUNDOFF * self._energy_scale(st)
+            if e > self._e_prev + self.ENERGY_RTOL * abs(self._e_prev) + self._e_floor:
+                raise SolverError(self._rise_message(e), time=self.t)
             self._e_prev = e
         if self._references_first:
             self._advance_references_first()
