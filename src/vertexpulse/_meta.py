@@ -15,6 +15,7 @@ import dataclasses
 import datetime
 import functools
 import json
+import os
 import platform
 import shlex
 import subprocess
@@ -137,14 +138,19 @@ def provenance(command: str | None = None, *, t1=None, solver=None, **settings) 
         ``package``, ``version``, ``commit`` (git HEAD, ``"unknown"`` outside a checkout),
         ``dirty`` (the working tree differed from the commit: tracked changes, or files git does
         not ignore), ``modified`` (those paths), ``date`` (UTC, ISO 8601), ``python``, ``numpy``,
-        ``scikit_sundae``, ``sundials``, ``command``, then ``t1``, ``solver`` and ``settings``
-        where given.
+        ``scikit_sundae``, ``sundials``, ``command``, ``kernels`` (``VERTEXPULSE_KERNELS``, the
+        energy's implementation wherever it is not chosen in code; ``"numpy"`` when unset),
+        then ``t1``, ``solver`` and ``settings`` where given.
     """
     out = {"package": "vertexpulse", "version": __version__, **_checkout(),
            "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
            "python": platform.python_version(), "numpy": _version_of("numpy"),
            "scikit_sundae": _version_of("scikit-sundae"), "sundials": _sundials(),
-           "command": command if command is not None else _command(sys.argv)}
+           "command": command if command is not None else _command(sys.argv),
+           # the hot path's implementation where not chosen in code (VertexEnergy(kernels=None)):
+           # the compiled and numpy kernels differ in round-off, which adaptive step sequences
+           # and located event times can carry to ~rtol
+           "kernels": os.environ.get("VERTEXPULSE_KERNELS", "") or "numpy"}
     if t1 is not None:
         out["t1"] = _plain(t1)
     if solver is not None:
