@@ -85,3 +85,39 @@ def test_block_jacobi_solve_against_the_dense_block_diagonal():
     r = np.random.default_rng(0).standard_normal(n)
     np.testing.assert_allclose(solve(r), np.linalg.solve(P, r), rtol=1e-12, atol=1e-12)
     assert np.abs(P[0, 1]) > 1e-3               # vertex 0's block is a real 2 x 2 block
+
+
+@pytest.mark.parametrize("kind", ["block-jacobi", "lu"])
+def test_the_preconditioner_set_up_applies_the_kind_asked_for(kind):
+    """Through CVODE's set-up and solve callbacks (``CVODESolver._preconditioner``) on the same
+    flower: ``block-jacobi`` solves with the dense block diagonal ``P`` of ``I - gamma J``,
+    ``lu`` with the whole matrix (both cut out of the dense Jacobian here)."""
+    tissue = flower(noise=0.05, seed=3)
+    model = VertexModel(tissue, VertexEnergy(tissue, 1.0, 1.0, 0.1),
+                        Protocol(t_final=1.0, nu_A=0.5))
+    y = model.initial_state()
+    y[model.layout.positions] *= 1.03
+    solver = CVODESolver(SolverOptions(method="cvode-bdf", preconditioner=kind))
+    solver.model, solver.seg = model, model.switches(0.0, 1.0)
+    J = model.jacobian_matrix(0.1, y).toarray()
+    n, gamma = model.layout.size, 0.3
+    M = np.eye(n) - gamma * J
+    if kind == "block-jacobi":
+        P = np.zeros((n, n))
+        for v in range(24):
+            s = slice(2 * v, 2 * v + 2)
+            P[s, s] = M[s, s]
+        for i in range(48, n):
+            P[i, i] = M[i, i]
+    else:
+        P = M
+
+    def guard(work, out):
+        work(out)
+
+    pc = solver._preconditioner(model, guard)
+    pc.setupfn(0.1, y, None, False, np.zeros(1, dtype=int), gamma)
+    r = np.random.default_rng(1).standard_normal(n)
+    z = np.empty(n)
+    pc.solvefn(0.1, y, None, r, z, gamma, 0.0, 1)
+    np.testing.assert_allclose(z, np.linalg.solve(P, r), rtol=1e-10, atol=1e-12)
