@@ -59,6 +59,19 @@ def test_block_indices_of_a_hand_written_layout():
     np.testing.assert_array_equal(rest, [6, 7, 8, 9])
 
 
+def flower_block_diagonal(M):
+    """The 2 x 2 blocks of the flower's 24 free vertices and the diagonal of its other states
+    (the 7 cells' A0), cut out of the dense ``M``."""
+    n = M.shape[0]
+    P = np.zeros((n, n))
+    for v in range(24):
+        s = slice(2 * v, 2 * v + 2)
+        P[s, s] = M[s, s]
+    for i in range(48, n):
+        P[i, i] = M[i, i]
+    return P
+
+
 def test_block_jacobi_solve_against_the_dense_block_diagonal():
     """On the noisy flower with A0 evolving (24 free vertices, 7 cells) at gamma = 0.3: the
     preconditioner's solve is ``P^-1 r`` with ``P`` the 2 x 2 vertex blocks and the A0 diagonal
@@ -72,13 +85,7 @@ def test_block_jacobi_solve_against_the_dense_block_diagonal():
     n = model.layout.size
     assert n == 48 + 7
     gamma = 0.3
-    M = np.eye(n) - gamma * J.toarray()
-    P = np.zeros((n, n))
-    for v in range(24):
-        s = slice(2 * v, 2 * v + 2)
-        P[s, s] = M[s, s]
-    for i in range(48, n):
-        P[i, i] = M[i, i]
+    P = flower_block_diagonal(np.eye(n) - gamma * J.toarray())
     solver = CVODESolver(SolverOptions(method="cvode-bdf", preconditioner="block-jacobi",
                                        jtimes="lagged"))
     solve = solver._block_jacobi(model, {"J": J, "blocks": None}, gamma)
@@ -102,15 +109,7 @@ def test_the_preconditioner_set_up_applies_the_kind_asked_for(kind):
     J = model.jacobian_matrix(0.1, y).toarray()
     n, gamma = model.layout.size, 0.3
     M = np.eye(n) - gamma * J
-    if kind == "block-jacobi":
-        P = np.zeros((n, n))
-        for v in range(24):
-            s = slice(2 * v, 2 * v + 2)
-            P[s, s] = M[s, s]
-        for i in range(48, n):
-            P[i, i] = M[i, i]
-    else:
-        P = M
+    P = flower_block_diagonal(M) if kind == "block-jacobi" else M
 
     def guard(work, out):
         work(out)
