@@ -133,8 +133,9 @@ FULL: tuple[Step, ...] = (
     Step("killifish", _s("studies/killifish/facts.py", "--data", "{data}"), 0.2, data=True,
          measured=False),
     Step("killifish", _s("studies/killifish/fig1b.py", "--data", "{data}"), 0.1, data=True),
-    Step("killifish_fit", _s("studies/killifish_fit/run.py", "--data", "{data}"), 14.0,
-         data=True, note="the stages made before T1s existed; they now run with T1s"),
+    Step("killifish_fit", _s("studies/killifish_fit/run.py", "--data", "{data}"), 29.5,
+         data=True, note="the stages ref ... profile (1768 s with --workers 1 on 2026-12-25, "
+                         "the machine shared)"),
     Step("killifish_fit", _s("studies/killifish_fit/run.py", "--data", "{data}", "--stages",
                              "t1ref,refit,t1cells"), 20.0, data=True),
     Step("killifish_fit", _s("studies/killifish_fit/scheme.py", "--data", "{data}"), 25.0,

@@ -73,7 +73,8 @@ T1_STAGES = ("t1ref", "refit", "t1cells")
 STAGES = ("ref", "global", "cells", "combined", "euler", "global6", "passive", "joint",
           "profile") + T1_STAGES
 DEFAULT_STAGES = STAGES[:-len(T1_STAGES)]
-#: Our earlier 4-parameter fit (made without T1s; ``tables.md``, stage ``global``).
+#: Our earlier 4-parameter fit (made without T1s on 2026-12-13: stage ``global`` of the pre-T1
+#: ``tables.md``, ``git show 32f8aa8:studies/killifish_fit/tables.md``).
 EARLIER_FIT = {"K_A_l0sq": 8.732, "K_P": 15.89, "nu_A": 1.031, "m_A": 0.05569}
 #: The refit with T1s from our earlier fit (stage ``refit``, ``tables_t1.md``).
 REFIT_T1 = {"K_A_l0sq": 22.71007159122549, "K_P": 22.828994333665545,
