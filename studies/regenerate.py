@@ -241,8 +241,7 @@ def run_step(step: Step, out: Path | None, data: Path | None, env=None) -> float
 
 def check(ref: Reference, out: Path) -> list[str]:
     """Differences of the quick output under ``out`` from its committed reference."""
-    sys.path.insert(0, str(HERE))
-    import artefacts
+    from vertexpulse.io import artefacts
     new = out / ref.output
     if not ref.path.exists():
         return [f"no committed reference {ref.path.relative_to(ROOT)}"]

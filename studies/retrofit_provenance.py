@@ -20,16 +20,15 @@ import argparse
 import json
 import re
 import subprocess
-import sys
 from datetime import datetime, timezone
 from pathlib import Path
 
 import netCDF4
 
+from regenerate import FULL          # this script's folder, first on sys.path when it runs
+from vertexpulse.io import artefacts
+
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
-import artefacts  # noqa: E402
-from regenerate import FULL  # noqa: E402
 
 ROOT = HERE.parent
 #: The commit that brought T1 transitions into the driver.

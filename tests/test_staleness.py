@@ -24,11 +24,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from vertexpulse.io import artefacts
+
 ROOT = Path(__file__).resolve().parents[1]
 STUDIES = ROOT / "studies"
-sys.path.insert(0, str(STUDIES))
-import artefacts  # noqa: E402
-import regenerate  # noqa: E402
+#: the studies' step list (a script, not a module of the package: loaded by its path)
+regenerate = artefacts.load_script(STUDIES / "regenerate.py", "regenerate")
 
 #: Artefact files; README.md files are prose, not artefacts.
 SUFFIXES = (".nc", ".png", ".md", ".json")
@@ -64,7 +65,7 @@ def test_every_committed_study_artefact_records_its_provenance():
             missing.append(rel)
         elif [f for f in FIELDS if f not in prov]:
             incomplete.append(f"{rel}: no {[f for f in FIELDS if f not in prov]}")
-    assert not missing, ("no provenance (write it with studies/artefacts.py, or run "
+    assert not missing, ("no provenance (write it with vertexpulse.io.artefacts, or run "
                          f"studies/retrofit_provenance.py): {missing}")
     assert not incomplete, incomplete
 

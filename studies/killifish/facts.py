@@ -14,7 +14,6 @@ Only numbers are written, never the data.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -22,8 +21,7 @@ import numpy as np
 from vertexpulse.io import atomic_path
 from vertexpulse.paper import fan_areas_perimeters, load_killifish
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import artefacts  # noqa: E402
+from vertexpulse.io import artefacts
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]

@@ -28,7 +28,6 @@ What is simulated here, and what was refitted (README, section "Fig. 10 analogue
 from __future__ import annotations
 
 import argparse
-import sys
 import json
 import time
 from dataclasses import replace
@@ -45,8 +44,7 @@ from vertexpulse.paper import (
 )
 from vertexpulse.solve import T1Options
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import artefacts  # noqa: E402
+from vertexpulse.io import artefacts
 
 HERE = Path(__file__).resolve().parent
 DATA = HERE.parents[1].parent / "shared" / "data" / "killifish"

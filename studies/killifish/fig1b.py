@@ -17,7 +17,6 @@ area fitted there (``vertexpulse.physics.anisotropy``, method "area"). A and P a
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -27,8 +26,7 @@ from vertexpulse.paper import load_killifish
 from vertexpulse.physics import anisotropy
 from vertexpulse.space import Sphere
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import artefacts  # noqa: E402
+from vertexpulse.io import artefacts
 
 HERE = Path(__file__).resolve().parent
 DATA = HERE.parents[1].parent / "shared" / "data" / "killifish"

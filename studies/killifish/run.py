@@ -51,8 +51,7 @@ from vertexpulse.paper import (
 from vertexpulse.solve import SolverOptions, T1Options
 from vertexpulse.paper import goodness_of_fit, load_killifish
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import artefacts  # noqa: E402
+from vertexpulse.io import artefacts
 
 #: The T1 settings of every replay (the replay's default).
 T1 = T1Options()

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -38,8 +37,7 @@ import numpy as np
 
 from scheme import GLOBALS4, LABELS, cached
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import artefacts  # noqa: E402
+from vertexpulse.io import artefacts
 from vertexpulse.paper import (PAPER_PARAMETERS, FitProblem, FitResult, fit, load_killifish,
                                profile)
 

@@ -58,8 +58,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import artefacts  # noqa: E402
+from vertexpulse.io import artefacts
 from vertexpulse.paper import (PAPER_PARAMETERS, FitProblem, build_replay,  # noqa: E402
                                fan_areas_perimeters, fit, load_killifish, replay)
 from vertexpulse.solve import T1Options, integrate  # noqa: E402

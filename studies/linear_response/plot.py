@@ -26,7 +26,6 @@ equilibrium``), the protocol's systematic error, where both exist.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -38,8 +37,7 @@ from matplotlib.scale import SymmetricalLogTransform
 
 from vertexpulse.io import atomic_path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import artefacts  # noqa: E402
+from vertexpulse.io import artefacts
 
 HERE = Path(__file__).resolve().parent
 FLAGS = {"degenerate": 1, "negative_curvature": 2, "relaxation_failed": 4, "inverted_cell": 8,

@@ -63,8 +63,7 @@ from vertexpulse.space import cell_areas  # noqa: E402
 from vertexpulse.paper import nonlinear_response, tissue_linear_response  # noqa: E402
 from vertexpulse.physics import anisotropy  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import artefacts  # noqa: E402
+from vertexpulse.io import artefacts
 
 HERE = Path(__file__).resolve().parent
 ACTIVITIES = {"medial": "A", "perimeter": "P"}

@@ -13,7 +13,6 @@ claim-by-claim numbers.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -24,8 +23,7 @@ from vertexpulse.io import atomic_path
 from vertexpulse.plot import plot_pj_map
 from vertexpulse.paper import failure_marks
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import artefacts  # noqa: E402
+from vertexpulse.io import artefacts
 
 HERE = Path(__file__).resolve().parent
 COLUMNS = [("mean_R_final", "⟨R⟩"), ("std_R_final", "std R"), ("mean_tau_R", "⟨τ_R⟩"),

@@ -27,8 +27,7 @@ from vertexpulse import io
 from vertexpulse.paper import pj_sweep_config, run_pj_sweep
 from vertexpulse.solve import SolverOptions, T1Options
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import artefacts  # noqa: E402
+from vertexpulse.io import artefacts
 
 HERE = Path(__file__).resolve().parent
 

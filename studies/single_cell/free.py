@@ -13,7 +13,6 @@ in ``run.py`` (:func:`vertexpulse.paper.minimise`). Writes ``free_hexagon.nc``,
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 import tomllib
 from concurrent.futures import ProcessPoolExecutor
@@ -40,8 +39,7 @@ from vertexpulse.paper import (
 from vertexpulse.physics.shape import fit_ellipse
 from vertexpulse.tissue.builders import hexagon
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import artefacts  # noqa: E402
+from vertexpulse.io import artefacts
 
 #: What the relaxations record as their T1 settings (vertexpulse.paper.free_hexagon_shape runs
 #: them with T1Options(enabled=False)).

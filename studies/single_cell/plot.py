@@ -18,7 +18,6 @@ Writes, next to the dataset (or to ``--out``):
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -28,8 +27,7 @@ from matplotlib.figure import Figure
 
 from vertexpulse.io import atomic_path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import artefacts  # noqa: E402
+from vertexpulse.io import artefacts
 from vertexpulse.paper import (
     SingleCell,
     anisotropic_branch,

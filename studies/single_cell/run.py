@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
 import tomllib
 from concurrent.futures import ProcessPoolExecutor
@@ -41,8 +40,7 @@ from vertexpulse.paper import (
     polar_gauge,
 )
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import artefacts  # noqa: E402
+from vertexpulse.io import artefacts
 
 HERE = Path(__file__).resolve().parent
 KINDS = ("isotropic", "anisotropic", "collapsed")

@@ -20,7 +20,6 @@ list of artists it made (``artists[0].axes.figure`` is the figure).
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import matplotlib
@@ -31,8 +30,7 @@ from matplotlib.figure import Figure  # noqa: E402
 
 from vertexpulse.io import atomic_path, read_dataset
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import artefacts  # noqa: E402
+from vertexpulse.io import artefacts
 
 HERE = Path(__file__).resolve().parent
 FLOOR = 1e-17          # zero drift (exact projection) is drawn at this floor

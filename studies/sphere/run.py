@@ -24,7 +24,6 @@ and tables come from ``plot.py``.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 import tomllib
 import warnings
@@ -42,8 +41,7 @@ from vertexpulse.space import sphere_geometry
 from vertexpulse.tissue import spherical_cap_tissue
 from vertexpulse.model import VertexModel
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import artefacts  # noqa: E402
+from vertexpulse.io import artefacts
 
 HERE = Path(__file__).resolve().parent
 #: T1 transitions: the package defaults (none happens on this cap: n_t1 is recorded per run).

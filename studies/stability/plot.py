@@ -9,7 +9,6 @@ oscillation just above the limit; CVODE's steps against p) and ``tables.md``.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -19,8 +18,7 @@ from matplotlib.ticker import NullFormatter
 
 from vertexpulse.io import atomic_path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import artefacts  # noqa: E402
+from vertexpulse.io import artefacts
 
 HERE = Path(__file__).resolve().parent
 

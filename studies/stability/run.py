@@ -15,7 +15,6 @@ without any error and is wrong. Results go to ``results.nc``.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 import tomllib
 import warnings
@@ -29,8 +28,7 @@ from vertexpulse import io
 from vertexpulse.solve import T1Options
 from vertexpulse.tissue import voronoi_tissue
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import artefacts  # noqa: E402
+from vertexpulse.io import artefacts
 
 HERE = Path(__file__).resolve().parent
 

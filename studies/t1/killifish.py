@@ -52,8 +52,7 @@ from vertexpulse.solve import T1Options
 # the planar study's least-squares order (this script's folder is first on sys.path)
 from run import order
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import artefacts  # noqa: E402
+from vertexpulse.io import artefacts
 
 HERE = Path(__file__).resolve().parent
 DEFAULT_DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "killifish"

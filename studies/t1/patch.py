@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 import time
 from pathlib import Path
 
@@ -35,8 +34,7 @@ from vertexpulse.physics import Protocol, VertexEnergy
 from vertexpulse.solve import SolverOptions, T1Options, integrate
 from vertexpulse.tissue import regular_tissue
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import artefacts  # noqa: E402
+from vertexpulse.io import artefacts
 
 HERE = Path(__file__).resolve().parent
 OUTS = np.linspace(0.0, 1.0, 11)

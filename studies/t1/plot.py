@@ -9,7 +9,6 @@ its default solver (0.3 s) for the picture of the tissue before and after the fi
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -19,8 +18,7 @@ from matplotlib.figure import Figure
 from vertexpulse.app import load_scene, run_scene
 from vertexpulse.plot import cell_polygons, plot_tissue
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import artefacts  # noqa: E402
+from vertexpulse.io import artefacts
 
 HERE = Path(__file__).resolve().parent
 SCENE = HERE.parent / "examples" / "t1.toml"

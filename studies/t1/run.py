@@ -35,7 +35,6 @@ from __future__ import annotations
 import argparse
 import math
 import re
-import sys
 import time
 import warnings
 from pathlib import Path
@@ -46,8 +45,7 @@ import xarray as xr
 from vertexpulse import io
 from vertexpulse.app import build, load_scene, run_built, set_keys
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import artefacts  # noqa: E402
+from vertexpulse.io import artefacts
 
 HERE = Path(__file__).resolve().parent
 SCENE = HERE.parent / "examples" / "t1.toml"
@@ -288,13 +286,17 @@ def tables(ds) -> str:
             f"of {BATCH} integrations, interleaved", "",
             "| solver | T1s on (s) | T1s off (s) | on / off | steps on/off | RHS on/off |",
             "|---|---|---|---|---|---|"]
-    for s in ds.cost_solver.values:
-        w = ds.wall_best.sel(cost_solver=s).values
-        st = ds.n_steps.sel(cost_solver=s).values
-        rh = ds.n_rhs_evals.sel(cost_solver=s).values
+    for s, w, st, rh in cost_rows(ds):
         out.append(f"| {s} | {w[0]:.4f} | {w[1]:.4f} | {w[0] / w[1]:.2f} | {st[0]}/{st[1]} | "
                    f"{rh[0]}/{rh[1]} |")
     return "\n".join(out) + "\n"
+
+
+def cost_rows(ds):
+    """(solver, best wall time, steps, RHS evaluations) of part (c), each as (T1s on, off)."""
+    for s in ds.cost_solver.values:
+        yield (s, ds.wall_best.sel(cost_solver=s).values, ds.n_steps.sel(cost_solver=s).values,
+               ds.n_rhs_evals.sel(cost_solver=s).values)
 
 
 def sci(x, spec="+.2e"):
@@ -369,10 +371,7 @@ def readme_blocks(ds) -> dict[str, str]:
             "|---|---|---|---|---|---|"]
     cnames = {"cvode-adams 1e-6": "CVODE Adams 1e-6 (default)", "cvode-bdf 1e-8": "CVODE BDF 1e-8",
               "euler 0.005": "Euler dt 0.005"}
-    for s_ in ds.cost_solver.values:
-        w = ds.wall_best.sel(cost_solver=s_).values
-        st = ds.n_steps.sel(cost_solver=s_).values
-        rh = ds.n_rhs_evals.sel(cost_solver=s_).values
+    for s_, w, st, rh in cost_rows(ds):
         cost.append(f"| {cnames.get(str(s_), s_)} | {w[0]:.4f} | {w[1]:.4f} | {w[0] / w[1]:.2f} "
                     f"| {st[0]} / {st[1]} | {rh[0]} / {rh[1]} |")
     return {"rtol": "\n".join(rt), "dt": "\n".join(dt), "sensitivity": "\n".join(sens),

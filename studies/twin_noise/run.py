@@ -35,7 +35,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import sys
 import time
 from pathlib import Path
 
@@ -46,8 +45,7 @@ from vertexpulse.paper import PAPER_PARAMETERS, REPLAY_OPTIONS, FitProblem, fit,
     synthetic_tracks
 from vertexpulse.solve import T1Options
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import artefacts  # noqa: E402
+from vertexpulse.io import artefacts
 
 HERE = Path(__file__).resolve().parent
 #: The globals of the real four-parameter fit.

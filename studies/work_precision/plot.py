@@ -12,7 +12,6 @@ their tolerance).
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import matplotlib
@@ -23,8 +22,7 @@ from matplotlib.ticker import NullFormatter
 
 from vertexpulse.io import atomic_path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import artefacts  # noqa: E402
+from vertexpulse.io import artefacts
 
 HERE = Path(__file__).resolve().parent
 ERRORS = {"err_position": "max |r - r_ref| at t = 10", "err_R": "|R - R_ref| of the target",

@@ -16,7 +16,6 @@ this protocol: a T1 in one run and not in another would show as an error, not as
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 import tomllib
 from pathlib import Path
@@ -30,8 +29,7 @@ from vertexpulse.tissue import voronoi_tissue
 from vertexpulse.space import cell_areas
 from vertexpulse.solve import T1Options
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import artefacts  # noqa: E402
+from vertexpulse.io import artefacts
 
 #: The T1 settings of every run: the package defaults.
 T1 = T1Options()

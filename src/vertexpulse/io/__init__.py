@@ -1,5 +1,7 @@
 """File formats: tissue JSON and UGRID netCDF, run datasets, atomic writes; output targets
-checked, locked and cleaned of dead writers' temporary files (:mod:`vertexpulse.io.locks`)."""
+checked, locked and cleaned of dead writers' temporary files (:mod:`vertexpulse.io.locks`); the
+provenance of study artefacts (:mod:`vertexpulse.io.artefacts`, imported by name: ``from
+vertexpulse.io import artefacts``)."""
 
 from vertexpulse.io.formats import (
     read_tissue_json,

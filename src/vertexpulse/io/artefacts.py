@@ -1,10 +1,9 @@
-"""Shared by the study scripts: the provenance of every artefact, README tables generated from
+"""The artefacts of studies, shared by the scripts of ``studies/``: the provenance of every artefact, README tables generated from
 the artefacts, and the comparison of a rerun quick variant with its committed reference.
 
-A study script imports it with its folder's parent on ``sys.path``::
+A study script imports it by its public name::
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-    import artefacts
+    from vertexpulse.io import artefacts
 
 Provenance (``vertexpulse.provenance``: package version, git commit and dirty flag, UTC
 date, Python / numpy / scikit-sundae / SUNDIALS versions, the command line, the T1 and solver
@@ -32,16 +31,12 @@ from pathlib import Path
 
 import numpy as np
 
-# the one provenance implementation lives in the package (any layer may record it); the studies
-# reach it here, in one place
-from vertexpulse import PROVENANCE_PREFIX, provenance as _provenance, provenance_attrs
-
-STUDIES = Path(__file__).resolve().parent
-ROOT = STUDIES.parent
+# the one provenance implementation (any layer may record it); its artefact formats live here
+from .._meta import PROVENANCE_PREFIX, provenance as _provenance, provenance_attrs
 
 __all__ = ["provenance", "derived", "stamp", "png_metadata", "md_footer", "with_footer",
            "with_provenance", "read_provenance", "png_text", "stamp_png", "add_png_text",
-           "write_block", "read_block", "compare", "load_script", "ROOT", "STUDIES", "T1_NONE",
+           "write_block", "read_block", "compare", "load_script", "project_root", "T1_NONE",
            "PNG_KEY", "MD_MARK", "TIMING"]
 
 #: The PNG text chunk that holds the provenance JSON.
@@ -55,12 +50,24 @@ TIMING = re.compile(r"(^|_)(wall|cpu|walls|seconds|jobs|workers|date)($|_)|_s$",
                     re.IGNORECASE)
 
 
+def project_root(path) -> Path | None:
+    """The nearest folder above ``path`` (a file or folder) that holds a ``pyproject.toml``: the
+    repository root for a study script; None outside a project."""
+    path = Path(path).resolve()
+    for folder in (path, *path.parents):
+        if (folder / "pyproject.toml").is_file():
+            return folder
+    return None
+
+
 def load_script(path, name: str):
     """Import a study script as module ``name`` (two studies' ``run.py`` would clash as
     ``run``)."""
     import importlib.util
+    import sys
     spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module          # before running it: its dataclasses look it up there
     spec.loader.exec_module(module)
     return module
 
@@ -75,9 +82,10 @@ def provenance(command: str | None = None, *, t1, solver, **settings) -> dict:
         import sys
         argv = list(sys.argv)
         script = Path(argv[0]).resolve() if argv else None
+        root = project_root(script) if script is not None else None
         if script is not None and script.suffix == ".py":
             try:
-                argv[0] = str(script.relative_to(ROOT))
+                argv[0] = str(script.relative_to(root)) if root else argv[0]
             except ValueError:
                 pass
             import shlex
