@@ -56,23 +56,27 @@ from vertexpulse.paper.pulse_emulation import (
 from vertexpulse.paper.tracks import (
     PULSE_DTYPE,
     TrackedTissue,
+    border_cells_from_edges,
     fan_areas_perimeters,
     goodness_of_fit,
     validate_tracks,
 )
+from vertexpulse.tracking.tissue import polygon_areas_perimeters
 from vertexpulse.physics.activity import PrescribedMotion, Protocol, Pulse
 from vertexpulse.physics.energy import VertexEnergy
 from vertexpulse.solve.driver import integrate
 from vertexpulse.solve.options import SolverOptions, T1Options
 from vertexpulse.solve.result import t1_variables
-from vertexpulse.space.sphere import Sphere, sphere_geometry
+from vertexpulse.space.plane import Plane
+from vertexpulse.space.sphere import Sphere
+from vertexpulse.tissue.builders import voronoi_patch
 from vertexpulse.tissue.cap import spherical_cap_tissue
 from vertexpulse.tissue.tissue import Tissue
 
 __all__ = ["ReplayParameters", "Replay", "build_replay", "replay", "PAPER_PARAMETERS",
            "PAPER_FIRST_STAGE", "REPLAY_OPTIONS", "REPLAY_METHODS", "replay_options",
            "ACTIVITIES", "FREE_MODES", "pulses_from_table", "synthetic_tracks",
-           "PULSE_HANDLINGS", "AUTHORS_CODE_PARAMETERS"]
+           "PULSE_HANDLINGS", "AUTHORS_CODE_PARAMETERS", "PLANE_REPLAY_OPTIONS"]
 
 #: What the pulses of a table drive: the reference perimeter ``P0`` or area ``A0``.
 ACTIVITIES = ("perimeter", "medial")
@@ -137,18 +141,26 @@ PAPER_FIRST_STAGE = ReplayParameters(K_A_l0sq=5.75, K_P=5.16, nu_A=0.72, nu_P=1.
 #: with two threads, two replays at once took 6.6 s each).
 REPLAY_OPTIONS = SolverOptions(method="ida", linear_solver="dense", rtol=1e-6, atol=1e-6,
                                constraint="stabilise", stabilisation=100.0)
-#: The methods a replay offers: IDA on the DAE, CVODE and Euler on the constrained ODE.
+#: The methods a replay offers: IDA on the DAE, CVODE and Euler on the constrained ODE (on the
+#: plane: CVODE and Euler on the ODE).
 REPLAY_METHODS = ("ida", "cvode-bdf", "cvode-adams", "euler")
+#: Solver of a replay on the plane: CVODE BDF with the exact Jacobian, dense (a few hundred
+#: unknowns), rtol = atol = 1e-6 (positions in the data's length unit).
+PLANE_REPLAY_OPTIONS = SolverOptions(method="cvode-bdf", linear_solver="dense", rtol=1e-6,
+                                     atol=1e-6)
 
 
-def replay_options(method: str = "ida", rtol: float | None = None,
-                   dt: float | None = None, *, pulse_handling: str = "paper") -> SolverOptions:
-    """Solver options of a replay with ``method`` (one of :data:`REPLAY_METHODS`).
+def replay_options(method: str | None = None, rtol: float | None = None,
+                   dt: float | None = None, *, pulse_handling: str = "paper",
+                   space: str = "sphere") -> SolverOptions:
+    """Solver options of a replay with ``method`` (one of :data:`REPLAY_METHODS`; default IDA on
+    the sphere, CVODE BDF on the plane).
 
-    IDA is :data:`REPLAY_OPTIONS`; CVODE on the constrained ODE needs GMRES with
-    difference-quotient products and projection; Euler steps ``dt`` (default: that of
-    :data:`REPLAY_OPTIONS`). ``rtol`` (default: that of :data:`REPLAY_OPTIONS`) is also the
-    absolute tolerance (positions in µm).
+    On the sphere, IDA is :data:`REPLAY_OPTIONS`; CVODE on the constrained ODE needs GMRES with
+    difference-quotient products and projection. On the plane (no constraint), CVODE is
+    :data:`PLANE_REPLAY_OPTIONS` (``"cvode-adams"``: the same with Adams) and IDA is refused.
+    Euler steps ``dt`` (default: that of :data:`REPLAY_OPTIONS`). ``rtol`` (default 1e-6) is also
+    the absolute tolerance (positions in µm, or the data's length unit).
 
     ``pulse_handling = "authors-code"`` (:func:`build_replay`) with Euler also copies the
     authors' order of updates within a step, ``euler_order = "references-first"``: ``A0`` and
@@ -164,9 +176,22 @@ def replay_options(method: str = "ida", rtol: float | None = None,
     ParameterError
         A bad tolerance or step.
     """
+    check_choice("space", space, ("sphere", "plane"), ReplayError)
+    if method is None:
+        method = "ida" if space == "sphere" else "cvode-bdf"
     check_choice("method", method, REPLAY_METHODS, ReplayError)
     check_pulse_handling(pulse_handling)
     rtol = REPLAY_OPTIONS.rtol if rtol is None else rtol
+    if space == "plane":
+        if method == "ida":
+            raise ReplayError("method ida integrates the sphere's DAE; a planar replay is an "
+                              "ODE: use cvode-bdf (default), cvode-adams or euler")
+        kw = dict(method=method, rtol=rtol, atol=rtol)
+        if dt is not None:
+            kw["dt"] = dt
+        if method == "euler" and pulse_handling == "authors-code":
+            kw["euler_order"] = "references-first"
+        return replace(PLANE_REPLAY_OPTIONS, **kw)
     kw = dict(method=method, rtol=rtol, atol=rtol)
     if dt is not None:
         kw["dt"] = dt
@@ -286,8 +311,10 @@ def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = PAPER_PA
         pulses of one quantity on one cell with "authors-code").
     """
     t0, t_last = float(tracked.times[0]), float(tracked.times[-1])
+    tu = tracked.time_units
     if not t0 < t_final <= t_last + 1e-9:
-        raise ReplayError(f"t_final = {t_final} h outside the tracked frames ({t0}..{t_last} h)")
+        raise ReplayError(f"t_final = {t_final} {tu} outside the tracked frames "
+                          f"({t0}..{t_last} {tu})")
     n_v = tracked.n_vertices
     p = parameters
     if pulses is None:
@@ -320,17 +347,32 @@ def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = PAPER_PA
     local = -np.ones(n_v, dtype=np.int64)
     local[vertices] = np.arange(len(vertices))
     topo = Topology.from_cells(len(vertices), [local[tracked.cells[c]] for c in cells])
-    radius = float(tracked.radius)
     r0 = tracked.positions[0, vertices].copy()
     fm = free_mask[vertices]
-    r0[fm] *= (radius / np.linalg.norm(r0[fm], axis=1))[:, None]
     prescribed_local = np.flatnonzero(~fm)
-    tissue = Tissue(topo, r0, Sphere(radius), prescribed_local)
+    if tracked.space == "sphere":
+        radius = float(tracked.radius)
+        r0[fm] *= (radius / np.linalg.norm(r0[fm], axis=1))[:, None]
+        space = Sphere(radius)
+    else:
+        space = Plane()
+    tissue = Tissue(topo, r0, space, prescribed_local)
     frames = tracked.times <= t_final + 1e-9
-    if frames.sum() < len(tracked.times):
+    at_frame = np.isclose(tracked.times, t_final, rtol=0, atol=1e-9).any()
+    if frames.sum() < len(tracked.times) and not at_frame:
         frames[np.argmax(~frames)] = True       # one frame past t_final, for interpolation
-    motion = PrescribedMotion(tracked.times[frames],
-                              tracked.positions[frames][:, vertices[prescribed_local]])
+    prescribed_positions = tracked.positions[frames][:, vertices[prescribed_local]]
+    gone = ~np.isfinite(prescribed_positions).all(axis=2)
+    if gone.any():
+        # a T1 of the data among prescribed vertices: the model keeps the first frame's vertices
+        f, k = (int(i) for i in np.argwhere(gone)[0])
+        v = int(vertices[prescribed_local[k]])
+        raise ReplayError(
+            f"prescribed vertex {v} does not exist at frame {f} (t = {tracked.times[f]:g} "
+            f"{tu}): the data rearrange the tissue's border or a prescribed junction there; "
+            f"the model follows prescribed vertices of the first frame's topology only, so "
+            f"replay up to t_final = {tracked.times[f - 1]:g} {tu} at most")
+    motion = PrescribedMotion(tracked.times[frames], prescribed_positions)
     cell_local = -np.ones(tracked.n_cells, dtype=np.int64)
     cell_local[cells] = np.arange(len(cells))
     model_pulses = []
@@ -343,8 +385,9 @@ def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = PAPER_PA
     protocol = Protocol(t_final=float(t_final), t_relax=t0, nu_A=p.nu_A, nu_P=p.nu_P, m_A=p.m_A,
                         m_P=p.m_P, pulses=tuple(model_pulses))
     energy = VertexEnergy(tissue, K_A=p.K_A, K_P=p.K_P, J=p.J)
-    # A0 and P0 start at the frame-1 geometry, in the model's own measure (projected fan)
-    g0 = sphere_geometry(tracked.positions[0][vertices][topo.corner_vertex], topo)
+    # A0 and P0 start at the frame-1 geometry, in the model's own measure (projected fan on the
+    # sphere, the polygon on the plane)
+    g0 = space.geometry(tracked.positions[0][vertices][topo.corner_vertex], topo)
     kw = dict(A0_init=g0.area, P0_init=g0.perimeter, cell_ids=cells, vertex_ids=vertices)
     if pulse_handling == "authors-code":
         # their frame interval enters the samples' offset through round-off only
@@ -384,7 +427,7 @@ def _add_t1(ds: xr.Dataset, rep: Replay, traj, nt: int, t1: T1Options) -> None:
     ``topology``) of :func:`replay`, in tracked ids."""
     ev = [e.named(rep.vertices, rep.cells) for e in traj.t1_events]
     n = len(ev)
-    for name, var in t1_variables(ev, time_units="h", ids="tracked ").items():
+    for name, var in t1_variables(ev, time_units=rep.tracked.time_units, ids="tracked ").items():
         ds[name] = var
     cycles = [_tracked_cycles(rep, m) for _, m in traj.topologies]
     kmax = max(len(c) for cyc in cycles for c in cyc)
@@ -393,7 +436,8 @@ def _add_t1(ds: xr.Dataset, rep: Replay, traj, nt: int, t1: T1Options) -> None:
         for c, cv in enumerate(cyc):
             verts[i, c, :len(cv)] = cv
     ds["topology_time"] = ("topology", np.array([t for t, _ in traj.topologies], dtype=float),
-                           {"units": "h", "long_name": "time from which the topology holds"})
+                           {"units": rep.tracked.time_units,
+                            "long_name": "time from which the topology holds"})
     ds["topology_cell_vertices"] = (("topology", "cell", "corner"), verts, {
         "long_name": "counter-clockwise tracked vertices of each cell, padded with -1",
         "_FillValue": -1, "mesh": "mesh", "location": "face"})
@@ -462,10 +506,12 @@ def replay(rep: Replay, options: SolverOptions = REPLAY_OPTIONS, *, progress: bo
     areas = np.empty((nt, tracked.n_cells))
     perims = np.empty((nt, tracked.n_cells))
     in_force = np.asarray(traj.time_topology[:nt], dtype=np.int64)
+    sphere = tracked.space == "sphere"
     for i in np.unique(in_force):
         at = in_force == i
-        areas[at], perims[at] = fan_areas_perimeters(
-            pos[at], _tracked_cycles(rep, traj.topologies[i][1]), definition="projected")
+        cyc = _tracked_cycles(rep, traj.topologies[i][1])
+        areas[at], perims[at] = (fan_areas_perimeters(pos[at], cyc, definition="projected")
+                                 if sphere else polygon_areas_perimeters(pos[at], cyc))
     A0 = np.full((nt, tracked.n_cells), np.nan)
     P0 = np.full((nt, tracked.n_cells), np.nan)
     a0, p0 = traj.references
@@ -479,25 +525,31 @@ def replay(rep: Replay, options: SolverOptions = REPLAY_OPTIONS, *, progress: bo
     e1 = e2 = float("nan")
     if tracked.areas is not None and tracked.perimeters is not None and frames:
         e1, e2 = goodness_of_fit(areas, perims, tracked, frames)
-    full = Tissue(topo_full, tracked.positions[0], Sphere(float(tracked.radius)),
+    # the UGRID mesh of the first frame (a vertex that appears later sits at its first position)
+    first = np.argmax(tracked.present(), axis=0)
+    at0 = tracked.positions[first, np.arange(tracked.n_vertices)]
+    full = Tissue(topo_full, at0, Sphere(float(tracked.radius)) if sphere else Plane(),
                   tracked.prescribed)
     ds = mesh_dataset(full)
     cell = {"mesh": "mesh", "location": "face"}
-    ds = ds.assign_coords(time=("time", times[:nt], {"units": "h", "long_name": "time",
+    lu, tu = tracked.length_units, tracked.time_units
+    ds = ds.assign_coords(time=("time", times[:nt], {"units": tu, "long_name": "time",
                                                      "standard_name": "time"}))
     ds["position"] = (("time", "vertex", "spatial"), pos,
-                      {"units": "um", "long_name": "vertex position (simulated where free)"})
-    ds["area"] = (("time", "cell"), areas, {"units": "um2", "long_name": "simulated cell area "
-                                            "(fan projected on the centroid normal)", **cell})
-    ds["perimeter"] = (("time", "cell"), perims, {"units": "um", "long_name": "simulated cell "
-                                                  "perimeter (chords)", **cell})
-    for name, arr, unit in (("measured_area", tracked.areas, "um2"),
-                            ("measured_perimeter", tracked.perimeters, "um")):
+                      {"units": lu, "long_name": "vertex position (simulated where free)"})
+    how = "fan projected on the centroid normal" if sphere else "polygon"
+    ds["area"] = (("time", "cell"), areas, {"units": f"{lu}2", "long_name": "simulated cell "
+                                            f"area ({how})", **cell})
+    ds["perimeter"] = (("time", "cell"), perims, {"units": lu, "long_name": "simulated cell "
+                                                  "perimeter (straight edges)", **cell})
+    for name, arr, unit in (("measured_area", tracked.areas, f"{lu}2"),
+                            ("measured_perimeter", tracked.perimeters, lu)):
         if arr is not None:
             ds[name] = (("time", "cell"), np.asarray(arr[:nt], float),
                         {"units": unit, "long_name": name.replace("_", " "), **cell})
-    ds["A0"] = (("time", "cell"), A0, {"units": "um2", "long_name": "reference area", **cell})
-    ds["P0"] = (("time", "cell"), P0, {"units": "um", "long_name": "reference perimeter",
+    ds["A0"] = (("time", "cell"), A0, {"units": f"{lu}2", "long_name": "reference area",
+                                       **cell})
+    ds["P0"] = (("time", "cell"), P0, {"units": lu, "long_name": "reference perimeter",
                                        **cell})
     flags = {"flag_values": np.array([0, 1], dtype=np.int8), "units": "1"}
 
@@ -519,12 +571,12 @@ def replay(rep: Replay, options: SolverOptions = REPLAY_OPTIONS, *, progress: bo
     if rep.pulses:
         ds["pulse_cell"] = ("pulse", np.array([pl.cell for pl in rep.pulses], dtype=np.int64),
                             {"units": "1", "long_name": "cell of the pulse"})
-        ds["pulse_t0"] = ("pulse", [pl.t0 for pl in rep.pulses], {"units": "h",
+        ds["pulse_t0"] = ("pulse", [pl.t0 for pl in rep.pulses], {"units": tu,
                                                                   "long_name": "pulse start"})
         ds["pulse_duration"] = ("pulse", [pl.duration for pl in rep.pulses],
-                                {"units": "h", "long_name": "pulse duration dT"})
+                                {"units": tu, "long_name": "pulse duration dT"})
         ds["pulse_amplitude"] = ("pulse", [pl.amplitude for pl in rep.pulses],
-                                 {"units": "1/h", "long_name": "pulse amplitude C1"})
+                                 {"units": f"1/{tu}", "long_name": "pulse amplitude C1"})
         ds["pulse_fraction"] = ("pulse", [pl.fraction for pl in rep.pulses],
                                 {"units": "1", "long_name": "contracting fraction of dT"})
     run_attrs = traj.to_xarray().attrs
@@ -536,11 +588,14 @@ def replay(rep: Replay, options: SolverOptions = REPLAY_OPTIONS, *, progress: bo
     ds.attrs.update({"title": "vertexpulse replay of a tracked tissue",
                      "Conventions": "CF-1.8 UGRID-1.0", "source": tracked.source,
                      "E1": e1, "E2": e2, "E_frames": f"{frames[0]}..{frames[-1]}" if frames
-                     else "", "t_final_h": rep.t_final, "sphere_radius_um": float(tracked.radius),
+                     else "", "t_final_h": rep.t_final, "space": tracked.space,
+                     "length_units": lu, "time_units": tu,
                      "only_cell": -1 if rep.only_cell is None else rep.only_cell,
                      "pulse_handling": rep.pulse_handling,
                      "free_vertices": "only_cell" if rep.only_cell is not None
                      else rep.free_mode})
+    if sphere:
+        ds.attrs["sphere_radius_um"] = float(tracked.radius)
     for k, v in asdict(rep.parameters).items():
         ds.attrs[f"param_{k}"] = v
     _add_t1(ds, rep, traj, nt, t1)
@@ -551,35 +606,52 @@ def synthetic_tracks(parameters: ReplayParameters = PAPER_PARAMETERS, *, n_cells
                      radius: float = 600.0, cap_angle: float = 0.45, seed=0, pulse_table=None,
                      n_pulses: int = 3, t_final: float = 4.0, frame_dt: float = 0.2,
                      spread: float = 0.02, noise: float = 0.0,
-                     options: SolverOptions = REPLAY_OPTIONS) -> TrackedTissue:
-    """Tracks made by the model itself on a generated spherical cap (tests and twin experiments,
-    no data needed).
+                     options: SolverOptions | None = None, space: str = "sphere",
+                     edge: float = 10.0, shear: float = 0.0,
+                     t1: bool = False) -> TrackedTissue:
+    """Tracks made by the model itself on a generated tissue (tests, twin experiments and the
+    round trip through images, no data needed).
 
-    The cap (:func:`~vertexpulse.tissue.spherical_cap_tissue`) has its border cells' vertices
-    prescribed; they spread over the sphere as ``theta(t) = theta(0) (1 + spread t)`` (polar
-    angle about the cap's axis), sampled at frames ``frame_dt`` apart. The other vertices are
-    moved by :func:`replay` with ``parameters`` and the pulses, without T1 transitions (tracks
-    keep one topology), and the measured areas and perimeters are the simulated ones times
+    On the sphere, a cap (:func:`~vertexpulse.tissue.spherical_cap_tissue`) has its border
+    cells' vertices prescribed; they spread over the sphere as ``theta(t) = theta(0) (1 +
+    spread t)`` (polar angle about the cap's axis). On the plane, a Voronoi patch
+    (:func:`~vertexpulse.tissue.voronoi_patch`, scaled to a mean edge of about ``edge``) has its
+    border cells' vertices prescribed; they spread from the patch's centroid as
+    ``x(t) = c + (x(0) - c) (1 + spread t)``, and are sheared (convergent extension, area kept)
+    by ``diag(1 + shear t, 1 / (1 + shear t))``. Frames are ``frame_dt`` apart. The other vertices
+    are moved by :func:`replay` with ``parameters`` and the pulses (with the model's own T1
+    transitions when ``t1``: the tracks then have a topology per frame, vertex ids kept through
+    each swap), and the measured areas and perimeters are the simulated ones times
     ``1 + noise * N(0, 1)`` (independent per frame and cell).
 
     Parameters
     ----------
     parameters : ReplayParameters
     n_cells, radius, cap_angle, seed
-        Of the cap (radius in µm; ``seed`` also draws the pulses and the noise).
+        Of the cap or patch (radius in µm; ``seed`` also draws the pulses and the noise).
     pulse_table : structured ndarray of :data:`~vertexpulse.paper.tracks.PULSE_DTYPE`, optional
         Default: ``n_pulses`` pulses on distinct inner cells, ``t0`` uniform in
         ``[0.2, t_final - 2]`` h, ``dT = 1.6`` h, ``C1 = 0.4`` /h, fraction 0.5.
     t_final, frame_dt : float
         Hours.
     spread : float
-        Rate [1/h] of the border's polar spreading.
+        Rate [1/h] of the border's spreading.
     noise : float or (float, float)
         Relative measurement noise of areas and perimeters (one value for both, or a pair;
         the killifish data scatter by about 2.4 % in area and 1.1 % in perimeter about a
         smooth curve, see ``studies/killifish_fit``).
-    options : SolverOptions
-        Of the generating run.
+    options : SolverOptions, optional
+        Of the generating run (default: :data:`REPLAY_OPTIONS` on the sphere,
+        :data:`PLANE_REPLAY_OPTIONS` on the plane).
+    space : {"sphere", "plane"}
+    edge : float
+        Plane: the patch's length scale [µm] (the side of a regular hexagon of its mean area).
+    shear : float
+        Plane: rate [1/h] of the border's pure shear (x stretched, y compressed), which makes
+        the inner cells rearrange (T1s with ``t1``).
+    t1 : bool
+        T1 transitions in the generating run (default off: the tracks keep one topology, and an
+        edge collapse fails the run).
 
     Returns
     -------
@@ -592,21 +664,36 @@ def synthetic_tracks(parameters: ReplayParameters = PAPER_PARAMETERS, *, n_cells
     SolverError
         If the generating run fails.
     """
+    check_choice("space", space, ("sphere", "plane"), ReplayError)
+    if options is None:
+        options = REPLAY_OPTIONS if space == "sphere" else PLANE_REPLAY_OPTIONS
     rng = np.random.default_rng(seed)
-    tissue = spherical_cap_tissue(n_cells, radius=radius, cap_angle=cap_angle, seed=rng)
+    times = np.arange(0.0, t_final + 0.5 * frame_dt, frame_dt)
+    if space == "sphere":
+        tissue = spherical_cap_tissue(n_cells, radius=radius, cap_angle=cap_angle, seed=rng)
+        r0 = tissue.vertices
+        pos = np.repeat(r0[None], len(times), axis=0)
+        pv = tissue.prescribed
+        theta0 = np.arccos(np.clip(r0[pv, 2] / radius, -1, 1))
+        phi = np.arctan2(r0[pv, 1], r0[pv, 0])
+        for k, t in enumerate(times):
+            th = theta0 * (1.0 + spread * t)
+            pos[k, pv] = radius * np.stack([np.sin(th) * np.cos(phi), np.sin(th) * np.sin(phi),
+                                            np.cos(th)], axis=1)
+    else:
+        tissue = voronoi_patch(n_cells, seed=rng)
+        r0 = tissue.vertices * float(edge)
+        pos = np.repeat(r0[None], len(times), axis=0)
+        # the generating run prescribes the patch's outline only (the border cells' inner
+        # vertices move by the model); the tracks prescribe the border cells' vertices
+        _, pv = border_cells_from_edges(tissue.topology.cells())
+        centre = r0.mean(axis=0)
+        for k, t in enumerate(times):
+            stretch = np.array([1.0 + shear * t, 1.0 / (1.0 + shear * t)])
+            pos[k, pv] = centre + (r0[pv] - centre) * (1.0 + spread * t) * stretch
     topo = tissue.topology
     cells = topo.cells()
-    times = np.arange(0.0, t_final + 0.5 * frame_dt, frame_dt)
-    r0 = tissue.vertices
-    pos = np.repeat(r0[None], len(times), axis=0)
-    pv = tissue.prescribed
-    theta0 = np.arccos(np.clip(r0[pv, 2] / radius, -1, 1))
-    phi = np.arctan2(r0[pv, 1], r0[pv, 0])
-    for k, t in enumerate(times):
-        th = theta0 * (1.0 + spread * t)
-        pos[k, pv] = radius * np.stack([np.sin(th) * np.cos(phi), np.sin(th) * np.sin(phi),
-                                        np.cos(th)], axis=1)
-    pre = validate_tracks(times, pos, cells, pv, source="synthetic")
+    pre = validate_tracks(times, pos, cells, pv, source="synthetic", space=space)
     if pulse_table is None:
         inner = pre.inner_cells
         n = min(int(n_pulses), len(inner))
@@ -616,8 +703,7 @@ def synthetic_tracks(parameters: ReplayParameters = PAPER_PARAMETERS, *, n_cells
             pulse_table[i] = (int(c), float(rng.uniform(0.2, max(0.2, t_final - 2.0))), 1.6,
                               True, 0.4, 0.5)
     rep = build_replay(pre, parameters, t_final=float(times[-1]), pulse_table=pulse_table)
-    # tracks hold one topology: the generating run has no T1s (an edge collapse fails it)
-    traj, ds = replay(rep, options, t1=T1Options(enabled=False))
+    traj, ds = replay(rep, options, t1=T1Options(enabled=bool(t1)))
     if not traj.success:
         raise SolverError(f"synthetic tracks: the generating run failed: {traj.message}")
     areas = np.asarray(ds["area"].values, dtype=float)
@@ -629,6 +715,16 @@ def synthetic_tracks(parameters: ReplayParameters = PAPER_PARAMETERS, *, n_cells
         perims = perims * (1.0 + noise_p * rng.standard_normal(perims.shape))
     key = "perimeter" if parameters.activity == "perimeter" else "area"
     pulses = {"perimeter": pulse_table, key: pulse_table}
+    frame_cells = None
+    if t1 and ds.attrs["n_t1"]:
+        verts = np.asarray(ds["topology_cell_vertices"].values)
+        frame_cells = [[row[row >= 0] for row in verts[i]]
+                       for i in np.asarray(ds["time_topology"].values)]
+    border_cells = pre.border_cells
+    if space == "plane":
+        border_cells, _ = border_cells_from_edges(cells)
+        pv = np.unique(np.concatenate([cells[c] for c in border_cells]))
     return validate_tracks(times, np.asarray(ds["position"].values, dtype=float), cells, pv,
-                           border_cells=pre.border_cells, areas=areas, perimeters=perims,
-                           pulses=pulses, source="synthetic")
+                           border_cells=border_cells, areas=areas, perimeters=perims,
+                           pulses=pulses, source="synthetic", space=space,
+                           frame_cells=frame_cells)

@@ -9,6 +9,7 @@ from vertexpulse.tissue.builders import (
     lattice_shape,
     voronoi_box,
     voronoi_tissue,
+    voronoi_patch,
     EMBEDDED_CENTRES,
     embedded_centres_key,
 )
@@ -33,6 +34,7 @@ __all__ = [
     "lattice_shape",
     "voronoi_box",
     "voronoi_tissue",
+    "voronoi_patch",
     "EMBEDDED_CENTRES",
     "embedded_centres_key",
     "spherical_cap_tissue",

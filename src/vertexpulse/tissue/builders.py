@@ -1,4 +1,5 @@
-"""Tissue builders: a single hexagon, the (noisy) regular tissue, the irregular Voronoi tissue.
+"""Tissue builders: a single hexagon, the (noisy) regular tissue, the irregular Voronoi tissue,
+and an open planar patch of it.
 
 Every builder that uses randomness takes an explicit ``seed`` (an int or a numpy ``Generator``)
 and is reproducible. Every builder validates what it makes
@@ -25,7 +26,7 @@ from vertexpulse.tissue.voronoi import hard_disk_centres, periodic_voronoi_polyg
 
 __all__ = ["hexagon", "flower", "regular_tissue", "regular_box", "from_polygons",
            "lattice_shape", "voronoi_box", "voronoi_tissue", "EMBEDDED_CENTRES",
-           "embedded_centres_key"]
+           "embedded_centres_key", "voronoi_patch"]
 
 SQRT3 = np.sqrt(3.0)
 
@@ -295,3 +296,50 @@ def voronoi_tissue(n_cells: int = 48, box=None, phi: float = 0.71, seed=0,
     mean = float(np.mean(edge_lengths(tissue)))
     tissue, _ = swap_short_edges(tissue, BUILD_MIN_EDGE * mean, 1.5 * BUILD_MIN_EDGE * mean)
     return tissue
+
+
+def voronoi_patch(n_cells: int = 100, *, seed=0, sweeps: int = 1000) -> Tissue:
+    """An open planar patch of the irregular Voronoi tissue: the ``n_cells`` cells nearest the
+    centre of a periodic Voronoi tissue (:func:`voronoi_tissue`'s hard-disk centres), on the
+    plane, with the vertices of the cells on the patch's border prescribed.
+
+    Parameters
+    ----------
+    n_cells : int
+        Cells of the patch (at least 7).
+    seed : int or numpy.random.Generator
+    sweeps : int
+        Of the hard-disk fluid.
+
+    Returns
+    -------
+    Tissue
+        On :class:`~vertexpulse.space.Plane` (mean cell area ``3 sqrt(3) / 2``, hexagons of side
+        1), ``prescribed`` = the vertices of every cell with an edge on the patch's border.
+    """
+    n_cells = int(n_cells)
+    if n_cells < 7:
+        raise TissueError(f"a Voronoi patch needs at least 7 cells, got {n_cells}")
+    n_box = int(np.ceil(1.5 * n_cells)) + 8
+    box = np.asarray(voronoi_box(n_box), dtype=float)
+    rng = np.random.default_rng(seed)
+    centres = hard_disk_centres(n_box, tuple(box), phi=0.71, rng=rng, sweeps=sweeps)
+    polygons = periodic_voronoi_polygons(centres, tuple(box))
+    middle = 0.5 * box
+    dist = [np.linalg.norm(np.mean(poly, axis=0) - middle) for poly in polygons]
+    keep = np.argsort(dist)[:n_cells]
+    tissue = from_polygons([polygons[i] for i in sorted(keep)])
+    check_tissue(tissue)
+    mean = float(np.mean(edge_lengths(tissue)))
+    tissue, _ = swap_short_edges(tissue, BUILD_MIN_EDGE * mean, 1.5 * BUILD_MIN_EDGE * mean)
+    topo = tissue.topology
+    count: dict = {}
+    for cyc in topo.cells():
+        for a, b in zip(cyc, np.roll(cyc, -1)):
+            key = (min(a, b), max(a, b))
+            count[key] = count.get(key, 0) + 1
+    on_border = {v for e, k in count.items() if k == 1 for v in e}
+    cells = topo.cells()
+    border = [c for c, cyc in enumerate(cells) if on_border.intersection(cyc.tolist())]
+    prescribed = np.unique(np.concatenate([cells[c] for c in border]))
+    return Tissue(topo, tissue.vertices, tissue.space, prescribed)
