@@ -1,4 +1,5 @@
-"""Command-line interface: ``vertexpulse run | plot | animate | sweep | killifish | fit``.
+"""Command-line interface: ``vertexpulse run | plot | animate | sweep | tracks | replay | export |
+killifish | fit``.
 
 Exit codes: 0 success; 1 the run failed part-way (what was computed is still written, and the
 message names the time and the cell or vertex); 2 bad input (scene, tissue, file, option,
@@ -32,8 +33,9 @@ import os
 import sys
 import tomllib
 import traceback
+import warnings
 from contextlib import ExitStack, contextmanager
-from dataclasses import replace
+from dataclasses import fields, replace
 from pathlib import Path
 
 from vertexpulse.app.runner import run_built
@@ -84,7 +86,12 @@ from vertexpulse.paper.replay import (
     replay,
     replay_options,
 )
+from vertexpulse.io.vtk import write_napari_layers, write_vtk_series
 from vertexpulse.paper.tracks import load_killifish, read_pulse_table, read_tracks
+from vertexpulse.tracking.export import series_of_dataset, series_of_tracks
+from vertexpulse.tracking.format import write_tracks
+from vertexpulse.tracking.movie import KINDS, UnitsWarning, import_movie, parse_interval
+from vertexpulse.tracking.pulses import detect_pulses
 from vertexpulse.plot.figures import save_animation, save_replay_figure, save_run_figure
 from vertexpulse.solve.options import T1_OPTION, T1Options
 
@@ -360,18 +367,36 @@ def _check_data(args) -> None:
         _input_file("--pulses", args.pulses)
 
 
-def cmd_killifish_replay(args) -> int:
+def _replay_parameters(args, base):
+    """``--param NAME=VALUE`` (repeatable) over ``base`` (ReplayParameters)."""
+    known = [f.name for f in fields(base)]
+    kw = {}
+    for item in getattr(args, "param", None) or []:
+        name, sep, value = item.partition("=")
+        name = name.strip()
+        if not sep or name not in known or name == "activity":
+            raise ReplayError(f"--param {item!r}: expected NAME=VALUE with NAME one of "
+                              f"{', '.join(k for k in known if k != 'activity')}")
+        try:
+            kw[name] = float(value)
+        except ValueError:
+            raise ReplayError(f"--param {item!r}: {value.strip()!r} is not a number") from None
+    return replace(base, **kw)
+
+
+def cmd_killifish_replay(args, *, default: str = "killifish_replay.nc") -> int:
+    """``killifish replay`` and ``replay``: one tracked tissue replayed, E1/E2 printed."""
     _number("--t-final", args.t_final)
     _number("--rtol", args.rtol)
     _number("--dt", args.dt)
     _integer("--only-cell", args.only_cell, "nonnegative")
     with _flags(REPLAY_FLAGS):
-        options = replay_options(args.method, args.rtol, args.dt,
-                                 pulse_handling=args.pulse_handling)
+        # the numbers and names checked before any work; the space comes with the data
+        replay_options(args.method if args.method != "ida" else None, args.rtol, args.dt,
+                       pulse_handling=args.pulse_handling)
         t1 = T1Options(enabled=not args.no_t1, threshold=args.t1_threshold,
                        new_length=args.t1_new_length)
     _check_data(args)
-    default = "killifish_replay.nc"
     with ExitStack() as stack:
         out = _output(stack, args.output or default, default_name=default,
                       inputs=[*_data_inputs(args.data), args.pulses],
@@ -379,11 +404,16 @@ def cmd_killifish_replay(args) -> int:
         with _decoding(args.data, args.pulses, error=TissueError):
             tracked = _load_tracked(args.data)
             table = read_pulse_table(args.pulses, tracked.n_cells) if args.pulses else None
+        tu = tracked.time_units
+        t_final = float(tracked.times[-1]) if args.t_final is None else args.t_final
         with _flags(REPLAY_FLAGS):
+            options = replay_options(args.method, args.rtol, args.dt,
+                                     pulse_handling=args.pulse_handling, space=tracked.space)
             authors = args.pulse_handling == "authors-code"
-            params = replace(AUTHORS_CODE_PARAMETERS if authors else PAPER_PARAMETERS,
-                             activity=args.activity)
-            rep = build_replay(tracked, params, t_final=args.t_final, only_cell=args.only_cell,
+            params = _replay_parameters(args, replace(
+                AUTHORS_CODE_PARAMETERS if authors else PAPER_PARAMETERS,
+                activity=args.activity))
+            rep = build_replay(tracked, params, t_final=t_final, only_cell=args.only_cell,
                                free=args.free, pulse_table=table,
                                pulse_handling=args.pulse_handling)
         if authors:
@@ -396,21 +426,23 @@ def cmd_killifish_replay(args) -> int:
             print("vertexpulse: no pulse table (give --pulses FILE): replaying without pulses",
                   file=sys.stderr)
         lay = rep.model.layout
-        print(f"vertexpulse: replay of {args.data}: {len(rep.free)} free vertices, "
-              f"{len(rep.cells)} modelled cells, {len(rep.pulses)} pulses ({args.activity}), "
-              f"0..{args.t_final:g} h, solver {options.label}, state {lay.describe()}",
-              file=sys.stderr)
+        print(f"vertexpulse: replay of {args.data} on the {tracked.space}: {len(rep.free)} free "
+              f"vertices, {len(rep.cells)} modelled cells, {len(rep.pulses)} pulses "
+              f"({args.activity}), {tracked.times[0]:g}..{t_final:g} {tu}, solver "
+              f"{options.label}, state {lay.describe()}", file=sys.stderr)
         traj, ds = replay(rep, options, progress=want_progress(), t1=t1)
         write_dataset(ds, out)
     c = traj.counters
+    drift = (f"; drift off the sphere {traj.max_drift:.2g} R" if tracked.space == "sphere"
+             else "")
     print(f"vertexpulse: {traj.status}: {traj.message}; {c['steps']} steps in "
-          f"{traj.wall_time:.2f} s; drift off the sphere {traj.max_drift:.2g} R",
-          file=sys.stderr)
+          f"{traj.wall_time:.2f} s{drift}", file=sys.stderr)
+    lu = tracked.length_units
     if t1.enabled:
         print(f"vertexpulse: {ds.attrs['n_t1']} T1 transition(s) (l_T1 = "
-              f"{ds.attrs['l_T1_um']:.3g} um, l_new = {ds.attrs['l_new_um']:.3g} um)"
-              + "".join(f"; t = {t:.6g} h: edge {v[0]}-{v[1]}, cells {c[0]}, {c[1]} lose it, "
-                        f"{c[2]}, {c[3]} gain it" for t, v, c in
+              f"{ds.attrs['l_T1_um']:.3g} {lu}, l_new = {ds.attrs['l_new_um']:.3g} {lu})"
+              + "".join(f"; t = {t:.6g} {tu}: edge {v[0]}-{v[1]}, cells {c[0]}, {c[1]} lose "
+                        f"it, {c[2]}, {c[3]} gain it" for t, v, c in
                         zip(ds["t1_time"].values, ds["t1_vertices"].values,
                             ds["t1_cells"].values)), file=sys.stderr)
     print(f"E1 = {ds.attrs['E1']:.6g}  E2 = {ds.attrs['E2']:.6g}  (frames "
@@ -419,23 +451,22 @@ def cmd_killifish_replay(args) -> int:
     return 0 if traj.success else 1
 
 
+def cmd_replay(args) -> int:
+    return cmd_killifish_replay(args, default="replay.nc")
+
+
 def cmd_killifish_plot(args) -> int:
     return _draw(args.replay, args.output, ".png", REPLAY_VARIABLES, "replay",
                  save_replay_figure)
 
 
-def _add_killifish_parser(sub):
-    k = sub.add_parser("killifish", parents=[_DEBUG],
-                       help="replay tracked killifish (or your own) tissue on "
-                       "the sphere, and draw it")
-    ksub = k.add_subparsers(dest="killifish_command", required=True)
-    r = ksub.add_parser("replay", parents=[_DEBUG],
-                        help="run the paper's final model against the tracks and "
-                        "print E1, E2")
+def _add_replay_arguments(r, *, killifish: bool):
+    """The flags of ``killifish replay`` and ``replay`` (the same command; defaults differ)."""
     r.add_argument("--data", required=True,
-                   help="killifish data directory, or a tracked-tissue netCDF file")
-    r.add_argument("-o", "--output",
-                   help="netCDF output (default: killifish_replay.nc)" + _O_FOLDER)
+                   help="tracked-tissue netCDF file (e.g. from 'vertexpulse tracks import'), "
+                        "or the killifish data directory")
+    r.add_argument("-o", "--output", help="netCDF output (default: "
+                   f"{'killifish_replay.nc' if killifish else 'replay.nc'})" + _O_FOLDER)
     r.add_argument("--only-cell", type=int, metavar="N",
                    help="free only the vertices of cell N (0-based); all else follows the data")
     r.add_argument("--free", choices=FREE_MODES, default=FREE_MODES[0],
@@ -453,15 +484,26 @@ def _add_killifish_parser(sub):
                         "reproduces the E1/E2 their code prints to 0.1 %%")
     r.add_argument("--pulses", metavar="FILE",
                    help="pulse table (pulsoPer.txt format); default: the data's own")
-    r.add_argument("--t-final", type=float, default=11.0, help="end time [h] (default 11)")
-    r.add_argument("--method", default=REPLAY_OPTIONS.method, choices=REPLAY_METHODS,
-                   help=f"integrator (default: {REPLAY_OPTIONS.method}; IDA on the DAE, CVODE "
-                        "and Euler on the constrained ODE)")
+    if killifish:
+        r.add_argument("--t-final", type=float, default=11.0,
+                       help="end time [h] (default 11)")
+    else:
+        r.add_argument("--t-final", type=float,
+                       help="end time, in the data's time unit (default: the last frame)")
+    r.add_argument("--method", choices=REPLAY_METHODS,
+                   default=REPLAY_OPTIONS.method if killifish else None,
+                   help="integrator (default: ida on the sphere, the DAE; cvode-bdf on the "
+                        "plane; CVODE and Euler integrate the sphere's constrained ODE)")
+    r.add_argument("--param", action="append", metavar="NAME=VALUE",
+                   help="a model parameter (repeatable) over the paper's final set, e.g. "
+                        "--param K_P=2.0 --param l0=10 (K_A = K_A_l0sq / l0^2; names: "
+                        "K_A_l0sq, l0, K_P, nu_A, nu_P, m_A, m_P, J; rates per the data's "
+                        "time unit, lengths in its length unit)")
     r.add_argument("--rtol", type=float,
                    help="relative = absolute tolerance (default: "
                         f"{REPLAY_OPTIONS.rtol:g}, that of vertexpulse.paper.REPLAY_OPTIONS)")
     r.add_argument("--dt", type=float,
-                   help=f"Euler step [h] (default {REPLAY_OPTIONS.dt:g})")
+                   help=f"Euler step (default {REPLAY_OPTIONS.dt:g})")
     r.add_argument("--no-t1", action="store_true",
                    help="no T1 transitions: a shrinking edge stops the run (the old behaviour)")
     r.add_argument("--t1-threshold", type=float, default=T1_OPTION["threshold"].default,
@@ -470,6 +512,162 @@ def _add_killifish_parser(sub):
     r.add_argument("--t1-new-length", type=float, default=T1_OPTION["new_length"].default,
                    metavar="X", help="l_new relative to the mean initial edge (default "
                                      f"{T1_OPTION['new_length'].default:g})")
+
+
+# ------------------------------------------------------------------------------ own movies
+def cmd_tracks_import(args) -> int:
+    """``tracks import FRAMES... -o tracks.nc``: a segmented movie made a tracked tissue."""
+    _number("--pixel-size", args.pixel_size)
+    interval = None
+    if args.frame_interval is not None:
+        interval = parse_interval(args.frame_interval)
+    default = "tracks.nc"
+    with ExitStack() as stack:
+        out = _output(stack, args.output or default, default_name=default,
+                      inputs=[f for f in args.frames if Path(f).is_file()],
+                      where="-o" if args.output else "output")
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", UnitsWarning)
+            tracked = import_movie(args.frames, kind=args.kind, pixel_size=args.pixel_size,
+                                   frame_interval=interval, match=args.match)
+        for w in caught:
+            if issubclass(w.category, UnitsWarning):
+                print(f"vertexpulse: warning: {w.message}", file=sys.stderr)
+        write_tracks(tracked, out)
+    a = tracked.attrs
+    print(f"vertexpulse: {tracked.n_frames} frames ({a.get('import_kind')}), "
+          f"{tracked.n_cells} cells ({len(tracked.inner_cells)} inner, "
+          f"{len(tracked.border_cells)} border), {tracked.n_vertices} vertices, "
+          f"{len(tracked.data_t1)} T1(s) in the data, labels matched by "
+          f"{a.get('import_matching')}, {a.get('import_fourfold_junctions')} four-fold "
+          f"junction(s) split" + (f"; dropped: {a['import_dropped_labels']}"
+                                  if a.get("import_dropped_labels") else ""),
+          file=sys.stderr)
+    print(f"wrote {out.resolve()}")
+    return 0
+
+
+def cmd_tracks_pulses(args) -> int:
+    """``tracks pulses TRACKS.nc``: a pulse table proposed from the cells' series."""
+    _number("--threshold", args.threshold)
+    default = Path(args.tracks).with_suffix(".pulses.txt").name
+    with ExitStack() as stack:
+        out = _output(stack, args.output or default, default_name=default,
+                      inputs=[args.tracks], where="-o" if args.output else "output")
+        tracked = _load_tracked(args.tracks)
+        series = tracked.perimeters if args.quantity == "perimeter" else tracked.areas
+        if series is None:
+            raise TissueError(f"{args.tracks}: no measured {args.quantity}s to detect pulses in")
+        table, assumed = detect_pulses(tracked.times, series, cells=tracked.inner_cells,
+                                       threshold=args.threshold, quantity=args.quantity)
+        lines = [f"# pulses proposed by vertexpulse tracks pulses from the {args.quantity} of "
+                 f"{args.tracks} (threshold {args.threshold:g} x noise; times in "
+                 f"{tracked.time_units}, C1 in 1/{tracked.time_units})",
+                 "# cell t0 duration on C1 fraction"]
+        lines += [f"{int(r['cell'])} {r['t0']:.6g} {r['duration']:.6g} {int(r['on'])} "
+                  f"{r['amplitude']:.6g} {r['fraction']:.6g}" for r in table]
+        with atomic_path(out) as tmp:
+            Path(tmp).write_text("\n".join(lines) + "\n", encoding="utf-8")
+    print(f"vertexpulse: {len(table)} pulse(s) in {len(tracked.inner_cells)} inner cells",
+          file=sys.stderr)
+    print(f"wrote {out.resolve()}")
+    return 0
+
+
+def _add_tracks_parser(sub):
+    t = sub.add_parser("tracks", parents=[_DEBUG],
+                       help="import a segmented movie (label images or boundary skeletons) as "
+                            "a tracked tissue; propose a pulse table")
+    tsub = t.add_subparsers(dest="tracks_command", required=True)
+    im = tsub.add_parser("import", parents=[_DEBUG],
+                         help="label images or skeletons -> tracked-tissue netCDF")
+    im.add_argument("frames", nargs="+", metavar="FRAMES",
+                    help="a TIFF stack, image files, folders or glob patterns of TIFF/PNG, "
+                         ".npy arrays or Cellpose _seg.npy files, in frame order")
+    im.add_argument("-o", "--output", help="netCDF output (default: tracks.nc)" + _O_FOLDER)
+    im.add_argument("--kind", choices=KINDS, default="auto",
+                    help="labels (integer cell ids, 0 = background), skeleton (one-pixel "
+                         "boundaries, white on black or the reverse) or auto (skeleton when "
+                         "every frame holds two values)")
+    im.add_argument("--match", choices=("auto", "labels", "overlap"), default="auto",
+                    help="how cell ids persist over frames: the segmentation's own labels, "
+                         "matched by overlap, or auto (labels when they already agree)")
+    im.add_argument("--pixel-size", type=float, metavar="UM",
+                    help="um per pixel (default: lengths in px, with a warning)")
+    im.add_argument("--frame-interval", metavar="DT",
+                    help="time between frames: hours, or with a unit (5min, 30s, 0.1h); "
+                         "default: time in frames, with a warning")
+    im.set_defaults(func=cmd_tracks_import)
+    pu = tsub.add_parser("pulses", parents=[_DEBUG],
+                         help="propose a pulse table from each inner cell's area or perimeter")
+    pu.add_argument("tracks", help="tracked-tissue netCDF file (or the killifish directory)")
+    pu.add_argument("-o", "--output", help="pulse table in the pulsoPer.txt format (default: "
+                    "<tracks>.pulses.txt)" + _O_FOLDER)
+    pu.add_argument("--quantity", choices=("perimeter", "area"), default="perimeter")
+    pu.add_argument("--threshold", type=float, default=3.0,
+                    help="a contraction deeper than this many noise levels is a pulse")
+    pu.set_defaults(func=cmd_tracks_pulses)
+
+
+def cmd_export(args) -> int:
+    """``export SRC --to vtk|napari``: a run, replay or tracked tissue for ParaView or napari."""
+    src = _input_file("", args.source)
+    suffix = ".pvd" if args.to == "vtk" else ""
+    default = src.with_suffix(suffix).name if args.to == "vtk" else f"{src.stem}_napari"
+    target = Path(args.output) if args.output else Path(default)
+    if args.to == "vtk" and target.suffix.lower() != ".pvd":
+        raise OutputError(f"-o {target}: a ParaView series is a .pvd file (its frames go in "
+                          f"<stem>_vtu/ beside it)")
+    with ExitStack() as stack:
+        out = _output(stack, target, inputs=[src], default_name=default,
+                      where="-o" if args.output else "output")
+        try:
+            ds = read_dataset(src)
+        except OSError as exc:
+            raise SceneError(str(exc)) from None
+        if ds.attrs.get("title") == "vertexpulse tracked tissue":
+            series = series_of_tracks(read_tracks(src))
+        elif "position" in ds.variables and "time" in ds.variables:
+            series = series_of_dataset(ds)
+        else:
+            raise SceneError(f"{src}: not a run, replay or tracked-tissue file (no 'position' "
+                             "over 'time')")
+        if args.to == "vtk":
+            written = write_vtk_series(out, series.times, series.positions, series.cells,
+                                       cell_data=series.cell_data,
+                                       point_data=series.point_data,
+                                       time_units=series.time_units)
+        else:
+            written = write_napari_layers(out, series.times, series.positions, series.cells,
+                                          cell_data=series.cell_data)
+    print(f"vertexpulse: {len(series.times)} frames, fields "
+          f"{', '.join(sorted(series.cell_data))}", file=sys.stderr)
+    print(f"wrote {Path(written[0]).resolve()}" + (f" (+ {len(written) - 1} files)"
+                                                   if len(written) > 1 else ""))
+    return 0
+
+
+def _add_export_parser(sub):
+    e = sub.add_parser("export", parents=[_DEBUG],
+                       help="write a run, replay or tracked tissue for ParaView (.pvd + .vtu "
+                            "per frame) or napari (shapes and tracks CSV)")
+    e.add_argument("source", help="netCDF written by run, replay, killifish replay or tracks "
+                                  "import")
+    e.add_argument("--to", choices=("vtk", "napari"), required=True)
+    e.add_argument("-o", "--output", help="vtk: the .pvd (default <source>.pvd); napari: the "
+                   "file stem (default <source>_napari: _shapes.csv, _tracks.csv)" + _O_FOLDER)
+    e.set_defaults(func=cmd_export)
+
+
+def _add_killifish_parser(sub):
+    k = sub.add_parser("killifish", parents=[_DEBUG],
+                       help="replay tracked killifish (or your own) tissue on "
+                       "the sphere, and draw it")
+    ksub = k.add_subparsers(dest="killifish_command", required=True)
+    r = ksub.add_parser("replay", parents=[_DEBUG],
+                        help="run the paper's final model against the tracks and "
+                        "print E1, E2")
+    _add_replay_arguments(r, killifish=True)
     r.set_defaults(func=cmd_killifish_replay)
     pl = ksub.add_parser("plot", parents=[_DEBUG],
                          help="draw a replay: 15 pulsing cells and the tissue")
@@ -500,8 +698,8 @@ def cmd_fit(args) -> int:
                        "--compare")
     base = PAPER_FIRST_STAGE if args.start == "first-stage" else PAPER_PARAMETERS
     with _flags(REPLAY_FLAGS):
-        base = replace(base, activity=args.activity)
-        options = replay_options(REPLAY_OPTIONS.method, args.rtol)
+        base = _replay_parameters(args, replace(base, activity=args.activity))
+        replay_options(None, args.rtol)             # checked before any work
     if args.scheduler:
         check_scheduler(args.scheduler, where="--scheduler")
     _check_data(args)
@@ -517,11 +715,14 @@ def cmd_fit(args) -> int:
                 tracked = replace(tracked, pulses={**tracked.pulses, "perimeter":
                                                    read_pulse_table(args.pulses,
                                                                     tracked.n_cells)})
+        t_final = float(tracked.times[-1]) if args.t_final is None else args.t_final
+        with _flags(REPLAY_FLAGS):
+            options = replay_options(None, args.rtol, space=tracked.space)
         client = _client(stack, args.workers, args.scheduler)
         with _flags(REPLAY_FLAGS):
             if names:
                 prob = FitProblem(tracked, base, global_names=names, free=args.free,
-                                  t_final=args.t_final, options=options)
+                                  t_final=t_final, options=options)
                 print(f"vertexpulse: global fit of {list(names)} on {len(prob.cells)} cells x "
                       f"{len(prob.frames)} frames ({args.free} vertices free)", file=sys.stderr)
                 g = fit(prob, client=client, cache=out / "global_cache.npz", progress=progress,
@@ -535,7 +736,7 @@ def cmd_fit(args) -> int:
                           f"{row['ci_high']:.4g}]  (start {row['start']:.4g})")
                 base = replace(g.problem.unpack(g.x)[0], activity=args.activity)
             if args.compare or pulse_names:
-                kw = dict(pulse_names=pulse_names or ("amplitude",), t_final=args.t_final,
+                kw = dict(pulse_names=pulse_names or ("amplitude",), t_final=t_final,
                           options=options, client=client, out_dir=out / "cells",
                           progress=progress)
                 cells = compare_activities(tracked, base, **kw) if args.compare else \
@@ -561,7 +762,8 @@ def _add_fit_parser(sub):
                        help="fit global and per-pulse parameters to tracked cells; "
                        "medial against perimeter activity")
     f.add_argument("--data", required=True,
-                   help="killifish data directory, or a tracked-tissue netCDF file")
+                   help="tracked-tissue netCDF file (e.g. from 'vertexpulse tracks import'), "
+                        "or the killifish data directory")
     f.add_argument("--global", dest="globals", metavar="NAMES",
                    help="comma-separated globals to fit, e.g. K_A_l0sq,K_P,nu_A,m_A "
                         f"(of {', '.join(GLOBAL_NAMES)})")
@@ -577,7 +779,12 @@ def _add_fit_parser(sub):
     f.add_argument("--start", choices=("paper", "first-stage"), default="paper",
                    help="starting globals: the paper's final or first-stage values")
     f.add_argument("--free", choices=FREE_MODES, default=FREE_MODES[0])
-    f.add_argument("--t-final", type=float, default=11.0)
+    f.add_argument("--t-final", type=float,
+                   help="end of every replay, in the data's time unit (default: the last "
+                        "frame; 11 h for the killifish data)")
+    f.add_argument("--param", action="append", metavar="NAME=VALUE",
+                   help="a starting parameter (repeatable) over --start's set, e.g. "
+                        "--param l0=10 (names as for 'replay --param')")
     f.add_argument("--rtol", type=float,
                    help="tolerance of every replay (default: the replay's own)")
     f.add_argument("--max-nfev", type=int, default=50,
@@ -705,6 +912,13 @@ def make_parser() -> argparse.ArgumentParser:
     an.add_argument("--fps", type=int, default=10, help="frames per second (>= 1)")
     an.set_defaults(func=cmd_animate)
     add_sweep_parser(sub)
+    rp = sub.add_parser("replay", parents=[_DEBUG],
+                        help="replay a tracked tissue (plane or sphere) with the vertex model "
+                             "and print the goodness of fit E1, E2")
+    _add_replay_arguments(rp, killifish=False)
+    rp.set_defaults(func=cmd_replay)
+    _add_tracks_parser(sub)
+    _add_export_parser(sub)
     _add_killifish_parser(sub)
     _add_fit_parser(sub)
     return p

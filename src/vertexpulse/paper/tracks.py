@@ -342,32 +342,10 @@ def load_killifish(path, *, radius_rtol=RADIUS_RTOL, dt=KILLIFISH_DT) -> Tracked
 # ================================================================================================
 def goodness_of_fit(sim_areas, sim_perimeters, tracked: TrackedTissue, frames=range(1, 56),
                     cells=None, *, check_reference=None):
-    """The paper's goodness of fit E1 (areas) and E2 (perimeters)
-    (:func:`vertexpulse.tracking.goodness_of_fit`), with the paper's frames by default.
-
-    Parameters
-    ----------
-    sim_areas, sim_perimeters : ndarray, shape (F_sim, C)
-        Simulated areas/perimeters at the tracked frames: row ``k - 1`` is frame ``k`` (1-based),
-        as in ``tracked.areas``.
-    tracked : TrackedTissue
-        With measured ``areas`` and ``perimeters``.
-    frames : iterable of int
-        1-based frames (the paper: 1..55).
-    cells : iterable of int or None
-        Default ``tracked.inner_cells`` (the 39 inner cells).
-    check_reference : bool or None
-        Check Ā, P̄ against the README's 7658.7728 µm² and 334.5 µm (default: when
-        ``tracked.source == "killifish"``).
-
-    Returns
-    -------
-    E1, E2 : float
-
-    Notes
-    -----
-    E1 = Σ_{frames} Σ_{cells} (A_sim − A_exp)² / (N_f · N_c · Ā²), Ā the mean measured area of
-    all cells at frame 1; E2 the same with perimeters and P̄.
+    """The paper's goodness of fit E1 (areas) and E2 (perimeters): the arguments, result and
+    formula of :func:`vertexpulse.tracking.tissue.goodness_of_fit`, with the paper's frames
+    1..55 by default and, when ``check_reference`` (default: on the killifish data), the frame-1
+    means Ā, P̄ checked against the README's 7658.7728 µm² and 334.5 µm.
     """
     if check_reference is None:
         check_reference = tracked.source == "killifish"

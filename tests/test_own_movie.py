@@ -1,0 +1,155 @@
+"""A lab's own movie end to end: label images on disk -> ``vertexpulse tracks import`` ->
+``replay`` -> ``export`` (read back with meshio), and the import's errors.
+
+The images are drawn here from a known vertex tissue (the 19-hexagon patch of
+``tests/test_tracking.py``, side 15 px, spreading by 2 % per frame), so every imported vertex can
+be checked against the drawn one.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import tifffile
+import xarray as xr
+
+from vertexpulse.cli import main
+from vertexpulse.io.vtk import mesh_cells, read_vtk_series
+from vertexpulse.tracking.format import read_tracks
+from vertexpulse.tracking.movie import UnitsWarning, import_movie, parse_interval
+from vertexpulse.tracking.raster import rasterise
+
+from test_tracking import hex_patch
+
+SIDE_PX = 15.0
+PIXEL = 0.5          # um per pixel
+N_FRAMES = 4
+RATE = 0.02          # spreading per frame
+
+
+def drawn_movie():
+    """Positions (F, V, 2) in pixels and label frames (F, H, W) of the spreading patch."""
+    x0, cells, _ = hex_patch()
+    x0 = x0 * SIDE_PX
+    centre = np.array([80.0, 80.0])
+    pos = np.stack([centre + x0 * (1 + RATE * f) for f in range(N_FRAMES)])
+    frames = np.stack([rasterise(p, cells, (160, 160)) for p in pos])
+    return pos, cells, frames
+
+
+@pytest.fixture(scope="module")
+def movie_dir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("movie")
+    pos, cells, frames = drawn_movie()
+    tifffile.imwrite(d / "labels.tif", frames.astype(np.uint16), photometric="minisblack")
+    return d, pos, cells
+
+
+def test_import_finds_the_drawn_junctions_with_persistent_ids(movie_dir):
+    d, pos, cells = movie_dir
+    tr = import_movie([d / "labels.tif"], pixel_size=PIXEL, frame_interval="5min")
+    assert tr.space == "plane" and tr.length_units == "um" and tr.time_units == "h"
+    np.testing.assert_allclose(tr.times, np.arange(N_FRAMES) / 12.0)
+    assert tr.n_cells == 19 and len(tr.inner_cells) == 7 and len(tr.data_t1) == 0
+    # every junction of three cells is found, at every frame, within 0.75 px of the drawn one
+    inner_vertices = np.unique(np.concatenate([cells[c] for c in range(19)
+                                               if len(cells[c]) == 6]))
+    found = tr.positions / PIXEL
+    for f in range(N_FRAMES):
+        d_min = np.min(np.linalg.norm(found[f][:, None] - pos[f][None, inner_vertices], axis=2),
+                       axis=0)
+        three_fold = [k for k, v in enumerate(inner_vertices)
+                      if sum(v in c for c in cells) == 3]
+        assert len(three_fold) == 24
+        assert d_min[three_fold].max() < 0.75
+    # ids persist: the same vertex id is the same junction in every frame (it moves by the
+    # spreading only, less than 0.02 * 2 * 15 * 2 px a frame)
+    step = np.linalg.norm(np.diff(found, axis=0), axis=2)
+    assert np.nanmax(step) < 2.0
+    # the inner cells are hexagons whose polygon area is within 4 % of the drawn one (vertices
+    # within 0.5 px move the area by about P * 0.5 px / 2 / A = 3.5 % at most), and whose pixel
+    # count is within 3 % (a 630-pixel hexagon drawn on the grid: a few boundary pixels either way)
+    drawn = 1.5 * np.sqrt(3) * (SIDE_PX * PIXEL) ** 2 * (1 + RATE * np.arange(N_FRAMES)) ** 2
+    np.testing.assert_allclose(tr.areas[:, tr.inner_cells], drawn[:, None].repeat(7, 1),
+                               rtol=0.04)
+    np.testing.assert_allclose(tr.pixel_areas[:, tr.inner_cells],
+                               drawn[:, None].repeat(7, 1), rtol=0.03)
+
+
+def test_import_without_units_warns_and_counts_pixels_and_frames(movie_dir):
+    d, _, _ = movie_dir
+    with pytest.warns(UnitsWarning):
+        tr = import_movie([d / "labels.tif"])
+    assert tr.length_units == "px" and tr.time_units == "frame"
+    np.testing.assert_array_equal(tr.times, np.arange(N_FRAMES))
+
+
+def test_frame_interval_units():
+    assert parse_interval("5min") == pytest.approx(5 / 60)
+    assert parse_interval("30s") == pytest.approx(30 / 3600)
+    assert parse_interval("0.25") == 0.25
+    with pytest.raises(Exception, match="unknown unit 'd'"):
+        parse_interval("1d")
+
+
+def test_cli_import_replay_export(movie_dir, tmp_path, capsys):
+    d, _, _ = movie_dir
+    tracks = tmp_path / "tracks.nc"
+    assert main(["tracks", "import", str(d / "labels.tif"), "-o", str(tracks),
+                 "--pixel-size", str(PIXEL), "--frame-interval", "5min"]) == 0
+    tr = read_tracks(tracks)
+    assert tr.n_cells == 19 and tr.space == "plane"
+    rep = tmp_path / "replay.nc"
+    code = main(["replay", "--data", str(tracks), "-o", str(rep), "--param", "l0=7.5"])
+    out = capsys.readouterr()
+    assert code == 0, out.err
+    assert "on the plane" in out.err and "E1 = " in out.out
+    with xr.open_dataset(rep) as ds:
+        assert ds.attrs["space"] == "plane" and ds["time"].attrs["units"] == "h"
+        area = ds["area"].values
+        assert ds.attrs["E1"] < 1e-3
+    pvd = tmp_path / "replay.pvd"
+    assert main(["export", str(rep), "--to", "vtk", "-o", str(pvd)]) == 0
+    frames = read_vtk_series(pvd)
+    assert [round(t * 12) for t, _ in frames] == list(range(N_FRAMES))
+    for f, (_, mesh) in enumerate(frames):
+        ids = np.concatenate(mesh.cell_data["cell_id"])
+        got = np.concatenate(mesh.cell_data["area"])
+        np.testing.assert_allclose(got, area[f, ids], rtol=1e-12)
+        assert len(mesh_cells(mesh)) == 19
+    # the tracked tissue exports too, with its per-cell fields and T1 flags
+    assert main(["export", str(tracks), "--to", "vtk", "-o", str(tmp_path / "tr.pvd")]) == 0
+    (t0, m0), = read_vtk_series(tmp_path / "tr.pvd")[:1]
+    assert {"measured_area", "pixel_area", "Q", "border", "t1"} <= set(m0.cell_data)
+    stem = tmp_path / "tr"
+    assert main(["export", str(tracks), "--to", "napari", "-o", str(stem)]) == 0
+    assert (tmp_path / "tr_shapes.csv").is_file() and (tmp_path / "tr_tracks.csv").is_file()
+
+
+@pytest.mark.parametrize("make, match", [
+    (lambda: np.zeros((3, 20, 20), np.uint16), "frame 0"),
+    (lambda: np.pad(np.ones((2, 10, 10), np.uint16), ((0, 0), (5, 5), (5, 5))), "one cell"),
+    (lambda: np.random.default_rng(0).random((2, 20, 20)).astype(np.float32), "integer"),
+])
+def test_bad_images_exit_2_naming_the_file(tmp_path, capsys, make, match):
+    path = tmp_path / "bad.tif"
+    tifffile.imwrite(path, make(), photometric="minisblack")
+    out = tmp_path / "t.nc"
+    assert main(["tracks", "import", str(path), "-o", str(out), "--pixel-size", "1",
+                 "--frame-interval", "1", "--kind", "labels"]) == 2
+    err = capsys.readouterr().err
+    assert "bad.tif" in err and match in err and err.count("\n") == 1
+    assert not out.exists()
+
+
+def test_frames_of_different_shapes_exit_2(tmp_path, capsys):
+    a = np.zeros((20, 20), np.uint16)
+    a[:, 10:] = 1
+    a[:10, :10] = 2
+    a[10:, :10] = 3
+    np.save(tmp_path / "f0.npy", a)
+    np.save(tmp_path / "f1.npy", a[:, :18])
+    assert main(["tracks", "import", str(tmp_path / "f0.npy"), str(tmp_path / "f1.npy"),
+                 "-o", str(tmp_path / "t.nc"), "--pixel-size", "1",
+                 "--frame-interval", "1"]) == 2
+    assert "f1.npy" in capsys.readouterr().err
