@@ -83,6 +83,7 @@ from vertexpulse.paper.replay import (
     REPLAY_METHODS,
     REPLAY_OPTIONS,
     build_replay,
+    default_t_final,
     replay,
     replay_options,
 )
@@ -405,7 +406,7 @@ def cmd_killifish_replay(args, *, default: str = "killifish_replay.nc") -> int:
             tracked = _load_tracked(args.data)
             table = read_pulse_table(args.pulses, tracked.n_cells) if args.pulses else None
         tu = tracked.time_units
-        t_final = float(tracked.times[-1]) if args.t_final is None else args.t_final
+        t_final = default_t_final(tracked) if args.t_final is None else args.t_final
         with _flags(REPLAY_FLAGS):
             options = replay_options(args.method, args.rtol, args.dt,
                                      pulse_handling=args.pulse_handling, space=tracked.space)
@@ -489,7 +490,8 @@ def _add_replay_arguments(r, *, killifish: bool):
                        help="end time [h] (default 11)")
     else:
         r.add_argument("--t-final", type=float,
-                       help="end time, in the data's time unit (default: the last frame)")
+                       help="end time, in the data's time unit (default: the last frame at which "
+                            "every inner cell is measured; 11 h on the killifish data)")
     r.add_argument("--method", choices=REPLAY_METHODS,
                    default=REPLAY_OPTIONS.method if killifish else None,
                    help="integrator (default: ida on the sphere, the DAE; cvode-bdf on the "
@@ -715,7 +717,7 @@ def cmd_fit(args) -> int:
                 tracked = replace(tracked, pulses={**tracked.pulses, "perimeter":
                                                    read_pulse_table(args.pulses,
                                                                     tracked.n_cells)})
-        t_final = float(tracked.times[-1]) if args.t_final is None else args.t_final
+        t_final = default_t_final(tracked) if args.t_final is None else args.t_final
         with _flags(REPLAY_FLAGS):
             options = replay_options(None, args.rtol, space=tracked.space)
         client = _client(stack, args.workers, args.scheduler)
@@ -781,7 +783,8 @@ def _add_fit_parser(sub):
     f.add_argument("--free", choices=FREE_MODES, default=FREE_MODES[0])
     f.add_argument("--t-final", type=float,
                    help="end of every replay, in the data's time unit (default: the last "
-                        "frame; 11 h for the killifish data)")
+                        "frame at which every inner cell is measured; 11 h on the killifish "
+                        "data)")
     f.add_argument("--param", action="append", metavar="NAME=VALUE",
                    help="a starting parameter (repeatable) over --start's set, e.g. "
                         "--param l0=10 (names as for 'replay --param')")

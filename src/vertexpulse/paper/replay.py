@@ -76,7 +76,8 @@ from vertexpulse.tissue.tissue import Tissue
 __all__ = ["ReplayParameters", "Replay", "build_replay", "replay", "PAPER_PARAMETERS",
            "PAPER_FIRST_STAGE", "REPLAY_OPTIONS", "REPLAY_METHODS", "replay_options",
            "ACTIVITIES", "FREE_MODES", "pulses_from_table", "synthetic_tracks",
-           "PULSE_HANDLINGS", "AUTHORS_CODE_PARAMETERS", "PLANE_REPLAY_OPTIONS"]
+           "PULSE_HANDLINGS", "AUTHORS_CODE_PARAMETERS", "PLANE_REPLAY_OPTIONS",
+           "default_t_final"]
 
 #: What the pulses of a table drive: the reference perimeter ``P0`` or area ``A0``.
 ACTIVITIES = ("perimeter", "medial")
@@ -245,6 +246,20 @@ class Replay:
         """The tracked frame times in ``[t0, t_final]`` (the output times)."""
         ts = self.tracked.times
         return ts[ts <= self.t_final + 1e-9 * max(1.0, self.t_final)]
+
+
+def default_t_final(tracked: TrackedTissue) -> float:
+    """The end of a replay when none is asked for: the last frame at which every inner cell has
+    a measured area and perimeter (11 h on the killifish data, whose tracks run on to 28.8 h
+    unmeasured), or the last frame."""
+    t = tracked.times
+    if tracked.areas is None or tracked.perimeters is None:
+        return float(t[-1])
+    inner = tracked.inner_cells
+    ok = (np.isfinite(tracked.areas[:, inner]).all(axis=1)
+          & np.isfinite(tracked.perimeters[:, inner]).all(axis=1))
+    ok[0] = True
+    return float(t[np.flatnonzero(ok)[-1]]) if ok[1:].any() else float(t[-1])
 
 
 def pulses_from_table(tracked: TrackedTissue, activity: str, pulse_table=None) -> tuple:
@@ -518,6 +533,11 @@ def replay(rep: Replay, options: SolverOptions = REPLAY_OPTIONS, *, progress: bo
     A0[:, rep.cells], P0[:, rep.cells] = a0[:nt], p0[:nt]
     if frames is None:
         frames = range(1, len(times))
+        if tracked.areas is not None and tracked.perimeters is not None:
+            # the frames whose scored cells all carry a measurement (NaN: none that frame)
+            rows = np.isfinite(tracked.areas[:, tracked.inner_cells]).all(axis=1) & \
+                np.isfinite(tracked.perimeters[:, tracked.inner_cells]).all(axis=1)
+            frames = [f for f in frames if rows[f - 1]]
     # a run that stopped early is scored on the frames it reached (E_frames says which)
     frames = [f for f in frames if f <= nt]
     if len(frames) < 2:          # stopped before the second frame: nothing worth a score

@@ -8,7 +8,8 @@ reference perimeter ``P0`` (or area ``A0``),
 
     \\frac{dX_0}{dt} = C_1 X_0(0)\\, s(t), \\qquad
     s(t) = -\\sin\\frac{\\pi (t - t_0)}{d_1} \\;(t_0 \\le t < t_0 + d_1), \\quad
-    s(t) = \\frac{d_1}{d_2}\\sin\\frac{\\pi (t - t_0 - d_1)}{d_2} \\;(t_0 + d_1 \\le t \\le t_0 + dT),
+    s(t) = \\frac{d_1}{d_2}\\sin\\frac{\\pi (t - t_0 - d_1)}{d_2}
+    \\;(t_0 + d_1 \\le t \\le t_0 + dT),
 
 with ``d1 = fraction * dT`` and ``d2 = dT - d1`` (Eqs. 6-7; the paper's table uses
 ``fraction = 0.5``, one full sine cycle). Integrated, the reference dips by
@@ -30,13 +31,16 @@ The detector, cell by cell
    with Gaussian weights of standard deviation ``smooth`` (a Savitzky-Golay filter with
    Gaussian weights; it accepts uneven frames and gaps). It gives a smoothed value and a time
    derivative at every frame; ``H`` is its hat matrix at the data frames.
-3. **Noise.** ``noise = 1.4826 MAD(r) / sqrt(c)`` with ``r = (I - H) y`` the smoothing
-   residual and ``c`` the median over frames of ``sum_k (I - H)_jk**2``: the robust standard
-   deviation of the frame-to-frame noise of ``y`` (relative units, 0.01 = 1 %), corrected from
-   the residual's smaller scatter to the noise of one frame. The smoother passes slow changes
-   and most of a pulse, so neither enters ``noise``; slow fluctuations that the trend does not
-   remove are not part of it either, which is why real data give spurious pulses at low
-   thresholds.
+3. **Noise.** ``noise = scale(r) / sqrt(c)`` with ``r = (I - H) y`` the smoothing residual,
+   ``scale`` a robust standard deviation (``1.4826 MAD``, refined to the RMS of the residuals
+   within 3 of it, divided by 0.9733, its value for normal noise) and ``c`` the median over
+   frames of ``sum_k (I - H)_jk**2``, which corrects the residual's smaller scatter to the
+   noise of one frame: the frame-to-frame noise of ``y`` in relative units (0.01 = 1 %). It is
+   estimated once more without the frames that step 4 masks (the bottoms of deep, sharp dips,
+   which the smoother does not follow), and step 4 is redone with it. The smoother passes
+   slow changes and most of a pulse, so neither enters ``noise``; slow fluctuations that the
+   trend does not remove are not part of it either, which is why real data give spurious
+   pulses at low thresholds.
 4. **Trend** (``trend``, default :data:`DEFAULT_TREND` = 6 h). A local-linear fit at every frame
    with tricube weights over a window of ``trend`` hours (full width; widened where it would
    hold fewer than 4 usable frames), refitted (up to 8 passes) with the frames of significant
@@ -51,7 +55,8 @@ The detector, cell by cell
 5. **Dips.** Every maximal run of frames with ``s < 0`` is a candidate; it is a pulse when its
    minimum ``s(t_min)`` lies below ``-threshold * noise`` (default 3: a dip deeper than three
    times the per-frame noise; the smoothed series is less noisy, about ``noise_smoothed`` in the
-   info dict, so 3 is about 5 of its standard deviations). Near the ends of the series, where
+   info dict, so 3 is about 5 of its standard deviations: on synthetic noise-only cells of 56
+   frames, 8 in 2000 get a spurious pulse). Near the ends of the series, where
    the smoother is noisier, the threshold grows in proportion to ``||H_j||``. One pulse per run:
    two dips not separated by a return to the trend are one pulse.
 6. **Start and duration**, ``rule="half-depth"`` (default). ``t_a`` and ``t_b``, the crossings
@@ -70,14 +75,16 @@ The detector, cell by cell
    crossing after ``t_min`` of ``s' <= 0`` (the recovery stops) or ``s >= 0``, and
    ``dT = t_end - t0``; without one (or with ``duration="symmetric"``),
    ``dT = (t_min - t0) / fraction``. The raised cosine starts and ends flat, where noise
-   decides the sign of ``s'``: on synthetic pulses 8 noise levels deep (dT 1.2-3 h, frames
+   decides the sign of ``s'``: on 300 synthetic pulses 8 noise levels deep (dT 1.2-3 h, frames
    0.2 h apart) its median ``|t0|`` error is 0.14 h against 0.07 h for the half-depth rule,
-   and 20 % of its durations are more than 30 % off, against 0.3 %.
+   and 19 % of its durations are more than 30 % off, against 1 %.
 7. **Refinement** (``refine=True``; off by default). A least-squares fit of
    ``log(1 - D g(t; t0, dT))``, ``g`` the model's normalised dip with the given ``fraction``, to
    ``d`` on the frames within ``[t0 - dT/2, t0 + 1.5 dT]``, started from the rule's values and
    bounded to ``t0 +- dT/2`` and ``dT / 2 .. 2 dT``; a fit that fails or ends on a bound of
-   ``t0`` or ``dT`` is discarded (the rule's values stay; the info dict says which).
+   ``t0`` or ``dT`` is discarded (the rule's values stay; the info dict says which). On the
+   synthetic pulses above it brings every duration within 25 % and 97 % of the starts within
+   0.2 h (94 % without).
 8. Pulses with ``dT < min_duration`` (default :data:`DEFAULT_MIN_DURATION` = 0.6 h) are
    dropped. The table's ``fraction`` is the ``fraction`` argument (0.5, the paper's), not a
    measured one; the info dict has the measured ``(t_min - t0) / dT`` of the rule.
@@ -88,7 +95,8 @@ The detector, cell by cell
    ``X0(0)`` the first finite value of ``x`` (the paper's ``A0(0)``, ``P0(0)`` are the first
    frame's measurements). In a tissue a cell follows its reference only partly (its
    neighbours resist, the area's plasticity relaxes ``A0``), so the ``C1`` a model fit needs is
-   larger than this estimate: for the killifish perimeters, about 1.5 to 3 times.
+   larger than this estimate: the authors' fitted ``C1`` of the killifish perimeter pulses are
+   1 to 3 times it (median 1.9; ``studies/pulse_detection``).
 
 Windows and times are in the units of ``times``: hours for the defaults, which suit frames
 about 0.2 h apart and pulses of 1 to 4 h (a 7 h pulse is beyond the trend window). The detector
@@ -269,7 +277,7 @@ def _level(t, s, start, step, level):
 
 
 def _half_depth(t, s, i_min, fraction, duration):
-    """Start, duration and end rule from the half-depth crossings (module docstring, 6a/7a)."""
+    """Start, duration and end rule from the half-depth crossings (module docstring, step 6)."""
     t_min = float(t[i_min])
     half = 0.5 * s[i_min]
     t_a = _level(t, s, i_min, -1, half)
@@ -290,7 +298,7 @@ def _half_depth(t, s, i_min, fraction, duration):
 
 
 def _turn(t, s, ds, i_min, fraction, duration):
-    """Start, duration and end rule from the turns of the derivative (module docstring, 6b/7b)."""
+    """Start, duration and end rule from the turns of the derivative (module docstring, step 6)."""
     t_min = float(t[i_min])
     t0 = _crossing(t, s, ds, i_min, -1, +1)
     if t0 is None:
@@ -454,7 +462,8 @@ def detect_pulses(times, series, *, cells=None, smooth=DEFAULT_SMOOTH, trend=DEF
 
     settings = {"smooth": smooth, "trend": trend, "threshold": float(threshold),
                 "min_duration": float(min_duration), "fraction": float(fraction),
-                "duration": duration, "rule": rule, "refine": bool(refine), "quantity": quantity, "min_frames": MIN_FRAMES,
+                "duration": duration, "rule": rule, "refine": bool(refine),
+                "quantity": quantity, "min_frames": MIN_FRAMES,
                 "trend_passes": _TREND_PASSES, "mask_level": _MASK_LEVEL,
                 "series": "log x, minus the trend"}
     rows, extra, per_cell = [], [], {}
@@ -585,7 +594,8 @@ def compare_tables(found, reference, *, tolerance=DEFAULT_TOLERANCE, cells=None)
         differences found - reference, lists in the order of ``matches``),
         ``duration_relative_errors``, ``amplitude_ratios`` (found / reference ``amplitude``,
         None where the reference's is not positive or a table has no ``amplitude``),
-        ``matches`` (list of dicts: cell, t0 and duration of both), ``missed_pulses`` and ``spurious_pulses`` (lists of dicts: cell, t0, duration).
+        ``matches`` (list of dicts: cell, t0 and duration of both), ``missed_pulses`` and
+        ``spurious_pulses`` (lists of dicts: cell, t0, duration).
         Plain Python types (JSON-able).
 
     Raises
