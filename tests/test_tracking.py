@@ -227,3 +227,54 @@ def test_replay_stops_before_a_prescribed_vertex_vanishes():
     rep = build_replay(tr2, PARAMS, t_final=0.5)
     traj, ds = replay(rep, replay_options(space="plane"), t1=T1Options(enabled=False))
     assert traj.success and ds.sizes["time"] == 3
+
+
+def test_cells_the_model_does_not_hold_are_scored_on_the_data_cycles_of_each_frame():
+    """A vertex of the data replaced by another between frames (as a T1 of the data does) in
+    cells the model does not hold: the replay measures those cells on each frame's own cycles,
+    so E1/E2 stay finite and those cells' areas are the data's (they were NaN, and the per-cell
+    fits of ``fit --compare`` all failed, on an imported movie with T1s in its data)."""
+    x0, cells, _ = hex_patch(rings=3)
+    ring = np.array([round(np.hypot(*x0[c].mean(axis=0)) / np.sqrt(3)) for c in cells])
+    border = np.flatnonzero(ring == 3)
+    times = 0.25 * np.arange(4)
+    pos = np.stack([x0 * (1 + 0.05 * t) for t in times])
+    prescribed = np.unique(np.concatenate([cells[c] for c in border]))
+    ring1 = np.unique(np.concatenate([cells[c] for c in np.flatnonzero(ring <= 1)]))
+    ring2 = np.unique(np.concatenate([cells[c] for c in np.flatnonzero(ring == 2)]))
+    v = int(np.setdiff1d(np.intersect1d(ring2, prescribed), ring1)[0])
+    w = len(x0)
+    pos = np.concatenate([pos, pos[:, v:v + 1]], axis=1)
+    pos[2:, v] = np.nan
+    pos[:2, w] = np.nan
+    later = [np.where(np.asarray(c) == v, w, c) for c in cells]
+    frame_cells = [cells, cells, later, later]
+    areas, perims = polygon_areas_perimeters(np.nan_to_num(pos), cells)
+    a2, p2 = polygon_areas_perimeters(np.nan_to_num(pos), later)
+    areas[2:], perims[2:] = a2[2:], p2[2:]
+    tr = validate_tracks(times, pos, cells, np.r_[prescribed, w], border_cells=border,
+                         areas=areas, perimeters=perims, space="plane", frame_cells=frame_cells)
+    centre = int(np.argmin(ring))
+    rep = build_replay(tr, PARAMS, t_final=0.75, only_cell=centre)
+    traj, ds = replay(rep, replay_options(space="plane"))
+    assert traj.success and np.isfinite(ds.attrs["E1"]) and np.isfinite(ds.attrs["E2"])
+    held = np.setdiff1d(np.arange(tr.n_cells), rep.cells)
+    np.testing.assert_allclose(ds["area"].values[:, held], areas[:, held], rtol=1e-12)
+
+
+def test_a_cell_whose_two_fits_failed_gets_no_verdict(monkeypatch):
+    """fit --compare named 'perimeter' the better activity of cells whose two fits had both
+    failed (NaN AIC): a failed fit never wins, and two failures give 'none'."""
+    import importlib
+
+    fitmod = importlib.import_module("vertexpulse.paper.fit")
+
+    def fake(tracked, base, cell, activity, *rest):
+        aic = {(1, "perimeter"): 5.0, (1, "medial"): float("nan"),
+               (2, "perimeter"): float("nan"), (2, "medial"): 3.0}.get((cell, activity),
+                                                                       float("nan"))
+        return {"cell": cell, "activity": activity, "aic": aic, "cost": aic}
+
+    monkeypatch.setattr(fitmod, "_fit_cell", fake)
+    rows = fitmod.fit_cells(planar_tracks(), PARAMS, cells=[1, 2, 3])
+    assert [r["best"] for r in rows] == ["perimeter", "medial", "none"]

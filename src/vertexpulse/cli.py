@@ -750,9 +750,12 @@ def cmd_fit(args) -> int:
                                                             else ""))
                 if args.compare:
                     n_p = sum(r["best"] == "perimeter" for r in cells)
+                    n_none = sum(r["best"] == "none" for r in cells)
                     tot = {a: sum(float(r[a]["aic"]) for r in cells) for a in ("perimeter",
                                                                               "medial")}
-                    print(f"perimeter activity better in {n_p} of {len(cells)} cells; summed "
+                    print((f"both fits failed in {n_none} cells (best 'none'); " if n_none
+                           else "") +
+                          f"perimeter activity better in {n_p} of {len(cells)} cells; summed "
                           f"AIC perimeter {tot['perimeter']:.1f}, medial {tot['medial']:.1f}")
         write_dataset(fit_dataset(g, cells), out / "fit.nc")
     print(f"wrote {(out / 'fit.nc').resolve()}")

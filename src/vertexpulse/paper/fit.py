@@ -578,7 +578,8 @@ def fit_cells(tracked: TrackedTissue, base: ReplayParameters, *, cells=None,
     list of dict
         One per cell: ``cell``, one entry per activity (the fit's dict: ``cost`` = that cell's
         E1 + E2, ``aic``, ``bic``, ``names``, ``x``, ``table``), and with both activities
-        ``best`` (lower AIC; equal parameter counts, so also the lower cost).
+        ``best`` (lower AIC; equal parameter counts, so also the lower cost; ``"none"`` when
+        both fits failed).
     """
     if out_dir is not None:
         os.makedirs(out_dir, exist_ok=True)
@@ -608,7 +609,9 @@ def fit_cells(tracked: TrackedTissue, base: ReplayParameters, *, cells=None,
         if "perimeter" in activities and "medial" in activities:
             aic = {a: np.nan_to_num(float(row[a]["aic"]), nan=np.inf) for a in
                    ("perimeter", "medial")}
-            row["best"] = min(aic, key=aic.get)
+            # a failed fit (NaN AIC) never wins; both failed: no verdict
+            row["best"] = (min(aic, key=aic.get) if np.isfinite(min(aic.values()))
+                           else "none")
         out.append(row)
     return out
 

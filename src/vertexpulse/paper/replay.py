@@ -520,11 +520,22 @@ def replay(rep: Replay, options: SolverOptions = REPLAY_OPTIONS, *, progress: bo
     # vectors) rejects
     areas = np.empty((nt, tracked.n_cells))
     perims = np.empty((nt, tracked.n_cells))
+    # modelled cells on the model's topology in force, the others on the data's own cycles of
+    # that frame (which may change between frames: T1s in the data)
     in_force = np.asarray(traj.time_topology[:nt], dtype=np.int64)
     sphere = tracked.space == "sphere"
-    for i in np.unique(in_force):
-        at = in_force == i
+    modelled = np.zeros(tracked.n_cells, dtype=bool)
+    modelled[rep.cells] = True
+    groups: dict = {}
+    for f in range(nt):
+        key = (int(in_force[f]), 0 if tracked.frame_cells is None else f)
+        groups.setdefault(key, []).append(f)
+    for (i, f0), at in groups.items():
         cyc = _tracked_cycles(rep, traj.topologies[i][1])
+        if tracked.frame_cells is not None:
+            data = tracked.cells_at(f0)
+            cyc = [cyc[c] if modelled[c] else np.asarray(data[c], dtype=np.int64)
+                   for c in range(tracked.n_cells)]
         areas[at], perims[at] = (fan_areas_perimeters(pos[at], cyc, definition="projected")
                                  if sphere else polygon_areas_perimeters(pos[at], cyc))
     A0 = np.full((nt, tracked.n_cells), np.nan)
