@@ -727,6 +727,8 @@ def synthetic_tracks(parameters: ReplayParameters = PAPER_PARAMETERS, *, n_cells
     pre = validate_tracks(times, pos, cells, pv, source="synthetic", space=space)
     if pulse_table is None:
         inner = pre.inner_cells
+        if space == "plane":        # the cells that are inner in the tracks returned
+            inner = np.setdiff1d(np.arange(len(cells)), border_cells_from_edges(cells)[0])
         n = min(int(n_pulses), len(inner))
         chosen = rng.choice(inner, size=n, replace=False)
         pulse_table = np.zeros(n, dtype=PULSE_DTYPE)
