@@ -95,3 +95,46 @@ def test_standard_error_scales_with_the_noise_and_is_floored_for_exact_data():
     J = _jacobian(T, 0.3, 0.6, True)
     floor = np.sqrt(np.linalg.inv(J.T @ J)[1, 1]) * 1e-8 * np.abs(clean).max()
     assert exact["tau_stderr"] == pytest.approx(floor, rel=1e-4)
+
+
+def _fell_back(monkeypatch, t, x, **kw):
+    """Whether exponential_fits handed the series to the one-by-one curve_fit fallback (its
+    batched iteration did not converge within ``max_iter``)."""
+    import importlib
+
+    mod = importlib.import_module("vertexpulse.analysis")
+    calls = []
+    real = mod.exponential_fit
+
+    def spy(*a, **k):
+        calls.append(1)
+        return real(*a, **k)
+
+    monkeypatch.setattr(mod, "exponential_fit", spy)
+    out = mod.exponential_fits(t, x, **kw)
+    return bool(calls), out
+
+
+def test_batched_fit_converges_like_newton_on_a_large_residual_series(monkeypatch):
+    """Near its optimum the batched iteration takes Newton steps with the residuals'
+    second-derivative term (d2m/dlog tau^2 = A z e^-z (1 - z)); on this noisy series (noise
+    1.5x the signal) it converges in 7 iterations. With that term wrong (1 - z -> 2 - z) it
+    needed 43 and fell back to curve_fit at max_iter = 10 (the mutant analysis.py:508)."""
+    t = np.linspace(0, 3, 31)
+    rng = np.random.default_rng(7)
+    series = [0.2 * (1 - np.exp(-t / 0.5)) + s * rng.standard_normal(t.size)
+              for s in (0.05, 0.1, 0.2, 0.3, 0.5) for _ in range(6)]
+    x = series[22]                     # noise 0.3, the fifth draw
+    fell, out = _fell_back(monkeypatch, t, x[None], fit_offset=True, max_iter=10)
+    assert not fell
+    # and where it stopped is a stationary point of the sum of squares (central differences in
+    # amplitude, log tau, offset; a rejected fit, in a basin of its own: the scalar fit's
+    # curve_fit ends in another one)
+    q = np.array([out["amplitude"][0], np.log(out["tau"][0]), out["offset"][0]])
+
+    def ssr(q):
+        return np.sum((x - q[0] * (1 - np.exp(-t / np.exp(q[1]))) - q[2]) ** 2)
+
+    h = 1e-6
+    grad = [(ssr(q + h * e) - ssr(q - h * e)) / (2 * h) for e in np.eye(3)]
+    assert np.max(np.abs(grad)) < 1e-6 * ssr(q)
