@@ -420,3 +420,22 @@ def test_polygon_areas_perimeters():
                                                    np.array([1, 4, 2])])
     np.testing.assert_allclose(areas, [2.0, 0.5])
     np.testing.assert_allclose(perims, [6.0, 2 + np.sqrt(2)])
+
+
+def test_a_knock_on_drop_names_the_cells_dropped_before():
+    """A cell left with fewer than 3 vertices because a neighbour was dropped says so (it read
+    "fewer than 3 vertices in frame 0", although frame 0 was fine before the drop)."""
+    f = np.zeros((24, 30), int)
+    lab = 0
+    for r in range(4):
+        off = 3 * (r % 2)
+        cols = [0] + list(range(6 - off if off else 6, 30, 6)) + [30]
+        for a, b in zip(cols[:-1], cols[1:]):
+            lab += 1
+            f[6 * r:6 * r + 6, a:b] = lab
+    g = f.copy()
+    g[g == 7] = 0
+    dropped = segment_movie(np.stack([f, g]), match="labels").dropped
+    assert dropped[7] == "absent from frames [1]"
+    knock = [v for k, v in dropped.items() if k != 7]
+    assert knock and all(v.endswith("(with labels 7 dropped before)") for v in knock)

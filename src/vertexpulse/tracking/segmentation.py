@@ -678,6 +678,10 @@ def segment_movie(labels, *, match="auto", min_area=4):
 
     padded = np.pad(matched, ((0, 0), (1, 1), (1, 1)))
     while True:
+        # a cell may have fewer than 3 vertices only because the cells dropped before made
+        # its neighbours background: say so
+        knock_on = ("" if not dropped else " (with labels " + ", ".join(
+            str(int(k)) for k in sorted(dropped)) + " dropped before)")
         if len(kept) == 0:
             raise TissueError("no cell is left: no cell is present in every frame with at "
                               "least 3 vertices (" + "; ".join(
@@ -700,7 +704,7 @@ def segment_movie(labels, *, match="auto", min_area=4):
             break
         for j in bad:
             f = int(np.flatnonzero(counts[:, j] < 3)[0])
-            dropped[int(kept[j])] = f"fewer than 3 vertices in frame {f}"
+            dropped[int(kept[j])] = f"fewer than 3 vertices in frame {f}{knock_on}"
         kept = np.delete(kept, bad)
 
     n_cells = len(kept)
