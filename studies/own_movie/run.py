@@ -297,15 +297,20 @@ def plot_recovery(results, path, prov):
                 label=f"median, noise {noise:g} px")
         bx.plot(px, [r["vertices"]["p95_px"] for r in cases], style, color="0.6",
                 label=f"95 %, noise {noise:g} px")
+    from matplotlib.ticker import NullFormatter
+
     ax.axhline(0, color="k", lw=0.5)
+    ax.set_yscale("symlog", linthresh=10)     # linear within +-10 %, one run goes to +1460 %
     ax.set_xscale("log")
     ax.set_xticks(PX_PER_EDGE, [str(p) for p in PX_PER_EDGE])
+    ax.xaxis.set_minor_formatter(NullFormatter())
     ax.set_xlabel("pixels per mean edge")
-    ax.set_ylabel("fitted / true - 1 [%]")
+    ax.set_ylabel("fitted / true - 1 [%] (symlog)")
     ax.set_title("globals fitted to the imported movie")
     ax.legend(fontsize=6)
     bx.set_xscale("log")
     bx.set_xticks(PX_PER_EDGE, [str(p) for p in PX_PER_EDGE])
+    bx.xaxis.set_minor_formatter(NullFormatter())
     bx.set_xlabel("pixels per mean edge")
     bx.set_ylabel("junction position error [px]")
     bx.set_title("import against the drawn junctions")
@@ -363,15 +368,29 @@ def summary(results) -> str:
     if results.get("verdict"):
         rows = results["verdict"]
         n_p = sum(r["best"] == "perimeter" for r in rows)
-        lines += ["", f"From the 10 px/edge images with 1 px noise, `compare_activities` names "
-                  f"perimeter activity in {n_p} of {len(rows)} pulsing cells (the truth: all)."]
+        lines += ["", f"From the 10 px/edge images with 1 px noise, `vertexpulse fit --compare` "
+                  f"names perimeter activity in {n_p} of {len(rows)} pulsing cells (the truth: "
+                  "all; `studies/own_movie/README.md`)."]
     return "\n".join(lines)
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--report", action="store_true",
+                    help="only rewrite tables.md and the README blocks from results.json")
     args = ap.parse_args(argv)
+    if args.report:
+        results = json.loads((HERE / "results.json").read_text())
+        prov = results.pop("provenance")
+        with atomic_path(HERE / "tables.md") as tmp:
+            Path(tmp).write_text(artefacts.with_footer(tables(results), prov))
+        artefacts.write_block(HERE / "README.md", "tables", tables(results),
+                              source="run.py from results.json")
+        artefacts.write_block(ROOT / "README.md", "own_movie", summary(results),
+                              source="studies/own_movie/run.py from results.json")
+        plot_recovery(results, HERE / "recovery.png", prov)
+        return 0
     out_dir = HERE / "output" / "quick" if args.quick else HERE
     out_dir.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
