@@ -85,9 +85,11 @@ def test_import_without_units_warns_and_counts_pixels_and_frames(movie_dir):
 
 
 def test_frame_interval_units():
-    assert parse_interval("5min") == pytest.approx(5 / 60)
-    assert parse_interval("30s") == pytest.approx(30 / 3600)
+    assert parse_interval("5min") == pytest.approx(5 / 60, rel=1e-15)
+    assert parse_interval("30s") == pytest.approx(30 / 3600, rel=1e-15)
+    assert parse_interval("1.5h") == 1.5
     assert parse_interval("0.25") == 0.25
+    assert parse_interval(2) == 2.0
     with pytest.raises(Exception, match="unknown unit 'd'"):
         parse_interval("1d")
 

@@ -278,3 +278,25 @@ def test_a_cell_whose_two_fits_failed_gets_no_verdict(monkeypatch):
     monkeypatch.setattr(fitmod, "_fit_cell", fake)
     rows = fitmod.fit_cells(planar_tracks(), PARAMS, cells=[1, 2, 3])
     assert [r["best"] for r in rows] == ["perimeter", "medial", "none"]
+
+
+def test_a_one_based_tracks_file_is_read_as_one_based(tmp_path):
+    """UGRID start_index = 1 in cell_vertices and frame_cell_vertices: the ids are shifted back
+    (a 1-based file read as 0-based would shift every cycle by a vertex)."""
+    import xarray as xr
+
+    from vertexpulse.tracking.format import tracks_dataset
+
+    tr = planar_tracks(n_frames=2)
+    tr2 = validate_tracks(tr.times, tr.positions, tr.cells, tr.prescribed,
+                          border_cells=tr.border_cells, space="plane",
+                          frame_cells=[tr.cells, [np.roll(c, 1) for c in tr.cells]])
+    ds = tracks_dataset(tr2)
+    for name in ("cell_vertices", "frame_cell_vertices"):
+        v = ds[name].values
+        ds[name] = (ds[name].dims, np.where(v >= 0, v + 1, v), {**ds[name].attrs,
+                                                                 "start_index": np.int32(1)})
+    ds.to_netcdf(tmp_path / "one.nc")
+    back = read_tracks(tmp_path / "one.nc")
+    assert [c.tolist() for c in back.cells] == [list(c) for c in tr.cells]
+    assert [c.tolist() for c in back.cells_at(1)] == [np.roll(c, 1).tolist() for c in tr.cells]

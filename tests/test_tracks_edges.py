@@ -97,3 +97,65 @@ def test_killifish_frame1_mismatch_names_the_cell(killifish_data, tmp_path, d_ar
     (tmp_path / "APinicial_m_3.txt").write_text("\n".join(out) + "\n")
     with pytest.raises(TissueError, match=r"APinicial_m_3\.txt: cell 7: frame-1 area/perimeter"):
         load_killifish(tmp_path)
+
+
+def _linked_copy(src, dst, skip=()):
+    for p in src.iterdir():
+        if p.name not in skip:
+            (dst / p.name).symlink_to(p)
+
+
+@pytest.mark.data
+def test_killifish_loader_sphere_tolerance_is_relative_to_the_radius(killifish_data, tmp_path):
+    """A frame-1 vertex moved radially by 5e-4 R (inside the 1e-3 relative tolerance) loads;
+    moved by 2e-3 R it is rejected naming the file line, the vertex and the cell."""
+    lines = (killifish_data / "pos_time_sindrift_esfera.txt").read_text().splitlines()
+
+    def write(folder, factor):
+        out = []
+        for line in lines:
+            p = line.split()
+            if p and p[0] == "10" and p[1] == "1":
+                xyz = [float(v) * factor for v in p[2:]]
+                line = f"{p[0]} {p[1]} " + " ".join(f"{v:.6f}" for v in xyz)
+            out.append(line)
+        folder.mkdir()
+        _linked_copy(killifish_data, folder, skip=("pos_time_sindrift_esfera.txt",))
+        (folder / "pos_time_sindrift_esfera.txt").write_text("\n".join(out) + "\n")
+        return folder
+
+    load_killifish(write(tmp_path / "inside", 1 + 5e-4))
+    with pytest.raises(TissueError, match=r"pos_time_sindrift_esfera\.txt line \d+: vertex 10 "
+                                          r"\(cell \d+, .*is not on the sphere at frame 1"):
+        load_killifish(write(tmp_path / "outside", 1 + 2e-3))
+
+
+@pytest.mark.data
+def test_killifish_loader_measurement_files(killifish_data, tmp_path):
+    """A measurement file missing just before the last one is named; files up to the last
+    tracked frame load; one beyond the tracks is refused."""
+    exp = killifish_data / "datos_exp_celulas"
+    ks = sorted(int(p.name.split("_")[0]) for p in exp.glob("*_dat_exp_cel.txt"))
+    n_frames = load_killifish(killifish_data).n_frames
+
+    def copy(name, extra=(), drop=()):
+        d = tmp_path / name
+        d.mkdir()
+        _linked_copy(killifish_data, d, skip=("datos_exp_celulas",))
+        (d / "datos_exp_celulas").mkdir()
+        for k in ks:
+            if k not in drop:
+                (d / "datos_exp_celulas" / f"{k}_dat_exp_cel.txt").symlink_to(
+                    exp / f"{k}_dat_exp_cel.txt")
+        for k in extra:
+            (d / "datos_exp_celulas" / f"{k}_dat_exp_cel.txt").symlink_to(
+                exp / f"{ks[-1]}_dat_exp_cel.txt")
+        return d
+
+    with pytest.raises(TissueError, match=rf"{ks[-2]}_dat_exp_cel\.txt: missing file"):
+        load_killifish(copy("gap", drop=(ks[-2],)))
+    full = load_killifish(copy("full", extra=range(ks[-1] + 1, n_frames)))
+    assert np.isfinite(full.areas[n_frames - 1]).all()
+    with pytest.raises(TissueError, match=rf"measurements up to frame {n_frames + 1} but the "
+                                          rf"tracks have {n_frames} frames"):
+        load_killifish(copy("beyond", extra=range(ks[-1] + 1, n_frames + 1)))

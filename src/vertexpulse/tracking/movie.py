@@ -39,9 +39,8 @@ __all__ = ["import_movie", "tracks_from_segmentation", "detect_kind", "parse_int
 #: What the frames hold.
 KINDS = ("auto", "labels", "skeleton")
 
-_UNITS_H = {"h": 1.0, "hr": 1.0, "hour": 1.0, "hours": 1.0, "min": 1 / 60, "m": 1 / 60,
-            "minute": 1 / 60, "minutes": 1 / 60, "s": 1 / 3600, "sec": 1 / 3600,
-            "second": 1 / 3600, "seconds": 1 / 3600}
+#: Hours per unit of a frame interval.
+_UNITS_H = {"h": 1.0, "min": 1 / 60, "s": 1 / 3600}
 
 
 class UnitsWarning(UserWarning):
