@@ -2,14 +2,14 @@
 
     python benchmarks/bench_gradients.py [--data DIR] [--workers 2]
 
-For one Jacobian of the fit residuals (``vertexpulse.paper.fit``) at the starting parameters:
+For one Jacobian of the fit residuals (``vertexpulse.tracking.fit``) at the starting parameters:
 
 - ``fd serial``: ``k`` replays with one parameter stepped each (the residual at ``x`` is known
   from the optimiser's last step), one after the other;
 - ``fd dask``: the same ``k`` replays on ``--workers`` local dask workers (what ``fit`` does with
   a client; worker start-up excluded, the tracked tissue shipped with every task);
 - ``sensitivity``: one IDA integration of the replay and its ``k`` forward sensitivities through
-  the exact Jacobian (``vertexpulse.paper.sensitivity``);
+  the exact Jacobian (``vertexpulse.tracking.sensitivity``);
 
 with the largest relative difference of each Jacobian column from a central-difference reference
 (step 1e-4 relative; itself only as good as the replays' smoothness). Scenes: synthetic tracks

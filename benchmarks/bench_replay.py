@@ -22,7 +22,7 @@ E1/E2 (frames scored), and the largest drift off the sphere before any projectio
 <= 1e-8 R (IDA; Euler and CVODE project, so their drift before projection is larger and is not
 what the returned positions carry). Ratios are of wall times measured in this run.
 
-Without the data it falls back to ``vertexpulse.paper.replay.synthetic_tracks()`` (a generated cap,
+Without the data it falls back to ``vertexpulse.tracking.replay.synthetic_tracks()`` (a generated cap,
 4 h) and says so.
 """
 

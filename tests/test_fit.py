@@ -1,4 +1,4 @@
-"""Fitting the replay model to tracked cells (vertexpulse.paper.fit): twin experiments on synthetic
+"""Fitting the replay model to tracked cells (vertexpulse.tracking.fit): twin experiments on synthetic
 tracks made by the model itself (known parameters, measurement noise), the medial/perimeter
 choice, resuming from the caches, per-pulse fits, bad input, the fit dataset and the CLI.
 """

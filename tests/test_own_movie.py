@@ -155,3 +155,10 @@ def test_frames_of_different_shapes_exit_2(tmp_path, capsys):
                  "-o", str(tmp_path / "t.nc"), "--pixel-size", "1",
                  "--frame-interval", "1"]) == 2
     assert "f1.npy" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("size", [-0.5, 0.0, float("inf"), float("nan")])
+def test_a_bad_pixel_size_is_refused_from_python_too(movie_dir, size):
+    d, _, _ = movie_dir
+    with pytest.raises(Exception, match="pixel size .* must be positive and finite"):
+        import_movie([d / "labels.tif"], pixel_size=size, frame_interval=1.0)

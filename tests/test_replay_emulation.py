@@ -20,7 +20,7 @@ from vertexpulse.paper.pulse_emulation import (
     authors_pulse_rates,
     authors_pulse_samples,
 )
-from vertexpulse.paper.replay import AUTHORS_CODE_PARAMETERS, replay_options, synthetic_tracks
+from vertexpulse.paper import AUTHORS_CODE_PARAMETERS, replay_options, synthetic_tracks
 from vertexpulse.paper.tracks import PULSE_DTYPE
 from vertexpulse.physics.activity import Pulse
 from vertexpulse.solve import EulerSolver

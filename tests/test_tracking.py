@@ -267,7 +267,7 @@ def test_a_cell_whose_two_fits_failed_gets_no_verdict(monkeypatch):
     failed (NaN AIC): a failed fit never wins, and two failures give 'none'."""
     import importlib
 
-    fitmod = importlib.import_module("vertexpulse.paper.fit")
+    fitmod = importlib.import_module("vertexpulse.tracking.fit")
 
     def fake(tracked, base, cell, activity, *rest):
         aic = {(1, "perimeter"): 5.0, (1, "medial"): float("nan"),

@@ -63,7 +63,7 @@ from vertexpulse.errors import (
 )
 from vertexpulse.io.formats import atomic_path, read_dataset, write_dataset
 from vertexpulse.io.locks import OutputError, check_output, output_lock
-from vertexpulse.paper.fit import (
+from vertexpulse.tracking.fit import (
     GLOBAL_NAMES,
     GRADIENTS,
     PULSE_NAMES,
@@ -73,13 +73,15 @@ from vertexpulse.paper.fit import (
     fit_cells,
     fit_dataset,
 )
-from vertexpulse.paper.replay import (
-    ACTIVITIES,
+from vertexpulse.paper import (
     AUTHORS_CODE_PARAMETERS,
-    FREE_MODES,
-    PULSE_HANDLINGS,
     PAPER_FIRST_STAGE,
     PAPER_PARAMETERS,
+    PULSE_HANDLINGS,
+)
+from vertexpulse.tracking.replay import (
+    ACTIVITIES,
+    FREE_MODES,
     REPLAY_METHODS,
     REPLAY_OPTIONS,
     build_replay,

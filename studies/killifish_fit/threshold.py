@@ -35,7 +35,7 @@ is there):
     replayed with T1s disabled: score and minimum junction length. The no-T1 branch at l_T1 is
     bounded above by the lowest score among those whose junction stays above l_T1.
 ``fit_t1``
-    At each l_T1, a few iterations of ``vertexpulse.paper.fit`` (4 globals, T1s at that l_T1)
+    At each l_T1, a few iterations of ``vertexpulse.tracking.fit`` (4 globals, T1s at that l_T1)
     from the T1-branch refit: the T1 branch's optimum and score per l_T1.
 ``fit_free``
     The 4-global fit with T1s disabled from the no-T1 optimum (one fit, independent of l_T1):

@@ -12,7 +12,7 @@ passed back into every evaluation. No solver writes into a model and no evaluati
 residual ``F(t, Y, Y')``, its iteration matrix and a consistent start), :class:`T1Model` what
 the driver needs for T1 transitions (watched edges, their lengths, the model on a swapped
 tissue). :class:`~vertexpulse.model.VertexModel` satisfies all four (the DAE part with a
-constraint); the forward-sensitivity system of :mod:`vertexpulse.paper.sensitivity` is a
+constraint); the forward-sensitivity system of :mod:`vertexpulse.tracking.sensitivity` is a
 :class:`DAEModel`.
 """
 

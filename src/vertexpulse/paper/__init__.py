@@ -1,7 +1,10 @@
 """The paper's science on top of the library: the isolated hexagon, linear and nonlinear
-responses, tracked tissues (killifish), replays, fits and sensitivities."""
+responses, the killifish data and the paper's parameter sets, the emulation of the authors'
+code; and, for the paper's code and studies, the tracked-tissue replays, fits and sensitivities
+of :mod:`vertexpulse.tracking` under their names (importing this package also registers the
+``"authors-code"`` pulse handling with the replay)."""
 
-from vertexpulse.paper.fit import (
+from vertexpulse.tracking.fit import (
     GLOBAL_NAMES,
     PULSE_NAMES,
     GRADIENTS,
@@ -28,23 +31,26 @@ from vertexpulse.paper.linear import (
     nonlinear_response,
 )
 from vertexpulse.paper.pj_sweep import pj_sweep_config, run_pj_sweep
-from vertexpulse.paper.replay import (
+from vertexpulse.paper.parameters import (
+    PAPER_PARAMETERS,
+    PAPER_FIRST_STAGE,
+    AUTHORS_CODE_PARAMETERS,
+)
+from vertexpulse.paper.pulse_emulation import PULSE_HANDLINGS, AUTHORS_CODE
+from vertexpulse.tracking.replay import (
     ReplayParameters,
     Replay,
     build_replay,
     replay,
-    PAPER_PARAMETERS,
-    PAPER_FIRST_STAGE,
     REPLAY_OPTIONS,
     PLANE_REPLAY_OPTIONS,
     REPLAY_METHODS,
     replay_options,
     ACTIVITIES,
     FREE_MODES,
-    PULSE_HANDLINGS,
-    AUTHORS_CODE_PARAMETERS,
     pulses_from_table,
     synthetic_tracks,
+    default_t_final,
 )
 from vertexpulse.paper.responses import (
     ResponseSetup,
@@ -58,7 +64,7 @@ from vertexpulse.paper.responses import (
     summarise,
     failure_marks,
 )
-from vertexpulse.paper.sensitivity import sensitivity_jacobian
+from vertexpulse.tracking.sensitivity import sensitivity_jacobian
 from vertexpulse.paper.single_cell import (
     MODES,
     MODE_NAMES,
@@ -145,6 +151,8 @@ __all__ = [
     "ACTIVITIES",
     "FREE_MODES",
     "PULSE_HANDLINGS",
+    "AUTHORS_CODE",
+    "default_t_final",
     "AUTHORS_CODE_PARAMETERS",
     "pulses_from_table",
     "synthetic_tracks",

@@ -46,7 +46,7 @@ The authors' code also advances ``A0``/``P0`` before the positions within a step
 step sees the new references: ``Tissue.evol_vertex`` runs ``A0_P0_nuevas_vertex()`` before
 ``pos_nuevas_vertex()``). That is the integrator, not the pulse: it is Euler's
 ``euler_order = "references-first"`` (:class:`~vertexpulse.solve.solvers.EulerSolver`), which
-:func:`~vertexpulse.paper.replay_options` selects for ``pulse_handling = "authors-code"`` with
+:func:`~vertexpulse.tracking.replay_options` selects for ``pulse_handling = "authors-code"`` with
 ``method = "euler"``. With both, Euler at ``dt = 0.01`` gives E1/E2 within +0.08 % / +0.05 % of
 what their code prints (``studies/killifish/tables_authors_code.md``). What is left is their
 code's other departures from our model, not emulated here: it moves the vertices with the
@@ -67,8 +67,10 @@ import numpy as np
 
 from vertexpulse.errors import ReplayError, check_choice
 from vertexpulse.model.model import VertexModel
+from vertexpulse.tracking.replay import PulseHandling, register_pulse_handling
 
-__all__ = ["PULSE_HANDLINGS", "AuthorsPulses", "AuthorsPulseModel", "authors_pulse_samples",
+__all__ = ["PULSE_HANDLINGS", "AUTHORS_CODE", "AuthorsPulses", "AuthorsPulseModel",
+           "authors_pulse_samples",
            "authors_pulse_rates"]
 
 #: How a replay turns a pulse table into rates: the paper's equations (``pulse_shape``, zero
@@ -234,3 +236,23 @@ def check_pulse_handling(value: str) -> str:
     """``value`` if it is one of :data:`PULSE_HANDLINGS`, else a ReplayError naming them."""
     check_choice("pulse_handling", value, PULSE_HANDLINGS, ReplayError)
     return value
+
+
+def _authors_model(tissue, energy, protocol, motion, *, pulses, t_final, t_origin, frame_dt,
+                   options, **model_kw) -> AuthorsPulseModel:
+    """The replay's model with the authors' pulses (:class:`PulseHandling` ``build``)."""
+    unknown = sorted(set(options) - {"authors_dt"})
+    if unknown:
+        raise ReplayError(f"pulse_handling 'authors-code' takes the option authors_dt only, got "
+                          f"{unknown}")
+    emulated = AuthorsPulses.from_pulses(pulses, float(t_final),
+                                         dt=float(options.get("authors_dt", 0.01)),
+                                         frame_dt=frame_dt, t_origin=t_origin)
+    return AuthorsPulseModel(tissue, energy, protocol, motion, authors_pulses=emulated,
+                             **model_kw)
+
+
+#: The authors' code's pulse handling, registered with the replay by name: its pulses, its Euler
+#: order of updates; forward sensitivities do not follow its held samples.
+AUTHORS_CODE = register_pulse_handling(PulseHandling(
+    "authors-code", _authors_model, euler_order="references-first", exact_sensitivities=False))

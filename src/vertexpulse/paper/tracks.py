@@ -329,6 +329,13 @@ def load_killifish(path, *, radius_rtol=RADIUS_RTOL, dt=KILLIFISH_DT) -> Tracked
         raise TissueError(f"{root / AP_FILE}: cell {c}: frame-1 area/perimeter "
                           f"{ap[c].tolist()} differ from {exp_dir / '0_dat_exp_cel.txt'} "
                           f"({[areas[0, c], perims[0, c]]})")
+    # the README's frame-1 means, which E1/E2 divide by (checked here, where the files are
+    # named, so that every replay and fit of these data scores against them)
+    a_bar, p_bar = float(np.mean(areas[0])), float(np.mean(perims[0]))
+    if not (abs(a_bar / KILLIFISH_A_BAR - 1) < 1e-6 and abs(p_bar / KILLIFISH_P_BAR - 1) < 1e-4):
+        raise TissueError(f"{exp_dir / '0_dat_exp_cel.txt'}: mean frame-1 area {a_bar} / "
+                          f"perimeter {p_bar} differ from the README's {KILLIFISH_A_BAR} / "
+                          f"{KILLIFISH_P_BAR}")
     pulses = {"perimeter": _read_pulses(root / PULSE_PER_FILE, n_c),
               "area": _read_pulses(root / PULSE_AREA_FILE, n_c)}
     times = np.arange(n_f) * float(dt)

@@ -643,7 +643,7 @@ def save_animation(ds, path, fps: float = 10, max_frames: int = 200, *,
 
 
 # ================================================================================================
-# replays of tracked tissues (vertexpulse.paper.replay)
+# replays of tracked tissues (vertexpulse.tracking.replay)
 # ================================================================================================
 def _new_3d_axes():
     fig = _new_figure(figsize=(5, 5))
@@ -656,7 +656,7 @@ def plot_tracked_cell(ds, cell: int, ax=None, *, legend: bool = False):
     Parameters
     ----------
     ds : xarray.Dataset
-        Written by :func:`vertexpulse.paper.replay.replay` (``area``, ``perimeter``,
+        Written by :func:`vertexpulse.tracking.replay.replay` (``area``, ``perimeter``,
         ``measured_area``, ``measured_perimeter``, optional ``pulse_*``).
     cell : int
         Tracked cell id.
@@ -798,7 +798,7 @@ def save_replay_figure(ds, path, *, cells=None, dpi: int = 150) -> None:
     Parameters
     ----------
     ds : xarray.Dataset
-        From :func:`vertexpulse.paper.replay.replay`.
+        From :func:`vertexpulse.tracking.replay.replay`.
     path : str or Path
     cells : sequence of int, optional
         Default: the cells of the pulse table, in table order (each once).

@@ -311,7 +311,7 @@ def integrate(model, options: SolverOptions, output_times, *, t_start: float = 0
               on_output: Callable[[OutputInfo], None] | None = None) -> Trajectory:
     """Integrate a model (a :class:`~vertexpulse.model.SegmentedModel` the solver of
     ``options`` can integrate: a :class:`~vertexpulse.model.VertexModel`, or the DAE of
-    :mod:`vertexpulse.paper.sensitivity` with IDA).
+    :mod:`vertexpulse.tracking.sensitivity` with IDA).
 
     Parameters
     ----------

@@ -241,7 +241,7 @@ class EulerSolver(Solver):
     step by ``h^2 (df_r/dy_ref) f_ref`` a step. On a constrained model the projection follows
     the position update as above. A model whose references are not states (no ``A0``/``P0``
     block) takes the plain step either way. It is the replay's emulation of the authors' code
-    (:func:`vertexpulse.paper.replay_options` with ``pulse_handling = "authors-code"``), not a
+    (:func:`vertexpulse.tracking.replay_options` with ``pulse_handling = "authors-code"``), not a
     better integrator of the model.
     """
 

@@ -11,7 +11,7 @@ A fit minimises the paper's goodness of fit over chosen parameters,
 (data README; ``f`` the scored frames, ``c`` the scored cells) by bounded nonlinear least
 squares (``scipy.optimize.least_squares``, trust-region reflective) on the residual vector
 ``r = [(A_sim - A_exp) / (A_bar sqrt(N)), (P_sim - P_exp) / (P_bar sqrt(N))]``, so that
-``|r|^2 = E1 + E2``. Every residual evaluation is one replay (:mod:`vertexpulse.paper.replay`). The
+``|r|^2 = E1 + E2``. Every residual evaluation is one replay (:mod:`vertexpulse.tracking.replay`). The
 Jacobian is by forward differences, its columns computed in parallel on a dask client when one
 is given. Evaluations are cached on disk (``cache``), so an interrupted fit resumes where it
 stopped: the optimiser is deterministic and finds its earlier evaluations in the cache.
@@ -43,18 +43,19 @@ from scipy.stats import norm
 from vertexpulse.errors import FitError, check_choice, check_integer, check_number
 from vertexpulse.io.formats import atomic_path
 from vertexpulse.io.locks import check_output, output_lock
-from vertexpulse.paper.replay import (
+from vertexpulse.solve.options import SolverOptions
+from vertexpulse.tracking.replay import (
     FREE_MODES,
     REPLAY_OPTIONS,
     ReplayParameters,
     build_replay,
+    pulse_handling_named,
+    pulse_handlings,
     pulses_from_table,
     replay,
 )
-from vertexpulse.paper.pulse_emulation import PULSE_HANDLINGS
-from vertexpulse.paper.sensitivity import sensitivity_jacobian
-from vertexpulse.paper.tracks import TrackedTissue
-from vertexpulse.solve.options import SolverOptions
+from vertexpulse.tracking.sensitivity import sensitivity_jacobian
+from vertexpulse.tracking.tissue import TrackedTissue
 
 __all__ = ["GLOBAL_NAMES", "PULSE_NAMES", "GRADIENTS", "FitProblem", "FitResult", "fit",
            "evaluate_residuals", "profile", "compare_activities", "fit_cells", "DEFAULT_BOUNDS",
@@ -103,7 +104,7 @@ class FitProblem:
     bounds : dict, optional
         Overrides of :data:`DEFAULT_BOUNDS`.
     pulse_handling : {"paper", "authors-code"}
-        Of :func:`~vertexpulse.paper.build_replay`: the paper's pulses (default) or the
+        Of :func:`~vertexpulse.tracking.replay.build_replay`: the paper's pulses (default) or the
         emulation of the authors' published code (``studies/killifish_fit/scheme.py``: is the
         paper's set an optimum of its own scheme?).
 
@@ -135,7 +136,7 @@ class FitProblem:
             raise FitError(f"unknown fit parameter(s) {bad}; globals: {list(GLOBAL_NAMES)}, "
                              f"per pulse: {list(PULSE_NAMES)}")
         check_choice("free", self.free, FREE_MODES, FitError)
-        check_choice("pulse_handling", self.pulse_handling, PULSE_HANDLINGS, FitError)
+        check_choice("pulse_handling", self.pulse_handling, pulse_handlings(), FitError)
         if self.tracked.areas is None or self.tracked.perimeters is None:
             raise FitError("the tracked tissue has no measured areas/perimeters to fit")
         q = "P" if self.base.activity == "perimeter" else "A"
@@ -393,7 +394,7 @@ def fit(problem: FitProblem, x0=None, *, client=None, cache=None, diff_step: flo
     gradient : {"fd", "sensitivity"}
         Jacobian by forward differences (``k`` extra replays, in parallel on ``client``) or by
         forward sensitivities through the exact Jacobian (one augmented integration,
-        :mod:`vertexpulse.paper.sensitivity`; globals and pulse amplitudes only).
+        :mod:`vertexpulse.tracking.sensitivity`; globals and pulse amplitudes only).
         ``benchmarks/bench_gradients.py`` measures which is faster.
 
     Raises
@@ -406,7 +407,8 @@ def fit(problem: FitProblem, x0=None, *, client=None, cache=None, diff_step: flo
         ``cache`` names a directory or a device, or another fit holds its lock.
     """
     check_choice("gradient", gradient, GRADIENTS, FitError)
-    if gradient == "sensitivity" and problem.pulse_handling != "paper":
+    if gradient == "sensitivity" and \
+            not pulse_handling_named(problem.pulse_handling).exact_sensitivities:
         raise FitError("gradient='sensitivity' needs pulse_handling='paper' (the emulation of "
                        "the authors' code holds pulse samples the sensitivities do not "
                        "follow); use gradient='fd'")

@@ -1,4 +1,4 @@
-"""Forward sensitivities of a replay through the exact Jacobian (for :mod:`vertexpulse.paper.fit`).
+"""Forward sensitivities of a replay through the exact Jacobian (for :mod:`vertexpulse.tracking.fit`).
 
 For IDA's residual ``F(t, Y, Y'; theta) = 0`` (:mod:`vertexpulse.model.constraint`) the
 sensitivities
@@ -38,9 +38,9 @@ import scipy.sparse as sp
 
 from vertexpulse.errors import FitError, SolverError
 from vertexpulse.model.contract import Switches
-from vertexpulse.paper.replay import build_replay
-from vertexpulse.paper.tracks import fan_areas_perimeters
 from vertexpulse.solve.driver import integrate
+from vertexpulse.tracking.replay import build_replay
+from vertexpulse.tracking.tissue import fan_areas_perimeters
 
 __all__ = ["sensitivity_jacobian", "SensitivitySystem"]
 

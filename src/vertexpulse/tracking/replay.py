@@ -1,7 +1,8 @@
-"""Replaying a tracked tissue with the vertex model on the sphere (paper Sec. V).
+"""Replaying a tracked tissue with the vertex model, on the sphere or the plane (paper Sec. V).
 
-The border of the tracked patch follows the data; the rest moves by the vertex model on the
-sphere, with the pulses of a pulse table, plasticity and expansion:
+The border of the tracked patch follows the data; the rest moves by the vertex model (on the
+sphere, or on the plane where the multiplier term is absent), with the pulses of a pulse table,
+plasticity and expansion:
 
 .. math::
 
@@ -33,7 +34,13 @@ cell's measurement, exactly as without T1s. The data's own cycles do not change 
 one topology), so after a T1 a simulated cell and its measurement may have different numbers of
 sides; the score is still per cell.
 
-Units: the data's µm and hours; ``K_A`` in 1/(h µm²) is ``K_A l0² / l0²``.
+Units: the data's (µm and hours for the killifish data); ``K_A`` in 1/(h µm²) is
+``K_A l0² / l0²``.
+
+How the pulses of a table become rates is a *pulse handling*, chosen by name: ``"paper"`` (the
+pulse of Eqs. 6-7, :func:`~vertexpulse.physics.activity.pulse_shape`) is built in;
+:mod:`vertexpulse.paper.pulse_emulation` registers ``"authors-code"`` (the authors' published
+code, emulated) with :func:`register_pulse_handling` when :mod:`vertexpulse.paper` is imported.
 """
 
 from __future__ import annotations
@@ -47,21 +54,15 @@ from vertexpulse.errors import ReplayError, SolverError, check_choice
 from vertexpulse.io.formats import mesh_dataset
 from vertexpulse.mesh.topology import Topology
 from vertexpulse.model.model import VertexModel
-from vertexpulse.paper.pulse_emulation import (
-    PULSE_HANDLINGS,
-    AuthorsPulseModel,
-    AuthorsPulses,
-    check_pulse_handling,
-)
-from vertexpulse.paper.tracks import (
+from vertexpulse.tracking.tissue import (
     PULSE_DTYPE,
     TrackedTissue,
     border_cells_from_edges,
     fan_areas_perimeters,
     goodness_of_fit,
+    polygon_areas_perimeters,
     validate_tracks,
 )
-from vertexpulse.tracking.tissue import polygon_areas_perimeters
 from vertexpulse.physics.activity import PrescribedMotion, Protocol, Pulse
 from vertexpulse.physics.energy import VertexEnergy
 from vertexpulse.solve.driver import integrate
@@ -73,11 +74,10 @@ from vertexpulse.tissue.builders import voronoi_patch
 from vertexpulse.tissue.cap import spherical_cap_tissue
 from vertexpulse.tissue.tissue import Tissue
 
-__all__ = ["ReplayParameters", "Replay", "build_replay", "replay", "PAPER_PARAMETERS",
-           "PAPER_FIRST_STAGE", "REPLAY_OPTIONS", "REPLAY_METHODS", "replay_options",
-           "ACTIVITIES", "FREE_MODES", "pulses_from_table", "synthetic_tracks",
-           "PULSE_HANDLINGS", "AUTHORS_CODE_PARAMETERS", "PLANE_REPLAY_OPTIONS",
-           "default_t_final"]
+__all__ = ["ReplayParameters", "Replay", "build_replay", "replay", "REPLAY_OPTIONS",
+           "REPLAY_METHODS", "replay_options", "ACTIVITIES", "FREE_MODES", "pulses_from_table",
+           "synthetic_tracks", "PLANE_REPLAY_OPTIONS", "default_t_final", "PulseHandling",
+           "register_pulse_handling", "pulse_handling_named", "pulse_handlings"]
 
 #: What the pulses of a table drive: the reference perimeter ``P0`` or area ``A0``.
 ACTIVITIES = ("perimeter", "medial")
@@ -100,6 +100,9 @@ class ReplayParameters:
         Line tension [µm/h].
     activity : {"perimeter", "medial"}
         Which reference the pulses of the table drive (``P0`` or ``A0``).
+
+    The defaults are the paper's final set (the killifish data README;
+    :data:`vertexpulse.paper.PAPER_PARAMETERS`).
     """
 
     K_A_l0sq: float = 6.25
@@ -124,14 +127,58 @@ class ReplayParameters:
         return self.K_A_l0sq / self.l0 ** 2
 
 
-#: The paper's final parameters (data README).
-PAPER_PARAMETERS = ReplayParameters()
-#: The parameters of the authors' published code (``MainFile.py`` of
-#: FernandaPerezV/Annual-Killifish-Interface): the paper's final set but m_A = 0.051 /h.
-AUTHORS_CODE_PARAMETERS = replace(PAPER_PARAMETERS, m_A=0.051)
-#: The paper's first-stage global fit (data README).
-PAPER_FIRST_STAGE = ReplayParameters(K_A_l0sq=5.75, K_P=5.16, nu_A=0.72, nu_P=1.14, m_A=0.05,
-                                     m_P=0.01)
+@dataclass(frozen=True)
+class PulseHandling:
+    """How the pulses of a table become rates in a replay.
+
+    Attributes
+    ----------
+    name : str
+        What ``pulse_handling`` arguments and the ``--pulse-handling`` flag call it.
+    build : callable or None
+        ``build(tissue, energy, protocol, motion, *, pulses, t_final, t_origin, frame_dt,
+        options, **model_kw) -> model``: the model of the replay, with ``pulses`` (in model cell
+        ids) and ``options`` (the handling's own keyword arguments of :func:`build_replay`);
+        None: a plain :class:`~vertexpulse.model.VertexModel` (the protocol's pulses).
+    euler_order : str
+        The Euler order of updates that goes with it (:func:`replay_options`).
+    exact_sensitivities : bool
+        Whether the forward sensitivities of a fit (:mod:`vertexpulse.tracking.sensitivity`)
+        apply: they differentiate the protocol's own pulses.
+    """
+
+    name: str
+    build: object = None
+    euler_order: str = "simultaneous"
+    exact_sensitivities: bool = True
+
+
+_HANDLINGS: dict = {"paper": PulseHandling("paper")}
+
+
+def register_pulse_handling(handling: PulseHandling) -> PulseHandling:
+    """Make ``handling`` available by its name (a second registration of a name replaces it)."""
+    _HANDLINGS[handling.name] = handling
+    return handling
+
+
+def pulse_handlings() -> tuple:
+    """The names of the pulse handlings known now."""
+    return tuple(_HANDLINGS)
+
+
+def pulse_handling_named(name: str) -> PulseHandling:
+    """The pulse handling called ``name``.
+
+    Raises
+    ------
+    ReplayError
+        An unknown name (``"authors-code"`` comes with :mod:`vertexpulse.paper`).
+    """
+    check_choice("pulse_handling", name, pulse_handlings(), ReplayError)
+    return _HANDLINGS[name]
+
+
 #: Solver of a replay: IDA on the DAE with the exact iteration matrix, dense (LAPACK, a few
 #: hundred unknowns), Baumgarte stabilisation gamma = 100 /h, rtol = atol = 1e-6 (positions in
 #: µm: 6e-4 µm on |r| = 594 µm; drift off the sphere ~1e-9 R on the killifish replay, 1e-8 R at
@@ -163,10 +210,11 @@ def replay_options(method: str | None = None, rtol: float | None = None,
     Euler steps ``dt`` (default: that of :data:`REPLAY_OPTIONS`). ``rtol`` (default 1e-6) is also
     the absolute tolerance (positions in µm, or the data's length unit).
 
-    ``pulse_handling = "authors-code"`` (:func:`build_replay`) with Euler also copies the
-    authors' order of updates within a step, ``euler_order = "references-first"``: ``A0`` and
-    ``P0`` are advanced first and the vertices move with the new references (their
-    ``Tissue.evol_vertex``: ``A0_P0_nuevas_vertex()`` before ``pos_nuevas_vertex()``;
+    With Euler, the pulse handling's own order of updates (:class:`PulseHandling`
+    ``euler_order``): ``"authors-code"`` (:mod:`vertexpulse.paper.pulse_emulation`) copies the
+    authors' order within a step, ``euler_order = "references-first"``: ``A0`` and ``P0`` are
+    advanced first and the vertices move with the new references (their ``Tissue.evol_vertex``:
+    ``A0_P0_nuevas_vertex()`` before ``pos_nuevas_vertex()``;
     :class:`~vertexpulse.solve.solvers.EulerSolver`). The other methods and the paper's pulse
     handling keep plain Euler's order (both from the old state).
 
@@ -181,7 +229,7 @@ def replay_options(method: str | None = None, rtol: float | None = None,
     if method is None:
         method = "ida" if space == "sphere" else "cvode-bdf"
     check_choice("method", method, REPLAY_METHODS, ReplayError)
-    check_pulse_handling(pulse_handling)
+    order = pulse_handling_named(pulse_handling).euler_order
     rtol = REPLAY_OPTIONS.rtol if rtol is None else rtol
     if space == "plane":
         if method == "ida":
@@ -190,14 +238,14 @@ def replay_options(method: str | None = None, rtol: float | None = None,
         kw = dict(method=method, rtol=rtol, atol=rtol)
         if dt is not None:
             kw["dt"] = dt
-        if method == "euler" and pulse_handling == "authors-code":
-            kw["euler_order"] = "references-first"
+        if method == "euler":
+            kw["euler_order"] = order
         return replace(PLANE_REPLAY_OPTIONS, **kw)
     kw = dict(method=method, rtol=rtol, atol=rtol)
     if dt is not None:
         kw["dt"] = dt
-    if method == "euler" and pulse_handling == "authors-code":
-        kw["euler_order"] = "references-first"
+    if method == "euler":
+        kw["euler_order"] = order
     if method.startswith("cvode"):
         kw.update(linear_solver="gmres", preconditioner="none", jtimes="dq",
                   constraint="project")
@@ -278,10 +326,10 @@ def pulses_from_table(tracked: TrackedTissue, activity: str, pulse_table=None) -
 
 
 
-def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = PAPER_PARAMETERS, *,
+def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = ReplayParameters(), *,
                  t_final: float = 11.0, only_cell: int | None = None, free: str = "inner",
                  pulse_table=None, pulses=None, pulse_handling: str = "paper",
-                 authors_dt: float = 0.01) -> Replay:
+                 **handling_options) -> Replay:
     """Make the model of a tracked tissue (module docstring).
 
     Parameters
@@ -314,9 +362,11 @@ def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = PAPER_PA
         Euler at ``dt = authors_dt`` the rates are exactly theirs; with
         :data:`AUTHORS_CODE_PARAMETERS` and their order of updates
         (``replay_options("euler", dt=authors_dt, pulse_handling="authors-code")``) the replay
-        reproduces the E1/E2 their code prints to 0.1 % (killifish study README).
-    authors_dt : float
-        The authors' step [h] that "authors-code" samples on (0.01, as in their ``MainFile.py``).
+        reproduces the E1/E2 their code prints to 0.1 % (killifish study README). Any other
+        name registered with :func:`register_pulse_handling`.
+    **handling_options
+        The pulse handling's own options ("authors-code": ``authors_dt``, the authors' step [h]
+        it samples on, 0.01 as in their ``MainFile.py``).
 
     Raises
     ------
@@ -335,7 +385,10 @@ def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = PAPER_PA
     if pulses is None:
         pulses = pulses_from_table(tracked, p.activity, pulse_table)
     check_choice("free", free, FREE_MODES, ReplayError)
-    check_pulse_handling(pulse_handling)
+    handling = pulse_handling_named(pulse_handling)
+    if handling.build is None and handling_options:
+        raise ReplayError(f"pulse_handling {pulse_handling!r} takes no options, got "
+                          f"{sorted(handling_options)}")
     free_mode = free
     free_mask = np.ones(n_v, dtype=bool)
     free_mask[tracked.prescribed] = False
@@ -404,13 +457,12 @@ def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = PAPER_PA
     # sphere, the polygon on the plane)
     g0 = space.geometry(tracked.positions[0][vertices][topo.corner_vertex], topo)
     kw = dict(A0_init=g0.area, P0_init=g0.perimeter, cell_ids=cells, vertex_ids=vertices)
-    if pulse_handling == "authors-code":
-        # their frame interval enters the samples' offset through round-off only
+    if handling.build is not None:
+        # the frame interval enters the authors' samples' offset through round-off only
         frame_dt = round(float(np.median(np.diff(tracked.times))), 12)
-        emulated = AuthorsPulses.from_pulses(model_pulses, float(t_final), dt=authors_dt,
-                                             frame_dt=frame_dt, t_origin=t0)
-        model = AuthorsPulseModel(tissue, energy, protocol, motion, authors_pulses=emulated,
-                                  **kw)
+        model = handling.build(tissue, energy, protocol, motion, pulses=model_pulses,
+                               t_final=float(t_final), t_origin=t0, frame_dt=frame_dt,
+                               options=handling_options, **kw)
     else:
         model = VertexModel(tissue, energy, protocol, motion, **kw)
     return Replay(tracked, model, cells, vertices, free, tuple(pulses), p, float(t_final),
@@ -633,7 +685,7 @@ def replay(rep: Replay, options: SolverOptions = REPLAY_OPTIONS, *, progress: bo
     return traj, ds
 
 
-def synthetic_tracks(parameters: ReplayParameters = PAPER_PARAMETERS, *, n_cells: int = 60,
+def synthetic_tracks(parameters: ReplayParameters = ReplayParameters(), *, n_cells: int = 60,
                      radius: float = 600.0, cap_angle: float = 0.45, seed=0, pulse_table=None,
                      n_pulses: int = 3, t_final: float = 4.0, frame_dt: float = 0.2,
                      spread: float = 0.02, noise: float = 0.0,
