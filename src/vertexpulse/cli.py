@@ -27,6 +27,7 @@ command line names the flag that set them (``--only-cell``).
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import math
 import os
@@ -102,8 +103,10 @@ __all__ = ["main", "make_parser"]
 
 #: Errors of bad input: exit 2.
 BAD_INPUT = (SceneError, TissueError, ParameterError, ReplayError, FitError, OutputError)
-#: Environment variable that, set to anything but "" or "0", acts as ``--debug``.
+#: Environment variable that, set to anything but "", "0", "false", "no" or "off" (any case),
+#: acts as ``--debug``.
 DEBUG_ENV = "VERTEXPULSE_DEBUG"
+FALSE_WORDS = ("", "0", "false", "no", "off")
 #: Variables ``plot``/``animate`` need in a run dataset, and ``killifish plot`` in a replay.
 RUN_VARIABLES = ("time", "position", "cell_vertices", "cell_area", "cell_anisotropy")
 REPLAY_VARIABLES = ("time", "area", "perimeter", "position", "cell_vertices")
@@ -278,6 +281,20 @@ def _check_times(times, ds, flag: str = "--times") -> None:
 # ================================================================================================
 # subcommands
 # ================================================================================================
+def default_run_name(scene, overrides: dict) -> str:
+    """The output of ``vertexpulse run`` without ``-o``: ``<scene>.nc`` (``vertexpulse_default.nc``
+    for the embedded scene), and with ``--set`` overrides ``<scene>_set-<hash>.nc``, the hash
+    (8 hex digits of SHA-256) of the overrides as resolved TOML values, sorted by key: the same
+    overrides give the same name, other overrides another, and a run with overrides never
+    replaces the plain run's file."""
+    stem = Path(scene).stem if scene else "vertexpulse_default"
+    if not overrides:
+        return stem + ".nc"
+    text = json.dumps({k: overrides[k] for k in sorted(overrides)}, sort_keys=True,
+                      default=str)
+    return f"{stem}_set-{hashlib.sha256(text.encode()).hexdigest()[:8]}.nc"
+
+
 def cmd_run(args) -> int:
     with _decoding(args.scene):
         scene = load_scene(args.scene)
@@ -288,7 +305,7 @@ def cmd_run(args) -> int:
             raise SceneError(f"--set {item!r}: expected TABLE.KEY=VALUE")
         overrides[key.strip()] = _parse_value(value.strip())
     scene = set_keys(scene, overrides, what="--set")
-    default = (Path(args.scene).stem if args.scene else "vertexpulse_default") + ".nc"
+    default = default_run_name(args.scene, overrides)
     tissue_file = scene["tissue"]["file"] if scene["tissue"]["kind"] == "file" else None
     with ExitStack() as stack:
         out = _output(stack, args.output or default, inputs=[args.scene, tissue_file],
@@ -390,7 +407,7 @@ def _replay_parameters(args, base):
 def cmd_killifish_replay(args, *, default: str = "killifish_replay.nc") -> int:
     """``killifish replay`` and ``replay``: one tracked tissue replayed, E1/E2 printed."""
     _number("--t-final", args.t_final)
-    _number("--rtol", args.rtol)
+    _number("--rtol", args.rtol, "open_fraction")
     _number("--dt", args.dt)
     _integer("--only-cell", args.only_cell, "nonnegative")
     with _flags(REPLAY_FLAGS):
@@ -448,6 +465,9 @@ def cmd_killifish_replay(args, *, default: str = "killifish_replay.nc") -> int:
                         f"it, {c[2]}, {c[3]} gain it" for t, v, c in
                         zip(ds["t1_time"].values, ds["t1_vertices"].values,
                             ds["t1_cells"].values)), file=sys.stderr)
+    if ds.attrs.get("E_frames_skipped"):
+        print(f"vertexpulse: {ds.attrs['E_frames_skipped']} frame(s) left out of E1/E2: some "
+              "inner cell has no measurement there", file=sys.stderr)
     print(f"E1 = {ds.attrs['E1']:.6g}  E2 = {ds.attrs['E2']:.6g}  (frames "
           f"{ds.attrs['E_frames']})")
     print(f"wrote {out.resolve()}")
@@ -683,6 +703,9 @@ def _add_killifish_parser(sub):
 
 def _fit_names(flag: str, text, known) -> tuple:
     names = tuple(n.strip() for n in (text or "").split(",") if n.strip())
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise FitError(f"{flag} {text}: {', '.join(twice)} given twice (each parameter once)")
     bad = [n for n in names if n not in known]
     if bad:
         raise FitError(f"{flag} {','.join(bad)}: unknown parameter name(s) (known: "
@@ -694,7 +717,7 @@ def cmd_fit(args) -> int:
     _integer("--workers", args.workers)
     _integer("--max-nfev", args.max_nfev)
     _number("--t-final", args.t_final)
-    _number("--rtol", args.rtol)
+    _number("--rtol", args.rtol, "open_fraction")
     names = _fit_names("--global", args.globals, GLOBAL_NAMES)
     pulse_names = _fit_names("--pulse-params", args.pulse_params, PULSE_NAMES)
     if not (names or args.compare or pulse_names):
@@ -712,7 +735,6 @@ def cmd_fit(args) -> int:
     with ExitStack() as stack:
         out = _output(stack, args.out, folder=True, where="--out",
                       inputs=[*_data_inputs(args.data), args.pulses])
-        out.mkdir(exist_ok=True)
         with _decoding(args.data, args.pulses, error=TissueError):
             tracked = _load_tracked(args.data)
             if args.pulses:
@@ -722,6 +744,7 @@ def cmd_fit(args) -> int:
         t_final = default_t_final(tracked) if args.t_final is None else args.t_final
         with _flags(REPLAY_FLAGS):
             options = replay_options(None, args.rtol, space=tracked.space)
+        out.mkdir(exist_ok=True)            # only once the data and the options are good
         client = _client(stack, args.workers, args.scheduler)
         with _flags(REPLAY_FLAGS):
             if names:
@@ -936,12 +959,28 @@ def _one_line(exc: BaseException) -> str:
     return " ".join(line.strip() for line in str(exc).splitlines() if line.strip())
 
 
+def _one_line_warning(message, category, filename, lineno, file=None, line=None):
+    """Warnings as one line naming their kind, not Python's two with a source line."""
+    return f"vertexpulse: warning ({category.__name__}): {_one_line(message)}\n"
+
+
 def main(argv=None) -> int:
     """Run the command line; returns the exit code (module notes). Nothing is raised: every
     error is one line on stderr (with ``--debug`` or ``VERTEXPULSE_DEBUG=1`` the traceback
     before it)."""
     args = make_parser().parse_args(argv)
-    debug = getattr(args, "debug", False) or os.environ.get(DEBUG_ENV, "") not in ("", "0")
+    formatwarning = warnings.formatwarning
+    warnings.formatwarning = _one_line_warning
+    try:
+        return _run(args)
+    finally:
+        warnings.formatwarning = formatwarning
+
+
+def _run(args) -> int:
+    """:func:`main` after parsing: the one top-level handler."""
+    debug = getattr(args, "debug", False) or os.environ.get(DEBUG_ENV, "").strip().lower() \
+        not in FALSE_WORDS
 
     def fail(code: int, text: str) -> int:
         if debug:
@@ -950,6 +989,10 @@ def main(argv=None) -> int:
         return code
 
     try:
+        for name, flag in (("output", "-o"), ("out", "--out")):
+            if getattr(args, name, None) == "":
+                raise OutputError(f"{flag} '': an empty name; give the output's name (or leave "
+                                  f"the flag out for the default)")
         return args.func(args)
     except BAD_INPUT as exc:
         return fail(2, f"error: {_one_line(exc)}")

@@ -28,7 +28,6 @@ grows monotonically to its end value has overshoot 0. A series that rises and th
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 import tomllib
 from pathlib import Path
@@ -38,14 +37,13 @@ import xarray as xr
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
+from vertexpulse.io import artefacts
 from vertexpulse import SolverOptions
 from vertexpulse.io import atomic_path, write_dataset
 from vertexpulse.paper import ResponseSetup, choose_targets, pj_sweep_config, target_responses
 from vertexpulse.plot import plot_pj_map
 from vertexpulse.tissue import voronoi_tissue
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import artefacts  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 NONLINEAR = HERE.parent / "nonlinear"
@@ -384,7 +382,7 @@ def main(argv=None):
         nl_cfg, False)
     prov = artefacts.provenance(t1=t1, solver=solver, sources={
         "maps.nc": artefacts.read_provenance(NONLINEAR / "maps.nc")},
-        points=f"{OUT.relative_to(artefacts.ROOT)}/ (cached; each point file has its own "
+        points=f"{OUT.relative_to(artefacts.project_root(HERE) or HERE.parents[1])}/ (cached; each point file has its own "
         "provenance_* attributes)")
     tissue = voronoi_tissue(spec["cells"], seed=spec["seed"])
     targets = choose_targets(tissue.n_cells, spec["targets"], spec["target_seed"])

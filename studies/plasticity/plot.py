@@ -12,19 +12,17 @@ and t_final. ``tables.md``: the contour fits and the claim-by-claim numbers.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 import xarray as xr
 from matplotlib.figure import Figure
 
+from vertexpulse.io import artefacts
 from vertexpulse.io import atomic_path
 from vertexpulse.plot import plot_pj_map
 from vertexpulse.paper import failure_marks
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import artefacts  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 

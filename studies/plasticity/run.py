@@ -16,13 +16,13 @@ and in the evolutions (``T1Options()``).
 from __future__ import annotations
 
 import argparse
-import sys
 import tomllib
 from pathlib import Path
 
 import numpy as np
 import xarray as xr
 
+from vertexpulse.io import artefacts
 from vertexpulse import Protocol, SolverOptions, VertexEnergy, VertexModel, integrate
 from vertexpulse import io
 from vertexpulse.analysis import response
@@ -30,8 +30,6 @@ from vertexpulse.paper import ACTIVITY_KEYS, PLASTICITY_CASES, pj_sweep_config, 
 from vertexpulse.solve import T1Options
 from vertexpulse.tissue import voronoi_tissue
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import artefacts  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 #: The nonlinear study, whose sweep (configuration, point files, maps) this study reads.

@@ -545,7 +545,14 @@ def write_tissue_netcdf(tissue: Tissue, path) -> None:
 # run datasets
 # ================================================================================================
 def write_dataset(ds: xr.Dataset, path) -> Path:
-    """Write a run (or any) dataset as netCDF4, atomically: a failed write leaves no file.
+    """Write a run (or any) dataset as netCDF4, atomically: a failed write leaves no file and
+    the previous one, if any, as it was.
+
+    Raises
+    ------
+    OSError
+        Naming the file: the system's error, or the netCDF library's failure to write (a full
+        disk shows as its ``RuntimeError``).
 
     Parameters
     ----------
@@ -559,7 +566,13 @@ def write_dataset(ds: xr.Dataset, path) -> Path:
     """
     path = Path(path)
     with atomic_path(path) as tmp:
-        ds.to_netcdf(tmp, mode="w", engine="netcdf4", format="NETCDF4")
+        try:
+            ds.to_netcdf(tmp, mode="w", engine="netcdf4", format="NETCDF4")
+        except RuntimeError as exc:
+            # netCDF4 reports a full disk or a lost folder as RuntimeError ("NetCDF: HDF
+            # error"), not OSError: name the file and the likely cause
+            raise OSError(f"{path}: the netCDF library could not write it ({exc}); nothing was "
+                          "replaced (is the disk full, or the folder gone?)") from None
     return path
 
 

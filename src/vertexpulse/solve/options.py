@@ -107,8 +107,8 @@ OPTIONS: tuple[SolverOption, ...] = (
         "Jacobian update (shared), as a modified Newton method (planar only; see "
         ":class:`~vertexpulse.solve.solvers.CVODESolver`).",
         choices=("exact", "dq", "lagged")),
-    SolverOption("rtol", float, 1e-6, "Relative tolerance (CVODE, IDA, DOP853).",
-                 bound="positive"),
+    SolverOption("rtol", float, 1e-6, "Relative tolerance (CVODE, IDA, DOP853); below 1 (a "
+                 "relative error of 100 % or more asks for nothing).", bound="open_fraction"),
     SolverOption(
         "atol", float, 1e-6, "Absolute tolerance on positions (``A0``/``P0`` get ``atol`` "
         "scaled by their size).", bound="positive"),

@@ -61,7 +61,7 @@ import numpy as np
 import xarray as xr
 
 from vertexpulse.errors import TissueError
-from vertexpulse.io.formats import atomic_path
+from vertexpulse.io.formats import write_dataset
 from vertexpulse.tracking.tissue import (
     DATA_T1_DTYPE,
     FILL,
@@ -180,11 +180,7 @@ def write_tracks(tracked: TrackedTissue, path) -> Path:
                     frame_cells=tracked.frame_cells, data_t1=tracked.data_t1,
                     length_units=tracked.length_units, time_units=tracked.time_units,
                     pixel_areas=tracked.pixel_areas, pixel_perimeters=tracked.pixel_perimeters)
-    ds = tracks_dataset(tracked)
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        ds.to_netcdf(tmp, mode="w", engine="netcdf4", format="NETCDF4")
-    return path
+    return write_dataset(tracks_dataset(tracked), path)
 
 
 def _cycles(conn, fill, start, name, what):

@@ -545,7 +545,8 @@ def replay(rep: Replay, options: SolverOptions = REPLAY_OPTIONS, *, progress: bo
         ``measured_area``, ``measured_perimeter``; ``A0``, ``P0`` (NaN for cells not modelled);
         flags ``modelled``, ``border``, ``pulsing`` (cell) and ``free`` (vertex); pulse table
         ``pulse_*`` (pulse); attributes ``pulse_handling`` (:func:`build_replay`), ``E1``, ``E2``
-        and ``E_frames`` (the frames scored:
+        ``E_frames_skipped`` (frames left out because some inner cell has no measurement
+        there), and ``E_frames`` (the frames scored:
         those reached when the run stopped early, ``status`` then says "failed"), the
         parameters, the solver and its counters. The T1s in tracked ids: ``t1_time`` (t1) [h],
         ``t1_vertices`` (t1, two), ``t1_cells`` (t1, four: the two cells that lose the
@@ -594,12 +595,14 @@ def replay(rep: Replay, options: SolverOptions = REPLAY_OPTIONS, *, progress: bo
     P0 = np.full((nt, tracked.n_cells), np.nan)
     a0, p0 = traj.references
     A0[:, rep.cells], P0[:, rep.cells] = a0[:nt], p0[:nt]
+    skipped = 0
     if frames is None:
         frames = range(1, len(times))
         if tracked.areas is not None and tracked.perimeters is not None:
             # the frames whose scored cells all carry a measurement (NaN: none that frame)
             rows = np.isfinite(tracked.areas[:, tracked.inner_cells]).all(axis=1) & \
                 np.isfinite(tracked.perimeters[:, tracked.inner_cells]).all(axis=1)
+            skipped = sum(1 for f in frames if not rows[f - 1])
             frames = [f for f in frames if rows[f - 1]]
     # a run that stopped early is scored on the frames it reached (E_frames says which)
     frames = [f for f in frames if f <= nt]
@@ -671,7 +674,8 @@ def replay(rep: Replay, options: SolverOptions = REPLAY_OPTIONS, *, progress: bo
     ds.attrs.update({"title": "vertexpulse replay of a tracked tissue",
                      "Conventions": "CF-1.8 UGRID-1.0", "source": tracked.source,
                      "E1": e1, "E2": e2, "E_frames": f"{frames[0]}..{frames[-1]}" if frames
-                     else "", "t_final_h": rep.t_final, "space": tracked.space,
+                     else "", "E_frames_skipped": int(skipped), "t_final_h": rep.t_final,
+                     "space": tracked.space,
                      "length_units": lu, "time_units": tu,
                      "only_cell": -1 if rep.only_cell is None else rep.only_cell,
                      "pulse_handling": rep.pulse_handling,
