@@ -371,6 +371,10 @@ def summary(results) -> str:
         lines += ["", f"From the 10 px/edge images with 1 px noise, `vertexpulse fit --compare` "
                   f"names perimeter activity in {n_p} of {len(rows)} pulsing cells (the truth: "
                   "all; `studies/own_movie/README.md`)."]
+    if results.get("end_to_end"):
+        lines += ["", "End to end, images in and a verdict per cell out: the two commands "
+                  "`studies/own_movie/run.py` runs, exactly as typed, on that movie written as "
+                  "one TIFF stack:", "", "```bash", *results["end_to_end"]["commands"], "```"]
     return "\n".join(lines)
 
 
