@@ -8,6 +8,8 @@ be checked against the drawn one.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import tifffile
@@ -162,3 +164,22 @@ def test_a_bad_pixel_size_is_refused_from_python_too(movie_dir, size):
     d, _, _ = movie_dir
     with pytest.raises(Exception, match="pixel size .* must be positive and finite"):
         import_movie([d / "labels.tif"], pixel_size=size, frame_interval=1.0)
+
+
+def test_export_of_a_periodic_run_unwraps_its_cells(tmp_path):
+    """A run in the periodic box (the golden run) exports with every cell drawn unwrapped: each
+    polygon's shoelace area on the written points is the run's cell area."""
+    golden = Path(__file__).parent / "data" / "golden_run.nc"
+    pvd = tmp_path / "g.pvd"
+    assert main(["export", str(golden), "--to", "vtk", "-o", str(pvd)]) == 0
+    with xr.open_dataset(golden) as ds:
+        areas = ds["cell_area"].values
+    frames = read_vtk_series(pvd)
+    assert len(frames) == len(areas)
+    for f, (_, mesh) in enumerate(frames):
+        ids = np.concatenate(mesh.cell_data["cell_id"])
+        polys = [c for block in mesh.cells for c in block.data]
+        got = [0.5 * abs(np.sum(mesh.points[p, 0] * np.roll(mesh.points[p, 1], -1)
+                                - np.roll(mesh.points[p, 0], -1) * mesh.points[p, 1]))
+               for p in polys]
+        np.testing.assert_allclose(got, areas[f, ids], rtol=1e-9)
