@@ -183,3 +183,32 @@ def test_export_of_a_periodic_run_unwraps_its_cells(tmp_path):
                                 - np.roll(mesh.points[p, 0], -1) * mesh.points[p, 1]))
                for p in polys]
         np.testing.assert_allclose(got, areas[f, ids], rtol=1e-9)
+
+
+@pytest.mark.parametrize("white", [True, False])
+def test_cli_imports_a_folder_of_skeleton_pngs(tmp_path, capsys, white):
+    """Tissue Analyzer-style skeletons (one-pixel boundaries, white on black or the reverse), one
+    PNG per frame in a folder: the command line detects the kind and the polarity, matches the
+    cells over frames by overlap, and finds the drawn junctions (within 1.5 px: the skeleton's
+    lines are thinned onto one side of each boundary)."""
+    import imageio.v3 as iio
+
+    from vertexpulse.tracking.raster import skeleton_image
+
+    pos, cells, frames = drawn_movie()
+    folder = tmp_path / "skeletons"
+    folder.mkdir()
+    for f, lab in enumerate(frames):
+        iio.imwrite(folder / f"t{f}.png", skeleton_image(lab, white=white))
+    out = tmp_path / "tracks.nc"
+    assert main(["tracks", "import", str(folder), "-o", str(out), "--pixel-size", "1",
+                 "--frame-interval", "5min"]) == 0
+    err = capsys.readouterr().err
+    assert "(skeleton)" in err and "matched by overlap" in err
+    tr = read_tracks(out)
+    assert tr.n_cells == 19 and len(tr.inner_cells) == 7 and len(tr.data_t1) == 0
+    three_fold = [v for v in range(pos.shape[1]) if sum(v in c for c in cells) == 3]
+    for f in range(N_FRAMES):
+        d = np.min(np.linalg.norm(tr.positions[f][:, None] - pos[f][None, three_fold], axis=2),
+                   axis=0)
+        assert d.max() < 1.5
