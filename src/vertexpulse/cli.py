@@ -368,7 +368,7 @@ def _data_inputs(data) -> list:
 
 
 def _load_tracked(data):
-    """The killifish directory, or a tracked-tissue netCDF file (vertexpulse.paper.tracks
+    """The killifish directory, or a tracked-tissue netCDF file (vertexpulse.tracking.format
     format)."""
     path = Path(data)
     if path.is_dir():

@@ -344,7 +344,7 @@ def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = ReplayPa
         Without ``only_cell``: free every vertex the data do not prescribe ("inner"), or only
         those that belong to no pulsing cell ("passive", the paper's first-stage global fit, in
         which the pulsing cells' vertices follow the data too).
-    pulse_table : structured ndarray (:data:`vertexpulse.paper.tracks.PULSE_DTYPE`), optional
+    pulse_table : structured ndarray (:data:`vertexpulse.tracking.tissue.PULSE_DTYPE`), optional
         Default ``tracked.pulses["perimeter"]`` (the pulse table's rows switched on); the pulses
         drive ``P0`` or ``A0`` as ``parameters.activity`` says.
     pulses : sequence of Pulse, optional
@@ -716,7 +716,7 @@ def synthetic_tracks(parameters: ReplayParameters = ReplayParameters(), *, n_cel
     parameters : ReplayParameters
     n_cells, radius, cap_angle, seed
         Of the cap or patch (radius in µm; ``seed`` also draws the pulses and the noise).
-    pulse_table : structured ndarray of :data:`~vertexpulse.paper.tracks.PULSE_DTYPE`, optional
+    pulse_table : structured ndarray of :data:`~vertexpulse.tracking.tissue.PULSE_DTYPE`, optional
         Default: ``n_pulses`` pulses on distinct inner cells, ``t0`` uniform in
         ``[0.2, t_final - 2]`` h, ``dT = 1.6`` h, ``C1 = 0.4`` /h, fraction 0.5.
     t_final, frame_dt : float
