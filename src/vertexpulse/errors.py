@@ -108,6 +108,7 @@ BOUNDS = {
     "nonnegative": (lambda v: v < 0, ">= 0"),
     "fraction": (lambda v: not 0 <= v < 1, "in [0, 1)"),
     "open_fraction": (lambda v: not 0 < v < 1, "in (0, 1)"),
+    "seed": (lambda v: not 0 <= v < 2 ** 63, "in [0, 2**63)"),
 }
 
 

@@ -32,8 +32,8 @@ from pathlib import Path
 import numpy as np
 import tomli_w
 
-from vertexpulse.errors import SceneError, TissueError, check_choice, check_number, undecodable
-from vertexpulse.io.formats import read_tissue_json, read_tissue_netcdf
+from vertexpulse.errors import SceneError, TissueError, check_choice, check_number
+from vertexpulse.io.formats import read_text_input, read_tissue_json, read_tissue_netcdf
 from vertexpulse.model.model import VertexModel
 from vertexpulse.physics.activity import PULSE_QUANTITIES, Protocol, Pulse
 from vertexpulse.physics.energy import VertexEnergy
@@ -71,7 +71,8 @@ SCHEMA: dict[str, dict[str, tuple]] = {
                 "mean cell area 3 sqrt(3)/2)"),
         "sweeps": (int, 1000, "nonnegative", "voronoi: Monte Carlo sweeps at fixed phi"),
         "side": (_NUM, 1.0, "positive", "hexagon: side"),
-        "seed": (int, 1, "nonnegative", "random seed"),
+        "seed": (int, 1, "seed", "random seed (0 <= seed < 2**63: it is stored in the outputs "
+                                 "as a 64-bit integer)"),
         "file": (str, "", None, "file: path of a JSON or netCDF tissue"),
     },
     "mechanics": {
@@ -325,18 +326,13 @@ def load_scene(path: str | Path | None) -> dict:
     if path is None:
         return parse_scene(tomllib.loads(DEFAULT_SCENE), "default scene")
     path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise SceneError(f"{path}: cannot read the scene ({exc.strerror})") from None
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise SceneError(undecodable(path, exc)) from None
+    text = read_text_input(path, SceneError, "scene")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise SceneError(f"{path}: not valid TOML ({exc})") from None
+    except RecursionError:
+        raise SceneError(f"{path}: TOML nested too deeply to be a scene") from None
     scene = parse_scene(data, str(path))
     if scene["tissue"]["kind"] == "file":
         f = Path(scene["tissue"]["file"])

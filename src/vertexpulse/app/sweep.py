@@ -67,7 +67,7 @@ import xarray as xr
 from vertexpulse.app.runner import run_scene
 from vertexpulse.app.scene import SCHEMA, load_scene, parse_scene, set_keys, to_toml
 from vertexpulse.errors import SceneError
-from vertexpulse.io.formats import atomic_path, read_dataset, write_dataset
+from vertexpulse.io.formats import atomic_path, read_dataset, read_text_input, write_dataset
 from vertexpulse.io.locks import output_lock
 
 __all__ = ["Point", "expand_grid", "run_points", "run_point", "combine", "open_client",
@@ -684,11 +684,11 @@ def load_sweep(path) -> SceneSweep:
     """
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise SceneError(f"{path}: cannot read the sweep file ({exc.strerror})") from None
+        data = tomllib.loads(read_text_input(path, SceneError, "sweep file"))
     except tomllib.TOMLDecodeError as exc:
         raise SceneError(f"{path}: not valid TOML ({exc})") from None
+    except RecursionError:
+        raise SceneError(f"{path}: TOML nested too deeply to be a sweep file") from None
     unknown = [k for k in data if k not in _SWEEP_KEYS]
     if unknown:
         raise SceneError(f"{path}: unknown key(s) {', '.join(unknown)} (known: "

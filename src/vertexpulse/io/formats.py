@@ -223,6 +223,47 @@ def _format_json(data: dict) -> str:
     return "{\n" + ",\n".join(items) + "\n}\n"
 
 
+#: The largest text input read (scenes, sweeps, tissue JSON): a scene is a few kB, the 50 176-cell
+#: tissue's JSON about 12 MB.
+MAX_TEXT_BYTES = 256 * 2 ** 20
+
+
+def read_text_input(path, error: type[Exception], what: str = "file",
+                    limit: int = MAX_TEXT_BYTES) -> str:
+    """The UTF-8 text of an input file, checked before it is read: a regular file (not a FIFO
+    or a device, which would block or never end) of at most ``limit`` bytes.
+
+    Raises
+    ------
+    error
+        ``"<path>: <problem>"``: missing, not a regular file, too large, unreadable, not UTF-8
+        (naming the byte offset).
+    """
+    import stat as _stat
+
+    from vertexpulse.errors import undecodable
+
+    name = os.fspath(path)
+    try:
+        st = os.stat(name)
+    except OSError as exc:
+        raise error(f"{name}: cannot read the {what} ({exc.strerror})") from None
+    if not _stat.S_ISREG(st.st_mode):
+        kind = "a directory" if _stat.S_ISDIR(st.st_mode) else "not a regular file"
+        raise error(f"{name}: {kind}; the {what} must be a regular file")
+    if st.st_size > limit:
+        raise error(f"{name}: {st.st_size} bytes, more than the {limit // 2 ** 20} MiB a {what} "
+                    f"may have")
+    try:
+        raw = Path(name).read_bytes()
+    except OSError as exc:
+        raise error(f"{name}: cannot read the {what} ({exc.strerror})") from None
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise error(undecodable(name, exc)) from None
+
+
 def read_tissue_json(path) -> Tissue:
     """Read and validate a tissue from a JSON tissue file.
 
@@ -242,14 +283,13 @@ def read_tissue_json(path) -> Tissue:
         :func:`~vertexpulse.tissue.validation.check_tissue` rejects.
     """
     name = os.fspath(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except UnicodeDecodeError as err:
-        raise TissueError(f"{name}: not a JSON file (not UTF-8 text)") from err
+    text = read_text_input(path, TissueError, "tissue file")
     try:
         data = json.loads(text, parse_constant=_json_constant)
     except json.JSONDecodeError as err:
         raise TissueError(f"{name}: not valid JSON ({err})") from err
+    except RecursionError:
+        raise TissueError(f"{name}: JSON nested too deeply to be a tissue file") from None
     try:
         return tissue_from_dict(data)
     except TissueError as err:
