@@ -6,6 +6,7 @@ the 64-bit integer the outputs store."""
 from __future__ import annotations
 
 import os
+import re
 
 import pytest
 
@@ -58,3 +59,64 @@ def test_the_seed_must_fit_a_64_bit_integer(seed, ok):
     else:
         with pytest.raises(SceneError, match=r"tissue\.seed must be in \[0, 2\*\*63\)"):
             set_keys(load_scene(None), {"tissue.seed": seed})
+
+
+@pytest.mark.parametrize("keys, notice", [
+    ({"protocol.output_dt": 20.0}, "only the first and the last state are written"),
+    ({"activity.cells": []}, "acts on no cell"),
+    ({"protocol.t_relax": 10.0}, "never act"),
+    ({"pulses": None}, "pulses[0] starts at t0 = 12, not before t_final = 10: it never acts"),
+])
+def test_a_legal_key_that_does_nothing_gets_a_warning(keys, notice):
+    """(issue 23, item 1: "a legal input that does nothing gets a warning line, not silence")"""
+    from vertexpulse.app.scene import scene_notices
+    from vertexpulse.errors import SceneWarning
+
+    scene = load_scene(None)
+    assert scene_notices(scene) == []                  # the default scene does what it says
+    if "pulses" in keys:
+        scene["pulses"] = [{"cell": 0, "quantity": "P", "t0": 12.0, "duration": 1.0,
+                            "amplitude": 0.1, "fraction": 0.5}]
+    else:
+        scene = set_keys(scene, keys)
+    msgs = scene_notices(scene)
+    assert len(msgs) == 1 and notice in msgs[0]
+    from vertexpulse.app.scene import build
+
+    with pytest.warns(SceneWarning, match=re.escape(notice[:20])):
+        try:
+            build(scene, tissue=_small())
+        except SceneError:
+            pass
+
+
+def _small():
+    from vertexpulse.tissue import regular_tissue
+
+    return regular_tissue(6, 8)
+
+
+def test_the_cli_prints_the_warning_as_one_line(tmp_path):
+    """Run as a user runs it (a process of its own, no pytest warning capture): the warning is
+    one line on stderr, not Python's two with the source line, and the run goes on."""
+    import subprocess
+    import sys
+
+    scene = tmp_path / "s.toml"
+    scene.write_text('[tissue]\nkind = "hexagonal"\ncells = 48\n[protocol]\nt_relax = 1.0\n'
+                     't_final = 2.0\noutput_dt = 5.0\n')
+    res = subprocess.run([sys.executable, "-m", "vertexpulse.cli", "run", str(scene), "-o",
+                          str(tmp_path / "s.nc")], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    lines = [ln for ln in res.stderr.splitlines() if "SceneWarning" in ln]
+    assert lines == ["vertexpulse: warning (SceneWarning): protocol.output_dt = 5 is longer "
+                     "than t_final = 2: only the first and the last state are written"]
+    assert "warnings.warn" not in res.stderr
+
+
+@pytest.mark.parametrize("key", ["output", "combined"])
+def test_a_sweep_with_an_empty_output_is_refused(tmp_path, key):
+    sweep = tmp_path / "s.toml"
+    sweep.write_text(f'{key} = ""\n[product]\n"mechanics.K_P" = [0.5, 1.0]\n')
+    with pytest.raises(SceneError, match=f"{key} is empty"):
+        load_sweep(sweep)

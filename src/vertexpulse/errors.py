@@ -37,6 +37,11 @@ class T1Warning(UserWarning):
     swapped back before it grew past ``l_new``), with its time, edge and cells."""
 
 
+class SceneWarning(UserWarning):
+    """A legal scene key that does nothing (a step activity on no cell, a pulse after the end):
+    the run goes on, and the command line prints the warning as one line."""
+
+
 class SceneError(VertexPulseError, ValueError):
     """A scene file has an unknown key, a wrong type or a value out of range."""
 

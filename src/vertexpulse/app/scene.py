@@ -25,6 +25,7 @@ perimeter activity on its most central cell.
 from __future__ import annotations
 
 import copy
+import warnings
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,7 +33,7 @@ from pathlib import Path
 import numpy as np
 import tomli_w
 
-from vertexpulse.errors import SceneError, TissueError, check_choice, check_number
+from vertexpulse.errors import SceneError, SceneWarning, TissueError, check_choice, check_number
 from vertexpulse.io.formats import read_text_input, read_tissue_json, read_tissue_netcdf
 from vertexpulse.model.model import VertexModel
 from vertexpulse.physics.activity import PULSE_QUANTITIES, Protocol, Pulse
@@ -409,6 +410,30 @@ def build_tissue(spec: dict):
     return read_tissue_netcdf(path) if path.endswith(".nc") else read_tissue_json(path)
 
 
+def scene_notices(scene: dict) -> list[str]:
+    """What a resolved scene asks for that does nothing: one message each (:func:`build` warns
+    them as :class:`~vertexpulse.errors.SceneWarning`)."""
+    pr, act = scene["protocol"], scene["activity"]
+    out = []
+    if pr["output_dt"] > pr["t_final"]:
+        out.append(f"protocol.output_dt = {pr['output_dt']:g} is longer than t_final = "
+                   f"{pr['t_final']:g}: only the first and the last state are written")
+    step = act["alpha_A"] or act["alpha_P"]
+    if step and not act["cells"]:
+        out.append("activity.alpha_A/alpha_P are set but activity.cells is empty: the step "
+                   "activity acts on no cell")
+    if pr["t_relax"] >= pr["t_final"] and (step or any(
+            scene[t][k] for t, k in (("plasticity", "nu_A"), ("plasticity", "nu_P"),
+                                     ("expansion", "m_A"), ("expansion", "m_P")))):
+        out.append(f"protocol.t_relax = {pr['t_relax']:g} is not before t_final: the step "
+                   "activity, plasticity and expansion, which act from t_relax, never act")
+    for i, p in enumerate(scene["pulses"]):
+        if p["t0"] >= pr["t_final"]:
+            out.append(f"pulses[{i}] starts at t0 = {p['t0']:g}, not before t_final = "
+                       f"{pr['t_final']:g}: it never acts")
+    return out
+
+
 def build(scene: dict, tissue=None) -> BuiltScene:
     """Build tissue, model, solver options and output times from a resolved scene.
 
@@ -416,6 +441,8 @@ def build(scene: dict, tissue=None) -> BuiltScene:
     returned (resolved) scene.
     """
     scene = copy.deepcopy(scene)
+    for notice in scene_notices(scene):
+        warnings.warn(notice, SceneWarning, stacklevel=2)
     if tissue is None:
         try:
             tissue = build_tissue(scene["tissue"])

@@ -696,6 +696,9 @@ def load_sweep(path) -> SceneSweep:
     for k in ("scene", "output", "combined"):
         if k in data and not isinstance(data[k], str):
             raise SceneError(f"{path}: {k} must be a string, got {data[k]!r}")
+        if k in data and not data[k].strip():
+            raise SceneError(f"{path}: {k} is empty (an empty output would write into the "
+                             "sweep file's own folder); give a name")
     for k in ("base", "product", "zip"):
         if k in data and not isinstance(data[k], dict):
             raise SceneError(f"{path}: [{k}] must be a table")
