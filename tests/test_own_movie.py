@@ -212,3 +212,18 @@ def test_cli_imports_a_folder_of_skeleton_pngs(tmp_path, capsys, white):
         d = np.min(np.linalg.norm(tr.positions[f][:, None] - pos[f][None, three_fold], axis=2),
                    axis=0)
         assert d.max() < 1.5
+
+
+def test_skeletons_refuse_to_keep_label_ids(tmp_path, capsys):
+    """Skeleton frames carry no cell ids: --match labels with them is one error, not ignored."""
+    import imageio.v3 as iio
+
+    from vertexpulse.tracking.raster import skeleton_image
+
+    _, _, frames = drawn_movie()
+    iio.imwrite(tmp_path / "t0.png", skeleton_image(frames[0]))
+    iio.imwrite(tmp_path / "t1.png", skeleton_image(frames[1]))
+    assert main(["tracks", "import", str(tmp_path / "t0.png"), str(tmp_path / "t1.png"),
+                 "--match", "labels", "-o", str(tmp_path / "t.nc"), "--pixel-size", "1",
+                 "--frame-interval", "1"]) == 2
+    assert "skeleton frames have none" in capsys.readouterr().err

@@ -177,7 +177,7 @@ def import_movie(sources, *, kind="auto", pixel_size=None, frame_interval=None,
     match : {"auto", "labels", "overlap"}
         How label ids are made persistent
         (:func:`~vertexpulse.tracking.segmentation.match_labels`); skeletons are always matched
-        by overlap.
+        by overlap (``"labels"`` is refused for them).
     t0 : float
 
     Raises
@@ -195,6 +195,9 @@ def import_movie(sources, *, kind="auto", pixel_size=None, frame_interval=None,
         kind = detect_kind(frames)
     try:
         if kind == "skeleton":
+            if match == "labels":
+                raise TissueError("match = 'labels' keeps the segmentation's own cell ids, and "
+                                  "skeleton frames have none: use 'overlap' or 'auto'")
             labels = labels_from_skeleton(np.stack(frames))
             match = "overlap"
         else:
