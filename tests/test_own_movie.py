@@ -227,3 +227,12 @@ def test_skeletons_refuse_to_keep_label_ids(tmp_path, capsys):
                  "--match", "labels", "-o", str(tmp_path / "t.nc"), "--pixel-size", "1",
                  "--frame-interval", "1"]) == 2
     assert "skeleton frames have none" in capsys.readouterr().err
+
+
+def test_cli_import_without_units_says_so_in_one_line_each(movie_dir, tmp_path, capsys):
+    d, _, _ = movie_dir
+    assert main(["tracks", "import", str(d / "labels.tif"), "-o", str(tmp_path / "t.nc")]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert [ln.split(":")[1].strip() for ln in err if "UnitsWarning" in ln] == \
+        ["warning (UnitsWarning)"] * 2
+    assert read_tracks(tmp_path / "t.nc").length_units == "px"

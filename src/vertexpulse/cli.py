@@ -554,9 +554,9 @@ def cmd_tracks_import(args) -> int:
             warnings.simplefilter("always", UnitsWarning)
             tracked = import_movie(args.frames, kind=args.kind, pixel_size=args.pixel_size,
                                    frame_interval=interval, match=args.match)
-        for w in caught:
-            if issubclass(w.category, UnitsWarning):
-                print(f"vertexpulse: warning: {w.message}", file=sys.stderr)
+        for w in caught:                      # every warning of the import, one line each
+            print(f"vertexpulse: warning ({w.category.__name__}): {_one_line(w.message)}",
+                  file=sys.stderr)
         write_tracks(tracked, out)
     a = tracked.attrs
     print(f"vertexpulse: {tracked.n_frames} frames ({a.get('import_kind')}), "
