@@ -110,3 +110,16 @@ def test_frames_without_measurements_are_left_out_and_counted(tmp_path, capsys):
     with xr.open_dataset(out) as ds:
         assert ds.attrs["E_frames_skipped"] == 1 and np.isfinite(ds.attrs["E1"])
         assert ds.attrs["E_frames"] == "1..2"
+
+
+def test_an_empty_pulse_table_replays_without_pulses(tracks_file, tmp_path, capsys):
+    """What 'tracks pulses' writes when it finds no pulse (comment lines only) is read as an
+    empty table: the README's sequence import -> pulses -> replay goes through."""
+    table = tmp_path / "pulses.txt"
+    table.write_text("# cell t0 duration on C1 fraction\n")
+    out = tmp_path / "r.nc"
+    assert main(["replay", "--data", str(tracks_file), "--pulses", str(table), "-o", str(out),
+                 "--param", "l0=1"]) == 0
+    assert "holds no pulse: replaying without pulses" in capsys.readouterr().err
+    with xr.open_dataset(out) as ds:
+        assert "pulse_cell" not in ds.variables

@@ -445,6 +445,9 @@ def cmd_killifish_replay(args, *, default: str = "killifish_replay.nc") -> int:
         if table is None and "perimeter" not in tracked.pulses:
             print("vertexpulse: no pulse table (give --pulses FILE): replaying without pulses",
                   file=sys.stderr)
+        elif table is not None and not len(table):
+            print(f"vertexpulse: {args.pulses} holds no pulse: replaying without pulses",
+                  file=sys.stderr)
         lay = rep.model.layout
         print(f"vertexpulse: replay of {args.data} on the {tracked.space}: {len(rep.free)} free "
               f"vertices, {len(rep.cells)} modelled cells, {len(rep.pulses)} pulses "

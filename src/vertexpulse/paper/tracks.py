@@ -74,8 +74,9 @@ PULSE_AREA_FILE = "pulso.txt"
 # ================================================================================================
 # the killifish text files
 # ================================================================================================
-def _read_rows(path: Path, ncols: int, int_cols=()):
-    """Parse a whitespace table -> (float array (N, ncols), 1-based line numbers (N,))."""
+def _read_rows(path: Path, ncols: int, int_cols=(), allow_empty: bool = False):
+    """Parse a whitespace table -> (float array (N, ncols), 1-based line numbers (N,)); a table
+    without rows is an error unless ``allow_empty``."""
     if not path.is_file():
         raise TissueError(f"{path}: missing file")
     rows, lines = [], []
@@ -102,6 +103,8 @@ def _read_rows(path: Path, ncols: int, int_cols=()):
         rows.append(vals)
         lines.append(lineno)
     if not rows:
+        if allow_empty:
+            return np.zeros((0, ncols)), np.zeros(0, dtype=np.int64)
         raise TissueError(f"{path}: no data rows")
     return np.array(rows, dtype=float), np.array(lines)
 
@@ -204,8 +207,8 @@ def _read_cell_table(path: Path, ncols: int, n_c: int):
     return out
 
 
-def _read_pulses(path: Path, n_c: int):
-    data, lines = _read_rows(path, 6, int_cols=(0, 3))
+def _read_pulses(path: Path, n_c: int, allow_empty: bool = False):
+    data, lines = _read_rows(path, 6, int_cols=(0, 3), allow_empty=allow_empty)
     out = np.zeros(len(data), dtype=PULSE_DTYPE)
     for i, row in enumerate(data):
         if not 0 <= row[0] < n_c:
@@ -225,12 +228,15 @@ def read_pulse_table(path, n_cells: int) -> np.ndarray:
     t0 [h], dT [h], on (1) / off (0), C1 [1/h], fraction of dT contracting), as a structured
     array of :data:`PULSE_DTYPE`.
 
+    A table with no rows (only comments, as ``vertexpulse tracks pulses`` writes when it finds
+    no pulse) is an empty table: a replay without pulses.
+
     Raises
     ------
     TissueError
         Naming the file and line: a missing file, a malformed row, an unknown cell.
     """
-    return _read_pulses(Path(path), int(n_cells))
+    return _read_pulses(Path(path), int(n_cells), allow_empty=True)
 
 
 def load_killifish(path, *, radius_rtol=RADIUS_RTOL, dt=KILLIFISH_DT) -> TrackedTissue:
