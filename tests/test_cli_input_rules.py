@@ -123,3 +123,14 @@ def test_an_empty_pulse_table_replays_without_pulses(tracks_file, tmp_path, caps
     assert "holds no pulse: replaying without pulses" in capsys.readouterr().err
     with xr.open_dataset(out) as ds:
         assert "pulse_cell" not in ds.variables
+
+
+def test_compare_without_pulses_is_refused_before_any_work(tracks_file, tmp_path, capsys):
+    """It printed 'perimeter activity better in 0 of 0 cells' and wrote an empty fit."""
+    table = tmp_path / "pulses.txt"
+    table.write_text("# no pulse\n")
+    out = tmp_path / "fit_out"
+    assert main(["fit", "--data", str(tracks_file), "--pulses", str(table), "--compare",
+                 "--out", str(out)]) == 2
+    assert "has no pulse switched on" in capsys.readouterr().err
+    assert not out.exists()

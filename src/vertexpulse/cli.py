@@ -39,6 +39,8 @@ from contextlib import ExitStack, contextmanager
 from dataclasses import fields, replace
 from pathlib import Path
 
+import numpy as np
+
 from vertexpulse.app.runner import run_built
 from vertexpulse.app.scene import SCHEMA, build, load_scene, set_keys
 from vertexpulse.app.sweep import (
@@ -747,6 +749,11 @@ def cmd_fit(args) -> int:
         t_final = default_t_final(tracked) if args.t_final is None else args.t_final
         with _flags(REPLAY_FLAGS):
             options = replay_options(None, args.rtol, space=tracked.space)
+        table = tracked.pulses.get("perimeter")
+        if (args.compare or pulse_names) and (table is None or not np.any(table["on"])):
+            raise FitError(f"{'--compare' if args.compare else '--pulse-params'}: the pulse table "
+                           f"({args.pulses or 'the data'}'s) has no pulse switched on: no cell to "
+                           "fit cell by cell")
         out.mkdir(exist_ok=True)            # only once the data and the options are good
         client = _client(stack, args.workers, args.scheduler)
         with _flags(REPLAY_FLAGS):
