@@ -134,3 +134,22 @@ def test_compare_without_pulses_is_refused_before_any_work(tracks_file, tmp_path
                  "--out", str(out)]) == 2
     assert "has no pulse switched on" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_tracks_pulses_windows(tmp_path, capsys):
+    """The detector's windows are flags; on tracks timed in frames the hour defaults are
+    refused with what to give."""
+    from dataclasses import replace
+
+    tr = planar_tracks(n_frames=12, dt=0.5)
+    in_frames = write_tracks(replace(tr, times=np.arange(12.0), time_units="frame"),
+                             tmp_path / "frames.nc")
+    assert main(["tracks", "pulses", str(in_frames), "-o", str(tmp_path / "p.txt")]) == 2
+    assert "give --smooth, --trend and --min-duration" in capsys.readouterr().err
+    assert main(["tracks", "pulses", str(in_frames), "-o", str(tmp_path / "p.txt"), "--smooth",
+                 "1", "--trend", "8", "--min-duration", "2"]) == 0
+    assert (tmp_path / "p.txt").read_text().startswith("# pulses proposed")
+    hours = write_tracks(tr, tmp_path / "hours.nc")
+    assert main(["tracks", "pulses", str(hours), "-o", str(tmp_path / "q.txt"), "--smooth",
+                 "0"]) == 2
+    assert "--smooth must be > 0" in capsys.readouterr().err

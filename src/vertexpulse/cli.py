@@ -579,6 +579,9 @@ def cmd_tracks_import(args) -> int:
 def cmd_tracks_pulses(args) -> int:
     """``tracks pulses TRACKS.nc``: a pulse table proposed from the cells' series."""
     _number("--threshold", args.threshold)
+    for flag, value in (("--smooth", args.smooth), ("--trend", args.trend),
+                        ("--min-duration", args.min_duration)):
+        _number(flag, value)
     default = Path(args.tracks).with_suffix(".pulses.txt").name
     with ExitStack() as stack:
         out = _output(stack, args.output or default, default_name=default,
@@ -587,8 +590,16 @@ def cmd_tracks_pulses(args) -> int:
         series = tracked.perimeters if args.quantity == "perimeter" else tracked.areas
         if series is None:
             raise TissueError(f"{args.tracks}: no measured {args.quantity}s to detect pulses in")
+        windows = {k: v for k, v in (("smooth", args.smooth), ("trend", args.trend),
+                                     ("min_duration", args.min_duration)) if v is not None}
+        if tracked.time_units != "h" and len(windows) < 3:
+            raise TissueError(f"{args.tracks}: time is in {tracked.time_units}s, and the "
+                              "detector's default windows are in hours: give --smooth, --trend "
+                              "and --min-duration in the data's time unit (or import with "
+                              "--frame-interval)")
         table, assumed = detect_pulses(tracked.times, series, cells=tracked.inner_cells,
-                                       threshold=args.threshold, quantity=args.quantity)
+                                       threshold=args.threshold, quantity=args.quantity,
+                                       **windows)
         lines = [f"# pulses proposed by vertexpulse tracks pulses from the {args.quantity} of "
                  f"{args.tracks} (threshold {args.threshold:g} x noise; times in "
                  f"{tracked.time_units}, C1 in 1/{tracked.time_units})",
@@ -635,6 +646,12 @@ def _add_tracks_parser(sub):
     pu.add_argument("--quantity", choices=("perimeter", "area"), default="perimeter")
     pu.add_argument("--threshold", type=float, default=3.0,
                     help="a contraction deeper than this many noise levels is a pulse")
+    pu.add_argument("--smooth", type=float, metavar="T",
+                    help="smoothing window, in the data's time unit (default 0.3 h)")
+    pu.add_argument("--trend", type=float, metavar="T",
+                    help="window of the slow trend removed first (default 6 h)")
+    pu.add_argument("--min-duration", type=float, metavar="T",
+                    help="shortest pulse kept (default 0.6 h)")
     pu.set_defaults(func=cmd_tracks_pulses)
 
 
