@@ -153,3 +153,15 @@ def test_tracks_pulses_windows(tmp_path, capsys):
     assert main(["tracks", "pulses", str(hours), "-o", str(tmp_path / "q.txt"), "--smooth",
                  "0"]) == 2
     assert "--smooth must be > 0" in capsys.readouterr().err
+
+
+def test_replay_of_data_in_pixels_and_frames_warns_about_the_parameters(tmp_path, capsys):
+    from dataclasses import replace
+
+    tr = planar_tracks(n_frames=3)
+    path = write_tracks(replace(tr, time_units="frame", length_units="px"), tmp_path / "px.nc")
+    assert main(["replay", "--data", str(path), "-o", str(tmp_path / "r.nc")]) == 0
+    assert "set them in the data's units with --param" in capsys.readouterr().err
+    assert main(["replay", "--data", str(path), "-o", str(tmp_path / "r2.nc"), "--param",
+                 "l0=1"]) == 0
+    assert "--param" not in capsys.readouterr().err

@@ -450,6 +450,10 @@ def cmd_killifish_replay(args, *, default: str = "killifish_replay.nc") -> int:
         elif table is not None and not len(table):
             print(f"vertexpulse: {args.pulses} holds no pulse: replaying without pulses",
                   file=sys.stderr)
+        if (tracked.time_units, tracked.length_units) != ("h", "um") and not args.param:
+            print(f"vertexpulse: warning: the data are in {tracked.length_units} and "
+                  f"{tracked.time_units}s, and the model's parameters are the paper's (per h, "
+                  "l0 in um): set them in the data's units with --param", file=sys.stderr)
         lay = rep.model.layout
         print(f"vertexpulse: replay of {args.data} on the {tracked.space}: {len(rep.free)} free "
               f"vertices, {len(rep.cells)} modelled cells, {len(rep.pulses)} pulses "
