@@ -146,6 +146,13 @@ FULL: tuple[Step, ...] = (
     Step("killifish", _s("studies/killifish/fig10.py", "--data", "{data}"), 6.0, data=True,
          note="reads the t1cells fits of killifish_fit (its output/)"),
     Step("twin_noise", _s("studies/twin_noise/run.py"), 18.0),
+    Step("own_movie", _s("studies/own_movie/run.py"), 11.3),
+    Step("own_movie", _s("studies/own_movie/killifish_images.py", "--data", "{data}"), 2.3,
+         data=True),
+    Step("pulse_detection", _s("studies/pulse_detection/run.py", "--data", "{data}"), 0.25,
+         data=True),
+    Step("pulse_detection", _s("studies/pulse_detection/fit_tables.py", "--data", "{data}"),
+         25.0, data=True, note="the second table's fit takes most of it"),
 )
 
 #: Quick steps, in dependency order, writing only under ``{out}``.
@@ -175,6 +182,8 @@ QUICK: tuple[Step, ...] = (
                              "--out", "{out}/killifish_fit"), 0.12, data=True),
     Step("twin_noise", _s("studies/twin_noise/run.py", "--quick", "--out", "{out}/twin_noise"),
          0.82),
+    Step("own_movie", _s("studies/own_movie/run.py", "--quick", "--out", "{out}/own_movie"),
+         1.3),
 )
 
 #: The committed quick references.
@@ -196,6 +205,10 @@ REFERENCES: tuple[Reference, ...] = (
               script="studies/t1/killifish.py"),
     Reference("killifish", "killifish/results_quick.json", "results_quick.json"),
     Reference("killifish_fit", "killifish_fit/results_quick.json", "results_quick.json"),
+    Reference("own_movie", "own_movie/results.json", "results.json", rtol=1e-5,
+              ignore=(r"import_s_per_frame",),
+              why="least-squares fits, as twin_noise: where the optimiser stops can move with "
+                  "the last bits of another BLAS; the import itself repeats exactly"),
     Reference("twin_noise", "twin_noise/quick/results.json", "results.json", rtol=1e-5,
               why="least-squares fits: where the optimiser stops (its xtol/ftol 1e-8 on a flat "
                   "valley) can move with the last bits of another BLAS or CPU; 1e-5 is still "
@@ -203,7 +216,7 @@ REFERENCES: tuple[Reference, ...] = (
 )
 
 #: Studies whose steps need the killifish data.
-DATA_STUDIES = ("killifish", "killifish_fit")
+DATA_STUDIES = ("killifish", "killifish_fit", "pulse_detection")
 
 
 def studies() -> list[str]:

@@ -316,7 +316,10 @@ BLOCKS = [("stability", ("measured",), "plot.py", "readme_table", "results.nc"),
           ("t1", ("rtol", "dt", "sensitivity", "cost"), "run.py", "readme_blocks", "results.nc"),
           ("t1", ("killifish-rtol", "killifish-dt", "killifish-sensitivity", "killifish-cost"),
            "killifish.py", "readme_blocks", "results_killifish.json"),
-          ("t1", ("patch",), "patch.py", "table", "results_patch.nc")]
+          ("t1", ("patch",), "patch.py", "table", "results_patch.nc"),
+          ("own_movie", ("tables",), "run.py", "tables", "results.json"),
+          ("pulse_detection", ("summary", "pulses", "thresholds"), "run.py", "readme_blocks",
+           "results.json")]
 
 
 @pytest.mark.parametrize("study, names, script, function, source", BLOCKS,

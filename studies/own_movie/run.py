@@ -35,7 +35,7 @@ which fits the globals and then every pulsing cell with perimeter and with media
 amplitude) and names the better one by AIC; the truth is perimeter for every cell.
 
 Writes ``results.json``, ``tables.md``, ``recovery.png`` and ``verdict.png`` next to this script (``--quick``: one
-pixel size, no noise, no verdict, into ``studies/own_movie/output/quick``).
+pixel size, no noise, no verdict, into ``--out``, default ``studies/own_movie/output/quick``).
 """
 
 from __future__ import annotations
@@ -383,6 +383,8 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--report", action="store_true",
                     help="only rewrite tables.md and the README blocks from results.json")
+    ap.add_argument("--out", type=Path, default=None,
+                    help="with --quick: its output folder (default output/quick here)")
     args = ap.parse_args(argv)
     if args.report:
         results = json.loads((HERE / "results.json").read_text())
@@ -395,7 +397,7 @@ def main(argv=None) -> int:
                               source="studies/own_movie/run.py from results.json")
         plot_recovery(results, HERE / "recovery.png", prov)
         return 0
-    out_dir = HERE / "output" / "quick" if args.quick else HERE
+    out_dir = (args.out or HERE / "output" / "quick") if args.quick else HERE
     out_dir.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
     truth = truth_tracks()
