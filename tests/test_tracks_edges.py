@@ -159,3 +159,19 @@ def test_killifish_loader_measurement_files(killifish_data, tmp_path):
     with pytest.raises(TissueError, match=rf"measurements up to frame {n_frames + 1} but the "
                                           rf"tracks have {n_frames} frames"):
         load_killifish(copy("beyond", extra=range(ks[-1] + 1, n_frames + 1)))
+
+
+def test_a_written_pulse_table_reads_back(tmp_path):
+    from vertexpulse.paper import PULSE_DTYPE, read_pulse_table, write_pulse_table
+
+    table = np.zeros(2, dtype=PULSE_DTYPE)
+    table[0] = (3, 0.25, 1.6, True, 0.4123456789, 0.5)
+    table[1] = (7, 2.0, 3.0, False, 1.25, 0.3)
+    path = write_pulse_table(table, tmp_path / "p.txt", comment="two pulses\nby hand")
+    text = path.read_text()
+    assert text.startswith("# two pulses\n# by hand\n# cell t0")
+    back = read_pulse_table(path, 10)
+    np.testing.assert_array_equal(back["cell"], [3, 7])
+    np.testing.assert_array_equal(back["on"], [True, False])
+    np.testing.assert_allclose(back["amplitude"], [0.412346, 1.25], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(back["t0"], table["t0"])

@@ -92,9 +92,8 @@ from vertexpulse.tracking.replay import (
     replay,
     replay_options,
 )
-from vertexpulse.io.vtk import write_napari_layers, write_vtk_series
-from vertexpulse.paper.tracks import load_killifish, read_pulse_table, read_tracks
-from vertexpulse.tracking.export import series_of_dataset, series_of_tracks
+from vertexpulse.paper.tracks import load_killifish, read_pulse_table, read_tracks, \
+    write_pulse_table
 from vertexpulse.tracking.format import write_tracks
 from vertexpulse.tracking.movie import KINDS, UnitsWarning, import_movie, parse_interval
 from vertexpulse.tracking.pulses import detect_pulses
@@ -413,9 +412,9 @@ def cmd_killifish_replay(args, *, default: str = "killifish_replay.nc") -> int:
     _number("--dt", args.dt)
     _integer("--only-cell", args.only_cell, "nonnegative")
     with _flags(REPLAY_FLAGS):
-        # the numbers and names checked before any work; the space comes with the data
-        replay_options(args.method if args.method != "ida" else None, args.rtol, args.dt,
-                       pulse_handling=args.pulse_handling)
+        # the numbers and names checked before any work (every method is one of the sphere's;
+        # the space, which may refuse ida, comes with the data)
+        replay_options(args.method, args.rtol, args.dt, pulse_handling=args.pulse_handling)
         t1 = T1Options(enabled=not args.no_t1, threshold=args.t1_threshold,
                        new_length=args.t1_new_length)
     _check_data(args)
@@ -604,14 +603,10 @@ def cmd_tracks_pulses(args) -> int:
         table, assumed = detect_pulses(tracked.times, series, cells=tracked.inner_cells,
                                        threshold=args.threshold, quantity=args.quantity,
                                        **windows)
-        lines = [f"# pulses proposed by vertexpulse tracks pulses from the {args.quantity} of "
-                 f"{args.tracks} (threshold {args.threshold:g} x noise; times in "
-                 f"{tracked.time_units}, C1 in 1/{tracked.time_units})",
-                 "# cell t0 duration on C1 fraction"]
-        lines += [f"{int(r['cell'])} {r['t0']:.6g} {r['duration']:.6g} {int(r['on'])} "
-                  f"{r['amplitude']:.6g} {r['fraction']:.6g}" for r in table]
-        with atomic_path(out) as tmp:
-            Path(tmp).write_text("\n".join(lines) + "\n", encoding="utf-8")
+        write_pulse_table(table, out, comment=(
+            f"pulses proposed by vertexpulse tracks pulses from the {args.quantity} of "
+            f"{args.tracks} (threshold {args.threshold:g} x noise; times in "
+            f"{tracked.time_units}, C1 in 1/{tracked.time_units})"))
     print(f"vertexpulse: {len(table)} pulse(s) in {len(tracked.inner_cells)} inner cells",
           file=sys.stderr)
     print(f"wrote {out.resolve()}")
@@ -661,6 +656,10 @@ def _add_tracks_parser(sub):
 
 def cmd_export(args) -> int:
     """``export SRC --to vtk|napari``: a run, replay or tracked tissue for ParaView or napari."""
+    # meshio is imported here, not at start-up: only this command needs it
+    from vertexpulse.io.vtk import write_napari_layers, write_vtk_series
+    from vertexpulse.tracking.export import series_of_dataset, series_of_tracks
+
     src = _input_file("", args.source)
     suffix = ".pvd" if args.to == "vtk" else ""
     default = src.with_suffix(suffix).name if args.to == "vtk" else f"{src.stem}_napari"

@@ -59,6 +59,7 @@ from vertexpulse.paper import (  # noqa: E402
     FitProblem,
     fit,
     synthetic_tracks,
+    write_pulse_table,
 )
 from vertexpulse.solve import T1Options  # noqa: E402
 from vertexpulse.tracking.pulses import compare_tables, detect_pulses  # noqa: E402
@@ -206,10 +207,8 @@ def end_to_end(truth, work: Path) -> tuple[list[str], list[dict], object]:
     work.mkdir(parents=True, exist_ok=True)
     tifffile.imwrite(work / "movie.tif", labels.astype(np.uint16), photometric="minisblack")
     # the rasterised labels are truth cell + 1, and the import numbers cells in label order
-    lines = ["# cell t0 duration on C1 fraction (the simulation's pulses)"]
-    lines += [f"{int(r['cell'])} {r['t0']:.6g} {r['duration']:.6g} {int(r['on'])} "
-              f"{r['amplitude']:.6g} {r['fraction']:.6g}" for r in truth.pulses["perimeter"]]
-    (work / "pulses.txt").write_text("\n".join(lines) + "\n")
+    write_pulse_table(truth.pulses["perimeter"], work / "pulses.txt",
+                      comment="the simulation's pulses")
     commands = [
         f"vertexpulse tracks import movie.tif -o tracks.nc --pixel-size {pixel:.6g} "
         f"--frame-interval 12min",

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from vertexpulse.errors import TissueError, undecodable
+from vertexpulse.io.formats import atomic_path
 from vertexpulse.tracking.format import read_tracks, tracks_dataset, write_tracks
 from vertexpulse.tracking.tissue import (
     FILL,
@@ -46,7 +47,8 @@ from vertexpulse.tracking.tissue import (
 from vertexpulse.tracking.tissue import goodness_of_fit as _goodness_of_fit
 
 __all__ = [
-    "TrackedTissue", "load_killifish", "read_pulse_table", "read_tracks", "write_tracks",
+    "TrackedTissue", "load_killifish", "read_pulse_table", "write_pulse_table", "read_tracks",
+    "write_tracks",
     "validate_tracks", "tracks_dataset",
     "goodness_of_fit", "fan_areas_perimeters", "border_cells_from_edges",
     "KILLIFISH_BORDER_CELLS", "KILLIFISH_A_BAR", "KILLIFISH_P_BAR", "KILLIFISH_RADIUS",
@@ -237,6 +239,20 @@ def read_pulse_table(path, n_cells: int) -> np.ndarray:
         Naming the file and line: a missing file, a malformed row, an unknown cell.
     """
     return _read_pulses(Path(path), int(n_cells), allow_empty=True)
+
+
+def write_pulse_table(table, path, *, comment: str = "") -> Path:
+    """Write a pulse table (:data:`PULSE_DTYPE`) in the text format of
+    :func:`read_pulse_table`, atomically: ``comment`` lines (``#``), a header, one pulse a line
+    (values to 6 significant digits)."""
+    lines = [f"# {c}" for c in comment.splitlines() if c.strip()]
+    lines.append("# cell t0 duration on C1 fraction")
+    lines += [f"{int(r['cell'])} {r['t0']:.6g} {r['duration']:.6g} {int(r['on'])} "
+              f"{r['amplitude']:.6g} {r['fraction']:.6g}" for r in table]
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        Path(tmp).write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
 
 
 def load_killifish(path, *, radius_rtol=RADIUS_RTOL, dt=KILLIFISH_DT) -> TrackedTissue:

@@ -24,8 +24,6 @@ import warnings
 import numpy as np
 
 from vertexpulse.errors import TissueError
-from vertexpulse.io.images import read_frames
-from vertexpulse.tracking.segmentation import labels_from_skeleton, segment_movie
 from vertexpulse.tracking.tissue import (
     DATA_T1_DTYPE,
     TrackedTissue,
@@ -45,6 +43,14 @@ _UNITS_H = {"h": 1.0, "min": 1 / 60, "s": 1 / 3600}
 
 class UnitsWarning(UserWarning):
     """The pixel size or the frame interval was not given: the tracks are in px or frames."""
+
+
+def _pixel_size(value) -> float:
+    """µm per pixel, positive and finite, else a TissueError."""
+    scale = float(value)
+    if not (np.isfinite(scale) and scale > 0):
+        raise TissueError(f"pixel size {value!r} must be positive and finite")
+    return scale
 
 
 def parse_interval(text) -> float:
@@ -124,9 +130,7 @@ def tracks_from_segmentation(movie, *, pixel_size=None, frame_interval=None, t0=
                       "(um per pixel) for physical units", UnitsWarning, stacklevel=2)
         scale, lu = 1.0, "px"
     else:
-        scale, lu = float(pixel_size), "um"
-        if not (np.isfinite(scale) and scale > 0):
-            raise TissueError(f"pixel size {pixel_size!r} must be positive and finite")
+        scale, lu = _pixel_size(pixel_size), "um"
     if frame_interval is None:
         warnings.warn("no frame interval given: time counts frames; give --frame-interval "
                       "(e.g. 5min) for rates per hour", UnitsWarning, stacklevel=2)
@@ -190,6 +194,12 @@ def import_movie(sources, *, kind="auto", pixel_size=None, frame_interval=None,
         raise TissueError(f"kind must be one of {', '.join(KINDS)}, got {kind!r}")
     if frame_interval is not None:
         frame_interval = parse_interval(frame_interval)
+    if pixel_size is not None:
+        _pixel_size(pixel_size)             # checked before any image is read
+    # the image libraries load here, not when the command line starts
+    from vertexpulse.io.images import read_frames
+    from vertexpulse.tracking.segmentation import labels_from_skeleton, segment_movie
+
     frames, names = read_frames(sources)
     if kind == "auto":
         kind = detect_kind(frames)

@@ -231,21 +231,16 @@ def replay_options(method: str | None = None, rtol: float | None = None,
     check_choice("method", method, REPLAY_METHODS, ReplayError)
     order = pulse_handling_named(pulse_handling).euler_order
     rtol = REPLAY_OPTIONS.rtol if rtol is None else rtol
-    if space == "plane":
-        if method == "ida":
-            raise ReplayError("method ida integrates the sphere's DAE; a planar replay is an "
-                              "ODE: use cvode-bdf (default), cvode-adams or euler")
-        kw = dict(method=method, rtol=rtol, atol=rtol)
-        if dt is not None:
-            kw["dt"] = dt
-        if method == "euler":
-            kw["euler_order"] = order
-        return replace(PLANE_REPLAY_OPTIONS, **kw)
+    if space == "plane" and method == "ida":
+        raise ReplayError("method ida integrates the sphere's DAE; a planar replay is an "
+                          "ODE: use cvode-bdf (default), cvode-adams or euler")
     kw = dict(method=method, rtol=rtol, atol=rtol)
     if dt is not None:
         kw["dt"] = dt
     if method == "euler":
         kw["euler_order"] = order
+    if space == "plane":
+        return replace(PLANE_REPLAY_OPTIONS, **kw)
     if method.startswith("cvode"):
         kw.update(linear_solver="gmres", preconditioner="none", jtimes="dq",
                   constraint="project")

@@ -276,14 +276,6 @@ class TrackedTissue:
         """2 on the plane, 3 on the sphere."""
         return self.positions.shape[2]
 
-    @property
-    def one_topology(self) -> bool:
-        """Whether every frame has the first frame's cycles."""
-        if self.frame_cells is None:
-            return True
-        first = [tuple(c) for c in self.cells]
-        return all([tuple(c) for c in fc] == first for fc in self.frame_cells)
-
     def cells_at(self, frame: int) -> list:
         """The vertex cycles of ``frame`` (0-based index)."""
         if self.frame_cells is None:
