@@ -23,6 +23,17 @@ the stated tolerance, so a change of the model's behaviour shows up as a failing
 of a stale table. After a deliberate change of results, remake the references with
 ``python studies/regenerate.py --quick --update`` (and the full outputs with this script) and
 say so in the commit.
+
+Kernels: since 2026-12-25 the compiled (numba) kernels are the package's default; every
+committed study output and quick reference was made before that with the numpy kernels, except
+the full outputs whose READMEs say ``VERTEXPULSE_KERNELS=numba`` (the nonlinear sweep, the sphere
+study, the killifish profiles). Each step runs with the kernels its outputs were made with
+(``Step.kernels``), so that a rerun reproduces them and the staleness check stays a check of the
+code's behaviour. With the other kernels the numbers agree to the solver's tolerance, not to
+round-off: the quick variants on the compiled kernels (2026-12-25) moved by up to 2.2e-9 (linear
+response Q), 1.6e-5 (the sphere's gamma error), 6e-5 h (a T1 time of the patch), 12-65 steps of
+the killifish replays, and 0.4-0.6 % in the twin-noise crossings, where two coverage flags
+flipped.
 """
 
 from __future__ import annotations
@@ -57,6 +68,9 @@ class Step:
     data: bool = False
     measured: bool = True
     note: str = ""
+    #: the energy kernels its committed outputs were made with, set as VERTEXPULSE_KERNELS when
+    #: it runs (module notes: "Kernels")
+    kernels: str = "numpy"
 
     def command(self, out: Path | None = None, data: Path | None = None) -> list[str]:
         fill = {"out": str(out) if out else "", "data": str(data) if data else ""}
@@ -113,7 +127,7 @@ FULL: tuple[Step, ...] = (
                                "--about-equilibrium",
                                "studies/linear_response/linear_response_equilibrium.nc"), 0.5,
          measured=False),
-    Step("nonlinear", _s("studies/nonlinear/run.py"), 14.3),
+    Step("nonlinear", _s("studies/nonlinear/run.py"), 14.3, kernels="numba"),
     Step("nonlinear", _s("studies/nonlinear/plot.py"), 0.2, measured=False),
     Step("plasticity", _s("studies/plasticity/run.py"), 2.0, measured=False,
          note="resumes the nonlinear sweep (nothing recomputed), then the evolutions"),
@@ -123,7 +137,7 @@ FULL: tuple[Step, ...] = (
     Step("work_precision", _s("studies/work_precision/plot.py"), 0.2, measured=False),
     Step("stability", _s("studies/stability/run.py"), 2.0),
     Step("stability", _s("studies/stability/plot.py"), 0.2, measured=False),
-    Step("sphere", _s("studies/sphere/run.py"), 6.8),
+    Step("sphere", _s("studies/sphere/run.py"), 6.8, kernels="numba"),
     Step("sphere", _s("studies/sphere/plot.py"), 0.2, measured=False),
     Step("t1", _s("studies/t1/run.py"), 0.7),
     Step("t1", _s("studies/t1/plot.py"), 0.2, measured=False),
@@ -141,7 +155,7 @@ FULL: tuple[Step, ...] = (
     Step("killifish_fit", _s("studies/killifish_fit/scheme.py", "--data", "{data}"), 25.0,
          data=True),
     Step("killifish_fit", _s("studies/killifish_fit/profiles_t1.py", "--data", "{data}"), 35.0,
-         data=True, measured=False,
+         data=True, measured=False, kernels="numba",
          note="with the round-2 profiles (--about best) and --report: about 50 min in all"),
     Step("killifish", _s("studies/killifish/fig10.py", "--data", "{data}"), 6.0, data=True,
          note="reads the t1cells fits of killifish_fit (its output/)"),
@@ -238,10 +252,13 @@ CACHES = ("output", "quick")
 
 
 def run_step(step: Step, out: Path | None, data: Path | None, env=None) -> float:
-    """Run one step from the repository root; returns its wall time; raises on failure."""
+    """Run one step from the repository root, with ``VERTEXPULSE_KERNELS`` set to the kernels
+    its committed outputs were made with (``step.kernels``); returns its wall time; raises on
+    failure."""
     cmd = step.command(out, data)
     shown = " ".join(cmd[1:])
-    print(f"$ python {shown}", flush=True)
+    print(f"$ VERTEXPULSE_KERNELS={step.kernels} python {shown}", flush=True)
+    env = dict(os.environ if env is None else env, VERTEXPULSE_KERNELS=step.kernels)
     t0 = time.perf_counter()
     res = subprocess.run(cmd, cwd=ROOT, env=env)
     wall = time.perf_counter() - t0

@@ -128,10 +128,25 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(skip)
 
 
+@pytest.fixture(scope="module", params=["numba", "numpy"])
+def each_kernels(request):
+    """Run a module's tests twice: on the compiled kernels (the default) and on the numpy
+    reference path (``VERTEXPULSE_KERNELS``, restored after the module). For the oracle modules
+    (finite differences, closed forms, the independent implementation, the golden run), so that
+    the numpy path stays checked against them now that it is not the default."""
+    old = os.environ.get("VERTEXPULSE_KERNELS")
+    os.environ["VERTEXPULSE_KERNELS"] = request.param
+    yield request.param
+    if old is None:
+        del os.environ["VERTEXPULSE_KERNELS"]
+    else:
+        os.environ["VERTEXPULSE_KERNELS"] = old
+
+
 @pytest.fixture(scope="module")
 def compiled_kernels():
     """Run a module's models on the compiled kernels (``VERTEXPULSE_KERNELS=numba``, restored
-    after the module). For the fit modules, whose replays on small spherical caps spend half
+    after the module) even in a run that sets ``VERTEXPULSE_KERNELS=numpy``. For the fit modules, whose replays on small spherical caps spend half
     their time in the numpy sphere path's per-call overhead: the twin fit 30 s -> 17 s. The
     kernels equal the numpy path to round-off (``test_kernels.py``), which moves a fit's path by
     a few evaluations, not its optimum."""

@@ -7,6 +7,9 @@ from scipy.integrate import quad, solve_ivp
 from vertexpulse import Protocol, Pulse, SolverOptions, VertexEnergy, VertexModel, integrate
 from vertexpulse.tissue import hexagon, regular_tissue
 
+# the oracle checks on both kernels: compiled (the default) and numpy (tests/conftest.py)
+pytestmark = pytest.mark.usefixtures("each_kernels")
+
 TIGHT = SolverOptions(method="cvode-bdf", linear_solver="sparse", rtol=1e-11, atol=1e-11)
 
 

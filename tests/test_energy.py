@@ -17,6 +17,9 @@ from vertexpulse.physics import CSCAssembler
 from vertexpulse.tissue import Tissue
 from vertexpulse.mesh import Topology
 
+# the oracle checks on both kernels: compiled (the default) and numpy (tests/conftest.py)
+pytestmark = pytest.mark.usefixtures("each_kernels")
+
 SQRT3 = np.sqrt(3.0)
 TISSUES = ["regular", "voronoi", "flower"]
 

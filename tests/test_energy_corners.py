@@ -13,6 +13,9 @@ import pytest
 from vertexpulse.physics import VertexEnergy
 from vertexpulse.tissue import regular_tissue
 
+# the oracle checks on both kernels: compiled (the default) and numpy (tests/conftest.py)
+pytestmark = pytest.mark.usefixtures("each_kernels")
+
 
 @pytest.fixture(scope="module")
 def lattice():

@@ -38,7 +38,11 @@ import importlib.util
 from pathlib import Path
 
 import numpy as np
+import pytest
 import xarray as xr
+
+# the oracle checks on both kernels: compiled (the default) and numpy (tests/conftest.py)
+pytestmark = pytest.mark.usefixtures("each_kernels")
 
 DATA = Path(__file__).resolve().parent / "data"
 

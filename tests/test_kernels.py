@@ -8,7 +8,12 @@ the sphere that agree with the numpy path within the solver's tolerance."""
 from __future__ import annotations
 
 import functools
+import os
 import pickle
+import shutil
+import subprocess
+import sys
+from pathlib import Path
 from dataclasses import dataclass
 
 import numpy as np
@@ -160,11 +165,17 @@ def test_compiled_gradient_against_finite_differences(name):
 
 
 def test_selection_by_environment(monkeypatch):
+    """The compiled kernels are the default (unset or empty variable); numpy on request."""
     t = builders.flower()
     monkeypatch.delenv(KERNELS_ENV, raising=False)
-    assert VertexEnergy(t).kernels == "numpy"
+    en = VertexEnergy(t)
+    assert (en.kernels, en.kernels_requested, en.kernels_note) == ("numba", "numba", None)
     monkeypatch.setenv(KERNELS_ENV, "")
-    assert VertexEnergy(t).kernels == "numpy"
+    assert VertexEnergy(t).kernels == "numba"
+    monkeypatch.setenv(KERNELS_ENV, "numpy")
+    en = VertexEnergy(t)
+    assert (en.kernels, en.kernels_requested) == ("numpy", "numpy")
+    assert VertexEnergy(t, kernels="numba").kernels == "numba"      # the argument wins
     monkeypatch.setenv(KERNELS_ENV, "numba")
     en = VertexEnergy(t)
     assert (en.kernels, en.kernels_requested) == ("numba", "numba")
@@ -449,3 +460,92 @@ def test_check_state_compiled_equals_numpy(damage):
     assert (msgs["numpy"] is None) == (damage in ("none", "at-threshold"))
     if damage == "inverted":
         assert "inverted" in msgs["numpy"]
+
+
+def _python(code: str, env: dict, cwd) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", code], env=env, cwd=cwd, capture_output=True,
+                          text=True, timeout=120)
+
+
+def _env(**extra) -> dict:
+    env = {k: v for k, v in os.environ.items() if k != KERNELS_ENV}
+    env.update(extra)
+    return env
+
+
+def test_without_numba_the_numpy_path_runs_with_one_notice(tmp_path):
+    """numba missing (here: made unimportable): the default falls back to numpy, says so once
+    (one KernelsWarning for any number of energies), records why, and computes what numpy
+    computes; the command line runs the default scene with one warning line and exit 0."""
+    code = """
+import sys, warnings
+sys.modules["numba"] = None                      # import numba raises ImportError
+warnings.simplefilter("always")
+from vertexpulse import VertexEnergy
+from vertexpulse.physics.energy import KernelsWarning
+from vertexpulse.tissue import builders
+t = builders.flower()
+with warnings.catch_warnings(record=True) as w:
+    warnings.simplefilter("always")
+    ens = [VertexEnergy(t) for _ in range(3)]
+kw = [x for x in w if issubclass(x.category, KernelsWarning)]
+print(len(kw), ens[0].kernels, ens[0].kernels_requested)
+print(ens[0].kernels_note)
+print(str(kw[0].message))
+"""
+    out = _python(code, _env(), tmp_path)
+    assert out.returncode == 0, out.stderr
+    count, note, message = out.stdout.splitlines()[:3]
+    assert count == "1 numpy numba"
+    assert "numba" in note and "numpy path runs" in note
+    assert "VERTEXPULSE_KERNELS=numpy" in message
+    run = """
+import sys
+sys.modules["numba"] = None
+from vertexpulse.cli import main
+sys.exit(main(["run", "-o", "out.nc", "--set", "protocol.t_final=6"]))
+"""
+    out = _python(run, _env(), tmp_path)
+    assert out.returncode == 0, out.stderr
+    lines = [ln for ln in out.stderr.splitlines() if "compiled kernels" in ln]
+    assert len(lines) == 1 and "Traceback" not in out.stderr
+    assert (tmp_path / "out.nc").is_file()
+
+
+def test_read_only_install_caches_in_the_user_folder(tmp_path):
+    """Where the package's own folder is not writable (a read-only install; simulated, since
+    the tests may run as root, by refusing numba's in-tree cache folder for the copy), numba
+    caches the machine code in its per-user folder (``$XDG_CACHE_HOME/numba``), and the next
+    process loads it from there instead of compiling."""
+    src = Path(kernels.__file__).resolve().parents[2]
+    copy = tmp_path / "site"
+    shutil.copytree(src / "vertexpulse", copy / "vertexpulse",
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    code = f"""
+import numba.core.caching as caching
+real = caching.InTreeCacheLocator.ensure_cache_path
+def refuse(self):
+    if self.get_cache_path().startswith({str(copy)!r}):
+        raise PermissionError("read-only install")
+    return real(self)
+caching.InTreeCacheLocator.ensure_cache_path = refuse
+from vertexpulse.physics import kernels
+assert kernels.__file__.startswith({str(copy)!r}), kernels.__file__
+f = kernels.compiled("edge_lengths")
+import numpy as np
+r = np.array([[0.0, 0.0], [3.0, 4.0]])
+idx = np.array([0], dtype=np.intp)
+print(f(r, idx, np.array([1], dtype=np.intp), np.zeros((0, 2)), False, np.empty(1))[0],
+      sum(f.stats.cache_hits.values()), sum(f.stats.cache_misses.values()))
+"""
+    env = _env(PYTHONPATH=str(copy), XDG_CACHE_HOME=str(tmp_path / "cache"))
+    env.pop("NUMBA_CACHE_DIR", None)
+    first = _python(code, env, tmp_path)
+    assert first.returncode == 0, first.stderr
+    assert first.stdout.split() == ["5.0", "0", "1"]                 # compiled, a cache miss
+    cached = list((tmp_path / "cache" / "numba").rglob("*.nbi"))
+    assert cached, "nothing cached in the per-user folder"
+    assert not list((copy / "vertexpulse").rglob("*.nbi"))          # nothing in the install
+    second = _python(code, env, tmp_path)
+    assert second.returncode == 0, second.stderr
+    assert second.stdout.split() == ["5.0", "1", "0"]                # loaded from the cache

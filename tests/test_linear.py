@@ -153,7 +153,11 @@ def test_j0_is_flagged_degenerate(which, request):
     (the other cells share the box area), none for the perimeter one."""
     tissue = request.getfixturevalue(which)
     energy, model, y = _relax(tissue, 0.5, 0.0)
-    np.testing.assert_array_equal(y, model.initial_state())        # nothing to relax
+    # nothing to relax: bitwise on the numpy path; the compiled kernels (the default) leave
+    # forces of ~1e-16 at an exact minimum (their sums run in another order, test_kernels.py),
+    # which move the vertices by ~1e-14 relative over the run
+    tol = 0 if energy.kernels == "numpy" else 1e-13
+    np.testing.assert_allclose(y, model.initial_state(), rtol=tol, atol=tol)
     r = y.reshape(-1, 2)
     resp = tissue_linear_response(energy, r, model.A0_init, model.P0_init, ALPHA)
     C, V = tissue.n_cells, tissue.n_vertices

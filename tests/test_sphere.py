@@ -18,6 +18,9 @@ from vertexpulse.tissue import spherical_cap_tissue
 from vertexpulse.tissue import Tissue
 from vertexpulse.mesh import Topology
 
+# the oracle checks on both kernels: compiled (the default) and numpy (tests/conftest.py)
+pytestmark = pytest.mark.usefixtures("each_kernels")
+
 SQRT3 = np.sqrt(3.0)
 
 

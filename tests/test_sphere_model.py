@@ -26,6 +26,9 @@ from vertexpulse.space import Sphere
 from vertexpulse.tissue import spherical_cap_tissue
 from vertexpulse.tissue import Tissue
 
+# the oracle checks on both kernels: compiled (the default) and numpy (tests/conftest.py)
+pytestmark = pytest.mark.usefixtures("each_kernels")
+
 SQRT3 = np.sqrt(3.0)
 R_CAP = 3.0
 

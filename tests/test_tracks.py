@@ -141,7 +141,8 @@ def test_fan_areas_perimeters_are_the_sphere_geometry():
                           for s in (0.0, 0.3, 1.0)])
     areas, perims = fan_areas_perimeters(positions, cells)
     fan, fan_perims = fan_areas_perimeters(positions, cells, definition="fan")
-    energy = VertexEnergy(cap, K_A=1.0, K_P=1.0, J=0.0)
+    energy = VertexEnergy(cap, K_A=1.0, K_P=1.0, J=0.0, kernels="numpy")
+    compiled = VertexEnergy(cap, K_A=1.0, K_P=1.0, J=0.0, kernels="numba")
     for f, x in enumerate(positions):
         g = sphere_geometry(x[topo.corner_vertex], topo)
         np.testing.assert_array_equal(areas[f], g.area)
@@ -150,6 +151,10 @@ def test_fan_areas_perimeters_are_the_sphere_geometry():
         st = energy.evaluate(x, g.area, g.perimeter)
         np.testing.assert_array_equal(st.geometry.area, areas[f])
         np.testing.assert_array_equal(st.geometry.perimeter, perims[f])
+        # the compiled kernels (the default) sum in another order: equal to round-off
+        st = compiled.evaluate(x, g.area, g.perimeter)
+        np.testing.assert_allclose(st.geometry.area, areas[f], rtol=5e-15, atol=0)
+        np.testing.assert_allclose(st.geometry.perimeter, perims[f], rtol=5e-15, atol=0)
         for c, cyc in enumerate(cells):
             p = x[cyc]
             n = p.mean(axis=0) / np.linalg.norm(p.mean(axis=0))

@@ -139,7 +139,8 @@ def provenance(command: str | None = None, *, t1=None, solver=None, **settings) 
         ``dirty`` (the working tree differed from the commit: tracked changes, or files git does
         not ignore), ``modified`` (those paths), ``date`` (UTC, ISO 8601), ``python``, ``numpy``,
         ``scikit_sundae``, ``sundials``, ``command``, ``kernels`` (``VERTEXPULSE_KERNELS``, the
-        energy's implementation wherever it is not chosen in code; ``"numpy"`` when unset),
+        energy's implementation wherever it is not chosen in code; ``"numba"`` when unset, the
+        default, which falls back to numpy where numba cannot run),
         then ``t1``, ``solver`` and ``settings`` where given.
     """
     out = {"package": "vertexpulse", "version": __version__, **_checkout(),
@@ -150,7 +151,7 @@ def provenance(command: str | None = None, *, t1=None, solver=None, **settings) 
            # the hot path's implementation where not chosen in code (VertexEnergy(kernels=None)):
            # the compiled and numpy kernels differ in round-off, which adaptive step sequences
            # and located event times can carry to ~rtol
-           "kernels": os.environ.get("VERTEXPULSE_KERNELS", "") or "numpy"}
+           "kernels": os.environ.get("VERTEXPULSE_KERNELS", "") or "numba"}
     if t1 is not None:
         out["t1"] = _plain(t1)
     if solver is not None:

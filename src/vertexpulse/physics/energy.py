@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import functools
 import os
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,10 +42,10 @@ from vertexpulse.physics.sparse import CSCAssembler
 from vertexpulse.tissue.tissue import Tissue
 
 __all__ = ["VertexEnergy", "EnergyState", "cell_moduli", "KERNELS", "KERNELS_ENV",
-           "resolve_kernels"]
+           "KernelsWarning", "numba_available", "resolve_kernels"]
 
-#: The implementations of the hot path: ``"numpy"`` (the reference, the default) and
-#: ``"numba"`` (the compiled kernels of :mod:`vertexpulse.physics.kernels`).
+#: The implementations of the hot path: ``"numpy"`` (the reference and the fallback) and
+#: ``"numba"`` (the compiled kernels of :mod:`vertexpulse.physics.kernels`, the default).
 KERNELS = ("numpy", "numba")
 #: The environment variable read when :class:`VertexEnergy` is built with ``kernels=None``.
 KERNELS_ENV = "VERTEXPULSE_KERNELS"
@@ -55,9 +56,16 @@ _NUMBA_KERNELS = {Plane: "planar_energy_gradient", PeriodicBox: "planar_energy_g
                   Sphere: "sphere_energy_gradient"}
 
 
+class KernelsWarning(UserWarning):
+    """The compiled kernels were asked for (or are the default) but cannot run here; the numpy
+    path runs instead. Issued once per process."""
+
+
 def resolve_kernels(kernels: str | None = None) -> str:
     """The hot-path implementation asked for: ``kernels`` itself, or with None the environment
-    variable :data:`KERNELS_ENV` (``VERTEXPULSE_KERNELS``; unset or empty means ``"numpy"``).
+    variable :data:`KERNELS_ENV` (``VERTEXPULSE_KERNELS``; unset or empty means ``"numba"``,
+    the default, which falls back to ``"numpy"`` with one :class:`KernelsWarning` where numba
+    does not import or does not compile: :func:`numba_available`).
 
     Raises
     ------
@@ -66,7 +74,7 @@ def resolve_kernels(kernels: str | None = None) -> str:
         ``ValueError``).
     """
     if kernels is None:
-        value = os.environ.get(KERNELS_ENV, "") or "numpy"
+        value = os.environ.get(KERNELS_ENV, "") or "numba"
         where = f"environment variable {KERNELS_ENV}"
     else:
         value, where = kernels, "kernels"
@@ -76,13 +84,41 @@ def resolve_kernels(kernels: str | None = None) -> str:
     return value
 
 
-def _load_kernel(name: str):
-    """The compiled kernel ``name`` (importing numba; compiled on its first call)."""
+@functools.cache
+def _kernel_failure(name: str) -> str | None:
+    """Why the compiled kernel ``name`` cannot run in this process (numba missing, or its
+    compilation or cache load failing), None when it loads. Tried once per kernel and process;
+    the first failure issues one :class:`KernelsWarning`."""
     try:
         from vertexpulse.physics import kernels
-    except ImportError as exc:                                        # pragma: no cover
-        raise ImportError(f"kernels = 'numba' needs numba ({exc}); install it or use "
-                          f"kernels = 'numpy'") from exc
+        kernels.compiled(name)
+    except Exception as exc:            # noqa: BLE001 - any failure of numba means: use numpy
+        reason = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+        if not _warned_fallback:
+            _warned_fallback.append(True)
+            warnings.warn(f"the compiled kernels cannot run here ({reason}); the numpy path "
+                          f"runs (same results to round-off, 2-8x slower; set "
+                          f"{KERNELS_ENV}=numpy to choose it and silence this)", KernelsWarning,
+                          stacklevel=2)
+        return reason
+    return None
+
+
+_warned_fallback: list = []
+
+
+def numba_available(name: str = "planar_energy_gradient") -> bool:
+    """Whether the compiled kernel ``name`` loads in this process (numba imports and the kernel
+    compiles or loads from the disk cache); the first False issues one
+    :class:`KernelsWarning`."""
+    return _kernel_failure(name) is None
+
+
+def _load_kernel(name: str):
+    """The compiled kernel ``name`` (importing numba; compiled on its first call, or loaded from
+    the disk cache: ``__pycache__`` beside :mod:`vertexpulse.physics.kernels`, or numba's
+    per-user cache folder when that one is not writable, e.g. on a read-only install)."""
+    from vertexpulse.physics import kernels
     return kernels.compiled(name)
 
 
@@ -174,14 +210,17 @@ class VertexEnergy:
         Implementation of :meth:`evaluate` (energy, gradient and geometry): the numpy reference,
         or the compiled one-pass kernels of :mod:`vertexpulse.physics.kernels` (equal to it to
         round-off, ``tests/test_kernels.py``). None reads the environment variable
-        ``VERTEXPULSE_KERNELS`` (:func:`resolve_kernels`; default ``"numpy"``). With ``"numba"``
-        the planar :meth:`hessian_values` are compiled too.
+        ``VERTEXPULSE_KERNELS`` (:func:`resolve_kernels`; default ``"numba"``). With ``"numba"``
+        the :meth:`hessian_values` are compiled too. Where numba does not import or a kernel
+        does not compile, ``"numba"`` falls back to ``"numpy"`` with one
+        :class:`KernelsWarning` per process.
 
     Attributes
     ----------
     kernels : str
-        The implementation :meth:`evaluate` runs: ``"numba"`` only if it was asked for and the
-        space has a compiled kernel (plane, periodic box, sphere), else ``"numpy"``. With
+        The implementation :meth:`evaluate` runs: ``"numba"`` only if it was asked for (or
+        defaulted to), the space has a compiled kernel (plane, periodic box, sphere) and the
+        kernel loads, else ``"numpy"``. With
         ``"numba"``, :meth:`hessian_values` is compiled too (plane, periodic box and sphere,
         the normal's curvature terms included).
     kernels_requested : str
@@ -237,6 +276,10 @@ class VertexEnergy:
         if name is None:
             self.kernels_note = (f"no numba kernel for {type(self._space).__name__}; "
                                  "the numpy path runs")
+            return
+        failure = _kernel_failure(name)
+        if failure is not None:
+            self.kernels_note = f"the compiled kernels cannot run ({failure}); the numpy path runs"
             return
         self.kernels, self._kernel = "numba", _load_kernel(name)
         topo = self.topology

@@ -1,14 +1,16 @@
 """Compiled (numba) kernels of the energy's hot path: one fused pass over the cells and their
 corners that computes the geometry, the energy (paper Eq. 1) and its gradient.
 
-:class:`~vertexpulse.physics.VertexEnergy` runs these when it is built with
-``kernels="numba"`` (or the environment variable ``VERTEXPULSE_KERNELS=numba``); its numpy path
-stays the reference the tests compare against (``tests/test_kernels.py``). This module imports
-numba, so :mod:`vertexpulse.physics.energy` imports it only when the numba path is selected: a
-process that never selects it pays neither the import nor the compilation. The functions are
+:class:`~vertexpulse.physics.VertexEnergy` runs these by default (``kernels="numba"``, or
+the environment variable ``VERTEXPULSE_KERNELS`` unset); its numpy path stays the reference the
+tests compare against (``tests/test_kernels.py``) and the fallback where numba cannot run. This
+module imports numba, so :mod:`vertexpulse.physics.energy` imports it only when the numba path
+is selected: a process that runs ``VERTEXPULSE_KERNELS=numpy`` pays neither the import nor the
+compilation. The functions are
 compiled by :func:`compiled` when first asked for, for one signature each (input arrays typed
 read-only, so that read-only and writable inputs share one machine code), and cached on disk
-(``cache=True``, in ``__pycache__`` beside this file), so a second process loads the machine
+(``cache=True``, in ``__pycache__`` beside this file, or where that folder is not writable, a
+read-only install, in numba's per-user cache folder), so a second process loads the machine
 code instead of compiling it again. The module-level functions are the plain Python sources
 (slow, but runnable for debugging).
 
