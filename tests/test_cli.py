@@ -151,3 +151,46 @@ def test_example_scenes_run_to_t10(tmp_path, name, quantity):
         assert np.isclose(ref[-1, 255], 0.5 * ref[0, 255])
         r = 1 - ds.cell_area.values[-1, 255] / ds.cell_area.sel(time=5.0).values[255]
         assert 0.05 < r < 0.6      # the target contracts
+
+
+#: Imports a command must not pay for: what ``--help`` and ``run`` do not use.
+STARTUP = """
+import sys
+from vertexpulse.cli import main
+try:
+    code = main(sys.argv[1:])
+except SystemExit as exc:           # --help
+    code = exc.code
+print("MODULES", code, " ".join(sorted(m for m in sys.modules if m.split(".")[0] in
+      ("xarray", "numba", "scipy", "matplotlib", "dask", "distributed", "skimage", "meshio",
+       "pandas") or m.startswith(("vertexpulse.tracking", "vertexpulse.paper",
+                                  "vertexpulse.plot", "scipy.stats")))),
+      file=sys.stderr)
+"""
+
+
+def _startup_modules(args, cwd) -> tuple[int, set]:
+    import subprocess
+    import sys
+    out = subprocess.run([sys.executable, "-c", STARTUP, *args], capture_output=True,
+                         text=True, cwd=cwd, timeout=120)
+    line = [ln for ln in out.stderr.splitlines() if ln.startswith("MODULES ")]
+    assert line, out.stderr
+    _, code, *mods = line[-1].split()
+    return int(code), set(mods)
+
+
+def test_help_imports_no_science_and_run_none_of_the_other_commands(tmp_path):
+    """Start-up imports only what the command needs (``benchmarks/bench_startup.py`` has the
+    times): ``--help`` no numpy-stack library at all; ``run`` neither the tracking, paper and
+    plotting layers nor scipy.stats, matplotlib, scikit-image or meshio."""
+    code, mods = _startup_modules(["--help"], tmp_path)
+    assert code == 0 and mods == set()
+    code, mods = _startup_modules(["run", "-o", str(tmp_path / "r.nc"), "--set",
+                                   "protocol.t_final=5.5"], tmp_path)
+    assert code == 0 and (tmp_path / "r.nc").is_file()
+    assert "numba" in mods and "xarray" in mods                 # what run needs: it is seen
+    heavy = {m for m in mods if m.startswith(("vertexpulse.tracking", "vertexpulse.paper",
+                                               "vertexpulse.plot", "scipy.stats", "matplotlib",
+                                               "skimage", "meshio"))}
+    assert heavy == set()

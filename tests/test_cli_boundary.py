@@ -29,8 +29,13 @@ from test_cli import SMALL
 
 SCENE = SMALL            # the 48-cell scene of test_cli (9 outputs to t = 2)
 #: what the commands would do once their checks passed; none of it may run for bad input
-WORK = ("build", "run_built", "build_replay", "replay", "open_client", "fit", "fit_cells",
-        "compare_activities", "save_run_figure", "save_animation", "save_replay_figure")
+#: (the command line imports them where a command uses them: patched where they are defined)
+WORK = ("vertexpulse.app.scene.build", "vertexpulse.app.runner.run_built",
+        "vertexpulse.tracking.replay.build_replay", "vertexpulse.tracking.replay.replay",
+        "vertexpulse.app.sweep.open_client", "vertexpulse.tracking.fit.fit",
+        "vertexpulse.tracking.fit.fit_cells", "vertexpulse.tracking.fit.compare_activities",
+        "vertexpulse.plot.figures.save_run_figure", "vertexpulse.plot.figures.save_animation",
+        "vertexpulse.plot.figures.save_replay_figure")
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +63,7 @@ def no_work(monkeypatch):
         raise AssertionError("work started before the arguments were checked")
 
     for name in WORK:
-        monkeypatch.setattr(cli, name, work)
+        monkeypatch.setattr(name, work)
 
 
 def _snapshot(*folders):
@@ -157,7 +162,7 @@ def test_unexpected_error_is_one_line_and_debug_gives_the_traceback(files, tmp_p
     def broken(*args, **kwargs):
         raise RuntimeError("boom\nsecond line")
 
-    monkeypatch.setattr(cli, "build", broken)
+    monkeypatch.setattr("vertexpulse.app.scene.build", broken)
     argv = ["run", str(files["scene"]), "-o", str(tmp_path / "o.nc")]
     assert main(argv) == 1
     err = capsys.readouterr().err
@@ -176,12 +181,13 @@ def test_unexpected_error_is_one_line_and_debug_gives_the_traceback(files, tmp_p
 WRITER = """
 import sys, time
 import vertexpulse.cli as cli
-run_built = cli.run_built
+import vertexpulse.app.runner as runner
+run_built = runner.run_built
 def slow(*args, **kwargs):          # hold the lock long enough for the second writer to try
     print("running", flush=True)
     time.sleep(float(sys.argv[1]))
     return run_built(*args, **kwargs)
-cli.run_built = slow
+runner.run_built = slow
 sys.exit(cli.main(sys.argv[2:]))
 """
 
@@ -304,7 +310,7 @@ def test_sweep_combine_removes_dead_writers_temporaries(tmp_path, monkeypatch, c
              sweep.output / f".{sweep.points[1].filename}.abcdefgh.tmp.nc"]
     for f in stale:
         f.write_bytes(b"what a killed writer leaves")
-    monkeypatch.setattr(cli, "open_client", None)             # nothing to run: no cluster
+    monkeypatch.setattr("vertexpulse.app.sweep.open_client", None)    # nothing to run: no cluster
     assert main(["sweep", str(tmp_path / "s.toml")]) == 0
     assert "nothing to run" in capsys.readouterr().err
     assert not any(f.exists() for f in stale)

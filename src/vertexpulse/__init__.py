@@ -2,20 +2,35 @@
 
 Reproduces and extends Pérez-Verdugo, Reig, Cerda, Concha & Soto, "Modelling of active
 contraction pulses in epithelial cells using the vertex model" (arXiv 2106.00824).
+
+The names below are imported when first used (PEP 562), so ``import vertexpulse.cli`` or any
+one subpackage does not load the whole model, solver and output stack: the command line's
+start-up pays only for what its command needs.
 """
+
+from __future__ import annotations
+
+import importlib
 
 from vertexpulse._meta import PROVENANCE_PREFIX, __version__, provenance, provenance_attrs
 from vertexpulse.errors import (FitError, ParameterError, ReplayError, SceneError, SolverError,
                                 TissueError, VertexPulseError)
-from vertexpulse.mesh.topology import Topology
-from vertexpulse.model.model import VertexModel
-from vertexpulse.physics.activity import PrescribedMotion, Protocol, Pulse
-from vertexpulse.physics.energy import VertexEnergy
-from vertexpulse.solve.driver import integrate
-from vertexpulse.solve.options import SolverOptions
-from vertexpulse.solve.result import Trajectory
-from vertexpulse.space.plane import PeriodicBox, Plane
-from vertexpulse.tissue.tissue import Tissue
+
+#: Public name -> the module that defines it (imported on first access).
+_LAZY = {
+    "Topology": "vertexpulse.mesh.topology",
+    "VertexModel": "vertexpulse.model.model",
+    "PrescribedMotion": "vertexpulse.physics.activity",
+    "Protocol": "vertexpulse.physics.activity",
+    "Pulse": "vertexpulse.physics.activity",
+    "VertexEnergy": "vertexpulse.physics.energy",
+    "integrate": "vertexpulse.solve.driver",
+    "SolverOptions": "vertexpulse.solve.options",
+    "Trajectory": "vertexpulse.solve.result",
+    "PeriodicBox": "vertexpulse.space.plane",
+    "Plane": "vertexpulse.space.plane",
+    "Tissue": "vertexpulse.tissue.tissue",
+}
 
 __all__ = [
     "__version__", "provenance", "provenance_attrs", "PROVENANCE_PREFIX", "Tissue", "Topology",
@@ -24,3 +39,16 @@ __all__ = [
     "TissueError", "SceneError", "SolverError", "VertexPulseError", "ParameterError",
     "ReplayError", "FitError",
 ]
+
+
+def __getattr__(name: str):
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'vertexpulse' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY))

@@ -41,18 +41,6 @@ from pathlib import Path
 
 import numpy as np
 
-from vertexpulse.app.runner import run_built
-from vertexpulse.app.scene import SCHEMA, build, load_scene, set_keys
-from vertexpulse.app.sweep import (
-    check_scheduler,
-    combine,
-    default_workers,
-    load_sweep,
-    open_client,
-    point_done,
-    run_points,
-    want_progress,
-)
 from vertexpulse.errors import (
     FitError,
     ParameterError,
@@ -64,41 +52,7 @@ from vertexpulse.errors import (
     check_number,
     undecodable,
 )
-from vertexpulse.io.formats import atomic_path, read_dataset, write_dataset
 from vertexpulse.io.locks import OutputError, check_output, output_lock
-from vertexpulse.tracking.fit import (
-    GLOBAL_NAMES,
-    GRADIENTS,
-    PULSE_NAMES,
-    FitProblem,
-    compare_activities,
-    fit,
-    fit_cells,
-    fit_dataset,
-)
-from vertexpulse.paper import (
-    AUTHORS_CODE_PARAMETERS,
-    PAPER_FIRST_STAGE,
-    PAPER_PARAMETERS,
-    PULSE_HANDLINGS,
-)
-from vertexpulse.tracking.replay import (
-    ACTIVITIES,
-    FREE_MODES,
-    REPLAY_METHODS,
-    REPLAY_OPTIONS,
-    build_replay,
-    default_t_final,
-    replay,
-    replay_options,
-)
-from vertexpulse.paper.tracks import load_killifish, read_pulse_table, read_tracks, \
-    write_pulse_table
-from vertexpulse.tracking.format import write_tracks
-from vertexpulse.tracking.movie import KINDS, UnitsWarning, import_movie, parse_interval
-from vertexpulse.tracking.pulses import detect_pulses
-from vertexpulse.plot.figures import save_animation, save_replay_figure, save_run_figure
-from vertexpulse.solve.options import T1_OPTION, T1Options
 
 __all__ = ["main", "make_parser"]
 
@@ -233,6 +187,7 @@ def _output(stack: ExitStack, out, *, inputs=(), where: str = "-o", default_name
 def _client(stack: ExitStack, workers: int, scheduler: str | None):
     """A dask client for ``sweep`` and ``fit`` (closed with ``stack``); a scheduler that does not
     take the connection is a bad ``--scheduler`` (exit 2)."""
+    from vertexpulse.app.sweep import open_client
     try:
         return stack.enter_context(open_client(workers, scheduler))
     except (OSError, TimeoutError, ValueError) as exc:
@@ -243,6 +198,7 @@ def _client(stack: ExitStack, workers: int, scheduler: str | None):
 
 def _open_dataset(path, required, what: str):
     """Read a dataset given on the command line and check that it holds ``required``."""
+    from vertexpulse.io.formats import read_dataset
     p = _input_file("", path)
     try:
         ds = read_dataset(p)
@@ -297,6 +253,10 @@ def default_run_name(scene, overrides: dict) -> str:
 
 
 def cmd_run(args) -> int:
+    from vertexpulse.app.runner import run_built
+    from vertexpulse.app.scene import build, load_scene, set_keys
+    from vertexpulse.app.sweep import want_progress
+    from vertexpulse.io.formats import write_dataset
     with _decoding(args.scene):
         scene = load_scene(args.scene)
     overrides = {}
@@ -349,6 +309,7 @@ def _draw(src, output, suffix: str, required, what: str, draw, check_format=_fig
 
 
 def cmd_plot(args) -> int:
+    from vertexpulse.plot.figures import save_run_figure
     def draw(ds, out):
         _check_times(args.times, ds)
         save_run_figure(ds, out, times=args.times)
@@ -357,6 +318,7 @@ def cmd_plot(args) -> int:
 
 
 def cmd_animate(args) -> int:
+    from vertexpulse.plot.figures import save_animation
     _integer("--fps", args.fps)
     return _draw(args.run, args.output, ".gif", RUN_VARIABLES[:4], "run dataset",
                  lambda ds, out: save_animation(ds, out, fps=args.fps), _gif_format)
@@ -371,6 +333,7 @@ def _data_inputs(data) -> list:
 def _load_tracked(data):
     """The killifish directory, or a tracked-tissue netCDF file (vertexpulse.tracking.format
     format)."""
+    from vertexpulse.paper.tracks import load_killifish, read_tracks
     path = Path(data)
     if path.is_dir():
         return load_killifish(path)
@@ -407,6 +370,12 @@ def _replay_parameters(args, base):
 
 def cmd_killifish_replay(args, *, default: str = "killifish_replay.nc") -> int:
     """``killifish replay`` and ``replay``: one tracked tissue replayed, E1/E2 printed."""
+    from vertexpulse.app.sweep import want_progress
+    from vertexpulse.io.formats import write_dataset
+    from vertexpulse.paper import AUTHORS_CODE_PARAMETERS, PAPER_PARAMETERS
+    from vertexpulse.paper.tracks import read_pulse_table
+    from vertexpulse.solve.options import T1Options
+    from vertexpulse.tracking.replay import build_replay, default_t_final, replay, replay_options
     _number("--t-final", args.t_final)
     _number("--rtol", args.rtol, "open_fraction")
     _number("--dt", args.dt)
@@ -487,12 +456,16 @@ def cmd_replay(args) -> int:
 
 
 def cmd_killifish_plot(args) -> int:
+    from vertexpulse.plot.figures import save_replay_figure
     return _draw(args.replay, args.output, ".png", REPLAY_VARIABLES, "replay",
                  save_replay_figure)
 
 
 def _add_replay_arguments(r, *, killifish: bool):
     """The flags of ``killifish replay`` and ``replay`` (the same command; defaults differ)."""
+    from vertexpulse.paper import PAPER_PARAMETERS, PULSE_HANDLINGS
+    from vertexpulse.solve.options import T1_OPTION
+    from vertexpulse.tracking.replay import ACTIVITIES, FREE_MODES, REPLAY_METHODS, REPLAY_OPTIONS
     r.add_argument("--data", required=True,
                    help="tracked-tissue netCDF file (e.g. from 'vertexpulse tracks import'), "
                         "or the killifish data directory")
@@ -549,6 +522,8 @@ def _add_replay_arguments(r, *, killifish: bool):
 # ------------------------------------------------------------------------------ own movies
 def cmd_tracks_import(args) -> int:
     """``tracks import FRAMES... -o tracks.nc``: a segmented movie made a tracked tissue."""
+    from vertexpulse.tracking.format import write_tracks
+    from vertexpulse.tracking.movie import UnitsWarning, import_movie, parse_interval
     _number("--pixel-size", args.pixel_size)
     interval = None
     if args.frame_interval is not None:
@@ -581,6 +556,8 @@ def cmd_tracks_import(args) -> int:
 
 def cmd_tracks_pulses(args) -> int:
     """``tracks pulses TRACKS.nc``: a pulse table proposed from the cells' series."""
+    from vertexpulse.paper.tracks import write_pulse_table
+    from vertexpulse.tracking.pulses import detect_pulses
     _number("--threshold", args.threshold)
     for flag, value in (("--smooth", args.smooth), ("--trend", args.trend),
                         ("--min-duration", args.min_duration)):
@@ -613,10 +590,8 @@ def cmd_tracks_pulses(args) -> int:
     return 0
 
 
-def _add_tracks_parser(sub):
-    t = sub.add_parser("tracks", parents=[_DEBUG],
-                       help="import a segmented movie (label images or boundary skeletons) as "
-                            "a tracked tissue; propose a pulse table")
+def _build_tracks(t):
+    from vertexpulse.tracking.movie import KINDS
     tsub = t.add_subparsers(dest="tracks_command", required=True)
     im = tsub.add_parser("import", parents=[_DEBUG],
                          help="label images or skeletons -> tracked-tissue netCDF")
@@ -656,6 +631,8 @@ def _add_tracks_parser(sub):
 
 def cmd_export(args) -> int:
     """``export SRC --to vtk|napari``: a run, replay or tracked tissue for ParaView or napari."""
+    from vertexpulse.io.formats import read_dataset
+    from vertexpulse.paper.tracks import read_tracks
     # meshio is imported here, not at start-up: only this command needs it
     from vertexpulse.io.vtk import write_napari_layers, write_vtk_series
     from vertexpulse.tracking.export import series_of_dataset, series_of_tracks
@@ -696,10 +673,7 @@ def cmd_export(args) -> int:
     return 0
 
 
-def _add_export_parser(sub):
-    e = sub.add_parser("export", parents=[_DEBUG],
-                       help="write a run, replay or tracked tissue for ParaView (.pvd + .vtu "
-                            "per frame) or napari (shapes and tracks CSV)")
+def _build_export(e):
     e.add_argument("source", help="netCDF written by run, replay, killifish replay or tracks "
                                   "import")
     e.add_argument("--to", choices=("vtk", "napari"), required=True)
@@ -708,10 +682,7 @@ def _add_export_parser(sub):
     e.set_defaults(func=cmd_export)
 
 
-def _add_killifish_parser(sub):
-    k = sub.add_parser("killifish", parents=[_DEBUG],
-                       help="replay tracked killifish (or your own) tissue on "
-                       "the sphere, and draw it")
+def _build_killifish(k):
     ksub = k.add_subparsers(dest="killifish_command", required=True)
     r = ksub.add_parser("replay", parents=[_DEBUG],
                         help="run the paper's final model against the tracks and "
@@ -739,6 +710,20 @@ def _fit_names(flag: str, text, known) -> tuple:
 
 
 def cmd_fit(args) -> int:
+    from vertexpulse.app.sweep import check_scheduler, want_progress
+    from vertexpulse.io.formats import atomic_path, write_dataset
+    from vertexpulse.paper import PAPER_FIRST_STAGE, PAPER_PARAMETERS
+    from vertexpulse.paper.tracks import read_pulse_table
+    from vertexpulse.tracking.fit import (
+        FitProblem,
+        GLOBAL_NAMES,
+        PULSE_NAMES,
+        compare_activities,
+        fit,
+        fit_cells,
+        fit_dataset,
+    )
+    from vertexpulse.tracking.replay import default_t_final, replay_options
     _integer("--workers", args.workers)
     _integer("--max-nfev", args.max_nfev)
     _number("--t-final", args.t_final)
@@ -817,10 +802,10 @@ def cmd_fit(args) -> int:
     return 0
 
 
-def _add_fit_parser(sub):
-    f = sub.add_parser("fit", parents=[_DEBUG],
-                       help="fit global and per-pulse parameters to tracked cells; "
-                       "medial against perimeter activity")
+def _build_fit(f):
+    from vertexpulse.paper import PAPER_PARAMETERS
+    from vertexpulse.tracking.fit import GLOBAL_NAMES, GRADIENTS, PULSE_NAMES
+    from vertexpulse.tracking.replay import ACTIVITIES, FREE_MODES
     f.add_argument("--data", required=True,
                    help="tracked-tissue netCDF file (e.g. from 'vertexpulse tracks import'), "
                         "or the killifish data directory")
@@ -884,6 +869,16 @@ def cmd_sweep(args) -> int:
     :class:`~vertexpulse.io.locks.OutputError` for an output that cannot be written or is being
     written by another sweep.
     """
+    from vertexpulse.app.sweep import (
+        check_scheduler,
+        combine,
+        default_workers,
+        load_sweep,
+        point_done,
+        run_points,
+        want_progress,
+    )
+    from vertexpulse.io.formats import write_dataset
     if args.scheduler and args.workers is not None:
         raise SceneError("--workers sets the size of the LocalCluster; with --scheduler the "
                          "cluster is yours")
@@ -924,13 +919,7 @@ def cmd_sweep(args) -> int:
     return 1 if failed else 0
 
 
-def add_sweep_parser(subparsers):
-    """Add the ``sweep`` subcommand to an ``argparse`` subparsers object; returns its parser."""
-    s = subparsers.add_parser("sweep", parents=[_DEBUG],
-        help="run a parameter sweep, one task per point on dask.distributed",
-        description="Run every point of a sweep file as a dask task, one netCDF per point "
-                    "(points already written are skipped: rerun to resume), then combine them "
-                    "into one dataset with the swept keys as coordinates.")
+def _build_sweep(s):
     s.add_argument("sweep", help="TOML sweep file")
     s.add_argument("--scheduler", metavar="ADDRESS",
                    help="address of a running dask scheduler (default: start a LocalCluster)")
@@ -939,19 +928,10 @@ def add_sweep_parser(subparsers):
     s.add_argument("--no-combine", action="store_true",
                    help="only write the point files")
     s.set_defaults(func=cmd_sweep)
-    return s
 
 
-def make_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="vertexpulse", description=__doc__.splitlines()[0],
-                                parents=[_DEBUG],
-                                epilog="Exit codes: 0 success, 1 failed part-way, 2 bad input "
-                                       "(one line, nothing written). Every output is locked "
-                                       "while written (.NAME.lock beside it): a second writer "
-                                       "exits 2 at once.")
-    sub = p.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("run", parents=[_DEBUG],
-                       help="run a scene (the embedded default without one)")
+def _build_run(r):
+    from vertexpulse.app.scene import SCHEMA
     r.add_argument("scene", nargs="?", help="TOML scene file")
     r.add_argument("-o", "--output", help="netCDF output (default: <scene>.nc, or "
                    "vertexpulse_default.nc)" + _O_FOLDER)
@@ -959,29 +939,79 @@ def make_parser() -> argparse.ArgumentParser:
                    help="override one scene key (repeatable), e.g. --set solver.method='euler' "
                         f"(solver methods: {', '.join(SCHEMA['solver']['method'][2])})")
     r.set_defaults(func=cmd_run)
-    pl = sub.add_parser("plot", parents=[_DEBUG],
-                        help="draw a run: tissue at chosen times, targets' R(t), Q(t)")
+
+
+def _build_plot(pl):
     pl.add_argument("run", help="netCDF written by 'vertexpulse run'")
     pl.add_argument("-o", "--output", help="figure, format from the suffix (default: "
                     "<run>.png)" + _O_FOLDER)
     pl.add_argument("--times", type=float, nargs="+",
                     help="times of the tissue panels (inside the run's output times)")
     pl.set_defaults(func=cmd_plot)
-    an = sub.add_parser("animate", parents=[_DEBUG], help="write a GIF of a run")
+
+
+def _build_animate(an):
     an.add_argument("run")
     an.add_argument("-o", "--output", help="GIF (default: <run>.gif)" + _O_FOLDER)
     an.add_argument("--fps", type=int, default=10, help="frames per second (>= 1)")
     an.set_defaults(func=cmd_animate)
-    add_sweep_parser(sub)
-    rp = sub.add_parser("replay", parents=[_DEBUG],
-                        help="replay a tracked tissue (plane or sphere) with the vertex model "
-                             "and print the goodness of fit E1, E2")
+
+
+def _build_replay(rp):
     _add_replay_arguments(rp, killifish=False)
     rp.set_defaults(func=cmd_replay)
-    _add_tracks_parser(sub)
-    _add_export_parser(sub)
-    _add_killifish_parser(sub)
-    _add_fit_parser(sub)
+
+
+#: The subcommands: name -> (help, description, the function that adds its options). Building
+#: a subcommand's options imports the library modules its choices and defaults come from.
+_COMMANDS = {
+    "run": ("run a scene (the embedded default without one)", None, _build_run),
+    "plot": ("draw a run: tissue at chosen times, targets' R(t), Q(t)", None, _build_plot),
+    "animate": ("write a GIF of a run", None, _build_animate),
+    "sweep": ("run a parameter sweep, one task per point on dask.distributed",
+              "Run every point of a sweep file as a dask task, one netCDF per point (points "
+              "already written are skipped: rerun to resume), then combine them into one "
+              "dataset with the swept keys as coordinates.", _build_sweep),
+    "replay": ("replay a tracked tissue (plane or sphere) with the vertex model and print the "
+               "goodness of fit E1, E2", None, _build_replay),
+    "tracks": ("import a segmented movie (label images or boundary skeletons) as a tracked "
+               "tissue; propose a pulse table", None, _build_tracks),
+    "export": ("write a run, replay or tracked tissue for ParaView (.pvd + .vtu per frame) or "
+               "napari (shapes and tracks CSV)", None, _build_export),
+    "killifish": ("replay tracked killifish (or your own) tissue on the sphere, and draw it",
+                  None, _build_killifish),
+    "fit": ("fit global and per-pulse parameters to tracked cells; medial against perimeter "
+            "activity", None, _build_fit),
+}
+
+
+def _command_of(argv) -> str:
+    """The subcommand named on a command line (its first word that is not an option: the top
+    level takes no option with a value), or "" (none, or not one of :data:`_COMMANDS`: the
+    parser then needs no subcommand's options to say what is wrong, or for ``--help``)."""
+    for word in argv:
+        if not word.startswith("-"):
+            return word if word in _COMMANDS else ""
+    return ""
+
+
+def make_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The command line's parser: every subcommand with its options, or with ``command`` (what
+    :func:`main` passes: the subcommand on the command line, "" for none) only that one's
+    options and the others' names and help. Building a subcommand's options imports the library modules its
+    choices and defaults come from, so ``vertexpulse --help`` and ``vertexpulse run`` do not
+    import the replay, fit and movie stacks (``benchmarks/bench_startup.py``)."""
+    p = argparse.ArgumentParser(prog="vertexpulse", description=__doc__.splitlines()[0],
+                                parents=[_DEBUG],
+                                epilog="Exit codes: 0 success, 1 failed part-way, 2 bad input "
+                                       "(one line, nothing written). Every output is locked "
+                                       "while written (.NAME.lock beside it): a second writer "
+                                       "exits 2 at once.")
+    sub = p.add_subparsers(dest="command", required=True)
+    for name, (help_, description, build) in _COMMANDS.items():
+        sp = sub.add_parser(name, parents=[_DEBUG], help=help_, description=description)
+        if command is None or command == name:
+            build(sp)
     return p
 
 
@@ -998,7 +1028,8 @@ def main(argv=None) -> int:
     """Run the command line; returns the exit code (module notes). Nothing is raised: every
     error is one line on stderr (with ``--debug`` or ``VERTEXPULSE_DEBUG=1`` the traceback
     before it)."""
-    args = make_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = make_parser(_command_of(argv)).parse_args(argv)
     formatwarning = warnings.formatwarning
     warnings.formatwarning = _one_line_warning
     try:

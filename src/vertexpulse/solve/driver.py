@@ -52,7 +52,6 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
-from scipy.optimize import brentq
 
 from vertexpulse.errors import SolverError, T1Error, T1Warning
 from vertexpulse.model.contract import T1Model
@@ -300,6 +299,9 @@ class _EdgeTrack:
 
         if not (g(t_prev) > 0 and g(t_new) <= 0):
             return None
+        # imported here: scipy.optimize costs ~0.2 s at start-up, and most runs locate no T1
+        from scipy.optimize import brentq
+
         t_star = brentq(g, t_prev, t_new, xtol=1e-14, rtol=4 * np.finfo(float).eps)
         return float(t_star), k, solver.interpolate(float(t_star))
 
