@@ -22,6 +22,23 @@ E1/E2 (frames scored), and the largest drift off the sphere before any projectio
 <= 1e-8 R (IDA; Euler and CVODE project, so their drift before projection is larger and is not
 what the returned positions carry). Ratios are of wall times measured in this run.
 
+Restart ramps (issue 22; first, alone with ``--ramps-only``): the default replay (inner, T1s on,
+IDA/dense) with the border ``linear`` (before: a restart at every frame and every pulse start,
+kink and end) against ``cubic`` (the C2 spline through the frames, no restarts there) and with
+``--pulse-kinks through`` (no restarts at the pulses either), alternating in every repeat. For
+each: IDA steps, restarts, the restart-ramp share of the steps, the integration time (the
+driver's own clock, ``Trajectory.wall_time``: the time loop without building the model and the
+dataset), the wall time (build_replay + replay), E1/E2 and their change against linear.
+
+*Restart-ramp steps*: after each restart of the solver at a breakpoint (every segment start but
+the run's first) IDA begins at order 1 with a tiny estimated step (~2.7e-6 h on the killifish
+replay) and grows it; the ramp of a restart is the number of steps from the restart until the
+first step at least half as long as ``h_ref``, the longest of the 5 accepted steps before the
+restart (capped at the steps up to the next restart). The *ramp share* is the sum over those
+restarts divided by all steps. The restarts after a T1 (the same in every case: the T1s do not
+depend on the border's interpolation) are counted apart ("T1 ramp", same rule): there the fresh
+edge's own fast growth holds the step near 1.6e-3 h for ~130 steps, physics rather than ramp.
+
 Without the data it falls back to ``vertexpulse.tracking.replay.synthetic_tracks()`` (a generated cap,
 4 h) and says so.
 """
@@ -64,6 +81,104 @@ def best_of(fn, repeats):
     return best, out
 
 
+#: The restart-ramp comparison: (name, build_replay keywords), the first is the reference.
+RAMP_CASES = (("linear (before)", dict(border="linear", pulse_kinks="restart")),
+              ("linear, pulses through", dict(border="linear", pulse_kinks="through")),
+              ("cubic", dict(border="cubic", pulse_kinks="restart")),
+              ("cubic, pulses through", dict(border="cubic", pulse_kinks="through")))
+#: Steps before a restart whose longest is the step the ramp must regain (half of it).
+RAMP_LOOKBACK = 5
+
+
+def ramp_steps(step_times, restarts, t_start):
+    """Restart-ramp steps (module docstring) of a run.
+
+    Parameters
+    ----------
+    step_times : ndarray of shape (S,)
+        Ends of the accepted steps, increasing.
+    restarts : iterable of float
+        Times at which the solver restarted (not the run's start).
+    t_start : float
+
+    Returns
+    -------
+    ramps : list of int
+        Ramp steps of each restart (sorted by time).
+    """
+    ts = np.asarray(step_times, dtype=float)
+    h = np.diff(np.concatenate([[t_start], ts]))
+    starts = sorted(float(r) for r in restarts)
+    ramps = []
+    for j, r in enumerate(starts):
+        i = int(np.searchsorted(ts, r, side="right"))       # first step after the restart
+        end = int(np.searchsorted(ts, starts[j + 1], side="right")) if j + 1 < len(starts) \
+            else len(ts)
+        if i == 0 or i >= len(ts):
+            continue
+        h_ref = float(np.max(h[max(0, i - RAMP_LOOKBACK):i]))
+        long = np.flatnonzero(h[i:end] >= 0.5 * h_ref)
+        ramps.append(int(long[0]) if long.size else end - i)
+    return ramps
+
+
+def run_ramp_cases(tracked, t_final, repeats):
+    """The :data:`RAMP_CASES`, alternating within each of ``repeats`` rounds (best wall time)."""
+    best: dict = {}
+    clock: dict = {name: [] for name, _ in RAMP_CASES}
+    for _ in range(repeats):
+        for name, kw in RAMP_CASES:
+            steps: list = []
+            t0 = time.perf_counter()
+            rep = build_replay(tracked, PAPER_PARAMETERS, t_final=t_final, **kw)
+            traj, ds = replay(rep, REPLAY_OPTIONS, on_step=lambda s: steps.append(s.t))
+            wall = time.perf_counter() - t0
+            clock[name].append(traj.wall_time)
+            if name not in best or wall < best[name]["wall"]:
+                at_breaks = [sg.t_start for sg in traj.segments[1:]]
+                at_t1 = [e.time for e in traj.t1_events]
+                both = sorted(at_breaks + at_t1)
+                ramps = dict(zip(both, ramp_steps(steps, both, float(rep.frame_times[0]))))
+                best[name] = {"wall": wall, "solver_wall": traj.wall_time,
+                              "steps": traj.counters["steps"], "restarts": len(at_breaks),
+                              "t1_restarts": len(at_t1),
+                              "ramp": sum(ramps.get(t, 0) for t in at_breaks),
+                              "t1_ramp": sum(ramps.get(t, 0) for t in at_t1),
+                              "E1": ds.attrs["E1"], "E2": ds.attrs["E2"],
+                              "status": traj.status, "message": traj.message,
+                              "t_end": float(traj.times[-1])}
+    for name in best:
+        best[name]["integration"] = clock[name]
+    return best
+
+
+def print_ramps(res, repeats):
+    ref = res[RAMP_CASES[0][0]]
+    print(f"\nrestart ramps: the default replay (inner, T1s on, IDA/dense rtol 1e-6), best of "
+          f"{repeats} alternating (integration = the driver's clock; min..max over the repeats)")
+    print(f"{'border, pulses':24s} {'steps':>6s} {'restarts':>8s} {'ramp':>6s} {'ramp %':>7s} "
+          f"{'T1 (ramp)':>9s} "
+          f"{'integr. [s]':>11s} {'min..max':>11s} {'wall [s]':>9s} {'E1':>10s} {'dE1 %':>7s} "
+          f"{'E2':>10s} {'dE2 %':>7s}")
+    for name, r in res.items():
+        lo, hi = min(r["integration"]), max(r["integration"])
+        print(f"{name:24s} {r['steps']:6d} {r['restarts']:8d} {r['ramp']:6d} "
+              f"{100 * r['ramp'] / r['steps']:7.1f} "
+              f"{r['t1_restarts']:>3d} ({r['t1_ramp']:3d}) {r['solver_wall']:11.3f} "
+              f"{lo:5.2f}..{hi:<5.2f} {r['wall']:9.3f} {r['E1']:10.6g} "
+              f"{100 * (r['E1'] / ref['E1'] - 1):+7.3f} {r['E2']:10.6g} "
+              f"{100 * (r['E2'] / ref['E2'] - 1):+7.3f}")
+    for name, r in res.items():
+        if r["status"] != "success":
+            print(f"    {name}: {r['status']} at {r['t_end']:.3g}: {r['message']}")
+    last = res[RAMP_CASES[-1][0]]
+    print(f"    {RAMP_CASES[-1][0]} / {RAMP_CASES[0][0]}: steps "
+          f"{last['steps'] / ref['steps']:.2f}x, "
+          f"integration {last['solver_wall'] / ref['solver_wall']:.2f}x, wall "
+          f"{last['wall'] / ref['wall']:.2f}x; target integration <= 0.5 s: "
+          f"{'ok' if last['solver_wall'] <= 0.5 else 'OVER'}")
+
+
 def run_case(tracked, t_final, repeats, *, free="inner", only_cell=None,
              options=REPLAY_OPTIONS):
     def once():
@@ -86,6 +201,8 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--only-cell", type=int, default=37,
                     help="cell of the --only-cell replay (default 37, the pulse table's first)")
+    ap.add_argument("--ramps-only", action="store_true",
+                    help="only the restart-ramp comparison (linear against cubic border)")
     args = ap.parse_args(argv)
 
     if args.data.is_dir():
@@ -105,6 +222,9 @@ def main(argv=None):
         t_final = float(tracked.times[-1])
         table = tracked.pulses["perimeter"]
         only = int(table["cell"][0])
+    print_ramps(run_ramp_cases(tracked, t_final, args.repeats), args.repeats)
+    if args.ramps_only:
+        return
     cases = [("default: IDA inner", dict(free="inner")),
              ("IDA passive", dict(free="passive")),
              ("Euler dt=0.01 inner", dict(free="inner", options=EULER)),

@@ -70,7 +70,7 @@ REPLAY_FLAGS = {"only_cell": "--only-cell", "t_final": "--t-final", "free": "--f
                 "activity": "--activity", "method": "--method", "solver.rtol": "--rtol",
                 "solver.atol": "--rtol", "solver.dt": "--dt", "gradient": "--gradient",
                 "t1.threshold": "--t1-threshold", "t1.new_length": "--t1-new-length",
-                "max_nfev": "--max-nfev"}
+                "max_nfev": "--max-nfev", "border": "--border", "pulse_kinks": "--pulse-kinks"}
 
 
 @contextmanager
@@ -405,7 +405,8 @@ def cmd_killifish_replay(args, *, default: str = "killifish_replay.nc") -> int:
                 activity=args.activity))
             rep = build_replay(tracked, params, t_final=t_final, only_cell=args.only_cell,
                                free=args.free, pulse_table=table,
-                               pulse_handling=args.pulse_handling)
+                               pulse_handling=args.pulse_handling, border=args.border,
+                               pulse_kinks=args.pulse_kinks)
         if authors:
             order = (", and their Euler order (A0/P0 advanced before the vertices)"
                      if options.euler_order == "references-first" else "")
@@ -465,7 +466,14 @@ def _add_replay_arguments(r, *, killifish: bool):
     """The flags of ``killifish replay`` and ``replay`` (the same command; defaults differ)."""
     from vertexpulse.paper import PAPER_PARAMETERS, PULSE_HANDLINGS
     from vertexpulse.solve.options import T1_OPTION
-    from vertexpulse.tracking.replay import ACTIVITIES, FREE_MODES, REPLAY_METHODS, REPLAY_OPTIONS
+    from vertexpulse.tracking.replay import (
+        ACTIVITIES,
+        BORDERS,
+        FREE_MODES,
+        PULSE_KINKS,
+        REPLAY_METHODS,
+        REPLAY_OPTIONS,
+    )
     r.add_argument("--data", required=True,
                    help="tracked-tissue netCDF file (e.g. from 'vertexpulse tracks import'), "
                         "or the killifish data directory")
@@ -488,6 +496,13 @@ def _add_replay_arguments(r, *, killifish: bool):
                         "reproduces the E1/E2 their code prints to 0.1 %%")
     r.add_argument("--pulses", metavar="FILE",
                    help="pulse table (pulsoPer.txt format); default: the data's own")
+    r.add_argument("--border", choices=BORDERS, default=BORDERS[0],
+                   help="how the prescribed border moves between frames: linear (default, as "
+                        "the paper's authors; the solver restarts at every frame) or cubic (the "
+                        "C2 spline through the frames: no restarts there, fewer steps)")
+    r.add_argument("--pulse-kinks", choices=PULSE_KINKS, default=PULSE_KINKS[0],
+                   help="at the pulses' start, kink and end the solver restarts (default) or "
+                        "integrates through (the pulse rates are continuous there)")
     if killifish:
         r.add_argument("--t-final", type=float, default=11.0,
                        help="end time [h] (default 11)")

@@ -376,10 +376,12 @@ class VertexModel:
     def _pulse_rates(self, t, q, x0):
         """``f_q(t) = sum over pulses of C1 X0 s(t)`` per cell (paper Eqs. 6-7), shape (C,)."""
         cells, t0, dur, frac, amp = self._pulses[q]
-        if not len(cells):
+        tau = t - t0
+        on = (tau >= 0) & (tau <= dur)            # pulse_shape is zero outside its window
+        if not on.any():
             return np.zeros(self.topology.n_cells)
-        w = amp * x0[cells] * pulse_shape(t, t0, dur, frac)
-        return np.bincount(cells, weights=w, minlength=self.topology.n_cells)
+        w = amp[on] * x0[cells[on]] * pulse_shape(t, t0[on], dur[on], frac[on])
+        return np.bincount(cells[on], weights=w, minlength=self.topology.n_cells)
 
     # ------------------------------------------------------------------ right-hand side
     def _flow(self, t: float, y: np.ndarray, seg: Switches, out: np.ndarray):

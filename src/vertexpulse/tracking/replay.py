@@ -12,7 +12,8 @@ plasticity and expansion:
 and the same for ``P0`` (model note, "Killifish model"; paper Eqs. 2, 6, 7). Only what the
 scene needs is modelled: the free vertices are those of the tracked tissue that are not prescribed
 (``only_cell``: only that cell's vertices), and the model holds only the cells that have a free
-vertex; every other cell and vertex follows the data (linear in time between frames). The result
+vertex; every other cell and vertex follows the data (linear in time between frames, or with
+``border = "cubic"`` the C2 cubic spline through them, :func:`build_replay`). The result
 is a dataset over the whole tracked tissue, simulated next to measured, with the paper's goodness
 of fit ``E1`` and ``E2`` as attributes.
 
@@ -63,7 +64,7 @@ from vertexpulse.tracking.tissue import (
     polygon_areas_perimeters,
     validate_tracks,
 )
-from vertexpulse.physics.activity import PrescribedMotion, Protocol, Pulse
+from vertexpulse.physics.activity import MOTION_INTERPOLATIONS, PrescribedMotion, Protocol, Pulse
 from vertexpulse.physics.energy import VertexEnergy
 from vertexpulse.solve.driver import integrate
 from vertexpulse.solve.options import SolverOptions, T1Options
@@ -77,12 +78,20 @@ from vertexpulse.tissue.tissue import Tissue
 __all__ = ["ReplayParameters", "Replay", "build_replay", "replay", "REPLAY_OPTIONS",
            "REPLAY_METHODS", "replay_options", "ACTIVITIES", "FREE_MODES", "pulses_from_table",
            "synthetic_tracks", "PLANE_REPLAY_OPTIONS", "default_t_final", "PulseHandling",
-           "register_pulse_handling", "pulse_handling_named", "pulse_handlings"]
+           "register_pulse_handling", "pulse_handling_named", "pulse_handlings", "BORDERS",
+           "PULSE_KINKS"]
 
 #: What the pulses of a table drive: the reference perimeter ``P0`` or area ``A0``.
 ACTIVITIES = ("perimeter", "medial")
 #: Which vertices a replay moves (:func:`build_replay`'s ``free``).
 FREE_MODES = ("inner", "passive")
+#: How the prescribed border moves between frames (:func:`build_replay`'s ``border``; the
+#: interpolations of :class:`~vertexpulse.physics.activity.PrescribedMotion`); the first is the
+#: default.
+BORDERS = MOTION_INTERPOLATIONS
+#: What the solver does at the pulses' start, kink and end (:func:`build_replay`'s
+#: ``pulse_kinks``): restart there (default) or integrate through.
+PULSE_KINKS = ("restart", "through")
 
 
 @dataclass(frozen=True)
@@ -270,6 +279,10 @@ class Replay:
     free_mode : {"inner", "passive"}
     pulse_handling : {"paper", "authors-code"}
         How the pulses become rates (:func:`build_replay`).
+    border : {"linear", "cubic"}
+        The prescribed border's interpolation between frames (:func:`build_replay`).
+    pulse_kinks : {"restart", "through"}
+        Whether the solver restarts at the pulses' breakpoints (:func:`build_replay`).
     """
 
     tracked: TrackedTissue
@@ -283,6 +296,8 @@ class Replay:
     only_cell: int | None = None
     free_mode: str = "inner"
     pulse_handling: str = "paper"
+    border: str = "linear"
+    pulse_kinks: str = "restart"
 
     @property
     def frame_times(self) -> np.ndarray:
@@ -324,6 +339,7 @@ def pulses_from_table(tracked: TrackedTissue, activity: str, pulse_table=None) -
 def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = ReplayParameters(), *,
                  t_final: float = 11.0, only_cell: int | None = None, free: str = "inner",
                  pulse_table=None, pulses=None, pulse_handling: str = "paper",
+                 border: str = "linear", pulse_kinks: str = "restart",
                  **handling_options) -> Replay:
     """Make the model of a tracked tissue (module docstring).
 
@@ -359,6 +375,17 @@ def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = ReplayPa
         (``replay_options("euler", dt=authors_dt, pulse_handling="authors-code")``) the replay
         reproduces the E1/E2 their code prints to 0.1 % (killifish study README). Any other
         name registered with :func:`register_pulse_handling`.
+    border : {"linear", "cubic"}
+        How the prescribed vertices move between frames (:data:`BORDERS`,
+        :class:`~vertexpulse.physics.activity.PrescribedMotion`): "linear" (default, as the
+        paper's authors do: every frame is a breakpoint, where the solver restarts) or "cubic"
+        (the C2 cubic spline through the frames: no restart at the frames; on the killifish
+        replay to 11 h, 3730 -> 2684 IDA steps, E1 and E2 up by 0.1 %,
+        ``benchmarks/bench_replay.py``). The data at the frames are the same either way.
+    pulse_kinks : {"restart", "through"}
+        "restart" (default): the solver restarts at every pulse's start, kink and end; "through":
+        it integrates through them (:class:`~vertexpulse.physics.activity.Protocol`
+        ``pulse_breakpoints``; the pulse rates are continuous there).
     **handling_options
         The pulse handling's own options ("authors-code": ``authors_dt``, the authors' step [h]
         it samples on, 0.01 as in their ``MainFile.py``).
@@ -372,6 +399,8 @@ def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = ReplayPa
     """
     t0, t_last = float(tracked.times[0]), float(tracked.times[-1])
     tu = tracked.time_units
+    check_choice("border", border, BORDERS, ReplayError)
+    check_choice("pulse_kinks", pulse_kinks, PULSE_KINKS, ReplayError)
     if not t0 < t_final <= t_last + 1e-9:
         raise ReplayError(f"t_final = {t_final} {tu} outside the tracked frames "
                           f"({t0}..{t_last} {tu})")
@@ -435,7 +464,7 @@ def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = ReplayPa
             f"{tu}): the data rearrange the tissue's border or a prescribed junction there; "
             f"the model follows prescribed vertices of the first frame's topology only, so "
             f"replay up to t_final = {tracked.times[f - 1]:g} {tu} at most")
-    motion = PrescribedMotion(tracked.times[frames], prescribed_positions)
+    motion = PrescribedMotion(tracked.times[frames], prescribed_positions, interpolation=border)
     cell_local = -np.ones(tracked.n_cells, dtype=np.int64)
     cell_local[cells] = np.arange(len(cells))
     model_pulses = []
@@ -446,7 +475,8 @@ def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = ReplayPa
             model_pulses.append(Pulse(int(cell_local[pl.cell]), pl.quantity, pl.t0, pl.duration,
                                       pl.amplitude, pl.fraction))
     protocol = Protocol(t_final=float(t_final), t_relax=t0, nu_A=p.nu_A, nu_P=p.nu_P, m_A=p.m_A,
-                        m_P=p.m_P, pulses=tuple(model_pulses))
+                        m_P=p.m_P, pulses=tuple(model_pulses),
+                        pulse_breakpoints=pulse_kinks == "restart")
     energy = VertexEnergy(tissue, K_A=p.K_A, K_P=p.K_P, J=p.J)
     # A0 and P0 start at the frame-1 geometry, in the model's own measure (projected fan on the
     # sphere, the polygon on the plane)
@@ -461,7 +491,8 @@ def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = ReplayPa
     else:
         model = VertexModel(tissue, energy, protocol, motion, **kw)
     return Replay(tracked, model, cells, vertices, free, tuple(pulses), p, float(t_final),
-                  None if only_cell is None else int(only_cell), free_mode, pulse_handling)
+                  None if only_cell is None else int(only_cell), free_mode, pulse_handling,
+                  border, pulse_kinks)
 
 
 def _tracked_cycles(rep: Replay, model=None) -> list[np.ndarray]:
@@ -515,7 +546,8 @@ def _add_t1(ds: xr.Dataset, rep: Replay, traj, nt: int, t1: T1Options) -> None:
 
 
 def replay(rep: Replay, options: SolverOptions = REPLAY_OPTIONS, *, progress: bool = False,
-           frames=None, t1: T1Options | None = None) -> tuple[object, xr.Dataset]:
+           frames=None, t1: T1Options | None = None,
+           on_step=None) -> tuple[object, xr.Dataset]:
     """Run a :class:`Replay` and compare it with the data.
 
     Parameters
@@ -529,6 +561,9 @@ def replay(rep: Replay, options: SolverOptions = REPLAY_OPTIONS, *, progress: bo
     t1 : T1Options, optional
         T1 transitions of the model's cells (default ``T1Options()``: on; module docstring for
         which edges swap and how a T1 is scored).
+    on_step : callable, optional
+        Called with a :class:`~vertexpulse.solve.StepInfo` after every accepted internal step
+        (:func:`~vertexpulse.solve.integrate`'s observer; e.g. the step sizes of a benchmark).
 
     Returns
     -------
@@ -539,7 +574,9 @@ def replay(rep: Replay, options: SolverOptions = REPLAY_OPTIONS, *, progress: bo
         ``area``, ``perimeter`` (time, cell) of the simulated tissue (projected fan, chords);
         ``measured_area``, ``measured_perimeter``; ``A0``, ``P0`` (NaN for cells not modelled);
         flags ``modelled``, ``border``, ``pulsing`` (cell) and ``free`` (vertex); pulse table
-        ``pulse_*`` (pulse); attributes ``pulse_handling`` (:func:`build_replay`), ``E1``, ``E2``
+        ``pulse_*`` (pulse); attributes ``pulse_handling``, ``border_interpolation`` ("linear" or
+        "cubic") and ``pulse_kinks`` ("restart" or "through") (:func:`build_replay`), ``E1``,
+        ``E2``
         ``E_frames_skipped`` (frames left out because some inner cell has no measurement
         there), and ``E_frames`` (the frames scored:
         those reached when the run stopped early, ``status`` then says "failed"), the
@@ -557,7 +594,7 @@ def replay(rep: Replay, options: SolverOptions = REPLAY_OPTIONS, *, progress: bo
     times = rep.frame_times
     t1 = T1Options() if t1 is None else t1
     traj = integrate(rep.model, options, times, t_start=float(times[0]), progress=progress,
-                     t1=t1)
+                     t1=t1, on_step=on_step)
     # the frames reached (a failed run may end with its last healthy state between frames)
     nt = int(np.sum(np.isin(traj.times, times)))
     pos = np.array(tracked.positions[:nt], dtype=float)
@@ -674,6 +711,7 @@ def replay(rep: Replay, options: SolverOptions = REPLAY_OPTIONS, *, progress: bo
                      "length_units": lu, "time_units": tu,
                      "only_cell": -1 if rep.only_cell is None else rep.only_cell,
                      "pulse_handling": rep.pulse_handling,
+                     "border_interpolation": rep.border, "pulse_kinks": rep.pulse_kinks,
                      "free_vertices": "only_cell" if rep.only_cell is not None
                      else rep.free_mode})
     if sphere:
