@@ -39,7 +39,9 @@ from vertexpulse.tissue import regular_tissue, spherical_cap_tissue
 PLANE = {494: (19, 26), 5000: (50, 100), 50000: (200, 250)}
 #: cap sizes: ``spherical_cap_tissue(n, cap_angle)`` arguments (~68 cells; ~50 000 vertices)
 SPHERE = {"killifish": (82, 1.2), "50k": (25600, 1.2)}
-KERNELS = ("numpy", "numba")
+#: "default": what ``VertexEnergy(tissue)`` runs with nothing set (the compiled kernels where numba
+#: runs; ``VERTEXPULSE_KERNELS`` is cleared for this process)
+KERNELS = ("numpy", "numba", "default")
 TARGET_NS = 30.0
 
 _FIRST_CALL = """
@@ -64,8 +66,11 @@ def tissue_for(space: str, size) -> object:
 
 def callables(tissue, kernels: str) -> dict:
     """The timed callables ``{"forces": fn, "rhs": fn}`` for one tissue and one kernel."""
-    energy = VertexEnergy(tissue, K_A=1.0, K_P=0.5, J=0.1, kernels=kernels)
-    assert energy.kernels == kernels, energy.kernels_note
+    energy = VertexEnergy(tissue, K_A=1.0, K_P=0.5, J=0.1,
+                          kernels=None if kernels == "default" else kernels)
+    if kernels != "default":
+        assert energy.kernels == kernels, energy.kernels_note
+    kernels = energy.kernels
     g = tissue.space.geometry(tissue.corner_positions(), tissue.topology)
     A0, P0 = 0.9 * g.area, 1.1 * g.perimeter
     r = np.array(tissue.vertices)
@@ -166,6 +171,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     global clock
     clock = CLOCKS[args.clock]
+    os.environ.pop("VERTEXPULSE_KERNELS", None)           # "default": nothing set
 
     import numba
 
@@ -173,24 +179,27 @@ def main(argv=None) -> int:
           f"; best of {args.repeats} repeats of >= {args.min_time} s ({args.clock} clock), "
           "numpy and numba in turn")
     print()
-    print("| space | cells | vertices | forces numpy | forces numba | speed-up | "
-          "rhs numpy | rhs numba | speed-up | J v numpy | J v numba | J v / rhs, numba | "
-          "H values numpy | H values numba |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print(f"default: VertexEnergy(tissue) with nothing set runs "
+          f"{VertexEnergy(regular_tissue(3, 4, seed=1)).kernels!r}")
+    print()
+    print("| space | cells | vertices | forces numpy | forces numba | speed-up | forces default | "
+          "rhs numpy | rhs numba | speed-up | rhs default | J v numpy | J v numba | "
+          "J v / rhs, numba | H values numpy | H values numba |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     worst = 0.0
     for space, sizes in (("plane", args.plane), ("sphere", args.sphere)):
         for size in sizes:
             t = tissue_for(space, size)
             res = measure(t, args.min_time, args.repeats)
             worst = max(worst, res["forces", "numba"]) if space == "plane" else worst
-            f0, f1, r0, r1 = (res[m, k] for m in ("forces", "rhs") for k in KERNELS)
+            f0, f1, fd, r0, r1, rd = (res[m, k] for m in ("forces", "rhs") for k in KERNELS)
             jv = (f"{res['jvp', 'numpy']:.0f} ns | {res['jvp', 'numba']:.1f} ns | "
                   f"{res['jvp', 'numba'] / r1:.2f}" if ("jvp", "numba") in res
                   else "- | - | -")
             jv += f" | {res['hess', 'numpy']:.0f} ns | {res['hess', 'numba']:.0f} ns"
             print(f"| {space} | {t.n_cells} | {t.n_vertices} | {f0:.0f} ns | {f1:.1f} ns | "
-                  f"{f0 / f1:.1f}x | {r0:.0f} ns | {r1:.1f} ns | {r0 / r1:.1f}x | {jv} |",
-                  flush=True)
+                  f"{f0 / f1:.1f}x | {fd:.1f} ns | {r0:.0f} ns | {r1:.1f} ns | {r0 / r1:.1f}x | "
+                  f"{rd:.1f} ns | {jv} |", flush=True)
     if args.plane:
         print(f"\ntarget: forces <= {TARGET_NS:.0f} ns/vertex on the plane at every size "
               f"(worst numba: {worst:.1f} ns)")

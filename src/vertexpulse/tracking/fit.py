@@ -37,8 +37,7 @@ from pathlib import Path
 
 import numpy as np
 import xarray as xr
-from scipy.optimize import least_squares
-from scipy.stats import norm
+from scipy.special import ndtri
 
 from vertexpulse.errors import FitError, check_choice, check_integer, check_number
 from vertexpulse.io.formats import atomic_path
@@ -342,7 +341,7 @@ class FitResult:
 
     def confidence_intervals(self, level: float = 0.95) -> np.ndarray:
         """Jacobian-based intervals, shape (k, 2)."""
-        z = norm.ppf(0.5 + level / 2)
+        z = ndtri(0.5 + level / 2)              # the normal quantile (scipy.stats.norm.ppf)
         se = np.sqrt(np.clip(np.diag(self.covariance()), 0, None))
         return np.stack([self.x - z * se, self.x + z * se], axis=1)
 
@@ -475,6 +474,9 @@ def _fit(problem, x0, client, cache, diff_step, max_nfev, ftol, xtol, progress, 
             J[:, j] = (fj - f0) / (xj[j] - x[j])
         return J
 
+    # imported here: scipy.optimize costs ~0.3 s at the start-up of every replay command
+    from scipy.optimize import least_squares
+
     try:
         r0 = fun(x0)
         res = least_squares(fun, x0, jac=jac, bounds=(lo, hi), x_scale="jac", method="trf",
@@ -523,6 +525,8 @@ def profile(result: FitResult, index: int, values, *, max_nfev: int = 20,
             xs.append(x)
             continue
         sub = _SubProblem(prob, x, keep)
+        from scipy.optimize import least_squares
+
         res = least_squares(sub.fun, x[keep], bounds=(lo[keep], hi[keep]), max_nfev=max_nfev,
                             diff_step=1e-3, x_scale="jac")
         out.append(float(2 * res.cost))
