@@ -79,7 +79,8 @@ def test_the_scene_solver_table_is_the_definition():
 def test_resolved_solver_table_is_unchanged():
     """The resolved TOML of a scene is stored with every run and compared when a sweep resumes:
     the [solver] table keeps its keys, order and defaults; the T1 transitions add a [t1] table
-    of their own (so a sweep written before them recomputes its points on resume)."""
+    of their own (so a sweep written before them recomputes its points on resume), and its
+    flip-flop limit became a key of it on 2026-12-25 (the same again for older sweeps)."""
     text = to_toml(load_scene(None))
     start = text.index("[solver]")
     table = text[start:text.index("\n[", start) + 1]
@@ -88,7 +89,7 @@ def test_resolved_solver_table_is_unchanged():
                      'dt = 0.01\nmax_steps = 1000000\n\n')
     start = text.index("[t1]")
     assert text[start:].split("\n\n")[0] == ("[t1]\nenabled = true\nthreshold = 0.01\n"
-                                             "new_length = 0.015")
+                                             "new_length = 0.015\nmax_flip_flops = 5")
 
 
 # ---------------------------------------------------------------------- labels

@@ -260,10 +260,14 @@ def test_a_would_be_triangle_is_refused_with_the_time_edge_and_cells():
 
 
 def test_the_scene_t1_table():
-    assert list(SCHEMA["t1"]) == ["enabled", "threshold", "new_length"]
+    assert list(SCHEMA["t1"]) == ["enabled", "threshold", "new_length", "max_flip_flops"]
     scene = set_keys(load_scene(None), {"tissue.kind": "hexagonal", "tissue.cells": 48,
                                         "t1.threshold": 0.02, "t1.new_length": 0.04})
     built = build(scene)
     assert built.t1 == T1Options(threshold=0.02, new_length=0.04)
     with pytest.raises(SceneError, match="t1.new_length"):
         build(set_keys(scene, {"t1.new_length": 0.01}))
+    # the flip-flop limit is a scene key (a fluid tissue needs more than the default 5)
+    assert build(set_keys(scene, {"t1.max_flip_flops": 40})).t1.max_flip_flops == 40
+    with pytest.raises(SceneError, match="t1.max_flip_flops"):
+        set_keys(scene, {"t1.max_flip_flops": -1})

@@ -162,7 +162,10 @@ def _t1_step(model, book: _T1Book, k: int, t: float, y: np.ndarray, note: str = 
     key = (min(a, b), max(a, b))
     vid = [_ids(model.vertex_ids, v) for v in key]
     try:
-        tissue, r, swap = t1_swap(model.tissue, model.positions(t, y), a, b, book.l_new)
+        # an edge that crossed l_T1 unseen within a step (``note``) is swapped only as the
+        # rule places the new edge: the step may have been unstable, the geometry garbage
+        tissue, r, swap = t1_swap(model.tissue, model.positions(t, y), a, b, book.l_new,
+                                  across=not note)
     except T1Error as exc:
         named = "" if model.vertex_ids is None and model.cell_ids is None else (
             f" (model ids; vertices {vid[0]} and {vid[1]} of the tracked tissue)")
@@ -178,8 +181,11 @@ def _t1_step(model, book: _T1Book, k: int, t: float, y: np.ndarray, note: str = 
                 f"T1 flip-flop: the edge between vertices {vid[0]} and {vid[1]} (cells "
                 f"{', '.join(map(str, cid))}) shrank below l_T1 = {book.l_t1:.3g} again before "
                 f"growing past l_new = {book.l_new:.3g}, {n} times (more than max_flip_flops = "
-                f"{book.opt.max_flip_flops}) at t = {t:.6g}; a larger t1.new_length keeps the "
-                "new edge from chattering", time=t)
+                f"{book.opt.max_flip_flops}) at t = {t:.6g}: where the four cells rearrange "
+                f"back and forth for real (a fluid tissue, shape index above ~3.81) a larger "
+                f"t1.max_flip_flops lets the run go on; where the new edge only chatters, a "
+                f"larger t1.new_length (now {book.opt.new_length:g} of the mean initial edge) "
+                "holds it apart longer", time=t)
         book.flip_flops[cells] = n
         book.n_flip_flops += 1
         if book.n_flip_flops == 1:

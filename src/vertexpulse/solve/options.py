@@ -308,8 +308,11 @@ T1_OPTIONS: tuple[SolverOption, ...] = (
     SolverOption(
         "max_flip_flops", int, 5,
         "The run stops when one set of four cells flip-flops (a new edge that shrinks below "
-        "``l_T1`` again before it has grown past ``l_new``) more than this many times.",
-        bound="nonnegative", in_scene=False),
+        "``l_T1`` again before it has grown past ``l_new``) more than this many times: the "
+        "chattering a too short ``new_length`` gives; fluid tissues (shape index above the "
+        "rigidity transition, ~3.81) rearrange the same cells back and forth for real and "
+        "need a larger limit.",
+        bound="nonnegative"),
 )
 #: The T1 definitions by name.
 T1_OPTION: dict[str, SolverOption] = {o.name: o for o in T1_OPTIONS}

@@ -203,8 +203,8 @@ def _site(tissue: Tissue, a, b) -> _Site | str:
 
 
 # ---------------------------------------------------------------------------- the swap
-def t1_swap(tissue: Tissue, positions: np.ndarray, a: int, b: int, l_new: float
-            ) -> tuple[Tissue, np.ndarray, T1Swap]:
+def t1_swap(tissue: Tissue, positions: np.ndarray, a: int, b: int, l_new: float, *,
+            across: bool = True) -> tuple[Tissue, np.ndarray, T1Swap]:
     """The standard T1 on the edge between vertices ``a`` and ``b`` (model note, "T1
     transitions").
 
@@ -241,7 +241,12 @@ def t1_swap(tissue: Tissue, positions: np.ndarray, a: int, b: int, l_new: float
     ``n = u x e_t / |e_t|`` (``e_t`` the tangent part of ``e``), and put back on ``|r| = R``
     radially: ``R (cos t u +- sin t n)`` with ``sin t = l_new / (2 R)``, so the chord is
     ``l_new`` and both vertices lie on the sphere to round-off (IDA then needs a consistent
-    initial condition; CVODE a plain restart).
+    initial condition; CVODE a plain restart). Where the perpendicular leaves one of the four
+    cells self-intersecting or clockwise (cells folded around a short edge, as in a fluid
+    tissue, where the old edge's direction no longer says where the losing cells lie), the new
+    edge is tried once more along the direction from ``R``'s side to ``L``'s estimated from the
+    edges that leave ``a`` and ``b`` (:func:`_across`); the same topology either way. A swap
+    that neither placement allows is refused, saying whether a shorter ``l_new`` would fit.
 
     Parameters
     ----------
@@ -253,6 +258,9 @@ def t1_swap(tissue: Tissue, positions: np.ndarray, a: int, b: int, l_new: float
         The edge's vertices; ``T1Swap.vertices`` keeps this order.
     l_new : float
         Length of the new edge, > 0 (and < 2 R on a sphere).
+    across : bool
+        Whether a placement perpendicular to the old edge that the cells do not allow is tried
+        again across the losing cells (Geometry, above); default True.
 
     Returns
     -------
@@ -294,13 +302,41 @@ def t1_swap(tissue: Tissue, positions: np.ndarray, a: int, b: int, l_new: float
     # geometry in L's frame: the corners of a and b in L
     off = space.corner_offsets(topo.corner_shift[[site.ka_left, site.kb_left]])
     pa, pb = r[site.a] + off[0], r[site.b] + off[1]
-    up, down = _new_edge(space, pa, pb, l_new, what)
-    new_a, new_b = (up, down) if clockwise else (down, up)
-    r[site.a] = new_a - off[0]
-    r[site.b] = new_b - off[1]
-    new_tissue = Tissue(new_topo, r, space, tissue.prescribed)
-    _check_cells(new_tissue, (swap.lose + swap.gain), what)
-    return new_tissue, r, swap
+    r0 = r.copy()
+    # the new edge perpendicular to the old one (the rule), else across the losing cells
+    second = _across(tissue, r0, site) if across else None
+    directions = [None] if second is None else [None, second]
+
+    def placed(direction, length):
+        """The swapped tissue with the new edge along ``direction`` (None: perpendicular to
+        the old edge), or the T1Error that refuses it."""
+        up, down = _new_edge(space, pa, pb, length, what, direction)
+        new_a, new_b = (up, down) if clockwise else (down, up)
+        rr = r0.copy()
+        rr[site.a] = new_a - off[0]
+        rr[site.b] = new_b - off[1]
+        new_tissue = Tissue(new_topo, rr, space, tissue.prescribed)
+        try:
+            _check_cells(new_tissue, (swap.lose + swap.gain), what)
+        except T1Error as err:
+            return err
+        return new_tissue, rr
+
+    refusal = None
+    for direction in directions:
+        got = placed(direction, l_new)
+        if not isinstance(got, T1Error):
+            return got[0], got[1], swap
+        refusal = refusal or got
+    # the advice: a shorter new edge, if one would fit; else the cells are folded there
+    if any(not isinstance(placed(d, 0.25 * l_new), T1Error) for d in directions):
+        raise T1Error(f"{refusal}; l_new = {l_new:.3g} is too long for the cells around the "
+                      f"edge (one of {0.25 * l_new:.3g} fits: a smaller t1.new_length)")
+    raise T1Error(f"{refusal}, with the new edge perpendicular to the old one and across the "
+                  f"losing cells, down to a quarter of l_new = {l_new:.3g}: the cells around "
+                  "the edge are folded there (a tissue this crumpled is beyond what T1 "
+                  "transitions mend; a smaller step activity, pulse amplitude or expansion rate "
+                  "keeps it from folding)")
 
 
 def _swapped_topology(topo: Topology, s: _Site, clockwise: bool) -> Topology:
@@ -333,10 +369,29 @@ def _swapped_topology(topo: Topology, s: _Site, clockwise: bool) -> Topology:
                     np.concatenate(shift_parts).astype(np.int64).reshape(-1, 2))
 
 
-def _new_edge(space, pa: np.ndarray, pb: np.ndarray, l_new: float, what: str
-              ) -> tuple[np.ndarray, np.ndarray]:
+def _across(tissue: Tissue, r: np.ndarray, s: _Site) -> np.ndarray | None:
+    """The second direction :func:`t1_swap` tries for the new edge, when the one perpendicular
+    to the old edge leaves a cell self-intersecting (cells folded around a short edge, as in a
+    fluid tissue, where the old edge no longer says which way the losing cells lie): from the
+    losing cell ``R``'s side to ``L``'s, estimated from the edges that leave the old edge's ends,
+    ``d = (e_p + e_q) - (e_r + e_s)`` with ``e_p = p - a`` and ``e_q = q - b`` the edges of ``L``
+    at ``a`` and ``b`` and ``e_s = s - a``, ``e_r = r - b`` those of ``R`` (corner positions in
+    each cell's own frame, so a periodic seam does not matter); shape (dim,), or None when it
+    vanishes."""
+    topo = tissue.topology
+    P = r[topo.corner_vertex] + tissue.corner_offsets
+    nxt, prv = topo.corner_next, topo.corner_prev
+    d = (P[prv[s.ka_left]] - P[s.ka_left]) + (P[nxt[s.kb_left]] - P[s.kb_left]) \
+        - (P[prv[s.kb_right]] - P[s.kb_right]) - (P[nxt[s.ka_right]] - P[s.ka_right])
+    return d if np.linalg.norm(d) > 0 else None
+
+
+def _new_edge(space, pa: np.ndarray, pb: np.ndarray, l_new: float, what: str,
+              direction: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """End points of the new edge (dim,) each: on the side of the cell left of ``pa -> pb``
-    (``up``) and on the other side (``down``); the geometry of :func:`t1_swap`."""
+    (``up``) and on the other side (``down``); the geometry of :func:`t1_swap`. With
+    ``direction`` (dim,), the new edge points along it (its part in the tangent plane on a
+    sphere) instead of perpendicular to ``pb - pa``, ``up`` at its head."""
     m = 0.5 * (pa + pb)
     e = pb - pa
     if not np.linalg.norm(e) > 0:
@@ -348,14 +403,16 @@ def _new_edge(space, pa: np.ndarray, pb: np.ndarray, l_new: float, what: str
             raise T1Error(f"{what} refused: l_new = {l_new!r} is not shorter than the sphere's "
                           f"diameter {2 * R!r}")
         u = m / np.linalg.norm(m)
-        n = np.cross(u, e - np.dot(e, u) * u)
+        n = np.cross(u, e - np.dot(e, u) * u) if direction is None else \
+            direction - np.dot(direction, u) * u
         n /= np.linalg.norm(n)
         sin_t = 0.5 * l_new / R
         cos_t = np.sqrt(1.0 - sin_t * sin_t)
         return R * (cos_t * u + sin_t * n), R * (cos_t * u - sin_t * n)
     if space.dim != 2:
         raise T1Error(f"{what} refused: no T1 geometry for the space {space!r}")
-    n = np.array([-e[1], e[0]]) / np.hypot(e[0], e[1])
+    n = np.array([-e[1], e[0]]) if direction is None else np.asarray(direction, dtype=float)
+    n = n / np.hypot(n[0], n[1])
     return m + 0.5 * l_new * n, m - 0.5 * l_new * n
 
 
@@ -379,13 +436,11 @@ def _check_cells(tissue: Tissue, cells, what: str) -> None:
             check_simple(p, one)
         except TissueError as err:
             raise T1Error(f"{what} refused: after the swap cell {c} would not be simple (two of "
-                          "its edges meet); l_new is too long for the cells around the edge"
-                          ) from err
+                          "its edges meet)") from err
         area = float(cell_areas(p, one)[0])
         if not area > 0:
             raise T1Error(f"{what} refused: after the swap cell {c} would be clockwise or "
-                          f"degenerate (area {area:.3g}); l_new is too long for the cells "
-                          "around the edge")
+                          f"degenerate (area {area:.3g})")
 
 
 #: Shortest edge a tissue built by the package keeps, relative to its mean edge: the top of the
