@@ -13,6 +13,7 @@ from vertexpulse.app import build, load_scene, resolve, run_scene, set_keys
 from vertexpulse.app.scene import check_output_size, output_size_gib
 from vertexpulse.cli import main
 from vertexpulse.errors import SceneError
+from vertexpulse.io import read_dataset
 from vertexpulse.plot.figures import color_label, run_title
 from vertexpulse.tissue import (EMBEDDED_CENTRES, builders, disk_diameter, hard_disk_centres,
                                 lattice_shape, min_pair_distance, regular_box, voronoi_box,
@@ -205,18 +206,21 @@ def small_run(tmp_path_factory):
     return path, ds, built
 
 
-def test_cell_vertices_open_as_integers_with_a_documented_padding(small_run):
+def test_cell_vertices_are_int32_padded_with_the_fill_value(small_run):
+    """int32 with ``_FillValue = -1`` (README, "Output"): read undecoded (``read_dataset``,
+    ``mask_and_scale=False``) the padding is -1; a plain ``xr.open_dataset`` masks it to NaN, as
+    CF decoding does for every integer variable with a ``_FillValue``."""
     path, _, built = small_run
     topo = built.tissue.topology
+    cv = read_dataset(path)["cell_vertices"]
+    assert cv.dtype == np.int32 and cv.attrs["_FillValue"] == -1
+    kmax = cv.shape[1]
+    assert int((cv.values == -1).sum()) == int(np.sum(kmax - topo.cell_sizes))
+    for c in (0, 17, 47):
+        k = int(topo.cell_sizes[c])
+        np.testing.assert_array_equal(cv.values[c, :k], topo.cells()[c])
     with xr.open_dataset(path) as ds:
-        cv = ds["cell_vertices"]
-        assert cv.dtype == np.int32 and cv.attrs["padding_value"] == -1
-        assert "padded with -1" in cv.attrs["comment"]
-        kmax = cv.shape[1]
-        assert int((cv.values == -1).sum()) == int(np.sum(kmax - topo.cell_sizes))
-        for c in (0, 17, 47):
-            k = int(topo.cell_sizes[c])
-            np.testing.assert_array_equal(cv.values[c, :k], topo.cells()[c])
+        assert int(ds["cell_vertices"].isnull().sum()) == int(np.sum(kmax - topo.cell_sizes))
 
 
 def test_units_are_stated(small_run):
@@ -224,10 +228,13 @@ def test_units_are_stated(small_run):
     with xr.open_dataset(path) as ds:
         assert "side of the regular hexagon" in ds.attrs["length_unit"]
         assert "3 sqrt(3)/2 a^2" in ds.attrs["length_unit"]
-        assert ds.attrs["time_unit"].startswith("1/(mu k a^2)")
-        assert ds["time"].attrs["comment"] == ds.attrs["time_unit"]
-        assert ds["cell_area"].attrs["comment"].startswith("in units of a^2")
-        assert ds["position"].attrs["comment"].startswith("in units of a ")
+        assert ds.attrs["time_unit"].startswith("tau = 1/(mu k a^2)")
+        assert ds["time"].attrs["units"] == "tau"
+        assert ds["cell_area"].attrs["units"] == "a_hex^2"
+        assert ds["position"].attrs["units"] == "a_hex"
+        assert ds.attrs["units_system"].startswith("vertex-model units")
+        for sym in ("a_hex:", "tau:", "E_hex:"):
+            assert sym in ds.attrs["units_definitions"]
 
 
 def test_plot_title_and_colour_bar_name_the_scene_and_baseline(small_run):

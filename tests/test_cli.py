@@ -44,7 +44,10 @@ def test_run_writes_the_dataset(tmp_path, capsys):
         for name in ("position", "cell_area", "cell_perimeter", "cell_anisotropy", "A0", "P0",
                      "energy", "mesh", "cell_vertices", "box_size"):
             assert name in ds, name
-            assert "units" in ds[name].attrs and "long_name" in ds[name].attrs
+            assert "long_name" in ds[name].attrs
+            # physical variables carry units; the mesh container and ids none
+            # (tests/test_output_conventions.py checks every output kind)
+            assert ("units" in ds[name].attrs) == (name not in ("mesh", "cell_vertices"))
         assert ds.position.dims == ("time", "vertex", "spatial")
         assert ds.cell_area.dims == ("time", "cell")
         assert ds.attrs["status"] == "success"

@@ -265,8 +265,14 @@ def test_netcdf_layout(periodic, tmp_path):
         assert nc["prescribed"].flag_meanings == "free prescribed"
         assert list(nc["spatial"][:]) == ["x", "y"]
         for name, var in nc.variables.items():
-            assert "units" in var.ncattrs() and "long_name" in var.ncattrs(), name
-        assert nc["node_x"].units == "1"
+            assert "long_name" in var.ncattrs() or name == "mesh", name
+        # lengths in the model's a_hex (the units system the file declares); ids, flags and
+        # shifts without units (tests/test_output_conventions.py checks every output kind)
+        for name in ("node_x", "node_y", "box_size"):
+            assert nc[name].units == "a_hex", name
+        for name in ("cell_vertices", "cell_shifts", "prescribed", "mesh"):
+            assert "units" not in nc[name].ncattrs(), name
+        assert "a_hex" in nc.units_definitions
         assert "_FillValue" not in nc["node_x"].ncattrs()
 
 

@@ -170,7 +170,8 @@ def test_sweep_on_two_workers(client, points, reference):
     assert ds.cell_area.dims == ("mechanics.K_P", "mechanics.J", "zip", "time", "cell")
     assert dict(ds.sizes) == {"mechanics.K_P": 2, "mechanics.J": 2, "zip": 2, "time": 3,
                                    "cell": 48, "vertex": 96, "max_cell_vertices": 6,
-                                   "spatial": 2, "segment": 2, "t1": 0, "two": 2, "four": 4,
+                                   "spatial": 2, "segment": 2, "t1": 0, "t1_vertex": 2,
+                                   "t1_cell_role": 4,
                                    "topology": 1, "corner": 6}
     assert ds["mechanics.K_P"].values.tolist() == [1.0, 0.5]
     assert ds["mechanics.J"].values.tolist() == [0.05, 0.1]

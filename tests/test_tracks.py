@@ -82,9 +82,11 @@ def test_synthetic_round_trip(tmp_path):
     assert_same(tr, back)
     ds = xr.open_dataset(path, mask_and_scale=False)
     with ds:
-        for name in ("time", "position", "cell_vertices", "prescribed", "measured_area",
-                     "measured_perimeter", "border", "mesh"):
+        for name in ("time", "position", "measured_area", "measured_perimeter"):
             assert "units" in ds[name].attrs and "long_name" in ds[name].attrs, name
+        for name in ("cell_vertices", "prescribed", "border", "mesh"):      # ids and flags
+            assert "units" not in ds[name].attrs and "long_name" in ds[name].attrs, name
+        assert ds["measured_area"].attrs["units"] == "um^2"
         assert ds["time"].attrs["units"] == "h" and ds["position"].attrs["units"] == "um"
         assert ds["cell_vertices"].attrs["cf_role"] == "face_node_connectivity"
         assert ds.attrs["Conventions"] == "CF-1.10 UGRID-1.0"

@@ -67,7 +67,13 @@ import xarray as xr
 from vertexpulse.app.runner import run_scene
 from vertexpulse.app.scene import SCHEMA, load_scene, parse_scene, set_keys, to_toml
 from vertexpulse.errors import SceneError
-from vertexpulse.io.formats import atomic_path, read_dataset, read_text_input, write_dataset
+from vertexpulse.io.formats import (
+    atomic_path,
+    output_conventions,
+    read_dataset,
+    read_text_input,
+    write_dataset,
+)
 from vertexpulse.io.locks import output_lock
 
 __all__ = ["Point", "expand_grid", "run_points", "run_point", "combine", "open_client",
@@ -206,9 +212,22 @@ def point_done(point: Point, out_dir) -> bool:
         return False
 
 
+#: The units of swept scene keys, in the run datasets' units system (README, "Output"); a key
+#: not listed (a seed, a cell list, a solver option) is an id or a setting and has none.
+KEY_UNITS = {"mechanics.K_A": "E_hex/a_hex^4", "mechanics.K_P": "E_hex/a_hex^2",
+             "mechanics.J": "E_hex/a_hex", "protocol.t_relax": "tau", "protocol.t_final": "tau",
+             "protocol.output_dt": "tau", "activity.alpha_A": "1", "activity.alpha_P": "1",
+             "plasticity.nu_A": "1/tau", "plasticity.nu_P": "1/tau", "expansion.m_A": "1/tau",
+             "expansion.m_P": "1/tau"}
+
+
 def _with_point(ds, point: Point):
-    """Tag a dataset with its point: scalar coordinates for the parameters, attrs for the id."""
-    ds = ds.assign_coords({k: _coord_value(v) for k, v in point.params.items()})
+    """Tag a dataset with its point: scalar coordinates for the parameters (``long_name`` the
+    scene key, ``units`` from :data:`KEY_UNITS`), attrs for the id."""
+    ds = ds.assign_coords({k: ((), _coord_value(v), {"long_name": f"scene key {k}",
+                                                     **({"units": KEY_UNITS[k]}
+                                                        if k in KEY_UNITS else {})})
+                           for k, v in point.params.items()})
     ds.attrs.update(sweep_point_index=point.index, sweep_point_key=point.key,
                     sweep_params=_canonical(point.params))
     return ds
@@ -568,10 +587,13 @@ def combine(points, out_dir):
     combined.attrs = _common_attrs([ds for ds in datasets if _has_data(ds)] or datasets)
     for name in ("status", "message"):
         combined[name] = combined[name].astype(str)
-    combined["status"].attrs.update(long_name="status of the point (success or failed)",
-                                    units="1")
+    combined["status"].attrs.update(long_name="status of the point (success or failed)")
     combined["message"].attrs.update(long_name="message of the point (the error of a failed "
-                                     "point)", units="1")
+                                     "point)")
+    for name in ("status", "message"):
+        combined[name].attrs.pop("units", None)
+    # integer ids padded with NaN by the outer join back to int32 with -1
+    combined = output_conventions(combined)
     combined.attrs.update(title="vertexpulse sweep", sweep_product=json.dumps(prod_names),
                           sweep_zip=json.dumps(zip_names), sweep_points=len(points))
     return combined

@@ -22,6 +22,9 @@ __getattr__, __dir__, __all__ = lazy_loader.attach(__name__, submod_attrs={
         "write_dataset",
         "read_dataset",
         "atomic_path",
+        "index_attrs",
+        "model_units",
+        "output_conventions",
     ],
     "locks": [
         "OutputError",

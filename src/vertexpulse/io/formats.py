@@ -39,13 +39,101 @@ from vertexpulse.tissue.validation import check_tissue
 __all__ = [
     "read_tissue_json", "write_tissue_json", "tissue_from_dict", "tissue_to_dict",
     "mesh_dataset", "tissue_from_dataset", "read_tissue_netcdf", "write_tissue_netcdf",
-    "write_dataset", "read_dataset", "atomic_path",
+    "write_dataset", "read_dataset", "atomic_path", "index_attrs", "model_units",
+    "output_conventions",
+    "INDEX_DTYPE", "MODEL_UNITS_SYSTEM", "MODEL_UNITS_DEFINITIONS",
 ]
 
 JSON_KEYS = ("box", "vertices", "cells", "cell_shifts", "prescribed")
 JSON_REQUIRED = ("box", "vertices", "cells")
 FILL = -1
 MESH_CONVENTIONS = "CF-1.10 UGRID-1.0"
+
+# ================================================================================================
+# output conventions shared by every dataset the package writes
+# ================================================================================================
+#: The one integer type of every connectivity and index variable (``cell_vertices``,
+#: ``topology_cell_vertices``, ``t1_vertices``, ``t1_cells``, ``time_topology``, ...), always
+#: with ``_FillValue = -1`` (the padding is the fill value).
+INDEX_DTYPE = np.int32
+
+#: The model's own scales (model note, "Units"), as the symbols the ``units`` attributes of a
+#: nondimensional dataset use. No unit library defines them, so a reader that parses ``units``
+#: with udunits or pint fails loudly instead of taking a length for metres, or "a" for a year.
+MODEL_UNITS_DEFINITIONS = {
+    "a_hex": "length: the side of the regular hexagon of the reference tissue (a cell of the "
+             "default tissues has mean area 3 sqrt(3)/2 a_hex^2)",
+    "tau": "time: 1/(mu K_A a_hex^2), mobility mu = 1, overdamped dynamics dr/dt = -dE/dr",
+    "E_hex": "energy: K_A a_hex^4 (K_A, K_P and J are in E_hex/a_hex^4, E_hex/a_hex^2 and "
+             "E_hex/a_hex)",
+}
+#: The dataset attribute ``units_system`` of a nondimensional dataset.
+MODEL_UNITS_SYSTEM = ("vertex-model units: every units attribute is a product of powers of "
+                      "a_hex (length), tau (time) and E_hex (energy), defined in the attribute "
+                      "units_definitions")
+
+
+def model_units(ds: xr.Dataset) -> xr.Dataset:
+    """Declare the vertex-model units system on a nondimensional dataset (in place).
+
+    Sets the attributes ``units_system`` (:data:`MODEL_UNITS_SYSTEM`) and ``units_definitions``
+    (one ``symbol: meaning`` per line, :data:`MODEL_UNITS_DEFINITIONS`), which say what the
+    symbols ``a_hex``, ``tau`` and ``E_hex`` of the variables' ``units`` (e.g. ``"a_hex^2"``)
+    stand for.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+
+    Returns
+    -------
+    xarray.Dataset
+        ``ds`` itself.
+    """
+    ds.attrs["units_system"] = MODEL_UNITS_SYSTEM
+    ds.attrs["units_definitions"] = "\n".join(f"{k}: {v}" for k, v in
+                                              MODEL_UNITS_DEFINITIONS.items())
+    return ds
+
+
+def index_attrs(long_name: str, **extra) -> dict:
+    """The attributes of a connectivity or index variable: ``long_name``,
+    ``_FillValue = -1`` of :data:`INDEX_DTYPE` (undecoded form: the values stay integers in
+    memory, padded with -1), no ``units`` (ids are not quantities)."""
+    return {"long_name": long_name, "_FillValue": INDEX_DTYPE(FILL), **extra}
+
+
+def output_conventions(ds: xr.Dataset) -> xr.Dataset:
+    """What :func:`write_dataset` enforces on every file: no ``_FillValue`` on coordinates
+    (xarray would add ``NaN`` to float ones), and every index variable (attribute or encoding
+    ``_FillValue == -1``) as :data:`INDEX_DTYPE` with -1 where it holds NaN (a sweep's outer
+    join pads integers with NaN).
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+
+    Returns
+    -------
+    xarray.Dataset
+        A shallow copy; ``ds`` is not changed.
+    """
+    ds = ds.copy()
+    for name in ds.coords:
+        if ds[name].dtype.kind in "fc":
+            ds[name].encoding["_FillValue"] = None
+    for name, var in ds.data_vars.items():
+        fill = var.attrs.get("_FillValue", var.encoding.get("_FillValue"))
+        if fill is None or var.dtype.kind not in "iuf" or not np.isfinite(fill) \
+                or int(fill) != FILL:
+            continue
+        vals = np.asarray(var.values)
+        if vals.dtype.kind == "f":
+            vals = np.where(np.isnan(vals), FILL, vals)
+        attrs = {**var.attrs, "_FillValue": INDEX_DTYPE(FILL)}
+        enc = {k: v for k, v in var.encoding.items() if k not in ("_FillValue", "dtype")}
+        ds[name] = xr.Variable(var.dims, vals.astype(INDEX_DTYPE), attrs, enc)
+    return ds
 
 
 # ================================================================================================
@@ -337,7 +425,7 @@ def _padded(tissue: Tissue) -> tuple[np.ndarray, np.ndarray]:
     kmax = int(topo.cell_sizes.max())
     row = topo.corner_cell
     col = np.arange(topo.n_corners) - topo.corner_first
-    vertices = np.full((topo.n_cells, kmax), FILL, dtype=np.int32)
+    vertices = np.full((topo.n_cells, kmax), FILL, dtype=INDEX_DTYPE)
     vertices[row, col] = topo.corner_vertex
     shifts = np.zeros((topo.n_cells, kmax, 2), dtype=np.int32)
     if tissue.space.dim == 2:
@@ -345,13 +433,17 @@ def _padded(tissue: Tissue) -> tuple[np.ndarray, np.ndarray]:
     return vertices, shifts
 
 
-def mesh_dataset(tissue: Tissue) -> xr.Dataset:
+def mesh_dataset(tissue: Tissue, length_units: str = "a_hex") -> xr.Dataset:
     """The tissue mesh as a UGRID 1.0 "2D flexible mesh" dataset.
 
     Parameters
     ----------
     tissue : Tissue
         A planar tissue (open plane or periodic box) or a tissue on a sphere.
+    length_units : str
+        The ``units`` of the node coordinates and ``box_size``: the model's ``"a_hex"``
+        (the dataset then declares the units system, :func:`model_units`), or a replay's
+        ``"um"``/``"px"``.
 
     Returns
     -------
@@ -363,7 +455,8 @@ def mesh_dataset(tissue: Tissue) -> xr.Dataset:
         - ``node_x``, ``node_y`` (and ``node_z`` on the sphere) (vertex) : float64 vertex
           positions (never wrapped);
         - ``cell_vertices`` (cell, max_cell_vertices) : int32 counter-clockwise vertex ids
-          (seen from outside on the sphere), padded with ``_FillValue = -1``;
+          (seen from outside on the sphere), padded with ``_FillValue = -1``, UGRID
+          ``start_index = 0``;
         - ``cell_shifts`` (cell, max_cell_vertices, spatial) : int32 periodic image shift of each
           corner, padded with 0 (``cell_vertices`` tells the padding); planar tissues only;
         - ``box_size`` (spatial) : float64, periodic tissues only;
@@ -371,7 +464,10 @@ def mesh_dataset(tissue: Tissue) -> xr.Dataset:
 
         On the sphere the attribute ``sphere_radius`` holds the radius. ``_FillValue`` is kept in
         ``attrs`` (the undecoded form), so the dataset is written as is and read back as integers
-        with ``mask_and_scale=False``.
+        with ``mask_and_scale=False`` (:func:`read_dataset`); a plain ``xarray.open_dataset``
+        masks the padding to NaN in float64, as CF decoding does to every integer variable with
+        a ``_FillValue``. Lengths carry ``units = length_units``; flags, ids and shifts carry
+        no ``units``.
     """
     dim = tissue.space.dim
     sphere = dim == 3
@@ -388,35 +484,36 @@ def mesh_dataset(tissue: Tissue) -> xr.Dataset:
         "topology_dimension": np.int32(2),
         "node_coordinates": " ".join(f"node_{a}" for a in axes),
         "face_node_connectivity": "cell_vertices", "node_dimension": "vertex",
-        "face_dimension": "cell", "start_index": np.int32(0), "units": "1",
+        "face_dimension": "cell", "start_index": np.int32(0),
     }
     data_vars = {"mesh": ((), np.int32(0), mesh_attrs)}
     for k, a in enumerate(axes):
         data_vars[f"node_{a}"] = ("vertex", tissue.vertices[:, k].copy(), {
-            "long_name": f"{a}-coordinate of mesh nodes (cell vertices)", "units": "1"})
-    data_vars["cell_vertices"] = (("cell", "max_cell_vertices"), cell_vertices, {
-        "cf_role": "face_node_connectivity", "start_index": np.int32(0),
-        "_FillValue": np.int32(FILL), "units": "1",
-        "long_name": "vertices of each cell, counter-clockwise"
-                     + (" seen from outside the sphere" if sphere else "")})
+            "long_name": f"{a}-coordinate of mesh nodes (cell vertices)",
+            "units": length_units})
+    data_vars["cell_vertices"] = (("cell", "max_cell_vertices"), cell_vertices, index_attrs(
+        "vertices of each cell, counter-clockwise"
+        + (" seen from outside the sphere" if sphere else ""),
+        cf_role="face_node_connectivity", start_index=INDEX_DTYPE(0)))
     if not sphere:
         data_vars["cell_shifts"] = (("cell", "max_cell_vertices", "spatial"), cell_shifts, {
-            "units": "1",
             "long_name": "periodic image shift of each cell corner "
                          "(corner = vertex + shift * box_size), 0 in padding"})
     data_vars["prescribed"] = ("vertex", prescribed, {
         "flag_values": np.array([0, 1], dtype=np.int8), "flag_meanings": "free prescribed",
-        "mesh": "mesh", "location": "node", "units": "1",
+        "mesh": "mesh", "location": "node",
         "long_name": "whether the vertex trajectory is prescribed"})
     if tissue.space.periodic:
         data_vars["box_size"] = ("spatial", np.asarray(tissue.box, dtype=float),
-                                 {"long_name": "periodic box size", "units": "1"})
+                                 {"long_name": "periodic box size", "units": length_units})
     ds = xr.Dataset(data_vars, coords={
-        "spatial": ("spatial", axes, {"long_name": "spatial component", "units": "1"})})
+        "spatial": ("spatial", axes, {"long_name": "spatial component"})})
     for name in ("node_x", "node_y", "node_z", "box_size"):
         if name in ds:
             ds[name].encoding["_FillValue"] = None
     ds.attrs["Conventions"] = MESH_CONVENTIONS
+    if length_units == "a_hex":
+        model_units(ds)
     if sphere:
         ds.attrs["sphere_radius"] = float(tissue.space.radius)
     return ds
@@ -576,7 +673,7 @@ def write_tissue_netcdf(tissue: Tissue, path) -> None:
         written).
     """
     check_tissue(tissue)
-    ds = mesh_dataset(tissue)
+    ds = output_conventions(mesh_dataset(tissue))
     with atomic_path(path) as tmp:
         ds.to_netcdf(tmp, mode="w", engine="netcdf4", format="NETCDF4")
 
@@ -587,6 +684,10 @@ def write_tissue_netcdf(tissue: Tissue, path) -> None:
 def write_dataset(ds: xr.Dataset, path) -> Path:
     """Write a run (or any) dataset as netCDF4, atomically: a failed write leaves no file and
     the previous one, if any, as it was.
+
+    Every file gets the package's output conventions on the way: coordinates without
+    ``_FillValue``, and every index variable (``_FillValue == -1``) as int32 with -1 in place
+    of any NaN (README, "Output").
 
     Raises
     ------
@@ -605,6 +706,7 @@ def write_dataset(ds: xr.Dataset, path) -> Path:
         The path written.
     """
     path = Path(path)
+    ds = output_conventions(ds)
     with atomic_path(path) as tmp:
         try:
             ds.to_netcdf(tmp, mode="w", engine="netcdf4", format="NETCDF4")

@@ -14,9 +14,15 @@ import numpy as np
 import sksundae
 
 from vertexpulse._meta import __version__
-from vertexpulse.io.formats import mesh_dataset
+from vertexpulse.io.formats import INDEX_DTYPE, index_attrs, mesh_dataset, model_units
 
-__all__ = ["Segment", "T1Event", "Trajectory", "t1_variables"]
+__all__ = ["Segment", "T1Event", "Trajectory", "t1_variables", "T1_VERTEX_DIM", "T1_CELL_DIM"]
+
+#: The dimension of ``t1_vertices``: the two vertices of the swapped edge.
+T1_VERTEX_DIM = "t1_vertex"
+#: The dimension of ``t1_cells``: the four cells of a T1 by role (two that lose the junction,
+#: then two that gain it).
+T1_CELL_DIM = "t1_cell_role"
 
 
 @dataclass(frozen=True)
@@ -64,16 +70,20 @@ class T1Event:
                        self.reversal, self.flip_flop)
 
 
-def t1_variables(events, time_units: str = "1", ids: str = "") -> dict:
+def t1_variables(events, time_units: str = "tau", ids: str = "") -> dict:
     """The dataset variables of T1 events, dimension ``t1``: ``t1_time``, ``t1_vertices``
-    (t1, two), ``t1_cells`` (t1, four: the two cells that lose the junction, then the two that
-    gain it), ``t1_reversal`` and ``t1_flip_flop`` (0/1 flags).
+    (t1, t1_vertex), ``t1_cells`` (t1, t1_cell_role: the two cells that lose the junction, then
+    the two that gain it), ``t1_reversal`` and ``t1_flip_flop`` (0/1 flags). The ids are int32
+    with ``_FillValue = -1`` (:func:`~vertexpulse.io.formats.index_attrs`); the flags carry
+    ``flag_values``/``flag_meanings`` and no ``units``.
 
     Parameters
     ----------
     events : sequence of T1Event
         In the ids the dataset uses (:meth:`T1Event.named`).
     time_units : str
+        ``"tau"`` for a run (the model's time unit), the tracked tissue's ``"h"`` or
+        ``"frame"`` for a replay.
     ids : str
         Whose ids they are, for the long names (e.g. ``"tracked "``).
 
@@ -82,18 +92,18 @@ def t1_variables(events, time_units: str = "1", ids: str = "") -> dict:
     dict of str -> (dims, values, attrs)
     """
     n = len(events)
-    flags = {"units": "1", "flag_values": np.array([0, 1], "i1")}
+    flags = {"flag_values": np.array([0, 1], "i1")}
     return {
         "t1_time": (("t1",), np.array([e.time for e in events], dtype=float),
                     {"units": time_units, "long_name": "time of the T1 transition"}),
-        "t1_vertices": (("t1", "two"),
-                        np.array([e.vertices for e in events], dtype=np.int64).reshape(n, 2),
-                        {"long_name": f"{ids}vertices of the swapped edge (they carry the new "
-                                      "edge)"}),
-        "t1_cells": (("t1", "four"),
-                     np.array([e.cells for e in events], dtype=np.int64).reshape(n, 4),
-                     {"long_name": f"{ids}cells: the two that lose the junction, then the two "
-                                   "that gain it"}),
+        "t1_vertices": (("t1", T1_VERTEX_DIM),
+                        np.array([e.vertices for e in events], dtype=INDEX_DTYPE).reshape(n, 2),
+                        index_attrs(f"{ids}vertices of the swapped edge (they carry the new "
+                                    "edge)")),
+        "t1_cells": (("t1", T1_CELL_DIM),
+                     np.array([e.cells for e in events], dtype=INDEX_DTYPE).reshape(n, 4),
+                     index_attrs(f"{ids}cells: the two that lose the junction, then the two "
+                                 "that gain it")),
         "t1_reversal": (("t1",), np.array([e.reversal for e in events], dtype=np.int8),
                         {"long_name": "an earlier T1 involved the same four cells", **flags,
                          "flag_meanings": "new reversal"}),
@@ -218,14 +228,26 @@ class Trajectory:
         """The run as a labelled ``xarray.Dataset`` (see the README's output format).
 
         The UGRID mesh is the tissue at ``t = 0``. T1 transitions and the topology over time, in
-        the dataset's own vertex and cell ids: ``t1_time`` (t1), ``t1_vertices`` (t1, two),
-        ``t1_cells`` (t1, four: the two cells that lose the junction, then the two that gain
-        it), ``t1_reversal`` and ``t1_flip_flop`` (t1, 0/1); ``topology_time`` (topology),
-        ``topology_cell_vertices`` (topology, cell, corner; padded with -1),
+        the dataset's own vertex and cell ids: ``t1_time`` (t1), ``t1_vertices``
+        (t1, t1_vertex), ``t1_cells`` (t1, t1_cell_role: the two cells that lose the junction,
+        then the two that gain it), ``t1_reversal`` and ``t1_flip_flop`` (t1, 0/1 flags);
+        ``topology_time`` (topology), ``topology_cell_vertices`` (topology, cell, corner; padded
+        with -1),
         ``topology_cell_shifts`` (topology, cell, corner, spatial; periodic box only) and
         ``time_topology`` (time: the index of the topology in force at each output); attributes
-        ``n_t1`` and ``n_flip_flops``. A run without T1s has an empty ``t1`` dimension and one
-        topology.
+        ``n_t1`` and ``n_flip_flops`` (the rows of ``t1`` and the rows flagged
+        ``t1_flip_flop``). A run without T1s has an empty ``t1`` dimension and one topology.
+
+        Units. A run is nondimensional (model note, "Units"), and its ``units`` attributes say
+        in which scale: products of powers of the symbols ``a_hex`` (length: the side of the
+        regular hexagon), ``tau`` (time: 1/(mu K_A a_hex^2)) and ``E_hex`` (energy:
+        K_A a_hex^4), e.g. ``cell_area`` in ``"a_hex^2"``, ``time`` in ``"tau"``. The dataset
+        attributes ``units_system`` and ``units_definitions`` define the symbols
+        (:func:`~vertexpulse.io.formats.model_units`). No unit library knows them, so udunits
+        or pint refuse such a ``units`` instead of misreading it (``"1"`` would read as
+        dimensionless, ``"a"`` as a year); ``"1"`` is kept for true ratios (``cell_anisotropy``,
+        ``constraint_drift``). Flags, ids, indices and counts carry no ``units``; every id
+        variable is int32 with ``_FillValue = -1``.
 
         Parameters
         ----------
@@ -243,41 +265,37 @@ class Trajectory:
         dims_c = ("time", "cell")
         cell_attrs = {"mesh": "mesh", "location": "face"}
         ds = mesh_dataset(tissue)
-        _integer_connectivity(ds["cell_vertices"])
         spatial = ["x", "y", "z"][: tissue.space.dim]
-        ds = ds.assign_coords(time=("time", self.times, {"units": "1", "long_name": "time",
-                                                           "standard_name": "time",
-                                                           "comment": TIME_UNIT}))
+        ds = ds.assign_coords(time=("time", self.times, {"units": "tau", "long_name": "time",
+                                                           "axis": "T"}))
         if "spatial" not in ds.coords:
             ds = ds.assign_coords(spatial=("spatial", spatial))
         ds["position"] = (("time", "vertex", "spatial"), self.positions,
-                          {"units": "1", "long_name": "vertex position (unwrapped)"})
-        ds["cell_area"] = (dims_c, meas["area"], {"units": "1", "long_name": "cell area",
+                          {"units": "a_hex", "long_name": "vertex position (unwrapped)"})
+        ds["cell_area"] = (dims_c, meas["area"], {"units": "a_hex^2", "long_name": "cell area",
                                                   **cell_attrs})
-        ds["cell_perimeter"] = (dims_c, meas["perimeter"], {"units": "1",
+        ds["cell_perimeter"] = (dims_c, meas["perimeter"], {"units": "a_hex",
                                                             "long_name": "cell perimeter",
                                                             **cell_attrs})
         ds["cell_anisotropy"] = (dims_c, meas["anisotropy"], {
             "units": "1", "long_name": f"cell anisotropy b/a (ellipse fit: {shape_method})",
             **cell_attrs})
-        ds["A0"] = (dims_c, A0, {"units": "1", "long_name": "reference area", **cell_attrs})
-        ds["P0"] = (dims_c, P0, {"units": "1", "long_name": "reference perimeter", **cell_attrs})
-        ds["energy"] = (("time",), meas["energy"], {"units": "1",
+        ds["A0"] = (dims_c, A0, {"units": "a_hex^2", "long_name": "reference area",
+                                 **cell_attrs})
+        ds["P0"] = (dims_c, P0, {"units": "a_hex", "long_name": "reference perimeter",
+                                 **cell_attrs})
+        ds["energy"] = (("time",), meas["energy"], {"units": "E_hex",
                                                     "long_name": "vertex-model energy (Eq. 1)"})
-        for name, unit in (("position", "a"), ("cell_area", "a^2"), ("cell_perimeter", "a"),
-                           ("A0", "a^2"), ("P0", "a"), ("energy", "k a^4")):
-            ds[name].attrs["comment"] = (f"in units of {unit} (see the dataset's length_unit "
-                                         "and energy_unit)")
         ds["segment_start"] = (("segment",), [s.t_start for s in self.segments],
-                               {"units": "1", "long_name": "segment start time"})
+                               {"units": "tau", "long_name": "segment start time"})
         ds["segment_end"] = (("segment",), [s.t_end for s in self.segments],
-                             {"units": "1", "long_name": "segment end time"})
+                             {"units": "tau", "long_name": "segment end time"})
         ds["segment_steps"] = (("segment",), np.array([s.steps for s in self.segments],
                                                       dtype=np.int64),
-                               {"units": "1", "long_name": "internal steps in the segment"})
+                               {"long_name": "internal steps in the segment"})
         targets = np.zeros(tissue.n_cells, dtype=np.int8)
         targets[list(m.protocol.target_cells)] = 1
-        ds["target"] = (("cell",), targets, {"units": "1", "long_name": "target of the step "
+        ds["target"] = (("cell",), targets, {"long_name": "target of the step "
                                              "activity", "flag_values": np.array([0, 1], "i1"),
                                              "flag_meanings": "passive target", **cell_attrs})
         opt = self.options
@@ -314,6 +332,7 @@ class Trajectory:
                 "units": "1", "long_name": "largest | |r_i| - R | / R of a free vertex at the "
                                            "output (after any projection)"})
         self._add_t1(ds, attrs)
+        model_units(ds)
         if seed is not None:
             attrs["seed"] = int(seed)
         if scene_toml is not None:
@@ -330,49 +349,37 @@ class Trajectory:
         topos = [m.topology for _, m in self.topologies]
         kmax = max(int(tp.cell_sizes.max()) for tp in topos)
         C = topos[0].n_cells
-        verts = -np.ones((len(topos), C, kmax), dtype=np.int64)
+        verts = -np.ones((len(topos), C, kmax), dtype=INDEX_DTYPE)
         periodic = bool(getattr(self.model.tissue.space, "periodic", False))
-        shifts = np.zeros((len(topos), C, kmax, 2), dtype=np.int64)
+        shifts = np.zeros((len(topos), C, kmax, 2), dtype=INDEX_DTYPE)
         for i, tp in enumerate(topos):
             col = np.arange(tp.n_corners) - tp.corner_first
             verts[i, tp.corner_cell, col] = tp.corner_vertex
             shifts[i, tp.corner_cell, col] = tp.corner_shift
         ds["topology_time"] = (("topology",), np.array([t for t, _ in self.topologies],
                                                        dtype=float),
-                               {"units": "1", "long_name": "time from which the topology holds"})
-        ds["topology_cell_vertices"] = (("topology", "cell", "corner"), verts, {
-            "long_name": "counter-clockwise vertices of each cell, padded with -1"})
+                               {"units": "tau", "long_name": "time from which the topology holds"})
+        ds["topology_cell_vertices"] = (("topology", "cell", "corner"), verts, index_attrs(
+            "counter-clockwise vertices of each cell, padded with -1", mesh="mesh",
+            location="face"))
         if periodic:
             ds["topology_cell_shifts"] = (("topology", "cell", "corner", "spatial"), shifts, {
                 "long_name": "periodic image shift of each corner, padded with 0"})
-        ds["time_topology"] = (("time",), np.asarray(self.time_topology, dtype=np.int64),
-                               {"long_name": "index of the topology in force at the output"})
+        ds["time_topology"] = (("time",), np.asarray(self.time_topology, dtype=INDEX_DTYPE),
+                               index_attrs("index of the topology in force at the output"))
         attrs["n_t1"] = n
         attrs["n_flip_flops"] = int(self.n_flip_flops)
         attrs["warnings"] = "\n".join(self.warnings)
 
 
 #: What a length of 1 is in a run dataset (model note, "Units").
-LENGTH_UNIT = ("a, the side of the regular hexagon of the reference tissue: a cell of the default "
-               "tissues has mean area 3 sqrt(3)/2 a^2 (lengths, areas and perimeters are in "
-               "units of a, a^2 and a)")
+LENGTH_UNIT = ("a (units symbol a_hex), the side of the regular hexagon of the reference tissue: "
+               "a cell of the default tissues has mean area 3 sqrt(3)/2 a^2 (lengths, areas and "
+               "perimeters are in units of a, a^2 and a)")
 #: What a time of 1 is in a run dataset (model note, "Units": overdamped dynamics, mobility 1).
-TIME_UNIT = ("1/(mu k a^2): the mobility mu = 1 and k the unit of mechanics.K_A (K_A = 1 in "
-             "the model note); overdamped dynamics dr/dt = -dE/dr")
+TIME_UNIT = ("tau = 1/(mu k a^2): the mobility mu = 1 and k the unit of mechanics.K_A (K_A = 1 "
+             "in the model note); overdamped dynamics dr/dt = -dE/dr")
 #: What an energy of 1 is in a run dataset.
-ENERGY_UNIT = ("k a^4 (mechanics.K_A, K_P and J are in units of k, k a^2 and k a^3: "
+ENERGY_UNIT = ("E_hex = k a^4 (mechanics.K_A, K_P and J are in units of k, k a^2 and k a^3: "
                "p = K_P/(a^2 K_A), j = J/(a^3 K_A) in the model note)")
 
-
-def _integer_connectivity(var) -> None:
-    """Write ``cell_vertices`` as int32 without a ``_FillValue`` attribute, so that a plain
-    ``xarray.open_dataset`` gives integers (xarray turns an integer variable with a
-    ``_FillValue`` into floats with NaN); the padding ``-1`` is documented in ``padding_value``
-    and ``comment``."""
-    fill = int(var.attrs.pop("_FillValue", -1))
-    var.encoding["_FillValue"] = None
-    var.encoding["dtype"] = "int32"
-    var.attrs["padding_value"] = np.int32(fill)
-    var.attrs["comment"] = (f"cells with fewer corners than max_cell_vertices are padded with "
-                            f"{fill}; no _FillValue, so that xarray.open_dataset keeps the "
-                            "integers")

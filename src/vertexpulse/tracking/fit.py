@@ -58,7 +58,7 @@ from vertexpulse.tracking.tissue import TrackedTissue
 
 __all__ = ["GLOBAL_NAMES", "PULSE_NAMES", "GRADIENTS", "FitProblem", "FitResult", "fit",
            "evaluate_residuals", "profile", "compare_activities", "fit_cells", "DEFAULT_BOUNDS",
-           "fit_dataset"]
+           "fit_dataset", "param_units"]
 
 #: Global parameters a fit can free (fields of ReplayParameters).
 GLOBAL_NAMES = ("K_A_l0sq", "K_P", "nu_A", "nu_P", "m_A", "m_P", "J")
@@ -628,6 +628,23 @@ def compare_activities(tracked: TrackedTissue, base: ReplayParameters, **kw) -> 
     return fit_cells(tracked, base, activities=("perimeter", "medial"), **kw)
 
 
+def param_units(name: str, length_units: str = "um", time_units: str = "h") -> str:
+    """The units of a fitted parameter (``"nu_A"``, ``"l0"``, ``"amplitude[3]"``, ...) in a
+    tracked tissue's units: rates (``K_A_l0sq``, ``K_P``, ``nu_*``, ``m_*``, ``amplitude``)
+    per ``time_units``, ``J`` in ``length_units`` per ``time_units``, ``l0`` in
+    ``length_units``, pulse times in ``time_units``, ``fraction`` ``"1"``."""
+    base = name.split("[")[0]
+    if base == "l0":
+        return length_units
+    if base == "J":
+        return f"{length_units}/{time_units}"
+    if base in ("t0", "duration"):
+        return time_units
+    if base == "fraction":
+        return "1"
+    return f"1/{time_units}"
+
+
 def fit_dataset(global_fit: FitResult | None = None, cell_fits: list | None = None):
     """The results of a fit as one labelled ``xarray.Dataset`` (written by ``vertexpulse fit``).
 
@@ -636,16 +653,31 @@ def fit_dataset(global_fit: FitResult | None = None, cell_fits: list | None = No
     per cell and activity (cell, activity): ``cell_cost``, ``cell_aic``, ``cell_bic``,
     ``cell_amplitude`` (fitted C1; the other pulse parameters as ``cell_<name>`` when fitted)
     and ``best`` (cell) when both activities were fitted.
+
+    Units: the parameters along ``param`` have different units, so ``start``, ``fit`` and the
+    interval carry none themselves; the string coordinate ``param_units`` (param) gives each
+    one's (:func:`param_units`, in the tracked tissue's units) and their ``units_metadata``
+    attribute says so. ``cell_<name>`` carry their own ``units``; the costs, AIC and BIC are
+    ``"1"``.
     """
     ds = xr.Dataset(attrs={"title": "vertexpulse fit", "Conventions": "CF-1.8"})
+    lu, tu = "um", "h"
     if global_fit is not None:
         g = global_fit
+        tracked = getattr(g.problem, "tracked", None)
+        lu = getattr(tracked, "length_units", lu)
+        tu = getattr(tracked, "time_units", tu)
         ci = g.confidence_intervals()
-        ds = ds.assign_coords(param=("param", list(g.names)))
-        ds["start"] = ("param", g.x0, {"long_name": "starting value"})
-        ds["fit"] = ("param", g.x, {"long_name": "fitted value (rates 1/h, times h)"})
-        ds["ci_low"] = ("param", ci[:, 0], {"long_name": "95 % interval, low (Jacobian)"})
-        ds["ci_high"] = ("param", ci[:, 1], {"long_name": "95 % interval, high (Jacobian)"})
+        ds = ds.assign_coords(param=("param", list(g.names), {"long_name": "fitted parameter"}),
+                              param_units=("param", [param_units(n, lu, tu) for n in g.names],
+                                           {"long_name": "units of the parameter"}))
+        per = {"units_metadata": "per parameter: the coordinate param_units"}
+        ds["start"] = ("param", g.x0, {"long_name": "starting value", **per})
+        ds["fit"] = ("param", g.x, {"long_name": "fitted value", **per})
+        ds["ci_low"] = ("param", ci[:, 0], {"long_name": "95 % interval, low (Jacobian)",
+                                            **per})
+        ds["ci_high"] = ("param", ci[:, 1], {"long_name": "95 % interval, high (Jacobian)",
+                                             **per})
         aic, bic = g.information_criteria()
         ds.attrs.update({"cost": g.cost, "cost_start": g.cost0, "aic": aic, "bic": bic,
                          "n_residuals": g.n, "n_evaluations": g.n_evaluations,
@@ -654,12 +686,13 @@ def fit_dataset(global_fit: FitResult | None = None, cell_fits: list | None = No
     if cell_fits:
         acts = [a for a in ("perimeter", "medial") if a in cell_fits[0]]
         cells = [r["cell"] for r in cell_fits]
-        ds = ds.assign_coords(cell=("cell", np.array(cells, dtype=np.int64)),
-                              activity=("activity", acts))
+        ds = ds.assign_coords(cell=("cell", np.array(cells, dtype=np.int32),
+                                    {"long_name": "tracked cell id"}),
+                              activity=("activity", acts, {"long_name": "pulse activity"}))
         for key, name in (("cost", "E1 + E2 of the cell"), ("aic", "AIC"), ("bic", "BIC")):
             ds[f"cell_{key}"] = (("cell", "activity"), np.array(
                 [[float(r[a].get(key, np.nan)) for a in acts] for r in cell_fits]),
-                {"long_name": name})
+                {"long_name": name, "units": "1"})
         pnames = sorted({n.split("[")[0] for r in cell_fits for a in acts
                          for n in r[a].get("names", [])})
         for pn in pnames:
@@ -669,7 +702,8 @@ def fit_dataset(global_fit: FitResult | None = None, cell_fits: list | None = No
                     for n, v in zip(r[a].get("names", []), r[a].get("x", [])):
                         if n.split("[")[0] == pn:
                             vals[i, j] = v
-            ds[f"cell_{pn}"] = (("cell", "activity"), vals, {"long_name": f"fitted {pn}"})
+            ds[f"cell_{pn}"] = (("cell", "activity"), vals, {"long_name": f"fitted {pn}",
+                                                              "units": param_units(pn, lu, tu)})
         if "best" in cell_fits[0]:
             ds["best"] = ("cell", [r["best"] for r in cell_fits],
                           {"long_name": "activity with the lower AIC"})

@@ -9,7 +9,7 @@ Tracked-tissue netCDF format
 ----------------------------
 Dimensions ``time`` (F), ``vertex`` (V), ``cell`` (C), ``max_cell_vertices`` (kmax) and ``spatial``
 (3, coordinate ``["x", "y", "z"]`` on the sphere; 2, ``["x", "y"]``, on the plane; a planar file
-may also carry z = 0). Every variable has ``units`` and ``long_name``.
+may also carry z = 0). Every variable has a ``long_name``, and every physical one ``units``.
 
 ``time(time)`` : float64, ``units`` = the global ``time_units`` (``"h"``; ``"frame"`` for an
     imported movie whose frame interval was not given)
@@ -28,11 +28,13 @@ may also carry z = 0). Every variable has ``units`` and ``long_name``.
 ``border(cell)`` : int8 flag, optional (1 = border cell; default: cells whose vertices are all
     prescribed)
 ``measured_area(time, cell)``, ``measured_perimeter(time, cell)`` : float64, optional,
-    ``length_units`` squared / ``length_units``; NaN where a frame has no measurement.
+    ``length_units^2`` / ``length_units``; NaN where a frame has no measurement.
+``measured_area_flag(time, cell)`` : int8 flag, with ``measured_area`` (its
+    ``ancillary_variables``): 1 where the measured area is not positive (kept as given).
 ``pixel_area(time, cell)``, ``pixel_perimeter(time, cell)`` : float64, optional
     Of an imported movie: measured on the pixels (``measured_*`` are then the polygon's).
 ``data_t1_frame``, ``data_t1_lost``, ``data_t1_gained``, ``data_t1_vertices_lost``,
-``data_t1_vertices_gained`` (data_t1[, pair]) : int64, optional
+``data_t1_vertices_gained`` (data_t1[, pair]) : int32, ``_FillValue = -1``, optional
     The T1s seen in the data (:data:`~vertexpulse.tracking.tissue.DATA_T1_DTYPE`).
 ``mesh`` () : int32 UGRID ``mesh_topology`` container naming ``cell_vertices``.
 ``pulse_cell``, ``pulse_t0``, ``pulse_duration``, ``pulse_on``, ``pulse_amplitude``,
@@ -40,8 +42,13 @@ may also carry z = 0). Every variable has ``units`` and ``long_name``.
     C1 [1/time], contracting fraction of dT), the columns of the killifish ``pulsoPer.txt``;
     read back as ``pulses["perimeter"]``.
 
+Every id and index variable is int32 with ``_FillValue = -1``; flags carry ``flag_values`` and
+``flag_meanings`` and no ``units``; the ``time`` coordinate has no ``_FillValue``. Files written
+before (int64 T1 tables, ``units = "1"`` on ids) read as before.
+
 Global attributes: ``Conventions = "CF-1.10 UGRID-1.0"``, ``space`` (``"sphere"`` or
 ``"plane"``; absent: sphere), ``length_units``, ``time_units`` (absent: ``"um"``, ``"h"``),
+``units_system`` (``"udunits"``; with ``units_definitions`` naming ``px``/``frame`` when used),
 ``radius`` (sphere: fitted radius, informational: it is refitted and checked on reading),
 ``source`` (free text; ``"killifish"`` for the paper's data set), and any ``import_*``
 attributes of an importer (kept in ``TrackedTissue.attrs``).
@@ -61,7 +68,7 @@ import numpy as np
 import xarray as xr
 
 from vertexpulse.errors import TissueError
-from vertexpulse.io.formats import write_dataset
+from vertexpulse.io.formats import INDEX_DTYPE, index_attrs, write_dataset
 from vertexpulse.tracking.tissue import (
     DATA_T1_DTYPE,
     FILL,
@@ -71,15 +78,66 @@ from vertexpulse.tracking.tissue import (
     validate_tracks,
 )
 
-__all__ = ["tracks_dataset", "write_tracks", "read_tracks", "CONVENTIONS"]
+__all__ = ["tracks_dataset", "write_tracks", "read_tracks", "CONVENTIONS", "time_attrs",
+           "declare_units", "add_area_flag"]
 
 CONVENTIONS = "CF-1.10 UGRID-1.0"
 _T1_FIELDS = ("lost", "gained", "vertices_lost", "vertices_gained")
 
+#: The tracked tissues' units that udunits does not know ("um" and "h" it does), defined in a
+#: dataset's ``units_definitions`` attribute when used.
+UNIT_DEFINITIONS = {
+    "px": "length: the side of an image pixel (the movie's pixel size was not given)",
+    "frame": "time: the interval between two frames (the movie's frame interval was not given)",
+}
+
+
+def time_attrs(time_units: str, long_name: str) -> dict:
+    """Attributes of a tracked tissue's or a replay's ``time`` coordinate: ``units``,
+    ``long_name``, ``axis = "T"``, and ``standard_name = "time"`` where the units are a time
+    udunits knows (not ``"frame"``)."""
+    attrs = {"units": time_units, "long_name": long_name, "axis": "T"}
+    if time_units not in UNIT_DEFINITIONS:
+        attrs["standard_name"] = "time"
+    return attrs
+
+
+def declare_units(ds: xr.Dataset, length_units: str, time_units: str) -> xr.Dataset:
+    """Say in ``ds.attrs`` which units system the ``units`` attributes use (in place):
+    ``units_system = "udunits"`` for calibrated data (µm, h), or, with ``px``/``frame``, the
+    sentence that names them and ``units_definitions`` (one ``symbol: meaning`` per line)."""
+    defs = [f"{u}: {UNIT_DEFINITIONS[u]}" for u in (length_units, time_units)
+            if u in UNIT_DEFINITIONS]
+    if defs:
+        ds.attrs["units_system"] = ("udunits, and the uncalibrated units of the tracked tissue "
+                                    "defined in the attribute units_definitions")
+        ds.attrs["units_definitions"] = "\n".join(defs)
+    else:
+        ds.attrs["units_system"] = "udunits"
+    return ds
+
+
+def add_area_flag(ds: xr.Dataset) -> xr.Dataset:
+    """Flag the measured areas that are not positive (in place): ``measured_area_flag``
+    (time, cell), int8, 0 = positive, 1 = not positive (the killifish data's polygons of some
+    border cells run clockwise at some frames: their areas are negative), named in
+    ``measured_area``'s ``ancillary_variables``. The areas are kept as given; E1/E2 score the
+    inner cells only."""
+    area = np.asarray(ds["measured_area"].values, dtype=float)
+    bad = (area <= 0).astype(np.int8)       # NaN (no measurement) compares False: not flagged
+    ds["measured_area_flag"] = (ds["measured_area"].dims, bad, {
+        "long_name": "quality of measured_area", "flag_values": np.array([0, 1], np.int8),
+        "flag_meanings": "positive not_positive", "mesh": "mesh", "location": "face",
+        "comment": "a not-positive measured area (border cells whose polygon runs clockwise "
+                   "in the data) is kept as given and never scored"})
+    ds["measured_area"].attrs["ancillary_variables"] = "measured_area_flag"
+    ds.attrs["n_measured_area_not_positive"] = int(bad.sum())
+    return ds
+
 
 def _padded(cells_list, n_cells):
     kmax = max(len(c) for cells in cells_list for c in cells)
-    out = np.full((len(cells_list), n_cells, kmax), FILL, dtype=np.int32)
+    out = np.full((len(cells_list), n_cells, kmax), FILL, dtype=INDEX_DTYPE)
     for f, cells in enumerate(cells_list):
         for c, cyc in enumerate(cells):
             out[f, c, :len(cyc)] = cyc
@@ -94,7 +152,7 @@ def tracks_dataset(tracked: TrackedTissue) -> xr.Dataset:
     flag[tracked.prescribed] = 1
     border = np.zeros(tracked.n_cells, dtype=np.int8)
     border[tracked.border_cells] = 1
-    flag_attrs = {"flag_values": np.array([0, 1], dtype=np.int8), "units": "1"}
+    flag_attrs = {"flag_values": np.array([0, 1], dtype=np.int8)}
     ccw = ("counter-clockwise seen from outside the sphere" if tracked.space == "sphere"
            else "counter-clockwise in (x, y)")
     all_cells = tracked.all_frame_cells()
@@ -104,16 +162,15 @@ def tracks_dataset(tracked: TrackedTissue) -> xr.Dataset:
             "cf_role": "mesh_topology",
             "long_name": f"topology of the tracked tissue on a {tracked.space}",
             "topology_dimension": np.int32(2), "face_node_connectivity": "cell_vertices",
-            "node_dimension": "vertex", "face_dimension": "cell", "start_index": np.int32(0),
-            "units": "1"}),
+            "node_dimension": "vertex", "face_dimension": "cell",
+            "start_index": INDEX_DTYPE(0)}),
         "position": (("time", "vertex", "spatial"), np.asarray(tracked.positions, float), {
             "long_name": "tracked vertex position" + (" (sphere centred at the origin)"
                                                       if tracked.space == "sphere" else ""),
             "units": lu}),
-        "cell_vertices": (("cell", "max_cell_vertices"), conn[0], {
-            "cf_role": "face_node_connectivity", "start_index": np.int32(0),
-            "_FillValue": np.int32(FILL), "units": "1",
-            "long_name": f"vertices of each cell at the first frame, {ccw}"}),
+        "cell_vertices": (("cell", "max_cell_vertices"), conn[0], index_attrs(
+            f"vertices of each cell at the first frame, {ccw}",
+            cf_role="face_node_connectivity", start_index=INDEX_DTYPE(0))),
         "prescribed": ("vertex", flag, {**flag_attrs, "flag_meanings": "free prescribed",
                                         "mesh": "mesh", "location": "node",
                                         "long_name": "whether the vertex trajectory follows "
@@ -123,13 +180,13 @@ def tracks_dataset(tracked: TrackedTissue) -> xr.Dataset:
                                     "long_name": "whether the cell is a border cell"}),
     }
     if tracked.frame_cells is not None:
-        data_vars["frame_cell_vertices"] = (("time", "cell", "max_cell_vertices"), conn, {
-            "_FillValue": np.int32(FILL), "units": "1", "start_index": np.int32(0),
-            "long_name": f"vertices of each cell at each frame, {ccw}"})
+        data_vars["frame_cell_vertices"] = (("time", "cell", "max_cell_vertices"), conn,
+                                            index_attrs(f"vertices of each cell at each frame, "
+                                                        f"{ccw}", start_index=INDEX_DTYPE(0)))
     for name, arr, unit, long in (
-            ("measured_area", tracked.areas, f"{lu}2", "measured cell area"),
+            ("measured_area", tracked.areas, f"{lu}^2", "measured cell area"),
             ("measured_perimeter", tracked.perimeters, lu, "measured cell perimeter"),
-            ("pixel_area", tracked.pixel_areas, f"{lu}2", "cell area measured on the pixels"),
+            ("pixel_area", tracked.pixel_areas, f"{lu}^2", "cell area measured on the pixels"),
             ("pixel_perimeter", tracked.pixel_perimeters, lu,
              "cell perimeter measured on the pixels")):
         if arr is not None:
@@ -137,29 +194,41 @@ def tracks_dataset(tracked: TrackedTissue) -> xr.Dataset:
                 "long_name": long, "units": unit, "mesh": "mesh", "location": "face"})
     t1 = tracked.data_t1
     if len(t1):
-        data_vars["data_t1_frame"] = ("data_t1", t1["frame"].astype(np.int64), {
-            "units": "1", "long_name": "frame (0-based) of the T1 seen in the data (the later "
-                                       "of the two frames)"})
+        data_vars["data_t1_frame"] = ("data_t1", t1["frame"].astype(INDEX_DTYPE), index_attrs(
+            "frame (0-based) of the T1 seen in the data (the later of the two frames)"))
         for k in _T1_FIELDS:
-            data_vars[f"data_t1_{k}"] = (("data_t1", "pair"), t1[k].astype(np.int64), {
-                "units": "1", "long_name": f"T1 seen in the data: {k.replace('_', ' ')}"})
+            data_vars[f"data_t1_{k}"] = (("data_t1", "pair"), t1[k].astype(INDEX_DTYPE),
+                                         index_attrs(f"T1 seen in the data: "
+                                                     f"{k.replace('_', ' ')}"))
     table = tracked.pulses.get("perimeter")
     if table is not None and len(table):
-        for name, unit, long in (("cell", "1", "cell of the pulse"), ("t0", tu, "pulse start"),
+        for name, unit, long in (("cell", None, "cell of the pulse"),
+                                 ("t0", tu, "pulse start"),
                                  ("duration", tu, "pulse duration dT"),
-                                 ("on", "1", "pulse switched on"),
+                                 ("on", None, "pulse switched on"),
                                  ("amplitude", f"1/{tu}", "pulse amplitude C1"),
                                  ("fraction", "1", "contracting fraction of dT")):
             vals = np.asarray(table[name])
-            vals = vals.astype(np.int8) if name == "on" else vals
-            data_vars[f"pulse_{name}"] = ("pulse", vals, {"units": unit, "long_name": long})
+            if name == "cell":
+                attrs = index_attrs(long)
+                vals = vals.astype(INDEX_DTYPE)
+            elif name == "on":
+                attrs = {"long_name": long, "flag_values": np.array([0, 1], np.int8),
+                         "flag_meanings": "off on"}
+                vals = vals.astype(np.int8)
+            else:
+                attrs = {"units": unit, "long_name": long}
+            data_vars[f"pulse_{name}"] = ("pulse", vals, attrs)
     spatial = ["x", "y", "z"][:tracked.dim]
     ds = xr.Dataset(data_vars, coords={
         "time": ("time", np.asarray(tracked.times, float),
-                 {"long_name": "time of the tracked frame", "units": tu}),
-        "spatial": ("spatial", spatial, {"long_name": "spatial component", "units": "1"})})
+                 time_attrs(tu, "time of the tracked frame")),
+        "spatial": ("spatial", spatial, {"long_name": "spatial component"})})
     for name in ("position", "time"):
         ds[name].encoding["_FillValue"] = None
+    if "measured_area" in ds:
+        add_area_flag(ds)
+    declare_units(ds, lu, tu)
     ds.attrs.update({"Conventions": CONVENTIONS, "space": tracked.space,
                      "length_units": lu, "time_units": tu, "source": tracked.source,
                      "title": "vertexpulse tracked tissue"})

@@ -52,7 +52,7 @@ import numpy as np
 import xarray as xr
 
 from vertexpulse.errors import ReplayError, SolverError, check_choice
-from vertexpulse.io.formats import mesh_dataset
+from vertexpulse.io.formats import INDEX_DTYPE, index_attrs, mesh_dataset
 from vertexpulse.mesh.topology import Topology
 from vertexpulse.model.model import VertexModel
 from vertexpulse.tracking.tissue import (
@@ -69,6 +69,7 @@ from vertexpulse.physics.energy import VertexEnergy
 from vertexpulse.solve.driver import integrate
 from vertexpulse.solve.options import SolverOptions, T1Options
 from vertexpulse.solve.result import t1_variables
+from vertexpulse.tracking.format import add_area_flag, declare_units, time_attrs
 from vertexpulse.space.plane import Plane
 from vertexpulse.space.sphere import Sphere
 from vertexpulse.tissue.builders import voronoi_patch
@@ -524,21 +525,22 @@ def _add_t1(ds: xr.Dataset, rep: Replay, traj, nt: int, t1: T1Options) -> None:
         ds[name] = var
     cycles = [_tracked_cycles(rep, m) for _, m in traj.topologies]
     kmax = max(len(c) for cyc in cycles for c in cyc)
-    verts = -np.ones((len(cycles), rep.tracked.n_cells, kmax), dtype=np.int64)
+    verts = -np.ones((len(cycles), rep.tracked.n_cells, kmax), dtype=INDEX_DTYPE)
     for i, cyc in enumerate(cycles):
         for c, cv in enumerate(cyc):
             verts[i, c, :len(cv)] = cv
     ds["topology_time"] = ("topology", np.array([t for t, _ in traj.topologies], dtype=float),
                            {"units": rep.tracked.time_units,
                             "long_name": "time from which the topology holds"})
-    ds["topology_cell_vertices"] = (("topology", "cell", "corner"), verts, {
-        "long_name": "counter-clockwise tracked vertices of each cell, padded with -1",
-        "_FillValue": -1, "mesh": "mesh", "location": "face"})
-    ds["time_topology"] = ("time", np.asarray(traj.time_topology[:nt], dtype=np.int64),
-                           {"long_name": "index of the topology in force at the frame (the one "
-                                         "before the T1 at a frame that coincides with one)"})
+    ds["topology_cell_vertices"] = (("topology", "cell", "corner"), verts, index_attrs(
+        "counter-clockwise tracked vertices of each cell, padded with -1", mesh="mesh",
+        location="face"))
+    ds["time_topology"] = ("time", np.asarray(traj.time_topology[:nt], dtype=INDEX_DTYPE),
+                           index_attrs("index of the topology in force at the frame (the one "
+                                       "before the T1 at a frame that coincides with one)"))
     scale = rep.model.mean_edge_length()
-    ds.attrs.update({"n_t1": n, "n_flip_flops": int(traj.n_flip_flops),
+    # the counts are those of the rows written (the flagged rows for the flip-flops)
+    ds.attrs.update({"n_t1": n, "n_flip_flops": int(ds["t1_flip_flop"].values.sum()),
                      "warnings": "\n".join(traj.warnings),
                      "t1_enabled": int(t1.enabled), "t1_threshold": t1.threshold,
                      "t1_new_length": t1.new_length, "l_T1_um": t1.threshold * scale,
@@ -581,14 +583,21 @@ def replay(rep: Replay, options: SolverOptions = REPLAY_OPTIONS, *, progress: bo
         there), and ``E_frames`` (the frames scored:
         those reached when the run stopped early, ``status`` then says "failed"), the
         parameters, the solver and its counters. The T1s in tracked ids: ``t1_time`` (t1) [h],
-        ``t1_vertices`` (t1, two), ``t1_cells`` (t1, four: the two cells that lose the
-        junction, then the two that gain it), ``t1_reversal``, ``t1_flip_flop`` (t1),
+        ``t1_vertices`` (t1, t1_vertex), ``t1_cells`` (t1, t1_cell_role: the two cells that
+        lose the junction, then the two that gain it), ``t1_reversal``, ``t1_flip_flop`` (t1),
         attributes ``n_t1``, ``n_flip_flops``, ``t1_*`` and ``l_T1_um``/``l_new_um``; the
         tracked tissue's topology over time: ``topology_time`` (topology) [h],
         ``topology_cell_vertices`` (topology, cell, corner; padded with -1) and
         ``time_topology`` (time), the index of the topology at each frame. The UGRID mesh
         (``cell_vertices``) is the t = 0 topology; ``area``/``perimeter`` are measured on each
         frame's own.
+
+        Units are the tracked tissue's own (``length_units``/``time_units``: µm and h for
+        the killifish data, ``"um"``/``"h"``; ``"px"``/``"frame"`` for an uncalibrated movie,
+        defined in ``units_definitions``); every id and index variable is int32 with
+        ``_FillValue = -1``; flags carry ``flag_values``/``flag_meanings`` and no ``units``;
+        ``measured_area_flag`` (time, cell) flags the measured areas that are not positive
+        (border cells of the killifish data), which are kept as given.
     """
     tracked = rep.tracked
     times = rep.frame_times
@@ -648,28 +657,29 @@ def replay(rep: Replay, options: SolverOptions = REPLAY_OPTIONS, *, progress: bo
     at0 = tracked.positions[first, np.arange(tracked.n_vertices)]
     full = Tissue(topo_full, at0, Sphere(float(tracked.radius)) if sphere else Plane(),
                   tracked.prescribed)
-    ds = mesh_dataset(full)
-    cell = {"mesh": "mesh", "location": "face"}
     lu, tu = tracked.length_units, tracked.time_units
-    ds = ds.assign_coords(time=("time", times[:nt], {"units": tu, "long_name": "time",
-                                                     "standard_name": "time"}))
+    ds = mesh_dataset(full, length_units=lu)
+    cell = {"mesh": "mesh", "location": "face"}
+    ds = ds.assign_coords(time=("time", times[:nt], time_attrs(tu, "time")))
     ds["position"] = (("time", "vertex", "spatial"), pos,
                       {"units": lu, "long_name": "vertex position (simulated where free)"})
     how = "fan projected on the centroid normal" if sphere else "polygon"
-    ds["area"] = (("time", "cell"), areas, {"units": f"{lu}2", "long_name": "simulated cell "
+    ds["area"] = (("time", "cell"), areas, {"units": f"{lu}^2", "long_name": "simulated cell "
                                             f"area ({how})", **cell})
     ds["perimeter"] = (("time", "cell"), perims, {"units": lu, "long_name": "simulated cell "
                                                   "perimeter (straight edges)", **cell})
-    for name, arr, unit in (("measured_area", tracked.areas, f"{lu}2"),
+    for name, arr, unit in (("measured_area", tracked.areas, f"{lu}^2"),
                             ("measured_perimeter", tracked.perimeters, lu)):
         if arr is not None:
             ds[name] = (("time", "cell"), np.asarray(arr[:nt], float),
                         {"units": unit, "long_name": name.replace("_", " "), **cell})
-    ds["A0"] = (("time", "cell"), A0, {"units": f"{lu}2", "long_name": "reference area",
+    if tracked.areas is not None:
+        add_area_flag(ds)
+    ds["A0"] = (("time", "cell"), A0, {"units": f"{lu}^2", "long_name": "reference area",
                                        **cell})
     ds["P0"] = (("time", "cell"), P0, {"units": lu, "long_name": "reference perimeter",
                                        **cell})
-    flags = {"flag_values": np.array([0, 1], dtype=np.int8), "units": "1"}
+    flags = {"flag_values": np.array([0, 1], dtype=np.int8)}
 
     def flag(n, idx):
         f = np.zeros(n, dtype=np.int8)
@@ -678,17 +688,21 @@ def replay(rep: Replay, options: SolverOptions = REPLAY_OPTIONS, *, progress: bo
 
     pulse_cells = sorted({pl.cell for pl in rep.pulses})
     ds["modelled"] = ("cell", flag(tracked.n_cells, rep.cells),
-                      {**flags, **cell, "long_name": "cell held by the model"})
+                      {**flags, **cell, "flag_meanings": "data modelled",
+                       "long_name": "cell held by the model"})
     ds["border"] = ("cell", flag(tracked.n_cells, tracked.border_cells),
-                    {**flags, **cell, "long_name": "border cell (vertices follow the data)"})
+                    {**flags, **cell, "flag_meanings": "inner border",
+                     "long_name": "border cell (vertices follow the data)"})
     ds["pulsing"] = ("cell", flag(tracked.n_cells, pulse_cells),
-                     {**flags, **cell, "long_name": "cell with a contraction pulse"})
+                     {**flags, **cell, "flag_meanings": "no_pulse pulsing",
+                      "long_name": "cell with a contraction pulse"})
     ds["free"] = ("vertex", flag(tracked.n_vertices, rep.free),
-                  {**flags, "mesh": "mesh", "location": "node",
+                  {**flags, "mesh": "mesh", "location": "node", "flag_meanings": "data free",
                    "long_name": "vertex moved by the model"})
     if rep.pulses:
-        ds["pulse_cell"] = ("pulse", np.array([pl.cell for pl in rep.pulses], dtype=np.int64),
-                            {"units": "1", "long_name": "cell of the pulse"})
+        ds["pulse_cell"] = ("pulse", np.array([pl.cell for pl in rep.pulses],
+                                              dtype=INDEX_DTYPE),
+                            index_attrs("cell of the pulse"))
         ds["pulse_t0"] = ("pulse", [pl.t0 for pl in rep.pulses], {"units": tu,
                                                                   "long_name": "pulse start"})
         ds["pulse_duration"] = ("pulse", [pl.duration for pl in rep.pulses],
@@ -697,6 +711,7 @@ def replay(rep: Replay, options: SolverOptions = REPLAY_OPTIONS, *, progress: bo
                                  {"units": f"1/{tu}", "long_name": "pulse amplitude C1"})
         ds["pulse_fraction"] = ("pulse", [pl.fraction for pl in rep.pulses],
                                 {"units": "1", "long_name": "contracting fraction of dT"})
+    declare_units(ds, lu, tu)
     run_attrs = traj.to_xarray().attrs
     keep = ("vertexpulse_version", "sksundae_version", "sundials_version", "solver", "rtol",
             "atol", "dt", "status", "message", "wall_time_s", "state_layout", "drift_control",
