@@ -98,3 +98,24 @@ def test_a_rise_below_the_limit_says_the_limit_fell():
     assert "was below the stability limit 2/lambda_max = 0.1" in msg and "fallen" in msg
     s.dt_max = 0.005
     assert "dt = 0.01 is above the stability limit 2/lambda_max = 0.005" in s._rise_message(2.0)
+
+
+def test_the_limit_is_checked_again_on_every_new_topology():
+    """``studies/examples/t1.toml`` at Euler dt = 0.011: below the limit at t = 0 (0.125), above
+    it once the first T1's short new edge stiffens the tissue (limit 0.0107 at t = 1.14): one
+    warning, naming that time (before, the limit was checked at t = 0 only, and said nothing)."""
+    from pathlib import Path
+
+    from vertexpulse.app.scene import build, load_scene
+
+    built = build(load_scene(Path(__file__).resolve().parents[1] / "studies" / "examples"
+                             / "t1.toml"))
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        tr = integrate(built.model, SolverOptions(method="euler", dt=0.011), built.output_times,
+                       t1=built.t1)
+    stab = [str(w.message) for w in seen if "stability limit" in str(w.message)]
+    assert len(stab) == 1, stab
+    t = float(re.search(r"of the Hessian at t = ([\d.]+)", stab[0])[1])
+    assert 1.1 < t < 1.2 and len(tr.t1_events) >= 1
+    assert float(re.search(r"2/lambda_max = ([\d.]+)", stab[0])[1]) < 0.011

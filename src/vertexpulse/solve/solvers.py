@@ -255,8 +255,11 @@ class EulerSolver(Solver):
     ENERGY_ROUNDOFF = 1e-13
 
     def start(self, model, seg, t0, y0, t_stop, events=None):
-        if self.options.euler_guard and not getattr(self, "_stability_checked", False):
-            self._stability_checked = True
+        # the stability limit at the run's start and again on every new topology (a T1's new
+        # edge is short, and a short edge stiffens the tissue): one warning a run, the first
+        # time dt exceeds it
+        if self.options.euler_guard and model is not getattr(self, "_stability_model", None):
+            self._stability_model = model
             self._warn_if_unstable(model, seg, t0, y0)
         super().start(model, seg, t0, y0, t_stop, events)
 
@@ -288,7 +291,8 @@ class EulerSolver(Solver):
     def _warn_if_unstable(self, model, seg, t0, y0):
         lam = model.max_hessian_eigenvalue(t0, y0, seg)
         self.dt_max = 2.0 / lam if lam > 0 else math.inf
-        if self.options.dt > self.dt_max:
+        if self.options.dt > self.dt_max and not getattr(self, "_stability_warned", False):
+            self._stability_warned = True
             warnings.warn(
                 f"Euler dt = {self.options.dt:g} exceeds the stability limit 2/lambda_max = "
                 f"{self.dt_max:.4g} (lambda_max = {lam:.4g} of the Hessian at t = {t0:g}): the "
