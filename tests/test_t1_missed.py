@@ -73,7 +73,13 @@ def test_four_junctions_closing_together_are_all_swapped_by_cvode_at_its_default
 
 @pytest.mark.parametrize("dt, late", [(1e-3, 2e-3), (1e-2, 2e-2)])
 def test_euler_swaps_every_junction_that_crossed_in_the_same_step(row_reference, dt, late):
-    tr = integrate(row_model(), SolverOptions(method="euler", dt=dt), OUTS)
+    """(At dt = 0.01 the four new edges set the stability limit to 0.0097 after the swaps, which
+    the run says once: Euler's limit is checked on every new topology.)"""
+    if dt > 0.005:
+        with pytest.warns(RuntimeWarning, match=r"exceeds the stability limit .* at t = 0\.23"):
+            tr = integrate(row_model(), SolverOptions(method="euler", dt=dt), OUTS)
+    else:
+        tr = integrate(row_model(), SolverOptions(method="euler", dt=dt), OUTS)
     assert tr.success, tr.message
     assert {e.vertices for e in tr.t1_events} == ROW_EDGES
     times = np.array([e.time for e in tr.t1_events])
