@@ -2,7 +2,9 @@
 
 Run as ``python benchmarks/bench_tyssue.py`` from an environment that has both ``vertexpulse``
 and ``tyssue`` (1.1.0 was used; it is an optional extra, not a dependency: without it the script
-says so and exits 0). ``--help`` for options.
+says so and exits 0). ``--help`` for options; ``--protocol`` adds the whole 494-cell protocol of
+``bench_protocol.py`` (a) (tyssue stepped by explicit Euler at dt = 0.01, ~30 s, against our
+default solver, both checked against the tight reference; :func:`protocol_comparison`).
 
 Tissues: the irregular ``voronoi_tissue(494, seed=1)`` and the noisy-regular
 ``regular_tissue(19, 26, seed=1)`` (494 cells, 988 vertices each), periodic. Energy
@@ -57,6 +59,7 @@ K_A, K_P, J = 1.0, 0.5, 0.1
 GEOM_TOL = 1e-10          # areas, perimeters, edge vectors (absolute)
 FORCE_TOL = 1e-8          # energy and gradient (relative)
 TARGET_RATIO = 100.0      # ours at least this many times faster at 494 cells
+PROTOCOL_TARGET = 2000.0  # the whole protocol (issue 22, item 3)
 
 
 def best_time(fn, min_time: float, repeats: int) -> float:
@@ -247,6 +250,57 @@ def measure(tissue, sheet, model, en, r, A0, P0, min_time, repeats) -> dict:
     return res
 
 
+def protocol_comparison(repeats: int) -> float:
+    """The protocol of ``bench_protocol.py`` (a), perimeter activity (relax to 5, a step
+    alpha_P = 0.5 on the central cell, to 10; ``voronoi_tissue(494, seed=1)``, K_A = 1,
+    K_P = 0.5, J = 0.1) integrated by tyssue the way its users step a sheet (explicit Euler at
+    the paper's dt = 0.01: set the positions, the correct geometry update, ``compute_gradient``;
+    the references of each segment are our model's, so the problem is the same), against our
+    default solver (best of ``repeats``) in the same run. Both final states are compared with
+    the tight CVODE reference of ``bench_protocol.py`` (minimum image in the box). Returns the
+    ratio tyssue / ours."""
+    from bench_protocol import default_options, protocol_model, reference
+
+    from vertexpulse import integrate
+    from vertexpulse.tissue import voronoi_tissue
+
+    tissue = voronoi_tissue(494, seed=1)
+    m = protocol_model(tissue, tissue.central_cell(), "perimeter")
+    ref = reference(m).positions[-1]
+    box = np.asarray(tissue.box, dtype=float)
+    opts = default_options()
+    integrate(m, opts, [5.0, 10.0])
+    ours = math.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        tr = integrate(m, opts, [5.0, 10.0])
+        ours = min(ours, time.perf_counter() - t0)
+
+    y = m.initial_state()
+    segs = [m.segment(a, b, y)[0] for a, b in ((0.0, 5.0), (5.0, 10.0))]
+    sheet, model = build_sheet(tissue, segs[0].A0, segs[0].P0)
+    r = np.array(tissue.vertices, dtype=float)
+    dt = 0.01
+    t0 = time.perf_counter()
+    for seg in segs:
+        sheet.face_df["prefered_area"] = np.asarray(seg.A0)
+        sheet.face_df["prefered_perimeter"] = np.asarray(seg.P0)
+        for _ in range(500):
+            set_positions(sheet, r, box)
+            update_geometry(sheet)
+            r = r - dt * tyssue_gradient(sheet, model)
+    ty = time.perf_counter() - t0
+
+    def err(x):
+        d = np.mod(x - ref + 0.5 * box, box) - 0.5 * box
+        return float(np.abs(d).max())
+    print(f"\nprotocol (bench_protocol.py (a), perimeter), same run: ours {opts.label} "
+          f"{ours * 1e3:.1f} ms (best of {repeats}, final position error "
+          f"{err(tr.positions[-1]):.2e}); tyssue explicit Euler dt = {dt} {ty:.1f} s (one run, 1000 steps, error "
+          f"{err(r):.2e}): {ty / ours:.0f}x")
+    return ty / ours
+
+
 def versions() -> str:
     from importlib.metadata import version
 
@@ -266,6 +320,9 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=5, help="repeats per figure (best is kept)")
     ap.add_argument("--min-time", type=float, default=0.3, help="seconds per repeat")
     ap.add_argument("--seed", type=int, default=0, help="seed of the displaced configuration")
+    ap.add_argument("--protocol", action="store_true",
+                    help="also the whole 494-cell protocol against tyssue's Euler stepping "
+                         "(~30 s of tyssue)")
     args = ap.parse_args(argv)
 
     try:
@@ -319,6 +376,10 @@ def main(argv=None) -> int:
     print(f"\nratio = tyssue time / ours, same tissue, same run. Target >= {TARGET_RATIO:.0f}x "
           f"against the correct tyssue evaluation: "
           f"{'met' if worst >= TARGET_RATIO else 'NOT met'} (lowest {worst:.0f}x)")
+    if args.protocol:
+        ratio = protocol_comparison(args.repeats)
+        print(f"protocol target >= {PROTOCOL_TARGET:.0f}x: "
+              f"{'met' if ratio >= PROTOCOL_TARGET else 'NOT met'}")
     return 0
 
 

@@ -133,6 +133,33 @@ def test_ida_writes_nothing_into_the_model(sphere):
 
 
 # -- counters -------------------------------------------------------------------------------------
+@pytest.mark.parametrize("which", ["plane", "sphere"])
+def test_the_bound_evaluator_equals_evaluate_bit_for_bit(which, plane, sphere):
+    """A solver's right-hand side (``VertexModel.evaluator``: arguments bound once, the
+    compiled energy writing into the same arrays every call) gives ``evaluate``'s numbers
+    exactly, with pulses, evolving references, prescribed motion and the sphere's constraint,
+    and leaves the model untouched; its state is overwritten by the next call."""
+    m = plane if which == "plane" else sphere
+    seg, y = noisy(m, stabilisation=7.0 if m.constrained else 0.0)
+    before = snapshot(m)
+    f = m.evaluator(seg)
+    for t, z in ((0.25, y), (0.45, y + 1e-3), (0.25, y)):
+        expected, got = np.empty_like(z), np.empty_like(z)
+        st = m.evaluate(t, z, seg, expected)
+        bound = f(t, z, got)
+        np.testing.assert_array_equal(got, expected)
+        assert bound.energy == st.energy
+        np.testing.assert_array_equal(bound.geometry.area, st.geometry.area)
+        np.testing.assert_array_equal(bound.geometry.length, st.geometry.length)
+    # a y that is not a contiguous float64 array goes through evaluate itself
+    wide = np.repeat(y, 2)[::2]
+    out, expected = np.empty_like(y), np.empty_like(y)
+    f(0.25, wide, out)
+    m.evaluate(0.25, wide, seg, expected)
+    np.testing.assert_array_equal(out, expected)
+    assert_unchanged(m, before)
+
+
 class CountingModel:
     """A model that counts the evaluations solvers ask of it, delegating the rest."""
 

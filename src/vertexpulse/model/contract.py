@@ -107,7 +107,12 @@ class SegmentedModel(Protocol):
 
 @runtime_checkable
 class ODEModel(SegmentedModel, Protocol):
-    """What Euler, DOP853 and CVODE use: ``dy/dt = f(t, y; seg)``, its Jacobian and products."""
+    """What Euler, DOP853 and CVODE use: ``dy/dt = f(t, y; seg)``, its Jacobian and products.
+
+    A model may also offer ``evaluator(seg)``, ``evaluate`` for one segment as ``f(t, y,
+    out)`` with what is fixed in the segment bound once (:meth:`VertexModel.evaluator
+    <vertexpulse.model.VertexModel.evaluator>`); the solvers use it where the model has its own
+    (not through a wrapper that delegates attributes), else ``evaluate``."""
 
     def evaluate(self, t: float, y: np.ndarray, seg, out: np.ndarray):
         """Write ``f(t, y; seg)`` into ``out`` (size,); return the energy state evaluated

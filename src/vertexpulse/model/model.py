@@ -387,27 +387,38 @@ class VertexModel:
     def _flow(self, t: float, y: np.ndarray, seg: Switches, out: np.ndarray):
         """The unconstrained rates ``(-grad E, X0 rates)`` into ``out`` (size,); returns the
         energy state."""
-        lay = self.layout
         A0, P0 = self.references(y, seg)
         st = self.energy.evaluate(self.positions(t, y), A0, P0)
-        grad = st.gradient if self._all_free else st.gradient[self.tissue.free]
-        np.negative(grad.reshape(-1), out=out[lay.positions])
-        pr = self.protocol
+        self._rates(t, st, self._rate_plan(seg), out)
+        return st
+
+    def _rate_plan(self, seg: Switches) -> tuple:
+        """The reference blocks that evolve in segment ``seg``, each as ``(block, which,
+        act nu, act m, X0_init, quantity, has pulses)`` (``which`` 0 for ``A0``, 1 for
+        ``P0``; ``act`` 1 where the activity is on, else 0)."""
+        lay, pr = self.layout, self.protocol
         act = 1.0 if seg.active else 0.0
+        return tuple((blk, k, act * nu, act * m, x0, q, bool(len(self._pulses[q][0])))
+                     for k, (evolve, blk, q, nu, m, x0) in enumerate((
+                         (lay.evolve_A0, lay.A0, "A", pr.nu_A, pr.m_A, self.A0_init),
+                         (lay.evolve_P0, lay.P0, "P", pr.nu_P, pr.m_P, self.P0_init)))
+                     if evolve)
+
+    def _rates(self, t: float, st, plan: tuple, out: np.ndarray) -> None:
+        """The forces ``-grad E`` of the free vertices and the rates of the evolving references
+        (the blocks of ``plan``, :meth:`_rate_plan`) from the energy state ``st``, into
+        ``out``."""
+        grad = st.gradient if self._all_free else st.gradient[self.tissue.free]
+        np.negative(grad.reshape(-1), out=out[self.layout.positions])
         # X0 rates nu (X - X0) + pulses + m X0_init (paper Eqs. 4-7), the terms that vanish
         # left out (sweeps run plasticity without pulses or expansion)
-        for evolve, blk, q, nu, m, residual, x0 in (
-                (lay.evolve_A0, lay.A0, "A", pr.nu_A, pr.m_A, st.area_residual, self.A0_init),
-                (lay.evolve_P0, lay.P0, "P", pr.nu_P, pr.m_P, st.perimeter_residual,
-                 self.P0_init)):
-            if not evolve:
-                continue
-            rate = np.multiply(residual, act * nu, out=out[blk])
-            if len(self._pulses[q][0]):
+        for blk, k, nu, m, x0, q, pulses in plan:
+            residual = st.perimeter_residual if k else st.area_residual
+            rate = np.multiply(residual, nu, out=out[blk])
+            if pulses:
                 rate += self._pulse_rates(t, q, x0)
-            if act * m != 0.0:
-                rate += (act * m) * x0
-        return st
+            if m != 0.0:
+                rate += m * x0
 
     def evaluate(self, t: float, y: np.ndarray, seg: Switches, out: np.ndarray):
         """``dy/dt`` into ``out`` (size,), with the constraint's multipliers added on a
@@ -419,6 +430,40 @@ class VertexModel:
             self.constraint.constrain(y[lay.positions].reshape(-1, 3),
                                       out[lay.positions].reshape(-1, 3), seg.stabilisation)
         return st
+
+    def evaluator(self, seg: Switches):
+        """:meth:`evaluate` for segment ``seg`` as ``f(t, y, out)``, with what does not change
+        in the segment bound once: a solver's right-hand side (the same numbers bit for bit).
+
+        On the compiled kernels (:meth:`~vertexpulse.physics.VertexEnergy.bound`) the energy
+        state it returns is the same object at every call, its arrays overwritten by the next
+        call (a solver keeps only its last evaluation); on the numpy path, where ``evaluate`` is
+        replaced (a subclass, an instance attribute), and for a ``y`` that is not a
+        C-contiguous float64 array, it is :meth:`evaluate` itself.
+        """
+        bound = self.energy.bound()
+        if bound is None or "evaluate" in vars(self) or \
+                type(self).evaluate is not VertexModel.evaluate:
+            return lambda t, y, out: self.evaluate(t, y, seg, out)
+        lay, plan, rates = self.layout, self._rate_plan(seg), self._rates
+        pos, shape = lay.positions, (-1, lay.dim)
+        A0c = None if lay.evolve_A0 else bound.per_cell(seg.A0)
+        P0c = None if lay.evolve_P0 else bound.per_cell(seg.P0)
+        A0s, P0s = lay.A0, lay.P0
+        all_free, positions, constraint = self._all_free, self.positions, self.constraint
+        f64 = np.dtype(np.float64)
+
+        def f(t, y, out):
+            if not (type(y) is np.ndarray and y.dtype == f64 and y.flags.c_contiguous):
+                return self.evaluate(t, y, seg, out)
+            r = y[pos].reshape(shape) if all_free else positions(t, y)
+            st = bound(r, y[A0s] if A0c is None else A0c, y[P0s] if P0c is None else P0c)
+            rates(t, st, plan, out)
+            if constraint is not None:
+                constraint.constrain(y[pos].reshape(-1, 3), out[pos].reshape(-1, 3),
+                                     seg.stabilisation)
+            return st
+        return f
 
     def rhs(self, t: float, y: np.ndarray, seg: Switches | None = None,
             out: np.ndarray | None = None) -> np.ndarray:

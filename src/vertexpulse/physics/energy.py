@@ -28,6 +28,7 @@ cache, the Hessian's rank-one and local terms as batched and BLAS matrix product
 from __future__ import annotations
 
 import functools
+import math
 import os
 import warnings
 from dataclasses import dataclass
@@ -463,6 +464,16 @@ class VertexEnergy:
                                cell_vec[0], cell_vec[1], cell_vec[2])
         return EnergyState(g, float(e), vec[4], grad, cells[2], cells[3])
 
+    def bound(self) -> "BoundEnergy | None":
+        """:meth:`evaluate` by the compiled kernel with everything but the positions and the
+        references bound once, for a solver's right-hand side (:class:`BoundEnergy`); None on
+        the numpy path, and where :meth:`evaluate` was replaced on the instance (a test's
+        injected fault, a wrapper: the replacement runs). The moduli are read now: bind again
+        after replacing them."""
+        if self._kernel is None or "evaluate" in vars(self):
+            return None
+        return BoundEnergy(self)
+
     def moduli_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``K_A`` (C,), ``K_P`` (C,) and ``line_tension`` (K,) as contiguous float64 arrays of
         exactly those shapes, what the compiled kernels take (they do not check bounds).
@@ -763,3 +774,57 @@ def _local_weights(k: int, dim: int = 2) -> tuple[np.ndarray, ...]:
         w.setflags(write=False)
         out.append(w)
     return tuple(out)
+
+
+class BoundEnergy:
+    """:meth:`VertexEnergy.evaluate` on the compiled path with its arguments bound once: a
+    solver's right-hand side, called hundreds of times a segment, without the argument checks,
+    the moduli's conversion, the pool and the two result objects of every call.
+
+    ``bound(r, A0, P0)`` takes ``r`` (V, dim) and ``A0``, ``P0`` (C,) as C-contiguous float64
+    arrays (unchecked: the caller makes sure, as :meth:`~vertexpulse.model.VertexModel.evaluator`
+    does) and returns itself, an :class:`EnergyState` of the last call: ``energy``, ``gradient``,
+    ``corner_gradient``, ``area_residual``, ``perimeter_residual`` and ``geometry`` are its
+    attributes. **The arrays are the same at every call and the next call overwrites them**
+    (what a solver wants of its last evaluation; copy what must outlive it). The numbers are
+    those of :meth:`VertexEnergy.evaluate` bit for bit (the same kernel on the same inputs).
+    """
+
+    def __init__(self, energy: VertexEnergy):
+        K, C, V, dim = energy._nb_sizes
+        n_cv = 3 * C * dim if dim == 3 else 0
+        block = np.empty(5 * K * dim + K + 4 * C + n_cv + V * dim)
+        vec = block[:5 * K * dim].reshape(5, K, dim)
+        length = block[5 * K * dim:5 * K * dim + K]
+        o = 5 * K * dim + K
+        cells = block[o:o + 4 * C].reshape(4, C)
+        grad = block[o + 4 * C + n_cv:].reshape(V, dim)
+        has_j, lam_c = energy._line_tension_kind()
+        mode = 0 if not has_j else (1 if lam_c is not None else 2)
+        lam_c = 0.0 if lam_c is None else lam_c
+        K_A, K_P, lam = energy.moduli_arrays()
+        self._kernel = energy._kernel
+        if dim == 2:
+            self._head = (energy._cv, energy._nb_off, energy._nb_has_off,
+                          energy._nb_cell_offsets, K_A, K_P)
+            self._tail = (lam, lam_c, mode, vec, length, cells, grad)
+            self.geometry = PolygonGeometry(vec[0], length, vec[1], cells[0], cells[1], vec[2],
+                                            vec[3])
+        else:
+            cell_vec = block[o + 4 * C:o + 4 * C + n_cv].reshape(3, C, dim)
+            self._head = (energy._cv, energy._nb_cell_offsets, K_A, K_P)
+            self._tail = (lam, lam_c, mode, vec, length, cells, cell_vec, grad)
+            self.geometry = SphereGeometry(vec[0], length, vec[1], cells[0], cells[1], vec[2],
+                                           vec[3], cell_vec[0], cell_vec[1], cell_vec[2])
+        self._C = C
+        self.energy = math.nan
+        self.corner_gradient, self.gradient = vec[4], grad
+        self.area_residual, self.perimeter_residual = cells[2], cells[3]
+
+    def per_cell(self, x) -> np.ndarray:
+        """``x`` (a scalar or array-like of shape (C,)) as the call takes ``A0`` and ``P0``."""
+        return _contiguous_per_cell(x, self._C)
+
+    def __call__(self, r: np.ndarray, A0: np.ndarray, P0: np.ndarray) -> "BoundEnergy":
+        self.energy = float(self._kernel(r, *self._head, A0, P0, *self._tail))
+        return self

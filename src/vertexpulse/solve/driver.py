@@ -46,6 +46,7 @@ every accepted internal step, ``on_output`` with an :class:`OutputInfo` at every
 
 from __future__ import annotations
 
+import math
 import time as _time
 import warnings
 from dataclasses import dataclass
@@ -250,7 +251,8 @@ class _EdgeTrack:
     The test runs only on the edges that the bounds ``|v(w)| >= (l0 + l1)/2 - d`` and
     ``|v1 - v0| <= 2 d`` (``d`` the largest vertex displacement of the step; a reversal needs
     ``|v1 - v0| > l0``) do not clear, so a step without a short edge costs a length sweep and a
-    displacement sweep."""
+    displacement sweep, and one far from any (a lower bound of the lengths, carried from step to
+    step, clears ``l_T1``: :meth:`advance`) a displacement sweep alone."""
 
     def __init__(self, l_t1: float):
         self.l_t1 = float(l_t1)
@@ -258,20 +260,48 @@ class _EdgeTrack:
     def reset(self, model, t: float, y: np.ndarray) -> None:
         """Start from the state ``(t, y)`` of ``model`` (a segment start, a restart)."""
         self.model = model
+        self.t, self.y = t, np.array(y, dtype=float)
         self.r = np.array(model.positions(t, y), dtype=float)
         self.lengths = np.array(model.t1_edge_lengths(t, y), dtype=float)
+        #: a lower bound of the watched edges' lengths at ``(self.t, self.y)`` (their minimum
+        #: when ``self.lengths`` is there, i.e. not None)
+        self.bound = float(self.lengths.min()) if len(self.lengths) else math.inf
+
+    #: the margin, relative to the lengths, by which a step must clear the bounds to be passed
+    #: without measuring the edges (far beyond any round-off of the lengths and displacements)
+    MARGIN = 1e-9
 
     def advance(self, solver: Solver, t_prev: float, t_new: float, y_new: np.ndarray):
         """Check the step ``(t_prev, t_new]`` that ended at ``y_new``; returns
         ``(t*, k, y*, note)`` for the earliest missed crossing (watched edge ``k`` at
         ``s = l_T1`` at ``t*``, the state ``y*`` there, a note for a refusal's message), or None
-        (the track then moves on to ``(t_new, y_new)``)."""
+        (the track then moves on to ``(t_new, y_new)``).
+
+        The common step, far from any T1, costs one displacement sweep and no length: with
+        ``lb`` a lower bound of every watched length at the step's start and ``b >= d`` (the
+        largest change of a coordinate times sqrt(dim)), each length at the end is at least
+        ``lb - 2 b`` (an edge's length changes by at most ``2 d``), so no edge is near (the
+        bounds of the class docstring) when ``lb - 2 b > l_T1`` (with a margin of
+        :attr:`MARGIN`); the bound moves on to ``lb - 2 b`` and the lengths are measured only
+        at the first step that does not clear it (those at its start from the state kept),
+        where the bound starts again from their minimum."""
         model, l_t1 = self.model, self.l_t1
         r1 = np.array(model.positions(t_new, y_new), dtype=float)
+        dr = r1 - self.r
+        found = None
+        if dr.size:
+            np.abs(dr, out=dr)
+            b = float(dr.max()) * math.sqrt(dr.shape[1]) * (1.0 + 1e-12)
+            lb = self.bound - 2.0 * b
+            if lb * (1.0 - self.MARGIN) > l_t1:
+                self.t, self.y = t_new, np.array(y_new, dtype=float)
+                self.r, self.lengths, self.bound = r1, None, lb
+                return None
+        if self.lengths is None:
+            self.lengths = np.array(model.t1_edge_lengths(self.t, self.y), dtype=float)
         l1 = np.array(model.t1_edge_lengths(t_new, y_new), dtype=float)
         dr = r1 - self.r
         d = float(np.sqrt(np.max(np.einsum("ij,ij->i", dr, dr), initial=0.0)))
-        found = None
         if np.isfinite(d):
             l0 = self.lengths
             near = np.flatnonzero(((0.5 * (l0 + l1) - d <= l_t1) | (l0 <= 2.0 * d))
@@ -291,7 +321,9 @@ class _EdgeTrack:
                                  f"t = {t_prev:.6g} to {t_new:.6g} (for explicit Euler: a dt "
                                  "too long for the motion, above its stability limit?)")
         if found is None:
+            self.t, self.y = t_new, np.array(y_new, dtype=float)
             self.r, self.lengths = r1, l1
+            self.bound = float(l1.min()) if len(l1) else math.inf
         return found
 
     def _locate(self, solver, k, u, t_prev, t_new):
@@ -363,9 +395,14 @@ def integrate(model, options: SolverOptions, output_times, *, t_start: float = 0
     rec_topo: list[int] = []
 
     def events_of(m):
-        return _EdgeEvents(m, book.l_t1) if use_t1 else None
+        # the same events object for the same model (the segments' restarts): a solver restarted
+        # with it keeps its build (scikit-sundae's CVODE/IDA are built once per model and
+        # events, then re-initialised with init_step); a new one after a T1 (a new model)
+        if not use_t1:
+            return None
+        return events if events is not None and events.model is m else _EdgeEvents(m, book.l_t1)
 
-    events = events_of(model)
+    events = _EdgeEvents(model, book.l_t1) if use_t1 else None
     gamma = stabilisation_rate(options)
     bounds = np.concatenate([[t_start], model.breakpoints(t_start, t_final), [t_final]])
     rec_t: list[float] = []
@@ -503,8 +540,10 @@ def _quick_check(model, solver: Solver, t: float, min_edge: float) -> str | None
     right-hand side evaluation (at a state within one step of ``y``) saw an inverted cell or a
     collapsing edge; then ``model.check_state`` names the cell or edge at ``(t, y)``."""
     y = solver.y
-    if not np.all(np.isfinite(y)) or solver.last_min_area <= 0 or \
-            solver.last_min_edge < min_edge:
+    # a finite sum means every entry is finite (NaN and inf propagate); only a sum that is not
+    # (overflow included) is looked at entry by entry
+    finite = math.isfinite(float(np.add.reduce(y))) or bool(np.all(np.isfinite(y)))
+    if not finite or solver.last_min_area <= 0 or solver.last_min_edge < min_edge:
         return model.check_state(t, y, min_edge) or (
             f"the tissue broke between two steps near t = {t:.6g} (an inverted cell or a "
             "collapsing edge at a trial state)")

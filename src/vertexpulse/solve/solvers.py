@@ -113,12 +113,14 @@ class Solver:
         self._last_geometry = st.geometry
 
     def _rhs(self, t, y, out=None):
-        """``f(t, y; seg)`` into ``out`` (a new array when None); returns the energy state."""
+        """``f(t, y; seg)`` into ``out`` (a new array when None); returns the energy state
+        (by the model's evaluator of the segment, bound at :meth:`start`; the state's arrays
+        may be overwritten by the next call)."""
         if out is None:
             out = np.empty(len(y))
         self.counters["rhs_evals"] += 1            # a call that raises counts too
-        st = self.model.evaluate(t, y, self.seg, out)
-        self._health(st)
+        st = self._evaluate(t, y, out)
+        self._last_geometry = st.geometry          # (the health of the last evaluation)
         if self._keep_last:
             self._last = (t, np.array(y), st)
         return st
@@ -169,6 +171,13 @@ class Solver:
         """Prepare the segment ``[t0, t_stop]``: a constrained model's start is projected onto
         its manifold unless the options stabilise. ``events``: see the module docstring."""
         self.model, self.seg, self._t_stop = model, seg, float(t_stop)
+        # the right-hand side of the segment with what is fixed in it bound once: the model's
+        # own ``evaluator`` where it has one (VertexModel; not one reached through a wrapper
+        # that delegates its attributes, whose own ``evaluate`` must be called), else
+        # ``evaluate`` with the switches
+        evaluator = getattr(model, "evaluator", None)
+        self._evaluate = evaluator(seg) if getattr(evaluator, "__self__", None) is model else (
+            lambda t, y, out: model.evaluate(t, y, seg, out))
         self.events = events if events is not None and events.n else None
         self.event = None
         y0 = np.array(y0, dtype=float)
@@ -479,6 +488,22 @@ class _Guard:
     def __init__(self, solver: Solver):
         self.solver = solver
 
+    def wrap(self, fn):
+        """``fn(t, y, out)`` guarded, as a callback ``(t, y, out)`` (the right-hand side's and
+        the events' own: one call, no closure per call)."""
+        solver = self.solver
+
+        def guarded(t, y, out):
+            if solver.error is not None:
+                out[...] = 0.0
+                return
+            try:
+                fn(t, y, out)
+            except Exception as exc:  # noqa: BLE001 - re-raised by the driver outside the solver
+                solver.error = exc
+                out[...] = 0.0
+        return guarded
+
     def __call__(self, fn, out, *args):
         if self.solver.error is not None:
             out[...] = 0.0
@@ -525,7 +550,12 @@ class _SundialsSolver(Solver):
         pb = self._problem(model, guard)
         if opt.linear_solver in _SUNDIALS_LINSOLVER_BLAS:
             sundials_blas_single_threaded()
-        kw = dict(rtol=opt.rtol, atol=pb["atol"],
+        atol = np.asarray(pb["atol"], dtype=float)
+        if atol.ndim and atol.size and (atol == atol[0]).all():
+            # one value for every unknown: as a scalar (the same error weights; scikit-sundae
+            # checks an array's entries one by one in Python, ~1 ms at 2 000 unknowns)
+            atol = float(atol[0])
+        kw = dict(rtol=opt.rtol, atol=atol,
                   max_num_steps=max(1, int(opt.max_steps) - self.counters["steps"]),
                   linsolver=_SUNDIALS_LINSOLVER.get(opt.linear_solver, opt.linear_solver),
                   **pb.get("extra", {}))
@@ -535,9 +565,8 @@ class _SundialsSolver(Solver):
             if pb["cls"] is sksundae.ida.IDA:
                 def fn(t, y, yp, g):
                     guard(lambda out: events(t, state(y), out), g)
-            else:
-                def fn(t, y, g):
-                    guard(lambda out: events(t, state(y), out), g)
+            else:                       # CVODE: its unknowns are the driver's state
+                fn = guard.wrap(events)
             fn.terminal = [True] * events.n
             fn.direction = [-1] * events.n
             kw.update(eventsfn=fn, num_events=events.n)
@@ -664,8 +693,7 @@ class CVODESolver(_SundialsSolver):
                               "linear_solver = 'gmres' with jtimes = 'dq' (its Jacobian is not "
                               f"assembled), got {opt.label}; or use method = 'ida'")
 
-        def rhsfn(t, y, yp):
-            guard(lambda out: self._rhs(t, y, out), yp)
+        rhsfn = guard.wrap(self._rhs)
 
         def sparse_jac(t, y, yp, JJ):
             guard(lambda out: self._jacobian(t, y, out), JJ)
