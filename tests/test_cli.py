@@ -118,15 +118,31 @@ def test_missing_tissue_file_is_named(tmp_path, capsys):
 
 
 def test_failed_run_exits_1_and_keeps_what_it_computed(tmp_path, capsys):
+    """(An adaptive method: a fixed-step run that would exceed max_steps is refused before it
+    starts, the next test.)"""
     out = tmp_path / "fail.nc"
-    code = main(["run", str(_scene(tmp_path)), "-o", str(out), "--set", "solver.method='euler'",
-                 "--set", "solver.max_steps=120"])
+    code = main(["run", str(_scene(tmp_path)), "-o", str(out), "--set",
+                 "solver.method='cvode-bdf'", "--set", "solver.max_steps=40"])
     assert code == 1
-    assert "too much work" in capsys.readouterr().err
+    assert "too much work: 40 steps" in capsys.readouterr().err
     with xr.open_dataset(out) as ds:
         assert ds.attrs["status"] == "failed" and "too much work" in ds.attrs["message"]
-        assert ds.time.values[-1] == pytest.approx(1.2)
-        assert ds.sizes["time"] == 6
+        assert 0.0 < ds.time.values[-1] < 2.0 and ds.sizes["time"] < 9
+        assert int(ds.attrs["n_steps"]) == 40
+
+
+def test_a_fixed_step_run_beyond_max_steps_is_refused_before_it_starts(tmp_path, capsys):
+    """Euler's steps are known in advance: dt = 1e-7 to t = 2 is 2e7 steps, more than
+    max_steps = 1e6; refused at once (exit 2, nothing written) with the estimate and both ways
+    out, where it used to compute a million steps and then stop."""
+    out = tmp_path / "euler.nc"
+    code = main(["run", str(_scene(tmp_path)), "-o", str(out), "--set", "solver.method='euler'",
+                 "--set", "solver.dt=1e-7"])
+    err = capsys.readouterr().err
+    assert code == 2 and not out.exists()
+    assert "solver.dt = 1e-07: Euler would take 2e+07 steps from t = 0 to 2, more than " \
+           "solver.max_steps = 1000000" in err
+    assert "a larger max_steps to run it anyway" in err
 
 
 def test_plot_and_animate(tmp_path):

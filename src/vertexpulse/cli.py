@@ -374,7 +374,7 @@ def cmd_killifish_replay(args, *, default: str = "killifish_replay.nc") -> int:
     from vertexpulse.io.formats import write_dataset
     from vertexpulse.paper import AUTHORS_CODE_PARAMETERS, PAPER_PARAMETERS
     from vertexpulse.paper.tracks import read_pulse_table
-    from vertexpulse.solve.options import T1Options
+    from vertexpulse.solve.options import T1Options, check_fixed_steps
     from vertexpulse.tracking.replay import build_replay, default_t_final, replay, replay_options
     _number("--t-final", args.t_final)
     _number("--rtol", args.rtol, "open_fraction")
@@ -399,6 +399,9 @@ def cmd_killifish_replay(args, *, default: str = "killifish_replay.nc") -> int:
         with _flags(REPLAY_FLAGS):
             options = replay_options(args.method, args.rtol, args.dt,
                                      pulse_handling=args.pulse_handling, space=tracked.space)
+            check_fixed_steps(options.method, options.dt, options.max_steps,
+                              float(tracked.times[0]), float(t_final),
+                              more="or a shorter --t-final (the replay's max_steps is fixed)")
             authors = args.pulse_handling == "authors-code"
             params = _replay_parameters(args, replace(
                 AUTHORS_CODE_PARAMETERS if authors else PAPER_PARAMETERS,

@@ -33,13 +33,15 @@ from pathlib import Path
 import numpy as np
 import tomli_w
 
-from vertexpulse.errors import SceneError, SceneWarning, TissueError, check_choice, check_number
+from vertexpulse.errors import (ParameterError, SceneError, SceneWarning, TissueError,
+                                check_choice, check_number)
 from vertexpulse.io.formats import read_text_input, read_tissue_json, read_tissue_netcdf
 from vertexpulse.model.model import VertexModel
 from vertexpulse.physics.activity import PULSE_QUANTITIES, Protocol, Pulse
 from vertexpulse.physics.energy import VertexEnergy
 from vertexpulse.physics.shape import METHODS as SHAPE_METHODS
-from vertexpulse.solve.options import OPTIONS, T1_OPTIONS, SolverOptions, T1Options
+from vertexpulse.solve.options import (OPTIONS, T1_OPTIONS, SolverOptions, T1Options,
+                                       check_fixed_steps)
 from vertexpulse.tissue.builders import hexagon, lattice_shape, regular_tissue, voronoi_tissue
 
 __all__ = ["SCHEMA", "PULSE_SCHEMA", "TISSUE_KINDS", "DEFAULT_SCENE", "load_scene", "parse_scene",
@@ -47,6 +49,10 @@ __all__ = ["SCHEMA", "PULSE_SCHEMA", "TISSUE_KINDS", "DEFAULT_SCENE", "load_scen
            "output_size_gib", "check_output_size"]
 
 _NUM = (int, float)
+#: The most Monte Carlo moves (``tissue.sweeps`` x ``tissue.cells``) a Voronoi tissue is given:
+#: 1e8, about 11 minutes on the project's 2-core machine (6.5 us a move: 494 cells x 1000
+#: sweeps, the default, in 3.2 s).
+MAX_MONTE_CARLO_MOVES = 100_000_000
 #: Tissue builders of ``tissue.kind``.
 TISSUE_KINDS = ("voronoi", "hexagonal", "hexagon", "file")
 _SCENE_TYPES = {float: _NUM, int: int, str: str, bool: bool}
@@ -244,9 +250,22 @@ def resolve(data: dict) -> dict:
     if pr["t_relax"] > pr["t_final"]:
         raise SceneError(f"protocol.t_relax ({pr['t_relax']}) is after protocol.t_final "
                          f"({pr['t_final']})")
+    so = out["solver"]
+    try:
+        check_fixed_steps(so["method"], so["dt"], so["max_steps"], 0.0, pr["t_final"])
+    except ParameterError as exc:
+        raise SceneError(str(exc)) from None
     size = _tissue_size(t)
     if size is not None:
         check_output_size(out, *size)
+    if t["kind"] == "voronoi" and t["sweeps"] * t["cells"] > MAX_MONTE_CARLO_MOVES:
+        moves = t["sweeps"] * t["cells"]
+        raise SceneError(
+            f"tissue.sweeps = {t['sweeps']}: {moves:.3g} Monte Carlo moves for {t['cells']} "
+            f"cells (about {moves * 6.5e-6 / 60:.3g} min here), more than the "
+            f"{MAX_MONTE_CARLO_MOVES:.0e} a tissue is given; the default 1000 sweeps equilibrate "
+            "the hard disks (model note), or build the tissue once and give it as "
+            "tissue.kind = 'file'")
     return out
 
 

@@ -21,6 +21,7 @@ validates every point's scene up front, and :func:`scene_task` runs one point wi
     scene = "base.toml"        # optional, relative to this file; absent: the embedded default
     output = "K_P-J_points"    # optional folder of point files (default <stem>_points/)
     combined = "K_P-J.nc"      # optional combined dataset (default <stem>.nc)
+    max_points = 100000        # optional: a sweep of more points is refused before any work
 
     [base]                     # optional, merged over the scene
     tissue = {kind = "hexagonal", cells = 48}
@@ -602,7 +603,11 @@ def combine(points, out_dir):
 # ================================================================================================
 # scene sweeps
 # ================================================================================================
-_SWEEP_KEYS = ("scene", "base", "product", "zip", "output", "combined")
+_SWEEP_KEYS = ("scene", "base", "product", "zip", "output", "combined", "max_points")
+#: The most points a sweep file may give unless its ``max_points`` says more: the points are
+#: built and checked in memory before any runs, and a sweep of 1e5 points of the default scene
+#: is days on the project's 2-core machine.
+MAX_POINTS = 100_000
 
 
 def _scene_value(table: str, key: str, value):
@@ -746,6 +751,17 @@ def load_sweep(path) -> SceneSweep:
             if not isinstance(values, list) or not values:
                 raise SceneError(f"{path}: [{k}] {name} must be a non-empty list of values, got "
                                  f"{values!r}")
+    max_points = data.get("max_points", MAX_POINTS)
+    if isinstance(max_points, bool) or not isinstance(max_points, int) or max_points < 1:
+        raise SceneError(f"{path}: max_points must be a positive integer, got {max_points!r}")
+    n_points = math.prod(len(v) for v in axes["product"].values()) * (
+        len(next(iter(axes["zip"].values()))) if axes["zip"] else 1)
+    if n_points > max_points:
+        sizes = " x ".join(str(len(v)) for v in [*axes["product"].values(),
+                                                 *list(axes["zip"].values())[:1]])
+        raise SceneError(f"{path}: {n_points:.3g} points ({sizes}), more than max_points = "
+                         f"{max_points}; fewer values, or a larger max_points in the sweep "
+                         "file to run them")
     try:
         points = expand_grid(axes["product"], axes["zip"])
     except (ValueError, TypeError) as exc:

@@ -378,6 +378,17 @@ def integrate(model, options: SolverOptions, output_times, *, t_start: float = 0
     Returns
     -------
     Trajectory
+
+    Raises
+    ------
+    ValueError
+        Output times not increasing from ``t_start``.
+
+    Notes
+    -----
+    A run stops at ``options.max_steps`` steps ("too much work"), keeping what it computed: a
+    step budget a library user may want. The command line refuses a fixed-step run beyond it
+    before it starts (:func:`~vertexpulse.solve.options.check_fixed_steps`).
     """
     outs = np.asarray(output_times, dtype=float)
     if outs.ndim != 1 or outs.size == 0 or np.any(np.diff(outs) <= 0) or outs[0] < t_start:

@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import inspect
 import itertools
+import math
 import re
 from dataclasses import dataclass
 
 from vertexpulse.errors import ParameterError, check_choice, check_integer, check_number
 
-__all__ = ["SolverOptions", "SolverOption", "OPTIONS", "OPTION", "METHODS", "CONSTRAINED_METHODS",
+__all__ = ["check_fixed_steps", "SolverOptions", "SolverOption", "OPTIONS", "OPTION", "METHODS", "CONSTRAINED_METHODS",
            "CONSTRAINTS", "LINEAR_SOLVERS", "PRECONDITIONERS", "JTIMES", "T1Options", "T1_OPTIONS",
            "T1_OPTION"]
 
@@ -344,3 +345,28 @@ class T1Options:
 
 T1Options.__doc__ = (inspect.cleandoc(T1Options.__doc__) + "\n"
                      + "\n".join(o.numpydoc for o in T1_OPTIONS) + "\n")
+
+
+def check_fixed_steps(method: str, dt: float, max_steps: int, t_start: float, t_final: float,
+                      where: str = "solver",
+                      more: str = "or a larger max_steps to run it anyway") -> None:
+    """Refuse, before any work, a fixed-step run that would exceed ``max_steps``: explicit Euler
+    takes ``n = ceil((t_final - t_start) / dt)`` steps (its step is fixed), so a run with
+    ``n > max_steps`` would compute for ``max_steps`` steps and then stop with "too much
+    work"; adaptive methods are not estimated (their steps are not known in advance; the
+    driver stops them at ``max_steps``).
+
+    Raises
+    ------
+    ParameterError
+        ``"{where}.dt = ...: Euler would take N steps ..."``, naming the estimate and the ways
+        out (``more``: how to raise the limit where the caller has a way).
+    """
+    if method != "euler" or not t_final > t_start:
+        return
+    n = math.ceil((t_final - t_start) / dt - 1e-9)
+    if n > max_steps:
+        raise ParameterError(
+            f"{where}.dt = {dt:g}: Euler would take {n:.3g} steps from t = {t_start:g} to "
+            f"{t_final:g}, more than {where}.max_steps = {max_steps} (at ~20-100 us a step "
+            f"here, {n * 5e-5 / 60:.3g} min or more); give a larger dt, {more}")
