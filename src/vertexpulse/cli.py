@@ -88,6 +88,16 @@ def _flags(flags: dict):
         raise
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse's parser with its errors as one line (``vertexpulse: error: ...``, exit 2), like
+    every other refusal of the command line, instead of the usage block and the error; the
+    subcommands' parsers are of this class too."""
+
+    def error(self, message):
+        self.exit(2, f"vertexpulse: error: {self.prog}: {message} (see '{self.prog} "
+                     "--help')\n")
+
+
 #: ``--debug``, accepted before or after the subcommand (absent unless given).
 _DEBUG = argparse.ArgumentParser(add_help=False)
 _DEBUG.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
@@ -1019,7 +1029,7 @@ def make_parser(command: str | None = None) -> argparse.ArgumentParser:
     options and the others' names and help. Building a subcommand's options imports the library modules its
     choices and defaults come from, so ``vertexpulse --help`` and ``vertexpulse run`` do not
     import the replay, fit and movie stacks (``benchmarks/bench_startup.py``)."""
-    p = argparse.ArgumentParser(prog="vertexpulse", description=__doc__.splitlines()[0],
+    p = _Parser(prog="vertexpulse", description=__doc__.splitlines()[0],
                                 parents=[_DEBUG],
                                 epilog="Exit codes: 0 success, 1 failed part-way, 2 bad input "
                                        "(one line, nothing written). Every output is locked "
