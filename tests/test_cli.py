@@ -213,3 +213,18 @@ def test_help_imports_no_science_and_run_none_of_the_other_commands(tmp_path):
                                                "vertexpulse.plot", "scipy.stats", "matplotlib",
                                                "skimage", "meshio"))}
     assert heavy == set()
+
+
+def test_a_reference_driven_below_zero_stops_the_run_with_exit_1(tmp_path, capsys):
+    """A negative expansion rate drives every P0 through zero (m_P = -2 from t_relax = 1: P0 = 0
+    at t = 1.5): the run stops at the first output where one is not positive, naming the cell
+    and the time, and keeps what it computed; before, it ended "success"."""
+    out = tmp_path / "neg.nc"
+    code = main(["run", str(_scene(tmp_path)), "-o", str(out), "--set", "expansion.m_P=-2.0",
+                 "--set", "protocol.t_final=2.0"])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert "the reference P0 of cell" in err and "must stay positive" in err
+    with xr.open_dataset(out) as ds:
+        assert ds.attrs["status"] == "failed"
+        assert float(ds["P0"].min()) > 0 and ds.time.values[-1] < 2.0

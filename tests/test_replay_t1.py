@@ -124,14 +124,30 @@ def test_without_t1s_the_same_replay_stops(tracks):
     assert (ds["time_topology"].values == 0).all()
 
 
-def test_a_refused_swap_names_tracked_vertices_and_keeps_the_partial_run(tracks):
-    """The same pulses, longer: a losing cell with three sides refuses a swap at ~1.60 h."""
+def test_a_reference_driven_through_zero_stops_the_run_naming_the_tracked_cell(tracks):
+    """The same pulses, longer: cell 4's P0 goes through zero before 1.6 h (-4.9 there), and the
+    run stops at that output, naming the tracked cell and keeping what it computed (before this
+    check it ran on to a losing cell with three sides at ~1.60 h, a refused swap that was the
+    consequence)."""
     rep = build_replay(tracks, t_final=2.0, pulses=PULSES)
     traj, ds = replay(rep, t1=T1)
-    assert traj.status == "failed" and "refused" in traj.message
-    assert "of the tracked tissue" in traj.message
+    assert traj.status == "failed"
+    assert traj.message.startswith("the reference P0 of cell 4 reached -")
+    assert "at t = 1.6: a reference area or perimeter must stay positive" in traj.message
     assert ds.attrs["n_t1"] >= 3 and ds.sizes["time"] >= 8
     assert ds.attrs["E_frames"].startswith("1..")
+
+
+def test_a_refused_swap_names_tracked_vertices():
+    """Euler far above its stability limit (dt = 1 h, the limit 0.034 h) on a small synthetic
+    replay: an edge reverses within a step next to the prescribed border, whose swap is
+    refused; the message names the model's vertices and the tracked tissue's."""
+    small = synthetic_tracks(n_cells=30, t_final=1.0, n_pulses=1, seed=2)
+    rep = build_replay(small, t_final=1.0)
+    with pytest.warns(RuntimeWarning, match="exceeds the stability limit"):
+        traj, ds = replay(rep, SolverOptions(method="euler", dt=1.0, euler_guard=True), t1=T1)
+    assert traj.status == "failed" and "refused" in traj.message
+    assert "is prescribed" in traj.message and "of the tracked tissue" in traj.message
 
 
 def test_netcdf_round_trip_and_figures_mark_the_t1s(run, tmp_path):

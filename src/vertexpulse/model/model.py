@@ -826,6 +826,16 @@ class VertexModel:
         if not np.all(np.isfinite(y)):
             i = int(np.flatnonzero(~np.isfinite(y))[0])
             return f"{self._state_entry(i)} (state entry {i}) became NaN or infinite at t = {t:.6g}"
+        lay = self.layout
+        for evolve, blk, name in ((lay.evolve_A0, lay.A0, "A0"), (lay.evolve_P0, lay.P0, "P0")):
+            if evolve:
+                x = y[blk]
+                if x.size and not x.min() > 0:
+                    c = int(np.argmin(x))
+                    return (f"the reference {name} of cell {self._cid(c)} reached {x[c]:.3g} at "
+                            f"t = {t:.6g}: a reference area or perimeter must stay positive "
+                            f"(the pulses, plasticity or expansion drive it through zero: a "
+                            f"smaller pulse amplitude or rate)")
         r = self.positions(t, y)
         ext = self.energy.extremes(r)
         if ext is not None and ext[0] > 1e-10 * ext[4] and ext[2] > min_edge * (1 + 1e-10):
