@@ -41,6 +41,7 @@ def test_run_writes_the_dataset(tmp_path, capsys):
     assert str(out) in capsys.readouterr().out
     with xr.open_dataset(out) as ds:
         assert ds.sizes["time"] == 9 and ds.sizes["cell"] == 48 and ds.sizes["vertex"] == 96
+        assert ds.attrs["scene_file"] == "scene.toml"          # the run's name in the movies
         for name in ("position", "cell_area", "cell_perimeter", "cell_anisotropy", "A0", "P0",
                      "energy", "mesh", "cell_vertices", "box_size"):
             assert name in ds, name

@@ -58,6 +58,11 @@ def open_patch_dataset() -> xr.Dataset:
     return ds
 
 
+#: The resolved scene of the run48 fixture, as ``vertexpulse run`` stores it (abridged).
+SCENE = """[tissue]\nkind = "hexagonal"\nseed = 1\n[mechanics]\nK_A = 1.0\nK_P = 0.5\nJ = 0.1
+[activity]\ncells = [20]\nalpha_A = 0.0\nalpha_P = 0.5\n"""
+
+
 # -- plot_tissue ----------------------------------------------------------------------------------
 @pytest.mark.parametrize("time", [0.0, 5.0, 7.3, 10.0])
 def test_plot_tissue_polygons_are_the_cells(run, time):
@@ -104,7 +109,9 @@ def test_plot_tissue_colour_scale_targets_box_and_colorbar(run):
     pc = plotting.plot_tissue(run, 10.0)
     ax = pc.axes
     values = run["cell_area"].values / run["cell_area"].values[0] - 1.0
-    half = np.abs(values).max()
+    others = np.delete(np.abs(values).max(axis=0), TARGET)        # each non-target's largest
+    half = np.percentile(others, 98.0)
+    assert 0 < half < np.abs(values[:, TARGET]).max() / 5          # not set by the target
     assert pc.norm.vmin == pytest.approx(-half) and pc.norm.vmax == pytest.approx(half)
     assert pc.norm(0.0) == pytest.approx(0.5)                      # diverging, centred at 0
     outline = [c for c in ax.collections if c.get_gid() == "vertexpulse-targets"]
@@ -165,6 +172,65 @@ def test_plot_tissue_reads_decoded_connectivity(run):
     b = plotting.plot_tissue(ds, 5.0).get_paths()
     for pa, pb in zip(a, b):
         np.testing.assert_array_equal(pa.vertices, pb.vertices)
+
+
+def test_plot_tissue_legend_and_colour_bar_say_what_is_drawn(run):
+    """Every mark is in the legend; the colour bar names the quantity, its baseline and the
+    clipped scale, with triangles at the ends the data pass."""
+    pc = plotting.plot_tissue(run.assign_attrs(scene=SCENE), 10.0)
+    ax = pc.axes
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert labels == ["target cell (alpha_P = 0.5 from t = 5 τ)", "periodic box 10.4 a × 12 a"]
+    (cbar_ax,) = [a for a in ax.figure.axes if a is not ax]
+    label = cbar_ax.get_ylabel()
+    assert label.startswith("relative area change A(t) / A(t$_0$) − 1")
+    assert "98th percentile of the non-target cells' largest |value|" in label
+    values = run["cell_area"].values / run["cell_area"].values[0] - 1.0
+    assert f"the targets reach {values[:, TARGET].min():.2g}" in label
+    others = np.delete(values, TARGET, axis=1)
+    assert values[:, TARGET].min() < pc.norm.vmin
+    assert pc.colorbar.extend == ("both" if others.max() > pc.norm.vmax else "min")
+    assert ax.get_title() == "t = 10 τ"
+    pc = plotting.plot_tissue(run, 10.0, vlim=1.0, legend=False)   # an explicit scale
+    assert pc.axes.get_legend() is None and pc.colorbar.extend == "neither"
+
+
+def test_color_half_range_percentile_of_the_other_cells():
+    values = np.zeros((3, 101))
+    values[2, :100] = np.linspace(-1.0, 1.0, 100) * 0.01            # 100 neighbours
+    values[2, 100] = -0.5                                           # the target
+    expected = np.percentile(np.abs(values[:, :100]).max(axis=0), 98.0)
+    assert plotting.color_half_range(values, [100]) == pytest.approx(expected)
+    assert plotting.color_half_range(values) == pytest.approx(
+        np.percentile(np.abs(values).max(axis=0), 98.0))
+    assert plotting.color_half_range(values[:, 100:], [0]) == pytest.approx(0.5)  # only targets
+    assert plotting.color_half_range(np.zeros((2, 4))) == 1e-3
+    nan = np.full((2, 3), np.nan)
+    assert plotting.color_half_range(nan) == 1e-3
+
+
+def test_run_figure_defines_r_and_q(run):
+    caption = plotting.response_caption(run)
+    assert "R = (A$_{relax}$ − A) / A$_{relax}$" in caption and "t$_{relax}$ = 5 τ" in caption
+    assert "Q = (b/a)$_{relax}$ − b/a" in caption and "a ≥ b the semi-axes" in caption
+    lines = plotting.plot_response(run, quantity="Q")
+    assert lines[0].axes.get_ylabel() == "change of anisotropy Q = (b/a)$_{relax}$ − b/a"
+    assert lines[0].axes.get_xlabel() == "time t [τ = 1/(μ k a²)]"
+    assert lines[0].axes.get_legend().get_title().get_text() == "target cells"
+
+
+def test_animation_frames_show_time_unit_and_run(run):
+    fig, frames, draw = plotting._animation(run.assign_attrs(scene=SCENE), max_frames=3,
+                                            name="scene.toml")
+    assert list(frames) == [0, 50, 100]
+    (ax,) = [a for a in fig.axes if a.get_legend() is not None]
+    for i, t in enumerate(["0", "5", "10"]):
+        draw(i)
+        assert ax.get_title() == f"t = {t} τ"
+    title = fig.get_suptitle().replace("\n", " ")
+    assert title.startswith("scene.toml: vertexpulse run: hexagonal tissue of 48 cells")
+    assert "alpha_P = 0.5 on cell 20 from t = 5" in title and title.endswith("K_P = 0.5, J = 0.1")
+    assert [t.get_text() for t in ax.get_legend().get_texts()][0].startswith("target cell")
 
 
 # -- plot_response --------------------------------------------------------------------------------

@@ -176,6 +176,27 @@ def test_netcdf_round_trip_and_figures_mark_the_t1s(run, tmp_path):
     assert out.stat().st_size > 0
 
 
+def test_replay_figure_legend_names_every_line_band_and_colour(run):
+    from vertexpulse.plot import figures
+    from vertexpulse.plot.figures import plot_tracked_cell
+
+    _, _, ds = run
+    labels = [h.get_label() for h in figures._replay_legend_handles(ds)]
+    assert labels[:4] == ["area A simulated", "area A measured", "perimeter P simulated",
+                          "perimeter P measured"]
+    assert "pulse window t$_0$ .. t$_0$ + dT" in labels and "T1 of this cell" in labels
+    assert {"sphere: modelled cell", "sphere: pulsing cell (in the pulse table)",
+            "sphere: other cell", "sphere: T1 new edge (ringed)"} <= set(labels)
+    # a pulsing cell's own legend has its pulse band; a cell of a T1 its dashed line
+    lines = plot_tracked_cell(ds, PULSES[0].cell, legend=True)
+    texts = [t.get_text() for t in lines[0].axes.get_legend().get_texts()]
+    assert "pulse window t$_0$ .. t$_0$ + dT" in texts
+    cell = int(ds["t1_cells"].values[0][0])
+    lines = plot_tracked_cell(ds, cell, legend=True)
+    texts = [t.get_text() for t in lines[0].axes.get_legend().get_texts()]
+    assert texts.count("T1 of this cell") == 1
+
+
 def test_cli_replay_t1_flags(tracks, tmp_path, capsys):
     data = write_tracks(tracks, tmp_path / "synth.nc")
     table = tmp_path / "pulses.txt"

@@ -289,6 +289,7 @@ def cmd_run(args) -> int:
               f"targets {built.scene['activity']['cells']}, solver {built.options.label}, "
               f"state {built.model.layout.describe()}", file=sys.stderr)
         traj, ds = run_built(built, progress=want_progress())
+        ds.attrs["scene_file"] = Path(args.scene).name if args.scene else "default scene"
         write_dataset(ds, out)
     c = traj.counters
     print(f"vertexpulse: {traj.status}: {traj.message}; {c['steps']} steps, {c['rhs_evals']} "

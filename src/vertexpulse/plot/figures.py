@@ -25,7 +25,8 @@ from vertexpulse.io.formats import atomic_path
 
 __all__ = ["cell_polygons", "cell_color_values", "plot_tissue", "plot_response", "plot_pj_map",
            "save_run_figure", "save_animation", "plot_tracked_cell", "plot_sphere_tissue",
-           "save_replay_figure", "COLOR_QUANTITIES", "color_label", "run_title"]
+           "save_replay_figure", "COLOR_QUANTITIES", "CLIP_PERCENTILE", "color_label",
+           "color_half_range", "run_title", "run_identity", "response_caption"]
 
 #: Cell quantities that :func:`plot_tissue` can colour by, with their colour-bar labels.
 COLOR_QUANTITIES = {
@@ -34,9 +35,13 @@ COLOR_QUANTITIES = {
     "R": "net contraction R = (A$_{relax}$ − A) / A$_{relax}$",
     "Q": "change of anisotropy Q = (b/a)$_{relax}$ − b/a",
 }
-_RESPONSE_LABELS = {"R": "net contraction R (baseline: t$_{relax}$)",
-                    "Q": "change of anisotropy Q (baseline: t$_{relax}$)"}
+_RESPONSE_LABELS = {"R": "net contraction R = (A$_{relax}$ − A) / A$_{relax}$",
+                    "Q": "change of anisotropy Q = (b/a)$_{relax}$ − b/a"}
 _DEFAULT_CMAP = "RdBu_r"
+
+#: Percentile of the non-target cells' largest ``|value|`` over the run that sets the half-range
+#: of the colour scale (:func:`color_half_range`).
+CLIP_PERCENTILE = 98.0
 
 
 # ================================================================================================
@@ -120,7 +125,7 @@ def _t1_segments(ds, k: int, polys) -> np.ndarray:
 
 
 #: Style of the new edges of T1 transitions (:func:`plot_tissue`, :func:`plot_sphere_tissue`).
-_T1_STYLE = dict(colors="#ffbf00", linewidths=3.0, zorder=5, label="T1 (new edge)")
+_T1_STYLE = dict(colors="#ffbf00", linewidths=3.0, zorder=5, label="T1: new edge")
 
 
 def _time_index(ds, time) -> int:
@@ -191,11 +196,79 @@ def _new_axes():
     return fig.add_subplot()
 
 
-def _half_range(values) -> float:
+def color_half_range(values, targets=(), percentile: float = CLIP_PERCENTILE) -> float:
+    """Half-range ``h`` of the diverging colour scale ``[-h, h]`` of the tissue pictures.
+
+    Parameters
+    ----------
+    values : array_like of shape (T, C) or (C,)
+        The colour quantity of every cell (at every output time).
+    targets : sequence of int
+        The target cells, left out of the scale.
+    percentile : float
+        ``h`` is this percentile, over the non-target cells, of each cell's largest ``|value|``.
+
+    Returns
+    -------
+    float
+        ``h > 0``: the largest ``|value|`` of all cells when the percentile is 0 or there are no
+        non-target cells; ``1e-3`` when every value is 0 or NaN.
+
+    Notes
+    -----
+    Why clipped and linear: the targets change most (a contracting target loses 40 % or more of
+    its area while its neighbours change by a few per cent), so a scale set by the largest
+    change paints every other cell white. A linear scale clipped at a high percentile of the
+    other cells keeps colour proportional to value where a reader compares cells (the
+    neighbours), and the colour bar's triangles (``extend``) say that some cells, the targets,
+    lie beyond it; their own change is read from the ``R(t)`` panel. A symmetric-log scale was
+    not chosen: its linear threshold is a free choice and its colour bar is harder to read
+    quantitatively. One number per cell (its largest ``|value|`` over the run), so the many
+    outputs where nothing has happened yet do not lower the scale.
+    """
+    v = np.abs(np.asarray(values, dtype=float))
+    v = v.reshape(-1, v.shape[-1]) if v.ndim else v.reshape(1, 1)
+    finite = np.isfinite(v)
+    per_cell = np.max(np.where(finite, v, -np.inf), axis=0) if v.size else np.zeros(0)
+    ok = np.isfinite(per_cell)
+    others = np.ones(per_cell.shape, dtype=bool)
+    targets = np.asarray(targets, dtype=np.int64).reshape(-1)
+    others[targets[(targets >= 0) & (targets < per_cell.size)]] = False
+    pool = per_cell[ok & others]
+    h = float(np.percentile(pool, percentile)) if pool.size else 0.0
+    if not h > 0:
+        h = float(per_cell[ok].max()) if ok.any() else 0.0
+    return h if h > 0 else 1e-3
+
+
+def _extend(values, half: float) -> str:
+    """The colour bar's ``extend``: which ends of ``[-half, half]`` some values lie beyond."""
     v = np.asarray(values, dtype=float)
     v = v[np.isfinite(v)]
-    h = float(np.max(np.abs(v))) if v.size else 0.0
-    return h if h > 0 else 1e-3
+    below = bool(v.size) and float(v.min()) < -half * (1 + 1e-12)
+    above = bool(v.size) and float(v.max()) > half * (1 + 1e-12)
+    return {(True, True): "both", (True, False): "min", (False, True): "max"}.get(
+        (below, above), "neither")
+
+
+def _scale_note(values, half: float, targets, clipped: bool) -> str:
+    """Second line of the colour-bar label: how the scale was set and what lies beyond it."""
+    if not clipped:
+        return f"scale ±{half:.3g}"
+    v = np.asarray(values, dtype=float)
+    note = (f"scale ±{half:.3g}: {CLIP_PERCENTILE:g}th percentile of the non-target cells' "
+            f"largest |value|")
+    t = np.asarray(targets, dtype=np.int64)
+    if t.size and v.ndim and v.shape[-1] > int(t.max()):
+        tv = v[..., t]
+        tv = tv[np.isfinite(tv)]
+        if tv.size and np.max(np.abs(tv)) > half:
+            lo, hi = float(tv.min()), float(tv.max())
+            reach = f"{lo:.2g}" if abs(lo) >= abs(hi) else f"{hi:.2g}"
+            note += f";\ntriangles: values beyond the scale (the targets reach {reach})"
+    elif _extend(v, half) != "neither":
+        note += ";\ntriangles: values beyond the scale"
+    return note
 
 
 def _bounds(polys, box, margin: float = 0.02):
@@ -207,13 +280,67 @@ def _bounds(polys, box, margin: float = 0.02):
     return lo - pad, hi + pad
 
 
-def _time_label(t: float) -> str:
-    return f"t = {t:.6g}"
+def _time_unit(ds) -> str:
+    """The unit of the dataset's time, as printed: ``τ`` for runs (model units, ``tau``),
+    ``h`` for replays; empty when the dataset does not say."""
+    unit = str(ds["time"].attrs.get("units", ds.attrs.get("time_units", ""))) \
+        if "time" in ds else ""
+    return {"tau": "τ", "1": ""}.get(unit, unit)
+
+
+def _time_label(t: float, unit: str = "") -> str:
+    return f"t = {t:.6g}" + (f" {unit}" if unit else "")
+
+
+def _time_axis(ds) -> str:
+    """Label of a time axis with the dataset's unit (``τ = 1/(μ k a²)`` for model units)."""
+    unit = _time_unit(ds)
+    if unit == "τ":
+        return "time t [τ = 1/(μ k a²)]"
+    return f"time t [{unit}]" if unit else "time t"
 
 
 #: Axis labels with the dataset's units (the run dataset's ``length_unit``/``time_unit``).
 _X_LABEL, _Y_LABEL = "x [a]", "y [a]"
-_TIME_AXIS = "time [1/(k a²)]"
+#: Colours of the T1 marks (the new edge, the ring at its midpoint).
+_T1_EDGE, _T1_RING = "#ffbf00", "#ff7f00"
+
+
+def _activity_text(ds) -> str:
+    """``"alpha_P = 0.5"`` from the resolved scene (empty without one or without activity)."""
+    try:
+        act = tomllib.loads(str(ds.attrs.get("scene", ""))).get("activity", {})
+    except tomllib.TOMLDecodeError:
+        return ""
+    return ", ".join(f"{k} = {act[k]:g}" for k in ("alpha_A", "alpha_P") if act.get(k))
+
+
+def _tissue_legend_handles(ds, *, targets: bool = True, box: bool = True, t1: bool = True):
+    """Legend entries of the marks :func:`plot_tissue` draws for ``ds``: the target outline,
+    the periodic box, the T1 edges (each only where the dataset has them; the same list at
+    every time, so a movie's legend does not change)."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    handles = []
+    if targets and _target_cells(ds).size:
+        act = _activity_text(ds)
+        n = _target_cells(ds).size
+        t_relax = ds.attrs.get("t_relax")
+        when = f" from t = {float(t_relax):.3g} {_time_unit(ds)}".rstrip() \
+            if t_relax is not None and act else ""
+        handles.append(Patch(facecolor="none", edgecolor="k", linewidth=2.2,
+                             label=f"target cell{'s' if n > 1 else ''}"
+                             + (f" ({act}{when})" if act else "")))
+    size = _mesh(ds)[3]
+    if box and size is not None:
+        handles.append(Line2D([], [], color="k", linestyle="--", linewidth=1.0,
+                              label=f"periodic box {size[0]:.3g} a × {size[1]:.3g} a"))
+    if t1 and ds.sizes.get("t1", 0):
+        handles.append(Line2D([], [], color=_T1_EDGE, linewidth=3.0, marker="o",
+                              markersize=9, markerfacecolor="none", markeredgecolor=_T1_RING,
+                              markeredgewidth=1.8, label="T1: new edge (ringed)"))
+    return handles
 
 
 def color_label(ds, quantity: str) -> str:
@@ -263,12 +390,48 @@ def run_title(ds) -> str:
         (f" ({status})" if status else "")
 
 
+def run_identity(ds, name: str | None = None) -> str:
+    """Which run this is, for a movie's frames: ``name`` (default the dataset's ``scene_file``
+    attribute, else the name of the file it was read from), :func:`run_title` and the
+    mechanics of the resolved scene (``K_A``, ``K_P``, ``J``)."""
+    if name is None:
+        name = ds.attrs.get("scene_file")
+    if name is None and ds.encoding.get("source"):
+        name = Path(str(ds.encoding["source"])).name
+    try:
+        mech = tomllib.loads(str(ds.attrs.get("scene", ""))).get("mechanics", {})
+    except tomllib.TOMLDecodeError:
+        mech = {}
+    params = ", ".join(f"{k} = {mech[k]:g}" for k in ("K_A", "K_P", "J")
+                       if isinstance(mech.get(k), (int, float)))
+    return (f"{name}: " if name else "") + run_title(ds) + (f"; {params}" if params else "")
+
+
+def response_caption(ds) -> str:
+    """What ``R`` and ``Q`` are, in words, for the figure of the run ``ds`` (the definitions of
+    :func:`vertexpulse.analysis.response`; the ellipse fit named by ``cell_anisotropy``)."""
+    t_relax = ds.attrs.get("t_relax")
+    unit = _time_unit(ds)
+    when = f" at t$_{{relax}}$ = {float(t_relax):.3g} {unit}".rstrip() if t_relax is not None \
+        else " at t$_{relax}$"
+    fit = ""
+    if "cell_anisotropy" in ds:
+        long_name = str(ds["cell_anisotropy"].attrs.get("long_name", ""))
+        if "ellipse fit:" in long_name:
+            fit = " (" + long_name.split("ellipse fit:")[1].strip(" )") + " method)"
+    return (f"R = (A$_{{relax}}$ − A) / A$_{{relax}}$: net contraction of the cell's area A from "
+            f"the relaxed state{when} (R > 0: the cell shrank).   "
+            f"Q = (b/a)$_{{relax}}$ − b/a: change of anisotropy, a ≥ b the semi-axes of the "
+            f"ellipse fitted to the cell{fit}, b/a = 1 for an isotropic cell "
+            f"(Q > 0: the cell elongated).")
+
+
 # ================================================================================================
 # plots
 # ================================================================================================
 def plot_tissue(ds, time, ax=None, color="area_change", cmap=_DEFAULT_CMAP,
                 show_targets: bool = True, *, vlim: float | None = None, colorbar: bool = True,
-                show_box: bool = True, show_t1: bool = True):
+                show_box: bool = True, show_t1: bool = True, legend: bool = True):
     """Draw every cell at the output time nearest to ``time``, coloured by a cell quantity.
 
     Parameters
@@ -286,10 +449,17 @@ def plot_tissue(ds, time, ax=None, color="area_change", cmap=_DEFAULT_CMAP,
     show_targets : bool
         Outline the target cells (``target == 1``) with thick black lines.
     vlim : float, optional
-        Half-range of the colour scale, ``[-vlim, vlim]``; default the largest ``|value|`` over
-        the whole run (the same scale at every time), or over the given values.
+        Half-range of the colour scale, ``[-vlim, vlim]``; default :func:`color_half_range`:
+        the :data:`CLIP_PERCENTILE` th percentile, over the non-target cells, of each cell's
+        largest ``|value|`` over the whole run (the same scale at every time; for given values,
+        over those), so that the neighbours of a strongly contracting target are not all
+        white. Cells beyond the scale get its end colours.
     colorbar : bool
-        Add a colour bar next to ``ax``.
+        Add a colour bar next to ``ax``, labelled with the quantity, its baseline and how the
+        scale was set; triangles at its ends (``extend``) when some values lie beyond it.
+    legend : bool
+        A legend below the axes naming the marks drawn: the target cells' outline, the periodic
+        box, the T1 edges (each where the dataset has them).
     show_box : bool
         Draw the periodic box outline (periodic tissues only).
     show_t1 : bool
@@ -320,7 +490,8 @@ def plot_tissue(ds, time, ax=None, color="area_change", cmap=_DEFAULT_CMAP,
         if values.shape != (n_cells,):
             raise ValueError(f"color values must have shape ({n_cells},), got {values.shape}")
         all_values, label = values, None
-    half = float(vlim) if vlim is not None else _half_range(all_values)
+    targets = _target_cells(ds)
+    half = float(vlim) if vlim is not None else color_half_range(all_values, targets)
     polys = cell_polygons(ds, k)
     pc = PolyCollection(polys, closed=True, cmap=cmap, norm=CenteredNorm(0.0, half),
                         edgecolors="0.25", linewidths=0.5, zorder=1)
@@ -347,10 +518,26 @@ def plot_tissue(ds, time, ax=None, color="area_change", cmap=_DEFAULT_CMAP,
     ax.set_aspect("equal")
     ax.set_xlabel(_X_LABEL)
     ax.set_ylabel(_Y_LABEL)
-    ax.set_title(_time_label(t))
+    ax.set_title(_time_label(t, _time_unit(ds)))
+    if legend:
+        _legend_below(ax, _tissue_legend_handles(ds, targets=show_targets, box=show_box,
+                                                 t1=show_t1))
     if colorbar:
-        ax.figure.colorbar(pc, ax=ax, label=label)
+        note = _scale_note(all_values, half, targets, clipped=vlim is None)
+        ax.figure.colorbar(pc, ax=ax, extend=_extend(all_values, half),
+                           label=f"{label}\n{note}" if label else note)
     return pc
+
+
+def _legend_below(ax, handles):
+    """The legend of ``handles`` under the axes' x label (nothing without handles)."""
+    if not handles:
+        return None
+    leg = ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.11),
+                    ncols=min(len(handles), 2), fontsize="small", frameon=False,
+                    handlelength=2.5)
+    leg.set_gid("vertexpulse-legend")
+    return leg
 
 
 def _draw_t1(ax, segs: np.ndarray):
@@ -362,7 +549,7 @@ def _draw_t1(ax, segs: np.ndarray):
     lines.set_gid("vertexpulse-t1")
     ax.add_collection(lines, autolim=False)
     mid = segs.mean(axis=1) if len(segs) else np.zeros((0, 2))
-    rings = ax.scatter(mid[:, 0], mid[:, 1], s=90, facecolors="none", edgecolors="#ff7f00",
+    rings = ax.scatter(mid[:, 0], mid[:, 1], s=90, facecolors="none", edgecolors=_T1_RING,
                        linewidths=1.8, zorder=6, gid="vertexpulse-t1-marks")
     return lines, rings
 
@@ -440,7 +627,8 @@ def plot_response(ds, ax=None, quantity: str = "R", *, cells=None, t_relax: floa
     -------
     list of matplotlib.lines.Line2D
         One line per cell (empty when there are no such cells); the ``t_relax`` marker and the
-        zero line are not included.
+        zero line are not included. The y label is the quantity's definition (``R = (A_relax -
+        A) / A_relax``, ``Q = (b/a)_relax - b/a``); :func:`response_caption` says it in words.
     """
     if quantity not in _RESPONSE_LABELS:
         raise ValueError(f"quantity must be 'R' or 'Q', got {quantity!r}")
@@ -456,10 +644,13 @@ def plot_response(ds, ax=None, quantity: str = "R", *, cells=None, t_relax: floa
     for c in cells:
         (line,) = ax.plot(times, resp[quantity].isel(cell=int(c)).values, label=f"cell {c}")
         lines.append(line)
-    ax.set_xlabel(_TIME_AXIS)
+    ax.set_xlabel(_time_axis(ds))
     ax.set_ylabel(_RESPONSE_LABELS[quantity])
     if len(cells) <= 10:
-        ax.legend(loc="best", fontsize="small")
+        targets = set(int(c) for c in _target_cells(ds))
+        ax.legend(loc="best", fontsize="small",
+                  title="target cells" if targets and set(map(int, cells)) <= targets else None,
+                  title_fontsize="small")
     return lines
 
 
@@ -510,6 +701,11 @@ def save_run_figure(ds, path, times=None, *, color: str = "area_change", dpi: in
 
     Notes
     -----
+    The tissue panels share one colour scale (:func:`color_half_range`, clipped at the
+    :data:`CLIP_PERCENTILE` th percentile of the non-target cells, triangles on the colour bar
+    where values lie beyond it) and one legend (target outline, periodic box, T1 edges); the
+    caption under the ``R`` and ``Q`` panels defines them (:func:`response_caption`).
+
     When no output time matches ``t_relax`` (a run that failed before it, or no ``t_relax``
     attribute), the ``R`` and ``Q`` panels say so instead of drawing lines.
 
@@ -530,13 +726,20 @@ def save_run_figure(ds, path, times=None, *, color: str = "area_change", dpi: in
     times = _default_times(ds) if times is None else [float(t) for t in times]
     if not times:
         raise ValueError("times must hold at least one time")
-    top, bottom = fig.subfigures(2, 1, height_ratios=[1.25, 1.0])
+    top, bottom = fig.subfigures(2, 1, height_ratios=[1.3, 1.0])
     axes = np.atleast_1d(top.subplots(1, len(times)))
-    half = _half_range(cell_color_values(ds, color))
+    values = cell_color_values(ds, color)
+    targets = _target_cells(ds)
+    half = color_half_range(values, targets)
     pc = None
     for ax, t in zip(axes, times):
-        pc = plot_tissue(ds, t, ax=ax, color=color, vlim=half, colorbar=False)
-    top.colorbar(pc, ax=list(axes), label=color_label(ds, color), shrink=0.85)
+        pc = plot_tissue(ds, t, ax=ax, color=color, vlim=half, colorbar=False, legend=False)
+    top.colorbar(pc, ax=list(axes), extend=_extend(values, half), shrink=0.85,
+                 label=f"{color_label(ds, color)}\n{_scale_note(values, half, targets, True)}")
+    handles = _tissue_legend_handles(ds)
+    if handles:
+        top.legend(handles=handles, loc="outside lower center", ncols=len(handles),
+                   fontsize="small", frameon=False).set_gid("vertexpulse-legend")
     ax_r, ax_q = bottom.subplots(1, 2)
     relaxed = _relax_reached(ds)
     for ax, quantity in ((ax_r, "R"), (ax_q, "Q")):
@@ -546,19 +749,23 @@ def save_run_figure(ds, path, times=None, *, color: str = "area_change", dpi: in
             ax.text(0.5, 0.5, f"no output at t_relax = {ds.attrs.get('t_relax')!r}:\n"
                     f"{_RESPONSE_LABELS[quantity]} is not defined", transform=ax.transAxes,
                     ha="center", va="center")
-            ax.set_xlabel(_TIME_AXIS)
+            ax.set_xlabel(_time_axis(ds))
             ax.set_ylabel(_RESPONSE_LABELS[quantity])
-    fig.suptitle(run_title(ds) + "\nlengths in units of a (hexagon side), time in 1/(k a²)"
-                 if "length_unit" in ds.attrs else run_title(ds))
+    import textwrap
+
+    bottom.supxlabel("\n".join(textwrap.wrap(response_caption(ds), 170)), fontsize="small")
+    fig.suptitle(run_title(ds) + "\nlengths in units of a (hexagon side), time in "
+                 "τ = 1/(μ k a²)" if "length_unit" in ds.attrs else run_title(ds))
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format=fmt, dpi=dpi)
 
 
 def save_animation(ds, path, fps: float = 10, max_frames: int = 200, *,
-                   color: str = "area_change", dpi: int = 100) -> int:
+                   color: str = "area_change", dpi: int = 100, name: str | None = None) -> int:
     """Write an animated GIF of the tissue over the run (matplotlib's ``PillowWriter``); each
     frame is drawn on its own topology, with the T1 transitions up to it marked
-    (:func:`plot_tissue`).
+    (:func:`plot_tissue`), the time with its unit in the axes title, and the run's identity
+    (:func:`run_identity`), the legend and the colour bar fixed on every frame.
 
     Parameters
     ----------
@@ -573,6 +780,9 @@ def save_animation(ds, path, fps: float = 10, max_frames: int = 200, *,
     color : str
         Colour quantity (see :func:`plot_tissue`), one scale for the whole movie.
     dpi : int
+    name : str, optional
+        The run's name in the frames' title (default: the dataset's ``scene_file`` attribute,
+        else the file it was read from).
 
     Returns
     -------
@@ -594,6 +804,30 @@ def save_animation(ds, path, fps: float = 10, max_frames: int = 200, *,
                          f"'.gif', got {path.suffix!r}")
     if not fps > 0:
         raise ValueError(f"fps must be positive, got {fps!r}")
+    fig, frames, draw = _animation(ds, max_frames, color=color, name=name)
+    writer = PillowWriter(fps=fps)
+    with atomic_path(path) as tmp:
+        with writer.saving(fig, tmp, dpi):
+            for i in range(len(frames)):
+                draw(i)
+                writer.grab_frame()
+    return len(frames)
+
+
+def _animation(ds, max_frames: int = 200, *, color: str = "area_change",
+               name: str | None = None):
+    """The movie of :func:`save_animation`, not written: its figure, the output indices of its
+    frames, and ``draw(i)`` that puts frame ``i`` on the figure (cells, targets, T1s, title).
+
+    Returns
+    -------
+    fig : matplotlib.figure.Figure
+    frames : ndarray of int
+    draw : callable
+        ``draw(i)`` for ``0 <= i < len(frames)``; returns the tissue's PolyCollection.
+    """
+    import textwrap
+
     if int(max_frames) < 1:
         raise ValueError(f"max_frames must be at least 1, got {max_frames!r}")
     times = np.asarray(ds["time"].values, dtype=float)
@@ -603,43 +837,48 @@ def save_animation(ds, path, fps: float = 10, max_frames: int = 200, *,
     frames = np.unique(np.round(np.linspace(0, len(times) - 1, n)).astype(np.int64))
 
     values = cell_color_values(ds, color)
-    half = _half_range(values)
+    targets = _target_cells(ds)
+    half = color_half_range(values, targets)
     box = _mesh(ds)[3]
     all_polys = [cell_polygons(ds, int(k)) for k in frames]
     bounds = [_bounds(p, box) for p in all_polys]
     lo = np.min([b[0] for b in bounds], axis=0)
     hi = np.max([b[1] for b in bounds], axis=0)
 
-    fig = _new_figure(figsize=(6.4, 6.4 * min(max((hi[1] - lo[1]) / (hi[0] - lo[0]), 0.5), 2.0)))
+    aspect = min(max((hi[1] - lo[1]) / (hi[0] - lo[0]), 0.5), 2.0)
+    fig = _new_figure(figsize=(7.2, 5.0 * aspect + 1.6))
     ax = fig.add_subplot()
-    pc = plot_tissue(ds, times[frames[0]], ax=ax, color=color, vlim=half)
+    pc = plot_tissue(ds, times[frames[0]], ax=ax, color=color, colorbar=False)
+    fig.colorbar(pc, ax=ax, extend=_extend(values, half), shrink=0.8,
+                 label=f"{color_label(ds, color)}\n{_scale_note(values, half, targets, True)}")
+    fig.suptitle("\n".join(textwrap.wrap(run_identity(ds, name), 80)), fontsize="medium")
+    unit = _time_unit(ds)
 
     def by_gid(gid):
         return next((c for c in ax.collections if c.get_gid() == gid), None)
 
     outline = by_gid("vertexpulse-targets")
     t1_lines, t1_rings = by_gid("vertexpulse-t1"), by_gid("vertexpulse-t1-marks")
-    targets = _target_cells(ds)
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
-    ax.set_title(_time_label(float(times[frames[-1]])))
+    ax.set_title(_time_label(float(times[frames[-1]]), unit))
     fig.canvas.draw()                    # lay out once, then keep the layout for every frame
     fig.set_layout_engine("none")
-    writer = PillowWriter(fps=fps)
-    with atomic_path(path) as tmp:
-        with writer.saving(fig, tmp, dpi):
-            for k, polys in zip(frames, all_polys):
-                pc.set_verts(polys)
-                pc.set_array(values[k])
-                if outline is not None:
-                    outline.set_verts([polys[i] for i in targets])
-                if t1_lines is not None:
-                    segs = _t1_segments(ds, int(k), polys)
-                    t1_lines.set_segments(list(segs))
-                    t1_rings.set_offsets(segs.mean(axis=1) if len(segs) else np.zeros((0, 2)))
-                ax.set_title(_time_label(float(times[k])))
-                writer.grab_frame()
-    return len(frames)
+
+    def draw(i: int):
+        k, polys = int(frames[i]), all_polys[i]
+        pc.set_verts(polys)
+        pc.set_array(values[k])
+        if outline is not None:
+            outline.set_verts([polys[c] for c in targets])
+        if t1_lines is not None:
+            segs = _t1_segments(ds, k, polys)
+            t1_lines.set_segments(list(segs))
+            t1_rings.set_offsets(segs.mean(axis=1) if len(segs) else np.zeros((0, 2)))
+        ax.set_title(_time_label(float(times[k]), unit))
+        return pc
+
+    return fig, frames, draw
 
 
 # ================================================================================================
@@ -648,6 +887,43 @@ def save_animation(ds, path, fps: float = 10, max_frames: int = 200, *,
 def _new_3d_axes():
     fig = _new_figure(figsize=(5, 5))
     return fig.add_subplot(projection="3d")
+
+
+_PULSE_COLOR = "0.88"
+_PULSE_LABEL = "pulse window t$_0$ .. t$_0$ + dT"
+_T1_LINE_LABEL = "T1 of this cell"
+#: Face colours of :func:`plot_sphere_tissue` and what they mean (the dataset's flags).
+_SPHERE_COLORS = (("border", "0.75", "border cell (vertices follow the data)"),
+                  ("modelled", "#c7e9c0", "modelled cell"),
+                  ("pulsing", "#ef3b2c", "pulsing cell (in the pulse table)"),
+                  ("other", "white", "other cell"))
+
+
+def _replay_legend_handles(ds, sphere: bool = True):
+    """Legend entries of a replay figure: the four lines of :func:`plot_tracked_cell`, the
+    pulse window, the T1 line, and (``sphere``) the colours of :func:`plot_sphere_tissue`."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    handles = [Line2D([], [], color="tab:red", lw=1.5, label="area A simulated"),
+               Line2D([], [], color="tab:orange", lw=0, marker="o", ms=3,
+                      label="area A measured"),
+               Line2D([], [], color="tab:blue", lw=1.5, label="perimeter P simulated"),
+               Line2D([], [], color="tab:cyan", lw=0, marker="o", ms=3,
+                      label="perimeter P measured")]
+    if "pulse_cell" in ds:
+        handles.append(Patch(color=_PULSE_COLOR, label=_PULSE_LABEL))
+    if ds.sizes.get("t1", 0):
+        handles.append(Line2D([], [], color=_T1_RING, ls="--", lw=1.0, label=_T1_LINE_LABEL))
+    if sphere:
+        handles += [Patch(facecolor=c, edgecolor="k", linewidth=0.4, label=f"sphere: {text}")
+                    for name, c, text in _SPHERE_COLORS if name == "other" or name in ds]
+        if ds.sizes.get("t1", 0):
+            handles.append(Line2D([], [], color=_T1_EDGE, linewidth=3.0, marker="o",
+                                  markersize=8, markerfacecolor="none",
+                                  markeredgecolor=_T1_RING, markeredgewidth=1.8,
+                                  label="sphere: T1 new edge (ringed)"))
+    return handles
 
 
 def plot_tracked_cell(ds, cell: int, ax=None, *, legend: bool = False):
@@ -667,8 +943,9 @@ def plot_tracked_cell(ds, cell: int, ax=None, *, legend: bool = False):
     -------
     list of Line2D
         Simulated area, measured area, simulated perimeter, measured perimeter (the measured
-        lines only where the data have measurements). The pulse window is shaded; a T1 that
-        involves the cell is a dashed amber line at its time (gid ``vertexpulse-t1``).
+        lines only where the data have measurements). The pulse window is shaded (gid
+        ``vertexpulse-pulse``); a T1 that involves the cell is a dashed amber line at its time
+        (gid ``vertexpulse-t1``); with ``legend`` both are in the legend with the lines.
     """
     if ax is None:
         ax = _new_figure(figsize=(4, 3)).add_subplot()
@@ -686,16 +963,19 @@ def plot_tracked_cell(ds, cell: int, ax=None, *, legend: bool = False):
                 lines += ax.plot(t[ok], exp[ok] / exp[ok][0], color=color_exp, lw=0, marker="o",
                                  ms=2.5, label=f"{label} measured")
     if "pulse_cell" in ds:
-        for k in np.flatnonzero(np.asarray(ds["pulse_cell"].values) == cell):
+        for i, k in enumerate(np.flatnonzero(np.asarray(ds["pulse_cell"].values) == cell)):
             t0 = float(ds["pulse_t0"].values[k])
-            ax.axvspan(t0, t0 + float(ds["pulse_duration"].values[k]), color="0.9", zorder=0)
+            ax.axvspan(t0, t0 + float(ds["pulse_duration"].values[k]), color=_PULSE_COLOR,
+                       zorder=0, gid="vertexpulse-pulse",
+                       label=_PULSE_LABEL if i == 0 else "_nolegend_")
     t1_here = []
     if ds.sizes.get("t1", 0):
         t1_cells = np.asarray(ds["t1_cells"].values)
         t1_here = np.flatnonzero((t1_cells == cell).any(axis=1))
-        for n in t1_here:
-            ax.axvline(float(ds["t1_time"].values[n]), color="#ff7f00", ls="--", lw=1.0,
-                       zorder=0, gid="vertexpulse-t1")
+        for i, n in enumerate(t1_here):
+            ax.axvline(float(ds["t1_time"].values[n]), color=_T1_RING, ls="--", lw=1.0,
+                       zorder=0, gid="vertexpulse-t1",
+                       label=_T1_LINE_LABEL if i == 0 else "_nolegend_")
     when = ", ".join(f"{float(ds['t1_time'].values[n]):.3g}" for n in t1_here)
     ax.set_title(f"cell {cell}" + (f" (T1 at {when} h)" if when else ""), fontsize=9)
     ax.tick_params(labelsize=7)
@@ -738,9 +1018,10 @@ def plot_sphere_tissue(ds, time: float = 0.0, ax=None, *, elev: float | None = N
     def flag(name):
         return np.asarray(ds[name].values, dtype=bool) if name in ds else np.zeros(n_c, bool)
 
-    colors = np.where(flag("modelled"), "#c7e9c0", "white").astype(object)
-    colors[flag("border")] = "0.75"
-    colors[flag("pulsing")] = "#ef3b2c"
+    face = {name: c for name, c, _ in _SPHERE_COLORS}
+    colors = np.where(flag("modelled"), face["modelled"], face["other"]).astype(object)
+    colors[flag("border")] = face["border"]
+    colors[flag("pulsing")] = face["pulsing"]
     coll = Poly3DCollection(polys, facecolors=list(colors), edgecolors="k", linewidths=0.4)
     ax.add_collection3d(coll)
     segs = _t1_segments(ds, k, polys) if ds.sizes.get("t1", 0) else np.zeros((0, 2, 3))
@@ -755,7 +1036,7 @@ def plot_sphere_tissue(ds, time: float = 0.0, ax=None, *, elev: float | None = N
                                              **_T1_STYLE))
         mid = segs.mean(axis=1) * lift
         ax.scatter(mid[:, 0], mid[:, 1], mid[:, 2], s=70, facecolors="none",
-                   edgecolors="#ff7f00", linewidths=1.8, depthshade=False,
+                   edgecolors=_T1_RING, linewidths=1.8, depthshade=False,
                    gid="vertexpulse-t1-marks")
     # frame the cells that are not border cells at the first output (the same box at every
     # time; tracked border vertices can stray far off the sphere)
@@ -792,8 +1073,10 @@ def save_replay_figure(ds, path, *, cells=None, dpi: int = 150) -> None:
     """One figure of a replay: normalised area and perimeter, simulated against measured, of the
     pulsing cells (3 x 5 panels for the killifish's 15 pulses; more rows when there are more),
     and the tissue on the sphere at the first and last output, each on its own topology, with
-    the T1s marked (:func:`plot_sphere_tissue`, :func:`plot_tracked_cell`, listed in the title).
-    Written atomically (PNG, or any format matplotlib infers from the suffix).
+    the T1s marked (:func:`plot_sphere_tissue`, :func:`plot_tracked_cell`, listed in the title);
+    one legend under the panels names every line, band and colour, and a caption defines the
+    panels and ``E1``, ``E2``. Written atomically (PNG, or any format matplotlib infers from the
+    suffix).
 
     Parameters
     ----------
@@ -812,13 +1095,14 @@ def save_replay_figure(ds, path, *, cells=None, dpi: int = 150) -> None:
     nrow = max(1, -(-len(cells) // ncol))
     fig = _new_figure(figsize=(3.0 * ncol + 5.0, 2.2 * nrow + 0.6))
     grid = fig.add_gridspec(nrow, ncol + 2)
+    unit = _time_unit(ds) or "h"
     for i, c in enumerate(cells):
         ax = fig.add_subplot(grid[i // ncol, i % ncol])
-        plot_tracked_cell(ds, c, ax, legend=(i == 0))
+        plot_tracked_cell(ds, c, ax, legend=False)
         if i // ncol == nrow - 1:
-            ax.set_xlabel("t [h]", fontsize=8)
+            ax.set_xlabel(f"time t [{unit}]", fontsize=8)
         if i % ncol == 0:
-            ax.set_ylabel("X(t) / X(0)", fontsize=8)
+            ax.set_ylabel("A(t) / A(0), P(t) / P(0)", fontsize=8)
     times = np.asarray(ds["time"].values, dtype=float)
     side = grid[:, ncol:].subgridspec(2, 1)
     for j, t in enumerate((times[0], times[-1])):
@@ -828,7 +1112,13 @@ def save_replay_figure(ds, path, *, cells=None, dpi: int = 150) -> None:
     fig.suptitle(f"replay ({ds.attrs.get('source', '')}, {ds.attrs.get('solver', '')}): "
                  f"E1 = {e1:.4g}, E2 = {e2:.4g} over frames {ds.attrs.get('E_frames', '')}"
                  + ("" if status in ("", "success") else f" — run {status} at "
-                    f"t = {times[-1]:.3g} h") + _t1_caption(ds), fontsize=10)
+                    f"t = {times[-1]:.3g} h") + _t1_caption(ds)
+                 + "\nE1 = Σ (A$_{sim}$ − A$_{exp}$)² / (N$_f$ N$_c$ Ā²) over the frames and "
+                 "the modelled cells, Ā the mean measured area at frame 1; E2 the same with "
+                 "perimeters. Each panel: one pulsing cell, A(t)/A(0) and P(t)/P(0).",
+                 fontsize=10)
+    fig.legend(handles=_replay_legend_handles(ds), loc="outside lower center", ncols=6,
+               fontsize=8, frameon=False).set_gid("vertexpulse-legend")
     path = Path(path)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".") or "png")
