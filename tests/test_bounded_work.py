@@ -68,3 +68,79 @@ def test_the_library_keeps_its_step_budget():
     assert tr.status == "failed" and "too much work: 50 steps" in tr.message
     tr = integrate(model, SolverOptions(method="euler", dt=0.1, max_steps=10), [1.0])
     assert tr.success and tr.counters["steps"] == 10
+
+
+# -- found by the audit of 2026-12-25 (134 fresh malformed inputs, 91.8 % clean before these) ----
+def test_a_stiff_tissue_on_a_non_stiff_method_is_refused_with_the_estimate(tmp_path, capsys):
+    """K_A = 1e6 on the default cvode-adams: lambda_max ~1e7, at least ~5e7 steps: refused, with
+    the stiff method named; K_A = 1e308 overflows the Hessian and is refused on any method (it
+    hung past 60 s on cvode-adams and on cvode-bdf)."""
+    small = ["--set", "tissue.kind='hexagonal'", "--set", "tissue.cells=48"]
+    out = tmp_path / "r.nc"
+    assert main(["run", "-o", str(out), *small, "--set", "mechanics.K_A=1e6"]) == 2
+    err = capsys.readouterr().err
+    assert "'cvode-adams' is a non-stiff method and this tissue is stiff" in err
+    assert "use solver.method = 'cvode-bdf'" in err
+    for method in ("cvode-adams", "cvode-bdf"):
+        assert main(["run", "-o", str(out), *small, "--set", "mechanics.K_A=1e308",
+                     "--set", f"solver.method='{method}'"]) == 2
+        assert "overflows" in capsys.readouterr().err and not out.exists()
+    # the default scene's own estimate is far inside the budget (13.9 x 10 / 2 = 70 steps)
+    assert main(["run", "-o", str(out), *small]) == 0
+
+
+def test_no_op_inputs_warn(tmp_path, capsys):
+    out = tmp_path / "r.nc"
+    small = ["--set", "tissue.kind='hexagonal'", "--set", "tissue.cells=48", "--set",
+             "protocol.t_final=5.5"]
+    import warnings
+
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        assert main(["run", "-o", str(out), *small, "--set", "solver.dt=0.5", "--set",
+                     "activity.cells=[3]", "--set", "activity.alpha_P=0.0", "--set",
+                     "activity.alpha_A=0.0"]) == 0
+    said = " ".join(str(w.message) for w in seen)
+    assert "solver.dt = 0.5 is the Euler step; method 'cvode-adams'" in said
+    assert "activity.cells = [3] but alpha_A = alpha_P = 0" in said
+    tracks = write_tracks(synthetic_tracks(n_cells=30, t_final=2.0, n_pulses=1, seed=2),
+                          tmp_path / "tracks.nc")
+    late = tmp_path / "late.txt"
+    late.write_text("3 50 1.0 1 0.5 0.5\n")          # cell t0 dT C1 factor fraction
+    assert main(["replay", "--data", str(tracks), "-o", str(tmp_path / "rep.nc"), "--method",
+                 "cvode-bdf", "--dt", "0.5", "--pulses", str(late)]) == 0
+    err = capsys.readouterr().err
+    assert "--dt 0.5 is the Euler step; method cvode-bdf" in err
+    assert "1 pulse(s) start at or after the end" in err
+
+
+def test_drawing_an_empty_or_nan_run_and_importing_empty_images_are_bad_input(tmp_path, capsys):
+    import xarray as xr
+
+    out = tmp_path / "run.nc"
+    assert main(["run", "-o", str(out), "--set", "tissue.kind='hexagonal'", "--set",
+                 "tissue.cells=48", "--set", "protocol.t_final=5.5"]) == 0
+    capsys.readouterr()
+    with xr.open_dataset(out) as ds:
+        bad = ds.load()
+    for v in bad.variables.values():
+        v.encoding = {}
+    bad["position"][:] = float("nan")
+    bad.to_netcdf(tmp_path / "nan.nc")
+    assert main(["plot", str(tmp_path / "nan.nc"), "-o", str(tmp_path / "p.png")]) == 2
+    assert "every position of the run dataset is NaN" in capsys.readouterr().err
+    bad.isel(time=slice(0, 0)).to_netcdf(tmp_path / "empty.nc")
+    assert main(["animate", str(tmp_path / "empty.nc"), "-o", str(tmp_path / "a.gif")]) == 2
+    assert "has no output times" in capsys.readouterr().err
+    assert main(["plot", str(out), "-o", str(tmp_path / "p.png"), "--times", "1", "1"]) == 2
+    assert "a time is given twice" in capsys.readouterr().err
+    many = [str(float(t)) for t in range(13)]
+    assert main(["plot", str(out), "-o", str(tmp_path / "p.png"), "--times", *many]) == 2
+    assert "more than the 12 tissue panels" in capsys.readouterr().err
+    import numpy as np
+
+    np.save(tmp_path / "e.npy", np.zeros((0, 0), dtype=np.int32))
+    assert main(["tracks", "import", str(tmp_path / "e.npy"), str(tmp_path / "e.npy"), "-o",
+                 str(tmp_path / "t.nc")]) == 2
+    assert "0 x 0 pixels is too small" in capsys.readouterr().err
+    assert not any((tmp_path / n).exists() for n in ("p.png", "a.gif", "t.nc"))

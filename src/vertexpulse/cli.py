@@ -56,6 +56,8 @@ from vertexpulse.io.locks import OutputError, check_output, output_lock
 
 __all__ = ["main", "make_parser"]
 
+#: The most tissue panels ``plot --times`` draws.
+MAX_PANELS = 12
 #: Errors of bad input: exit 2.
 BAD_INPUT = (SceneError, TissueError, ParameterError, ReplayError, FitError, OutputError)
 #: Environment variable that, set to anything but "", "0", "false", "no" or "off" (any case),
@@ -225,6 +227,13 @@ def _open_dataset(path, required, what: str):
         else:
             hint = "write one with 'vertexpulse killifish replay'"
         raise SceneError(f"{path}: not a {what} (no variable {missing[0]!r}; {hint})")
+    if "time" in required:
+        if ds.sizes.get("time", 0) == 0:
+            raise SceneError(f"{path}: the {what} has no output times: nothing to draw")
+        pos = np.asarray(ds["position"].values, dtype=float) if "position" in ds else None
+        if pos is not None and not np.isfinite(pos).any():
+            raise SceneError(f"{path}: every position of the {what} is NaN or infinite: "
+                             "nothing to draw")
     return ds
 
 
@@ -235,6 +244,11 @@ def _check_times(times, ds, flag: str = "--times") -> None:
     t = [float(v) for v in ds["time"].values]
     if not t:
         raise SceneError(f"{flag}: the run has no output times")
+    if len(times) > MAX_PANELS:
+        raise ParameterError(f"{flag}: {len(times)} times, more than the {MAX_PANELS} tissue "
+                             "panels a figure holds (use 'vertexpulse animate' for a movie)")
+    if len(set(times)) < len(times):
+        raise ParameterError(f"{flag}: a time is given twice; give each panel's time once")
     lo, hi = min(t), max(t)
     slack = 1e-9 * max(abs(lo), abs(hi), 1.0)
     for v in times:
@@ -433,6 +447,14 @@ def cmd_killifish_replay(args, *, default: str = "killifish_replay.nc") -> int:
         elif table is not None and not len(table):
             print(f"vertexpulse: {args.pulses} holds no pulse: replaying without pulses",
                   file=sys.stderr)
+        if args.dt is not None and options.method != "euler":
+            print(f"vertexpulse: warning: --dt {args.dt:g} is the Euler step; method "
+                  f"{options.method} chooses its own steps and ignores it", file=sys.stderr)
+        late = [pl for pl in rep.pulses if pl.t0 >= t_final]
+        if late:
+            print(f"vertexpulse: warning: {len(late)} pulse(s) start at or after the end, "
+                  f"t = {t_final:g} {tu} (the first on cell {late[0].cell} at "
+                  f"t0 = {late[0].t0:g}): they never act", file=sys.stderr)
         if (tracked.time_units, tracked.length_units) != ("h", "um") and not args.param:
             print(f"vertexpulse: warning: the data are in {tracked.length_units} and "
                   f"{tracked.time_units}s, and the model's parameters are the paper's (per h, "
@@ -1058,7 +1080,12 @@ def main(argv=None) -> int:
     error is one line on stderr (with ``--debug`` or ``VERTEXPULSE_DEBUG=1`` the traceback
     before it)."""
     argv = sys.argv[1:] if argv is None else list(argv)
-    args = make_parser(_command_of(argv)).parse_args(argv)
+    try:
+        # building a subcommand's parser imports its library modules: Ctrl-C may land here
+        args = make_parser(_command_of(argv)).parse_args(argv)
+    except KeyboardInterrupt:
+        print("vertexpulse: interrupted", file=sys.stderr)
+        return 130
     formatwarning = warnings.formatwarning
     warnings.formatwarning = _one_line_warning
     try:

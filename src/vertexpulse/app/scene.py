@@ -25,6 +25,7 @@ perimeter activity on its most central cell.
 from __future__ import annotations
 
 import copy
+import math
 import warnings
 import tomllib
 from dataclasses import dataclass
@@ -446,11 +447,62 @@ def scene_notices(scene: dict) -> list[str]:
                                      ("expansion", "m_A"), ("expansion", "m_P")))):
         out.append(f"protocol.t_relax = {pr['t_relax']:g} is not before t_final: the step "
                    "activity, plasticity and expansion, which act from t_relax, never act")
+    if isinstance(act["cells"], list) and act["cells"] and not step:
+        out.append(f"activity.cells = {act['cells']} but alpha_A = alpha_P = 0: the step "
+                   "activity does nothing")
     for i, p in enumerate(scene["pulses"]):
         if p["t0"] >= pr["t_final"]:
             out.append(f"pulses[{i}] starts at t0 = {p['t0']:g}, not before t_final = "
                        f"{pr['t_final']:g}: it never acts")
+        elif p["amplitude"] == 0:
+            out.append(f"pulses[{i}] has amplitude 0: it never acts")
+    so = scene["solver"]
+    if so["method"] != "euler" and so["dt"] != SCHEMA["solver"]["dt"][1]:
+        out.append(f"solver.dt = {so['dt']:g} is the Euler step; method {so['method']!r} "
+                   "chooses its own steps and ignores it")
     return out
+
+
+#: The non-stiff methods, whose step is bounded by their stability, ``h lambda_max`` of order 1,
+#: whatever the tolerance, and the bound used for the estimate (Adams-Moulton's and DOP853's
+#: stability intervals on the negative real axis are of about 1-3.3; 2 errs on the side of
+#: fewer steps, so only clearly hopeless runs are refused).
+NON_STIFF = {"cvode-adams": 2.0, "scipy-dop853": 2.0}
+
+
+def _check_stiffness(model, options, t_final: float) -> None:
+    """Refuse, before it starts, a run that its stiffness makes hopeless: moduli whose Hessian
+    overflows (any method), or a non-stiff run whose step the stiffness bounds: with
+    ``lambda_max`` the Hessian's largest eigenvalue at t = 0 (a few Lanczos iterations, 3 ms on
+    the 494-cell default), the method needs at least ``lambda_max t_final / c`` steps
+    (:data:`NON_STIFF`); more than ``solver.max_steps`` (a modulus of 1e8, say, which makes the
+    tissue 1e8 times stiffer than the model's units) is a SceneError naming the estimate and the
+    stiff method to use. The default scene: lambda_max 13.9, at least 70 steps (64 taken)."""
+    c = NON_STIFF.get(options.method)
+    try:
+        with np.errstate(all="ignore"):
+            lam = float(model.max_hessian_eigenvalue(0.0, model.initial_state()))
+    except (ArithmeticError, ValueError, RuntimeError):
+        lam = math.inf
+    if not math.isfinite(lam):
+        lam = math.inf
+    if c is None and math.isfinite(lam):
+        return                                  # a stiff method: only an overflow is hopeless
+    n = lam * t_final / (c or 1.0)
+    # (a budget below the default is the user's own: the run stops at it, as asked)
+    if n > options.max_steps and n > SCHEMA["solver"]["max_steps"][1]:
+        why = ("the Hessian's largest eigenvalue at t = 0 overflows (moduli too large for "
+               "double precision)" if not math.isfinite(n) else
+               f"the Hessian's largest eigenvalue at t = 0 is {lam:.3g}, so it would take at "
+               f"least {n:.3g} steps to t_final = {t_final:g}, more than solver.max_steps = "
+               f"{options.max_steps}")
+        if c is None:
+            raise SceneError(f"{why}: no method integrates it; give moduli in the model's units "
+                             "(mechanics.K_A = 1)")
+        raise SceneError(
+            f"solver.method = {options.method!r} is a non-stiff method and this tissue is stiff: "
+            f"{why}; use solver.method = 'cvode-bdf' (stiff), or moduli in the model's units "
+            "(mechanics.K_A = 1)")
 
 
 def build(scene: dict, tissue=None) -> BuiltScene:
@@ -490,6 +542,7 @@ def build(scene: dict, tissue=None) -> BuiltScene:
         pulses=tuple(Pulse(**p) for p in scene["pulses"]))
     model = VertexModel(tissue, energy, protocol)
     options = SolverOptions(**scene["solver"])
+    _check_stiffness(model, options, pr["t_final"])
     try:
         t1 = T1Options(**scene["t1"])
     except ValueError as exc:

@@ -145,6 +145,9 @@ def _single_channel(image: np.ndarray, name: str, colour: bool) -> np.ndarray:
     if image.ndim != 2:
         raise TissueError(f"{name}: not a 2-D image: shape {image.shape} after removing axes "
                           f"of length 1")
+    if min(image.shape) < 3:
+        raise TissueError(f"{name}: an image of {image.shape[0]} x {image.shape[1]} pixels is "
+                          "too small to hold a cell and its boundary")
     if image.dtype == bool:
         image = image.astype(np.uint8)
     return image

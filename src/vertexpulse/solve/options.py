@@ -353,8 +353,10 @@ def check_fixed_steps(method: str, dt: float, max_steps: int, t_start: float, t_
     """Refuse, before any work, a fixed-step run that would exceed ``max_steps``: explicit Euler
     takes ``n = ceil((t_final - t_start) / dt)`` steps (its step is fixed), so a run with
     ``n > max_steps`` would compute for ``max_steps`` steps and then stop with "too much
-    work"; adaptive methods are not estimated (their steps are not known in advance; the
-    driver stops them at ``max_steps``).
+    work". Only runs beyond the default budget (1e6 steps) too are refused: a smaller
+    ``max_steps`` is a budget the caller chose, and the run stops at it. Adaptive methods are
+    not estimated here (their steps are not known in advance; the driver stops them at
+    ``max_steps``).
 
     Raises
     ------
@@ -365,7 +367,9 @@ def check_fixed_steps(method: str, dt: float, max_steps: int, t_start: float, t_
     if method != "euler" or not t_final > t_start:
         return
     n = math.ceil((t_final - t_start) / dt - 1e-9)
-    if n > max_steps:
+    # a step budget below the default is the caller's own (the run stops at it, keeping what it
+    # computed): refused is a run beyond both the budget and the default one
+    if n > max_steps and n > OPTION["max_steps"].default:
         raise ParameterError(
             f"{where}.dt = {dt:g}: Euler would take {n:.3g} steps from t = {t_start:g} to "
             f"{t_final:g}, more than {where}.max_steps = {max_steps} (at ~20-100 us a step "
