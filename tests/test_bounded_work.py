@@ -144,3 +144,15 @@ def test_drawing_an_empty_or_nan_run_and_importing_empty_images_are_bad_input(tm
                  str(tmp_path / "t.nc")]) == 2
     assert "0 x 0 pixels is too small" in capsys.readouterr().err
     assert not any((tmp_path / n).exists() for n in ("p.png", "a.gif", "t.nc"))
+
+
+def test_a_key_set_twice_warns_which_value_is_used(tmp_path):
+    import warnings
+
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        assert main(["run", "-o", str(tmp_path / "r.nc"), "--set", "tissue.kind='hexagonal'",
+                     "--set", "tissue.cells=48", "--set", "protocol.t_final=5.5", "--set",
+                     "protocol.t_final=6"]) == 0
+    assert any("--set protocol.t_final is given twice: the last value, 6, is used"
+               in str(w.message) for w in seen)

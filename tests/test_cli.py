@@ -75,7 +75,7 @@ def test_set_overrides_a_key(tmp_path):
     (("[tissue]", "[tisue]"), "unknown table [tisue]"),
     (("K_A = 1.0", "K_A = -1.0"), "mechanics.K_A must be > 0"),
     (("K_P = 0.5", "K_P = 'half'"), "mechanics.K_P must be a number"),
-    (("rtol = 1e-8", "rtol = -1e-8"), "solver.rtol must be in (0, 1)"),
+    (("rtol = 1e-8", "rtol = -1e-8"), "solver.rtol must be in [1e-15, 1)"),
     (("atol = 1e-8", "atol = 0"), "solver.atol must be > 0"),
     (("cells = [5]", "cells = [48]"), "cell 48 is out of range"),
     (("cells = 48", "cells = 48.5"), "tissue.cells must be an integer"),

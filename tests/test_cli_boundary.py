@@ -108,7 +108,8 @@ CASES = {
     "killifish plot a run": (["killifish", "plot", "{run}", "-o", "{out}/k.png"],
                              "not a replay (no variable 'area'; it is a run"),
     "replay --rtol 0": (["killifish", "replay", "--data", "{tracks}", "--rtol", "0", "-o",
-                         "{out}/k.nc"], "--rtol must be in (0, 1), got 0.0"),
+                         "{out}/k.nc"], "--rtol must be in [1e-15, 1): below 1e-15 is finer "
+                                        "than double precision resolves, got 0.0"),
     "replay euler --dt 0": (["killifish", "replay", "--data", "{tracks}", "--method", "euler",
                              "--dt", "0", "-o", "{out}/k.nc"], "--dt must be > 0, got 0.0"),
     "replay -o its data": (["killifish", "replay", "--data", "{tracks}", "-o", "{tracks}"],

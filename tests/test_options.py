@@ -143,7 +143,9 @@ def test_every_solver_enum_names_the_key_and_the_choices(name):
 
 
 @pytest.mark.parametrize("kw, match", [
-    (dict(rtol=-1e-8), r"solver\.rtol must be in \(0, 1\), got -1e-08"),
+    (dict(rtol=-1e-8), r"solver\.rtol must be in \[1e-15, 1\): .* got -1e-08"),
+    (dict(rtol=1e-300), r"solver\.rtol must be in \[1e-15, 1\): below 1e-15 is finer than "
+                        r"double precision resolves, got 1e-300"),
     (dict(atol=0.0), r"solver\.atol must be > 0"),
     (dict(dt=float("nan")), r"solver\.dt must be finite"),
     (dict(rtol="1e-6"), r"solver\.rtol must be a number"),
@@ -256,7 +258,7 @@ def test_replay_errors_name_the_parameter_and_the_cli_its_flag(still_tracks, tmp
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--only-cell 10000: no such cell" in err
     assert main(argv + ["--rtol", "-1"]) == 2
-    assert "--rtol must be in (0, 1), got -1.0" in capsys.readouterr().err
+    assert "--rtol must be in [1e-15, 1)" in capsys.readouterr().err
     assert main(argv[:-1] + ["99"]) == 2
     assert "--t-final 99.0 h outside the tracked frames" in capsys.readouterr().err
     assert not out.exists()

@@ -46,6 +46,7 @@ from vertexpulse.errors import (
     ParameterError,
     ReplayError,
     SceneError,
+    SceneWarning,
     TissueError,
     VertexPulseError,
     check_integer,
@@ -288,6 +289,9 @@ def cmd_run(args) -> int:
         key, sep, value = item.partition("=")
         if not sep or "." not in key:
             raise SceneError(f"--set {item!r}: expected TABLE.KEY=VALUE")
+        if key.strip() in overrides:
+            warnings.warn(f"--set {key.strip()} is given twice: the last value, "
+                          f"{value.strip()}, is used", SceneWarning, stacklevel=2)
         overrides[key.strip()] = _parse_value(value.strip())
     scene = set_keys(scene, overrides, what="--set")
     default = default_run_name(args.scene, overrides)
@@ -402,7 +406,7 @@ def cmd_killifish_replay(args, *, default: str = "killifish_replay.nc") -> int:
     from vertexpulse.solve.options import T1Options, check_fixed_steps
     from vertexpulse.tracking.replay import build_replay, default_t_final, replay, replay_options
     _number("--t-final", args.t_final)
-    _number("--rtol", args.rtol, "open_fraction")
+    _number("--rtol", args.rtol, "tolerance")
     _number("--dt", args.dt)
     _integer("--only-cell", args.only_cell, "nonnegative")
     with _flags(REPLAY_FLAGS):
@@ -778,7 +782,7 @@ def cmd_fit(args) -> int:
     _integer("--workers", args.workers)
     _integer("--max-nfev", args.max_nfev)
     _number("--t-final", args.t_final)
-    _number("--rtol", args.rtol, "open_fraction")
+    _number("--rtol", args.rtol, "tolerance")
     names = _fit_names("--global", args.globals, GLOBAL_NAMES)
     pulse_names = _fit_names("--pulse-params", args.pulse_params, PULSE_NAMES)
     if not (names or args.compare or pulse_names):

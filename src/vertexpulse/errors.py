@@ -113,6 +113,10 @@ BOUNDS = {
     "nonnegative": (lambda v: v < 0, ">= 0"),
     "fraction": (lambda v: not 0 <= v < 1, "in [0, 1)"),
     "open_fraction": (lambda v: not 0 < v < 1, "in (0, 1)"),
+    # a relative tolerance: below 1e-15 it asks for more than double precision resolves
+    # (machine epsilon 2.2e-16), and SUNDIALS would quietly work to its own floor instead
+    "tolerance": (lambda v: not 1e-15 <= v < 1, "in [1e-15, 1): below 1e-15 is finer than "
+                  "double precision resolves"),
     "seed": (lambda v: not 0 <= v < 2 ** 63, "in [0, 2**63)"),
 }
 
@@ -128,7 +132,7 @@ def check_number(where: str, value, bound: str = "",
                  error: type[Exception] = ParameterError) -> None:
     """Raise ``error`` naming ``where`` unless ``value`` is a finite real number (not a bool)
     within ``bound`` (a key of :data:`BOUNDS`: "positive", "nonnegative", "fraction" [0, 1),
-    "open_fraction" (0, 1), or "" for any)."""
+    "open_fraction" (0, 1), "tolerance" [1e-15, 1), or "" for any)."""
     if isinstance(value, bool) or not isinstance(value, Real):
         raise error(f"{where} must be a number, got {value!r}")
     if not math.isfinite(value):

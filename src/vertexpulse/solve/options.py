@@ -109,7 +109,8 @@ OPTIONS: tuple[SolverOption, ...] = (
         ":class:`~vertexpulse.solve.solvers.CVODESolver`).",
         choices=("exact", "dq", "lagged")),
     SolverOption("rtol", float, 1e-6, "Relative tolerance (CVODE, IDA, DOP853); below 1 (a "
-                 "relative error of 100 % or more asks for nothing).", bound="open_fraction"),
+                 "relative error of 100 % or more asks for nothing) and at least 1e-15 (finer "
+                 "than double precision resolves).", bound="tolerance"),
     SolverOption(
         "atol", float, 1e-6, "Absolute tolerance on positions (``A0``/``P0`` get ``atol`` "
         "scaled by their size).", bound="positive"),
