@@ -132,6 +132,21 @@ def test_drawing_an_empty_or_nan_run_and_importing_empty_images_are_bad_input(tm
     bad.isel(time=slice(0, 0)).to_netcdf(tmp_path / "empty.nc")
     assert main(["animate", str(tmp_path / "empty.nc"), "-o", str(tmp_path / "a.gif")]) == 2
     assert "has no output times" in capsys.readouterr().err
+    # (the second audit) areas that are not numbers, vertex ids beyond the vertices
+    with xr.open_dataset(out) as ds:
+        good = ds.load()
+    for v in good.variables.values():
+        v.encoding = {}
+    strs = good.copy()
+    strs["cell_area"] = strs["cell_area"].astype(str)
+    strs.to_netcdf(tmp_path / "str.nc")
+    assert main(["plot", str(tmp_path / "str.nc"), "-o", str(tmp_path / "p.png")]) == 2
+    assert "variable 'cell_area' holds <U" in capsys.readouterr().err
+    far = good.copy()
+    far["cell_vertices"] = far["cell_vertices"] + 100000
+    far.to_netcdf(tmp_path / "far.nc")
+    assert main(["plot", str(tmp_path / "far.nc"), "-o", str(tmp_path / "p.png")]) == 2
+    assert "names vertex 1000" in capsys.readouterr().err
     assert main(["plot", str(out), "-o", str(tmp_path / "p.png"), "--times", "1", "1"]) == 2
     assert "a time is given twice" in capsys.readouterr().err
     many = [str(float(t)) for t in range(13)]

@@ -39,7 +39,6 @@ from contextlib import ExitStack, contextmanager
 from dataclasses import fields, replace
 from pathlib import Path
 
-import numpy as np
 
 from vertexpulse.errors import (
     FitError,
@@ -229,13 +228,35 @@ def _open_dataset(path, required, what: str):
             hint = "write one with 'vertexpulse killifish replay'"
         raise SceneError(f"{path}: not a {what} (no variable {missing[0]!r}; {hint})")
     if "time" in required:
-        if ds.sizes.get("time", 0) == 0:
-            raise SceneError(f"{path}: the {what} has no output times: nothing to draw")
-        pos = np.asarray(ds["position"].values, dtype=float) if "position" in ds else None
-        if pos is not None and not np.isfinite(pos).any():
-            raise SceneError(f"{path}: every position of the {what} is NaN or infinite: "
-                             "nothing to draw")
+        _drawable(ds, path, what)
     return ds
+
+
+def _drawable(ds, path, what: str) -> None:
+    """What a drawing command reads from a dataset, checked before it draws: output times, some
+    finite position, numeric areas and perimeters, cell vertex ids within the vertices."""
+    import numpy as np
+
+    if ds.sizes.get("time", 0) == 0:
+        raise SceneError(f"{path}: the {what} has no output times: nothing to draw")
+    pos = np.asarray(ds["position"].values) if "position" in ds else None
+    if pos is not None and (pos.dtype.kind not in "fiu" or not np.isfinite(pos).any()):
+        raise SceneError(f"{path}: every position of the {what} is NaN, infinite or not a "
+                         "number: nothing to draw")
+    for name in ("cell_area", "cell_perimeter", "cell_anisotropy", "area", "perimeter"):
+        if name in ds and ds[name].dtype.kind not in "fiu":
+            raise SceneError(f"{path}: variable {name!r} holds {ds[name].dtype} values, not "
+                             "numbers")
+    if "cell_vertices" in ds and "vertex" in ds.sizes:
+        cv = np.asarray(ds["cell_vertices"].values)
+        if cv.dtype.kind not in "fiu":
+            raise SceneError(f"{path}: variable 'cell_vertices' holds {cv.dtype} values, not "
+                             "vertex ids")
+        ids = cv[np.isfinite(cv) & (cv >= 0)] if cv.dtype.kind == "f" else cv[cv >= 0]
+        n = ds.sizes["vertex"]
+        if ids.size and (ids.max() >= n or (cv.dtype.kind == "f" and (ids % 1).any())):
+            raise SceneError(f"{path}: variable 'cell_vertices' names vertex "
+                             f"{ids.max():g}, but the {what} has {n} vertices (0..{n - 1})")
 
 
 def _check_times(times, ds, flag: str = "--times") -> None:
@@ -810,7 +831,7 @@ def cmd_fit(args) -> int:
         with _flags(REPLAY_FLAGS):
             options = replay_options(None, args.rtol, space=tracked.space)
         table = tracked.pulses.get("perimeter")
-        if (args.compare or pulse_names) and (table is None or not np.any(table["on"])):
+        if (args.compare or pulse_names) and (table is None or not table["on"].any()):
             raise FitError(f"{'--compare' if args.compare else '--pulse-params'}: the pulse table "
                            f"({args.pulses or 'the data'}'s) has no pulse switched on: no cell to "
                            "fit cell by cell")
