@@ -17,6 +17,16 @@ from vertexpulse.tracking.format import write_tracks
 from vertexpulse.tracking.replay import synthetic_tracks
 
 
+def _small_tracks(folder):
+    """A 30-cell synthetic tracked tissue to 2 h, written in ``folder``."""
+    return write_tracks(synthetic_tracks(n_cells=30, t_final=2.0, n_pulses=1, seed=2),
+                        folder / "tracks.nc")
+
+
+def _said(seen) -> str:
+    return " ".join(str(w.message) for w in seen)
+
+
 def test_monte_carlo_sweeps_beyond_the_bound_are_refused(tmp_path, capsys):
     out = tmp_path / "r.nc"
     assert main(["run", "-o", str(out), "--set", "tissue.sweeps=1000000000"]) == 2
@@ -45,8 +55,7 @@ def test_a_sweep_of_more_points_than_max_points_is_refused_before_they_are_built
 
 
 def test_an_euler_replay_beyond_max_steps_is_refused_naming_the_flag(tmp_path, capsys):
-    tracks = write_tracks(synthetic_tracks(n_cells=30, t_final=2.0, n_pulses=1, seed=2),
-                          tmp_path / "tracks.nc")
+    tracks = _small_tracks(tmp_path)
     out = tmp_path / "rep.nc"
     code = main(["replay", "--data", str(tracks), "-o", str(out), "--method", "euler",
                  "--dt", "1e-7"])
@@ -100,11 +109,10 @@ def test_no_op_inputs_warn(tmp_path, capsys):
         assert main(["run", "-o", str(out), *small, "--set", "solver.dt=0.5", "--set",
                      "activity.cells=[3]", "--set", "activity.alpha_P=0.0", "--set",
                      "activity.alpha_A=0.0"]) == 0
-    said = " ".join(str(w.message) for w in seen)
+    said = _said(seen)
     assert "solver.dt = 0.5 is the Euler step; method 'cvode-adams'" in said
     assert "activity.cells = [3] but alpha_A = alpha_P = 0" in said
-    tracks = write_tracks(synthetic_tracks(n_cells=30, t_final=2.0, n_pulses=1, seed=2),
-                          tmp_path / "tracks.nc")
+    tracks = _small_tracks(tmp_path)
     late = tmp_path / "late.txt"
     late.write_text("3 50 1.0 1 0.5 0.5\n")          # cell t0 dT C1 factor fraction
     assert main(["replay", "--data", str(tracks), "-o", str(tmp_path / "rep.nc"), "--method",
@@ -171,3 +179,30 @@ def test_a_key_set_twice_warns_which_value_is_used(tmp_path):
                      "protocol.t_final=6"]) == 0
     assert any("--set protocol.t_final is given twice: the last value, 6, is used"
                in str(w.message) for w in seen)
+
+
+def test_second_audit_no_ops_warn_and_an_empty_fit_name_is_refused(tmp_path, capsys):
+    import warnings
+
+    small = ["--set", "tissue.kind='hexagonal'", "--set", "tissue.cells=48", "--set",
+             "protocol.t_final=5.5"]
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        assert main(["run", "-o", str(tmp_path / "r.nc"), *small, "--set", "t1.enabled=false",
+                     "--set", "t1.max_flip_flops=9", "--set", "activity.cells=[3, 3]"]) == 0
+    said = _said(seen)
+    assert "t1.enabled = false: the other [t1] keys do nothing" in said
+    assert "activity.cells = [3, 3] names a cell more than once" in said
+    tracks = _small_tracks(tmp_path)
+    off = tmp_path / "off.txt"
+    off.write_text("3 0.2 1.0 0 0.05 0.5\n")
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        assert main(["replay", "--data", str(tracks), "-o", str(tmp_path / "rep.nc"),
+                     "--pulses", str(off), "--param", "K_P=1", "--param", "K_P=2"]) == 0
+    assert "every pulse of" in capsys.readouterr().err
+    assert any("--param K_P is given twice" in str(w.message) for w in seen)
+    assert main(["fit", "--data", str(tracks), "--global", "K_P,", "--out",
+                 str(tmp_path / "fit")]) == 2
+    assert "an empty name between commas" in capsys.readouterr().err
+    assert not (tmp_path / "fit").exists()

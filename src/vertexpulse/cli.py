@@ -412,9 +412,13 @@ def _replay_parameters(args, base):
             raise ReplayError(f"--param {item!r}: expected NAME=VALUE with NAME one of "
                               f"{', '.join(k for k in known if k != 'activity')}")
         try:
-            kw[name] = float(value)
+            number = float(value)
         except ValueError:
             raise ReplayError(f"--param {item!r}: {value.strip()!r} is not a number") from None
+        if name in kw:
+            warnings.warn(f"--param {name} is given twice: the last value, {number:g}, is used",
+                          SceneWarning, stacklevel=2)
+        kw[name] = number
     return replace(base, **kw)
 
 
@@ -472,6 +476,9 @@ def cmd_killifish_replay(args, *, default: str = "killifish_replay.nc") -> int:
         elif table is not None and not len(table):
             print(f"vertexpulse: {args.pulses} holds no pulse: replaying without pulses",
                   file=sys.stderr)
+        elif table is not None and not table["on"].any():
+            print(f"vertexpulse: warning: every pulse of {args.pulses} is switched off (column "
+                  "'on' = 0): replaying without pulses", file=sys.stderr)
         if args.dt is not None and options.method != "euler":
             print(f"vertexpulse: warning: --dt {args.dt:g} is the Euler step; method "
                   f"{options.method} chooses its own steps and ignores it", file=sys.stderr)
@@ -774,7 +781,11 @@ def _build_killifish(k):
 
 
 def _fit_names(flag: str, text, known) -> tuple:
-    names = tuple(n.strip() for n in (text or "").split(",") if n.strip())
+    parts = [n.strip() for n in (text or "").split(",")]
+    if text and not all(parts):
+        raise FitError(f"{flag} {text!r}: an empty name between commas (give the names as "
+                       "A,B,C)")
+    names = tuple(parts) if text else ()
     twice = sorted({n for n in names if names.count(n) > 1})
     if twice:
         raise FitError(f"{flag} {text}: {', '.join(twice)} given twice (each parameter once)")

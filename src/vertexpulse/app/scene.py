@@ -447,6 +447,12 @@ def scene_notices(scene: dict) -> list[str]:
                                      ("expansion", "m_A"), ("expansion", "m_P")))):
         out.append(f"protocol.t_relax = {pr['t_relax']:g} is not before t_final: the step "
                    "activity, plasticity and expansion, which act from t_relax, never act")
+    if isinstance(act["cells"], list) and len(set(act["cells"])) < len(act["cells"]):
+        out.append(f"activity.cells = {act['cells']} names a cell more than once: the step "
+                   "acts on each cell once")
+    t1 = scene["t1"]
+    if not t1["enabled"] and any(t1[k] != SCHEMA["t1"][k][1] for k in t1 if k != "enabled"):
+        out.append("t1.enabled = false: the other [t1] keys do nothing")
     if isinstance(act["cells"], list) and act["cells"] and not step:
         out.append(f"activity.cells = {act['cells']} but alpha_A = alpha_P = 0: the step "
                    "activity does nothing")
