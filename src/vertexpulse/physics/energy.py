@@ -441,8 +441,23 @@ class VertexEnergy:
         A0 = _contiguous_per_cell(A0, C)
         P0 = _contiguous_per_cell(P0, C)
         # one block from the pool, carved into every output (views keep it from being reused)
+        head, tail, g, vec, cells, grad = self._compiled_arguments(
+            self._pool.empty(self._compiled_block_size()))
+        e = self._kernel(r, *head, A0, P0, *tail)
+        return EnergyState(g, float(e), vec[4], grad, cells[2], cells[3])
+
+    def _compiled_block_size(self) -> int:
+        """Length of the one float64 block the compiled kernel's outputs are carved from."""
+        K, C, V, dim = self._nb_sizes
+        return 5 * K * dim + K + 4 * C + (3 * C * dim if dim == 3 else 0) + V * dim
+
+    def _compiled_arguments(self, block: np.ndarray) -> tuple:
+        """The compiled kernel's arguments before and after ``A0, P0`` (``head``, ``tail``), its
+        outputs carved from ``block`` (:meth:`_compiled_block_size`) and the geometry over them:
+        ``(head, tail, geometry, vec, cells, grad)``. The moduli are read now (they may have been
+        replaced: any array-like)."""
+        K, C, V, dim = self._nb_sizes
         n_cv = 3 * C * dim if dim == 3 else 0
-        block = self._pool.empty(5 * K * dim + K + 4 * C + n_cv + V * dim)
         vec = block[:5 * K * dim].reshape(5, K, dim)
         length = block[5 * K * dim:5 * K * dim + K]
         o = 5 * K * dim + K
@@ -451,18 +466,18 @@ class VertexEnergy:
         has_j, lam_c = self._line_tension_kind()
         mode = 0 if not has_j else (1 if lam_c is not None else 2)
         lam_c = 0.0 if lam_c is None else lam_c
-        K_A, K_P, lam = self.moduli_arrays()        # (may have been replaced: any array-like)
+        K_A, K_P, lam = self.moduli_arrays()
         if dim == 2:
-            e = self._kernel(r, self._cv, self._nb_off, self._nb_has_off, self._nb_cell_offsets,
-                             K_A, K_P, A0, P0, lam, lam_c, mode, vec, length, cells, grad)
+            head = (self._cv, self._nb_off, self._nb_has_off, self._nb_cell_offsets, K_A, K_P)
+            tail = (lam, lam_c, mode, vec, length, cells, grad)
             g = PolygonGeometry(vec[0], length, vec[1], cells[0], cells[1], vec[2], vec[3])
         else:
             cell_vec = block[o + 4 * C:o + 4 * C + n_cv].reshape(3, C, dim)
-            e = self._kernel(r, self._cv, self._nb_cell_offsets, K_A, K_P, A0, P0, lam,
-                             lam_c, mode, vec, length, cells, cell_vec, grad)
+            head = (self._cv, self._nb_cell_offsets, K_A, K_P)
+            tail = (lam, lam_c, mode, vec, length, cells, cell_vec, grad)
             g = SphereGeometry(vec[0], length, vec[1], cells[0], cells[1], vec[2], vec[3],
                                cell_vec[0], cell_vec[1], cell_vec[2])
-        return EnergyState(g, float(e), vec[4], grad, cells[2], cells[3])
+        return head, tail, g, vec, cells, grad
 
     def bound(self) -> "BoundEnergy | None":
         """:meth:`evaluate` by the compiled kernel with everything but the positions and the
@@ -791,32 +806,10 @@ class BoundEnergy:
     """
 
     def __init__(self, energy: VertexEnergy):
-        K, C, V, dim = energy._nb_sizes
-        n_cv = 3 * C * dim if dim == 3 else 0
-        block = np.empty(5 * K * dim + K + 4 * C + n_cv + V * dim)
-        vec = block[:5 * K * dim].reshape(5, K, dim)
-        length = block[5 * K * dim:5 * K * dim + K]
-        o = 5 * K * dim + K
-        cells = block[o:o + 4 * C].reshape(4, C)
-        grad = block[o + 4 * C + n_cv:].reshape(V, dim)
-        has_j, lam_c = energy._line_tension_kind()
-        mode = 0 if not has_j else (1 if lam_c is not None else 2)
-        lam_c = 0.0 if lam_c is None else lam_c
-        K_A, K_P, lam = energy.moduli_arrays()
+        self._head, self._tail, self.geometry, vec, cells, grad = energy._compiled_arguments(
+            np.empty(energy._compiled_block_size()))
         self._kernel = energy._kernel
-        if dim == 2:
-            self._head = (energy._cv, energy._nb_off, energy._nb_has_off,
-                          energy._nb_cell_offsets, K_A, K_P)
-            self._tail = (lam, lam_c, mode, vec, length, cells, grad)
-            self.geometry = PolygonGeometry(vec[0], length, vec[1], cells[0], cells[1], vec[2],
-                                            vec[3])
-        else:
-            cell_vec = block[o + 4 * C:o + 4 * C + n_cv].reshape(3, C, dim)
-            self._head = (energy._cv, energy._nb_cell_offsets, K_A, K_P)
-            self._tail = (lam, lam_c, mode, vec, length, cells, cell_vec, grad)
-            self.geometry = SphereGeometry(vec[0], length, vec[1], cells[0], cells[1], vec[2],
-                                           vec[3], cell_vec[0], cell_vec[1], cell_vec[2])
-        self._C = C
+        self._C = energy._nb_sizes[1]
         self.energy = math.nan
         self.corner_gradient, self.gradient = vec[4], grad
         self.area_residual, self.perimeter_residual = cells[2], cells[3]
