@@ -6,6 +6,7 @@ import pytest
 import xarray as xr
 
 from vertexpulse.cli import main
+from vertexpulse.errors import SceneWarning
 
 SMALL = """
 [tissue]
@@ -63,8 +64,9 @@ def test_run_writes_the_dataset(tmp_path, capsys):
 
 def test_set_overrides_a_key(tmp_path):
     out = tmp_path / "euler.nc"
-    assert main(["run", str(_scene(tmp_path)), "-o", str(out), "--set",
-                 "solver.method='euler'", "--set", "activity.alpha_A=0.5"]) == 0
+    with pytest.warns(SceneWarning, match="solver.rtol = 1e-08 applies to method"):
+        assert main(["run", str(_scene(tmp_path)), "-o", str(out), "--set",
+                     "solver.method='euler'", "--set", "activity.alpha_A=0.5"]) == 0
     with xr.open_dataset(out) as ds:
         assert ds.attrs["solver_method"] == "euler"
         assert np.isclose(ds.A0.values[-1, 5], 0.5 * ds.A0.values[0, 5])
@@ -101,7 +103,8 @@ def test_missing_scene_file_and_missing_output_folder(tmp_path, capsys):
 def test_bad_tissue_file_is_named(tmp_path, capsys):
     (tmp_path / "t.json").write_text('{"box": null, "vertices": [[0,0],[1,0],[0,1]], '
                                      '"cells": [[0, 2, 1]]}')
-    scene = _scene(tmp_path, SMALL.replace('kind = "hexagonal"', 'kind = "file"\nfile = "t.json"')
+    scene = _scene(tmp_path, SMALL.replace('kind = "hexagonal"\ncells = 48\nseed = 2',
+                                'kind = "file"\nfile = "t.json"')
                    .replace("cells = [5]", "cells = [0]"))
     assert main(["run", str(scene), "-o", str(tmp_path / "o.nc")]) == 2
     err = capsys.readouterr().err
@@ -110,7 +113,8 @@ def test_bad_tissue_file_is_named(tmp_path, capsys):
 
 
 def test_missing_tissue_file_is_named(tmp_path, capsys):
-    text = SMALL.replace('kind = "hexagonal"', 'kind = "file"\nfile = "gone.json"')
+    text = SMALL.replace('kind = "hexagonal"\ncells = 48\nseed = 2',
+                        'kind = "file"\nfile = "gone.json"')
     scene = _scene(tmp_path, text)
     assert main(["run", str(scene), "-o", str(tmp_path / "o.nc")]) == 2
     err = capsys.readouterr().err

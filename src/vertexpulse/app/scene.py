@@ -466,6 +466,51 @@ def scene_notices(scene: dict) -> list[str]:
     if so["method"] != "euler" and so["dt"] != SCHEMA["solver"]["dt"][1]:
         out.append(f"solver.dt = {so['dt']:g} is the Euler step; method {so['method']!r} "
                    "chooses its own steps and ignores it")
+    out += _unused_keys("tissue", scene["tissue"], scene["tissue"]["kind"], TISSUE_KEY_KINDS,
+                        "kind")
+    tis = scene["tissue"]
+    if (tis["kind"] == "hexagonal" and tis["cols"] and tis["rows"]
+            and tis["cells"] != SCHEMA["tissue"]["cells"][1]):
+        out.append(f"tissue.cells = {tis['cells']} is ignored: tissue.cols and tissue.rows give "
+                   f"{tis['cols'] * tis['rows']} cells")
+    out += _unused_keys("solver", so, so["method"], SOLVER_KEY_METHODS, "method")
+    if so["method"].startswith("cvode") and so["linear_solver"] != "gmres":
+        for key in ("preconditioner", "jtimes"):
+            if so[key] != SCHEMA["solver"][key][1]:
+                out.append(f"solver.{key} = {so[key]!r} applies to linear_solver = 'gmres', "
+                           f"not {so['linear_solver']!r}: it is ignored")
+    return out
+
+
+#: The tissue kinds each ``[tissue]`` key acts on (``kind`` itself on all).
+TISSUE_KEY_KINDS = {
+    "cells": ("voronoi", "hexagonal"), "cols": ("hexagonal",), "rows": ("hexagonal",),
+    "noise": ("hexagonal",), "phi": ("voronoi",), "box": ("voronoi",),
+    "sweeps": ("voronoi",), "side": ("hexagon",), "seed": ("voronoi", "hexagonal"),
+    "file": ("file",)}
+#: The methods each ``[solver]`` key acts on (keys not named act on every method).
+SOLVER_KEY_METHODS = {
+    "linear_solver": ("cvode-bdf", "cvode-adams"),
+    "preconditioner": ("cvode-bdf", "cvode-adams"),
+    "jtimes": ("cvode-bdf", "cvode-adams"),
+    "rtol": ("cvode-bdf", "cvode-adams", "scipy-dop853"),
+    "atol": ("cvode-bdf", "cvode-adams", "scipy-dop853"),
+    "dt": ("euler",),                         # (its own notice above)
+}
+
+
+def _unused_keys(table: str, values: dict, chosen: str, applies: dict, by: str) -> list[str]:
+    """Notices for the keys of ``table`` given a value other than their default that do nothing
+    for ``values[by] = chosen`` (a tissue key of another kind, a solver key of another
+    method)."""
+    out = []
+    for key, kinds in applies.items():
+        if key == "dt" or chosen in kinds or key not in values:
+            continue
+        default = SCHEMA[table][key][1]
+        if values[key] != default:
+            out.append(f"{table}.{key} = {values[key]!r} applies to {by} = "
+                       f"{' or '.join(repr(k) for k in kinds)}, not {chosen!r}: it is ignored")
     return out
 
 

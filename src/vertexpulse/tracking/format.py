@@ -62,12 +62,13 @@ frame: a vertex off the sphere, ids that do not match, a clockwise cell, non-fin
 from __future__ import annotations
 
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
 import xarray as xr
 
-from vertexpulse.errors import TissueError
+from vertexpulse.errors import SceneWarning, TissueError
 from vertexpulse.io.formats import INDEX_DTYPE, index_attrs, write_dataset
 from vertexpulse.tracking.tissue import (
     DATA_T1_DTYPE,
@@ -341,7 +342,7 @@ def read_tracks(path, *, radius_rtol=RADIUS_RTOL) -> TrackedTissue:
                 raise TissueError(f"{name}: data T1 table without a (data_t1, 2) '{v}'")
             data_t1[k] = np.asarray(ds[v].values)
     attrs = {k: v for k, v in ds.attrs.items() if k.startswith("import_")}
-    return validate_tracks(np.asarray(ds["time"].values, dtype=float), position, cells,
+    tracked = validate_tracks(np.asarray(ds["time"].values, dtype=float), position, cells,
                            np.flatnonzero(flag != 0), border_cells=border,
                            areas=get("measured_area"), perimeters=get("measured_perimeter"),
                            pulses=pulses, source=str(ds.attrs.get("source", "")),
@@ -351,3 +352,26 @@ def read_tracks(path, *, radius_rtol=RADIUS_RTOL) -> TrackedTissue:
                            time_units=str(ds.attrs.get("time_units", "h")),
                            pixel_areas=get("pixel_area"),
                            pixel_perimeters=get("pixel_perimeter"), attrs=attrs)
+    _check_stored_radius(ds.attrs.get("radius"), tracked, radius_rtol, name)
+    return tracked
+
+
+def _check_stored_radius(stored, tracked, rtol: float, where: str) -> None:
+    """The ``radius`` attribute is informational (the sphere is refitted on reading): a value
+    that is not the refitted radius within ``rtol``, or a radius on a planar file, is named in
+    a :class:`~vertexpulse.errors.SceneWarning` rather than silently ignored."""
+    if stored is None:
+        return
+    try:
+        value = float(stored)
+    except (TypeError, ValueError):
+        value = float("nan")
+    fitted = float(tracked.radius)
+    shown = f"{value:g}" if np.isfinite(value) else repr(stored)
+    if not np.isfinite(fitted):
+        warnings.warn(f"{where}: attribute radius = {shown} is ignored: the tissue is planar "
+                      "(space attribute)", SceneWarning, stacklevel=3)
+    elif not (np.isfinite(value) and abs(value - fitted) <= rtol * fitted):
+        warnings.warn(f"{where}: attribute radius = {shown} is not the sphere the vertices "
+                      f"lie on ({fitted:.6g} {tracked.length_units}, refitted on reading): the "
+                      "refitted radius is used", SceneWarning, stacklevel=3)

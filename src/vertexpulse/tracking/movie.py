@@ -208,6 +208,13 @@ def import_movie(sources, *, kind="auto", pixel_size=None, frame_interval=None,
             if match == "labels":
                 raise TissueError("match = 'labels' keeps the segmentation's own cell ids, and "
                                   "skeleton frames have none: use 'overlap' or 'auto'")
+            for i, frame in enumerate(frames):
+                n_values = np.unique(frame).size
+                if n_values > 2:
+                    raise TissueError(
+                        f"{names[i]}: kind = 'skeleton', but the frame holds {n_values} "
+                        "different values and a skeleton holds two (boundaries and the rest): "
+                        "it looks like a label image; use kind = 'labels' (or 'auto')")
             labels = labels_from_skeleton(np.stack(frames))
             match = "overlap"
         else:
