@@ -12,12 +12,17 @@ from __future__ import annotations
 
 import importlib
 
-from vertexpulse._meta import PROVENANCE_PREFIX, __version__, provenance, provenance_attrs
-from vertexpulse.errors import (FitError, ParameterError, ReplayError, SceneError, SolverError,
-                                TissueError, VertexPulseError)
-
-#: Public name -> the module that defines it (imported on first access).
+#: Public name -> the module that defines it (imported on first access; even the version and
+#: the errors, so that the command line's entry point, :mod:`vertexpulse._entry`, is reached
+#: in a few milliseconds and a Ctrl-C at start-up gets its one line).
 _LAZY = {
+    "__version__": "vertexpulse._meta",
+    "provenance": "vertexpulse._meta",
+    "provenance_attrs": "vertexpulse._meta",
+    "PROVENANCE_PREFIX": "vertexpulse._meta",
+    **{name: "vertexpulse.errors" for name in (
+        "FitError", "ParameterError", "ReplayError", "SceneError", "SolverError",
+        "TissueError", "VertexPulseError")},
     "Topology": "vertexpulse.mesh.topology",
     "VertexModel": "vertexpulse.model.model",
     "PrescribedMotion": "vertexpulse.physics.activity",

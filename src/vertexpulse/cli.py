@@ -50,6 +50,7 @@ from vertexpulse.errors import (
     VertexPulseError,
     check_integer,
     check_number,
+    interrupted,
     undecodable,
 )
 from vertexpulse.io.locks import OutputError, check_output, output_lock
@@ -96,8 +97,8 @@ class _Parser(argparse.ArgumentParser):
     subcommands' parsers are of this class too."""
 
     def error(self, message):
-        self.exit(2, f"vertexpulse: error: {self.prog}: {message} (see '{self.prog} "
-                     "--help')\n")
+        where = "" if self.prog == "vertexpulse" else f"{self.prog}: "
+        self.exit(2, f"vertexpulse: error: {where}{message} (see '{self.prog} --help')\n")
 
 
 #: ``--debug``, accepted before or after the subcommand (absent unless given).
@@ -239,6 +240,13 @@ def _drawable(ds, path, what: str) -> None:
 
     if ds.sizes.get("time", 0) == 0:
         raise SceneError(f"{path}: the {what} has no output times: nothing to draw")
+    t = np.asarray(ds["time"].values)
+    if t.dtype.kind not in "fiu" or not np.isfinite(t).all():
+        raise SceneError(f"{path}: the {what}'s times are not all finite numbers")
+    if t.size > 1 and not (np.diff(t) > 0).all():
+        k = int(np.argmin(np.diff(t) > 0))
+        raise SceneError(f"{path}: the {what}'s times do not increase (time[{k}] = {t[k]:g}, "
+                         f"time[{k + 1}] = {t[k + 1]:g}): not a run this package wrote")
     pos = np.asarray(ds["position"].values) if "position" in ds else None
     if pos is not None and (pos.dtype.kind not in "fiu" or not np.isfinite(pos).any()):
         raise SceneError(f"{path}: every position of the {what} is NaN, infinite or not a "
@@ -660,9 +668,15 @@ def cmd_tracks_pulses(args) -> int:
                               "detector's default windows are in hours: give --smooth, --trend "
                               "and --min-duration in the data's time unit (or import with "
                               "--frame-interval)")
+        _check_pulse_windows(tracked, windows)
         table, assumed = detect_pulses(tracked.times, series, cells=tracked.inner_cells,
                                        threshold=args.threshold, quantity=args.quantity,
                                        **windows)
+        if not len(table):
+            warnings.warn(f"no pulse found in the {len(tracked.inner_cells)} inner cells of "
+                          f"{args.tracks} (threshold {args.threshold:g} x noise): the table "
+                          "written is empty; a lower --threshold or a shorter --min-duration "
+                          "finds shallower or shorter pulses", SceneWarning, stacklevel=2)
         write_pulse_table(table, out, comment=(
             f"pulses proposed by vertexpulse tracks pulses from the {args.quantity} of "
             f"{args.tracks} (threshold {args.threshold:g} x noise; times in "
@@ -671,6 +685,39 @@ def cmd_tracks_pulses(args) -> int:
           file=sys.stderr)
     print(f"wrote {out.resolve()}")
     return 0
+
+
+def _check_pulse_windows(tracked, windows: dict) -> None:
+    """Warn about pulse-detection windows that cannot mean what they say on these frames: a
+    smoothing window or a shortest pulse below the frame interval (nothing is smoothed; every
+    dip of one frame is kept), a trend window no longer than the smoothing (the trend follows
+    the dips and removes them) or a shortest pulse longer than the whole series (no pulse can
+    be kept)."""
+    import numpy as np
+    from vertexpulse.tracking.pulses import (DEFAULT_MIN_DURATION, DEFAULT_SMOOTH,
+                                             DEFAULT_TREND)
+    t = np.asarray(tracked.times, float)
+    if t.size < 2:
+        return
+    dt, span, tu = float(np.median(np.diff(t))), float(t[-1] - t[0]), tracked.time_units
+    smooth = windows.get("smooth", DEFAULT_SMOOTH)
+    trend = windows.get("trend", DEFAULT_TREND)
+    shortest = windows.get("min_duration", DEFAULT_MIN_DURATION)
+    notes = []
+    if smooth < dt / 2:
+        notes.append(f"--smooth {smooth:g} is below half the frame interval ({dt:g} {tu}): "
+                     "the series is not smoothed")
+    if isinstance(trend, float) and trend <= 2 * smooth:
+        notes.append(f"--trend {trend:g} is not longer than twice --smooth ({smooth:g}): the "
+                     "trend follows the dips and removes them")
+    if shortest < dt:
+        notes.append(f"--min-duration {shortest:g} is below the frame interval ({dt:g} {tu}): "
+                     "a dip of one frame is kept")
+    elif shortest > span:
+        notes.append(f"--min-duration {shortest:g} is longer than the whole series ({span:g} "
+                     f"{tu}): no pulse can be kept")
+    for note in notes:
+        warnings.warn(note, SceneWarning, stacklevel=3)
 
 
 def _build_tracks(t):
@@ -820,6 +867,12 @@ def cmd_fit(args) -> int:
     if not (names or args.compare or pulse_names):
         raise FitError("nothing to fit: give --global NAMES, --pulse-params NAMES or "
                        "--compare")
+    if args.activity is None:
+        args.activity = PAPER_PARAMETERS.activity
+    elif args.compare and not names:
+        warnings.warn(f"--activity {args.activity} does nothing with --compare alone: --compare "
+                      "fits every cell with both activities (--activity chooses the global "
+                      "fit's)", SceneWarning, stacklevel=2)
     base = PAPER_FIRST_STAGE if args.start == "first-stage" else PAPER_PARAMETERS
     with _flags(REPLAY_FLAGS):
         base = _replay_parameters(args, replace(base, activity=args.activity))
@@ -900,14 +953,16 @@ def _build_fit(f):
                    help="comma-separated globals to fit, e.g. K_A_l0sq,K_P,nu_A,m_A "
                         f"(of {', '.join(GLOBAL_NAMES)})")
     f.add_argument("--pulse-params", metavar="NAMES",
-                   help="per-pulse parameters fitted cell by cell (--only-cell fits): "
-                        f"{PULSE_NAMES[0]}, optionally {','.join(PULSE_NAMES[1:])}")
+                   help="per-pulse parameters fitted cell by cell, any of "
+                        f"{','.join(PULSE_NAMES)} (--compare alone fits {PULSE_NAMES[0]})")
     f.add_argument("--compare", action="store_true",
                    help="fit every pulsing cell with perimeter and with medial activity and "
                         "compare (residuals, AIC, BIC)")
     f.add_argument("--pulses", metavar="FILE",
                    help="pulse table (pulsoPer.txt format); default: the data's own")
-    f.add_argument("--activity", choices=ACTIVITIES, default=PAPER_PARAMETERS.activity)
+    f.add_argument("--activity", choices=ACTIVITIES,
+                   help="the activity of the global fit and of --pulse-params fits (default: "
+                        f"{PAPER_PARAMETERS.activity}); --compare fits both")
     f.add_argument("--start", choices=("paper", "first-stage"), default="paper",
                    help="starting globals: the paper's final or first-stage values")
     f.add_argument("--free", choices=FREE_MODES, default=FREE_MODES[0])
@@ -1119,6 +1174,11 @@ def main(argv=None) -> int:
     try:
         # building a subcommand's parser imports its library modules: Ctrl-C may land here
         args = make_parser(_command_of(argv)).parse_args(argv)
+    except Exception as exc:    # noqa: BLE001 - an import cut short by Ctrl-C, wrapped
+        if not interrupted(exc):
+            raise
+        print("vertexpulse: interrupted", file=sys.stderr)
+        return 130
     except KeyboardInterrupt:
         print("vertexpulse: interrupted", file=sys.stderr)
         return 130
@@ -1158,6 +1218,8 @@ def _run(args) -> int:
     except OSError as exc:                  # the system failed under us: a full disk, a lost mount
         return fail(1, f"error: {_one_line(exc) or type(exc).__name__}")
     except Exception as exc:  # noqa: BLE001 - the top-level handler: one line, never a traceback
+        if interrupted(exc):                # a Ctrl-C that Python wrapped (an import cut short)
+            return fail(130, "interrupted")
         return fail(1, f"internal error: {type(exc).__name__}: {_one_line(exc)} (rerun with "
                        f"--debug or {DEBUG_ENV}=1 for the traceback)")
 

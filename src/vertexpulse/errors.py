@@ -12,7 +12,7 @@ import math
 from pathlib import Path
 from numbers import Integral, Real
 
-__all__ = ["VertexPulseError", "TissueError", "T1Error", "T1Warning", "SceneError",
+__all__ = ["interrupted", "VertexPulseError", "TissueError", "T1Error", "T1Warning", "SceneError",
            "ParameterError", "ReplayError", "FitError", "SolverError", "OutputError",
            "OutputLockedError", "check_choice", "check_number", "check_integer", "undecodable",
            "BOUNDS"]
@@ -148,3 +148,16 @@ def check_integer(where: str, value, bound: str = "",
     if isinstance(value, bool) or not isinstance(value, Integral):
         raise error(f"{where} must be an integer, got {value!r}")
     check_number(where, value, bound, error)
+
+
+def interrupted(exc: BaseException) -> bool:
+    """Whether ``exc`` is a Ctrl-C, or was raised because of one: Python wraps a
+    ``KeyboardInterrupt`` that lands in a class body's ``__set_name__`` in a ``RuntimeError``,
+    which is how an import cut short can surface."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False

@@ -50,6 +50,7 @@ import functools
 import hashlib
 import itertools
 import json
+import logging
 import math
 import os
 import socket
@@ -333,7 +334,10 @@ def open_client(n_workers: int = 2, scheduler: str | None = None):
         finally:
             client.close()
         return
-    with LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True) as cluster:
+    # dask's own warnings (a cancelled task, a worker killed at shutdown after a Ctrl-C) are not
+    # the user's business: the sweep reports its points' failures itself
+    with LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+                      silence_logs=logging.ERROR) as cluster:
         with Client(cluster) as client:
             yield client
 

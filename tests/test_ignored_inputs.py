@@ -1,0 +1,153 @@
+"""Inputs that are legal but do nothing get one warning line, and inputs that cannot be what they
+claim get one error (issue 23, item 1; the second audit's leftovers): scene keys of another
+tissue kind or solver method, ``fit --compare --activity``, pulse-detection windows that cannot
+work on the frames, a tracks file's radius attribute that is not its sphere, ``--kind skeleton``
+on label images, a dataset whose times do not increase."""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from vertexpulse.app.scene import load_scene, scene_notices, set_keys
+from vertexpulse.cli import main
+from vertexpulse.errors import SceneWarning
+from vertexpulse.tracking.format import read_tracks, write_tracks
+
+from test_tracking import planar_tracks
+
+
+def _notices(**overrides):
+    return scene_notices(set_keys(load_scene(None), overrides))
+
+
+@pytest.mark.parametrize("overrides, needle", [
+    ({"tissue.kind": "hexagonal", "tissue.side": 2.0},
+     "tissue.side = 2.0 applies to kind = 'hexagon', not 'hexagonal'"),
+    ({"tissue.file": "t.json"}, "tissue.file = 't.json' applies to kind = 'file', not 'voronoi'"),
+    ({"tissue.kind": "hexagon", "tissue.seed": 7}, "tissue.seed = 7 applies to kind"),
+    ({"tissue.kind": "hexagonal", "tissue.phi": 0.5}, "tissue.phi = 0.5 applies to kind = "
+                                                      "'voronoi'"),
+    ({"tissue.kind": "hexagonal", "tissue.cols": 4, "tissue.rows": 4, "tissue.cells": 30},
+     "tissue.cells = 30 is ignored: tissue.cols and tissue.rows give 16 cells"),
+    ({"solver.method": "euler", "solver.linear_solver": "dense"},
+     "solver.linear_solver = 'dense' applies to method = 'cvode-bdf' or 'cvode-adams', not "
+     "'euler'"),
+    ({"solver.method": "scipy-dop853", "solver.jtimes": "exact"}, "solver.jtimes = 'exact'"),
+    ({"solver.method": "euler", "solver.rtol": 1e-8}, "solver.rtol = 1e-08 applies to method"),
+    ({"solver.linear_solver": "dense", "solver.preconditioner": "ilu"},
+     "solver.preconditioner = 'ilu' applies to linear_solver = 'gmres', not 'dense'"),
+    ({"solver.method": "cvode-bdf", "solver.linear_solver": "sparse", "solver.jtimes": "exact"},
+     "solver.jtimes = 'exact' applies to linear_solver = 'gmres', not 'sparse'"),
+])
+def test_a_key_that_does_nothing_is_named(overrides, needle):
+    notes = _notices(**overrides)
+    assert any(needle in n for n in notes), notes
+
+
+@pytest.mark.parametrize("overrides", [
+    {},
+    {"tissue.kind": "hexagonal", "tissue.cells": 48, "tissue.noise": 0.2, "tissue.seed": 3},
+    {"tissue.kind": "hexagon", "tissue.side": 2.0},
+    {"solver.method": "cvode-bdf", "solver.linear_solver": "sparse"},
+    {"solver.method": "cvode-adams", "solver.preconditioner": "ilu", "solver.jtimes": "exact"},
+    {"solver.method": "euler", "solver.dt": 0.005},
+    {"solver.method": "scipy-dop853", "solver.rtol": 1e-9},
+])
+def test_keys_that_act_give_no_notice(overrides):
+    assert _notices(**overrides) == []
+
+
+def test_fit_compare_alone_says_activity_does_nothing(tmp_path):
+    tracks = write_tracks(planar_tracks(n_frames=3), tmp_path / "tracks.nc")
+    table = tmp_path / "p.txt"
+    table.write_text("# none\n")
+    with pytest.warns(SceneWarning, match="--activity medial does nothing with --compare"):
+        # (refused afterwards for its empty pulse table: the notice comes first, nothing runs)
+        assert main(["fit", "--data", str(tracks), "--pulses", str(table), "--compare",
+                     "--activity", "medial", "--out", str(tmp_path / "f")]) == 2
+
+
+def test_pulse_windows_that_cannot_work_are_named(tmp_path, capsys):
+    tr = planar_tracks(n_frames=12, dt=0.5)
+    path = write_tracks(tr, tmp_path / "hours.nc")
+    with pytest.warns(SceneWarning) as got:
+        assert main(["tracks", "pulses", str(path), "-o", str(tmp_path / "p.txt"), "--smooth",
+                     "0.1", "--trend", "0.15", "--min-duration", "0.2"]) == 0
+    text = " | ".join(str(w.message) for w in got)
+    assert "--smooth 0.1 is below half the frame interval (0.5 h)" in text
+    assert "--trend 0.15 is not longer than twice --smooth" in text
+    assert "--min-duration 0.2 is below the frame interval" in text
+    with pytest.warns(SceneWarning) as got:
+        assert main(["tracks", "pulses", str(path), "-o", str(tmp_path / "q.txt"),
+                     "--min-duration", "100"]) == 0
+    text = " | ".join(str(w.message) for w in got)
+    assert "--min-duration 100 is longer than the whole series (5.5 h)" in text
+    assert "no pulse found in the" in text and "the table written is empty" in text
+    assert (tmp_path / "q.txt").read_text().startswith("#")
+
+
+def test_a_radius_attribute_on_a_planar_file_is_named(tmp_path):
+    tr = planar_tracks(n_frames=3)
+    path = write_tracks(tr, tmp_path / "plane.nc")
+    with xr.open_dataset(path) as ds:
+        ds = ds.load()
+    ds.attrs["radius"] = 100.0
+    ds.to_netcdf(tmp_path / "plane_r.nc")
+    with pytest.warns(SceneWarning, match="radius = 100 is ignored: the tissue is planar"):
+        read_tracks(tmp_path / "plane_r.nc")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        read_tracks(path)                           # a file as written: silent
+
+
+def test_a_sphere_file_with_a_wrong_radius_is_named(tmp_path):
+    from vertexpulse.tracking.replay import synthetic_tracks
+
+    path = write_tracks(synthetic_tracks(n_cells=30, t_final=2.0, n_pulses=1, seed=2),
+                        tmp_path / "s.nc")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        good = read_tracks(path)
+    with xr.open_dataset(path) as ds:
+        ds = ds.load()
+    ds.attrs["radius"] = 0.5 * good.radius
+    ds.to_netcdf(tmp_path / "s_r.nc")
+    with pytest.warns(SceneWarning, match="is not the sphere the vertices lie on"):
+        assert read_tracks(tmp_path / "s_r.nc").radius == pytest.approx(good.radius)
+
+
+def test_kind_skeleton_on_label_images_says_so(tmp_path, capsys):
+    from test_own_movie import drawn_movie
+
+    _, _, frames = drawn_movie()
+    names = []
+    for i, f in enumerate(frames[:2]):
+        np.save(tmp_path / f"f{i}.npy", f)
+        names.append(str(tmp_path / f"f{i}.npy"))
+    assert main(["tracks", "import", *names, "--kind", "skeleton", "-o",
+                 str(tmp_path / "t.nc")]) == 2
+    err = capsys.readouterr().err
+    assert "f0.npy: kind = 'skeleton', but the frame holds" in err
+    assert "it looks like a label image" in err and err.count("\n") == 1
+    assert not (tmp_path / "t.nc").exists()
+
+
+def test_a_run_whose_times_do_not_increase_is_refused(tmp_path, capsys):
+    run = tmp_path / "r.nc"
+    assert main(["run", "--set", "tissue.kind='hexagonal'", "--set", "tissue.cells=48",
+                 "--set", "protocol.t_final=2", "--set", "protocol.t_relax=1", "-o",
+                 str(run)]) == 0
+    with xr.open_dataset(run) as ds:
+        ds = ds.load()
+    ds.assign_coords(time=ds.time.values[::-1]).to_netcdf(tmp_path / "rev.nc")
+    capsys.readouterr()
+    for cmd, out in (("plot", "p.png"), ("animate", "a.gif")):
+        assert main([cmd, str(tmp_path / "rev.nc"), "-o", str(tmp_path / out)]) == 2
+        err = capsys.readouterr().err
+        assert "times do not increase (time[0] = 2, time[1] = 1.9)" in err
+        assert not (tmp_path / out).exists()

@@ -1,0 +1,82 @@
+"""Ctrl-C anywhere in a command's life ends it with one line, never a Python traceback: while the
+command line imports (the first few hundred milliseconds), while it works (exit 130, no output
+left behind) and during the interpreter's shutdown after the output is written (the command's
+own exit code, the output intact). The console script is :func:`vertexpulse._entry.main`."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import xarray as xr
+
+#: The console script as pip writes it, plus a marker file written once the entry module is
+#: imported: the interpreter's own start-up (its ``site`` import, finding the package, about
+#: 30 ms) comes before any code of the package runs, and a SIGINT there gets Python's own
+#: traceback whatever the package does; the test starts its clock at the marker.
+ENTRY = ("import sys; from vertexpulse._entry import main; open(sys.argv.pop(1), 'w').close(); "
+         "sys.exit(main())")
+
+
+def _interrupt(args, delay: float, cwd):
+    """Start the console script with ``args``, send SIGINT ``delay`` seconds after it reached
+    its entry point (if it is still running), return ``(returncode, stderr)``."""
+    marker = cwd.parent / f"{cwd.name}.started"
+    proc = subprocess.Popen([sys.executable, "-c", ENTRY, str(marker), *args], cwd=cwd,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not marker.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.002)
+    time.sleep(delay)
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    return proc.returncode, err
+
+
+@pytest.mark.parametrize("delay", [0.0, 0.02, 0.08, 0.2, 0.4, 0.8])
+def test_ctrl_c_at_any_time_is_one_line(tmp_path, delay):
+    out = tmp_path / "o.nc"
+    rc, err = _interrupt(["run", "--set", "tissue.cells=60", "--set", "protocol.t_final=6",
+                          "-o", str(out)], delay, tmp_path)
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    if rc == 130:
+        assert err.strip().splitlines()[-1] == "vertexpulse: interrupted"
+        assert not out.exists()
+        assert not [p.name for p in tmp_path.iterdir()]      # no lock or temporary file left
+    else:                                                    # it finished before the signal
+        assert rc == 0, err
+        with xr.open_dataset(out) as ds:
+            assert ds.sizes["time"] > 0
+
+
+def test_ctrl_c_during_shutdown_keeps_the_exit_code(tmp_path):
+    """A SIGINT after the command returned (here sent by the process to itself, as a Ctrl-C in
+    the atexit handlers would arrive) ends the process with the command's code, silently."""
+    script = ("import os, signal, sys\n"
+              "from vertexpulse._entry import main\n"
+              "code = main()\n"
+              "os.kill(os.getpid(), signal.SIGINT)\n"
+              "import time; time.sleep(5)\n"
+              "sys.exit(99)\n")
+    proc = subprocess.run([sys.executable, "-c", script, "run", "--set", "tissue.cells=40",
+                           "--set", "protocol.t_final=2", "--set", "protocol.t_relax=1",
+                           "-o", str(tmp_path / "o.nc")], capture_output=True, text=True,
+                          timeout=120, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "Traceback" not in proc.stderr and "KeyboardInterrupt" not in proc.stderr
+    with xr.open_dataset(tmp_path / "o.nc") as ds:
+        assert ds.sizes["time"] == 21
+
+
+def test_the_entry_point_imports_almost_nothing():
+    """The guard is in place before any heavy import: importing the entry module loads neither
+    the command line nor numpy."""
+    code = ("import sys, vertexpulse._entry; "
+            "print(sorted(m for m in ('numpy', 'vertexpulse.cli', 'vertexpulse._meta', "
+            "'dataclasses') if m in sys.modules))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env={**os.environ, "PYTHONWARNINGS": "ignore"})
+    assert proc.stdout.strip() == "[]", proc.stdout + proc.stderr
