@@ -7,6 +7,10 @@
     central cell to 10, both activities: wall-time ratio and the error of each against a tight
     CVODE reference (final positions and the target's R and Q); the ratio counts only where the
     default's error is equal or smaller.
+(b) The same protocol at matched accuracy: the default method and linear solver at the loosest
+    of rtol = atol = 1e-6, 3e-6, 1e-5, 3e-5, 1e-4, 3e-4, 1e-3 whose three errors are all equal to
+    or smaller than Euler dt = 0.01's, timed in the same run as Euler (a work-precision reading of
+    "equal or better accuracy"; the default tolerance, 1e-6, is far more accurate than Euler).
 (c) The same protocol (perimeter activity) with the default solver on noisy regular tissues of
     494, 5 000 and 50 000 cells: wall time, steps, and the fitted cost exponent N^k.
 """
@@ -94,6 +98,61 @@ def part_a(repeats):
     return ratios
 
 
+#: The tolerances tried by (b), tight to loose.
+MATCHED_TOLERANCES = (1e-6, 3e-6, 1e-5, 3e-5, 1e-4, 3e-4, 1e-3)
+
+
+def part_b(repeats):
+    tissue = voronoi_tissue(494, seed=1)
+    target = tissue.central_cell()
+    dflt = default_options()
+    print(f"\n(b) {dflt.method}/{dflt.linear_solver} at the loosest tolerance whose errors are all "
+          "<= Euler dt=0.01's, same tissue and protocol")
+    print(f"{'activity':10s} {'solver':24s} {'tol':>7s} {'wall [s]':>9s} {'pos err':>9s} "
+          f"{'R err':>9s} {'Q err':>9s} {'steps':>6s}")
+    ratios = {}
+    for activity in ("perimeter", "medial"):
+        m = protocol_model(tissue, target, activity)
+        outs = [5.0, 10.0]
+        ref = reference(m)
+        r_ref, q_ref = response(m, ref, target)
+
+        def errors(tr):
+            r, q = response(m, tr, target)
+            return np.abs(tr.states[-1] - ref.states[-1]).max(), abs(r - r_ref), abs(q - q_ref)
+
+        euler = SolverOptions(method="euler", dt=0.01)
+        e_err = errors(integrate(m, euler, outs))
+        chosen = None
+        for tol in MATCHED_TOLERANCES:
+            opt = SolverOptions(method=dflt.method, linear_solver=dflt.linear_solver,
+                                preconditioner=dflt.preconditioner, rtol=tol, atol=tol)
+            if all(a <= b for a, b in zip(errors(integrate(m, opt, outs)), e_err)):
+                chosen = (tol, opt)
+        if chosen is None:
+            print(f"{activity:10s} no tolerance of {MATCHED_TOLERANCES} matches Euler")
+            continue
+        tol, opt = chosen
+        walls = {"euler": np.inf, "matched": np.inf}
+        for _ in range(repeats):                # interleaved: the machine is shared
+            for name, o in (("euler", euler), ("matched", opt)):
+                t0 = time.perf_counter()
+                tr = integrate(m, o, outs)
+                walls[name] = min(walls[name], time.perf_counter() - t0)
+                if name == "matched":
+                    steps, err = tr.counters["steps"], errors(tr)
+                else:
+                    e_steps = tr.counters["steps"]
+        for name, o, t, w, e, n in (("euler", euler, "", walls["euler"], e_err, e_steps),
+                                    ("matched", opt, f"{tol:g}", walls["matched"], err, steps)):
+            print(f"{activity:10s} {o.label:24s} {t:>7s} {w:9.3f} {e[0]:9.2e} {e[1]:9.2e} "
+                  f"{e[2]:9.2e} {n:6d}")
+        ratios[activity] = walls["euler"] / walls["matched"]
+    for activity, ratio in ratios.items():
+        print(f"    {activity}: at matched accuracy {ratio:.1f}x faster than Euler dt=0.01")
+    return ratios
+
+
 def part_c(sizes, repeats):
     dflt = default_options()
     print(f"\n(c) whole protocol (perimeter step, relax to 5, run to 10) with {dflt.label}, "
@@ -124,9 +183,15 @@ def main(argv=None):
     ap.add_argument("--sizes", type=int, nargs="+", default=list(SIZES))
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--skip-a", action="store_true")
+    ap.add_argument("--skip-b", action="store_true")
+    ap.add_argument("--skip-c", action="store_true")
     args = ap.parse_args(argv)
     if not args.skip_a:
         part_a(args.repeats)
+    if not args.skip_b:
+        part_b(args.repeats)
+    if args.skip_c:
+        return
     part_c(args.sizes, args.repeats)
 
 
