@@ -117,7 +117,7 @@ def _s(*a):
 
 #: Full steps, in dependency order (a step may read what an earlier one wrote).
 FULL: tuple[Step, ...] = (
-    Step("single_cell", _s("studies/single_cell/run.py"), 2.5),
+    Step("single_cell", _s("studies/single_cell/run.py"), 0.4),
     Step("single_cell", _s("studies/single_cell/plot.py"), 0.3),
     Step("single_cell", _s("studies/single_cell/free.py"), 14.2),
     Step("linear_response", _s("studies/linear_response/run.py"), 0.8),

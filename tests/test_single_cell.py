@@ -307,3 +307,135 @@ def test_quick_study_run(tmp_path):
         med = ds.sel(activity="medial")
         assert ((med.anisotropic == 1) == (med.j < med.j_c)).all()
         assert np.all(ds.v3.fillna(0).values == 0)
+
+
+# -- the compiled minimiser against scipy's trust-exact ------------------------------------------
+def _scipy_path(cell, base, basis, x0, gtol):
+    """scipy's trust-exact iterates (one per iteration, rejected steps repeat the iterate) and
+    its result."""
+    from scipy.optimize import minimize
+    from vertexpulse.paper.single_cell import _affine_problem
+    fun, jac, hess = _affine_problem(cell, base, basis)
+    path = []
+    res = minimize(fun, x0, jac=jac, hess=hess, method="trust-exact",
+                   options=dict(gtol=gtol, maxiter=500), callback=lambda xk: path.append(xk.copy()))
+    return fun, np.array(path), res
+
+
+def _compiled_run(cell, base, basis, x0, gtol, maxiter, polish=0):
+    from vertexpulse.paper import trust_exact
+    from vertexpulse.paper.single_cell import _cell_parameters
+    n = len(x0)
+    x, out = np.empty((1, n)), np.empty((1, 3))
+    trust_exact.compiled()(np.asarray(x0, float)[None], np.asarray(base, float)[None],
+                           np.asarray(basis, float)[None], cell.edges,
+                           _cell_parameters(cell)[None], gtol, maxiter, polish, 1e-10, x, out)
+    return x[0], out[0]
+
+
+GAUGE_BASIS = MODES[[0, 1, 3]]
+#: (p, j, activity, start (v1, v2, v4)): isolated minima (perimeter activity; medial above the
+#: threshold, just above it, and next to the collapse), the unstable isotropic start of an
+#: anisotropic minimum (indefinite Hessians: the subproblem's failed factorisations and hard
+#: case), and starts whose paths tell apart a port that refactorised into the wrong matrix
+#: inside the boundary (0.24, 0.015) or used another k_easy (0.285, 0.484): found among 300
+#: random starts, where 599 of 600 paths matched scipy's (the other one started on v2 = 0, a
+#: mirror axis, where round-off picks the side)
+STEP_CASES = [
+    (1.0, 0.1, PERIMETER, (0.2, -0.1, 0.3)),
+    (0.285, 0.405, PERIMETER, (-0.16, 0.04, -0.3)),
+    (0.484, 0.301, PERIMETER, (-0.21, 0.28, -0.25)),
+    (0.24, 0.265, MEDIAL, (-0.06, 0.08, 0.31)),
+    (0.015, 0.467, MEDIAL, (0.45, -0.01, -0.45)),
+    (2.0, 0.5, MEDIAL, (0.1, 0.17, 0.4)),
+    (0.1, float(instability_threshold(0.1, **MEDIAL)) + 1e-3, MEDIAL, (0.03, 0.02, 0.25)),
+    (0.02, 0.09, MEDIAL, (0.1, -0.05, 0.3)),
+    (1.0, 0.1, MEDIAL, (0.0, 0.0, 0.1)),
+    (1.0, 0.1, MEDIAL, (0.31, -0.12, -0.2)),
+    (0.3, 0.0, MEDIAL, (-0.45, 0.3, 0.5)),
+]
+
+
+@pytest.mark.parametrize("p,j,act,x0", STEP_CASES)
+def test_compiled_trust_exact_follows_scipy_step_for_step(p, j, act, x0):
+    """The port takes scipy's steps: every iterate (the compiled run stopped after k iterations)
+    equals scipy's k-th to 1e-10 until the energy is within 1e-10 of the final one, where
+    round-off starts to decide the steps (and, in a degenerate valley, their direction)."""
+    cell = SingleCell(p, j, **act)
+    fun, path, res = _scipy_path(cell, np.eye(2), GAUGE_BASIS, np.array(x0), 1e-11)
+    compared = 0
+    for k, xk in enumerate(path, start=1):
+        if fun(xk) - res.fun < 1e-10:
+            break
+        x, out = _compiled_run(cell, np.eye(2), GAUGE_BASIS, x0, 1e-11, k)
+        assert out[2] == k and out[1] == 1
+        assert np.abs(x - xk).max() < 1e-10, (k, x, xk)
+        assert abs(out[0] - fun(xk)) < 1e-12
+        compared += 1
+    assert compared >= 2
+    x, out = _compiled_run(cell, np.eye(2), GAUGE_BASIS, x0, 1e-11, 500, polish=30)
+    assert out[1] in (0, 2)                             # converged, or stopped at round-off
+    assert abs(out[0] - res.fun) < 1e-12
+
+
+def _grid_cells():
+    cells = []
+    for p in (0.02, 0.3, 2.0):
+        jc = float(instability_threshold(p, **MEDIAL))
+        for j in (0.0, 0.5 * jc, jc - 1e-4, jc + 1e-4, 0.5):
+            cells.append(SingleCell(p, j, **MEDIAL))
+        cells.append(SingleCell(p, 0.25, **PERIMETER))
+    cells.append(SingleCell(0.01, 0.5, **MEDIAL))       # collapsed
+    cells.append(SingleCell(0.01, 0.0, **PERIMETER))
+    return cells
+
+
+def test_compiled_minimiser_matches_scipy_on_a_grid():
+    """Both minimisers on points across the three regimes, at the instability threshold
+    (j_c -+ 1e-4) and at the collapse: the same classification, starts converged and energy;
+    the same minimiser where it is isolated; where it is one member of the orientation-degenerate
+    family, both on the family (A = A0 and P = P0 - J/K_P)."""
+    kinds = set()
+    for cell in _grid_cells():
+        a = minimise(cell, scan=False, minimiser="compiled")
+        b = minimise(cell, scan=False, minimiser="scipy")
+        where = (cell.p, cell.j, cell.alpha_A)
+        assert (a.anisotropic, a.collapsed, a.n_converged) == \
+               (b.anisotropic, b.collapsed, b.n_converged), where
+        assert abs(a.energy - b.energy) < 1e-12, where
+        ea, eb = a.starts_energy, b.starts_energy       # inf: a start ran into det S -> 0
+        assert np.array_equal(np.isinf(ea), np.isinf(eb)), where
+        fin = np.isfinite(ea)
+        assert np.all(np.abs(ea[fin] - eb[fin]) < 1e-9), where
+        if a.collapsed:
+            kinds.add("collapsed")
+            assert a.collapse_energy == b.collapse_energy
+        elif not a.anisotropic:
+            kinds.add("isotropic")
+            assert np.abs(a.v - b.v).max() < 1e-9, where
+        else:
+            kinds.add("anisotropic")
+            for m in (a, b):
+                A, P = cell.area_perimeter(deformation_gradient(m.v))
+                assert abs(A - cell.A0) < 1e-9 and abs(P - (cell.P0 - cell.J / cell.K_P)) < 1e-9
+            assert abs(a.R - b.R) < 1e-12
+    assert kinds == {"isotropic", "anisotropic", "collapsed"}
+
+
+def test_compiled_orientation_scan_and_all_modes_match_scipy():
+    cell = SingleCell(1.0, 0.1, **MEDIAL)
+    a = orientation_scan(cell, 1.4, 0.36, n_relaxed=7, minimiser="compiled")
+    b = orientation_scan(cell, 1.4, 0.36, n_relaxed=7, minimiser="scipy")
+    assert np.array_equal(a.phi_relaxed, b.phi_relaxed)
+    assert np.allclose(a.relaxed_energy, b.relaxed_energy, rtol=0, atol=1e-13)
+    # at fixed orientation the minimum is isolated, but e is flat to round-off within ~1e-8
+    assert np.allclose(a.relaxed_sigma1, b.relaxed_sigma1, rtol=0, atol=1e-7)
+    assert np.allclose(a.relaxed_sigma2, b.relaxed_sigma2, rtol=0, atol=1e-7)
+    per = SingleCell(1.0, 0.1, **PERIMETER)
+    x0 = np.array([0.1, -0.2, 0.25, 0.05])
+    va = minimise_all_modes(per, x0, minimiser="compiled")
+    vb = minimise_all_modes(per, x0, minimiser="scipy")
+    assert abs(per.energy(va) - per.energy(vb)) < 1e-14
+    assert np.abs(polar_gauge(va)[0] - polar_gauge(vb)[0]).max() < 1e-8
+    with pytest.raises(ValueError, match="minimiser"):
+        minimise(per, minimiser="fortran")

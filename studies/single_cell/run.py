@@ -1,12 +1,14 @@
 """Single-cell study: the isolated active hexagon deformed by the four affine modes (paper
 Sec. III), minimised over (p, j) for medial and perimeter activity.
 
-    python studies/single_cell/run.py [--quick] [--out DIR] [--jobs N]
+    python studies/single_cell/run.py [--quick] [--out DIR] [--jobs N] [--minimiser M]
 
 For every activity and (p, j) of the grid in ``config.toml``, ``e(v1, v2, v4)`` (rotation gauge
 fixed, ``v3 = 0``) is minimised from several starts (:func:`vertexpulse.paper.single_cell.minimise`)
 and compared with the closed-form minimum
-(:func:`vertexpulse.paper.single_cell.closed_form_minimum`).
+(:func:`vertexpulse.paper.single_cell.closed_form_minimum`). ``--minimiser compiled`` (the
+default) runs scipy's trust-exact ported and compiled (:mod:`vertexpulse.paper.trust_exact`),
+``--minimiser scipy`` scipy's own (the reference; ~6x slower for the whole map).
 Writes ``single_cell.nc`` to ``--out`` (default: this folder; ``quick/`` with ``--quick``) with
 variables over (activity, p, j), plus the README's (p, j) points, the orientation profiles of
 one anisotropic minimum and a gauge demonstration (minimisation over all four modes).
@@ -33,7 +35,9 @@ from vertexpulse.paper import (
     SingleCell,
     anisotropic_branch,
     closed_form_minimum,
+    MINIMISERS,
     isotropic_branch,
+    load_minimiser,
     minimise,
     minimise_all_modes,
     orientation_scan,
@@ -92,10 +96,10 @@ FIELDS = {
 INT_FIELDS = ("anisotropic", "orientation_degenerate", "collapsed", "n_converged", "kind_closed")
 
 
-def point_record(cell: SingleCell, mopts: dict) -> dict:
+def point_record(cell: SingleCell, mopts: dict, minimiser: str = "compiled") -> dict:
     """Every per-point field for one cell (see FIELDS)."""
     m = minimise(cell, gtol=mopts["gtol"], s_tol=mopts["s_tol"],
-                 orientation_tol=mopts["orientation_tol"], scan=False)
+                 orientation_tol=mopts["orientation_tol"], scan=False, minimiser=minimiser)
     cf = closed_form_minimum(cell)
     nan = np.nan
     rec = dict.fromkeys(FIELDS, nan)
@@ -115,7 +119,7 @@ def point_record(cell: SingleCell, mopts: dict) -> dict:
         rec["R_closed"] = 1.0
     if m.anisotropic and not m.collapsed:
         sc = orientation_scan(cell, m.sigma1, m.sigma2, n_fixed=mopts["n_fixed"],
-                              n_relaxed=mopts["n_relaxed"])
+                              n_relaxed=mopts["n_relaxed"], minimiser=minimiser)
         q = sc.relaxed_Q
         v4 = 1.0 - 0.5 * (sc.relaxed_sigma1 + sc.relaxed_sigma2)
         s = 0.5 * np.abs(sc.relaxed_sigma1 - sc.relaxed_sigma2)
@@ -134,8 +138,8 @@ def point_record(cell: SingleCell, mopts: dict) -> dict:
 
 def _row(args):
     """All j of one (activity, p)."""
-    p, js, alpha_A, alpha_P, mopts = args
-    return [point_record(SingleCell(p, j, alpha_A, alpha_P), mopts) for j in js]
+    p, js, alpha_A, alpha_P, mopts, minimiser = args
+    return [point_record(SingleCell(p, j, alpha_A, alpha_P), mopts, minimiser) for j in js]
 
 
 def _dataset(records, dims, coords):
@@ -153,13 +157,14 @@ def _dataset(records, dims, coords):
     return ds
 
 
-def gauge_demo(cell: SingleCell, n: int, spread: float, seed: int) -> dict:
+def gauge_demo(cell: SingleCell, n: int, spread: float, seed: int,
+               minimiser: str = "compiled") -> dict:
     """Minimise over all four modes from random starts around the undeformed cell."""
     rng = np.random.default_rng(seed)
     v_raw, v_fix, theta, e = [], [], [], []
     for _ in range(n):
         x0 = spread * rng.uniform(-1, 1, 4)
-        v = minimise_all_modes(cell, x0)
+        v = minimise_all_modes(cell, x0, minimiser=minimiser)
         vs, th = polar_gauge(v)
         v_raw.append(v)
         v_fix.append(vs)
@@ -175,6 +180,8 @@ def main(argv=None):
     ap.add_argument("--out", type=Path, default=None,
                     help="output folder (default: this folder, or quick/ with --quick)")
     ap.add_argument("--jobs", type=int, default=None, help="worker processes (default: CPUs)")
+    ap.add_argument("--minimiser", choices=MINIMISERS, default="compiled",
+                    help="trust-exact compiled (default) or scipy's own (the reference)")
     args = ap.parse_args(argv)
     t_start = time.perf_counter()
     text = (HERE / "config.toml").read_text()
@@ -194,8 +201,9 @@ def main(argv=None):
     ps = np.geomspace(grid["p_min"], grid["p_max"], grid["n_p"])
     js = np.linspace(grid["j_min"], grid["j_max"], grid["n_j"])
 
-    tasks = [(p, js, aA, aP, mopts) for aA, aP in zip(alpha_A, alpha_P) for p in ps]
-    tasks += [(p, points["j"], aA, aP, mopts) for aA, aP in zip(alpha_A, alpha_P)
+    minimiser = load_minimiser(args.minimiser)      # before the pool forks: workers inherit it
+    tasks = [(p, js, aA, aP, mopts, minimiser) for aA, aP in zip(alpha_A, alpha_P) for p in ps]
+    tasks += [(p, points["j"], aA, aP, mopts, minimiser) for aA, aP in zip(alpha_A, alpha_P)
               for p in points["p"]]
     jobs = args.jobs or os.cpu_count() or 1
     if jobs > 1:
@@ -237,9 +245,10 @@ def main(argv=None):
     ex = cfg["orientation_example"]
     cell = SingleCell(ex["p"], ex["j"], alpha_A[0], alpha_P[0])
     m = minimise(cell, gtol=mopts["gtol"], s_tol=mopts["s_tol"],
-                 orientation_tol=mopts["orientation_tol"], scan=False)
+                 orientation_tol=mopts["orientation_tol"], scan=False, minimiser=minimiser)
     if m.anisotropic:
-        sc = orientation_scan(cell, m.sigma1, m.sigma2, n_fixed=mopts["n_fixed"], n_relaxed=25)
+        sc = orientation_scan(cell, m.sigma1, m.sigma2, n_fixed=mopts["n_fixed"], n_relaxed=25,
+                              minimiser=minimiser)
         fam = anisotropic_branch(cell, sc.phi_relaxed)
         ds = ds.assign_coords(phi_fixed=("phi_fixed", sc.phi_fixed, dict(units="rad")),
                               phi_relaxed=("phi_relaxed", sc.phi_relaxed, dict(units="rad")))
@@ -261,7 +270,7 @@ def main(argv=None):
     # gauge demonstration
     gd = cfg["gauge_demo"]
     demos = [gauge_demo(SingleCell(gd["p"], gd["j"], aA, aP), gd["n_starts"], gd["spread"],
-                        gd["seed"]) for aA, aP in zip(alpha_A, alpha_P)]
+                        gd["seed"], minimiser) for aA, aP in zip(alpha_A, alpha_P)]
     ds = ds.assign_coords(mode=("mode", ["deviatoric", "shear", "rotation", "contraction"]))
     for key, dims, ln in (("v", ("activity", "gauge_trial", "mode"),
                            "amplitudes minimised over all four modes (v3 free)"),
@@ -282,7 +291,9 @@ def main(argv=None):
                     "J counts each of the six edges once")
     artefacts.stamp(ds, artefacts.provenance(
         t1=artefacts.T1_NONE, solver="no time integration: e(v1, v2, v4) minimised "
-        f"(trust-exact to gtol {mopts['gtol']:g}, then Newton), {jobs} processes"))
+        f"(trust-exact to gtol {mopts['gtol']:g}, then Newton; minimiser {minimiser}: "
+        f"{'scipy.optimize.minimize' if minimiser == 'scipy' else 'vertexpulse.paper.trust_exact'}"
+        f"), {jobs} processes"))
     out.mkdir(parents=True, exist_ok=True)
     path = io.write_dataset(ds, out / "single_cell.nc")
     n_an = int(ds.anisotropic.sum())

@@ -95,6 +95,8 @@ from vertexpulse.paper.single_cell import (
     free_hexagon_shape,
     FreeMinimumFamily,
     free_minimum_family,
+    MINIMISERS,
+    load_minimiser,
 )
 from vertexpulse.paper.tracks import (
     TrackedTissue,
@@ -197,6 +199,8 @@ __all__ = [
     "free_hexagon_shape",
     "FreeMinimumFamily",
     "free_minimum_family",
+    "MINIMISERS",
+    "load_minimiser",
     "TrackedTissue",
     "load_killifish",
     "read_pulse_table",

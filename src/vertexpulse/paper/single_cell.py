@@ -59,7 +59,9 @@ Pérez-Verdugo, Reig, Cerda, Concha & Soto, arXiv:2106.00824, Sec. III and Eq. (
 
 from __future__ import annotations
 
+import functools
 import math
+import warnings
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -82,7 +84,7 @@ __all__ = [
     "anisotropic_branch", "ClosedFormMinimum", "closed_form_minimum", "collapse_infimum",
     "OrientationScan", "orientation_scan", "SingleCellMinimum", "minimise", "minimise_all_modes",
     "default_starts", "FREE_KINDS", "FreeHexagonShape", "free_hexagon_shape",
-    "FreeMinimumFamily", "free_minimum_family",
+    "FreeMinimumFamily", "free_minimum_family", "MINIMISERS", "load_minimiser",
 ]
 
 #: The four affine modes of paper Eq. (3), shape (4, 2, 2).
@@ -300,7 +302,7 @@ class SingleCell:
     @cached_property
     def reference_vertices(self) -> np.ndarray:
         """Vertices ``r0`` of the undeformed hexagon, shape (6, 2) (:func:`builders.hexagon`)."""
-        return np.array(hexagon(self.side).vertices)
+        return np.array(_undeformed(self.side).tissue.vertices)
 
     @cached_property
     def edges(self) -> np.ndarray:
@@ -380,6 +382,26 @@ class SingleCell:
         return self.reference_vertices @ deformation_gradient(v).T
 
 
+@dataclass(frozen=True)
+class _Undeformed:
+    """The undeformed hexagon of one side, built once (the builder validates the tissue, ~5 ms
+    a call, which was a tenth of a map point's time)."""
+
+    tissue: object
+    corners: np.ndarray          # (6, 2) corner positions
+    area: float                  # shoelace area
+    Q: float                     # b/a of its area-moment ellipse
+
+
+@functools.lru_cache(maxsize=16)
+def _undeformed(side: float) -> _Undeformed:
+    tissue = hexagon(side)
+    r0 = tissue.corner_positions()
+    r0.setflags(write=False)
+    return _Undeformed(tissue, r0, float(cell_areas(r0, tissue.topology)[0]),
+                       float(fit_ellipse(r0, tissue.topology).Q[0]))
+
+
 #: Columns: ``df / dv_k`` with ``f = (F11, F12, F21, F22)``, shape (4, 4).
 _MODE_MAP = MODES.reshape(4, 4).T.copy()
 
@@ -401,6 +423,99 @@ def _affine_problem(cell: SingleCell, base: np.ndarray, basis: np.ndarray):
         return B.T @ cell._derivatives_F(F_of(x))[2] @ B
 
     return fun, jac, hess
+
+
+#: Minimisers of the affine problems: ``"compiled"``, scipy's trust-exact ported step for step
+#: and compiled (:mod:`vertexpulse.paper.trust_exact`, the default), and ``"scipy"``,
+#: ``scipy.optimize.minimize(method="trust-exact")`` itself (the reference the tests compare
+#: against, and the fallback where numba cannot run).
+MINIMISERS = ("compiled", "scipy")
+
+
+@functools.cache
+def _compiled_minimiser():
+    """:func:`vertexpulse.paper.trust_exact.compiled`, or None (with one warning) where numba
+    does not import or the kernel does not compile."""
+    try:
+        from vertexpulse.paper import trust_exact
+        return trust_exact.compiled()
+    except Exception as exc:            # noqa: BLE001 - any failure of numba means: use scipy
+        warnings.warn(f"the compiled trust-exact minimiser cannot run here "
+                      f"({type(exc).__name__}: {exc}); scipy's trust-exact runs instead (the "
+                      f"same algorithm; the single-cell map ~30x slower)", RuntimeWarning,
+                      stacklevel=3)
+        return None
+
+
+def load_minimiser(minimiser: str = "compiled") -> str:
+    """Load ``minimiser`` (one of :data:`MINIMISERS`) in this process and return the one that
+    will run: ``"compiled"`` loads (or compiles, once per install: ~15-25 s) the kernel of
+    :mod:`vertexpulse.paper.trust_exact`, and is ``"scipy"`` where numba cannot run. A study
+    calls it before forking its worker processes, so that they inherit the loaded kernel."""
+    if minimiser not in MINIMISERS:
+        raise ValueError(f"minimiser must be one of {MINIMISERS}, got {minimiser!r}")
+    if minimiser == "compiled" and _compiled_minimiser() is None:
+        return "scipy"
+    return minimiser
+
+
+def _cell_parameters(cell: SingleCell) -> np.ndarray:
+    """The compiled minimiser's per-problem parameters (:data:`trust_exact.PARAMETERS`), (8,)."""
+    return np.array([cell.A_ref, cell.K_A, cell.K_P, cell.J, cell.A0, cell.P0,
+                     cell._E_undeformed, cell.energy_scale])
+
+
+def _minimise_affine(cell: SingleCell, base, basis, starts, gtol: float, maxiter: int,
+                     polish: bool, minimiser: str = "compiled"):
+    """Trust-exact (then, with ``polish``, :func:`_newton_polish`) on the affine problem
+    :func:`_affine_problem` ``(cell, base, basis)`` from each start.
+
+    Parameters
+    ----------
+    cell : SingleCell
+    base : ndarray of shape (2, 2) or (N, 2, 2)
+    basis : ndarray of shape (n, 2, 2) or (N, n, 2, 2)
+        One problem for all starts, or one for each.
+    starts : ndarray of shape (N, n)
+    gtol : float
+        Trust-exact's gradient tolerance.
+    maxiter : int
+        Trust-exact's iterations.
+    polish : bool
+        Newton polish after trust-exact (30 steps at most, ``rcond = 1e-10``).
+    minimiser : {"compiled", "scipy"}
+        :data:`MINIMISERS`.
+
+    Returns
+    -------
+    x : ndarray of shape (N, n)
+        Minimisers (polished with ``polish``).
+    fun : ndarray of shape (N,)
+        Trust-exact's final ``e`` (before the polish).
+    """
+    if minimiser not in MINIMISERS:
+        raise ValueError(f"minimiser must be one of {MINIMISERS}, got {minimiser!r}")
+    starts = np.atleast_2d(np.asarray(starts, dtype=float))
+    N, n = starts.shape
+    base = np.broadcast_to(np.asarray(base, dtype=float), (N, 2, 2))
+    basis = np.broadcast_to(np.asarray(basis, dtype=float), (N, n, 2, 2))
+    kernel = _compiled_minimiser() if minimiser == "compiled" else None
+    x = np.empty((N, n))
+    fun = np.empty(N)
+    if kernel is not None:
+        out = np.empty((N, 3))
+        prm = np.broadcast_to(_cell_parameters(cell), (N, 8))
+        kernel(starts, base, basis, cell.edges, prm, float(gtol), int(maxiter),
+               30 if polish else 0, 1e-10, x, out)
+        fun[:] = out[:, 0]
+        return x, fun
+    for i in range(N):
+        f, jac, hess = _affine_problem(cell, base[i], basis[i])
+        res = minimize(f, starts[i], jac=jac, hess=hess, method="trust-exact",
+                       options=dict(gtol=gtol, maxiter=maxiter))
+        x[i] = _newton_polish(res.x, jac, hess) if polish else res.x
+        fun[i] = res.fun
+    return x, fun
 
 
 # ================================================================================================
@@ -703,7 +818,8 @@ class OrientationScan:
 
 
 def orientation_scan(cell: SingleCell, sigma1: float, sigma2: float, n_fixed: int = 121,
-                     n_relaxed: int = 13, gtol: float = 1e-12) -> OrientationScan:
+                     n_relaxed: int = 13, gtol: float = 1e-12,
+                     minimiser: str = "compiled") -> OrientationScan:
     """Scan the orientation of a stretch ``(sigma1, sigma2)`` over one period ``[0, pi/3]``.
 
     Two measures: the energy at *fixed* principal stretches (not exactly isotropic: the three
@@ -711,23 +827,37 @@ def orientation_scan(cell: SingleCell, sigma1: float, sigma2: float, n_fixed: in
     anisotropy), and the energy *relaxed* over the principal stretches at each fixed orientation
     (numerical minimisation, trust-exact, from ``(sigma1, sigma2)``). The second decides whether
     the minimum's orientation is degenerate.
+
+    Parameters
+    ----------
+    cell : SingleCell
+    sigma1, sigma2 : float
+        Principal stretches.
+    n_fixed, n_relaxed : int
+        Orientations of the two profiles over ``[0, pi/3]`` (the relaxed one also at the fixed
+        profile's argmin).
+    gtol : float
+        Trust-exact's gradient tolerance (200 iterations at most, no polish).
+    minimiser : {"compiled", "scipy"}
+        :data:`MINIMISERS`: all relaxed orientations in one compiled call, or scipy's
+        trust-exact one orientation after the other.
+
+    Returns
+    -------
+    OrientationScan
     """
     phi_f = np.linspace(0.0, np.pi / 3, n_fixed)
     fixed = cell.energy_at_stretches(sigma1, sigma2, phi_f)
     phi_r = np.unique(np.concatenate([np.linspace(0.0, np.pi / 3, n_relaxed),
                                       phi_f[[np.argmin(fixed)]]]))
-    e_r, s1_r, s2_r = [], [], []
-    for ph in phi_r:
-        c, s = math.cos(ph), math.sin(ph)
-        n1, n2 = np.array([c, s]), np.array([-s, c])
-        basis = np.stack([np.outer(n1, n1), np.outer(n2, n2)])
-        fun, jac, hess = _affine_problem(cell, np.zeros((2, 2)), basis)
-        res = minimize(fun, np.array([sigma1, sigma2]), jac=jac, hess=hess, method="trust-exact",
-                       options=dict(gtol=gtol, maxiter=200))
-        e_r.append(res.fun)
-        s1_r.append(res.x[0])
-        s2_r.append(res.x[1])
-    return OrientationScan(phi_f, fixed, phi_r, np.array(e_r), np.array(s1_r), np.array(s2_r))
+    c, s = np.cos(phi_r), np.sin(phi_r)
+    n1, n2 = np.stack([c, s], axis=-1), np.stack([-s, c], axis=-1)          # (m, 2)
+    basis = np.stack([n1[:, :, None] * n1[:, None, :], n2[:, :, None] * n2[:, None, :]],
+                     axis=1)                                                # (m, 2, 2, 2)
+    starts = np.broadcast_to(np.array([sigma1, sigma2], dtype=float), (len(phi_r), 2))
+    x, e_r = _minimise_affine(cell, np.zeros((2, 2)), basis, starts, gtol, 200, polish=False,
+                              minimiser=minimiser)
+    return OrientationScan(phi_f, fixed, phi_r, e_r, x[:, 0].copy(), x[:, 1].copy())
 
 
 # ================================================================================================
@@ -849,7 +979,8 @@ def _collapse_numerical(cell: SingleCell) -> float:
 
 
 def minimise(cell: SingleCell, starts=None, gtol: float = 1e-11, s_tol: float = 1e-6,
-             orientation_tol: float = 1e-10, scan: bool = True) -> SingleCellMinimum:
+             orientation_tol: float = 1e-10, scan: bool = True,
+             minimiser: str = "compiled") -> SingleCellMinimum:
     """Minimise ``e`` over symmetric ``I + U`` (``v3 = 0``) from several starts.
 
     Parameters
@@ -866,6 +997,11 @@ def minimise(cell: SingleCell, starts=None, gtol: float = 1e-11, s_tol: float = 
         Relaxed orientation-profile variation under which the orientation is degenerate.
     scan : bool
         Run :func:`orientation_scan` on anisotropic minima (needed for the degeneracy flag).
+    minimiser : {"compiled", "scipy"}
+        :data:`MINIMISERS`: every start in one compiled call of the ported trust-exact (and
+        polish), or ``scipy.optimize.minimize`` start after start; the same algorithm, the same
+        minima to round-off (the member of the anisotropic family reached can differ where a
+        start sits on a symmetry axis and round-off picks the side).
 
     Notes
     -----
@@ -874,12 +1010,12 @@ def minimise(cell: SingleCell, starts=None, gtol: float = 1e-11, s_tol: float = 
     """
     starts = default_starts() if starts is None else np.atleast_2d(np.asarray(starts, float))
     basis = MODES[list(_GAUGE)]
-    fun, jac, hess = _affine_problem(cell, np.eye(2), basis)
+    fun, _, _ = _affine_problem(cell, np.eye(2), basis)
     found = []
-    for x0 in starts:
-        res = minimize(fun, x0, jac=jac, hess=hess, method="trust-exact",
-                       options=dict(gtol=gtol, maxiter=500))
-        v1, v2, v4 = _newton_polish(res.x, jac, hess)
+    xs, _ = _minimise_affine(cell, np.eye(2), basis, starts, gtol, 500, polish=True,
+                             minimiser=minimiser)
+    for v1, v2, v4 in xs:
+        v1, v2, v4 = float(v1), float(v2), float(v4)
         lam, s = 1.0 - v4, math.hypot(v1, v2)
         if lam < -s:                                   # S = -S': the same cell rotated by pi
             v1, v2, v4, lam = -v1, -v2, 2.0 - v4, -lam
@@ -899,12 +1035,12 @@ def minimise(cell: SingleCell, starts=None, gtol: float = 1e-11, s_tol: float = 
     lam = 1.0 - v[3]
     sig1, sig2 = lam + s, lam - s
     collapsed = bool(ecol < e_best - 1e-12 or sig2 * sig1 < 1e-8)
-    tissue = hexagon(cell.side)
-    r0 = tissue.corner_positions()
+    und = _undeformed(cell.side)
+    tissue = und.tissue
     r1 = cell.vertices(v)[tissue.topology.corner_vertex]
-    A_before = float(cell_areas(r0, tissue.topology)[0])
+    A_before = und.area
     A_after = float(cell_areas(r1, tissue.topology)[0])
-    Q_before = float(fit_ellipse(r0, tissue.topology).Q[0])
+    Q_before = und.Q
     # a cell collapsed to a point has no ellipse
     Q_after = (float(fit_ellipse(r1, tissue.topology).Q[0]) if A_after > 1e-8 * A_before
                else math.nan)
@@ -913,7 +1049,7 @@ def minimise(cell: SingleCell, starts=None, gtol: float = 1e-11, s_tol: float = 
     scan_res = None
     degenerate = False
     if anisotropic and scan:
-        scan_res = orientation_scan(cell, sig1, sig2)
+        scan_res = orientation_scan(cell, sig1, sig2, minimiser=minimiser)
         degenerate = scan_res.relaxed_variation < orientation_tol
     return SingleCellMinimum(v, e_best, s, sig1, sig2, phi, (A_before - A_after) / A_before,
                              Q_before, Q_after, Q_before - Q_after, bool(anisotropic),
@@ -921,14 +1057,15 @@ def minimise(cell: SingleCell, starts=None, gtol: float = 1e-11, s_tol: float = 
                              energies)
 
 
-def minimise_all_modes(cell: SingleCell, x0, gtol: float = 1e-11) -> np.ndarray:
+def minimise_all_modes(cell: SingleCell, x0, gtol: float = 1e-11,
+                       minimiser: str = "compiled") -> np.ndarray:
     """Minimise ``e`` over all four amplitudes (no gauge fixing) from ``x0`` (4,), returning
-    the minimiser ``v`` (4,). Different starts give different ``v3`` (and ``v1, v2, v4``) at the
+    the minimiser ``v`` (4,) (trust-exact, then :func:`_newton_polish`; ``minimiser`` one of
+    :data:`MINIMISERS`). Different starts give different ``v3`` (and ``v1, v2, v4``) at the
     same energy: the rotation is a gauge (see :func:`polar_gauge`)."""
-    fun, jac, hess = _affine_problem(cell, np.eye(2), MODES)
-    res = minimize(fun, np.asarray(x0, float), jac=jac, hess=hess, method="trust-exact",
-                   options=dict(gtol=gtol, maxiter=500))
-    return _newton_polish(res.x, jac, hess)
+    x, _ = _minimise_affine(cell, np.eye(2), MODES, np.asarray(x0, float)[None], gtol, 500,
+                            polish=True, minimiser=minimiser)
+    return x[0]
 
 
 # ================================================================================================
