@@ -2,6 +2,7 @@
 timed test).
 
     python benchmarks/bench_replay.py [--data DIR] [--repeats 3] [--only-cell 37]
+        [--ramps-only] [--baseline DIR]
 
 With the data (default ``../shared/data/killifish`` next to the repository), best of
 ``--repeats`` each:
@@ -39,6 +40,15 @@ restarts divided by all steps. The restarts after a T1 (the same in every case: 
 depend on the border's interpolation) are counted apart ("T1 ramp", same rule): there the fresh
 edge's own fast growth holds the step near 1.6e-3 h for ~130 steps, physics rather than ramp.
 
+Before -> after (``--baseline DIR``, with ``--ramps-only`` or alone): the same restart-ramp cases
+with the package of another tree (``DIR/src``; e.g. ``git archive main src | tar -x -C
+/tmp/base-replay``) and of this one, each in a process of its own (``PYTHONPATH``), the two trees
+alternating in each of ``--repeats`` rounds, every process timing one run of each case after one
+warm-up run; printed side by side: steps, integration (best over the rounds; min..max), the
+speed-up, the process CPU time of ``replay`` (best over the rounds: on a machine that other work
+shares, the steadier measure), and E1/E2 with their relative change. Compare wall times of one
+run only.
+
 Without the data it falls back to ``vertexpulse.tracking.replay.synthetic_tracks()`` (a generated cap,
 4 h) and says so.
 """
@@ -46,6 +56,10 @@ Without the data it falls back to ``vertexpulse.tracking.replay.synthetic_tracks
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -126,12 +140,15 @@ def run_ramp_cases(tracked, t_final, repeats):
     """The :data:`RAMP_CASES`, alternating within each of ``repeats`` rounds (best wall time)."""
     best: dict = {}
     clock: dict = {name: [] for name, _ in RAMP_CASES}
+    cpu: dict = {name: [] for name, _ in RAMP_CASES}
     for _ in range(repeats):
         for name, kw in RAMP_CASES:
             steps: list = []
             t0 = time.perf_counter()
             rep = build_replay(tracked, PAPER_PARAMETERS, t_final=t_final, **kw)
+            c0 = time.process_time()
             traj, ds = replay(rep, REPLAY_OPTIONS, on_step=lambda s: steps.append(s.t))
+            cpu[name].append(time.process_time() - c0)
             wall = time.perf_counter() - t0
             clock[name].append(traj.wall_time)
             if name not in best or wall < best[name]["wall"]:
@@ -149,6 +166,7 @@ def run_ramp_cases(tracked, t_final, repeats):
                               "t_end": float(traj.times[-1])}
     for name in best:
         best[name]["integration"] = clock[name]
+        best[name]["cpu"] = min(cpu[name])
     return best
 
 
@@ -179,6 +197,72 @@ def print_ramps(res, repeats):
           f"{'ok' if last['solver_wall'] <= 0.5 else 'OVER'}")
 
 
+def _worker(args) -> None:
+    """``--worker``: one warm-up run of the last ramp case, then :func:`run_ramp_cases` once;
+    the results as one JSON line on stdout (for :func:`compare_trees`)."""
+    tracked, t_final = _tracks(args, quiet=True)
+    rep = build_replay(tracked, PAPER_PARAMETERS, t_final=t_final, **RAMP_CASES[-1][1])
+    replay(rep, REPLAY_OPTIONS)
+    res = run_ramp_cases(tracked, t_final, 1)
+    keep = ("steps", "solver_wall", "cpu", "wall", "E1", "E2", "status", "t_end")
+    print(json.dumps({name: {k: r[k] for k in keep} for name, r in res.items()}))
+
+
+def compare_trees(baseline: Path, args) -> None:
+    """Before -> after (module docstring): the ramp cases in a process on ``baseline/src`` and
+    in one on this tree's ``src``, alternating in each of ``args.repeats`` rounds."""
+    here = Path(__file__).resolve().parents[1]
+    trees = (("before", baseline.resolve() / "src"), ("after", here / "src"))
+    for _, src in trees:
+        if not (src / "vertexpulse" / "__init__.py").is_file():
+            raise SystemExit(f"--baseline: no package at {src / 'vertexpulse'}")
+    runs: dict = {name: [] for name, _ in trees}
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", "--data", str(args.data)]
+    for _ in range(args.repeats):
+        for name, src in trees:
+            env = dict(os.environ, PYTHONPATH=str(src))
+            out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
+            if out.returncode != 0:
+                raise SystemExit(f"--baseline: the {name} tree ({src}) failed:\n{out.stderr}")
+            runs[name].append(json.loads(out.stdout.strip().splitlines()[-1]))
+    print(f"\nbefore -> after: {trees[0][1]} -> {trees[1][1]}; the restart-ramp cases (IDA/dense "
+          f"rtol 1e-6), one process per tree and round, alternating, {args.repeats} rounds "
+          "(integration = the driver's clock, best over the rounds, min..max)")
+    print(f"{'border, pulses':24s} {'steps':>11s} {'integr. before [s]':>22s} "
+          f"{'after [s]':>17s} {'speed-up':>8s} {'CPU before':>10s} {'after':>6s} "
+          f"{'speed-up':>8s} {'E1 before -> after':>30s} {'rel':>8s} {'E2 rel':>8s}")
+    for case, _ in RAMP_CASES:
+        b = [r[case] for r in runs["before"]]
+        a = [r[case] for r in runs["after"]]
+        tb = [x["solver_wall"] for x in b]
+        ta = [x["solver_wall"] for x in a]
+        cb, ca = min(x["cpu"] for x in b), min(x["cpu"] for x in a)
+        e1b, e1a, e2b, e2a = b[0]["E1"], a[0]["E1"], b[0]["E2"], a[0]["E2"]
+        print(f"{case:24s} {b[0]['steps']:5d}->{a[0]['steps']:<5d} "
+              f"{min(tb):7.3f} ({min(tb):4.2f}..{max(tb):4.2f}) "
+              f"{min(ta):6.3f} ({min(ta):4.2f}..{max(ta):4.2f}) {min(tb) / min(ta):7.2f}x "
+              f"{cb:10.3f} {ca:6.3f} {cb / ca:7.2f}x "
+              f"{e1b:.10g} -> {e1a:.10g} {e1a / e1b - 1:+8.1e} {e2a / e2b - 1:+8.1e}")
+        for name, xs in (("before", b), ("after", a)):
+            if any(x["status"] != "success" for x in xs):
+                print(f"    {case} ({name}): not successful, ended at {xs[0]['t_end']:.3g}")
+    last = RAMP_CASES[-1][0]
+    best = min(r[last]["solver_wall"] for r in runs["after"])
+    print(f"    target integration <= 0.5 s ({last}, after): "
+          f"{'ok' if best <= 0.5 else 'OVER'} ({best:.3f} s)")
+
+
+def _tracks(args, quiet=False):
+    """The killifish tracks (or the synthetic fallback) and the replay's end."""
+    if args.data.is_dir():
+        tracked = load_killifish(args.data)
+        return tracked, 11.0
+    if not quiet:
+        print(f"NO killifish data at {args.data}: falling back to synthetic_tracks()")
+    tracked = synthetic_tracks()
+    return tracked, float(tracked.times[-1])
+
+
 def run_case(tracked, t_final, repeats, *, free="inner", only_cell=None,
              options=REPLAY_OPTIONS):
     def once():
@@ -203,7 +287,15 @@ def main(argv=None):
                     help="cell of the --only-cell replay (default 37, the pulse table's first)")
     ap.add_argument("--ramps-only", action="store_true",
                     help="only the restart-ramp comparison (linear against cubic border)")
+    ap.add_argument("--baseline", type=Path, metavar="DIR",
+                    help="also time the restart-ramp cases with the package in DIR/src (a "
+                    "tree before the change, e.g. `git archive main src | tar -x -C DIR`) "
+                    "against this tree, alternating processes, and print before -> after")
+    ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.worker:
+        _worker(args)
+        return
 
     if args.data.is_dir():
         load_wall, tracked = best_of(lambda: load_killifish(args.data), args.repeats)
@@ -223,6 +315,8 @@ def main(argv=None):
         table = tracked.pulses["perimeter"]
         only = int(table["cell"][0])
     print_ramps(run_ramp_cases(tracked, t_final, args.repeats), args.repeats)
+    if args.baseline is not None:
+        compare_trees(args.baseline, args)
     if args.ramps_only:
         return
     cases = [("default: IDA inner", dict(free="inner")),

@@ -58,6 +58,57 @@ class JTimesCoefficients:
     state: object = None
 
 
+class _PositionWriter:
+    """All vertex positions ``r(t, Y)`` (V, dim) for a state or DAE unknowns ``Y``, the numbers
+    of :meth:`VertexModel.positions`, written into one array held here: a view of ``Y`` when
+    every vertex is free, else the free rows from ``Y`` and the prescribed rows from the motion
+    (by :func:`~vertexpulse.physics.kernels.place_positions` when ``energy`` runs the compiled
+    kernels; it is loaded at the first call and not pickled). The array is overwritten by the
+    next call (for callers that use the positions at once, or copy them)."""
+
+    _UNRESOLVED = object()
+
+    def __init__(self, layout: StateLayout, tissue: Tissue, motion, all_free: bool,
+                 energy: VertexEnergy | None = None):
+        self.pos, self.shape = layout.positions, (-1, layout.dim)
+        self.all_free, self.motion, self.energy = all_free, motion, energy
+        self.free = np.ascontiguousarray(tissue.free, dtype=np.intp)
+        self.prescribed = np.ascontiguousarray(tissue.prescribed, dtype=np.intp)
+        self.fixed = np.ascontiguousarray(tissue.vertices[self.prescribed], dtype=np.float64)
+        self.r = None if all_free else np.array(tissue.vertices, dtype=float)
+        self.t = None
+        self.kernel = self._UNRESOLVED
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state["kernel"] = self._UNRESOLVED
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self.kernel = self._UNRESOLVED
+
+    def __call__(self, t: float, Y: np.ndarray) -> np.ndarray:
+        if self.all_free:
+            return Y[self.pos].reshape(self.shape)
+        r, motion, kernel = self.r, self.motion, self.kernel
+        if kernel is self._UNRESOLVED:
+            kernel = self.kernel = None if self.energy is None else \
+                self.energy.compiled_kernel("place_positions")
+        if kernel is not None and type(Y) is np.ndarray and Y.dtype == np.float64 \
+                and Y.flags.c_contiguous:
+            rp = self.fixed if motion is None else np.ascontiguousarray(motion(t),
+                                                                        dtype=np.float64)
+            if rp.shape == self.fixed.shape:    # (else numpy below says what is wrong)
+                self.t = t                      # (the prescribed rows are those of t)
+                return kernel(Y, self.free, rp, self.prescribed, r)
+        if motion is not None and self.t != t:
+            r[self.prescribed] = motion(t)
+            self.t = t
+        r[self.free] = Y[self.pos].reshape(self.shape)
+        return r
+
+
 class VertexModel:
     """Right-hand side ``f(t, y; seg)``, its Jacobian ``df/dy`` and, on a constrained space, the
     DAE residual, on one tissue and protocol. Satisfies :class:`~vertexpulse.model.ODEModel` and,
@@ -122,6 +173,10 @@ class VertexModel:
         self._jv_index = (np.ascontiguousarray(topo.corner_vertex, dtype=np.intp),
                           np.ascontiguousarray(topo.cell_offsets, dtype=np.intp),
                           np.zeros(topo.n_cells))
+        # the positions for callers that use them at once (the T1 lengths, positions()) and
+        # the compiled Jacobian's summation targets, by dense or not (filled at their first use)
+        self._writer = self._position_writer()
+        self._dae_target_cache: dict = {}
         self.dae_layout: StateLayout | None = None
         if self.constraint is not None:
             self.dae_layout = self.constraint.dae_layout(self.layout)
@@ -183,12 +238,16 @@ class VertexModel:
         """Lengths of the :attr:`t1_edges` at ``(t, y)``, shape (E_w,) (straight lines: chords
         on the sphere, through the image shift in a periodic box)."""
         _, a, b, off, has_off = self._t1_plan
-        r = self.positions(t, y)
         if out is None:
             out = np.empty(len(a))
         kernel = self.energy.compiled_kernel("edge_lengths")
-        if kernel is not None and out.dtype == np.float64 and out.flags.c_contiguous:
-            return kernel(np.ascontiguousarray(r, dtype=np.float64), a, b, off, has_off, out)
+        if kernel is not None and out.dtype == np.float64 and out.flags.c_contiguous \
+                and type(y) is np.ndarray and y.dtype == np.float64 and y.flags.c_contiguous \
+                and not self._replaced("positions"):
+            # the positions into the model's own array (the solvers' events call this at
+            # every step and more)
+            return kernel(self._shared_positions(t, y), a, b, off, has_off, out)
+        r = self.positions(t, y)
         d = np.take(r, b, axis=0)
         d -= np.take(r, a, axis=0)
         if has_off:
@@ -242,8 +301,17 @@ class VertexModel:
 
     def drift(self, y: np.ndarray) -> float:
         """Largest ``| |r_i| - R | / R`` over the free vertices of ``y`` (0 without a
-        constraint)."""
-        return 0.0 if self.constraint is None else self.constraint.drift(self.layout, y)
+        constraint); on the compiled kernels by
+        :func:`~vertexpulse.physics.kernels.sphere_drift` (the constraint's number, one pass;
+        the solvers ask once a step)."""
+        if self.constraint is None:
+            return 0.0
+        kernel = self.energy.compiled_kernel("sphere_drift") \
+            if type(self.constraint) is SphereConstraint else None
+        if kernel is not None and type(y) is np.ndarray and y.dtype == np.float64 \
+                and y.ndim == 1 and y.flags.c_contiguous and len(y) >= self.layout.size:
+            return kernel(y, len(self.tissue.free), self.constraint.radius)
+        return self.constraint.drift(self.layout, y)
 
     def atol(self, atol: float) -> np.ndarray:
         """Per-state absolute tolerances: ``atol`` on positions, scaled by the mean initial
@@ -360,6 +428,8 @@ class VertexModel:
         is free, else a new array)."""
         if self._all_free:
             return self.layout.free_positions(y)
+        if self.energy.kernels == "numba" and type(self).positions is VertexModel.positions:
+            return self._shared_positions(t, y).copy()       # (the same numbers, one pass)
         r = np.array(self.tissue.vertices, dtype=float)
         r[self.tissue.free] = self.layout.free_positions(y)
         if self.motion is not None:
@@ -789,6 +859,214 @@ class VertexModel:
                                  seg: Switches | None = None):
         """``dF/dY + c_j dF/dY'`` as ``scipy.sparse.csc_matrix``."""
         return self.residual_assembler.matrix(self.residual_jacobian_values(t, Y, Yp, cj, seg))
+
+    # ------------------------------------------------------------------ DAE, bound once
+    def _replaced(self, *names: str) -> bool:
+        """Whether any of the methods ``names`` is replaced, on the instance or by a subclass
+        (then the compiled paths that fuse them must not run)."""
+        return any(n in vars(self) or getattr(type(self), n) is not getattr(VertexModel, n)
+                   for n in names)
+
+    #: the methods whose work :meth:`residual_evaluator` fuses into one compiled pass (a model
+    #: that replaces any of them evaluates through :meth:`evaluate_residual`)
+    _FUSED_RESIDUAL = ("evaluate_residual", "_flow", "_rates", "_rate_plan", "positions",
+                       "references")
+    #: and :meth:`residual_jacobian_evaluator`
+    _FUSED_JACOBIAN = ("residual_jacobian", "residual_jacobian_values", "_jacobian_values",
+                       "jacobian_values", "positions", "references")
+
+    def _compiled_dae(self, kernel: str, fused: tuple):
+        """The compiled DAE kernel ``kernel`` and a bound energy when the fused compiled path
+        can run (numba kernels, the sphere's constraint, nothing of ``fused`` replaced), else
+        None."""
+        if type(self.constraint) is not SphereConstraint or self.layout.dim != 3 \
+                or self._replaced(*fused):
+            return None
+        bound = self.energy.bound()
+        fn = self.energy.compiled_kernel(kernel) if bound is not None else None
+        return None if fn is None else (fn, bound)
+
+    def _shared_positions(self, t: float, y: np.ndarray) -> np.ndarray:
+        """:meth:`positions` into the model's own array (:class:`_PositionWriter`), overwritten
+        by the next call: for callers that use them at once or copy them."""
+        return self._writer(t, y)
+
+    def _position_writer(self) -> "_PositionWriter":
+        """``r(t, Y)``: all vertex positions (V, dim) for the unknowns ``Y``, what
+        :meth:`positions` gives, written into one array of its own (:class:`_PositionWriter`).
+        """
+        return _PositionWriter(self.layout, self.tissue, self.motion, self._all_free,
+                               self.energy)
+
+    def _dae_blocks(self) -> np.ndarray:
+        """Starts of the ``A0``, ``P0`` and multiplier blocks in the DAE unknowns (-1 for a
+        reference that is no state), what the compiled DAE kernels take."""
+        dl = self.dae_layout
+        return np.array([dl.A0.start if dl.evolve_A0 else -1, dl.P0.start if dl.evolve_P0 else -1,
+                         dl.multipliers.start], dtype=np.int64)
+
+    def residual_evaluator(self, seg: Switches):
+        """:meth:`evaluate_residual` for segment ``seg`` as ``F(t, Y, Yp, out)``, with what does
+        not change in the segment bound once: IDA's residual (the same numbers bit for bit).
+
+        On the compiled kernels the forces, the multipliers' terms, the constraint rows and the
+        ``A0``/``P0`` rates with their pulses are one pass of
+        :func:`~vertexpulse.physics.kernels.sphere_dae_residual` after the energy's
+        (:class:`~vertexpulse.physics.energy.BoundEnergy`); the energy state it returns is the
+        same object at every call, overwritten by the next (as :meth:`evaluator`'s). A model
+        whose pulse rates are its own (``_pulse_rates`` replaced) has them added by the same
+        pass. On the numpy path (``VERTEXPULSE_KERNELS=numpy``), where one of the fused methods
+        is replaced, and for arrays that are not C-contiguous float64, it is
+        :meth:`evaluate_residual` itself.
+        """
+        c = self._need_constraint()
+        compiled = self._compiled_dae("sphere_dae_residual", self._FUSED_RESIDUAL)
+        if compiled is None:
+            return lambda t, Y, Yp, out: self.evaluate_residual(t, Y, Yp, seg, out)
+        kernel, bound = compiled
+        lay, pr = self.layout, self.protocol
+        act = 1.0 if seg.active else 0.0
+        own_pulses = self._replaced("_pulse_rates")
+        has = [bool(len(self._pulses[q][0])) for q in "AP"]
+        rates = np.array([[act * pr.nu_A, act * pr.m_A, float(has[0])],
+                          [act * pr.nu_P, act * pr.m_P, float(has[1])]])
+        x0 = np.ascontiguousarray(np.stack([self.A0_init, self.P0_init]), dtype=np.float64)
+        pulse_q, pulse_cell, pulse_par = self._pulse_table(empty=own_pulses)
+        pulses = np.zeros((2, self.topology.n_cells))
+        blocks = self._dae_blocks()
+        free = np.ascontiguousarray(self.tissue.free, dtype=np.intp)
+        gamma, radius2 = float(seg.stabilisation), c.radius ** 2
+        positions = self._position_writer()
+        A0c = None if lay.evolve_A0 else bound.per_cell(seg.A0)
+        P0c = None if lay.evolve_P0 else bound.per_cell(seg.P0)
+        A0s, P0s = lay.A0, lay.P0
+        own = [(q, k, x0[k]) for k, q in enumerate("AP") if own_pulses and has[k]
+               and getattr(lay, f"evolve_{q}0")]
+        pulse_rates = self._pulse_rates
+        f64 = np.dtype(np.float64)
+
+        def F(t, Y, Yp, out):
+            if not (type(Y) is np.ndarray and Y.dtype == f64 and Y.flags.c_contiguous
+                    and type(Yp) is np.ndarray and Yp.dtype == f64 and Yp.flags.c_contiguous
+                    and type(out) is np.ndarray and out.dtype == f64
+                    and out.flags.c_contiguous):
+                return self.evaluate_residual(t, Y, Yp, seg, out)
+            st = bound(positions(t, Y), Y[A0s] if A0c is None else A0c,
+                       Y[P0s] if P0c is None else P0c)
+            for q, k, x in own:
+                pulses[k] = pulse_rates(t, q, x)
+            kernel(t, Y, Yp, st.gradient, free, blocks, st.area_residual,
+                   st.perimeter_residual, rates, x0, pulse_q, pulse_cell, pulse_par, pulses,
+                   gamma, radius2, out)
+            return st
+        return F
+
+    def _pulse_table(self, empty: bool = False):
+        """The pulses as the compiled residual takes them: quantity (0: ``A0``, 1: ``P0``) and
+        cell of each, shape (n_p,) int64, and ``t0``, ``dT``, ``phi``, ``C1`` of each, shape
+        (n_p, 4); ``A`` pulses first, each quantity in the protocol's order (``empty``: none,
+        for a model whose pulse rates are its own)."""
+        rows = [] if empty else [(k, c, t0, d, f, a) for k, q in enumerate("AP")
+                                 for c, t0, d, f, a in zip(*self._pulses[q])]
+        q = np.array([r[0] for r in rows], dtype=np.int64)
+        cell = np.array([r[1] for r in rows], dtype=np.int64)
+        par = np.array([r[2:] for r in rows], dtype=np.float64).reshape(len(rows), 4)
+        return q, cell, par
+
+    def _dae_targets(self, dense: bool) -> tuple[np.ndarray | None, np.ndarray]:
+        """The dense matrix's flat positions of the CSC entries (None unless ``dense``) and
+        where each contribution of :attr:`residual_assembler` is summed (a CSC slot, or with
+        ``dense`` a flat position; -1: dropped), shape (M,) intp; built once per model."""
+        cache = self._dae_target_cache
+        if dense not in cache:
+            assembler = self.residual_assembler
+            nnz, slot = assembler.nnz, assembler.slot
+            flat = assembler.dense_positions() if dense else None
+            dest = slot if flat is None else flat[np.minimum(slot, max(nnz - 1, 0))]
+            cache[dense] = (flat, np.ascontiguousarray(np.where(slot < nnz, dest, -1),
+                                                       dtype=np.intp))
+        return cache[dense]
+
+    def residual_jacobian_evaluator(self, seg: Switches, dense: bool = False):
+        """:meth:`residual_jacobian` for segment ``seg`` as ``J(t, Y, Yp, cj, out)``, with what
+        does not change in the segment bound once: IDA's Jacobian (the same numbers bit for
+        bit).
+
+        Parameters
+        ----------
+        seg : Switches
+        dense : bool
+            Write the dense matrix ``out`` (dae size, dae size) instead of the CSC data in the
+            order of :attr:`residual_pattern` (nnz,). Entries outside the pattern are zeroed
+            when ``out`` is not the array of the previous call, else left as they are (zero).
+
+        Notes
+        -----
+        On the compiled kernels: the energy at ``Y`` (its own
+        :class:`~vertexpulse.physics.energy.BoundEnergy`: the residual's last state stays as it
+        was), its Hessian (:func:`~vertexpulse.physics.kernels.sphere_hessian_values`), then
+        the flow's ``A0``/``P0`` blocks, the constraint's rows and the summation into ``out``
+        in one pass (:func:`~vertexpulse.physics.kernels.sphere_dae_jacobian`): no contribution
+        array, no ``numpy.add.at``, no scatter into the dense matrix. Otherwise (numpy path,
+        a fused method replaced, arrays not C-contiguous float64) :meth:`residual_jacobian`,
+        scattered into the dense matrix when ``dense``.
+        """
+        self._need_constraint()
+        assembler = self.residual_assembler
+        nnz = assembler.nnz
+        flat, target = self._dae_targets(bool(dense))
+
+        def fallback(t, Y, Yp, cj, out):
+            data = self.residual_jacobian(t, Y, Yp, cj, seg)
+            if not dense:
+                out[:] = data
+                return out
+            out.fill(0.0)
+            np.put(out, flat, data)
+            return out
+
+        compiled = self._compiled_dae("sphere_dae_jacobian", self._FUSED_JACOBIAN)
+        if compiled is None:
+            return fallback
+        kernel, _ = compiled
+        bound = self.energy.bound()
+        lay, pr, en = self.layout, self.protocol, self.energy
+        act = 1.0 if seg.active else 0.0
+        nu = np.array([act * pr.nu_A, act * pr.nu_P])
+        rows, _, n_h = self._jacobian_index
+        jf = np.empty(len(rows))
+        lam_src = np.ascontiguousarray(self._lam_src, dtype=np.intp)
+        blocks = self._dae_blocks()
+        free = np.ascontiguousarray(self.tissue.free, dtype=np.intp)
+        corner_cell = np.ascontiguousarray(self.topology.corner_cell, dtype=np.intp)
+        K_A, K_P, _ = en.moduli_arrays()
+        gamma, n = float(seg.stabilisation), lay.size
+        positions = self._position_writer()
+        A0c = None if lay.evolve_A0 else bound.per_cell(seg.A0)
+        P0c = None if lay.evolve_P0 else bound.per_cell(seg.P0)
+        A0s, P0s = lay.A0, lay.P0
+        hessian = jf[:n_h]
+        last = [None]
+        f64 = np.dtype(np.float64)
+        shape = (nnz,) if flat is None else (self.dae_layout.size,) * 2
+
+        def J(t, Y, Yp, cj, out):
+            if not (type(Y) is np.ndarray and Y.dtype == f64 and Y.flags.c_contiguous
+                    and type(out) is np.ndarray and out.dtype == f64 and out.shape == shape
+                    and out.flags.c_contiguous):
+                return fallback(t, Y, Yp, cj, out)
+            st = bound(positions(t, Y), Y[A0s] if A0c is None else A0c,
+                       Y[P0s] if P0c is None else P0c)
+            en.hessian_values(st, out=hessian, scale=-1.0)
+            g = st.geometry
+            flat_out = out.reshape(-1)
+            if out is not last[0]:
+                flat_out.fill(0.0)
+                last[0] = out
+            kernel(Y, n_h, corner_cell, K_A, K_P, g.grad_area, g.grad_perimeter, st.gradient,
+                   free, blocks, nu, n, float(cj), gamma, lam_src, target, jf, flat_out)
+            return out
+        return J
 
     # ------------------------------------------------------------------ health
     def _cid(self, c: int) -> int:

@@ -7,6 +7,7 @@ derivative is discontinuous is a *breakpoint*; the driver stops there exactly an
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -162,11 +163,13 @@ class PrescribedMotion:
     #: (Newton iterations, the event function, the T1 track; 3 of 4 calls on the killifish
     #: replay)
     _last: list = field(default_factory=lambda: [None, None], init=False, repr=False)
+    #: the frame times as a list of floats (for ``bisect``)
+    _times: list = field(default_factory=list, init=False, repr=False)
 
     def __post_init__(self):
         check_choice("motion.interpolation", self.interpolation, MOTION_INTERPOLATIONS)
         ts = np.asarray(self.times, dtype=float)
-        pos = np.asarray(self.positions, dtype=float)
+        pos = np.ascontiguousarray(self.positions, dtype=float)
         if ts.ndim != 1 or ts.size < 1 or np.any(np.diff(ts) <= 0):
             raise ParameterError("motion.times must be a non-empty increasing 1-D array")
         if pos.ndim != 3 or pos.shape[0] != ts.size:
@@ -174,6 +177,7 @@ class PrescribedMotion:
                                  f"{ts.size} frames, got {pos.shape}")
         object.__setattr__(self, "times", ts)
         object.__setattr__(self, "positions", pos)
+        object.__setattr__(self, "_times", ts.tolist())
         if self.interpolation == "cubic" and ts.size >= 2:
             from scipy.interpolate import CubicSpline
 
@@ -192,14 +196,21 @@ class PrescribedMotion:
         last = self._last
         if last[0] == t:
             return last[1]
-        k = int(np.searchsorted(ts, t, side="right")) - 1
+        k = bisect.bisect_right(self._times, t) - 1        # (np.searchsorted's k, faster)
         if self._coef is not None:
             c = self._coef[:, k]
             h = t - ts[k]
-            r = ((c[0] * h + c[1]) * h + c[2]) * h + c[3]
+            # Horner, ((c0 h + c1) h + c2) h + c3, in place on one array
+            r = np.multiply(c[0], h)
+            r += c[1]
+            r *= h
+            r += c[2]
+            r *= h
+            r += c[3]
         else:
             w = (t - ts[k]) / (ts[k + 1] - ts[k])
-            r = (1.0 - w) * self.positions[k] + w * self.positions[k + 1]
+            r = (1.0 - w) * self.positions[k]
+            r += w * self.positions[k + 1]
         r.flags.writeable = False
         last[0], last[1] = t, r
         return r

@@ -74,7 +74,8 @@ from numba import njit, types
 
 __all__ = ["compiled", "planar_energy_gradient", "sphere_energy_gradient",
            "planar_hessian_vector", "planar_hessian_values", "sphere_hessian_values",
-           "edge_lengths", "planar_extremes"]
+           "edge_lengths", "planar_extremes", "sphere_dae_residual", "sphere_dae_jacobian",
+           "sphere_drift", "place_positions"]
 
 #: ``mode`` of the line tension: none, one value for every corner, one per corner
 LAMBDA_NONE, LAMBDA_COMMON, LAMBDA_PER_CORNER = 0, 1, 2
@@ -851,6 +852,320 @@ def planar_extremes(r, cv, offsets, has_offsets, cell_offsets, out):
     return out
 
 
+@njit(inline="always", cache=True)
+def _pulse_sums(t, pulse_q, pulse_cell, pulse_par, x0, out):
+    """``out[q, c] = sum C1 X0_c(0) s(t)`` over the pulses of quantity ``q`` on cell ``c`` that
+    are on at ``t``, zero elsewhere (paper Eqs. 6-7; ``s`` of
+    :func:`~vertexpulse.physics.pulse_shape`), summed in the pulses' order as
+    ``numpy.bincount`` sums them."""
+    out[:, :] = 0.0
+    for j in range(len(pulse_q)):
+        t0 = pulse_par[j, 0]
+        duration = pulse_par[j, 1]
+        tau = t - t0
+        if not (tau >= 0.0 and tau <= duration):
+            continue
+        d1 = pulse_par[j, 2] * duration
+        d2 = duration - d1
+        if tau < d1:
+            s = -math.sin(math.pi * tau / d1)
+        else:
+            s = (d1 / d2) * math.sin(math.pi * (tau - d1) / d2)
+        q, c = pulse_q[j], pulse_cell[j]
+        out[q, c] += pulse_par[j, 3] * x0[q, c] * s
+    return out
+
+
+def sphere_dae_residual(t, Y, Yp, gradient, free, blocks, area_residual, perimeter_residual,
+                        rates, x0, pulse_q, pulse_cell, pulse_par, pulses, gamma, radius2, out):
+    """IDA's residual ``F(t, Y, Y')`` of the tissue on the sphere, from the energy's gradient:
+    forces, multipliers, constraint rows and the ``A0``/``P0`` rates in one pass.
+
+    Parameters
+    ----------
+    t : float
+    Y, Yp : ndarray of shape (N,)
+        The DAE unknowns ``(r_free, A0, P0, lambda)`` and their derivatives.
+    gradient : ndarray of shape (V, 3)
+        ``dE/dr_v`` at the positions of ``Y`` (:func:`sphere_energy_gradient`).
+    free : ndarray of intp, shape (Vf,)
+        The free vertices, in the order of their rows in ``Y``.
+    blocks : ndarray of int64, shape (3,)
+        Where the ``A0``, ``P0`` and multiplier blocks start in ``Y`` (-1: ``A0`` or ``P0`` is
+        not a state).
+    area_residual, perimeter_residual : ndarray of shape (C,)
+        ``A - A0`` and ``P - P0`` (:func:`sphere_energy_gradient`).
+    rates : ndarray of shape (2, 3)
+        Per quantity (``A0``, ``P0``): ``nu``, ``m`` (both 0 where the activity is off) and
+        whether its pulse rates are added (1.0 or 0.0).
+    x0 : ndarray of shape (2, C)
+        ``A0(0)`` and ``P0(0)``.
+    pulse_q, pulse_cell : ndarray of int64, shape (n_p,)
+        Quantity (0: ``A0``, 1: ``P0``) and cell of every pulse; with ``n_p = 0`` the pulse
+        rates are read from ``pulses`` as given.
+    pulse_par : ndarray of shape (n_p, 4)
+        ``t0``, ``dT``, ``phi``, ``C1`` of every pulse (:class:`~vertexpulse.physics.Pulse`).
+    pulses : ndarray of shape (2, C)
+        The pulse rates ``f_q(t)`` of every cell: written from the pulses when ``n_p > 0``,
+        else read.
+    gamma : float
+        Baumgarte rate.
+    radius2 : float
+        ``R^2``.
+    out : ndarray of shape (N,)
+        Written: ``F``.
+
+    Returns
+    -------
+    ndarray of shape (N,)
+        ``out``.
+
+    Notes
+    -----
+    :meth:`~vertexpulse.model.constraint.SphereConstraint.residual` on the rates of
+    :class:`~vertexpulse.model.VertexModel` (model note "Sphere"; paper Eq. 2 with the
+    spherical constraint, Eqs. 4-7), in the same floating-point operations and order (the
+    three-term dot products as ``numpy.einsum`` sums them, ``(x + z) + y``), so the numbers
+    are the numpy path's bit for bit where numpy sums so: with ``f_i = -dE/dr_i``,
+
+    .. math::
+
+        F_{r_i} = r_i' - (f_i + \\lambda_i r_i), \\qquad
+        F_{\\lambda_i} = r_i \\cdot (f_i + \\lambda_i r_i)
+            + \\tfrac{\\gamma}{2} (|r_i|^2 - R^2),\\\\
+        F_{X_{0c}} = X_{0c}' - \\big(\\nu (X_c - X_{0c}) + f_{X,c}(t) + m X_{0c}(0)\\big),
+
+    with the pulse rate ``f_{X,c}(t) = X_{0c}(0) sum C1 s(t)`` over the cell's pulses and ``s``
+    the two sine half-cycles of :func:`~vertexpulse.physics.pulse_shape` (paper Eqs. 6-7).
+    """
+    nf = len(free)
+    mult = blocks[2]
+    for j in range(nf):
+        v = free[j]
+        o = 3 * j
+        rx, ry, rz = Y[o], Y[o + 1], Y[o + 2]
+        lam = Y[mult + j]
+        fx = -gradient[v, 0] + lam * rx
+        fy = -gradient[v, 1] + lam * ry
+        fz = -gradient[v, 2] + lam * rz
+        # the dot products summed as numpy.einsum sums three terms: (x + z) + y
+        rr = (rx * rx + rz * rz) + ry * ry
+        out[mult + j] = ((rx * fx + rz * fz) + ry * fy) + 0.5 * gamma * (rr - radius2)
+        out[o] = Yp[o] - fx
+        out[o + 1] = Yp[o + 1] - fy
+        out[o + 2] = Yp[o + 2] - fz
+    if len(pulse_q):
+        _pulse_sums(t, pulse_q, pulse_cell, pulse_par, x0, pulses)
+    C = len(area_residual)
+    for q in range(2):
+        start = blocks[q]
+        if start < 0:
+            continue
+        residual = area_residual if q == 0 else perimeter_residual
+        nu, m, with_pulses = rates[q, 0], rates[q, 1], rates[q, 2]
+        for c in range(C):
+            rate = residual[c] * nu
+            if with_pulses != 0.0:
+                rate += pulses[q, c]
+            if m != 0.0:
+                rate += m * x0[q, c]
+            out[start + c] = Yp[start + c] - rate
+    return out
+
+
+def sphere_dae_jacobian(Y, n_h, corner_cell, K_A, K_P, grad_area, grad_perimeter, gradient,
+                        free, blocks, nu, n_ode, cj, gamma, lam_src, target, jf, out):
+    """IDA's iteration matrix ``dF/dY + c_j dF/dY'`` of the tissue on the sphere, summed into
+    its CSC data or straight into a dense matrix.
+
+    Parameters
+    ----------
+    Y : ndarray of shape (N,)
+    n_h : int
+        Number of the energy Hessian's contributions, the first entries of ``jf``.
+    corner_cell : ndarray of intp, shape (K,)
+    K_A, K_P : ndarray of shape (C,)
+    grad_area, grad_perimeter : ndarray of shape (K, 3)
+        ``dA/dp``, ``dP/dp`` per corner at the positions of ``Y``.
+    gradient : ndarray of shape (V, 3)
+        ``dE/dr_v``.
+    free : ndarray of intp, shape (Vf,)
+    blocks : ndarray of int64, shape (3,)
+        As in :func:`sphere_dae_residual`.
+    nu : ndarray of shape (2,)
+        ``nu_A``, ``nu_P`` where the activity is on, else 0.
+    n_ode : int
+        ``n``, the ODE unknowns (all but the multipliers).
+    cj : float
+        IDA's ``c_j``.
+    gamma : float
+    lam_src : ndarray of intp, shape (M_f,)
+        For every contribution of the flow's Jacobian, the position row it scales in
+        ``F_lambda`` (:meth:`~vertexpulse.model.constraint.SphereConstraint.residual_assembler`).
+    target : ndarray of intp, shape (M,)
+        Where every contribution is summed in ``out`` (a CSC slot, or a flat row-major position
+        of the dense matrix; -1: dropped), in the order of
+        :meth:`~vertexpulse.model.constraint.SphereConstraint.residual_assembler`.
+    jf : ndarray of shape (M_f,)
+        The flow's Jacobian contributions ``J_f``: on entry its first ``n_h`` entries hold
+        ``-H`` (:func:`sphere_hessian_values` with ``scale = -1``); the ``A0``/``P0`` blocks
+        after them are written here.
+    out : ndarray
+        Flat: every target is set to zero, then the contributions are summed in their order
+        (entries that no contribution targets are left alone).
+
+    Returns
+    -------
+    ndarray
+        ``out``.
+
+    Notes
+    -----
+    :meth:`~vertexpulse.model.constraint.SphereConstraint.residual_jacobian_values` of the
+    Jacobian contributions of :meth:`~vertexpulse.model.VertexModel.jacobian_values`, summed as
+    :class:`~vertexpulse.physics.sparse.CSCAssembler` sums them (each slot from zero, in the
+    order of the contributions), so the numbers are those of the numpy assembly bit for bit.
+    ``J_f``: ``-H``; ``d rdot/dX0_c = K_X dX_c/dr``; ``d X0dot_c/dr = nu dX_c/dr``;
+    ``d X0dot_c/dX0_c = -nu`` (paper Eqs. 1, 4-7). Then ``dF/dy = c_j I - J_f - lambda_i I``
+    (positions), ``dF_r_i/dlambda_i = -r_i``, ``dF_lambda_i/dy = r_i^T J_f[i, :] + (f_i +
+    (2 lambda_i + gamma) r_i)^T`` on ``r_i`` and ``dF_lambda_i/dlambda_i = |r_i|^2``
+    (model note "Sphere").
+    """
+    K = len(corner_cell)
+    C = len(K_A)
+    o = n_h
+    for q in range(2):
+        if blocks[q] < 0:
+            continue
+        kq = K_A if q == 0 else K_P
+        g = grad_area if q == 0 else grad_perimeter
+        for i in range(K):
+            kc = kq[corner_cell[i]]
+            for d in range(3):
+                jf[o + 3 * i + d] = kc * g[i, d]
+        o += 3 * K
+        an = nu[q]
+        for i in range(K):
+            for d in range(3):
+                jf[o + 3 * i + d] = an * g[i, d]
+        o += 3 * K
+        for c in range(C):
+            jf[o + c] = -an
+        o += C
+    m_f = len(jf)
+    for j in range(len(target)):
+        k = target[j]
+        if k >= 0:
+            out[k] = 0.0
+    nf = len(free)
+    mult = blocks[2]
+    # -J_f
+    for i in range(m_f):
+        k = target[i]
+        if k >= 0:
+            out[k] += -jf[i]
+    o = m_f
+    # c_j I, minus lambda on the positions
+    for i in range(n_ode):
+        k = target[o + i]
+        if k >= 0:
+            if i < 3 * nf:
+                out[k] += cj - Y[mult + i // 3]
+            else:
+                out[k] += cj
+    o += n_ode
+    # dF_r / dlambda = -r
+    for i in range(3 * nf):
+        k = target[o + i]
+        if k >= 0:
+            out[k] += -Y[i]
+    o += 3 * nf
+    # r_i^T J_f[i, :]
+    for i in range(m_f):
+        k = target[o + i]
+        if k >= 0:
+            out[k] += Y[lam_src[i]] * jf[i]
+    o += m_f
+    # dF_lambda_i / dr_i = f_i + (2 lambda_i + gamma) r_i
+    for j in range(nf):
+        v = free[j]
+        s = 2.0 * Y[mult + j] + gamma
+        for d in range(3):
+            k = target[o + 3 * j + d]
+            if k >= 0:
+                out[k] += -gradient[v, d] + s * Y[3 * j + d]
+    o += 3 * nf
+    # dF_lambda_i / dlambda_i = |r_i|^2
+    for j in range(nf):
+        k = target[o + j]
+        if k >= 0:
+            rx, ry, rz = Y[3 * j], Y[3 * j + 1], Y[3 * j + 2]
+            out[k] += (rx * rx + rz * rz) + ry * ry         # as numpy.einsum sums them
+    return out
+
+
+def sphere_drift(y, n_free, radius):
+    """The largest relative distance off the sphere, ``max_i | |r_i| - R | / R``, of the first
+    ``n_free`` vertices of a state ``y`` (their positions, ``3 n_free`` coordinates, first).
+
+    Parameters
+    ----------
+    y : ndarray of shape (N,)
+    n_free : int
+    radius : float
+        ``R``.
+
+    Returns
+    -------
+    float
+        0 without vertices. What
+        :meth:`~vertexpulse.model.constraint.SphereConstraint.drift` computes, bit for bit
+        (``|r_i|^2`` summed as ``numpy.einsum`` sums three terms, ``(x + z) + y``).
+    """
+    if n_free == 0:
+        return 0.0
+    worst = 0.0
+    for j in range(n_free):
+        x, yy, z = y[3 * j], y[3 * j + 1], y[3 * j + 2]
+        d = abs(math.sqrt((x * x + z * z) + yy * yy) - radius)
+        if d > worst or j == 0:
+            worst = d
+    return worst / radius
+
+
+def place_positions(y, free, prescribed_positions, prescribed, r):
+    """All vertex positions from a state: the free vertices' rows from ``y`` and the
+    prescribed vertices' rows from their positions at the time.
+
+    Parameters
+    ----------
+    y : ndarray of shape (N,)
+        A state (or DAE unknowns) whose first ``dim Vf`` entries are the free vertices'
+        coordinates, vertex-major.
+    free : ndarray of intp, shape (Vf,)
+    prescribed_positions : ndarray of shape (Vp, dim)
+    prescribed : ndarray of intp, shape (Vp,)
+    r : ndarray of shape (V, dim)
+        Written: ``r[free[j]] = y[dim j : dim (j + 1)]``, ``r[prescribed[j]] =
+        prescribed_positions[j]`` (what ``VertexModel.positions`` assembles with numpy).
+
+    Returns
+    -------
+    ndarray of shape (V, dim)
+        ``r``.
+    """
+    dim = r.shape[1]
+    for j in range(len(free)):
+        v = free[j]
+        for d in range(dim):
+            r[v, d] = y[dim * j + d]
+    for j in range(len(prescribed)):
+        v = prescribed[j]
+        for d in range(dim):
+            r[v, d] = prescribed_positions[j, d]
+    return r
+
+
 def _array(ndim: int, dtype=types.float64, readonly: bool = False):
     return types.Array(dtype, ndim, "C", readonly=readonly)
 
@@ -858,6 +1173,7 @@ def _array(ndim: int, dtype=types.float64, readonly: bool = False):
 _IN1, _IN2, _IDX = _array(1, readonly=True), _array(2, readonly=True), \
     _array(1, types.intp, readonly=True)
 _OUT1, _OUT2, _OUT3 = _array(1), _array(2), _array(3)
+_I64 = _array(1, types.int64, readonly=True)
 
 #: The one signature each kernel is compiled for.
 SIGNATURES = {
@@ -878,6 +1194,14 @@ SIGNATURES = {
         _IN2, _IN2, _IN1, types.float64, _OUT1),
     "edge_lengths": _OUT1(_IN2, _IDX, _IDX, _IN2, types.boolean, _OUT1),
     "planar_extremes": _OUT1(_IN2, _IDX, _IN2, types.boolean, _IDX, _OUT1),
+    "sphere_drift": types.float64(_IN1, types.int64, types.float64),
+    "place_positions": _OUT2(_IN1, _IDX, _IN2, _IDX, _OUT2),
+    "sphere_dae_residual": _OUT1(
+        types.float64, _IN1, _IN1, _IN2, _IDX, _I64, _IN1, _IN1, _IN2, _IN2, _I64, _I64, _IN2,
+        _OUT2, types.float64, types.float64, _OUT1),
+    "sphere_dae_jacobian": _OUT1(
+        _IN1, types.int64, _IDX, _IN1, _IN1, _IN2, _IN2, _IN2, _IDX, _I64, _IN1, types.int64,
+        types.float64, types.float64, _IDX, _IDX, _OUT1, _OUT1),
 }
 
 

@@ -15,7 +15,17 @@ import scipy.sparse as sp
 
 from vertexpulse.space.polygon import ArrayPool
 
-__all__ = ["CSCAssembler"]
+__all__ = ["CSCAssembler", "dense_positions"]
+
+
+def dense_positions(pattern) -> np.ndarray:
+    """Flat row-major positions in the dense ``(n, m)`` matrix of each stored entry of the CSC
+    ``pattern`` (a ``scipy.sparse.csc_matrix`` or anything with ``shape``, ``indptr`` and
+    ``indices``), in CSC order, shape (nnz,) int64: ``dense.ravel()[positions] = data`` fills
+    the dense matrix from its CSC data."""
+    n_cols = pattern.shape[1]
+    cols = np.repeat(np.arange(n_cols, dtype=np.int64), np.diff(pattern.indptr))
+    return np.asarray(pattern.indices, dtype=np.int64) * n_cols + cols
 
 
 class CSCAssembler:
@@ -90,6 +100,10 @@ class CSCAssembler:
             return summed[: self.nnz]
         out[:] = summed[: self.nnz]
         return out
+
+    def dense_positions(self) -> np.ndarray:
+        """:func:`dense_positions` of :attr:`pattern`, shape (nnz,)."""
+        return dense_positions(self)
 
     def matrix(self, values: np.ndarray) -> sp.csc_matrix:
         """The assembled matrix as ``scipy.sparse.csc_matrix``."""

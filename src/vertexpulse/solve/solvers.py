@@ -59,6 +59,7 @@ from scipy.optimize import brentq
 from sksundae.cvode import CVODEJacTimes, CVODEPrecond
 
 from vertexpulse.errors import ParameterError, SolverError
+from vertexpulse.physics.sparse import dense_positions
 from vertexpulse.solve.options import SolverOptions
 
 __all__ = ["Solver", "EulerSolver", "CVODESolver", "IDASolver", "ScipySolver",
@@ -109,8 +110,8 @@ class Solver:
         return math.inf if g is None else float(g.length.min())
 
     # ------------------------------------------------------------------ counted evaluations
-    def _health(self, st):
-        self._last_geometry = st.geometry
+    def _bind_dae(self, model, seg) -> None:
+        """Bind the segment's DAE residual and iteration matrix (IDA only; nothing here)."""
 
     def _rhs(self, t, y, out=None):
         """``f(t, y; seg)`` into ``out`` (a new array when None); returns the energy state
@@ -131,9 +132,11 @@ class Solver:
         return out
 
     def _residual(self, t, Y, Yp, out):
+        """``F(t, Y, Y'; seg)`` into ``out`` (by the model's residual evaluator of the segment,
+        bound at :meth:`start` where it has one); returns the energy state."""
         self.counters["rhs_evals"] += 1
-        st = self.model.evaluate_residual(t, Y, Yp, self.seg, out)
-        self._health(st)
+        st = self._evaluate_residual(t, Y, Yp, out)
+        self._last_geometry = st.geometry          # (the health of the last evaluation)
         return st
 
     def _consistent_state(self, t, y):
@@ -150,8 +153,11 @@ class Solver:
         return self.model.jacobian_matrix(t, y, self.seg)
 
     def _residual_jacobian(self, t, Y, Yp, cj, out):
+        """IDA's iteration matrix into ``out``: its CSC data, or the dense matrix when the
+        solver's linear solver is dense (by the model's Jacobian evaluator of the segment,
+        bound at :meth:`start`)."""
         self.counters["jac_evals"] += 1
-        return self.model.residual_jacobian(t, Y, Yp, cj, self.seg, out)
+        return self._evaluate_residual_jacobian(t, Y, Yp, cj, out)
 
     # ------------------------------------------------------------------ constraint
     def _drift(self, y):
@@ -178,6 +184,7 @@ class Solver:
         evaluator = getattr(model, "evaluator", None)
         self._evaluate = evaluator(seg) if getattr(evaluator, "__self__", None) is model else (
             lambda t, y, out: model.evaluate(t, y, seg, out))
+        self._bind_dae(model, seg)
         self.events = events if events is not None and events.n else None
         self.event = None
         y0 = np.array(y0, dtype=float)
@@ -464,18 +471,14 @@ def sundials_blas_single_threaded() -> int:
     return limited
 
 
-def _dense_positions(pattern) -> np.ndarray:
-    """Flat row-major positions in the dense ``(n, m)`` matrix of each stored entry of the CSC
-    ``pattern``, in CSC order, shape (nnz,)."""
-    n_cols = pattern.shape[1]
-    cols = np.repeat(np.arange(n_cols, dtype=np.int64), np.diff(pattern.indptr))
-    return pattern.indices.astype(np.int64) * n_cols + cols
+#: the former name of :func:`~vertexpulse.physics.sparse.dense_positions` (kept for callers)
+_dense_positions = dense_positions
 
 
 def _scatter_dense(out: np.ndarray, flat: np.ndarray, data: np.ndarray) -> None:
     """The dense Jacobian into ``out`` (n, n) from its CSC values ``data`` at the flat positions
-    ``flat`` (:func:`_dense_positions`, computed once per solver build): no sparse matrix per
-    update."""
+    ``flat`` (:func:`~vertexpulse.physics.sparse.dense_positions`, computed once per solver
+    build): no sparse matrix per update."""
     out.fill(0.0)
     np.put(out, flat, data)
 
@@ -502,6 +505,38 @@ class _Guard:
             except Exception as exc:  # noqa: BLE001 - re-raised by the driver outside the solver
                 solver.error = exc
                 out[...] = 0.0
+        return guarded
+
+    def wrap_dae(self, fn):
+        """``fn(t, y, yp, out)`` guarded, as a callback ``(t, y, yp, out)`` (IDA's residual and
+        events; scikit-sundae reads the callbacks' signatures, so no ``*args``)."""
+        solver = self.solver
+
+        def guarded(t, y, yp, out):
+            if solver.error is not None:
+                out[...] = 0.0
+                return
+            try:
+                fn(t, y, yp, out)
+            except Exception as exc:  # noqa: BLE001 - re-raised by the driver outside the solver
+                solver.error = exc
+                out[...] = 0.0
+        return guarded
+
+    def wrap_dae_jacobian(self, fn):
+        """``fn(t, y, yp, cj, JJ)`` guarded, as IDA's Jacobian callback
+        ``(t, y, yp, res, cj, JJ)``."""
+        solver = self.solver
+
+        def guarded(t, y, yp, res, cj, JJ):
+            if solver.error is not None:
+                JJ[...] = 0.0
+                return
+            try:
+                fn(t, y, yp, cj, JJ)
+            except Exception as exc:  # noqa: BLE001 - re-raised by the driver outside the solver
+                solver.error = exc
+                JJ[...] = 0.0
         return guarded
 
     def __call__(self, fn, out, *args):
@@ -563,8 +598,7 @@ class _SundialsSolver(Solver):
         if events is not None:
             state = self._event_state
             if pb["cls"] is sksundae.ida.IDA:
-                def fn(t, y, yp, g):
-                    guard(lambda out: events(t, state(y), out), g)
+                fn = guard.wrap_dae(lambda t, y, yp, g: events(t, state(y), g))
             else:                       # CVODE: its unknowns are the driver's state
                 fn = guard.wrap(events)
             fn.terminal = [True] * events.n
@@ -700,7 +734,7 @@ class CVODESolver(_SundialsSolver):
 
         flat = data = None
         if opt.linear_solver == "dense":
-            flat = _dense_positions(model.jacobian_pattern)
+            flat = dense_positions(model.jacobian_pattern)
             data = np.empty(len(flat))
 
         def dense_jac(t, y, yp, JJ):
@@ -855,6 +889,19 @@ class IDASolver(_SundialsSolver):
     initial-condition correction is not needed. Linear solvers: "sparse" (SuperLU_MT with the
     exact iteration matrix ``dF/dY + c_j dF/dY'``), "dense" (the same, dense), or "gmres"
     (difference-quotient products, unpreconditioned).
+
+    The residual and the iteration matrix are the model's evaluators of the segment, bound at
+    every segment start (:meth:`_bind_dae`; on a
+    :class:`~vertexpulse.model.VertexModel` with the compiled kernels one pass each,
+    :meth:`~vertexpulse.model.VertexModel.residual_evaluator`,
+    :meth:`~vertexpulse.model.VertexModel.residual_jacobian_evaluator`, the dense matrix
+    written in place): the same numbers as ``evaluate_residual`` and ``residual_jacobian``. On
+    the killifish replay to 11 h (cubic border, pulses integrated through: 2 218 steps, 3 214
+    residuals, 259 matrices) one residual went from 75-85 to 18-33 us and one dense matrix
+    from 300-365 to 99-150 us, the integration from 1.2-2.4 s to 0.52-1.1 s in interleaved
+    runs on a shared 2-core machine (``benchmarks/bench_replay.py --baseline``), the steps and
+    E1/E2 to the bit; with "sparse" instead of "dense" the steps differ by round-off (2 187,
+    E1 -5e-6 relative) and it was 10-20 % faster again.
     """
 
     _name = "IDA"
@@ -864,27 +911,46 @@ class IDASolver(_SundialsSolver):
             raise SolverError("method = 'ida' solves the differential-algebraic form of a "
                               "constrained model (a tissue on a sphere); use CVODE in the plane")
         opt = self.options
-
-        def resfn(t, y, yp, res):
-            guard(lambda out: self._residual(t, y, yp, out), res)
-
-        def sparse_jac(t, y, yp, res, cj, JJ):
-            guard(lambda out: self._residual_jacobian(t, y, yp, cj, out), JJ)
-
-        flat = data = None
-        if opt.linear_solver == "dense":
-            flat = _dense_positions(model.residual_pattern)
-            data = np.empty(len(flat))
-
-        def dense_jac(t, y, yp, res, cj, JJ):
-            guard(lambda out: _scatter_dense(out, flat,
-                                             self._residual_jacobian(t, y, yp, cj, data)), JJ)
-
-        return dict(cls=sksundae.ida.IDA, fn=resfn,
+        # one guarded call each, no closure per call; the Jacobian writes the dense matrix or
+        # the CSC data itself (the evaluator bound at every segment start, :meth:`_bind_dae`)
+        jac = guard.wrap_dae_jacobian(self._residual_jacobian)
+        return dict(cls=sksundae.ida.IDA, fn=guard.wrap_dae(self._residual),
                     atol=model.dae_atol(opt.atol, stabilisation_rate(opt)),
                     pattern=model.residual_pattern if opt.linear_solver == "sparse" else None,
-                    sparse_jac=sparse_jac, dense_jac=dense_jac,
+                    sparse_jac=jac, dense_jac=jac,
                     extra=dict(algebraic_idx=model.algebraic_indices))
+
+    def _bind_dae(self, model, seg):
+        """The residual and the iteration matrix of segment ``seg``: the model's own evaluators
+        where it has them (:meth:`~vertexpulse.model.VertexModel.residual_evaluator`,
+        :meth:`~vertexpulse.model.VertexModel.residual_jacobian_evaluator`; not reached through
+        a wrapper that delegates its attributes), else its ``evaluate_residual`` and
+        ``residual_jacobian`` with the switches (the CSC data scattered into the dense matrix
+        for the dense solver)."""
+        if not model.constrained:
+            return                      # (refused when the solver is built, :meth:`_problem`)
+        dense = self.options.linear_solver == "dense"
+        F = getattr(model, "residual_evaluator", None)
+        self._evaluate_residual = F(seg) if getattr(F, "__self__", None) is model else (
+            lambda t, Y, Yp, out: model.evaluate_residual(t, Y, Yp, seg, out))
+        if self.options.linear_solver not in ("dense", "sparse"):
+            return
+        J = getattr(model, "residual_jacobian_evaluator", None)
+        if getattr(J, "__self__", None) is model:
+            self._evaluate_residual_jacobian = J(seg, dense=dense)
+        elif dense:
+            if getattr(self, "_scatter_for", (None,))[0] is not model:
+                flat = dense_positions(model.residual_pattern)
+                self._scatter_for = (model, flat, np.empty(len(flat)))
+            _, flat, data = self._scatter_for
+
+            def dense_jacobian(t, Y, Yp, cj, out):
+                _scatter_dense(out, flat, model.residual_jacobian(t, Y, Yp, cj, seg, data))
+                return out
+            self._evaluate_residual_jacobian = dense_jacobian
+        else:
+            self._evaluate_residual_jacobian = (
+                lambda t, Y, Yp, cj, out: model.residual_jacobian(t, Y, Yp, cj, seg, out))
 
     def _initial(self, t0, y0):
         return self._consistent_state(t0, y0)

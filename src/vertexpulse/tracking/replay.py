@@ -196,7 +196,11 @@ def pulse_handling_named(name: str) -> PulseHandling:
 #: 2.6-2.8 s alone and 3.1 s each with two at once on two cores, against 3.4-3.7 s with
 #: SUNDIALS' own dense LU; SuperLU_MT (``linear_solver = "sparse"``) is about as fast (2.4 s,
 #: 2.5-2.9 s) once its BLAS runs one thread (``solve.solvers.sundials_blas_single_threaded``;
-#: with two threads, two replays at once took 6.6 s each).
+#: with two threads, two replays at once took 6.6 s each). With IDA's residual and iteration
+#: matrix compiled (issue 22; ``VertexModel.residual_evaluator``), the cubic-border replay with
+#: the pulses integrated through: dense 0.52-0.61 s, sparse 0.43-0.51 s (best of 3, 3 rounds
+#: alternating, load 3-6 on 2 cores); sparse moves its E1 by -5e-6 relative (round-off in the
+#: linear solves changes the steps: 2 187 instead of 2 218), dense keeps it to the bit.
 REPLAY_OPTIONS = SolverOptions(method="ida", linear_solver="dense", rtol=1e-6, atol=1e-6,
                                constraint="stabilise", stabilisation=100.0)
 #: The methods a replay offers: IDA on the DAE, CVODE and Euler on the constrained ODE (on the
