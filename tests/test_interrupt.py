@@ -53,14 +53,15 @@ def test_ctrl_c_at_any_time_is_one_line(tmp_path, delay):
 
 
 def test_ctrl_c_during_shutdown_keeps_the_exit_code(tmp_path):
-    """A SIGINT after the command returned (here sent by the process to itself, as a Ctrl-C in
-    the atexit handlers would arrive) ends the process with the command's code, silently."""
+    """A SIGINT or SIGTERM after the command returned (here sent by the process to itself, as
+    one in the atexit handlers would arrive) is ignored: the process ends with the command's
+    code, silently, the output intact."""
     script = ("import os, signal, sys\n"
               "from vertexpulse._entry import main\n"
               "code = main()\n"
               "os.kill(os.getpid(), signal.SIGINT)\n"
-              "import time; time.sleep(5)\n"
-              "sys.exit(99)\n")
+              "os.kill(os.getpid(), signal.SIGTERM)\n"
+              "sys.exit(code)\n")
     proc = subprocess.run([sys.executable, "-c", script, "run", "--set", "tissue.cells=40",
                            "--set", "protocol.t_final=2", "--set", "protocol.t_relax=1",
                            "-o", str(tmp_path / "o.nc")], capture_output=True, text=True,
@@ -80,3 +81,44 @@ def test_the_entry_point_imports_almost_nothing():
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           env={**os.environ, "PYTHONWARNINGS": "ignore"})
     assert proc.stdout.strip() == "[]", proc.stdout + proc.stderr
+
+
+def _signals(args, times, sig, cwd):
+    """Start the console script, send ``sig`` at each of ``times`` (seconds after its entry
+    point), return ``(returncode, stderr)``."""
+    marker = cwd.parent / f"{cwd.name}.started"
+    proc = subprocess.Popen([sys.executable, "-c", ENTRY, str(marker), *args], cwd=cwd,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not marker.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.002)
+    start = time.monotonic()
+    for at in times:
+        time.sleep(max(0.0, start + at - time.monotonic()))
+        if proc.poll() is None:
+            proc.send_signal(sig)
+    out, err = proc.communicate(timeout=120)
+    return proc.returncode, err
+
+
+LONG_RUN = ["run", "--set", "solver.method='euler'", "--set", "solver.dt=0.001", "--set",
+            "protocol.t_final=20",
+            "--set", "protocol.t_relax=10", "--set", "protocol.output_dt=1"]
+
+
+def test_sigterm_is_one_line_and_exit_143(tmp_path):
+    out = tmp_path / "o.nc"
+    rc, err = _signals([*LONG_RUN, "-o", str(out)], [1.5], signal.SIGTERM, tmp_path)
+    assert rc == 143, err
+    assert err.strip().splitlines()[-1] == "vertexpulse: terminated"
+    assert "Traceback" not in err
+    assert not out.exists() and not list(tmp_path.iterdir())
+
+
+def test_a_second_ctrl_c_does_not_cut_the_cleanup_short(tmp_path):
+    out = tmp_path / "o.nc"
+    rc, err = _signals([*LONG_RUN, "-o", str(out)], [1.5, 1.52], signal.SIGINT, tmp_path)
+    assert rc == 130, err
+    assert err.strip().splitlines()[-1] == "vertexpulse: interrupted"
+    assert "Traceback" not in err
+    assert not out.exists() and not list(tmp_path.iterdir())

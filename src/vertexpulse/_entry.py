@@ -1,5 +1,5 @@
 """The ``vertexpulse`` console script: :func:`vertexpulse.cli.main` behind a guard that no
-Ctrl-C can get past as a traceback.
+Ctrl-C (or SIGTERM) can get past as a traceback.
 
 Importing the command line takes a few tenths of a second, and the interpreter's shutdown
 after a command (atexit handlers of numba, dask, netCDF) can take as long: a Ctrl-C in either
@@ -22,31 +22,64 @@ def _redeliver_interrupt(unraisable, default=sys.unraisablehook) -> None:
         default(unraisable)
 
 
+def _install_signal_handlers(signal) -> None:
+    """SIGINT raises ``KeyboardInterrupt`` and SIGTERM :class:`~vertexpulse.errors.Terminated`
+    (a ``KeyboardInterrupt``: the same cleanup, exit 143). Once one has arrived, the cleanup it
+    starts (locks released, temporary files removed, a dask cluster closed) is not cut short by
+    a second signal: a second one is ignored, a third ends the process at once (exit 130 or
+    143), for a cleanup that hangs."""
+    received = []
+
+    def handler(signum, frame):
+        received.append(signum)
+        if len(received) == 1:
+            if signum == signal.SIGTERM:
+                from vertexpulse.errors import Terminated
+                raise Terminated()
+            raise KeyboardInterrupt()
+        if len(received) >= 3:
+            import os
+            sys.stderr.flush()
+            os._exit(143 if received[0] == signal.SIGTERM else 130)
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        if signal.getsignal(sig) not in (signal.SIG_IGN, None):     # keep nohup's and the like
+            signal.signal(sig, handler)
+
+
 def main() -> int:
-    """Run the command line and return its exit code: 130 with one line for a Ctrl-C while the
-    command line imports; once the command has finished (its output written), a Ctrl-C during
-    the interpreter's shutdown ends the process at once with the command's own exit code."""
+    """Run the command line and return its exit code: 130 (143 for SIGTERM) with one line for
+    a Ctrl-C while the command line imports; once the command has finished (its output
+    written), Ctrl-C and SIGTERM are ignored during the interpreter's shutdown, which then ends
+    with the command's own exit code."""
     try:
-        import os
         import signal
 
         sys.unraisablehook = _redeliver_interrupt
+        _install_signal_handlers(signal)
         from vertexpulse.cli import main as cli_main
     except BaseException as exc:            # noqa: BLE001 - only an interrupt is handled
-        from vertexpulse.errors import interrupted
+        from vertexpulse.errors import interrupt_exit, interrupted
         if not interrupted(exc):
             raise
-        print("vertexpulse: interrupted", file=sys.stderr)
-        return 130
+        code, word = interrupt_exit(exc)
+        print(f"vertexpulse: {word}", file=sys.stderr)
+        _quiet_shutdown()
+        return code
     code = cli_main()
+    _quiet_shutdown()
+    return code
 
-    def finished(signum, frame):            # the work is done: only the shutdown is cut short
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(code)
 
+def _quiet_shutdown() -> None:
+    """The work is done and its output written (or the command was interrupted and cleaned
+    up): Ctrl-C and SIGTERM are ignored during the interpreter's shutdown (atexit handlers,
+    module teardown). A Python-level handler would not do: the interpreter resets those to the
+    default action while it finalises, so a Ctrl-C then killed the process with SIGINT (exit
+    -2) instead of ending it with the command's own code."""
+    import signal
     try:
-        signal.signal(signal.SIGINT, finished)
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_IGN)
     except (ValueError, OSError):           # not the main thread: nothing to guard
         pass
-    return code

@@ -50,6 +50,7 @@ from vertexpulse.errors import (
     VertexPulseError,
     check_integer,
     check_number,
+    interrupt_exit,
     interrupted,
     undecodable,
 )
@@ -64,7 +65,7 @@ BAD_INPUT = (SceneError, TissueError, ParameterError, ReplayError, FitError, Out
 #: Environment variable that, set to anything but "", "0", "false", "no" or "off" (any case),
 #: acts as ``--debug``.
 DEBUG_ENV = "VERTEXPULSE_DEBUG"
-FALSE_WORDS = ("", "0", "false", "no", "off")
+FALSE_WORDS = ("", "0", "false", "f", "no", "n", "off", "none")
 #: Variables ``plot``/``animate`` need in a run dataset, and ``killifish plot`` in a replay.
 RUN_VARIABLES = ("time", "position", "cell_vertices", "cell_area", "cell_anisotropy")
 REPLAY_VARIABLES = ("time", "area", "perimeter", "position", "cell_vertices")
@@ -134,10 +135,20 @@ def _integer(flag: str, value, bound: str = "positive") -> None:
 
 def _input_file(flag: str, path, *, folder_ok: bool = False) -> Path:
     """An input given on the command line: it exists (a file, or with ``folder_ok`` a folder)."""
+    import stat
+
     p = Path(path)
     if p.is_file() or (folder_ok and p.is_dir()):
         return p
-    what = "is a directory, not a file" if p.is_dir() else "no such file"
+    if p.is_dir():
+        what = "is a directory, not a file"
+    elif p.exists():
+        kind = {stat.S_IFIFO: "a FIFO", stat.S_IFCHR: "a character device",
+                stat.S_IFBLK: "a block device", stat.S_IFSOCK: "a socket"}.get(
+                    stat.S_IFMT(p.stat().st_mode), "not a regular file")
+        what = f"not a regular file ({kind}): give a file"
+    else:
+        what = "no such file"
     raise SceneError(f"{flag} {path}: {what}" if flag else f"{path}: {what}")
 
 
@@ -240,6 +251,18 @@ def _drawable(ds, path, what: str) -> None:
 
     if ds.sizes.get("time", 0) == 0:
         raise SceneError(f"{path}: the {what} has no output times: nothing to draw")
+    own = {"time", "vertex", "cell", "spatial", "max_cell_vertices", "segment", "t1",
+           "t1_vertex", "t1_cell_role", "topology", "corner", "pulse", "frame", "data_t1",
+           "two", "four", "node", "face", "edge"}
+    extra = [d for d in ds["position"].dims if d not in own] if "position" in ds else []
+    if extra:
+        raise SceneError(f"{path}: the positions have the dimension {extra[0]!r}: a combined "
+                         "sweep, not one run; draw one of its point files (the sweep's output "
+                         "folder)")
+    if what == "replay" and ds.sizes.get("spatial") != 3:
+        raise SceneError(f"{path}: a replay on the plane ({ds.sizes.get('spatial')} spatial "
+                         "dimensions); 'killifish plot' draws replays on the sphere (export a "
+                         "planar replay with 'vertexpulse export' to view it)")
     t = np.asarray(ds["time"].values)
     if t.dtype.kind not in "fiu" or not np.isfinite(t).all():
         raise SceneError(f"{path}: the {what}'s times are not all finite numbers")
@@ -251,6 +274,11 @@ def _drawable(ds, path, what: str) -> None:
     if pos is not None and (pos.dtype.kind not in "fiu" or not np.isfinite(pos).any()):
         raise SceneError(f"{path}: every position of the {what} is NaN, infinite or not a "
                          "number: nothing to draw")
+    if pos is not None and what == "run dataset" and not np.isfinite(pos).all():
+        k, v = np.argwhere(~np.isfinite(pos))[0][:2]
+        raise SceneError(f"{path}: the position of vertex {int(v)} at time[{int(k)}] = "
+                         f"{float(ds['time'].values[k]):g} is {pos[k, v].tolist()}: a run "
+                         "this package wrote has finite positions at every output time")
     for name in ("cell_area", "cell_perimeter", "cell_anisotropy", "area", "perimeter"):
         if name in ds and ds[name].dtype.kind not in "fiu":
             raise SceneError(f"{path}: variable {name!r} holds {ds[name].dtype} values, not "
@@ -405,6 +433,7 @@ def _check_data(args) -> None:
     """``--data`` and ``--pulses`` exist."""
     if not Path(args.data).exists():
         _load_tracked(args.data)                      # raises, naming --data
+    _input_file("--data", args.data, folder_ok=True)  # not a FIFO or a device
     if args.pulses:
         _input_file("--pulses", args.pulses)
 
@@ -1174,14 +1203,12 @@ def main(argv=None) -> int:
     try:
         # building a subcommand's parser imports its library modules: Ctrl-C may land here
         args = make_parser(_command_of(argv)).parse_args(argv)
-    except Exception as exc:    # noqa: BLE001 - an import cut short by Ctrl-C, wrapped
+    except BaseException as exc:    # noqa: BLE001 - Ctrl-C or SIGTERM, maybe wrapped by Python
         if not interrupted(exc):
             raise
-        print("vertexpulse: interrupted", file=sys.stderr)
-        return 130
-    except KeyboardInterrupt:
-        print("vertexpulse: interrupted", file=sys.stderr)
-        return 130
+        code, word = interrupt_exit(exc)
+        print(f"vertexpulse: {word}", file=sys.stderr)
+        return code
     formatwarning = warnings.formatwarning
     warnings.formatwarning = _one_line_warning
     try:
@@ -1211,15 +1238,15 @@ def _run(args) -> int:
         return fail(2, f"error: {_one_line(exc)}")
     except VertexPulseError as exc:
         return fail(1, f"error: {_one_line(exc)}")
-    except KeyboardInterrupt:
-        return fail(130, "interrupted")
+    except KeyboardInterrupt as exc:        # Ctrl-C, or SIGTERM (errors.Terminated)
+        return fail(*interrupt_exit(exc))
     except MemoryError as exc:
         return fail(1, f"error: out of memory ({_one_line(exc) or type(exc).__name__})")
     except OSError as exc:                  # the system failed under us: a full disk, a lost mount
         return fail(1, f"error: {_one_line(exc) or type(exc).__name__}")
     except Exception as exc:  # noqa: BLE001 - the top-level handler: one line, never a traceback
         if interrupted(exc):                # a Ctrl-C that Python wrapped (an import cut short)
-            return fail(130, "interrupted")
+            return fail(*interrupt_exit(exc))
         return fail(1, f"internal error: {type(exc).__name__}: {_one_line(exc)} (rerun with "
                        f"--debug or {DEBUG_ENV}=1 for the traceback)")
 

@@ -12,7 +12,7 @@ import math
 from pathlib import Path
 from numbers import Integral, Real
 
-__all__ = ["interrupted", "VertexPulseError", "TissueError", "T1Error", "T1Warning", "SceneError",
+__all__ = ["interrupted", "interrupt_exit", "Terminated", "VertexPulseError", "TissueError", "T1Error", "T1Warning", "SceneError",
            "ParameterError", "ReplayError", "FitError", "SolverError", "OutputError",
            "OutputLockedError", "check_choice", "check_number", "check_integer", "undecodable",
            "BOUNDS"]
@@ -161,3 +161,21 @@ def interrupted(exc: BaseException) -> bool:
         seen.add(id(exc))
         exc = exc.__cause__ or exc.__context__
     return False
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like a Ctrl-C (so that every cleanup a Ctrl-C runs runs too) by the
+    console script's handler (:mod:`vertexpulse._entry`); the command line ends with exit 143
+    and ``vertexpulse: terminated``."""
+
+
+def interrupt_exit(exc: BaseException) -> tuple[int, str]:
+    """``(exit code, word)`` of an interrupt: ``(143, "terminated")`` for SIGTERM, else
+    ``(130, "interrupted")``."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, Terminated):
+            return 143, "terminated"
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return 130, "interrupted"

@@ -101,6 +101,9 @@ def _expand(sources) -> list[str]:
                                   f"{', '.join('*' + s for s in IMAGE_SUFFIXES)})")
             files.extend(sorted(found, key=natural_key))
         elif path.exists():
+            if not path.is_file():          # a FIFO or a device would block or never end
+                raise TissueError(f"{text}: not a regular file (a FIFO, device or socket): "
+                                  "give image files or a folder of them")
             files.append(text)
         elif _GLOB_CHARS.search(text):
             matches = glob.glob(text)
