@@ -334,6 +334,32 @@ def default_run_name(scene, overrides: dict) -> str:
     return f"{stem}_set-{hashlib.sha256(text.encode()).hexdigest()[:8]}.nc"
 
 
+def default_replay_name(stem: str, argv) -> str:
+    """The output of ``replay`` and ``killifish replay`` without ``-o``: ``<stem>.nc``
+    (``<data>_replay.nc``, ``killifish_replay.nc``), and with any option that may change the
+    result ``<stem>_opt-<hash>.nc``, the hash (8 hex digits of SHA-256) of the options as
+    typed (``--data``, ``-o`` and ``--debug`` left out), so that a replay with other options
+    never replaces another's file; the same options give the same name."""
+    argv = [tok for tok in argv or [] if tok != "--debug"]
+    while argv and not argv[0].startswith("-"):        # the (sub)command words
+        argv.pop(0)
+    kept, skip = [], False
+    for tok in argv:
+        if skip:
+            skip = False
+            continue
+        name = tok.split("=", 1)[0]
+        if name in ("-o", "--output", "--data"):
+            skip = "=" not in tok
+            continue
+        if tok.startswith("-o") and not tok.startswith("--"):      # -oFILE
+            continue
+        kept.append(tok)
+    if not kept:
+        return stem + ".nc"
+    return f"{stem}_opt-{hashlib.sha256(json.dumps(kept).encode()).hexdigest()[:8]}.nc"
+
+
 def cmd_run(args) -> int:
     from vertexpulse.app.runner import run_built
     from vertexpulse.app.scene import build, load_scene, set_keys
@@ -406,8 +432,15 @@ def cmd_plot(args) -> int:
 def cmd_animate(args) -> int:
     from vertexpulse.plot.figures import save_animation
     _integer("--fps", args.fps)
-    return _draw(args.run, args.output, ".gif", RUN_VARIABLES[:4], "run dataset",
-                 lambda ds, out: save_animation(ds, out, fps=args.fps), _gif_format)
+    def draw(ds, out):
+        frames = save_animation(ds, out, fps=args.fps)
+        n = ds.sizes["time"]
+        if frames < n:
+            print(f"vertexpulse: {frames} of the {n} output times drawn (evenly subsampled: a "
+                  f"movie has at most {frames} frames)", file=sys.stderr)
+
+    return _draw(args.run, args.output, ".gif", RUN_VARIABLES[:4], "run dataset", draw,
+                 _gif_format)
 
 
 def _data_inputs(data) -> list:
@@ -459,7 +492,7 @@ def _replay_parameters(args, base):
     return replace(base, **kw)
 
 
-def cmd_killifish_replay(args, *, default: str = "killifish_replay.nc") -> int:
+def cmd_killifish_replay(args, *, default: str | None = "killifish_replay") -> int:
     """``killifish replay`` and ``replay``: one tracked tissue replayed, E1/E2 printed."""
     from vertexpulse.app.sweep import want_progress
     from vertexpulse.io.formats import write_dataset
@@ -478,6 +511,9 @@ def cmd_killifish_replay(args, *, default: str = "killifish_replay.nc") -> int:
         t1 = T1Options(enabled=not args.no_t1, threshold=args.t1_threshold,
                        new_length=args.t1_new_length)
     _check_data(args)
+    if default is None:
+        default = f"{Path(args.data).stem or 'tracks'}_replay"
+    default = default_replay_name(default, getattr(args, "argv", None))
     with ExitStack() as stack:
         out = _output(stack, args.output or default, default_name=default,
                       inputs=[*_data_inputs(args.data), args.pulses],
@@ -501,6 +537,12 @@ def cmd_killifish_replay(args, *, default: str = "killifish_replay.nc") -> int:
                                free=args.free, pulse_table=table,
                                pulse_handling=args.pulse_handling, border=args.border,
                                pulse_kinks=args.pulse_kinks)
+        for name, values, score in (("areas", tracked.areas, "E1"),
+                                    ("perimeters", tracked.perimeters, "E2")):
+            if values is None:
+                warnings.warn(f"{args.data} holds no measured {name} (no variable "
+                              f"'measured_{name[:-1]}'): {score} is not computed (NaN)",
+                              SceneWarning, stacklevel=2)
         if authors:
             order = (", and their Euler order (A0/P0 advanced before the vertices)"
                      if options.euler_order == "references-first" else "")
@@ -558,7 +600,7 @@ def cmd_killifish_replay(args, *, default: str = "killifish_replay.nc") -> int:
 
 
 def cmd_replay(args) -> int:
-    return cmd_killifish_replay(args, default="replay.nc")
+    return cmd_killifish_replay(args, default=None)
 
 
 def cmd_killifish_plot(args) -> int:
@@ -583,7 +625,9 @@ def _add_replay_arguments(r, *, killifish: bool):
                    help="tracked-tissue netCDF file (e.g. from 'vertexpulse tracks import'), "
                         "or the killifish data directory")
     r.add_argument("-o", "--output", help="netCDF output (default: "
-                   f"{'killifish_replay.nc' if killifish else 'replay.nc'})" + _O_FOLDER)
+                   f"{'killifish_replay.nc' if killifish else '<data>_replay.nc'}, and "
+                        "with other options <...>_opt-<hash>.nc: a replay with other options "
+                        "never replaces another's file)" + _O_FOLDER)
     r.add_argument("--only-cell", type=int, metavar="N",
                    help="free only the vertices of cell N (0-based); all else follows the data")
     r.add_argument("--free", choices=FREE_MODES, default=FREE_MODES[0],
@@ -648,10 +692,11 @@ def cmd_tracks_import(args) -> int:
     interval = None
     if args.frame_interval is not None:
         interval = parse_interval(args.frame_interval)
+    from vertexpulse.io.images import expand_frames
     default = "tracks.nc"
+    frames = expand_frames(args.frames)     # every frame file, folders and patterns expanded
     with ExitStack() as stack:
-        out = _output(stack, args.output or default, default_name=default,
-                      inputs=[f for f in args.frames if Path(f).is_file()],
+        out = _output(stack, args.output or default, default_name=default, inputs=frames,
                       where="-o" if args.output else "output")
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", UnitsWarning)
@@ -920,6 +965,11 @@ def cmd_fit(args) -> int:
                 tracked = replace(tracked, pulses={**tracked.pulses, "perimeter":
                                                    read_pulse_table(args.pulses,
                                                                     tracked.n_cells)})
+        missing = [f"measured_{n}" for n, v in (("area", tracked.areas),
+                                                 ("perimeter", tracked.perimeters)) if v is None]
+        if missing:
+            raise TissueError(f"--data {args.data}: no variable {missing[0]!r}: a fit compares "
+                              "the replay with the measured areas and perimeters")
         t_final = default_t_final(tracked) if args.t_final is None else args.t_final
         with _flags(REPLAY_FLAGS):
             options = replay_options(None, args.rtol, space=tracked.space)
@@ -1203,6 +1253,7 @@ def main(argv=None) -> int:
     try:
         # building a subcommand's parser imports its library modules: Ctrl-C may land here
         args = make_parser(_command_of(argv)).parse_args(argv)
+        args.argv = list(argv)
     except BaseException as exc:    # noqa: BLE001 - Ctrl-C or SIGTERM, maybe wrapped by Python
         if not interrupted(exc):
             raise

@@ -519,6 +519,9 @@ def _unused_keys(table: str, values: dict, chosen: str, applies: dict, by: str) 
 #: stability intervals on the negative real axis are of about 1-3.3; 2 errs on the side of
 #: fewer steps, so only clearly hopeless runs are refused).
 NON_STIFF = {"cvode-adams": 2.0, "scipy-dop853": 2.0}
+#: A non-stiff run estimated to need more steps than this gets a warning with the estimate
+#: (the default scene needs ~70).
+STIFF_NOTICE_STEPS = 1e4
 
 
 def _check_stiffness(model, options, t_final: float) -> None:
@@ -540,6 +543,12 @@ def _check_stiffness(model, options, t_final: float) -> None:
     if c is None and math.isfinite(lam):
         return                                  # a stiff method: only an overflow is hopeless
     n = lam * t_final / (c or 1.0)
+    if c is not None and STIFF_NOTICE_STEPS < n <= max(options.max_steps,
+                                                         SCHEMA["solver"]["max_steps"][1]):
+        warnings.warn(f"solver.method = {options.method!r} is a non-stiff method and the "
+                      f"Hessian's largest eigenvalue at t = 0 is {lam:.3g}: at least {n:.3g} "
+                      f"steps to t_final = {t_final:g} (a stiff method, solver.method = "
+                      "'cvode-bdf', takes far fewer)", SceneWarning, stacklevel=3)
     # (a budget below the default is the user's own: the run stops at it, as asked)
     if n > options.max_steps and n > SCHEMA["solver"]["max_steps"][1]:
         why = ("the Hessian's largest eigenvalue at t = 0 overflows (moduli too large for "
@@ -571,6 +580,10 @@ def build(scene: dict, tissue=None) -> BuiltScene:
         except TissueError as exc:
             raise SceneError(f"tissue: {exc}") from None
     check_output_size(scene, tissue.n_vertices, tissue.n_cells)
+    if tissue.free.size == 0:
+        raise SceneError(f"tissue: every one of the {tissue.n_vertices} vertices is prescribed: "
+                         "nothing moves, nothing to integrate (leave some vertices out of "
+                         "'prescribed')")
     act = scene["activity"]
     if act["cells"] == "central":
         act["cells"] = [tissue.central_cell()]

@@ -55,7 +55,7 @@ import tifffile
 
 from vertexpulse.errors import TissueError
 
-__all__ = ["read_frames", "natural_key", "IMAGE_SUFFIXES"]
+__all__ = ["read_frames", "expand_frames", "natural_key", "IMAGE_SUFFIXES"]
 
 #: file types read from folders and glob patterns (lower case)
 IMAGE_SUFFIXES = (".tif", ".tiff", ".png", ".npy")
@@ -85,7 +85,7 @@ def natural_key(name) -> tuple:
     return (tuple(int(p) if i % 2 else p.casefold() for i, p in enumerate(parts)), text)
 
 
-def _expand(sources) -> list[str]:
+def expand_frames(sources) -> list[str]:
     """The files named by ``sources``, in order (folders and patterns expanded, sorted)."""
     if isinstance(sources, (str, Path)):
         sources = [sources]
@@ -307,7 +307,7 @@ def read_frames(sources) -> tuple[list[np.ndarray], list[str]]:
     """
     frames: list[np.ndarray] = []
     names: list[str] = []
-    for path in _expand(sources):
+    for path in expand_frames(sources):
         for image, name in _read_file(path):
             if frames and image.shape != frames[0].shape:
                 raise TissueError(
