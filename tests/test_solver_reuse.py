@@ -4,7 +4,9 @@
   regular hexagon of side 1 (A = 3 sqrt(3)/2, P = 6), and 0 for a model without moduli;
 - the SUNDIALS object of a CVODE solver is built once per model and reused by every segment
   of it (a protocol's switch restarts the integration; a new build per segment would cost a
-  set-up each);
+  set-up each), and, with GMRES and difference-quotient products, by the next run of the same
+  shape (a sweep's target runs): the same numbers bit for bit as a new build, no object that
+  located an event put back, at most ``SPARE_MAX`` kept;
 - ``sundials_blas_single_threaded`` returns the number of libraries bundled in scikit-sundae
   that it limited, as threadpoolctl lists them.
 """
@@ -19,6 +21,7 @@ import pytest
 
 from vertexpulse import Protocol, SolverOptions, VertexEnergy, VertexModel, integrate
 from vertexpulse.solve import T1Options
+from vertexpulse.solve import solvers
 from vertexpulse.solve.solvers import CVODESolver, EulerSolver
 from vertexpulse.tissue import hexagon, regular_tissue
 
@@ -46,15 +49,84 @@ def test_cvode_reuses_its_sundials_object_across_segments(monkeypatch):
     builds = []
     real = CVODESolver._build
 
-    def counting(self, m):
+    def counting(self, m, *args):
         builds.append(m)
-        return real(self, m)
+        return real(self, m, *args)
 
     monkeypatch.setattr(CVODESolver, "_build", counting)
+    monkeypatch.setattr(solvers, "_SPARE", {})           # no object left by an earlier run
     tr = integrate(model, SolverOptions(method="cvode-bdf"), np.linspace(0, 1.0, 5),
                    t1=T1Options(enabled=False))
     assert tr.success, tr.message
     assert len(builds) == 1
+
+
+def _perimeter_pair(alpha_P=0.9):
+    """Cells 5 and 6 of the 16-cell periodic tissue contract: their shared edge reaches l_T1
+    at t = 0.3965 (``test_t1_events.py``)."""
+    t = regular_tissue(4, 4, noise=0.0)
+    return VertexModel(t, VertexEnergy(t, 1.0, 1.0, 0.0),
+                       Protocol(t_final=1.0, t_relax=0.0, target_cells=(5, 6), alpha_P=alpha_P))
+
+
+def _same(a, b):
+    assert a.status == b.status and a.message == b.message
+    assert a.counters == b.counters
+    np.testing.assert_array_equal(a.times, b.times)
+    np.testing.assert_array_equal(a.states, b.states)
+    assert [(e.time, e.vertices) for e in a.t1_events] == [(e.time, e.vertices)
+                                                             for e in b.t1_events]
+
+
+def test_cvode_reuses_its_sundials_object_across_runs(monkeypatch):
+    """Runs of the same shape take the object the previous one put back (no build) and step
+    exactly as on a new one; a run that located a T1 event does not put its object back (it
+    keeps the event); a sparse build is never put back (its pattern is the model's)."""
+    builds = []
+    real = CVODESolver._build
+
+    def counting(self, m, *args):
+        builds.append(m)
+        return real(self, m, *args)
+
+    monkeypatch.setattr(CVODESolver, "_build", counting)
+    opt = SolverOptions(method="cvode-bdf", rtol=1e-8, atol=1e-8)
+    outs = np.linspace(0.0, 1.0, 11)
+    calm = _perimeter_pair(alpha_P=0.2)                  # no T1
+    fresh = {}
+    monkeypatch.setattr(solvers, "SPARE_MAX", 0)         # nothing kept: a new build each
+    for name, m in (("calm", calm), ("t1", _perimeter_pair())):
+        fresh[name] = integrate(m, opt, outs)
+    assert len(fresh["calm"].t1_events) == 0 and len(fresh["t1"].t1_events) == 1
+    monkeypatch.setattr(solvers, "SPARE_MAX", 8)
+    monkeypatch.setattr(solvers, "_SPARE", {})
+    builds.clear()
+    first = integrate(calm, opt, outs)
+    assert len(builds) == 1 and sum(map(len, solvers._SPARE.values())) == 1
+    again = integrate(_perimeter_pair(alpha_P=0.2), opt, outs)   # another model, same shape
+    assert len(builds) == 1
+    _same(first, fresh["calm"])
+    _same(again, fresh["calm"])
+    # the T1 run takes the spare, locates its event on it (not put back), builds for the new
+    # topology and puts that one back
+    t1 = integrate(_perimeter_pair(), opt, outs)
+    _same(t1, fresh["t1"])
+    assert len(builds) == 2 and sum(map(len, solvers._SPARE.values())) == 1
+    monkeypatch.setattr(solvers, "_SPARE", {})
+    integrate(calm, SolverOptions(method="cvode-bdf", linear_solver="sparse"), outs)
+    assert solvers._SPARE == {}
+
+
+def test_spare_objects_are_bounded(monkeypatch):
+    """At most ``SPARE_MAX`` objects are kept, the oldest shapes dropped first."""
+    monkeypatch.setattr(solvers, "_SPARE", {})
+    monkeypatch.setattr(solvers, "SPARE_MAX", 2)
+    m = _perimeter_pair(alpha_P=0.2)
+    for rtol in (1e-6, 1e-7, 1e-8):
+        integrate(m, SolverOptions(method="cvode-bdf", rtol=rtol), [0.5, 1.0],
+                  t1=T1Options(enabled=False))
+    kept = [key[1].rtol for key in solvers._SPARE]
+    assert kept == [1e-7, 1e-8] and all(len(v) == 1 for v in solvers._SPARE.values())
 
 
 def test_the_thread_limiter_counts_the_libraries_it_limited():

@@ -1,8 +1,10 @@
-"""Sweeps: grids of points, one dask task and one atomic netCDF per point, resume from disk,
-failed points recorded, and one combined dataset with the swept keys as coordinates.
+"""Sweeps: grids of points, one task and one atomic netCDF per point (on dask, or on the local
+pool), resume from disk, failed points recorded, and one combined dataset with the swept keys as
+coordinates.
 
-One LocalCluster of 2 single-threaded worker processes is shared by the module. Task functions
-used by the workers live at module level here (the workers import this module by name).
+One LocalCluster of 2 single-threaded worker processes, and one LocalPool of 2 workers, are
+shared by the module. Task functions used by the workers live at module level here (the workers
+import this module by name).
 """
 
 import functools
@@ -71,6 +73,13 @@ def dying_task(point, base_scene, marker, victim, calls):
     return scene_task(point, base_scene)
 
 
+def always_dying_task(point, base_scene, victim):
+    """Every worker that runs point ``victim`` dies at once."""
+    if point.index == victim:
+        os._exit(7)
+    return scene_task(point, base_scene)
+
+
 def _calls(calls) -> dict:
     out: dict = {}
     for f in Path(calls).iterdir():
@@ -103,6 +112,15 @@ def client():
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                       dashboard_address=":0") as cluster, Client(cluster) as c:
         yield c
+
+
+@pytest.fixture(scope="module")
+def pool():
+    """A local pool of 2 workers shared by the module's pool tests (warm after the first)."""
+    from vertexpulse.app import LocalPool
+
+    with LocalPool(2) as p:
+        yield p
 
 
 @pytest.fixture(scope="module")
@@ -323,6 +341,112 @@ def test_worker_death_mid_task_is_retried(client, points, reference, tmp_path):
     assert (ds.status.values == "success").all()
     assert _point_files(out) == sorted(p.filename for p in points) and _temp_files(out) == []
     xr.testing.assert_identical(_strip(ds), _strip(reference[1]))
+
+
+# ------------------------------------------------------------------------------------------------
+# sweeps on the local pool (the default without a client or a scheduler)
+# ------------------------------------------------------------------------------------------------
+def test_pool_gives_what_the_cluster_gives(points, reference, tmp_path):
+    """Without a client or a scheduler, a pool of its own (started and closed here)."""
+    out = tmp_path / "points"
+    paths = run_points(points, functools.partial(scene_task, base_scene=BASE), out,
+                       n_workers=2, progress=False)
+    assert [p.name for p in paths] == [p.filename for p in points]
+    assert _point_files(out) == sorted(p.filename for p in points) and _temp_files(out) == []
+    for p in points:      # every point file as the cluster wrote it (its data bit for bit)
+        with xr.open_dataset(out / p.filename) as a, \
+                xr.open_dataset(reference[0] / p.filename) as b:
+            xr.testing.assert_identical(_strip(a.load()), _strip(b.load()))
+    xr.testing.assert_identical(_strip(combine(points, out)), _strip(reference[1]))
+
+
+def test_largest_first_order(points, tmp_path):
+    """``cost`` orders the points to run (stable), after those on disk are left out."""
+    class Recorder:
+        def run(self, todo, task, out_dir, retries, bar):
+            self.order = [p.index for p in todo]
+
+    rec = Recorder()
+    run_points(points, None, tmp_path, pool=rec, progress=False, cost=lambda p: p.index % 3)
+    assert rec.order == [2, 5, 1, 4, 7, 0, 3, 6]            # cost 2, then 1, then 0
+    run_points(points, None, tmp_path, pool=rec, progress=False)
+    assert rec.order == list(range(N))
+
+
+@pytest.mark.parametrize("bad", [0, 5])
+def test_pool_failed_point_is_recorded(pool, points, reference, tmp_path, bad):
+    task = functools.partial(failing_task, base_scene=BASE, bad=bad)
+    run_points(points, task, tmp_path, pool=pool, progress=False)
+    ds = combine(points, tmp_path)
+    p = points[bad]
+    sel = {"mechanics.K_P": p.params["mechanics.K_P"], "mechanics.J": p.params["mechanics.J"],
+           "zip": ZIP["activity.cells"].index(p.params["activity.cells"])}
+    assert ds.status.sel(sel).item() == "failed"
+    assert ds.message.sel(sel).item().startswith("RuntimeError: injected failure (point ")
+    assert (ds.status.values == "success").sum() == N - 1
+    others = ds.status == "success"
+    np.testing.assert_array_equal(ds.cell_area.where(others).values,
+                                  reference[1].cell_area.where(others).values)
+
+
+def test_pool_resume_after_a_partial_run(pool, points, reference, tmp_path):
+    out, calls = tmp_path / "points", tmp_path / "calls"
+    calls.mkdir()
+    task = functools.partial(counting_task, base_scene=BASE, calls=str(calls))
+    run_points(points[:3], task, out, pool=pool, progress=False)
+    before = {f.name: f.stat().st_mtime_ns for f in out.glob("point-*.nc")}
+    (out / f".{points[4].filename}.abc123.tmp.nc").write_bytes(b"partial")
+    (out / points[5].filename).write_bytes(b"not netCDF")
+    run_points(points, task, out, pool=pool, progress=False)
+    assert _calls(calls) == {i: 1 for i in range(N)}
+    assert all((out / n).stat().st_mtime_ns == t for n, t in before.items())
+    assert _point_files(out) == sorted(p.filename for p in points) and _temp_files(out) == []
+    xr.testing.assert_identical(_strip(combine(points, out)), _strip(reference[1]))
+
+
+def test_pool_worker_death_mid_task_is_retried(pool, points, reference, tmp_path):
+    out, calls, marker = tmp_path / "points", tmp_path / "calls", tmp_path / "died"
+    calls.mkdir()
+    victim = 2
+    task = functools.partial(dying_task, base_scene=BASE, marker=str(marker), victim=victim,
+                             calls=str(calls))
+    run_points(points, task, out, pool=pool, progress=False)
+    assert marker.exists()
+    n = _calls(calls)
+    assert n[victim] == 2 and all(n[i] == 1 for i in range(N) if i != victim)
+    ds = combine(points, out)
+    assert (ds.status.values == "success").all()
+    assert _point_files(out) == sorted(p.filename for p in points) and _temp_files(out) == []
+    xr.testing.assert_identical(_strip(ds), _strip(reference[1]))
+
+
+def test_pool_gives_up_on_a_point_that_kills_every_worker(pool, points, tmp_path):
+    from vertexpulse.app.sweep import ALLOWED_FAILURES
+
+    victim = 6
+    task = functools.partial(always_dying_task, base_scene=BASE, victim=victim)
+    run_points(points, task, tmp_path, pool=pool, progress=False)
+    ds = combine(points, tmp_path)
+    p = points[victim]
+    sel = {"mechanics.K_P": p.params["mechanics.K_P"], "mechanics.J": p.params["mechanics.J"],
+           "zip": ZIP["activity.cells"].index(p.params["activity.cells"])}
+    assert ds.status.sel(sel).item() == "failed"
+    assert ds.message.sel(sel).item().startswith(
+        f"KilledWorker: the worker process running the point died {ALLOWED_FAILURES + 1} "
+        "times (exit code 7 the last time) (point 6: ")
+    assert (ds.status.values == "success").sum() == N - 1
+
+
+def test_pool_refuses_a_task_it_cannot_send(points, tmp_path):
+    import pickle
+
+    with pytest.raises((pickle.PicklingError, AttributeError, TypeError)):
+        run_points(points, lambda p: scene_task(p, BASE), tmp_path, n_workers=2,
+                   progress=False)
+    assert _point_files(tmp_path) == []
+    with pytest.raises(ValueError, match="local must be"):
+        run_points(points, functools.partial(scene_task, base_scene=BASE), tmp_path,
+                   local="threads")
 
 
 # ------------------------------------------------------------------------------------------------

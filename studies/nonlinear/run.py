@@ -2,8 +2,9 @@
 
     python studies/nonlinear/run.py [--quick] [--workers N] [--scheduler ADDRESS] [--out DIR]
 
-Every (p, j) point is one dask task (vertexpulse.paper.pj_point_task, run by
-vertexpulse.paper.run_pj_sweep): the tissue is relaxed
+Every (p, j) point is one task (vertexpulse.paper.pj_point_task, run by
+vertexpulse.paper.run_pj_sweep on --workers local processes, or on dask with --scheduler): the
+tissue is relaxed
 once to t_relax, then every target, activity and plasticity case runs from that relaxed state.
 Point files go to ``<out>/points_<tissue>/`` (rerun to resume) and the combined sweeps to
 ``<out>/sweep_<tissue>.nc`` (``<out>`` is ``output/``, or ``quick/`` with --quick; neither is

@@ -1,4 +1,5 @@
-"""Applications of the library: TOML scenes, one scene to one dataset, sweeps on dask."""
+"""Applications of the library: TOML scenes, one scene to one dataset, sweeps on a local pool
+of processes or on dask."""
 
 from vertexpulse.app.runner import run_scene, run_built
 from vertexpulse.app.scene import (
@@ -22,6 +23,7 @@ from vertexpulse.app.sweep import (
     run_points,
     combine,
     open_client,
+    LocalPool,
     point_path,
     point_done,
     run_point,
@@ -55,6 +57,7 @@ __all__ = [
     "run_points",
     "combine",
     "open_client",
+    "LocalPool",
     "point_path",
     "point_done",
     "run_point",

@@ -1,11 +1,13 @@
-"""Parameter sweeps on dask.distributed: one task and one netCDF file per point, then one dataset.
+"""Parameter sweeps on a local pool of processes or on dask.distributed: one task and one netCDF
+file per point, then one dataset.
 
 The engine knows nothing about scenes:
 
 * :func:`expand_grid` turns *product* axes (Cartesian product, in the given key order) and
   *zipped* axes (varied together) into a list of :class:`Point`.
 * :func:`run_points` runs ``task(point) -> xarray.Dataset`` for every point not already on disk,
-  each as an independent dask task, and writes one file per point atomically
+  each as an independent task (on a :class:`LocalPool` of worker processes, or one dask task
+  per point with a client or a scheduler), and writes one file per point atomically
   (``point-{index:05d}-{key}.nc``). A task that raises is recorded as a *failed point* (a small
   dataset with ``status = "failed"`` and the error) and the sweep goes on; an interrupted sweep
   is resumed by running it again.
@@ -36,11 +38,12 @@ validates every point's scene up front, and :func:`scene_task` runs one point wi
 
 Keys may be quoted (``"mechanics.K_P"``) or written as TOML dotted keys (``mechanics.K_P``).
 
-Worker deaths: dask reschedules the tasks of a worker that dies (up to the scheduler's
-``distributed.scheduler.allowed-failures``, 3 by default, before it gives up with ``KilledWorker``);
-``retries`` re-runs a task whose function raised (in :func:`run_point` only the file write can:
-errors of ``task`` itself become failed points). A point whose task is given up on is recorded as
-failed by the client.
+Worker deaths: the local pool runs the point of a worker that dies again on a new worker, up to
+:data:`ALLOWED_FAILURES` deaths (as dask's default); dask reschedules the tasks of a worker that
+dies (up to the scheduler's ``distributed.scheduler.allowed-failures``, 3 by default, before it
+gives up with ``KilledWorker``). ``retries`` re-runs a task whose function raised (in
+:func:`run_point` only the file write can: errors of ``task`` itself become failed points). A
+point given up on is recorded as failed by this process (the pool's, or dask's client).
 """
 
 from __future__ import annotations
@@ -80,7 +83,8 @@ from vertexpulse.io.locks import output_lock
 
 __all__ = ["Point", "expand_grid", "run_points", "run_point", "combine", "open_client",
            "point_path", "point_done", "SceneSweep", "load_sweep", "apply_params", "scene_task",
-           "BASE_FILE", "default_workers", "want_progress", "check_scheduler"]
+           "BASE_FILE", "default_workers", "want_progress", "check_scheduler", "LocalPool",
+           "ALLOWED_FAILURES"]
 
 #: Variables every point file carries (besides the task's own data).
 POINT_VARIABLES = ("status", "message")
@@ -349,8 +353,10 @@ def want_progress() -> bool:
 
 def run_points(points, task, out_dir, *, client=None, n_workers: int = 2,
                scheduler: str | None = None, progress: bool | None = None,
-               retries: int = 1) -> list[Path]:
-    """Run ``task`` on every point not already on disk, one dask task per point.
+               retries: int = 1, local: str = "pool", cost=None,
+               pool: LocalPool | None = None) -> list[Path]:
+    """Run ``task`` on every point not already on disk, one task per point: on a local pool
+    of worker processes, or one dask task per point on a dask cluster.
 
     Parameters
     ----------
@@ -365,13 +371,24 @@ def run_points(points, task, out_dir, *, client=None, n_workers: int = 2,
     client : distributed.Client, optional
         Use this client (not closed here).
     n_workers : int
-        Workers of the LocalCluster started when neither ``client`` nor ``scheduler`` is given.
+        Local worker processes when neither ``client`` nor ``scheduler`` is given.
     scheduler : str, optional
         Address of an existing scheduler (e.g. a dask-jobqueue cluster's ``scheduler_address``).
     progress : bool, optional
         One tqdm bar over points (default: stderr is a terminal and ``CI`` is unset).
     retries : int
-        dask retries of a task that raised (only the file write can; see the module notes).
+        Retries of a task that raised (only the file write can; see the module notes).
+    local : {"pool", "dask"}
+        What runs the points when neither ``client`` nor ``scheduler`` is given: ``"pool"``
+        (default) a :class:`LocalPool` of ``n_workers`` processes (started and closed here),
+        ``"dask"`` a dask LocalCluster of ``n_workers`` single-threaded workers.
+    cost : callable, optional
+        ``cost(point) -> float``, an estimate of a point's run time: the points start in
+        decreasing cost (largest first, so that the last points to finish are short ones);
+        default: in the order given. The order changes nothing in the results.
+    pool : LocalPool, optional
+        Run on this pool (not closed here; warm from an earlier sweep): takes the place of
+        ``client``, ``scheduler`` and ``local``.
 
     Returns
     -------
@@ -385,18 +402,29 @@ def run_points(points, task, out_dir, *, client=None, n_workers: int = 2,
     (:func:`vertexpulse.io.locks.output_lock`: a second sweep into the same folder fails at once
     with :class:`~vertexpulse.io.locks.OutputLockedError`), and the temporary files left by a
     killed writer are removed once the lock is held.
+
+    The local pool (``local="pool"``) keeps what the LocalCluster gave and costs less on a
+    small machine (no scheduler process sharing the cores, no cluster start, the imports done
+    once): every point is written by its worker, atomically, as on dask; a worker that dies
+    (killed, out of memory) is replaced and its point run again, up to
+    :data:`ALLOWED_FAILURES` deaths before the point is recorded as failed (dask's default
+    ``allowed-failures``); the workers exit when this process is killed (``kill -9``
+    included), so that an interrupted sweep leaves nothing running.
     """
+    if local not in ("pool", "dask"):
+        raise ValueError(f"local must be 'pool' or 'dask', got {local!r}")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     with output_lock(out_dir, folder=True, where="sweep output"):
         return _run_points(list(points), task, out_dir, client, n_workers, scheduler, progress,
-                           retries)
+                           retries, local, cost, pool)
 
 
-def _run_points(points, task, out_dir, client, n_workers, scheduler, progress, retries):
-    from distributed import as_completed
-
+def _run_points(points, task, out_dir, client, n_workers, scheduler, progress, retries, local,
+                cost, pool):
     todo = [p for p in points if not point_done(p, out_dir)]
+    if cost is not None:
+        todo.sort(key=lambda p: -float(cost(p)))          # stable: ties keep their order
     if progress is None:
         progress = want_progress()
     bar = None
@@ -406,7 +434,14 @@ def _run_points(points, task, out_dir, client, n_workers, scheduler, progress, r
         bar = tqdm(total=len(points), initial=len(points) - len(todo), unit="point",
                    desc="sweep", file=sys.stderr)
     try:
-        if todo:
+        if todo and pool is not None:
+            pool.run(todo, task, out_dir, retries, bar)
+        elif todo and client is None and scheduler is None and local == "pool":
+            with LocalPool(n_workers) as own:
+                own.run(todo, task, out_dir, retries, bar)
+        elif todo:
+            from distributed import as_completed
+
             with ExitStack() as stack:
                 if client is None:
                     client = stack.enter_context(open_client(n_workers, scheduler))
@@ -441,6 +476,271 @@ def _run_points(points, task, out_dir, client, n_workers, scheduler, progress, r
         if bar is not None:
             bar.close()
     return [point_path(p, out_dir) for p in points]
+
+
+# ================================================================================================
+# the local pool
+# ================================================================================================
+#: Deaths of the worker running a point before the local pool gives the point up and records
+#: it as failed (dask's ``distributed.scheduler.allowed-failures``, 3 by default: the fourth
+#: death gives up).
+ALLOWED_FAILURES = 3
+
+
+def _pool_context():
+    """The multiprocessing context of the local pool: ``forkserver`` where there is one.
+
+    A fork server is a fresh interpreter that imports the task's modules once; every worker is
+    forked from it, and never from this process, which may hold threads (an OpenMP team of
+    SuperLU_MT left by an earlier solve deadlocks a child forked after it:
+    :func:`vertexpulse.solve.solvers.sundials_blas_single_threaded`). ``spawn`` elsewhere.
+    """
+    import multiprocessing as mp
+
+    method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+    return mp.get_context(method)
+
+
+def _task_modules(task) -> list[str]:
+    """The modules the fork server imports before forking workers: the script (``__main__``,
+    as multiprocessing does by default), this module and what it writes with, and the module
+    of the task's function (a module that does not import is left to the workers)."""
+    fn = task
+    while isinstance(fn, functools.partial):
+        fn = fn.func
+    mod = getattr(fn, "__module__", None)
+    # dask.array: xarray imports it at the first dataset it builds (when dask is installed)
+    return ["__main__", __name__, "dask.array"] + (
+        [mod] if mod and mod not in ("__main__", __name__) else [])
+
+
+def _exit_with_parent(alive) -> None:
+    """Block until the pool's end of ``alive`` closes (the pool closed, or its process was
+    killed), then end this worker at once, in the middle of a point if need be (a point's file
+    is written atomically: what it leaves is a temporary file, removed by the next sweep)."""
+    try:
+        alive.recv()
+    except (EOFError, OSError):
+        pass
+    os._exit(0)
+
+
+def _pool_worker(conn, alive) -> None:
+    """A worker of :class:`LocalPool`: receives ``("task", task)`` (the task of the points that
+    follow) and ``(point, out_dir)``, runs :func:`run_point` on each point, one at a time, and
+    answers ``("done", result)`` or ``("error", message)`` (the file write raised), until it is
+    sent None or the pool is gone."""
+    import threading
+
+    from threadpoolctl import threadpool_limits
+
+    threading.Thread(target=_exit_with_parent, args=(alive,), daemon=True).start()
+    # one thread per BLAS and OpenMP runtime, as dask's workers run (OMP_NUM_THREADS = 1 and the
+    # like): a worker is one core's work, and n workers with a threaded BLAS each oversubscribe
+    threadpool_limits(1)
+    task = None
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            return
+        if msg is None:
+            return
+        if msg[0] == "task":
+            task = msg[1]
+            continue
+        point, out_dir = msg
+        try:
+            answer = ("done", run_point(task, point, out_dir))
+        except Exception as exc:  # the pool retries the point or records it as failed
+            answer = ("error", f"{type(exc).__name__}: {exc}")
+        conn.send(answer)
+
+
+class _PoolWorker:
+    """One process of a :class:`LocalPool`, its end of the pipe, the task it holds and the
+    point it runs."""
+
+    def __init__(self, ctx, alive, number: int):
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_pool_worker, args=(child, alive),
+                                name=f"vertexpulse-sweep-{number}", daemon=True)
+        self.proc.start()
+        child.close()
+        self.task_id: int | None = None
+        self.point: Point | None = None
+
+    def send(self, task_id: int, task, point: Point, out_dir: str) -> None:
+        if self.task_id != task_id:
+            self.conn.send(("task", task))
+            self.task_id = task_id
+        self.point = point
+        self.conn.send((point, out_dir))
+
+    def stop(self, timeout: float) -> None:
+        """End the worker: asked (when idle), else terminated; close the pipe."""
+        try:
+            if self.point is None and self.proc.is_alive():
+                self.conn.send(None)
+                self.proc.join(timeout)
+        except OSError:
+            pass
+        if self.proc.is_alive():
+            self.proc.terminate()
+            self.proc.join(timeout)
+        if self.proc.is_alive():
+            self.proc.kill()
+            self.proc.join(timeout)
+        self.conn.close()
+
+
+class LocalPool:
+    """Worker processes on this machine for :func:`run_points` (its ``pool``), kept for
+    several sweeps: their imports, compiled kernels and caches are warm after the first point.
+
+    Every worker is forked from a fork server (:func:`_pool_context`) that has imported the
+    first task's modules; a worker is sent one point at a time, the next as soon as it
+    answers. A worker that dies is replaced. The workers exit when the pool is closed, and by
+    themselves when this process dies (``kill -9`` included).
+
+    Parameters
+    ----------
+    n_workers : int
+        Worker processes (at least 1), started at the first sweep.
+
+    Examples
+    --------
+    >>> with LocalPool(2) as pool:                                    # doctest: +SKIP
+    ...     run_points(points_a, task_a, "a", pool=pool)
+    ...     run_points(points_b, task_b, "b", pool=pool)
+    """
+
+    def __init__(self, n_workers: int = 2):
+        if int(n_workers) < 1:
+            raise ValueError(f"n_workers must be >= 1, got {n_workers}")
+        self.n_workers = int(n_workers)
+        self._ctx = None
+        self._alive = None
+        self._workers: list[_PoolWorker] = []
+        self._started = 0
+        self._tasks = 0
+        self.closed = False
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def close(self) -> None:
+        """End every worker (running points are terminated)."""
+        for w in self._workers:
+            w.stop(5.0)
+        self._workers = []
+        if self._alive is not None:
+            for end in self._alive:
+                end.close()
+            self._alive = None
+        self.closed = True
+
+    def start(self, task) -> None:
+        """Start the fork server (importing ``task``'s modules) and every worker now, rather
+        than at the first sweep (a benchmark excludes the start-up so)."""
+        if self.closed:
+            raise RuntimeError("the pool is closed")
+        self._ensure(task, self.n_workers)
+
+    def _new_worker(self) -> _PoolWorker:
+        self._started += 1
+        w = _PoolWorker(self._ctx, self._alive[0], self._started)
+        self._workers.append(w)
+        return w
+
+    def _ensure(self, task, n: int) -> None:
+        """At least ``min(n, n_workers)`` live workers (the fork server started for ``task``
+        the first time)."""
+        if self._ctx is None:
+            self._ctx = _pool_context()
+            if self._ctx.get_start_method() == "forkserver":
+                self._ctx.set_forkserver_preload(_task_modules(task))
+            self._alive = self._ctx.Pipe(duplex=False)
+        while len(self._workers) < min(n, self.n_workers):
+            self._new_worker()
+
+    def run(self, todo: list[Point], task, out_dir, retries: int = 1, bar=None) -> None:
+        """Run :func:`run_point` for ``todo``, in this order, on the workers (see
+        :func:`run_points`, which calls it)."""
+        import multiprocessing.connection as mpc
+        import pickle
+
+        if self.closed:
+            raise RuntimeError("the pool is closed")
+        pickle.dumps(task)      # a task that cannot be sent fails here, before any process
+        self._tasks += 1
+        tid, out_dir = self._tasks, str(out_dir)
+        queue = list(reversed(todo))                # the next point is queue.pop()
+        deaths: dict[int, int] = {}
+        raised: dict[int, int] = {}
+        failed = 0
+
+        def finish(p: Point, message: str | None, status: str = "failed") -> None:
+            nonlocal failed
+            if message is not None:   # given up on: recorded here, as the dask client does
+                write_dataset(_failed_dataset(p, f"{message} (point {p.index}: "
+                                                 f"{p.describe()})"), point_path(p, out_dir))
+            failed += status == "failed"
+            if bar is not None:
+                bar.update(1)
+                if failed:
+                    bar.set_postfix(failed=failed)
+
+        def feed() -> None:
+            for w in self._workers:
+                if w.point is None and queue:
+                    w.send(tid, task, queue.pop(), out_dir)
+
+        try:
+            self._ensure(task, len(queue))
+            feed()
+            while any(w.point is not None for w in self._workers):
+                busy = [w for w in self._workers if w.point is not None]
+                mpc.wait([w.conn for w in busy] + [w.proc.sentinel for w in busy])
+                for w in busy:
+                    p, answer = w.point, None
+                    if w.conn.poll():
+                        try:
+                            answer = w.conn.recv()
+                        except (EOFError, OSError):
+                            answer = None
+                    if answer is not None:
+                        w.point = None
+                        kind, value = answer
+                        if kind == "done":
+                            finish(p, None, value["status"])
+                        elif raised.get(p.index, 0) < retries:
+                            raised[p.index] = raised.get(p.index, 0) + 1
+                            queue.append(p)
+                        else:
+                            finish(p, value)
+                    elif not w.proc.is_alive():
+                        # the worker died in the middle of the point: a new one runs it again
+                        w.point = None
+                        w.stop(1.0)
+                        self._workers.remove(w)
+                        deaths[p.index] = deaths.get(p.index, 0) + 1
+                        if deaths[p.index] > ALLOWED_FAILURES:
+                            finish(p, f"KilledWorker: the worker process running the point "
+                                      f"died {deaths[p.index]} times (exit code "
+                                      f"{w.proc.exitcode} the last time)")
+                        else:
+                            queue.append(p)
+                        self._ensure(task, len(queue) + sum(x.point is not None
+                                                            for x in self._workers))
+                feed()
+        except BaseException:
+            # interrupted: leave nothing running for this sweep (the pool is closed)
+            self.close()
+            raise
 
 
 # ================================================================================================

@@ -514,6 +514,7 @@ def integrate(model, options: SolverOptions, output_times, *, t_start: float = 0
     finally:
         if bar is not None:
             bar.close()
+        solver.close()      # (a SUNDIALS object goes back for the next run of the same shape)
     wall = _time.perf_counter() - wall0
     for msg in book.warnings:
         warnings.warn(msg, T1Warning, stacklevel=2)

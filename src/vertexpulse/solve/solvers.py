@@ -23,6 +23,9 @@ Contract of a :class:`Solver` (the driver in :mod:`vertexpulse.solve.driver` own
    and a ``g_i`` that dips below zero and comes back within one step is none either: the
    driver swaps the first kind before the segment starts and finds the second kind itself
    (:mod:`vertexpulse.solve.driver`).
+6. ``close()`` when the run ends: the solver lets go of what it holds (CVODE puts its SUNDIALS
+   object back for the next run of the same shape, :class:`_SundialsSolver`); it is not
+   stepped again.
 
 Implementers write ``_start(t0, y0)``, ``_step() -> t`` and :meth:`Solver.interpolate`, and
 evaluate the model only through the base class's :meth:`Solver._rhs`, :meth:`Solver._residual`,
@@ -48,6 +51,7 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 import warnings
 
 import numpy as np
@@ -199,6 +203,9 @@ class Solver:
         t = self._step()
         self.counters["steps"] += 1
         return t
+
+    def close(self) -> None:
+        """The run is over: let go of what the solver holds (nothing here)."""
 
     def _start(self, t0: float, y0: np.ndarray) -> None:
         raise NotImplementedError
@@ -550,6 +557,56 @@ class _Guard:
             out[...] = 0.0
 
 
+class _Binding:
+    """The solver and events that the callbacks of a reusable SUNDIALS object call: set when a
+    run takes the object (:meth:`_SundialsSolver._take`), cleared when it is put back."""
+
+    __slots__ = ("solver", "events")
+
+    def __init__(self):
+        self.solver: Solver | None = None
+        self.events = None
+
+    def callbacks(self):
+        """The right-hand side and event callbacks ``(t, y, out)``, guarded as
+        :meth:`_Guard.wrap` guards them, of whatever solver and events are bound."""
+        binding = self
+
+        def rhs(t, y, out):
+            solver = binding.solver
+            if solver.error is not None:
+                out[...] = 0.0
+                return
+            try:
+                solver._rhs(t, y, out)
+            except Exception as exc:  # noqa: BLE001 - re-raised by the driver outside the solver
+                solver.error = exc
+                out[...] = 0.0
+
+        def events(t, y, out):
+            solver = binding.solver
+            if solver.error is not None:
+                out[...] = 0.0
+                return
+            try:
+                binding.events(t, y, out)
+            except Exception as exc:  # noqa: BLE001 - re-raised by the driver outside the solver
+                solver.error = exc
+                out[...] = 0.0
+
+        return rhs, events
+
+
+#: SUNDIALS objects that finished runs put back, ready for ``init_step`` (the next run of the
+#: same shape re-initialises one instead of building its own; :meth:`_SundialsSolver._take`):
+#: key -> objects, oldest keys first.
+_SPARE: dict = {}
+_SPARE_LOCK = threading.Lock()
+#: The most objects kept in :data:`_SPARE` (each holds its SUNDIALS memory, ~20 vectors of the
+#: state's size); the oldest go first.
+SPARE_MAX = 8
+
+
 class _SundialsSolver(Solver):
     """One-step stepping of a scikit-sundae solver (CVODE or IDA) held in ``self._sun``, with
     ``tstop`` at the segment's end.
@@ -559,6 +616,20 @@ class _SundialsSolver(Solver):
     built for a model once and restarted with ``init_step`` at every segment, so that it never
     steps across a breakpoint). ``max_num_steps`` is the run's remaining step budget
     (``SolverOptions.max_steps``; the driver stops the run when the total is reached).
+
+    **Reuse across runs.** Building the SUNDIALS object (scikit-sundae's checks, SUNDIALS'
+    memory and linear solver) costs a short run of ~50 steps at 494 cells (a sweep target run)
+    0.25-0.5 ms, 1.4-3.8 % of it (``bench_point.py``'s point, 2026-12-25). Where the build
+    depends on nothing but the options, the size of the state, the
+    number of events and the absolute tolerances (:meth:`_reusable`: CVODE with GMRES,
+    difference-quotient products and no preconditioner), its callbacks go through a
+    :class:`_Binding`, :meth:`close` puts the object back (:data:`_SPARE`) and a later run, or
+    the same run after a T1 transition, of the same shape takes it and restarts it with
+    ``init_step`` (``CVodeReInit``), as every segment restarts: the same steps, bit for bit, as
+    a new build. An object that located an event (scikit-sundae keeps every event it found, and
+    copies them all at every step), that failed or whose callbacks raised is not put back.
+    ``max_num_steps`` of a reused object is the whole budget; in the one-step calls the driver
+    makes it never binds (the driver counts the budget).
     """
 
     _name = "SUNDIALS"
@@ -567,6 +638,10 @@ class _SundialsSolver(Solver):
         super().__init__(options)
         self._sun = None
         self._built_for = None
+        #: the key and binding of ``self._sun`` when it is reusable, whether it is still clean
+        self._spare_key = None
+        self._binding: _Binding | None = None
+        self._clean = False
 
     # subclasses: the SUNDIALS class, the main callback, the Jacobian callbacks, atol, extras
     def _problem(self, model, guard) -> dict:
@@ -579,19 +654,73 @@ class _SundialsSolver(Solver):
         """The driver's state in the SUNDIALS unknowns (a view)."""
         return y
 
-    def _build(self, model):
-        opt = self.options
-        guard = _Guard(self)
-        pb = self._problem(model, guard)
-        if opt.linear_solver in _SUNDIALS_LINSOLVER_BLAS:
-            sundials_blas_single_threaded()
+    def _atol(self, pb) -> float | np.ndarray:
         atol = np.asarray(pb["atol"], dtype=float)
         if atol.ndim and atol.size and (atol == atol[0]).all():
             # one value for every unknown: as a scalar (the same error weights; scikit-sundae
             # checks an array's entries one by one in Python, ~1 ms at 2 000 unknowns)
             atol = float(atol[0])
+        return atol
+
+    def _reusable(self) -> bool:
+        """Whether the SUNDIALS object's build depends only on the options, the state's size,
+        the number of events and atol (class docstring); none here."""
+        return False
+
+    def _take(self, model, y0):
+        """The SUNDIALS object for ``model`` and ``self.events``: a spare one of the same shape
+        (bound to this solver), else a new build."""
+        if not self._reusable():
+            self._spare_key = self._binding = None
+            return self._build(model)
+        n_events = 0 if self.events is None else int(self.events.n)
+        atol = self._atol({"atol": model.atol(self.options.atol)})
+        key = (type(self), self.options, int(np.size(y0)), n_events,
+               atol if isinstance(atol, float) else atol.tobytes())
+        with _SPARE_LOCK:
+            spares = _SPARE.get(key)
+            found = spares.pop() if spares else None
+            if spares is not None and not spares:
+                del _SPARE[key]
+        if found is not None:
+            sun, binding = found
+        else:
+            binding = _Binding()
+            sun = self._build(model, binding)
+        binding.solver, binding.events = self, self.events
+        self._spare_key, self._binding, self._clean = key, binding, True
+        return sun
+
+    def close(self) -> None:
+        """Put the SUNDIALS object back for the next run of the same shape when it is reusable
+        and clean (class docstring), and let go of it."""
+        sun, key, binding = self._sun, self._spare_key, self._binding
+        self._sun = self._built_for = self._spare_key = self._binding = None
+        if sun is None or key is None or not self._clean or self.error is not None:
+            return
+        binding.solver = binding.events = None
+        with _SPARE_LOCK:
+            _SPARE.setdefault(key, []).append((sun, binding))
+            _SPARE[key] = _SPARE.pop(key)               # the newest key last
+            while sum(len(v) for v in _SPARE.values()) > SPARE_MAX:
+                oldest = next(iter(_SPARE))
+                _SPARE[oldest].pop(0)
+                if not _SPARE[oldest]:
+                    del _SPARE[oldest]
+
+    def _build(self, model, binding: _Binding | None = None):
+        """A new SUNDIALS object for ``model`` and ``self.events``; with ``binding``, its
+        right-hand side and events are the binding's (a reusable build)."""
+        opt = self.options
+        guard = _Guard(self)
+        pb = self._problem(model, guard)
+        if opt.linear_solver in _SUNDIALS_LINSOLVER_BLAS:
+            sundials_blas_single_threaded()
+        atol = self._atol(pb)
+        rhs_b, events_b = binding.callbacks() if binding is not None else (None, None)
+        steps = 0 if binding is not None else self.counters["steps"]
         kw = dict(rtol=opt.rtol, atol=atol,
-                  max_num_steps=max(1, int(opt.max_steps) - self.counters["steps"]),
+                  max_num_steps=max(1, int(opt.max_steps) - steps),
                   linsolver=_SUNDIALS_LINSOLVER.get(opt.linear_solver, opt.linear_solver),
                   **pb.get("extra", {}))
         events = self.events
@@ -599,6 +728,8 @@ class _SundialsSolver(Solver):
             state = self._event_state
             if pb["cls"] is sksundae.ida.IDA:
                 fn = guard.wrap_dae(lambda t, y, yp, g: events(t, state(y), g))
+            elif events_b is not None:
+                fn = events_b
             else:                       # CVODE: its unknowns are the driver's state
                 fn = guard.wrap(events)
             fn.terminal = [True] * events.n
@@ -612,13 +743,14 @@ class _SundialsSolver(Solver):
             kw.update(krylov_dim=opt.krylov_dim, **pb.get("krylov", {}))
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message="Custom sparse Jacobian approximation")
-            return pb["cls"](pb["fn"], **kw)
+            return pb["cls"](rhs_b or pb["fn"], **kw)
 
     def _start(self, t0, y0):
         key = (self.model, self.events)
         if self._sun is None or self._built_for is None or any(
                 a is not b for a, b in zip(key, self._built_for)):
-            self._sun = self._build(self.model)
+            self.close()                # the previous model's object: back, when reusable
+            self._sun = self._take(self.model, y0)
             self._built_for = key
         res = self._sun.init_step(t0, *self._initial(t0, y0))
         self._check(res, t0)
@@ -627,6 +759,7 @@ class _SundialsSolver(Solver):
 
     def _check(self, res, t):
         if not res.success:
+            self._clean = False
             raise SolverError(f"{self._name} failed at t = {t:.6g}: {res.message} (status "
                               f"{res.status})", time=t)
 
@@ -637,6 +770,7 @@ class _SundialsSolver(Solver):
         try:
             return self._sun.step(t, method=method, tstop=self._t_stop)
         except (KeyError, RuntimeError, ValueError) as exc:
+            self._clean = False
             # scikit-sundae 1.2 raises KeyError for return codes it does not name
             raise SolverError(f"{self._name} failed at t = {self.t:.6g} ({type(exc).__name__}: "
                               f"{exc}; see SUNDIALS' message above)", time=self.t) from exc
@@ -652,6 +786,8 @@ class _SundialsSolver(Solver):
             if t_new > self.t or self.error is not None:
                 break
         self.t = t_new
+        if res.i_events is not None:
+            self._clean = False         # it keeps (and copies at every step) what it found
         if res.status == 2 and self.error is None and res.i_events is not None:
             # a located event (sksundae accumulates the events of the run: the last one)
             self.event = int(np.flatnonzero(np.ravel(res.i_events[-1]) != 0)[0])
@@ -756,6 +892,13 @@ class CVODESolver(_SundialsSolver):
 
     def _initial(self, t0, y0):
         return (y0,)
+
+    def _reusable(self) -> bool:
+        """GMRES with difference-quotient products and no preconditioner: every callback goes
+        through this solver (the others hold the model's Jacobian pattern or blocks)."""
+        opt = self.options
+        return (opt.linear_solver == "gmres" and opt.preconditioner == "none"
+                and opt.jtimes == "dq")
 
     def _start(self, t0, y0):
         if self.options.jtimes == "lagged":
