@@ -1101,7 +1101,7 @@ def cmd_sweep(args) -> int:
     )
     from vertexpulse.io.formats import write_dataset
     if args.scheduler and args.workers is not None:
-        raise SceneError("--workers sets the size of the LocalCluster; with --scheduler the "
+        raise SceneError("--workers sets the size of the local pool; with --scheduler the "
                          "cluster is yours")
     if args.workers is not None and args.workers < 1:
         raise SceneError(f"--workers must be >= 1, got {args.workers}")
@@ -1111,6 +1111,9 @@ def cmd_sweep(args) -> int:
     with _decoding(*inputs):
         sweep = load_sweep(args.sweep)
     n = len(sweep.points)
+    if not args.no_combine and Path(sweep.combined).resolve() == Path(sweep.output).resolve():
+        raise SceneError(f"{args.sweep}: combined = output = {str(sweep.output)!r}: the point "
+                         "files' folder and the combined file need two names")
     with ExitStack() as stack:
         if not args.no_combine:
             _output(stack, sweep.combined, inputs=inputs, where="combined")
@@ -1118,15 +1121,18 @@ def cmd_sweep(args) -> int:
         sweep.claim_output()
         done = sum(point_done(p, sweep.output) for p in sweep.points)
         workers = args.workers or default_workers()
-        where = args.scheduler or f"a LocalCluster of {workers} workers"
+        where = args.scheduler or f"a local pool of {workers} worker processes"
         todo = f"running {n - done} on {where}" if done < n else "nothing to run"
         print(f"vertexpulse: sweep {args.sweep}: {n} points, {done} already in {sweep.output}; "
               f"{todo}", file=sys.stderr)
-        if done < n:
+        if done < n and args.scheduler:
             with ExitStack() as cluster:
                 client = _client(cluster, workers, args.scheduler)
                 run_points(sweep.points, sweep.task, sweep.output, client=client,
                            progress=want_progress())
+        elif done < n:                      # the local process pool (app.sweep.LocalPool)
+            run_points(sweep.points, sweep.task, sweep.output, n_workers=workers,
+                       progress=want_progress())
         if args.no_combine:
             print(f"wrote {sweep.output.resolve()}")
             return 0
@@ -1143,9 +1149,9 @@ def cmd_sweep(args) -> int:
 def _build_sweep(s):
     s.add_argument("sweep", help="TOML sweep file")
     s.add_argument("--scheduler", metavar="ADDRESS",
-                   help="address of a running dask scheduler (default: start a LocalCluster)")
+                   help="address of a running dask scheduler (default: a local pool of worker processes)")
     s.add_argument("--workers", type=int, metavar="N",
-                   help="LocalCluster worker processes (default: the CPUs available)")
+                   help="local worker processes (default: the CPUs available)")
     s.add_argument("--no-combine", action="store_true",
                    help="only write the point files")
     s.set_defaults(func=cmd_sweep)
