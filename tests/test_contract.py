@@ -87,6 +87,12 @@ def test_switches_are_immutable(plane):
 def test_evaluations_are_pure_functions_of_their_arguments(which, plane, sphere):
     m = plane if which == "plane" else sphere
     seg, y = noisy(m, stabilisation=7.0 if m.constrained else 0.0)
+    # lazily built caches (the Jacobian's index and assembler) are allowed to appear: built
+    # first, so that the check does not depend on which test used the module's model before
+    m.jacobian(0.25, y, seg)
+    if m.constrained:
+        Y, Yp, _ = m.consistent_state(0.25, y, seg)
+        m.residual_jacobian(0.25, Y, Yp, 2.0, seg)
     before = snapshot(m)
     f1 = m.rhs(0.25, y, seg)
     # other states and segments in between change nothing

@@ -151,3 +151,39 @@ def test_a_run_whose_times_do_not_increase_is_refused(tmp_path, capsys):
         err = capsys.readouterr().err
         assert "times do not increase (time[0] = 2, time[1] = 1.9)" in err
         assert not (tmp_path / out).exists()
+
+
+def test_a_failed_write_names_the_output_not_the_temporary_file(tmp_path):
+    import errno
+
+    from vertexpulse.io.formats import atomic_path
+
+    gone = tmp_path / "sub" / "o.nc"
+    with pytest.raises(OSError, match=r"o\.nc: could not write it \(its folder .*sub vanished "
+                                      r"during the run\); nothing was replaced"):
+        with atomic_path(gone):
+            pass
+    target = tmp_path / "p.png"
+    target.write_bytes(b"old")
+    with pytest.raises(OSError, match=r"p\.png: could not write it \(No space left on "
+                                      r"device\)") as got:
+        with atomic_path(target):
+            raise OSError(errno.ENOSPC, "No space left on device")
+    assert got.value.errno == errno.ENOSPC
+    assert target.read_bytes() == b"old" and sorted(p.name for p in tmp_path.iterdir()) == \
+        ["p.png"]
+
+
+def test_replay_default_names_depend_on_the_options():
+    from vertexpulse.cli import default_replay_name as name
+
+    assert name("tr_replay", ["replay", "--data", "tr.nc"]) == "tr_replay.nc"
+    assert name("tr_replay", ["replay", "--data", "tr.nc", "-o", "x.nc", "--debug"]) == \
+        "tr_replay.nc"
+    a = name("tr_replay", ["replay", "--data", "tr.nc", "--param", "l0=2"])
+    assert a == name("tr_replay", ["--debug", "replay", "--data=tr.nc", "--param", "l0=2"])
+    assert a.startswith("tr_replay_opt-") and a != name("tr_replay", ["replay", "--data",
+                                                                       "tr.nc", "--param",
+                                                                       "l0=3"])
+    assert name("killifish_replay", ["killifish", "replay", "--data", "K"]) == \
+        "killifish_replay.nc"

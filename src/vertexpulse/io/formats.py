@@ -148,19 +148,37 @@ def atomic_path(path):
     killed before the rename leaves it, and :func:`vertexpulse.io.locks.output_lock` removes
     it on the next write of the same target."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.",
-                               suffix=f".tmp{path.suffix}")
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.",
+                                   suffix=f".tmp{path.suffix}")
+    except OSError as exc:
+        raise _write_error(path, exc) from None
     os.close(fd)
     try:
         yield tmp
         os.chmod(tmp, path.stat().st_mode & 0o777 if path.exists() else 0o644)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         try:
             os.unlink(tmp)
         except FileNotFoundError:
             pass
+        if isinstance(exc, OSError) and not str(exc).startswith(str(path)):
+            raise _write_error(path, exc) from None
         raise
+
+
+def _write_error(path: Path, exc: OSError) -> OSError:
+    """An OSError of writing ``path`` as one line naming it and the cause (the temporary
+    file's name is ours, not the user's): a folder that vanished, a full disk, a quota."""
+    import errno
+    if exc.errno == errno.ENOENT and not path.parent.is_dir():
+        why = f"its folder {path.parent} vanished during the run"
+    else:
+        why = exc.strerror or str(exc)
+    new = OSError(f"{path}: could not write it ({why}); nothing was replaced")
+    new.errno = exc.errno
+    return new
 
 
 def _prefixed(name: str, err: TissueError) -> TissueError:
