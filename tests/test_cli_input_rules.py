@@ -13,6 +13,7 @@ import pytest
 import xarray as xr
 
 from vertexpulse.cli import default_run_name, main
+from vertexpulse.errors import SceneWarning
 from vertexpulse.io import write_dataset
 from vertexpulse.tracking.format import write_tracks
 
@@ -146,8 +147,9 @@ def test_tracks_pulses_windows(tmp_path, capsys):
                              tmp_path / "frames.nc")
     assert main(["tracks", "pulses", str(in_frames), "-o", str(tmp_path / "p.txt")]) == 2
     assert "give --smooth, --trend and --min-duration" in capsys.readouterr().err
-    assert main(["tracks", "pulses", str(in_frames), "-o", str(tmp_path / "p.txt"), "--smooth",
-                 "1", "--trend", "8", "--min-duration", "2"]) == 0
+    with pytest.warns(SceneWarning, match="start before the first frame"):
+        assert main(["tracks", "pulses", str(in_frames), "-o", str(tmp_path / "p.txt"),
+                     "--smooth", "1", "--trend", "8", "--min-duration", "2"]) == 0
     assert (tmp_path / "p.txt").read_text().startswith("# pulses proposed")
     hours = write_tracks(tr, tmp_path / "hours.nc")
     assert main(["tracks", "pulses", str(hours), "-o", str(tmp_path / "q.txt"), "--smooth",

@@ -187,3 +187,24 @@ def test_replay_default_names_depend_on_the_options():
                                                                        "l0=3"])
     assert name("killifish_replay", ["killifish", "replay", "--data", "K"]) == \
         "killifish_replay.nc"
+
+
+def test_a_flag_given_twice_warns_with_the_value_kept(tmp_path):
+    run = tmp_path / "r.nc"
+    assert main(["run", "--set", "tissue.kind='hexagonal'", "--set", "tissue.cells=48",
+                 "--set", "protocol.t_final=1", "--set", "protocol.t_relax=0.5", "-o",
+                 str(run)]) == 0
+    with pytest.warns(SceneWarning, match=r"--output is given 2 times: the last value, "
+                                          r".*b\.png, is used"):
+        assert main(["plot", str(run), "-o", str(tmp_path / "a.png"), "-o",
+                     str(tmp_path / "b.png")]) == 0
+    assert (tmp_path / "b.png").exists() and not (tmp_path / "a.png").exists()
+
+
+def test_an_empty_sweep_warns(tmp_path):
+    from vertexpulse.app.sweep import load_sweep
+
+    f = tmp_path / "s.toml"
+    f.write_text('output = "pts"\n[product]\n')
+    with pytest.warns(SceneWarning, match=r"no swept key"):
+        assert len(load_sweep(f).points) == 1

@@ -561,6 +561,9 @@ def cmd_killifish_replay(args, *, default: str | None = "killifish_replay") -> i
         if args.dt is not None and options.method != "euler":
             print(f"vertexpulse: warning: --dt {args.dt:g} is the Euler step; method "
                   f"{options.method} chooses its own steps and ignores it", file=sys.stderr)
+        if args.rtol is not None and options.method == "euler":
+            print(f"vertexpulse: warning: --rtol {args.rtol:g} is the adaptive methods' "
+                  "tolerance; Euler takes fixed steps (--dt) and ignores it", file=sys.stderr)
         late = [pl for pl in rep.pulses if pl.t0 >= t_final]
         if late:
             print(f"vertexpulse: warning: {len(late)} pulse(s) start at or after the end, "
@@ -746,6 +749,14 @@ def cmd_tracks_pulses(args) -> int:
         table, assumed = detect_pulses(tracked.times, series, cells=tracked.inner_cells,
                                        threshold=args.threshold, quantity=args.quantity,
                                        **windows)
+        early = table[table["t0"] < tracked.times[0]] if len(table) else table
+        if len(early):
+            warnings.warn(f"{len(early)} proposed pulse(s) start before the first frame (the "
+                          f"first on cell {int(early['cell'][0])} at t0 = "
+                          f"{float(early['t0'][0]):g} {tracked.time_units}, the first frame at "
+                          f"{float(tracked.times[0]):g}): a dip already under way when the "
+                          "movie starts, its start extrapolated; check them before a replay",
+                          SceneWarning, stacklevel=2)
         if not len(table):
             warnings.warn(f"no pulse found in the {len(tracked.inner_cells)} inner cells of "
                           f"{args.tracks} (threshold {args.threshold:g} x noise): the table "
@@ -1212,6 +1223,32 @@ _COMMANDS = {
 }
 
 
+def _warn_repeated(parser: argparse.ArgumentParser, argv, args) -> None:
+    """A single-value option given more than once (``--t-final 1 --t-final 0.5``, ``-o a
+    -o b``): argparse keeps the last; a warning line says so (the repeatable ``--set`` and
+    ``--param`` warn per key where they are read)."""
+    actions, stack = {}, [parser]
+    while stack:
+        p = stack.pop()
+        for a in p._actions:
+            if isinstance(a, argparse._SubParsersAction):
+                stack.extend(a.choices.values())
+            elif type(a) is argparse._StoreAction:
+                for opt in a.option_strings:
+                    actions[opt] = a
+    seen = {}
+    for tok in argv:
+        if tok == "--":
+            break
+        a = actions.get(tok.split("=", 1)[0])
+        if a is not None:
+            seen.setdefault(a.dest, [a, 0])[1] += 1
+    for dest, (a, count) in seen.items():
+        if count > 1:
+            warnings.warn(f"{a.option_strings[-1]} is given {count} times: the last value, "
+                          f"{getattr(args, dest, None)}, is used", SceneWarning, stacklevel=2)
+
+
 def _command_of(argv) -> str:
     """The subcommand named on a command line (its first word that is not an option: the top
     level takes no option with a value), or "" (none, or not one of :data:`_COMMANDS`: the
@@ -1258,7 +1295,8 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
         # building a subcommand's parser imports its library modules: Ctrl-C may land here
-        args = make_parser(_command_of(argv)).parse_args(argv)
+        parser = make_parser(_command_of(argv))
+        args = parser.parse_args(argv)
         args.argv = list(argv)
     except BaseException as exc:    # noqa: BLE001 - Ctrl-C or SIGTERM, maybe wrapped by Python
         if not interrupted(exc):
@@ -1269,6 +1307,7 @@ def main(argv=None) -> int:
     formatwarning = warnings.formatwarning
     warnings.formatwarning = _one_line_warning
     try:
+        _warn_repeated(parser, argv, args)
         return _run(args)
     finally:
         warnings.formatwarning = formatwarning
@@ -1297,6 +1336,15 @@ def _run(args) -> int:
         return fail(1, f"error: {_one_line(exc)}")
     except KeyboardInterrupt as exc:        # Ctrl-C, or SIGTERM (errors.Terminated)
         return fail(*interrupt_exit(exc))
+    except BrokenPipeError:
+        # the reader of stdout went away (| head, | true): no error line, the Unix way
+        # (exit 141 = 128 + SIGPIPE); stdout is pointed at /dev/null so that the interpreter's
+        # last flush does not fail again
+        try:
+            sys.stdout = open(os.devnull, "w")
+        except OSError:
+            pass
+        return 141
     except MemoryError as exc:
         return fail(1, f"error: out of memory ({_one_line(exc) or type(exc).__name__})")
     except OSError as exc:                  # the system failed under us: a full disk, a lost mount

@@ -61,6 +61,7 @@ import sys
 import tomllib
 import traceback
 import uuid
+import warnings
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -71,7 +72,7 @@ import xarray as xr
 
 from vertexpulse.app.runner import run_scene
 from vertexpulse.app.scene import SCHEMA, load_scene, parse_scene, set_keys, to_toml
-from vertexpulse.errors import SceneError
+from vertexpulse.errors import SceneError, SceneWarning
 from vertexpulse.io.formats import (
     atomic_path,
     output_conventions,
@@ -266,6 +267,9 @@ def run_point(task, point: Point, out_dir) -> dict:
             ds["status"] = ((), str(ds.attrs.get("status", "success")))
         if "message" not in ds.variables:
             ds["message"] = ((), str(ds.attrs.get("message", "")))
+    ds["status"].attrs.setdefault("long_name", "status of the point (success or failed)")
+    ds["message"].attrs.setdefault("long_name", "message of the point (the error of a failed "
+                                   "point)")
     # inside a worker xarray would guard the write with a distributed.Lock (a scheduler round
     # trip, ~0.3 s); every point writes its own temporary file, so a local lock is enough
     import dask
@@ -1055,6 +1059,9 @@ def load_sweep(path) -> SceneSweep:
             if not isinstance(values, list) or not values:
                 raise SceneError(f"{path}: [{k}] {name} must be a non-empty list of values, got "
                                  f"{values!r}")
+    if not axes["product"] and not axes["zip"]:
+        warnings.warn(f"{path}: no swept key ([product] and [zip] are empty or absent): the "
+                      "sweep is one run of the base scene", SceneWarning, stacklevel=2)
     max_points = data.get("max_points", MAX_POINTS)
     if isinstance(max_points, bool) or not isinstance(max_points, int) or max_points < 1:
         raise SceneError(f"{path}: max_points must be a positive integer, got {max_points!r}")
