@@ -61,6 +61,7 @@ import os
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -99,7 +100,16 @@ def best_of(fn, repeats):
 RAMP_CASES = (("linear (before)", dict(border="linear", pulse_kinks="restart")),
               ("linear, pulses through", dict(border="linear", pulse_kinks="through")),
               ("cubic", dict(border="cubic", pulse_kinks="restart")),
-              ("cubic, pulses through", dict(border="cubic", pulse_kinks="through")))
+              ("cubic, pulses through", dict(border="cubic", pulse_kinks="through")),
+              ("cubic, through, sparse", dict(border="cubic", pulse_kinks="through")))
+#: Solver options of a case other than :data:`REPLAY_OPTIONS` (``--linear-solver sparse``:
+#: SuperLU_MT with the compiled Jacobian instead of LAPACK's dense LU).
+RAMP_OPTIONS = {"cubic, through, sparse": dict(linear_solver="sparse")}
+
+
+def ramp_options(name):
+    """The solver options of the ramp case ``name``."""
+    return replace(REPLAY_OPTIONS, **RAMP_OPTIONS.get(name, {}))
 #: Steps before a restart whose longest is the step the ramp must regain (half of it).
 RAMP_LOOKBACK = 5
 
@@ -147,7 +157,7 @@ def run_ramp_cases(tracked, t_final, repeats):
             t0 = time.perf_counter()
             rep = build_replay(tracked, PAPER_PARAMETERS, t_final=t_final, **kw)
             c0 = time.process_time()
-            traj, ds = replay(rep, REPLAY_OPTIONS, on_step=lambda s: steps.append(s.t))
+            traj, ds = replay(rep, ramp_options(name), on_step=lambda s: steps.append(s.t))
             cpu[name].append(time.process_time() - c0)
             wall = time.perf_counter() - t0
             clock[name].append(traj.wall_time)
@@ -202,7 +212,7 @@ def _worker(args) -> None:
     the results as one JSON line on stdout (for :func:`compare_trees`)."""
     tracked, t_final = _tracks(args, quiet=True)
     rep = build_replay(tracked, PAPER_PARAMETERS, t_final=t_final, **RAMP_CASES[-1][1])
-    replay(rep, REPLAY_OPTIONS)
+    replay(rep, ramp_options(RAMP_CASES[-1][0]))
     res = run_ramp_cases(tracked, t_final, 1)
     keep = ("steps", "solver_wall", "cpu", "wall", "E1", "E2", "status", "t_end")
     print(json.dumps({name: {k: r[k] for k in keep} for name, r in res.items()}))

@@ -214,3 +214,15 @@ def test_ida_run_is_the_numpy_paths(linear_solver):
     assert np.abs(ref[-1] - ref[0]).max() > 1e-3
     by = np.abs(runs["numba"] - runs["bypass"]) / (opt.atol + opt.rtol * np.abs(ref))
     assert by.max() <= 1e-3, by.max()
+
+
+def test_replay_options_take_ida_s_linear_solver():
+    from vertexpulse.errors import ReplayError
+    from vertexpulse.tracking.replay import REPLAY_OPTIONS, replay_options
+
+    assert replay_options().linear_solver == REPLAY_OPTIONS.linear_solver == "dense"
+    assert replay_options(linear_solver="sparse").linear_solver == "sparse"
+    with pytest.raises(ReplayError, match="linear_solver = 'sparse' is IDA's"):
+        replay_options("euler", linear_solver="sparse")
+    with pytest.raises(ReplayError, match="linear_solver"):
+        replay_options(linear_solver="gmres")

@@ -74,7 +74,8 @@ REPLAY_FLAGS = {"only_cell": "--only-cell", "t_final": "--t-final", "free": "--f
                 "activity": "--activity", "method": "--method", "solver.rtol": "--rtol",
                 "solver.atol": "--rtol", "solver.dt": "--dt", "gradient": "--gradient",
                 "t1.threshold": "--t1-threshold", "t1.new_length": "--t1-new-length",
-                "max_nfev": "--max-nfev", "border": "--border", "pulse_kinks": "--pulse-kinks"}
+                "max_nfev": "--max-nfev", "border": "--border", "pulse_kinks": "--pulse-kinks",
+                "linear_solver": "--linear-solver"}
 
 
 @contextmanager
@@ -507,7 +508,8 @@ def cmd_killifish_replay(args, *, default: str | None = "killifish_replay") -> i
     with _flags(REPLAY_FLAGS):
         # the numbers and names checked before any work (every method is one of the sphere's;
         # the space, which may refuse ida, comes with the data)
-        replay_options(args.method, args.rtol, args.dt, pulse_handling=args.pulse_handling)
+        replay_options(args.method, args.rtol, args.dt, pulse_handling=args.pulse_handling,
+                       linear_solver=args.linear_solver)
         t1 = T1Options(enabled=not args.no_t1, threshold=args.t1_threshold,
                        new_length=args.t1_new_length)
     _check_data(args)
@@ -525,7 +527,8 @@ def cmd_killifish_replay(args, *, default: str | None = "killifish_replay") -> i
         t_final = default_t_final(tracked) if args.t_final is None else args.t_final
         with _flags(REPLAY_FLAGS):
             options = replay_options(args.method, args.rtol, args.dt,
-                                     pulse_handling=args.pulse_handling, space=tracked.space)
+                                     pulse_handling=args.pulse_handling, space=tracked.space,
+                                     linear_solver=args.linear_solver)
             check_fixed_steps(options.method, options.dt, options.max_steps,
                               float(tracked.times[0]), float(t_final),
                               more="or a shorter --t-final (the replay's max_steps is fixed)")
@@ -676,6 +679,9 @@ def _add_replay_arguments(r, *, killifish: bool):
                         f"{REPLAY_OPTIONS.rtol:g}, that of vertexpulse.paper.REPLAY_OPTIONS)")
     r.add_argument("--dt", type=float,
                    help=f"Euler step (default {REPLAY_OPTIONS.dt:g})")
+    r.add_argument("--linear-solver", choices=("dense", "sparse"),
+                   help="IDA's linear solver: LAPACK dense LU (default) or SuperLU_MT with the "
+                        "sparse Jacobian (faster; round-off moves E1/E2 by ~1e-5 relative)")
     r.add_argument("--no-t1", action="store_true",
                    help="no T1 transitions: a shrinking edge stops the run (the old behaviour)")
     r.add_argument("--t1-threshold", type=float, default=T1_OPTION["threshold"].default,
