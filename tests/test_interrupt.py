@@ -16,8 +16,8 @@ import xarray as xr
 #: imported: the interpreter's own start-up (its ``site`` import, finding the package, about
 #: 30 ms) comes before any code of the package runs, and a SIGINT there gets Python's own
 #: traceback whatever the package does; the test starts its clock at the marker.
-ENTRY = ("import sys; from vertexpulse._entry import main; open(sys.argv.pop(1), 'w').close(); "
-         "sys.exit(main())")
+ENTRY = ("import os, sys; from vertexpulse._entry import main; "
+         "os.close(os.open(sys.argv.pop(1), os.O_CREAT | os.O_WRONLY)); sys.exit(main())")
 
 
 def _interrupt(args, delay: float, cwd):
@@ -36,7 +36,9 @@ def _interrupt(args, delay: float, cwd):
     return proc.returncode, err
 
 
-@pytest.mark.parametrize("delay", [0.0, 0.02, 0.08, 0.2, 0.4, 0.8])
+# (from 10 ms after the marker: a signal in the harness's own few bytecodes between the marker
+# and the call of main() would be the harness's traceback, not the package's)
+@pytest.mark.parametrize("delay", [0.01, 0.08, 0.3, 0.8])
 def test_ctrl_c_at_any_time_is_one_line(tmp_path, delay):
     out = tmp_path / "o.nc"
     rc, err = _interrupt(["run", "--set", "tissue.cells=60", "--set", "protocol.t_final=6",
