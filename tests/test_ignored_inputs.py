@@ -208,3 +208,21 @@ def test_an_empty_sweep_warns(tmp_path):
     f.write_text('output = "pts"\n[product]\n')
     with pytest.warns(SceneWarning, match=r"no swept key"):
         assert len(load_sweep(f).points) == 1
+
+
+def test_a_default_output_from_another_scene_is_named_before_it_is_replaced(tmp_path,
+                                                                             monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    for d, t_final in (("a", 2.0), ("b", 3.0)):
+        (tmp_path / d).mkdir()
+        (tmp_path / d / "x.toml").write_text(
+            f'[tissue]\nkind = "hexagonal"\ncells = 48\n[protocol]\nt_relax = 1.0\n'
+            f't_final = {t_final}\n')
+    assert main(["run", "a/x.toml"]) == 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert main(["run", "a/x.toml"]) == 0            # the same scene again: silent
+    with pytest.warns(SceneWarning, match=r"x\.nc was written from another scene"):
+        assert main(["run", "b/x.toml"]) == 0
+    with xr.open_dataset(tmp_path / "x.nc") as ds:
+        assert float(ds.time[-1]) == 3.0

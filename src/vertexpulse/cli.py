@@ -363,7 +363,7 @@ def default_replay_name(stem: str, argv) -> str:
 
 def cmd_run(args) -> int:
     from vertexpulse.app.runner import run_built
-    from vertexpulse.app.scene import build, load_scene, set_keys
+    from vertexpulse.app.scene import build, load_scene, set_keys, to_toml
     from vertexpulse.app.sweep import want_progress
     from vertexpulse.io.formats import write_dataset
     with _decoding(args.scene):
@@ -385,6 +385,8 @@ def cmd_run(args) -> int:
                       default_name=default, where="-o" if args.output else "output")
         with _decoding(tissue_file, error=TissueError):
             built = build(scene)
+        if not args.output:
+            _warn_other_scene(out, to_toml(built.scene))
         t = built.tissue
         where = "default scene" if args.scene is None else args.scene
         print(f"vertexpulse: {where}: {t.n_cells} cells, {t.n_vertices} vertices, "
@@ -399,6 +401,24 @@ def cmd_run(args) -> int:
           file=sys.stderr)
     print(f"wrote {out.resolve()}")
     return 0 if traj.success else 1
+
+
+def _warn_other_scene(out: Path, scene_toml: str) -> None:
+    """A default output that exists and was written from another (resolved) scene: a run of
+    ``b/x.toml`` after ``a/x.toml``, or of an edited scene, replaces it; a warning line says so
+    before the run (``-o`` keeps both)."""
+    if not out.is_file():
+        return
+    try:
+        import netCDF4
+        with netCDF4.Dataset(out) as nc:
+            old = nc.getncattr("scene") if "scene" in nc.ncattrs() else None
+    except (OSError, RuntimeError, ValueError):
+        return                              # not ours to judge: the lock and write decide
+    if old is not None and old != scene_toml:
+        warnings.warn(f"{out} was written from another scene (its 'scene' attribute differs) "
+                      "and this run replaces it; give -o to keep both", SceneWarning,
+                      stacklevel=3)
 
 
 def _gif_format(out: Path, flag: str = "-o") -> None:
