@@ -226,3 +226,15 @@ def test_a_default_output_from_another_scene_is_named_before_it_is_replaced(tmp_
         assert main(["run", "b/x.toml"]) == 0
     with xr.open_dataset(tmp_path / "x.nc") as ds:
         assert float(ds.time[-1]) == 3.0
+
+
+def test_a_pulse_too_short_to_act_is_named():
+    from vertexpulse.app.scene import resolve
+
+    def notes(duration):
+        data = load_scene(None)
+        data["pulses"] = [{"cell": 3, "t0": 5.0, "duration": duration, "amplitude": 1.0}]
+        return scene_notices(resolve(data))
+
+    assert any("lasts 1e-12, less than a millionth of the run" in n for n in notes(1e-12))
+    assert not any("lasts" in n for n in notes(0.5))

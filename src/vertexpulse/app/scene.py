@@ -462,6 +462,10 @@ def scene_notices(scene: dict) -> list[str]:
                        f"{pr['t_final']:g}: it never acts")
         elif p["amplitude"] == 0:
             out.append(f"pulses[{i}] has amplitude 0: it never acts")
+        elif p["duration"] < 1e-6 * pr["t_final"]:
+            out.append(f"pulses[{i}] lasts {p['duration']:g}, less than a millionth of the run "
+                       f"(t_final = {pr['t_final']:g}): its effect on the tissue is "
+                       "negligible")
     so = scene["solver"]
     if so["method"] != "euler" and so["dt"] != SCHEMA["solver"]["dt"][1]:
         out.append(f"solver.dt = {so['dt']:g} is the Euler step; method {so['method']!r} "
