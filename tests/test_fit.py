@@ -202,7 +202,8 @@ def test_fit_resumes_from_its_cache(twin):
     prob, res, cache = twin
     assert cache.is_file() and res.n_evaluations > 5
     with np.load(cache) as z:
-        assert len(z.files) == res.n_evaluations
+        assert len(z.files) == res.n_evaluations + 1          # + the problem's fingerprint
+        assert "__problem__" in z.files
     again = fit(prob, cache=cache)
     assert again.n_evaluations == 0
     np.testing.assert_array_equal(again.x, res.x)

@@ -238,3 +238,27 @@ def test_a_pulse_too_short_to_act_is_named():
 
     assert any("lasts 1e-12, less than a millionth of the run" in n for n in notes(1e-12))
     assert not any("lasts" in n for n in notes(0.5))
+
+
+def test_a_fit_cache_of_other_data_is_not_used(tmp_path):
+    """Fourth audit: 'fit --out fo' on tracks.nc, then on other data with the same --out,
+    printed the first data's numbers (the caches were keyed on the parameters only)."""
+    from vertexpulse.paper import PAPER_PARAMETERS
+    from vertexpulse.tracking.fit import FitProblem, _Cache, _fit_cell, problem_fingerprint
+
+    a = planar_tracks(n_frames=3)
+    b = planar_tracks(n_frames=4)
+    pa = FitProblem(a, PAPER_PARAMETERS, global_names=("K_P",), t_final=0.5)
+    pb = FitProblem(b, PAPER_PARAMETERS, global_names=("K_P",), t_final=0.5)
+    assert problem_fingerprint(pa) == problem_fingerprint(
+        FitProblem(planar_tracks(n_frames=3), PAPER_PARAMETERS, global_names=("K_P",),
+                   t_final=0.5))
+    assert problem_fingerprint(pa) != problem_fingerprint(pb)
+    assert problem_fingerprint(pa) != problem_fingerprint(pa, gradient="sensitivity")
+    cache = tmp_path / "c.npz"
+    store = _Cache(cache, problem_fingerprint(pa))
+    store.put([1.0], np.array([0.5]))
+    store.save()
+    assert _Cache(cache, problem_fingerprint(pa)).get([1.0]) is not None
+    with pytest.warns(SceneWarning, match="made for other data or settings"):
+        assert _Cache(cache, problem_fingerprint(pb)).get([1.0]) is None

@@ -453,6 +453,9 @@ def cmd_plot(args) -> int:
 def cmd_animate(args) -> int:
     from vertexpulse.plot.figures import save_animation
     _integer("--fps", args.fps)
+    if args.fps > 100:
+        raise ParameterError(f"--fps {args.fps}: a GIF's frame delays are in hundredths of a "
+                             "second, so at most 100 frames per second")
     def draw(ds, out):
         frames = save_animation(ds, out, fps=args.fps)
         n = ds.sizes["time"]
@@ -587,14 +590,19 @@ def cmd_killifish_replay(args, *, default: str | None = "killifish_replay") -> i
         if args.rtol is not None and options.method == "euler":
             print(f"vertexpulse: warning: --rtol {args.rtol:g} is the adaptive methods' "
                   "tolerance; Euler takes fixed steps (--dt) and ignores it", file=sys.stderr)
+        if not rep.pulses and any(tok.split("=", 1)[0] in ("--pulse-kinks", "--pulse-handling")
+                                  for tok in getattr(args, "argv", [])):
+            print("vertexpulse: warning: --pulse-kinks / --pulse-handling act on pulses, and "
+                  "this replay has none: they do nothing", file=sys.stderr)
         late = [pl for pl in rep.pulses if pl.t0 >= t_final]
         if late:
             print(f"vertexpulse: warning: {len(late)} pulse(s) start at or after the end, "
                   f"t = {t_final:g} {tu} (the first on cell {late[0].cell} at "
                   f"t0 = {late[0].t0:g}): they never act", file=sys.stderr)
         if (tracked.time_units, tracked.length_units) != ("h", "um") and not args.param:
-            print(f"vertexpulse: warning: the data are in {tracked.length_units} and "
-                  f"{tracked.time_units}s, and the model's parameters are the paper's (per h, "
+            print(f"vertexpulse: warning: the data's lengths are in {tracked.length_units} "
+                  f"and its times in {tracked.time_units}, and the model's parameters are the "
+                  "paper's (per h, "
                   "l0 in um): set them in the data's units with --param", file=sys.stderr)
         lay = rep.model.layout
         print(f"vertexpulse: replay of {args.data} on the {tracked.space}: {len(rep.free)} free "
@@ -767,7 +775,7 @@ def cmd_tracks_pulses(args) -> int:
         windows = {k: v for k, v in (("smooth", args.smooth), ("trend", args.trend),
                                      ("min_duration", args.min_duration)) if v is not None}
         if tracked.time_units != "h" and len(windows) < 3:
-            raise TissueError(f"{args.tracks}: time is in {tracked.time_units}s, and the "
+            raise TissueError(f"{args.tracks}: time is in {tracked.time_units} units, and the "
                               "detector's default windows are in hours: give --smooth, --trend "
                               "and --min-duration in the data's time unit (or import with "
                               "--frame-interval)")
@@ -892,6 +900,9 @@ def cmd_export(args) -> int:
             ds = read_dataset(src)
         except OSError as exc:
             raise SceneError(str(exc)) from None
+        if ds.attrs.get("title") == "vertexpulse sweep" or "sweep_product" in ds.attrs:
+            raise SceneError(f"{src}: a combined sweep, not one run; export one of its point "
+                             "files (the sweep's output folder)")
         if ds.attrs.get("title") == "vertexpulse tracked tissue":
             series = series_of_tracks(read_tracks(src))
         elif "position" in ds.variables and "time" in ds.variables:
@@ -978,6 +989,13 @@ def cmd_fit(args) -> int:
     if not (names or args.compare or pulse_names):
         raise FitError("nothing to fit: give --global NAMES, --pulse-params NAMES or "
                        "--compare")
+    typed = {tok.split("=", 1)[0] for tok in getattr(args, "argv", [])}
+    if not names:
+        for flag in ("--gradient", "--max-nfev", "--free"):
+            if flag in typed:
+                warnings.warn(f"{flag} is for the global fit (--global NAMES), which this "
+                              "command does not run: it does nothing", SceneWarning,
+                              stacklevel=2)
     if args.activity is None:
         args.activity = PAPER_PARAMETERS.activity
     elif args.compare and not names:
@@ -991,6 +1009,10 @@ def cmd_fit(args) -> int:
     if args.scheduler:
         check_scheduler(args.scheduler, where="--scheduler")
     _check_data(args)
+    data, out_dir = Path(args.data).resolve(), Path(args.out).resolve()
+    if data.is_dir() and (out_dir == data or data in out_dir.parents):
+        raise SceneError(f"--out {args.out}: inside the --data folder {args.data}; the fit's "
+                         "files go in a folder of their own")
     g = cells = None
     progress = want_progress()
     with ExitStack() as stack:
@@ -1053,9 +1075,27 @@ def cmd_fit(args) -> int:
                            else "") +
                           f"perimeter activity better in {n_p} of {len(cells)} cells; summed "
                           f"AIC perimeter {tot['perimeter']:.1f}, medial {tot['medial']:.1f}")
-        write_dataset(fit_dataset(g, cells), out / "fit.nc")
+        ds = fit_dataset(g, cells)
+        ds.attrs.update(_fit_attrs(args, tracked, t_final, options))
+        write_dataset(ds, out / "fit.nc")
     print(f"wrote {(out / 'fit.nc').resolve()}")
     return 0
+
+
+def _fit_attrs(args, tracked, t_final: float, options) -> dict:
+    """What made a ``fit.nc``: its data, pulse table, settings and units, and the provenance
+    (version, commit, command) every study output carries."""
+    from vertexpulse._meta import provenance, provenance_attrs
+    attrs = {"source": str(args.data), "pulse_table": str(args.pulses or "the data's own"),
+             "activity": args.activity, "start": args.start, "free": args.free,
+             "t_final": float(t_final), "rtol": float(options.rtol),
+             "solver": options.label, "length_units": tracked.length_units,
+             "time_units": tracked.time_units,
+             "units_system": f"the data's: lengths in {tracked.length_units}, times in "
+                             f"{tracked.time_units}"}
+    attrs.update(provenance_attrs(provenance("vertexpulse " + " ".join(args.argv))
+                                  if getattr(args, "argv", None) else provenance()))
+    return attrs
 
 
 def _build_fit(f):
@@ -1186,7 +1226,7 @@ def cmd_sweep(args) -> int:
 def _build_sweep(s):
     s.add_argument("sweep", help="TOML sweep file")
     s.add_argument("--scheduler", metavar="ADDRESS",
-                   help="address of a running dask scheduler (default: a local pool of worker processes)")
+                   help="address of a running dask scheduler (default: local worker processes)")
     s.add_argument("--workers", type=int, metavar="N",
                    help="local worker processes (default: the CPUs available)")
     s.add_argument("--no-combine", action="store_true",

@@ -343,9 +343,11 @@ def open_client(n_workers: int = 2, scheduler: str | None = None):
             client.close()
         return
     # dask's own warnings (a cancelled task, a worker killed at shutdown after a Ctrl-C) are not
-    # the user's business: the sweep reports its points' failures itself
+    # the user's business: the sweep reports its points' failures itself; nor is asyncio's
+    # "Task exception was never retrieved" (distributed's AllExit) after a Ctrl-C
+    logging.getLogger("asyncio").setLevel(logging.CRITICAL)
     with LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                      silence_logs=logging.ERROR) as cluster:
+                      silence_logs=logging.ERROR, dashboard_address=None) as cluster:
         with Client(cluster) as client:
             yield client
 

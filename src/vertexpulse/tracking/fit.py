@@ -31,6 +31,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import warnings
 from contextlib import ExitStack
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -39,7 +40,7 @@ import numpy as np
 import xarray as xr
 from scipy.special import ndtri
 
-from vertexpulse.errors import FitError, check_choice, check_integer, check_number
+from vertexpulse.errors import FitError, SceneWarning, check_choice, check_integer, check_number
 from vertexpulse.io.formats import atomic_path
 from vertexpulse.io.locks import check_output, output_lock
 from vertexpulse.solve.options import SolverOptions
@@ -58,7 +59,7 @@ from vertexpulse.tracking.tissue import TrackedTissue
 
 __all__ = ["GLOBAL_NAMES", "PULSE_NAMES", "GRADIENTS", "FitProblem", "FitResult", "fit",
            "evaluate_residuals", "profile", "compare_activities", "fit_cells", "DEFAULT_BOUNDS",
-           "fit_dataset", "param_units"]
+           "fit_dataset", "param_units", "problem_fingerprint"]
 
 #: Global parameters a fit can free (fields of ReplayParameters).
 GLOBAL_NAMES = ("K_A_l0sq", "K_P", "nu_A", "nu_P", "m_A", "m_P", "J")
@@ -254,15 +255,53 @@ def evaluate_residuals(problem: FitProblem, x) -> np.ndarray:
     return problem.residuals(x)
 
 
-class _Cache:
-    """Residual vectors by parameter vector, kept on disk (atomic rewrite after each batch)."""
+def problem_fingerprint(problem: "FitProblem", gradient: str = "") -> str:
+    """A SHA-256 of everything an evaluation of ``problem`` depends on: the tracked tissue's
+    times, positions, measurements and pulse tables, and the problem's base parameters, names,
+    cells, freedom, end time, solver options, bounds and pulse handling (``gradient`` too).
+    The on-disk caches of :func:`fit` and :func:`fit_cells` carry it, so that an ``--out``
+    folder reused for other data or options starts over instead of returning their numbers."""
+    h = hashlib.sha256()
+    tr = problem.tracked
+    for a in (tr.times, tr.positions, tr.areas, tr.perimeters):
+        if a is None:
+            h.update(b"none")
+        else:
+            a = np.ascontiguousarray(a)
+            h.update(repr((a.shape, a.dtype.str)).encode())
+            h.update(a.tobytes())
+    for name in sorted(tr.pulses or {}):
+        table = np.ascontiguousarray(tr.pulses[name])
+        h.update(name.encode())
+        h.update(table.tobytes())
+    h.update(repr((problem.base, problem.global_names, problem.pulse_names, problem.pulses,
+                   problem.pulse_cells, problem.cells, problem.only_cell, problem.free,
+                   float(problem.t_final), problem.options, sorted(problem.bounds.items()),
+                   problem.pulse_handling, gradient)).encode())
+    return h.hexdigest()
 
-    def __init__(self, path):
+
+class _Cache:
+    """Residual vectors by parameter vector, kept on disk (atomic rewrite after each batch),
+    for one problem (its :func:`problem_fingerprint`): a cache of another problem is not
+    used (one warning) and is replaced at the first save."""
+
+    FINGERPRINT = "__problem__"
+
+    def __init__(self, path, fingerprint: str = ""):
         self.path = None if path is None else Path(path)
+        self.fingerprint = fingerprint
         self.store: dict[str, np.ndarray] = {}
         if self.path is not None and self.path.exists():
             with np.load(self.path) as z:
-                self.store = {k: z[k] for k in z.files}
+                store = {k: z[k] for k in z.files}
+            made_for = str(store.pop(self.FINGERPRINT, np.array(""))[()])
+            if made_for == fingerprint:
+                self.store = store
+            else:
+                warnings.warn(f"{self.path}: the cached evaluations were made for other data "
+                              "or settings; the fit starts over (and replaces them)",
+                              SceneWarning, stacklevel=3)
 
     @staticmethod
     def key(x) -> str:
@@ -279,7 +318,7 @@ class _Cache:
             return
         with atomic_path(self.path) as tmp:
             with open(tmp, "wb") as fh:
-                np.savez(fh, **self.store)
+                np.savez(fh, **self.store, **{self.FINGERPRINT: np.array(self.fingerprint)})
 
 
 @dataclass
@@ -425,7 +464,7 @@ def _fit(problem, x0, client, cache, diff_step, max_nfev, ftol, xtol, progress, 
     lo, hi = problem.bounds_arrays()
     x0 = problem.x0() if x0 is None else np.asarray(x0, dtype=float)
     x0 = np.clip(x0, lo, hi)
-    store = _Cache(cache)
+    store = _Cache(cache, problem_fingerprint(problem, gradient))
     count = {"runs": 0}
     bar = None
     if progress:
@@ -550,10 +589,15 @@ def _fit_cell(tracked, base, cell, activity, pulse_names, t_final, options, out_
     """One cell-by-cell fit (picklable task), written to ``out_dir`` as JSON (resume: an
     existing file is read back instead)."""
     path = None if out_dir is None else Path(out_dir) / f"cell{cell:03d}_{activity}.json"
-    if path is not None and path.exists():
-        return json.loads(path.read_text())
     prob = FitProblem(tracked, replace(base, activity=activity), pulse_names=tuple(pulse_names),
                       only_cell=int(cell), cells=(int(cell),), t_final=t_final, options=options)
+    made_for = problem_fingerprint(prob)
+    if path is not None and path.exists():
+        d = json.loads(path.read_text())
+        if d.get("problem") == made_for:
+            return d
+        # a result of other data or settings (or of a version before the fingerprint): refit
+    
     try:
         res = fit(prob)
         d = res.to_dict()
@@ -563,6 +607,7 @@ def _fit_cell(tracked, base, cell, activity, pulse_names, t_final, options, out_
              "aic": np.nan, "bic": np.nan, "names": [], "x": []}
     d["cell"] = int(cell)
     d["activity"] = activity
+    d["problem"] = made_for
     if path is not None:
         with atomic_path(path) as tmp:
             Path(tmp).write_text(json.dumps(d, indent=1, default=float))

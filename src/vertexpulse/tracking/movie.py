@@ -36,6 +36,8 @@ __all__ = ["import_movie", "tracks_from_segmentation", "detect_kind", "parse_int
 
 #: What the frames hold.
 KINDS = ("auto", "labels", "skeleton")
+#: The shortest frame interval :func:`parse_interval` accepts, in hours (one microsecond).
+MIN_FRAME_INTERVAL_H = 1e-6 / 3600
 
 #: Hours per unit of a frame interval.
 _UNITS_H = {"h": 1.0, "min": 1 / 60, "s": 1 / 3600}
@@ -79,6 +81,9 @@ def parse_interval(text) -> float:
     hours = value * _UNITS_H[unit]
     if not (np.isfinite(hours) and hours > 0):
         raise TissueError(f"frame interval {text!r} must be positive and finite")
+    if hours < MIN_FRAME_INTERVAL_H:
+        raise TissueError(f"frame interval {text!r} is {hours:.3g} h, below a microsecond: not "
+                          "a movie's frame interval (give it with its unit, e.g. 5min or 30s)")
     return hours
 
 

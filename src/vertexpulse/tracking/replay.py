@@ -259,6 +259,10 @@ def replay_options(method: str | None = None, rtol: float | None = None,
     if space == "plane" and method == "ida":
         raise ReplayError("method ida integrates the sphere's DAE; a planar replay is an "
                           "ODE: use cvode-bdf (default), cvode-adams or euler")
+    if linear_solver is not None and method != "ida":
+        raise ReplayError(f"linear_solver = {linear_solver!r} is IDA's; method {method!r} "
+                          "has its own" + (" (the plane's replay is an ODE: no IDA)"
+                                           if space == "plane" else ""))
     kw = dict(method=method, rtol=rtol, atol=rtol)
     if dt is not None:
         kw["dt"] = dt
@@ -270,9 +274,6 @@ def replay_options(method: str | None = None, rtol: float | None = None,
         kw.update(linear_solver="gmres", preconditioner="none", jtimes="dq",
                   constraint="project")
     if linear_solver is not None:
-        if method != "ida":
-            raise ReplayError(f"linear_solver = {linear_solver!r} is IDA's; method {method!r} "
-                              "has its own")
         kw["linear_solver"] = linear_solver
     return replace(REPLAY_OPTIONS, **kw)
 
