@@ -93,7 +93,8 @@ CASES = {
     "-o the input scene": (["run", "{scene}", "-o", "{scene}"], "is the input"),
     "-o a device": (["run", "{scene}", "-o", "/dev/null"], "/dev/null: is a character device"),
     "plot a replay": (["plot", "{replay}", "-o", "{out}/p.png"],
-                      "not a run dataset (no variable 'cell_area'; it is a killifish replay"),
+                      "not a run dataset (no variable 'cell_area'; it is a replay: draw it "
+                      "with 'vertexpulse killifish plot'"),
     "plot a scene": (["plot", "{scene}", "-o", "{out}/p.png"], "cannot read a netCDF"),
     "plot -o p.xyz": (["plot", "{run}", "-o", "{out}/p.xyz"],
                       "matplotlib cannot write a figure with the suffix '.xyz'"),

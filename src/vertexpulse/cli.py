@@ -232,7 +232,10 @@ def _open_dataset(path, required, what: str):
     missing = [v for v in required if v not in ds.variables]
     if missing:
         if "area" in ds.variables and "E1" in ds.attrs:
-            hint = "it is a killifish replay: draw it with 'vertexpulse killifish plot'"
+            hint = ("it is a replay: draw it with 'vertexpulse killifish plot'"
+                    if ds.sizes.get("spatial") == 3 else
+                    "it is a replay on the plane: view it with 'vertexpulse export' (ParaView "
+                    "or napari)")
         elif "cell_area" in ds.variables:
             hint = "it is a run: draw it with 'vertexpulse plot' or 'vertexpulse animate'"
         elif what == "run dataset":

@@ -280,6 +280,11 @@ def read_tracks(path, *, radius_rtol=RADIUS_RTOL) -> TrackedTissue:
         raise TissueError(f"{name}: not a readable netCDF file ({err})") from err
     with ds:
         ds = ds.load()
+    kind = ("a run dataset" if "cell_area" in ds.variables and "scene" in ds.attrs else
+            "a replay" if "E1" in ds.attrs else None)
+    if kind is not None and ds.attrs.get("title") != "vertexpulse tracked tissue":
+        raise TissueError(f"{name}: {kind}, not a tracked tissue (write one with 'vertexpulse "
+                          "tracks import', or give the tracked tissue a replay was made from)")
     for var in ("time", "position", "cell_vertices", "prescribed"):
         if var not in ds.variables:
             raise TissueError(f"{name}: missing variable {var!r}")

@@ -88,8 +88,8 @@ def parse_interval(text) -> float:
 
 
 def detect_kind(frames) -> str:
-    """``"skeleton"`` if every frame holds two values only (boundaries and the rest), else
-    ``"labels"``.
+    """``"skeleton"`` if the frames hold two values only (boundaries and the rest), else
+    ``"labels"`` (also for frames of a single value).
 
     Parameters
     ----------
@@ -101,7 +101,9 @@ def detect_kind(frames) -> str:
         values.update(u.tolist())
         if len(values) > 2:
             return "labels"
-    return "skeleton"
+    # one value everywhere is no boundary drawing: read as labels, whose checks name it (one
+    # label filling the image, or no cell)
+    return "skeleton" if len(values) == 2 else "labels"
 
 
 def tracks_from_segmentation(movie, *, pixel_size=None, frame_interval=None, t0=0.0,
