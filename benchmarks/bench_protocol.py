@@ -68,6 +68,19 @@ def reference(model):
                                           atol=1e-11), [5.0, 10.0])
 
 
+def errors_against_reference(m, target):
+    """``errors(trajectory)`` of the protocol model ``m``: the three errors of (a) and (b)
+    (final positions, the target's R and Q) against the tight CVODE :func:`reference`."""
+    ref = reference(m)
+    r_ref, q_ref = response(m, ref, target)
+
+    def errors(tr):
+        r, q = response(m, tr, target)
+        return np.abs(tr.states[-1] - ref.states[-1]).max(), abs(r - r_ref), abs(q - q_ref)
+
+    return errors
+
+
 def part_a(repeats):
     tissue = voronoi_tissue(494, seed=1)
     target = tissue.central_cell()
@@ -80,14 +93,11 @@ def part_a(repeats):
     for activity in ("perimeter", "medial"):
         m = protocol_model(tissue, target, activity)
         outs = [5.0, 10.0]
-        ref = reference(m)
-        r_ref, q_ref = response(m, ref, target)
+        errors = errors_against_reference(m, target)
         res = {}
         for name, opt in (("euler", SolverOptions(method="euler", dt=0.01)), ("default", dflt)):
             wall, tr = best_of(lambda opt=opt: integrate(m, opt, outs), repeats)
-            r, q = response(m, tr, target)
-            res[name] = (wall, np.abs(tr.states[-1] - ref.states[-1]).max(), abs(r - r_ref),
-                         abs(q - q_ref), tr.counters["steps"])
+            res[name] = (wall, *errors(tr), tr.counters["steps"])
             print(f"{activity:10s} {opt.label:24s} {wall:9.3f} {res[name][1]:9.2e} "
                   f"{res[name][2]:9.2e} {res[name][3]:9.2e} {res[name][4]:6d}")
         better = all(res["default"][i] <= res["euler"][i] for i in (1, 2, 3))
@@ -114,13 +124,7 @@ def part_b(repeats):
     for activity in ("perimeter", "medial"):
         m = protocol_model(tissue, target, activity)
         outs = [5.0, 10.0]
-        ref = reference(m)
-        r_ref, q_ref = response(m, ref, target)
-
-        def errors(tr):
-            r, q = response(m, tr, target)
-            return np.abs(tr.states[-1] - ref.states[-1]).max(), abs(r - r_ref), abs(q - q_ref)
-
+        errors = errors_against_reference(m, target)
         euler = SolverOptions(method="euler", dt=0.01)
         e_err = errors(integrate(m, euler, outs))
         chosen = None

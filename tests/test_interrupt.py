@@ -20,20 +20,27 @@ ENTRY = ("import os, sys; from vertexpulse._entry import main; "
          "os.close(os.open(sys.argv.pop(1), os.O_CREAT | os.O_WRONLY)); sys.exit(main())")
 
 
-def _interrupt(args, delay: float, cwd):
-    """Start the console script with ``args``, send SIGINT ``delay`` seconds after it reached
-    its entry point (if it is still running), return ``(returncode, stderr)``."""
+def _signals(args, times, sig, cwd):
+    """Start the console script, send ``sig`` at each of ``times`` (seconds after its entry
+    point), return ``(returncode, stderr)``."""
     marker = cwd.parent / f"{cwd.name}.started"
     proc = subprocess.Popen([sys.executable, "-c", ENTRY, str(marker), *args], cwd=cwd,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
     while not marker.exists() and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.002)
-    time.sleep(delay)
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
+    start = time.monotonic()
+    for at in times:
+        time.sleep(max(0.0, start + at - time.monotonic()))
+        if proc.poll() is None:
+            proc.send_signal(sig)
     out, err = proc.communicate(timeout=120)
     return proc.returncode, err
+
+
+def _interrupt(args, delay: float, cwd):
+    """One SIGINT ``delay`` seconds after the entry point (:func:`_signals`)."""
+    return _signals(args, [delay], signal.SIGINT, cwd)
 
 
 # (from 10 ms after the marker: a signal in the harness's own few bytecodes between the marker
@@ -85,22 +92,6 @@ def test_the_entry_point_imports_almost_nothing():
     assert proc.stdout.strip() == "[]", proc.stdout + proc.stderr
 
 
-def _signals(args, times, sig, cwd):
-    """Start the console script, send ``sig`` at each of ``times`` (seconds after its entry
-    point), return ``(returncode, stderr)``."""
-    marker = cwd.parent / f"{cwd.name}.started"
-    proc = subprocess.Popen([sys.executable, "-c", ENTRY, str(marker), *args], cwd=cwd,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 60
-    while not marker.exists() and proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.002)
-    start = time.monotonic()
-    for at in times:
-        time.sleep(max(0.0, start + at - time.monotonic()))
-        if proc.poll() is None:
-            proc.send_signal(sig)
-    out, err = proc.communicate(timeout=120)
-    return proc.returncode, err
 
 
 LONG_RUN = ["run", "--set", "solver.method='euler'", "--set", "solver.dt=0.001", "--set",

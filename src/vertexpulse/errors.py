@@ -150,17 +150,21 @@ def check_integer(where: str, value, bound: str = "",
     check_number(where, value, bound, error)
 
 
+def _chain(exc: BaseException):
+    """``exc`` and the exceptions it was raised from or during (``__cause__``, else
+    ``__context__``), each once."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        yield exc
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+
+
 def interrupted(exc: BaseException) -> bool:
     """Whether ``exc`` is a Ctrl-C, or was raised because of one: Python wraps a
     ``KeyboardInterrupt`` that lands in a class body's ``__set_name__`` in a ``RuntimeError``,
     which is how an import cut short can surface."""
-    seen = set()
-    while exc is not None and id(exc) not in seen:
-        if isinstance(exc, KeyboardInterrupt):
-            return True
-        seen.add(id(exc))
-        exc = exc.__cause__ or exc.__context__
-    return False
+    return any(isinstance(e, KeyboardInterrupt) for e in _chain(exc))
 
 
 class Terminated(KeyboardInterrupt):
@@ -172,10 +176,6 @@ class Terminated(KeyboardInterrupt):
 def interrupt_exit(exc: BaseException) -> tuple[int, str]:
     """``(exit code, word)`` of an interrupt: ``(143, "terminated")`` for SIGTERM, else
     ``(130, "interrupted")``."""
-    seen = set()
-    while exc is not None and id(exc) not in seen:
-        if isinstance(exc, Terminated):
-            return 143, "terminated"
-        seen.add(id(exc))
-        exc = exc.__cause__ or exc.__context__
+    if any(isinstance(e, Terminated) for e in _chain(exc)):
+        return 143, "terminated"
     return 130, "interrupted"
