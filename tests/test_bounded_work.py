@@ -98,6 +98,34 @@ def test_a_stiff_tissue_on_a_non_stiff_method_is_refused_with_the_estimate(tmp_p
     assert main(["run", "-o", str(out), *small]) == 0
 
 
+def test_a_non_stiff_run_of_more_than_1e5_estimated_steps_is_refused_by_default(tmp_path,
+                                                                               capsys):
+    """Fifth round: a DOP853 run estimated at 7e5 steps only warned, then ran for many minutes.
+    With the default solver.max_steps a non-stiff estimate above 1e5 is refused with the
+    estimate and the way to run it anyway (a solver.max_steps above the estimate), which is
+    then a warning, not a refusal (checked on the scene, not run)."""
+    from vertexpulse.app import scene as sc
+
+    small = ["--set", "tissue.kind='hexagonal'", "--set", "tissue.cells=48"]
+    out = tmp_path / "r.nc"
+    for method in ("scipy-dop853", "cvode-adams"):
+        assert main(["run", "-o", str(out), *small, "--set", "mechanics.K_A=5000",
+                     "--set", f"solver.method='{method}'"]) == 2
+        err = capsys.readouterr().err
+        assert f"'{method}' is a non-stiff method and this tissue is stiff" in err
+        assert "more than 1e+05 (a non-stiff run's limit" in err and not out.exists()
+    keys = {"tissue.kind": "hexagonal", "tissue.cells": 48, "mechanics.K_A": 5000.0,
+            "solver.method": "scipy-dop853"}
+    import warnings
+
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        sc.build(set_keys(load_scene(None), {**keys, "solver.max_steps": 5_000_000}))
+    assert any("at least" in str(w.message) and "steps" in str(w.message) for w in seen)
+    # a stiff method is never refused for stiffness alone
+    sc.build(set_keys(load_scene(None), {**keys, "solver.method": "cvode-bdf"}))
+
+
 def test_no_op_inputs_warn(tmp_path, capsys):
     out = tmp_path / "r.nc"
     small = ["--set", "tissue.kind='hexagonal'", "--set", "tissue.cells=48", "--set",

@@ -340,3 +340,39 @@ def test_only_the_targets_own_temporaries_are_stale(tmp_path):
     with FileLock(lock_path(tmp_path / "d" / "held.nc"), timeout=0):
         found = stale_temporaries(tmp_path / "d", folder=True)
     assert [p.name for p in found] == [".point-0.nc.abcdefgh.tmp.nc"]
+
+
+# -- fifth round: a standard stream closed by the caller (``2>&-``, ``>&-``) ---------------------
+@pytest.mark.parametrize("redirect", ["2>&-"])    # (">&-" and "<&-" pass too: 4 s each)
+def test_a_closed_standard_stream_is_not_an_internal_error(tmp_path, redirect):
+    """With stderr closed, ``sys.stderr`` was ``None``: the messages went to stdout and a library
+    asking ``sys.stderr.isatty()`` made it "internal error", exit 1. The entry point now puts
+    ``os.devnull`` on a closed descriptor: the run succeeds, what the caller closed stays
+    discarded (the stderr lines do not move to stdout), and the output file does not take
+    descriptor 1 or 2."""
+    out = tmp_path / "o.nc"
+    entry = "import sys; from vertexpulse._entry import main; sys.exit(main())"
+    small = ["--set", 'tissue.kind="hexagonal"', "--set", "tissue.cells=48", "--set",
+             "protocol.t_final=1", "--set", "protocol.t_relax=0.5"]
+    args = " ".join(f"'{a}'" for a in ["run", *small, "-o", str(out)])
+    proc = subprocess.run(["bash", "-c", f"'{sys.executable}' -c '{entry}' {args} {redirect}"],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, (proc.stdout, proc.stderr)
+    if redirect == "2>&-":
+        assert proc.stdout.strip() == f"wrote {out}"      # no stderr line moved to stdout
+    if redirect == ">&-":
+        assert "wrote" not in proc.stderr and "success" in proc.stderr
+    with xr.open_dataset(out) as ds:
+        assert ds.sizes["time"] > 1
+
+
+def test_a_removed_working_directory_is_named(tmp_path, monkeypatch, capsys):
+    """Fifth round: started in a folder that was removed, a command said only "[Errno 2] No such
+    file or directory"; now exit 2 with one line naming the working directory."""
+    gone = tmp_path / "gone"
+    gone.mkdir()
+    monkeypatch.chdir(gone)
+    gone.rmdir()
+    assert main(["run", "-o", "o.nc"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "the working directory no longer exists" in err

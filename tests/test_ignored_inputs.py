@@ -43,6 +43,10 @@ def _notices(**overrides):
      "solver.preconditioner = 'ilu' applies to linear_solver = 'gmres', not 'dense'"),
     ({"solver.method": "cvode-bdf", "solver.linear_solver": "sparse", "solver.jtimes": "exact"},
      "solver.jtimes = 'exact' applies to linear_solver = 'gmres', not 'sparse'"),
+    # fifth round: the default scene's perimeter activity with no perimeter modulus
+    ({"mechanics.K_P": 0.0}, "perimeter P0, so activity.alpha_P does nothing"),
+    ({"mechanics.K_P": 0.0, "activity.alpha_P": 0.0, "plasticity.nu_P": 0.1,
+      "expansion.m_P": 0.01}, "P0, so plasticity.nu_P, expansion.m_P do nothing"),
 ])
 def test_a_key_that_does_nothing_is_named(overrides, needle):
     notes = _notices(**overrides)
@@ -57,6 +61,7 @@ def test_a_key_that_does_nothing_is_named(overrides, needle):
     {"solver.method": "cvode-adams", "solver.preconditioner": "ilu", "solver.jtimes": "exact"},
     {"solver.method": "euler", "solver.dt": 0.005},
     {"solver.method": "scipy-dop853", "solver.rtol": 1e-9},
+    {"mechanics.K_P": 0.0, "activity.alpha_P": 0.0, "activity.alpha_A": 0.3},
 ])
 def test_keys_that_act_give_no_notice(overrides):
     assert _notices(**overrides) == []
@@ -262,3 +267,41 @@ def test_a_fit_cache_of_other_data_is_not_used(tmp_path):
     assert _Cache(cache, problem_fingerprint(pa)).get([1.0]) is not None
     with pytest.warns(SceneWarning, match="made for other data or settings"):
         assert _Cache(cache, problem_fingerprint(pb)).get([1.0]) is None
+
+
+# -- fifth round: contradicting replay flags -------------------------------------------------------
+def test_only_cell_with_free_passive_is_refused_before_any_work(tmp_path, capsys):
+    """``--free passive`` was silently ignored beside ``--only-cell``; now the pair is refused
+    (exit 2, nothing written), and so is the library call."""
+    from vertexpulse.errors import ReplayError
+    from vertexpulse.paper import PAPER_PARAMETERS
+    from vertexpulse.tracking.replay import build_replay
+
+    tracks = write_tracks(planar_tracks(n_frames=3), tmp_path / "tracks.nc")
+    out = tmp_path / "r.nc"
+    assert main(["replay", "--data", str(tracks), "--only-cell", "0", "--free", "passive",
+                 "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--only-cell 0 frees only that cell's vertices" in err
+    assert not out.exists()
+    with pytest.raises(ReplayError, match="only_cell = 0 frees only"):
+        build_replay(read_tracks(tracks), PAPER_PARAMETERS, t_final=0.5, only_cell=0,
+                     free="passive")
+
+
+def test_no_t1_with_t1_lengths_warns_and_runs(tmp_path, capsys):
+    """``--no-t1 --t1-threshold 0.02`` was refused because the threshold exceeded the default new
+    length, a check of lengths that are never used; now one warning says they do nothing, and
+    the replay runs without T1s."""
+    tracks = write_tracks(planar_tracks(n_frames=3), tmp_path / "tracks.nc")
+    out = tmp_path / "r.nc"
+    assert main(["replay", "--data", str(tracks), "--no-t1", "--t1-threshold", "0.02",
+                 "-o", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert ("warning: --t1-threshold sets a T1 length, and --no-t1 turns T1s off: it does "
+            "nothing") in err
+    assert xr.open_dataset(out).attrs["t1_enabled"] == 0
+    # without --no-t1 the same pair of lengths is still refused
+    assert main(["replay", "--data", str(tracks), "--t1-threshold", "0.02",
+                 "-o", str(tmp_path / "s.nc")]) == 2
+    assert "must exceed t1.threshold" in capsys.readouterr().err

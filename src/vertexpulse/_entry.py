@@ -47,6 +47,29 @@ def _install_signal_handlers(signal) -> None:
             signal.signal(sig, handler)
 
 
+def _open_closed_streams() -> None:
+    """A command started with a standard stream closed (``2>&-``, ``>&-``, ``<&-``) gets
+    ``os.devnull`` on that descriptor, so that (a) the next file the command opens (its output,
+    say) does not take descriptor 1 or 2, where the netCDF/HDF5 library and Python write their
+    messages, and (b) ``sys.stderr`` is not ``None``, which makes ``print(file=sys.stderr)``
+    write to stdout and libraries that ask ``sys.stderr.isatty()`` fail. What the user closed
+    stays discarded."""
+    import os
+    for fd, name, mode in ((0, "stdin", "r"), (1, "stdout", "w"), (2, "stderr", "w")):
+        try:
+            os.fstat(fd)
+            continue
+        except OSError:
+            pass
+        null = os.open(os.devnull, os.O_RDWR)
+        if null != fd:
+            os.dup2(null, fd)
+            os.close(null)
+        if getattr(sys, name) is None:
+            setattr(sys, name, open(fd, mode, closefd=False, encoding="utf-8",
+                                    errors="backslashreplace"))
+
+
 def main() -> int:
     """Run the command line and return its exit code: 130 (143 for SIGTERM) with one line for
     a Ctrl-C while the command line imports; once the command has finished (its output
@@ -55,6 +78,7 @@ def main() -> int:
     try:
         import signal
 
+        _open_closed_streams()
         sys.unraisablehook = _redeliver_interrupt
         _install_signal_handlers(signal)
         from vertexpulse.cli import main as cli_main

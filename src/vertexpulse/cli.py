@@ -525,8 +525,14 @@ def cmd_killifish_replay(args, *, default: str | None = "killifish_replay") -> i
     from vertexpulse.io.formats import write_dataset
     from vertexpulse.paper import AUTHORS_CODE_PARAMETERS, PAPER_PARAMETERS
     from vertexpulse.paper.tracks import read_pulse_table
-    from vertexpulse.solve.options import T1Options, check_fixed_steps
-    from vertexpulse.tracking.replay import build_replay, default_t_final, replay, replay_options
+    from vertexpulse.solve.options import T1_OPTION, T1Options, check_fixed_steps
+    from vertexpulse.tracking.replay import (
+        FREE_MODES,
+        build_replay,
+        default_t_final,
+        replay,
+        replay_options,
+    )
     _number("--t-final", args.t_final)
     _number("--rtol", args.rtol, "tolerance")
     _number("--dt", args.dt)
@@ -536,8 +542,22 @@ def cmd_killifish_replay(args, *, default: str | None = "killifish_replay") -> i
         # the space, which may refuse ida, comes with the data)
         replay_options(args.method, args.rtol, args.dt, pulse_handling=args.pulse_handling,
                        linear_solver=args.linear_solver)
-        t1 = T1Options(enabled=not args.no_t1, threshold=args.t1_threshold,
-                       new_length=args.t1_new_length)
+        t1_given = [flag for flag, dest in (("--t1-threshold", "t1_threshold"),
+                                            ("--t1-new-length", "t1_new_length"))
+                    if getattr(args, dest) != T1_OPTION[dest[3:]].default]
+        if args.no_t1 and t1_given:
+            # (the lengths of a T1 that never happens are not checked against each other)
+            one = len(t1_given) == 1
+            print(f"vertexpulse: warning: {' and '.join(t1_given)} set{'s' if one else ''} "
+                  f"a T1 length, and --no-t1 turns T1s off: {'it does' if one else 'they do'} "
+                  "nothing", file=sys.stderr)
+            t1 = T1Options(enabled=False)
+        else:
+            t1 = T1Options(enabled=not args.no_t1, threshold=args.t1_threshold,
+                           new_length=args.t1_new_length)
+    if args.only_cell is not None and args.free != FREE_MODES[0]:
+        raise ReplayError(f"--only-cell {args.only_cell} frees only that cell's vertices and "
+                         f"--free {args.free} chooses among all of them: give one of the two")
     _check_data(args)
     if default is None:
         default = f"{Path(args.data).stem or 'tracks'}_replay"
@@ -1394,6 +1414,11 @@ def _run(args) -> int:
         return code
 
     try:
+        try:
+            os.getcwd()
+        except FileNotFoundError:
+            raise OutputError("the working directory no longer exists (it was removed after "
+                              "the shell entered it): cd to an existing folder") from None
         for name, flag in (("output", "-o"), ("out", "--out")):
             if getattr(args, name, None) == "":
                 raise OutputError(f"{flag} '': an empty name; give the output's name (or leave "
@@ -1417,7 +1442,12 @@ def _run(args) -> int:
     except MemoryError as exc:
         return fail(1, f"error: out of memory ({_one_line(exc) or type(exc).__name__})")
     except OSError as exc:                  # the system failed under us: a full disk, a lost mount
-        return fail(1, f"error: {_one_line(exc) or type(exc).__name__}")
+        where = ""
+        try:
+            os.getcwd()
+        except FileNotFoundError:
+            where += " (the working directory was removed during the command)"
+        return fail(1, f"error: {_one_line(exc) or type(exc).__name__}{where}")
     except Exception as exc:  # noqa: BLE001 - the top-level handler: one line, never a traceback
         if interrupted(exc):                # a Ctrl-C that Python wrapped (an import cut short)
             return fail(*interrupt_exit(exc))

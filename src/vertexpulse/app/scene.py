@@ -466,6 +466,17 @@ def scene_notices(scene: dict) -> list[str]:
             out.append(f"pulses[{i}] lasts {p['duration']:g}, less than a millionth of the run "
                        f"(t_final = {pr['t_final']:g}): its effect on the tissue is "
                        "negligible")
+    if scene["mechanics"]["K_P"] == 0:
+        acts_on_p = [name for name, on in (
+            ("activity.alpha_P", act["alpha_P"] and act["cells"]),
+            ("plasticity.nu_P", scene["plasticity"]["nu_P"]),
+            ("expansion.m_P", scene["expansion"]["m_P"]),
+            ("perimeter pulses", any(p["quantity"] == "P" for p in scene["pulses"]))) if on]
+        if acts_on_p:
+            out.append(f"mechanics.K_P = 0: no force reads the reference perimeter P0, so "
+                       f"{', '.join(acts_on_p)} "
+                       f"{'does' if len(acts_on_p) == 1 else 'do'} nothing (give "
+                       "mechanics.K_P > 0)")
     so = scene["solver"]
     if so["method"] != "euler" and so["dt"] != SCHEMA["solver"]["dt"][1]:
         out.append(f"solver.dt = {so['dt']:g} is the Euler step; method {so['method']!r} "
@@ -526,6 +537,11 @@ NON_STIFF = {"cvode-adams": 2.0, "scipy-dop853": 2.0}
 #: A non-stiff run estimated to need more steps than this gets a warning with the estimate
 #: (the default scene needs ~70).
 STIFF_NOTICE_STEPS = 1e4
+#: With the default ``solver.max_steps``, a non-stiff run estimated to need more steps than
+#: this is refused with the estimate (1e5 DOP853 steps on the 494-cell tissue, 12 RHS each,
+#: take minutes; a stiff method takes about a hundred); a ``solver.max_steps`` set above the
+#: estimate runs it anyway.
+NON_STIFF_REFUSE_STEPS = 1e5
 
 
 def _check_stiffness(model, options, t_final: float) -> None:
@@ -533,9 +549,10 @@ def _check_stiffness(model, options, t_final: float) -> None:
     overflows (any method), or a non-stiff run whose step the stiffness bounds: with
     ``lambda_max`` the Hessian's largest eigenvalue at t = 0 (a few Lanczos iterations, 3 ms on
     the 494-cell default), the method needs at least ``lambda_max t_final / c`` steps
-    (:data:`NON_STIFF`); more than ``solver.max_steps`` (a modulus of 1e8, say, which makes the
-    tissue 1e8 times stiffer than the model's units) is a SceneError naming the estimate and the
-    stiff method to use. The default scene: lambda_max 13.9, at least 70 steps (64 taken)."""
+    (:data:`NON_STIFF`); more than :data:`NON_STIFF_REFUSE_STEPS` with the default
+    ``solver.max_steps``, or than a larger ``solver.max_steps`` given (a modulus of 1e8, say,
+    which makes the tissue 1e8 times stiffer than the model's units), is a SceneError naming
+    the estimate and the stiff method to use. The default scene: lambda_max 13.9, at least 70 steps (64 taken)."""
     c = NON_STIFF.get(options.method)
     try:
         with np.errstate(all="ignore"):
@@ -547,19 +564,25 @@ def _check_stiffness(model, options, t_final: float) -> None:
     if c is None and math.isfinite(lam):
         return                                  # a stiff method: only an overflow is hopeless
     n = lam * t_final / (c or 1.0)
-    if c is not None and STIFF_NOTICE_STEPS < n <= max(options.max_steps,
-                                                         SCHEMA["solver"]["max_steps"][1]):
+    default_budget = options.max_steps == SCHEMA["solver"]["max_steps"][1]
+    # (a budget below the default is the user's own: the run stops at it, as asked)
+    limit = max(options.max_steps, SCHEMA["solver"]["max_steps"][1])
+    if c is not None and default_budget:
+        limit = NON_STIFF_REFUSE_STEPS
+    if c is not None and STIFF_NOTICE_STEPS < n <= limit:
         warnings.warn(f"solver.method = {options.method!r} is a non-stiff method and the "
                       f"Hessian's largest eigenvalue at t = 0 is {lam:.3g}: at least {n:.3g} "
                       f"steps to t_final = {t_final:g} (a stiff method, solver.method = "
                       "'cvode-bdf', takes far fewer)", SceneWarning, stacklevel=3)
-    # (a budget below the default is the user's own: the run stops at it, as asked)
-    if n > options.max_steps and n > SCHEMA["solver"]["max_steps"][1]:
+    if n > limit:
         why = ("the Hessian's largest eigenvalue at t = 0 overflows (moduli too large for "
                "double precision)" if not math.isfinite(n) else
                f"the Hessian's largest eigenvalue at t = 0 is {lam:.3g}, so it would take at "
-               f"least {n:.3g} steps to t_final = {t_final:g}, more than solver.max_steps = "
-               f"{options.max_steps}")
+               f"least {n:.3g} steps to t_final = {t_final:g}, more than "
+               + (f"{NON_STIFF_REFUSE_STEPS:.0e} (a non-stiff run's limit with the default "
+                  "solver.max_steps; one set above the estimate runs it anyway)"
+                  if c is not None and default_budget
+                  else f"solver.max_steps = {options.max_steps}"))
         if c is None:
             raise SceneError(f"{why}: no method integrates it; give moduli in the model's units "
                              "(mechanics.K_A = 1)")

@@ -438,7 +438,10 @@ def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = ReplayPa
     free_mode = free
     free_mask = np.ones(n_v, dtype=bool)
     free_mask[tracked.prescribed] = False
-    if free == "passive" and only_cell is None:
+    if free == "passive" and only_cell is not None:
+        raise ReplayError(f"only_cell = {only_cell} frees only that cell's vertices and free = "
+                          "'passive' chooses among all of them: give one of the two")
+    if free == "passive":
         for pl in pulses:
             if 0 <= pl.cell < tracked.n_cells:
                 free_mask[tracked.cells[pl.cell]] = False
