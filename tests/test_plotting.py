@@ -350,3 +350,53 @@ def test_failure_while_writing_keeps_the_old_file(run, tmp_path, monkeypatch):
 
     assert png.read_bytes() == b"old png" and gif.read_bytes() == b"old gif"
     assert sorted(os.listdir(tmp_path)) == ["run.gif", "run.png"]
+
+
+# -- fifth round: a run that stopped at t_relax, and a run of one cell ---------------------------
+def _drawn_figure(monkeypatch, ds, tmp_path, **kwargs):
+    """The figure :func:`save_run_figure` draws for ``ds`` (written at a low dpi)."""
+    made = []
+    new = plotting._new_figure
+    monkeypatch.setattr(plotting, "_new_figure", lambda **kw: made.append(new(**kw)) or made[-1])
+    plotting.save_run_figure(ds, tmp_path / "f.png", dpi=30, **kwargs)
+    return made[0]
+
+
+def _tissue_axes(fig):
+    return [ax for ax in fig.axes if ax.get_title().startswith("t = ")]
+
+
+def test_a_run_that_stopped_at_t_relax_draws_each_output_once(run, monkeypatch, tmp_path):
+    """The default panels are the first output, t_relax and the last: a run whose last output
+    is t_relax drew the same state twice; duplicate --times are drawn once too."""
+    stopped = run.isel(time=slice(0, 51))                 # 0 .. t_relax = 5
+    fig = _drawn_figure(monkeypatch, stopped, tmp_path)
+    assert [ax.get_title() for ax in _tissue_axes(fig)] == ["t = 0 τ", "t = 5 τ"]
+    fig = _drawn_figure(monkeypatch, run, tmp_path, times=[1.0, 1.02, 3.0, 1.0])
+    assert [ax.get_title() for ax in _tissue_axes(fig)] == ["t = 1 τ", "t = 3 τ"]
+
+
+def test_one_cell_run_panels_share_their_frame_and_say_every_cell_is_a_target(monkeypatch,
+                                                                            tmp_path):
+    """A single contracting hexagon: each panel autoscaled to the cell, so it seemed not to
+    shrink; the colour note spoke of non-target cells there are none of; Q (zero to round-off)
+    filled its axis with noise."""
+    from vertexpulse.app.runner import run_scene
+    from vertexpulse.app.scene import load_scene, set_keys
+
+    _, ds, _ = run_scene(set_keys(load_scene(None), {"tissue.kind": "hexagon",
+                                                     "protocol.t_final": 1.0,
+                                                     "protocol.t_relax": 0.5}))
+    fig = _drawn_figure(monkeypatch, ds, tmp_path)
+    axes = _tissue_axes(fig)
+    assert len(axes) == 3
+    assert len({ax.get_xlim() for ax in axes}) == 1 and len({ax.get_ylim() for ax in axes}) == 1
+    # the frame holds the largest state, the first: the last is visibly smaller in it
+    first, last = (ax.collections[0].get_paths()[0].vertices for ax in (axes[0], axes[-1]))
+    assert np.ptp(last[:, 1]) < 0.8 * np.ptp(first[:, 1])
+    assert np.ptp(axes[-1].get_ylim()) > 1.2 * np.ptp(last[:, 1])
+    assert any("every cell is a target" in ax.get_ylabel() for ax in fig.axes)   # colour bar
+    assert "hexagon tissue of 1 cell (seed" in fig.get_suptitle()
+    q_ax = next(ax for ax in fig.axes if ax.get_ylabel().startswith("change of anisotropy"))
+    assert q_ax.get_ylim() == (-1e-9, 1e-9)
+    assert any("zero to round-off" in t.get_text() for t in q_ax.texts)

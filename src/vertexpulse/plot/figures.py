@@ -39,6 +39,9 @@ _RESPONSE_LABELS = {"R": "net contraction R = (A$_{relax}$ − A) / A$_{relax}$"
                     "Q": "change of anisotropy Q = (b/a)$_{relax}$ − b/a"}
 _DEFAULT_CMAP = "RdBu_r"
 
+#: A response (R or Q) whose size stays below this at every output is drawn as zero to
+#: round-off (on a fixed axis of +-1e-9), not autoscaled.
+ROUND_OFF = 1e-12
 #: Percentile of the non-target cells' largest ``|value|`` over the run that sets the half-range
 #: of the colour scale (:func:`color_half_range`).
 CLIP_PERCENTILE = 98.0
@@ -256,9 +259,12 @@ def _scale_note(values, half: float, targets, clipped: bool) -> str:
     if not clipped:
         return f"scale ±{half:.3g}"
     v = np.asarray(values, dtype=float)
+    t = np.asarray(targets, dtype=np.int64)
+    n_cells = v.shape[-1] if v.ndim else 1
+    if np.unique(t[(t >= 0) & (t < n_cells)]).size >= n_cells:
+        return f"scale ±{half:.3g}: the cells' largest |value| (every cell is a target)"
     note = (f"scale ±{half:.3g}: {CLIP_PERCENTILE:g}th percentile of the non-target cells' "
             f"largest |value|")
-    t = np.asarray(targets, dtype=np.int64)
     if t.size and v.ndim and v.shape[-1] > int(t.max()):
         tv = v[..., t]
         tv = tv[np.isfinite(tv)]
@@ -370,7 +376,8 @@ def run_title(ds) -> str:
     if tissue:
         kind = tissue.get("kind", "?")
         what = f"{tissue.get('file', '')}" if kind == "file" else \
-            f"{kind} tissue of {ds.sizes.get('cell', '?')} cells (seed {tissue.get('seed', '?')})"
+            f"{kind} tissue of {ds.sizes.get('cell', '?')} " \
+            f"cell{'' if ds.sizes.get('cell') == 1 else 's'} (seed {tissue.get('seed', '?')})"
         parts.append(what)
     act = scene.get("activity", {})
     named = [f"{k} = {act[k]:g}" for k in ("alpha_A", "alpha_P") if act.get(k)]
@@ -644,6 +651,13 @@ def plot_response(ds, ax=None, quantity: str = "R", *, cells=None, t_relax: floa
     for c in cells:
         (line,) = ax.plot(times, resp[quantity].isel(cell=int(c)).values, label=f"cell {c}")
         lines.append(line)
+    drawn = np.array([ln.get_ydata() for ln in lines], dtype=float)
+    drawn = np.abs(drawn[np.isfinite(drawn)])
+    if drawn.size and drawn.max() < ROUND_OFF:
+        # (a regular hexagon's Q: round-off, which autoscaling would blow up to a full axis)
+        ax.set_ylim(-1e3 * ROUND_OFF, 1e3 * ROUND_OFF)
+        ax.text(0.02, 0.04, f"|{quantity}| < {ROUND_OFF:g} at every time: zero to round-off",
+                transform=ax.transAxes, fontsize="small", color="0.3")
     ax.set_xlabel(_time_axis(ds))
     ax.set_ylabel(_RESPONSE_LABELS[quantity])
     if len(cells) <= 10:
@@ -726,6 +740,12 @@ def save_run_figure(ds, path, times=None, *, color: str = "area_change", dpi: in
     times = _default_times(ds) if times is None else [float(t) for t in times]
     if not times:
         raise ValueError("times must hold at least one time")
+    # one panel per output drawn: a run that stopped at t_relax, or --times 0.5 0.52 on an
+    # output every 0.1, would draw the same state twice
+    first = {}
+    for t in times:
+        first.setdefault(_time_index(ds, t), t)
+    times = list(first.values())
     top, bottom = fig.subfigures(2, 1, height_ratios=[1.3, 1.0])
     axes = np.atleast_1d(top.subplots(1, len(times)))
     values = cell_color_values(ds, color)
@@ -734,6 +754,12 @@ def save_run_figure(ds, path, times=None, *, color: str = "area_change", dpi: in
     pc = None
     for ax, t in zip(axes, times):
         pc = plot_tissue(ds, t, ax=ax, color=color, vlim=half, colorbar=False, legend=False)
+    # one frame for every panel (a shrinking open patch, or a single cell, would otherwise be
+    # drawn at a new scale each time and seem not to change)
+    lims = np.array([[*ax.get_xlim(), *ax.get_ylim()] for ax in axes])
+    for ax in axes:
+        ax.set_xlim(lims[:, 0].min(), lims[:, 1].max())
+        ax.set_ylim(lims[:, 2].min(), lims[:, 3].max())
     top.colorbar(pc, ax=list(axes), extend=_extend(values, half), shrink=0.85,
                  label=f"{color_label(ds, color)}\n{_scale_note(values, half, targets, True)}")
     handles = _tissue_legend_handles(ds)
