@@ -347,3 +347,43 @@ def test_files_written_before_still_read(outputs, tmp_path):
         assert read_tracks(outputs["tracks"]).n_cells == ds.sizes["cell"]
     assert main(["export", str(outputs["replay_t1"]), "--to", "vtk",
                  "-o", str(tmp_path / "r.pvd")]) == 0
+
+
+@pytest.mark.parametrize("kind", ["run_t1", "replay_t1", "tracks", "tracks_import"])
+def test_exports_name_the_unit_of_every_field(outputs, kind, tmp_path):
+    """Fifth round: the VTK and napari exports said nothing of their units. Every field array of
+    a ``.vtu`` (and its coordinates and time) carries VTK's UNITS_LABEL key with the source's
+    unit, and the napari export's ``_units.csv`` names the unit of every coordinate, time and
+    field column; the units are those of the netCDF source (checked against its variables)."""
+    import csv
+    import xml.etree.ElementTree as ET
+
+    src = outputs[kind]
+    assert main(["export", str(src), "--to", "vtk", "-o", str(tmp_path / "e.pvd")]) == 0
+    vtu = sorted((tmp_path / "e_vtu").glob("*.vtu"))[0]
+    units = {}
+    for da in ET.parse(vtu).getroot().iter("DataArray"):
+        key = da.find("InformationKey[@name='UNITS_LABEL']")
+        units[da.get("Name")] = None if key is None else key.text
+    structural = {"connectivity", "offsets", "types"}
+    assert {n for n, u in units.items() if not u} == structural
+    with xr.open_dataset(src) as ds:
+        length, time = ds["position"].attrs["units"], ds["time"].attrs["units"]
+        assert units["Points"] == length and units["TimeValue"] == time
+        for name, var in (("area", ("area", "cell_area")), ("A0", ("A0",))):
+            have = [v for v in var if v in ds.variables]
+            if have and name in units:
+                assert units[name] == ds[have[0]].attrs["units"]
+    for name in ("perimeter", "measured_perimeter"):
+        if name in units:
+            assert units[name] == length
+    assert units.get("Q") == "1"
+    assert main(["export", str(src), "--to", "napari", "-o", str(tmp_path / "n")]) == 0
+    with open(tmp_path / "n_units.csv", newline="") as stream:
+        rows = {(f, c): u for f, c, u in list(csv.reader(stream))[1:]}
+    with open(tmp_path / "n_shapes.csv", newline="") as stream:
+        header = next(csv.reader(stream))
+    named = {c for f, c in rows if f == "n_shapes.csv"}
+    assert set(header) - named == {"index", "shape-type", "vertex-index", "axis-0", "cell_id",
+                                   "frame"}
+    assert rows[("n_shapes.csv", "axis-1")] == length and rows[("n_tracks.csv", "time")] == time

@@ -244,3 +244,65 @@ def test_napari_missing_file(tmp_path):
 def test_napari_missing_folder(tmp_path):
     with pytest.raises(OutputError, match="does not exist"):
         write_napari_layers(Path(tmp_path / "no" / "run"), TIMES, POSITIONS, CELLS)
+
+
+# ----------------------------------------------------------------------------------------------
+# units (fifth round: the exports said nothing of their units but the pvd's time comment)
+# ----------------------------------------------------------------------------------------------
+def _array_units(vtu: Path) -> dict:
+    """Each DataArray's UNITS_LABEL information key (VTK's XML information format)."""
+    out = {}
+    for da in ET.parse(vtu).getroot().iter("DataArray"):
+        keys = [k for k in da.findall("InformationKey") if k.get("name") == "UNITS_LABEL"
+                and k.get("location") == "vtkDataArray"]
+        out[da.get("Name")] = keys[0].text if keys else None
+    return out
+
+
+def test_vtk_arrays_carry_their_units_and_read_back_unchanged(tmp_path):
+    plain = write_vtk_series(tmp_path / "a.pvd", TIMES, POSITIONS, CELLS,
+                             cell_data={"area": AREA, "activity": ACTIVITY})
+    with_units = write_vtk_series(tmp_path / "b.pvd", TIMES, POSITIONS, CELLS,
+                                  cell_data={"area": AREA, "activity": ACTIVITY},
+                                  time_units="h", length_units="um",
+                                  units={"area": "um^2", "activity": "1"})
+    for f in (1, 2):
+        units = _array_units(with_units[f])
+        assert units["Points"] == "um" and units["TimeValue"] == "h"
+        assert units["area"] == "um^2" and units["activity"] == "1"
+        assert units["cell_id"] == "1" and units["vertex_id"] == "1"
+        assert units["connectivity"] is None                 # (not a field: no unit)
+        assert set(_array_units(plain[f]).values()) == {None}
+    # the key sits after the data, which every reader reads as before
+    (ta, a), (tb, b) = read_vtk_series(tmp_path / "a.pvd")[1], read_vtk_series(
+        tmp_path / "b.pvd")[1]
+    assert ta == tb
+    np.testing.assert_array_equal(a.points, b.points)
+    for name in ("area", "activity", "cell_id"):
+        for x, y in zip(a.cell_data[name], b.cell_data[name]):
+            np.testing.assert_array_equal(x, y)
+    comments = (tmp_path / "b.pvd").read_text()
+    assert "<!-- units: time h; coordinates um; area um^2, activity 1 -->" in comments
+
+
+def test_napari_units_file(tmp_path):
+    assert len(write_napari_layers(tmp_path / "p", TIMES, POSITIONS, CELLS,
+                                   cell_data={"area": AREA})) == 2     # no unit: no third file
+    paths = write_napari_layers(tmp_path / "run", TIMES, POSITIONS, CELLS,
+                                cell_data={"area": AREA, "activity": ACTIVITY},
+                                time_units="h", length_units="um",
+                                units={"area": "um^2", "activity": "1"})
+    assert paths[2] == tmp_path / "run_units.csv"
+    with open(paths[2], newline="") as stream:
+        rows = list(csv.reader(stream))
+    assert rows[0] == ["file", "column", "units"]
+    got = {(f, c): u for f, c, u in rows[1:]}
+    assert got == {("run_shapes.csv", "axis-1"): "um", ("run_shapes.csv", "axis-2"): "um",
+                   ("run_shapes.csv", "time"): "h", ("run_tracks.csv", "y"): "um",
+                   ("run_tracks.csv", "x"): "um", ("run_tracks.csv", "time"): "h",
+                   ("run_shapes.csv", "area"): "um^2", ("run_shapes.csv", "activity"): "1"}
+    # every column named exists in its file
+    for (name, column) in got:
+        with open(tmp_path / name, newline="") as stream:
+            assert column in next(csv.reader(stream))
+    read_napari_layers(tmp_path / "run")                 # the layers still read

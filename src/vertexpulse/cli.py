@@ -937,10 +937,15 @@ def cmd_export(args) -> int:
             written = write_vtk_series(out, series.times, series.positions, series.cells,
                                        cell_data=series.cell_data,
                                        point_data=series.point_data,
-                                       time_units=series.time_units)
+                                       time_units=series.time_units,
+                                       length_units=series.length_units,
+                                       units=series.field_units)
         else:
             written = write_napari_layers(out, series.times, series.positions, series.cells,
-                                          cell_data=series.cell_data)
+                                          cell_data=series.cell_data,
+                                          time_units=series.time_units,
+                                          length_units=series.length_units,
+                                          units=series.field_units)
     print(f"vertexpulse: {len(series.times)} frames, fields "
           f"{', '.join(sorted(series.cell_data))}", file=sys.stderr)
     print(f"wrote {Path(written[0]).resolve()}" + (f" (+ {len(written) - 1} files)"
@@ -953,7 +958,8 @@ def _build_export(e):
                                   "import")
     e.add_argument("--to", choices=("vtk", "napari"), required=True)
     e.add_argument("-o", "--output", help="vtk: the .pvd (default <source>.pvd); napari: the "
-                   "file stem (default <source>_napari: _shapes.csv, _tracks.csv)" + _O_FOLDER)
+                   "file stem (default <source>_napari: _shapes.csv, _tracks.csv and "
+                   "_units.csv)" + _O_FOLDER)
     e.set_defaults(func=cmd_export)
 
 

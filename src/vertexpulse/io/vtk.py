@@ -35,6 +35,13 @@ always written so users can map back to the tissue:
 caller's ``field_data`` (numeric arrays, the same in every frame). ``time_units`` is written as a
 comment in the ``.pvd`` (``<!-- time units: h -->``), which viewers ignore.
 
+Units: given ``time_units``, ``length_units`` and ``units`` (one per field), each array of a
+``.vtu`` (``Points``, ``TimeValue``, every field) carries VTK's own unit key,
+``<InformationKey name="UNITS_LABEL" location="vtkDataArray">um^2</InformationKey>``, which
+VTK's XML readers (ParaView's) attach to the array (checked with VTK 9.7's
+``vtkXMLUnstructuredGridReader``); the ``.pvd`` lists them all in a comment. The napari layers
+get a third file, ``<stem>_units.csv``.
+
 Every file is written atomically (:func:`~vertexpulse.io.formats.atomic_path`), the ``.vtu``
 files first and the ``.pvd`` last, so a series cut short never has a ``.pvd`` naming missing or
 half-written files. After the ``.pvd`` is written, ``<stem>_NNNN.vtu`` files of an earlier,
@@ -58,6 +65,9 @@ napari layers
     A napari Tracks layer: columns ``track_id,t,y,x`` (3-D: ``track_id,t,z,y,x``) then ``time``;
     one row per vertex per frame in which a cell uses it, ``track_id`` = vertex id, ``t`` = frame
     index; rows sorted by track, then frame.
+``<stem>_units.csv`` (when units are given)
+    Columns ``file,column,units``: the unit of each coordinate, ``time`` and field column of
+    the two files above (napari's CSV layout has no place for units).
 
 Coordinates are the physical ones of ``positions``. To overlay them on a movie of pixel size
 ``s`` whose pixel (0, 0) covers ``[origin, origin + s)`` (as
@@ -223,8 +233,30 @@ def _field_xml(field_data: dict) -> str:
     return "<FieldData>" + "".join(rows) + "</FieldData>"
 
 
-def _write_vtu(target: Path, mesh: meshio.Mesh, field_data: dict, where: str) -> None:
-    """meshio's VTU writer ignores field data: add the FieldData element to its output."""
+def _units_key(unit: str) -> str:
+    """VTK's own element for an array's unit (``vtkDataArray::UNITS_LABEL()``, VTK's "XML
+    Reader/Writer Information Format"), which VTK's XML readers attach to the array."""
+    text = unit.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
+    return f'<InformationKey name="UNITS_LABEL" location="vtkDataArray">{text}</InformationKey>'
+
+
+def _add_units(text: str, units: dict) -> str:
+    """Each ``<DataArray Name="X">`` of ``text`` whose name has a unit in ``units`` gets a
+    UNITS_LABEL information key, after its data (a reader of inline data reads from the end of
+    the start tag, so the key cannot come first; ElementTree's ``.text``, which meshio reads,
+    is unchanged)."""
+    def one(m):
+        unit = units.get(m.group(2))
+        return m.group(1) + m.group(3) + (_units_key(unit) if unit else "") + m.group(4)
+
+    return re.sub(r'(<DataArray\b[^>]*\bName="([^"]*)"[^>]*>)(.*?)(</DataArray>)', one, text,
+                  flags=re.DOTALL)
+
+
+def _write_vtu(target: Path, mesh: meshio.Mesh, field_data: dict, where: str,
+               units: dict | None = None) -> None:
+    """meshio's VTU writer ignores field data and units: add the FieldData element and the
+    arrays' UNITS_LABEL keys to its output."""
     with atomic_path(target) as tmp:
         meshio.write(tmp, mesh, file_format="vtu")
         text = Path(tmp).read_text(encoding="ascii")
@@ -233,11 +265,15 @@ def _write_vtu(target: Path, mesh: meshio.Mesh, field_data: dict, where: str) ->
         if at < 0:
             raise OutputError(f"{target}: {where}: meshio wrote no <UnstructuredGrid> element")
         at += len(marker)
-        Path(tmp).write_text(text[:at] + _field_xml(field_data) + text[at:], encoding="ascii")
+        text = text[:at] + _field_xml(field_data) + text[at:]
+        if units:
+            text = _add_units(text, units)
+        Path(tmp).write_text(text, encoding="ascii")
 
 
 def write_vtk_series(path, times, positions, cells, *, cell_data=None, point_data=None,
-                     time_units="", field_data=None) -> list[Path]:
+                     time_units="", field_data=None, length_units="",
+                     units=None) -> list[Path]:
     """Write a ParaView time series of polygonal cells: a ``.pvd`` and one ``.vtu`` per frame.
 
     Parameters
@@ -259,9 +295,17 @@ def write_vtk_series(path, times, positions, cells, *, cell_data=None, point_dat
     point_data : dict of str -> array_like, shape (F, V) or (F, V, k), optional
         Per-vertex fields; values of absent vertices are ignored.
     time_units : str, optional
-        Written as a comment in the ``.pvd``.
+        The unit of ``times``: the ``TimeValue`` field's unit, and in the ``.pvd``'s comment.
     field_data : dict of str -> array_like of numbers, optional
         Written (flattened) as field data in every ``.vtu``, beside ``TimeValue``.
+    length_units : str, optional
+        The unit of ``positions``: the ``Points`` array's unit.
+    units : dict of str -> str, optional
+        The unit of each ``cell_data``, ``point_data`` and ``field_data`` field (``"1"`` for
+        a ratio, a flag or an id). Each unit given (and ``time_units``, ``length_units``) is
+        written as VTK's ``UNITS_LABEL`` information key of its array in every ``.vtu``, and
+        all of them in a comment of the ``.pvd``, ``<!-- units: time h; coordinates um;
+        area um^2, ... -->``.
 
     Returns
     -------
@@ -295,6 +339,13 @@ def write_vtk_series(path, times, positions, cells, *, cell_data=None, point_dat
                               f"{TIME_VALUE!r} without <>&\", values numbers")
         fields[name] = arr.astype(np.int64) if arr.dtype.kind in "bui" else arr
 
+    array_units = {name: str(u) for name, u in (units or {}).items() if u}
+    if units is not None:
+        array_units.update({CELL_ID: "1", VERTEX_ID: "1"})
+    if time_units:
+        array_units[TIME_VALUE] = str(time_units)
+    if length_units:
+        array_units["Points"] = str(length_units)
     folder = path.with_name(f"{path.stem}_vtu")
     if folder.exists() and not folder.is_dir():
         raise OutputError(f"{folder}: the frames' folder exists and is not a folder")
@@ -321,12 +372,20 @@ def write_vtk_series(path, times, positions, cells, *, cell_data=None, point_dat
                         **{n: v[f, used] for n, v in point_data.items()}},
             cell_data={CELL_ID: ids,
                        **{n: [v[f, b] for b in ids] for n, v in cell_data.items()}})
-        _write_vtu(target, mesh, {TIME_VALUE: np.array([times[f]]), **fields}, f"frame {f}")
+        _write_vtu(target, mesh, {TIME_VALUE: np.array([times[f]]), **fields}, f"frame {f}",
+                   array_units)
         written.append(target)
 
     root = ET.Element("VTKFile", type="Collection", version="0.1", byte_order="LittleEndian")
     if time_units:
         root.append(ET.Comment(f" time units: {time_units} "))
+    named = [f"{n} {array_units[n]}" for n in (*cell_data, *point_data, *fields)
+             if n in array_units]
+    if length_units or named:
+        root.append(ET.Comment(" units: " + "; ".join(
+            [*([f"time {time_units}"] if time_units else []),
+             *([f"coordinates {length_units}"] if length_units else []),
+             *([", ".join(named)] if named else [])]) + " "))
     collection = ET.SubElement(root, "Collection")
     for f, target in enumerate(written):
         ET.SubElement(collection, "DataSet", timestep=repr(float(times[f])), group="", part="0",
@@ -437,7 +496,8 @@ def _write_csv(target: Path, header: list[str], rows) -> None:
             writer.writerows(rows)
 
 
-def write_napari_layers(stem, times, positions, cells, *, cell_data=None) -> list[Path]:
+def write_napari_layers(stem, times, positions, cells, *, cell_data=None, time_units="",
+                        length_units="", units=None) -> list[Path]:
     """Write the tissue over time as napari Shapes and Tracks layers (two CSV files).
 
     Parameters
@@ -454,11 +514,18 @@ def write_napari_layers(stem, times, positions, cells, *, cell_data=None) -> lis
         Per-cell scalar fields, written as shape properties (names must not start with
         ``axis-`` nor be one of ``index``, ``shape-type``, ``vertex-index``, ``cell_id``,
         ``frame``, ``time``).
+    time_units, length_units : str, optional
+        The units of ``times`` and ``positions``.
+    units : dict of str -> str, optional
+        The unit of each ``cell_data`` field.
 
     Returns
     -------
-    list of pathlib.Path, length 2
-        The shapes file, then the tracks file.
+    list of pathlib.Path, length 2 or 3
+        The shapes file, the tracks file, and, when any unit is given, ``<stem>_units.csv``:
+        columns ``file,column,units``, one row per column of the two layer files that has a
+        unit (napari's CSV layout has no place for units, and napari's reader rejects extra
+        header lines).
 
     Raises
     ------
@@ -470,7 +537,9 @@ def write_napari_layers(stem, times, positions, cells, *, cell_data=None) -> lis
     stem = Path(stem)
     shapes_path = stem.with_name(stem.name + "_shapes.csv")
     tracks_path = stem.with_name(stem.name + "_tracks.csv")
-    for target in (shapes_path, tracks_path):
+    units_path = stem.with_name(stem.name + "_units.csv")
+    with_units = bool(time_units or length_units or any((units or {}).values()))
+    for target in (shapes_path, tracks_path, *([units_path] if with_units else [])):
         _check_folder(target, "the napari layer file")
     times, positions, frames, n_cells = _check_series(times, positions, cells)
     n_frames, _, dim = positions.shape
@@ -503,7 +572,16 @@ def write_napari_layers(stem, times, positions, cells, *, cell_data=None) -> lis
         track_rows.append([str(v), str(f), *reversed_xy(positions[f, v]), _number(times[f])])
     _write_csv(shapes_path, [*SHAPE_COLUMNS, *axes, *SHAPE_PROPERTIES, *cell_data], shape_rows)
     _write_csv(tracks_path, ["track_id", "t", *_axis_names(dim), "time"], track_rows)
-    return [shapes_path, tracks_path]
+    if not with_units:
+        return [shapes_path, tracks_path]
+    rows = []
+    for path, coords in ((shapes_path, axes[1:]), (tracks_path, _axis_names(dim))):
+        rows += [[path.name, c, length_units] for c in coords if length_units]
+        rows += [[path.name, "time", time_units]] if time_units else []
+    rows += [[shapes_path.name, n, str(u)] for n, u in (units or {}).items()
+             if u and n in cell_data]
+    _write_csv(units_path, ["file", "column", "units"], rows)
+    return [shapes_path, tracks_path, units_path]
 
 
 def _read_csv(path: Path, required: list[str]) -> tuple[list[str], np.ndarray]:

@@ -24,7 +24,7 @@ from vertexpulse.physics.shape import anisotropy
 from vertexpulse.space.sphere import Sphere
 from vertexpulse.tracking.tissue import TrackedTissue
 
-__all__ = ["Series", "series_of_tracks", "series_of_dataset"]
+__all__ = ["Series", "series_of_tracks", "series_of_dataset", "field_units"]
 
 
 @dataclass(eq=False)
@@ -41,6 +41,9 @@ class Series:
     cell_data : dict of str -> ndarray (F, C)
     point_data : dict of str -> ndarray (F, N)
     time_units, length_units : str
+    field_units : dict of str -> str
+        The unit of each field of ``cell_data`` and ``point_data`` (``"1"`` for ratios, flags
+        and ids): :func:`field_units`.
     """
 
     times: np.ndarray
@@ -50,6 +53,32 @@ class Series:
     point_data: dict = field(default_factory=dict)
     time_units: str = ""
     length_units: str = ""
+    field_units: dict = field(default_factory=dict)
+
+
+#: Fields measured in length units (the rest of the fields with a dimension are areas).
+_LENGTHS = ("perimeter", "P0", "measured_perimeter", "pixel_perimeter")
+_AREAS = ("area", "A0", "measured_area", "pixel_area")
+
+
+def field_units(names, length_units: str, given: dict | None = None) -> dict:
+    """The unit of each field name: ``given[name]`` where the source says it (a dataset
+    variable's ``units``), else ``L`` for perimeters, ``L^2`` for areas (``L`` =
+    ``length_units``) and ``"1"`` for the ratios, flags and ids (``Q``, ``activity``, ``t1``,
+    ``border``, ``prescribed``, ``free``, ``vertex``). Unknown ``L``: the dimensional fields
+    get no unit (``""``)."""
+    given = given or {}
+    out = {}
+    for name in names:
+        if given.get(name):
+            out[name] = str(given[name])
+        elif name in _LENGTHS:
+            out[name] = length_units
+        elif name in _AREAS:
+            out[name] = f"{length_units}^2" if length_units else ""
+        else:
+            out[name] = "1"
+    return out
 
 
 def _anisotropy(positions, cells, radius=None):
@@ -95,9 +124,10 @@ def series_of_tracks(tracked: TrackedTissue) -> Series:
                            tracked.n_cells)
     pres = np.zeros(tracked.n_vertices, dtype=np.int8)
     pres[tracked.prescribed] = 1
+    points = {"prescribed": np.repeat(pres[None], tracked.n_frames, axis=0)}
     return Series(np.asarray(tracked.times, float), np.asarray(tracked.positions, float), cells,
-                  data, {"prescribed": np.repeat(pres[None], tracked.n_frames, axis=0)},
-                  tracked.time_units, tracked.length_units)
+                  data, points, tracked.time_units, tracked.length_units,
+                  field_units([*data, *points], tracked.length_units))
 
 
 def _rows(verts):
@@ -145,7 +175,7 @@ def series_of_dataset(ds) -> Series:
                 k += len(cyc)
             new_cells.append(cyc_f)
         pos, cells = unwrapped, new_cells
-    data = {}
+    data, given = {}, {}
     for out, names in (("area", ("area", "cell_area")),
                        ("perimeter", ("perimeter", "cell_perimeter")),
                        ("Q", ("cell_anisotropy",)), ("A0", ("A0",)), ("P0", ("P0",)),
@@ -154,6 +184,7 @@ def series_of_dataset(ds) -> Series:
         for n in names:
             if n in ds.variables and ds[n].dims == ("time", "cell"):
                 data[out] = np.asarray(ds[n].values, dtype=float)
+                given[out] = str(ds[n].attrs.get("units", ""))
                 break
     if "Q" not in data:
         radius = ds.attrs.get("sphere_radius_um") if pos.shape[2] == 3 else None
@@ -179,5 +210,6 @@ def series_of_dataset(ds) -> Series:
                             else np.where(vertex_ids >= 0, flag[np.maximum(vertex_ids, 0)], 0))
     if vertex_ids is not None:
         points["vertex"] = vertex_ids
+    length_units = str(ds["position"].attrs.get("units", ""))
     return Series(times, pos, cells, data, points, str(ds["time"].attrs.get("units", "")),
-                  str(ds["position"].attrs.get("units", "")))
+                  length_units, field_units([*data, *points], length_units, given))
