@@ -305,3 +305,39 @@ def test_no_t1_with_t1_lengths_warns_and_runs(tmp_path, capsys):
     assert main(["replay", "--data", str(tracks), "--t1-threshold", "0.02",
                  "-o", str(tmp_path / "s.nc")]) == 2
     assert "must exceed t1.threshold" in capsys.readouterr().err
+
+
+def test_figures_and_imports_with_other_options_or_inputs_get_their_own_default_name():
+    """Fifth round: ``plot run.nc --times 0.5`` then ``--times 1.5`` (and ``animate``, and
+    ``tracks import`` of another movie) replaced the first file. Without ``-o`` the name now
+    carries a hash of the options as typed, the inputs left out, and ``tracks import`` is named
+    after its first frame (or folder)."""
+    from vertexpulse.cli import default_output_name as name
+
+    assert name("run", ["plot", "run.nc"], ".png", drop=["run.nc"]) == "run.png"
+    a = name("run", ["plot", "run.nc", "--times", "0.5"], ".png", drop=["run.nc"])
+    b = name("run", ["plot", "run.nc", "--times", "1.5"], ".png", drop=["run.nc"])
+    assert a.startswith("run_opt-") and a.endswith(".png") and a != b
+    assert a == name("run", ["plot", "--times", "0.5", "run.nc", "-o", "x.png"], ".png",
+                     drop=["run.nc"])
+    assert name("m00_tracks", ["tracks", "import", "m00.npy", "m01.npy"],
+                drop=["m00.npy", "m01.npy"]) == "m00_tracks.nc"
+    c = name("m00_tracks", ["tracks", "import", "--pixel-size", "0.7", "m00.npy"],
+             drop=["m00.npy"])
+    assert c == name("m00_tracks", ["tracks", "import", "m00.npy", "--pixel-size", "0.7"],
+                     drop=["m00.npy"]) and c.startswith("m00_tracks_opt-")
+
+
+def test_two_movies_imported_without_o_keep_both_files(tmp_path, monkeypatch, capsys):
+    from test_own_movie import drawn_movie
+
+    monkeypatch.chdir(tmp_path)
+    _, _, frames = drawn_movie()
+    for k, f in enumerate(frames[:4]):
+        np.save(tmp_path / f"f{k}.npy", f)
+    assert main(["tracks", "import", "f0.npy", "f1.npy"]) == 0
+    assert main(["tracks", "import", "f2.npy", "f3.npy"]) == 0
+    assert (tmp_path / "f0_tracks.nc").is_file() and (tmp_path / "f2_tracks.nc").is_file()
+    with xr.open_dataset(tmp_path / "f0_tracks.nc") as a, \
+            xr.open_dataset(tmp_path / "f2_tracks.nc") as b:
+        assert not np.array_equal(a["position"].values, b["position"].values)

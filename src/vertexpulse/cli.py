@@ -338,15 +338,16 @@ def default_run_name(scene, overrides: dict) -> str:
     return f"{stem}_set-{hashlib.sha256(text.encode()).hexdigest()[:8]}.nc"
 
 
-def default_replay_name(stem: str, argv) -> str:
-    """The output of ``replay`` and ``killifish replay`` without ``-o``: ``<stem>.nc``
-    (``<data>_replay.nc``, ``killifish_replay.nc``), and with any option that may change the
-    result ``<stem>_opt-<hash>.nc``, the hash (8 hex digits of SHA-256) of the options as
-    typed (``--data``, ``-o`` and ``--debug`` left out), so that a replay with other options
-    never replaces another's file; the same options give the same name."""
+def default_output_name(stem: str, argv, suffix: str = ".nc", drop=()) -> str:
+    """A command's output without ``-o``: ``<stem><suffix>``, and with any option that may
+    change the result ``<stem>_opt-<hash><suffix>``, the hash (8 hex digits of SHA-256) of the
+    options as typed (``--data``, ``-o``, ``--debug`` and the input words in ``drop`` left
+    out), so that a run of the command with other options never replaces another's file; the
+    same options give the same name (``replay``, ``plot``, ``animate``, ``tracks import``)."""
     argv = [tok for tok in argv or [] if tok != "--debug"]
-    while argv and not argv[0].startswith("-"):        # the (sub)command words
+    while argv and not argv[0].startswith("-"):        # the (sub)command words and inputs
         argv.pop(0)
+    drop = {str(d) for d in drop}
     kept, skip = [], False
     for tok in argv:
         if skip:
@@ -358,10 +359,18 @@ def default_replay_name(stem: str, argv) -> str:
             continue
         if tok.startswith("-o") and not tok.startswith("--"):      # -oFILE
             continue
-        kept.append(tok)
+        if tok not in drop:
+            kept.append(tok)
     if not kept:
-        return stem + ".nc"
-    return f"{stem}_opt-{hashlib.sha256(json.dumps(kept).encode()).hexdigest()[:8]}.nc"
+        return stem + suffix
+    return f"{stem}_opt-{hashlib.sha256(json.dumps(kept).encode()).hexdigest()[:8]}{suffix}"
+
+
+def default_replay_name(stem: str, argv) -> str:
+    """The output of ``replay`` and ``killifish replay`` without ``-o``: ``<stem>.nc``
+    (``<data>_replay.nc``, ``killifish_replay.nc``), with options ``<stem>_opt-<hash>.nc``
+    (:func:`default_output_name`)."""
+    return default_output_name(stem, argv)
 
 
 def cmd_run(args) -> int:
@@ -430,10 +439,14 @@ def _gif_format(out: Path, flag: str = "-o") -> None:
                           f"'.gif', got {out.suffix!r}")
 
 
-def _draw(src, output, suffix: str, required, what: str, draw, check_format=_figure_format):
+def _draw(src, output, suffix: str, required, what: str, draw, check_format=_figure_format,
+          argv=None):
     """``plot``, ``animate``, ``killifish plot``: check the output (format, path, lock), then
-    read ``src`` as a ``what`` holding ``required`` and ``draw(ds, out)``."""
-    default = Path(src).with_suffix(suffix)
+    read ``src`` as a ``what`` holding ``required`` and ``draw(ds, out)``. Without ``-o`` the
+    figure is ``<src stem><suffix>`` beside ``src``, with options ``<src stem>_opt-<hash>``
+    (:func:`default_output_name`): a figure with other options never replaces another's."""
+    default = Path(src).with_name(default_output_name(Path(src).stem, argv, suffix,
+                                                      drop=[src]))
     out = Path(output) if output else default
     where = "-o" if output else "output"
     check_format(out, where)
@@ -450,7 +463,8 @@ def cmd_plot(args) -> int:
         _check_times(args.times, ds)
         save_run_figure(ds, out, times=args.times)
 
-    return _draw(args.run, args.output, ".png", RUN_VARIABLES, "run dataset", draw)
+    return _draw(args.run, args.output, ".png", RUN_VARIABLES, "run dataset", draw,
+                 argv=getattr(args, "argv", None))
 
 
 def cmd_animate(args) -> int:
@@ -467,7 +481,7 @@ def cmd_animate(args) -> int:
                   f"movie has at most {frames} frames)", file=sys.stderr)
 
     return _draw(args.run, args.output, ".gif", RUN_VARIABLES[:4], "run dataset", draw,
-                 _gif_format)
+                 _gif_format, argv=getattr(args, "argv", None))
 
 
 def _data_inputs(data) -> list:
@@ -663,7 +677,7 @@ def cmd_replay(args) -> int:
 def cmd_killifish_plot(args) -> int:
     from vertexpulse.plot.figures import save_replay_figure
     return _draw(args.replay, args.output, ".png", REPLAY_VARIABLES, "replay",
-                 save_replay_figure)
+                 save_replay_figure, argv=getattr(args, "argv", None))
 
 
 def _add_replay_arguments(r, *, killifish: bool):
@@ -753,8 +767,13 @@ def cmd_tracks_import(args) -> int:
     if args.frame_interval is not None:
         interval = parse_interval(args.frame_interval)
     from vertexpulse.io.images import expand_frames
-    default = "tracks.nc"
     frames = expand_frames(args.frames)     # every frame file, folders and patterns expanded
+    # without -o: <first frame>_tracks.nc (<folder>_tracks.nc), with options
+    # <...>_tracks_opt-<hash>.nc: another movie, or the same with other options, never
+    # replaces this one's file
+    first = Path(args.frames[0]) if Path(args.frames[0]).is_dir() else Path(frames[0])
+    default = default_output_name(f"{first.stem or 'movie'}_tracks",
+                                  getattr(args, "argv", None), drop=args.frames)
     with ExitStack() as stack:
         out = _output(stack, args.output or default, default_name=default, inputs=frames,
                       where="-o" if args.output else "output")
@@ -870,7 +889,9 @@ def _build_tracks(t):
     im.add_argument("frames", nargs="+", metavar="FRAMES",
                     help="a TIFF stack, image files, folders or glob patterns of TIFF/PNG, "
                          ".npy arrays or Cellpose _seg.npy files, in frame order")
-    im.add_argument("-o", "--output", help="netCDF output (default: tracks.nc)" + _O_FOLDER)
+    im.add_argument("-o", "--output", help="netCDF output (default: <first frame>_tracks.nc, or "
+                    "<folder>_tracks.nc; with options <...>_opt-<hash>.nc: another movie or "
+                    "other options never replace its file)" + _O_FOLDER)
     im.add_argument("--kind", choices=KINDS, default="auto",
                     help="labels (integer cell ids, 0 = background), skeleton (one-pixel "
                          "boundaries, white on black or the reverse) or auto (skeleton when "
@@ -1277,7 +1298,8 @@ def _build_run(r):
 def _build_plot(pl):
     pl.add_argument("run", help="netCDF written by 'vertexpulse run'")
     pl.add_argument("-o", "--output", help="figure, format from the suffix (default: "
-                    "<run>.png)" + _O_FOLDER)
+                    "<run>.png, with --times <run>_opt-<hash>.png: a figure of other times "
+                    "never replaces another's)" + _O_FOLDER)
     pl.add_argument("--times", type=float, nargs="+",
                     help="times of the tissue panels (inside the run's output times)")
     pl.set_defaults(func=cmd_plot)
@@ -1285,7 +1307,8 @@ def _build_plot(pl):
 
 def _build_animate(an):
     an.add_argument("run")
-    an.add_argument("-o", "--output", help="GIF (default: <run>.gif)" + _O_FOLDER)
+    an.add_argument("-o", "--output", help="GIF (default: <run>.gif, with --fps "
+                    "<run>_opt-<hash>.gif)" + _O_FOLDER)
     an.add_argument("--fps", type=int, default=10, help="frames per second (>= 1)")
     an.set_defaults(func=cmd_animate)
 
