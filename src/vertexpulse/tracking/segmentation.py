@@ -125,6 +125,9 @@ FOURFOLD_OFFSET = 0.25
 CLUSTER_DISTANCE = 2.0
 #: fraction of a frame's cells that must keep their label for ``rule="auto"`` to say "labels"
 AUTO_FRACTION = 0.9
+#: label ids below this are counted and looked up through a table (``np.bincount``, 32 MiB at
+#: most) instead of sorting every pixel; larger ids (a few movies number cells by hash) sort
+LOOKUP_LABELS = 1 << 22
 #: distance (px) the cells grow into the boundary pixels of a skeleton
 SKELETON_EXPAND = 2
 
@@ -436,10 +439,10 @@ def _validated_stack(labels):
             raise TissueError(f"frame {k}: negative label {lo} (0 = background, cells > 0)")
         if hi > _INT32_MAX:
             raise TissueError(f"frame {k}: label {hi} exceeds the int32 range")
-        cells = np.unique(x[x > 0])
+        cells = x[x > 0]                  # (no sort of every pixel: one frame is 36 M of them)
         if len(cells) == 0:
             raise TissueError(f"frame {k}: no cell (every pixel is background 0)")
-        if len(cells) == 1:
+        if (cells == cells[0]).all():
             raise TissueError(f"frame {k}: only one cell (label {int(cells[0])}); a tissue "
                               f"needs at least two")
     return np.stack([x.astype(np.int64) for x in frames])
@@ -499,22 +502,28 @@ def _junctions(region, base, prev_keys, last_pos):
     b = region[:-1, 1:]
     c = region[1:, :-1]
     d = region[1:, 1:]
-    quad = np.stack([a, b, c, d], axis=-1)
+    width = a.shape[1]
+    # only the windows on a boundary (two or more values) can be junctions: sorting those
+    # alone, not every window, is what makes a 6000 x 6000 frame affordable (same windows,
+    # same row-major order as sorting all of them)
+    ic, jc = np.nonzero((a != b) | (a != c) | (a != d))
+    quad = np.stack([a[ic, jc], b[ic, jc], c[ic, jc], d[ic, jc]], axis=-1)
     srt = np.sort(quad, axis=-1)
     distinct = 1 + np.count_nonzero(np.diff(srt, axis=-1), axis=-1)
-    width = quad.shape[1]
 
     # three-fold points: the window (i, j) is the lattice point x = j, y = i (unpadded)
-    i3, j3 = np.nonzero(distinct == 3)
-    s = srt[i3, j3]
+    sel3 = distinct == 3
+    i3, j3 = ic[sel3], jc[sel3]
+    s = srt[sel3]
     first = np.ones((len(s), 1), dtype=bool)
     tri3 = s[np.concatenate([first, s[:, 1:] != s[:, :-1]], axis=1)].reshape(-1, 3)
     pos3 = np.column_stack([j3, i3]).astype(float)
     rank3 = i3.astype(np.int64) * width + j3
 
     # four-fold points, split into two vertices
-    i4, j4 = np.nonzero(distinct == 4)
-    q = quad[i4, j4]
+    sel4 = distinct == 4
+    i4, j4 = ic[sel4], jc[sel4]
+    q = quad[sel4]
     qa, qb, qc, qd = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
     abd = np.sort(np.column_stack([qa, qb, qd]), axis=1)
     acd = np.sort(np.column_stack([qa, qc, qd]), axis=1)
@@ -662,11 +671,19 @@ def segment_movie(labels, *, match="auto", min_area=4):
 
     # presence: at least min_area pixels in every frame
     dropped = {}
-    all_labels = np.unique(matched[matched > 0])
-    area = np.zeros((n_frames, len(all_labels)), dtype=np.int64)
-    for f in range(n_frames):
-        u, cnt = np.unique(matched[f][matched[f] > 0], return_counts=True)
-        area[f, np.searchsorted(all_labels, u)] = cnt
+    top = int(matched.max()) if matched.size else 0
+    lut_ok = top < LOOKUP_LABELS          # small label ids: counts and lookups by table
+    if lut_ok:
+        counts = np.stack([np.bincount(matched[f].ravel(), minlength=top + 1)
+                           for f in range(n_frames)])
+        all_labels = np.flatnonzero(counts[:, 1:].any(axis=0)) + 1
+        area = counts[:, all_labels]
+    else:
+        all_labels = np.unique(matched[matched > 0])
+        area = np.zeros((n_frames, len(all_labels)), dtype=np.int64)
+        for f in range(n_frames):
+            u, cnt = np.unique(matched[f][matched[f] > 0], return_counts=True)
+            area[f, np.searchsorted(all_labels, u)] = cnt
     present = area >= min_area
     for j in np.flatnonzero(~present.all(axis=0)):
         missing = np.flatnonzero(~present[:, j])
@@ -687,12 +704,17 @@ def segment_movie(labels, *, match="auto", min_area=4):
                               "least 3 vertices (" + "; ".join(
                                   f"label {k}: {v}" for k, v in list(dropped.items())[:5])
                               + ("; ..." if len(dropped) > 5 else "") + ")")
-        regions = np.full(padded.shape, -1, dtype=np.int64)
-        inside = padded > 0
-        idx = np.searchsorted(kept, padded[inside])
-        idx_c = np.minimum(idx, len(kept) - 1)
-        hit = kept[idx_c] == padded[inside]
-        regions[inside] = np.where(hit, idx_c, -1)
+        if lut_ok:                        # label -> kept index (-1: background, dropped)
+            lut = np.full(top + 1, -1, dtype=np.int64)
+            lut[kept] = np.arange(len(kept))
+            regions = lut[padded]
+        else:
+            regions = np.full(padded.shape, -1, dtype=np.int64)
+            inside = padded > 0
+            idx = np.searchsorted(kept, padded[inside])
+            idx_c = np.minimum(idx, len(kept) - 1)
+            hit = kept[idx_c] == padded[inside]
+            regions[inside] = np.where(hit, idx_c, -1)
         base = len(kept) + 1
         keys, pos, fourfold = _all_junctions(regions, base)
         counts = np.zeros((n_frames, len(kept)), dtype=np.int64)
