@@ -439,3 +439,23 @@ def test_a_knock_on_drop_names_the_cells_dropped_before():
     assert dropped[7] == "absent from frames [1]"
     knock = [v for k, v in dropped.items() if k != 7]
     assert knock and all(v.endswith("(with labels 7 dropped before)") for v in knock)
+
+
+def test_large_label_ids_give_the_same_movie_as_small_ones():
+    """Label ids below LOOKUP_LABELS are counted and looked up by table, larger ones by sorting
+    (b057fac): a movie whose ids are spread far above the table gives the same vertices,
+    cycles, measures and T1s, only its cell labels scaled."""
+    from vertexpulse.tracking import segmentation as seg
+
+    frames = t1_frames()
+    small = segment_movie(frames)
+    big = segment_movie(np.where(frames > 0, frames * 100_000_007 + 7, 0))
+    assert int(big.cell_labels.min()) > seg.LOOKUP_LABELS
+    np.testing.assert_array_equal(big.cell_labels, small.cell_labels * 100_000_007 + 7)
+    np.testing.assert_array_equal(big.positions, small.positions)
+    np.testing.assert_array_equal(big.vertex_cells, small.vertex_cells)
+    np.testing.assert_array_equal(big.pixel_area, small.pixel_area)
+    np.testing.assert_array_equal(big.t1, small.t1)
+    for fa, fb in zip(small.frame_cells, big.frame_cells):
+        for a, b in zip(fa, fb):
+            np.testing.assert_array_equal(a, b)
