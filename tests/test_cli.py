@@ -220,6 +220,77 @@ def test_help_imports_no_science_and_run_none_of_the_other_commands(tmp_path):
     assert heavy == set()
 
 
+#: The console script (what ``vertexpulse`` runs), then the modules it imported (a hidden
+#: module, ``None`` in ``sys.modules``, is not imported).
+ENTRY_STARTUP = """
+import sys
+from vertexpulse._entry import main
+code = main()
+print("MODULES", code, " ".join(sorted(m for m, mod in sys.modules.items() if mod is not None
+      and m.split(".")[0] in ("xarray", "numba", "scipy", "matplotlib", "dask", "distributed"))),
+      file=sys.stderr)
+"""
+
+
+def _entry_modules(args, cwd) -> tuple[int, set]:
+    import subprocess
+    import sys
+    out = subprocess.run([sys.executable, "-c", ENTRY_STARTUP, *args], capture_output=True,
+                         text=True, cwd=cwd, timeout=300)
+    line = [ln for ln in out.stderr.splitlines() if ln.startswith("MODULES ")]
+    assert line, out.stderr
+    _, code, *mods = line[-1].split()
+    return int(code), set(mods)
+
+
+def test_run_and_replay_as_a_process_import_neither_dask_nor_matplotlib(tmp_path,
+                                                                        killifish_data):
+    """The console script's ``run`` and ``replay`` hide dask from xarray (which would import
+    ``dask.array`` and ``dask.distributed``, 0.6-0.8 s, for datasets of numpy arrays), and
+    import no plotting; in-process, :func:`vertexpulse.cli.main` leaves dask alone."""
+    code, mods = _entry_modules(["run", "-o", str(tmp_path / "r.nc"), "--set",
+                                 "protocol.t_final=5.5"], tmp_path)
+    assert code == 0 and (tmp_path / "r.nc").is_file()
+    assert {"numba", "xarray"} <= mods
+    assert {m for m in mods if m.startswith(("dask", "distributed", "matplotlib",
+                                               "scipy.integrate"))} == set()
+    code, mods = _entry_modules(["replay", "--data", str(killifish_data), "--t-final", "1",
+                                 "-o", str(tmp_path / "p.nc")], tmp_path)
+    assert code == 0 and (tmp_path / "p.nc").is_file()
+    assert {m for m in mods if m.startswith(("dask", "distributed", "matplotlib"))} == set()
+
+
+def test_a_run_with_dask_hidden_writes_what_an_in_process_run_writes(tmp_path):
+    """The console script's output (dask hidden from xarray) is the in-process output (dask
+    seen), every variable, attribute and encoding, but the wall time."""
+    import subprocess
+    import sys
+    args = ["run", str(_scene(tmp_path)), "--set", "protocol.t_final=1.5"]
+    entry = "import sys; from vertexpulse._entry import main; sys.exit(main())"
+    proc = subprocess.run([sys.executable, "-c", entry, *args, "-o", str(tmp_path / "a.nc")],
+                          capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert main([*args, "-o", str(tmp_path / "b.nc")]) == 0
+    with xr.open_dataset(tmp_path / "a.nc") as a, xr.open_dataset(tmp_path / "b.nc") as b:
+        for ds in (a, b):
+            ds.attrs.pop("wall_time_s")
+        assert a.identical(b)
+        for name in a.variables:
+            ea, eb = (dict(ds[name].encoding) for ds in (a, b))
+            ea.pop("source", None), eb.pop("source", None)      # the files' own names
+            np.testing.assert_equal(ea, eb, err_msg=name)        # (a NaN _FillValue each)
+
+
+def test_dask_is_hidden_only_before_xarray_is_imported():
+    """xarray asks whether dask is installed once, at its import: once it is imported (as in
+    this process), :func:`~vertexpulse.cli._hide_dask` changes nothing."""
+    import sys
+    from vertexpulse.cli import _hide_dask
+    before = sys.modules.get("dask", "absent")
+    _hide_dask()
+    assert sys.modules.get("dask", "absent") is before
+
+
 def test_a_reference_driven_below_zero_stops_the_run_with_exit_1(tmp_path, capsys):
     """A negative expansion rate drives every P0 through zero (m_P = -2 from t_relax = 1: P0 = 0
     at t = 1.5): the run stops at the first output where one is not positive, naming the cell

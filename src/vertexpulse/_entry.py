@@ -90,7 +90,7 @@ def main() -> int:
         print(f"vertexpulse: {word}", file=sys.stderr)
         _quiet_shutdown()
         return code
-    code = cli_main()
+    code = cli_main(own_process=True)
     _quiet_shutdown()
     return code
 
@@ -100,8 +100,16 @@ def _quiet_shutdown() -> None:
     up): Ctrl-C and SIGTERM are ignored during the interpreter's shutdown (atexit handlers,
     module teardown). A Python-level handler would not do: the interpreter resets those to the
     default action while it finalises, so a Ctrl-C then killed the process with SIGINT (exit
-    -2) instead of ending it with the command's own code."""
+    -2) instead of ending it with the command's own code.
+
+    The garbage collector's objects are frozen (:func:`gc.freeze`): the interpreter's
+    finalisation then skips its collections over, and the freeing of, the objects numba, scipy
+    and xarray leave (some 200 000: 0.4-0.5 s of a 2 s ``vertexpulse run``). Nothing is lost: the outputs are closed by
+    now, atexit handlers (temporary folders, the HDF5 library's) still run, and Python never
+    promised to finalise the objects left at exit."""
+    import gc
     import signal
+    gc.freeze()
     try:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, signal.SIG_IGN)

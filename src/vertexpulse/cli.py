@@ -1406,11 +1406,41 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
     return f"vertexpulse: warning ({category.__name__}): {_one_line(message)}\n"
 
 
-def main(argv=None) -> int:
+#: The subcommands that make no dask array (``killifish``: its ``replay`` and ``plot``): run as
+#: a whole process, they hide dask from xarray (:func:`_hide_dask`).
+_DASK_FREE = ("run", "replay", "killifish")
+
+
+def _hide_dask() -> None:
+    """Make ``import dask`` fail for the rest of the process, if neither dask nor xarray is
+    imported yet.
+
+    With dask installed, xarray imports ``dask.array`` at the first dataset it builds (to tell
+    dask arrays from numpy ones) and ``dask.distributed`` at every netCDF write (to ask which
+    scheduler runs): 0.6-0.8 s of a ``vertexpulse run`` of 2 s, for a command that makes no dask
+    array. A ``None`` in :data:`sys.modules` makes the import raise ``ImportError`` and
+    :func:`importlib.util.find_spec` return None (documented Python behaviour), which xarray
+    takes as dask not installed: numpy-backed data are built and written the same way (the
+    netCDF4 write lock is the same threading lock). xarray asks once, at its import, and
+    remembers the answer: hence before xarray is imported, and only for a process that is one
+    such command (the console script, ``python -m vertexpulse.cli``), since a later dask array
+    in the same process would not be recognised."""
+    if "xarray" not in sys.modules:
+        sys.modules.setdefault("dask", None)
+
+
+def main(argv=None, *, own_process: bool = False) -> int:
     """Run the command line; returns the exit code (module notes). Nothing is raised: every
     error is one line on stderr (with ``--debug`` or ``VERTEXPULSE_DEBUG=1`` the traceback
-    before it)."""
+    before it).
+
+    ``own_process=True`` (the console script, :mod:`vertexpulse._entry`, and ``python -m
+    vertexpulse.cli``) says that the process ends with the command: one of
+    :data:`_DASK_FREE` then hides dask from xarray (:func:`_hide_dask`). Called in-process
+    (tests, a notebook), nothing outlives the call."""
     argv = sys.argv[1:] if argv is None else list(argv)
+    if own_process and _command_of(argv) in _DASK_FREE:
+        _hide_dask()
     try:
         # building a subcommand's parser imports its library modules: Ctrl-C may land here
         parser = make_parser(_command_of(argv))
@@ -1485,4 +1515,4 @@ def _run(args) -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    sys.exit(main(own_process=True))

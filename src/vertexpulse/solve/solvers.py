@@ -58,7 +58,6 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 import sksundae
-from scipy.integrate import DOP853
 from scipy.optimize import brentq
 from sksundae.cvode import CVODEJacTimes, CVODEPrecond
 
@@ -394,6 +393,8 @@ class ScipySolver(Solver):
     integrator independent of SUNDIALS to cross-check tight references."""
 
     def _start(self, t0, y0):
+        # imported here: scipy.integrate costs every other method's run 0.05 s at start-up
+        from scipy.integrate import DOP853
         self._solver = DOP853(self._rhs_array, t0, y0, self._t_stop, rtol=self.options.rtol,
                               atol=self.options.atol)
         self.t, self.y = t0, y0.copy()
