@@ -72,8 +72,10 @@ def main() -> None:
     trees = {"this tree": SRC}
     if args.baseline:
         trees = {"baseline": args.baseline.resolve(), **trees}
+    # PYTHONDONTWRITEBYTECODE (set on some CI and sandbox machines) makes every run compile
+    # our modules from source every time: a user's install has the bytecode, so it is unset
     base_env = {k: v for k, v in os.environ.items()
-                if k not in ("VERTEXPULSE_KERNELS", "NUMBA_CACHE_DIR")}
+                if k not in ("VERTEXPULSE_KERNELS", "NUMBA_CACHE_DIR", "PYTHONDONTWRITEBYTECODE")}
     times: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
         for name, src in trees.items():                     # warm each tree's numba cache

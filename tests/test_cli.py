@@ -193,11 +193,13 @@ print("MODULES", code, " ".join(sorted(m for m in sys.modules if m.split(".")[0]
 """
 
 
-def _startup_modules(args, cwd) -> tuple[int, set]:
+def _startup_modules(args, cwd, script=STARTUP) -> tuple[int, set]:
+    """Run ``script`` (which prints ``MODULES <exit code> <modules>`` on stderr) with ``args``
+    in a fresh process; its exit code and modules."""
     import subprocess
     import sys
-    out = subprocess.run([sys.executable, "-c", STARTUP, *args], capture_output=True,
-                         text=True, cwd=cwd, timeout=120)
+    out = subprocess.run([sys.executable, "-c", script, *args], capture_output=True,
+                         text=True, cwd=cwd, timeout=300)
     line = [ln for ln in out.stderr.splitlines() if ln.startswith("MODULES ")]
     assert line, out.stderr
     _, code, *mods = line[-1].split()
@@ -232,30 +234,19 @@ print("MODULES", code, " ".join(sorted(m for m, mod in sys.modules.items() if mo
 """
 
 
-def _entry_modules(args, cwd) -> tuple[int, set]:
-    import subprocess
-    import sys
-    out = subprocess.run([sys.executable, "-c", ENTRY_STARTUP, *args], capture_output=True,
-                         text=True, cwd=cwd, timeout=300)
-    line = [ln for ln in out.stderr.splitlines() if ln.startswith("MODULES ")]
-    assert line, out.stderr
-    _, code, *mods = line[-1].split()
-    return int(code), set(mods)
-
-
 def test_run_and_replay_as_a_process_import_neither_dask_nor_matplotlib(tmp_path,
                                                                         killifish_data):
     """The console script's ``run`` and ``replay`` hide dask from xarray (which would import
     ``dask.array`` and ``dask.distributed``, 0.6-0.8 s, for datasets of numpy arrays), and
     import no plotting; in-process, :func:`vertexpulse.cli.main` leaves dask alone."""
-    code, mods = _entry_modules(["run", "-o", str(tmp_path / "r.nc"), "--set",
-                                 "protocol.t_final=5.5"], tmp_path)
+    code, mods = _startup_modules(["run", "-o", str(tmp_path / "r.nc"), "--set",
+                                 "protocol.t_final=5.5"], tmp_path, ENTRY_STARTUP)
     assert code == 0 and (tmp_path / "r.nc").is_file()
     assert {"numba", "xarray"} <= mods
     assert {m for m in mods if m.startswith(("dask", "distributed", "matplotlib",
                                                "scipy.integrate"))} == set()
-    code, mods = _entry_modules(["replay", "--data", str(killifish_data), "--t-final", "1",
-                                 "-o", str(tmp_path / "p.nc")], tmp_path)
+    code, mods = _startup_modules(["replay", "--data", str(killifish_data), "--t-final", "1",
+                                 "-o", str(tmp_path / "p.nc")], tmp_path, ENTRY_STARTUP)
     assert code == 0 and (tmp_path / "p.nc").is_file()
     assert {m for m in mods if m.startswith(("dask", "distributed", "matplotlib"))} == set()
 
