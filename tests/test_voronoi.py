@@ -238,8 +238,10 @@ def test_irregular_tissue_is_the_voronoi_of_the_seeded_centres(tissue494, centre
     np.testing.assert_allclose(rebuilt.vertices, tissue494.vertices, rtol=0, atol=1e-7)
     np.testing.assert_array_equal(rebuilt.topology.corner_vertex,
                                   tissue494.topology.corner_vertex)
-    moved = np.flatnonzero(np.any(tissue494.vertices != voronoi.vertices, axis=1))
-    assert set(moved) <= {int(a), int(b)}
+    # nothing but the swapped edge's two vertices moves, bit for bit (both tissues made here: the
+    # shipped one's vertices come from another CPU's Voronoi, equal to this one's to 1e-7 only)
+    moved = np.flatnonzero(np.any(rebuilt.vertices != voronoi.vertices, axis=1))
+    assert set(moved) == {int(a), int(b)}
     lengths = edge_lengths(tissue494)
     assert lengths.min() > BUILD_MIN_EDGE * mean
     np.testing.assert_allclose(np.sort(lengths)[:3] / mean, [0.0226, 0.0280, 0.03], atol=1e-3)
