@@ -5,6 +5,8 @@ sweep file of more points than its max_points."""
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -12,7 +14,7 @@ from vertexpulse import SolverOptions, integrate
 from vertexpulse.app.scene import MAX_MONTE_CARLO_MOVES, load_scene, set_keys
 from vertexpulse.app.sweep import MAX_POINTS, load_sweep
 from vertexpulse.cli import main
-from vertexpulse.errors import SceneError
+from vertexpulse.errors import SceneError, SceneWarning
 from vertexpulse.tracking.format import write_tracks
 from vertexpulse.tracking.replay import synthetic_tracks
 
@@ -35,6 +37,22 @@ def test_monte_carlo_sweeps_beyond_the_bound_are_refused(tmp_path, capsys):
     assert f"more than the {MAX_MONTE_CARLO_MOVES:.0e}" in err and not out.exists()
     # the default (1000 sweeps) is far inside the bound
     assert 1000 * 494 < MAX_MONTE_CARLO_MOVES
+
+
+def test_a_long_voronoi_build_says_how_long_before_it_starts(monkeypatch):
+    """Fifth audit: 20 000 cells (2e7 moves, inside the bound) built for minutes in silence. Above
+    NOTICE_MONTE_CARLO_MOVES the build first warns with its estimate; the default does not."""
+    import vertexpulse.app.scene as scene_module
+    built = []
+    monkeypatch.setattr(scene_module, "voronoi_tissue", lambda *a, **k: built.append(a) or "T")
+    spec = {"kind": "voronoi", "cells": 20000, "box": [], "phi": 0.71, "seed": 1, "sweeps": 1000}
+    with pytest.warns(SceneWarning, match=r"20000 cells: 2e\+07 Monte Carlo moves .* at least "
+                      r"2\.2 min here; build it once"):
+        assert scene_module.build_tissue(spec) == "T"
+    assert 20000 * 1000 > scene_module.NOTICE_MONTE_CARLO_MOVES >= 494 * 1000 and built
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        scene_module.build_tissue({**spec, "cells": 494})
 
 
 def test_a_sweep_of_more_points_than_max_points_is_refused_before_they_are_built(tmp_path):

@@ -54,6 +54,11 @@ _NUM = (int, float)
 #: 1e8, about 11 minutes on the project's 2-core machine (6.5 us a move: 494 cells x 1000
 #: sweeps, the default, in 3.2 s).
 MAX_MONTE_CARLO_MOVES = 100_000_000
+#: Monte Carlo moves above which building a Voronoi tissue first says how long it will take
+#: (5e6: about 30 s here), so that a long build is not taken for a hang.
+NOTICE_MONTE_CARLO_MOVES = 5_000_000
+#: Seconds a Monte Carlo move takes on the project's 2-core machine (see above).
+MONTE_CARLO_MOVE_S = 6.5e-6
 #: Tissue builders of ``tissue.kind``.
 TISSUE_KINDS = ("voronoi", "hexagonal", "hexagon", "file")
 _SCENE_TYPES = {float: _NUM, int: int, str: str, bool: bool}
@@ -263,7 +268,7 @@ def resolve(data: dict) -> dict:
         moves = t["sweeps"] * t["cells"]
         raise SceneError(
             f"tissue.sweeps = {t['sweeps']}: {moves:.3g} Monte Carlo moves for {t['cells']} "
-            f"cells (about {moves * 6.5e-6 / 60:.3g} min here), more than the "
+            f"cells (about {moves * MONTE_CARLO_MOVE_S / 60:.3g} min here), more than the "
             f"{MAX_MONTE_CARLO_MOVES:.0e} a tissue is given; the default 1000 sweeps equilibrate "
             "the hard disks (model note), or build the tissue once and give it as "
             "tissue.kind = 'file'")
@@ -422,6 +427,13 @@ def build_tissue(spec: dict):
             cols, rows = shape
         return regular_tissue(cols, rows, noise=spec["noise"], seed=spec["seed"])
     if kind == "voronoi":
+        moves = spec["sweeps"] * spec["cells"]
+        if moves > NOTICE_MONTE_CARLO_MOVES:
+            warnings.warn(
+                f"building a Voronoi tissue of {spec['cells']} cells: {moves:.3g} Monte Carlo "
+                f"moves after the disks' growth, at least {moves * MONTE_CARLO_MOVE_S / 60:.2g} "
+                "min here; build it once and give it as tissue.kind = 'file' to skip this",
+                SceneWarning, stacklevel=2)
         return voronoi_tissue(spec["cells"], box=spec["box"] or None, phi=spec["phi"],
                               seed=spec["seed"], sweeps=spec["sweeps"])
     path = spec["file"]
