@@ -664,8 +664,9 @@ def cmd_killifish_replay(args, *, default: str | None = "killifish_replay") -> i
     if ds.attrs.get("E_frames_skipped"):
         print(f"vertexpulse: {ds.attrs['E_frames_skipped']} frame(s) left out of E1/E2: some "
               "inner cell has no measurement there", file=sys.stderr)
-    print(f"E1 = {ds.attrs['E1']:.6g}  E2 = {ds.attrs['E2']:.6g}  (frames "
-          f"{ds.attrs['E_frames']})")
+    scored = (f"frames {ds.attrs['E_frames']}" if ds.attrs["E_frames"] else
+              "no frame scored")
+    print(f"E1 = {ds.attrs['E1']:.6g}  E2 = {ds.attrs['E2']:.6g}  ({scored})")
     print(f"wrote {out.resolve()}")
     return 0 if traj.success else 1
 

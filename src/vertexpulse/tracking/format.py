@@ -275,7 +275,9 @@ def read_tracks(path, *, radius_rtol=RADIUS_RTOL) -> TrackedTissue:
     if not Path(path).is_file():
         raise TissueError(f"{name}: missing file")
     try:
-        ds = xr.open_dataset(path, engine="netcdf4", mask_and_scale=False)
+        # times are durations in time_units: never decoded to dates or timedeltas
+        ds = xr.open_dataset(path, engine="netcdf4", mask_and_scale=False, decode_times=False,
+                             decode_timedelta=False)
     except (OSError, ValueError) as err:
         raise TissueError(f"{name}: not a readable netCDF file ({err})") from err
     with ds:
@@ -293,8 +295,8 @@ def read_tracks(path, *, radius_rtol=RADIUS_RTOL) -> TrackedTissue:
     if conn.ndim != 2 or not np.issubdtype(conn.dtype, np.integer):
         raise TissueError(f"{name}: 'cell_vertices' must be a 2-D integer array (cell, "
                           f"max_cell_vertices), got {conn.dtype} {conn.shape}")
-    fill = int(ds["cell_vertices"].attrs.get("_FillValue", FILL))
-    start = int(ds["cell_vertices"].attrs.get("start_index", 0))
+    fill = _int_attr(ds, "cell_vertices", "_FillValue", FILL, name)
+    start = _int_attr(ds, "cell_vertices", "start_index", 0, name)
     cells = _cycles(conn, fill, start, name, "")
     frame_cells = None
     if "frame_cell_vertices" in ds.variables:
@@ -303,12 +305,14 @@ def read_tracks(path, *, radius_rtol=RADIUS_RTOL) -> TrackedTissue:
             raise TissueError(f"{name}: 'frame_cell_vertices' must be a 3-D integer array "
                               f"(time, cell, max_cell_vertices), got {fconn.dtype} "
                               f"{fconn.shape}")
-        ffill = int(ds["frame_cell_vertices"].attrs.get("_FillValue", FILL))
-        fstart = int(ds["frame_cell_vertices"].attrs.get("start_index", 0))
+        ffill = _int_attr(ds, "frame_cell_vertices", "_FillValue", FILL, name)
+        fstart = _int_attr(ds, "frame_cell_vertices", "start_index", 0, name)
         frame_cells = [_cycles(fc, ffill, fstart, name, f" at frame {f}")
                        for f, fc in enumerate(fconn)]
     flag = np.asarray(ds["prescribed"].values)
-    position = np.asarray(ds["position"].values, dtype=float)
+    if not _is_numeric(flag):
+        raise TissueError(f"{name}: 'prescribed' must be numbers (0 or 1), got {flag.dtype}")
+    position = _numbers(ds, "position", name)
     if position.ndim != 3:
         raise TissueError(f"{name}: 'position' must be (time, vertex, spatial), got shape "
                           f"{position.shape}")
@@ -320,7 +324,7 @@ def read_tracks(path, *, radius_rtol=RADIUS_RTOL) -> TrackedTissue:
         border = np.flatnonzero(np.asarray(ds["border"].values) != 0)
 
     def get(v):
-        return np.asarray(ds[v].values, dtype=float) if v in ds.variables else None
+        return _numbers(ds, v, name) if v in ds.variables else None
 
     pulses = {}
     if "pulse_cell" in ds.variables:
@@ -347,18 +351,67 @@ def read_tracks(path, *, radius_rtol=RADIUS_RTOL) -> TrackedTissue:
                 raise TissueError(f"{name}: data T1 table without a (data_t1, 2) '{v}'")
             data_t1[k] = np.asarray(ds[v].values)
     attrs = {k: v for k, v in ds.attrs.items() if k.startswith("import_")}
-    tracked = validate_tracks(np.asarray(ds["time"].values, dtype=float), position, cells,
+    time_units = str(ds.attrs.get("time_units", "h"))
+    _check_time_units(ds["time"].attrs.get("units"), time_units, name)
+    tracked = validate_tracks(_numbers(ds, "time", name), position, cells,
                            np.flatnonzero(flag != 0), border_cells=border,
                            areas=get("measured_area"), perimeters=get("measured_perimeter"),
                            pulses=pulses, source=str(ds.attrs.get("source", "")),
                            radius_rtol=radius_rtol, where=name, space=space,
                            frame_cells=frame_cells, data_t1=data_t1,
                            length_units=str(ds.attrs.get("length_units", "um")),
-                           time_units=str(ds.attrs.get("time_units", "h")),
+                           time_units=time_units,
                            pixel_areas=get("pixel_area"),
                            pixel_perimeters=get("pixel_perimeter"), attrs=attrs)
     _check_stored_radius(ds.attrs.get("radius"), tracked, radius_rtol, name)
     return tracked
+
+
+def _is_numeric(a: np.ndarray) -> bool:
+    return np.issubdtype(a.dtype, np.number) or np.issubdtype(a.dtype, np.bool_)
+
+
+def _numbers(ds: xr.Dataset, var: str, where: str) -> np.ndarray:
+    """Variable ``var`` as floats; a :class:`TissueError` naming it when it holds no numbers
+    (strings, dates)."""
+    a = np.asarray(ds[var].values)
+    if not _is_numeric(a):
+        raise TissueError(f"{where}: {var!r} must hold numbers, got {a.dtype} (e.g. "
+                          f"{a.flat[0]!r})" if a.size else f"{where}: {var!r} must hold numbers")
+    return a.astype(float)
+
+
+def _int_attr(ds: xr.Dataset, var: str, key: str, default: int, where: str) -> int:
+    """Integer attribute ``key`` of ``var`` (``start_index``, ``_FillValue``), or ``default``."""
+    value = ds[var].attrs.get(key, default)
+    v = np.asarray(value)
+    if v.ndim != 0 or not np.issubdtype(v.dtype, np.integer):
+        if not (v.ndim == 0 and np.issubdtype(v.dtype, np.floating) and np.isfinite(v)
+                and float(v) == int(v)):
+            raise TissueError(f"{where}: attribute {key} of {var!r} must be an integer, got "
+                              f"{value!r}")
+    return int(v)
+
+
+#: Spellings of the time units a CF ``"<unit> since <date>"`` may name, by ``time_units``.
+_TIME_UNIT_NAMES = {"h": {"h", "hr", "hrs", "hour", "hours"},
+                    "min": {"min", "mins", "minute", "minutes"},
+                    "s": {"s", "sec", "secs", "second", "seconds"},
+                    "d": {"d", "day", "days"}}
+
+
+def _check_time_units(units, time_units: str, where: str) -> None:
+    """A CF calendar time (``units = "hours since 2020-01-01"``) is read as durations in its
+    unit, which must be the file's ``time_units``: a mismatch would scale every rate."""
+    if not isinstance(units, str) or " since " not in units:
+        return
+    unit = units.split(" since ")[0].strip().lower()
+    names = next((v for k, v in _TIME_UNIT_NAMES.items() if time_units.lower() in v | {k}),
+                 {time_units.lower()})
+    if unit not in names:
+        raise TissueError(f"{where}: 'time' has units {units!r} but the file's time_units "
+                          f"attribute is {time_units!r}: store the times in {time_units} (or "
+                          f"set time_units to {unit!r})")
 
 
 def _check_stored_radius(stored, tracked, rtol: float, where: str) -> None:

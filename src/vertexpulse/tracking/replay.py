@@ -46,12 +46,13 @@ code, emulated) with :func:`register_pulse_handling` when :mod:`vertexpulse.pape
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 import xarray as xr
 
-from vertexpulse.errors import ReplayError, SolverError, check_choice
+from vertexpulse.errors import ReplayError, SceneWarning, SolverError, check_choice
 from vertexpulse.io.formats import INDEX_DTYPE, index_attrs, mesh_dataset
 from vertexpulse.mesh.topology import Topology
 from vertexpulse.model.model import VertexModel
@@ -358,6 +359,29 @@ def pulses_from_table(tracked: TrackedTissue, activity: str, pulse_table=None) -
 
 
 
+def _unscorable(tracked: TrackedTissue, t_final: float) -> str | None:
+    """Why a replay to ``t_final`` could score no frame (the frames :func:`replay` scores:
+    those after the first whose inner cells all carry a measured area and perimeter; two at
+    least), or None when it can, or when the data carry no measurements at all."""
+    if tracked.areas is None or tracked.perimeters is None:
+        return None
+    n = int(np.searchsorted(tracked.times, t_final + 1e-9, side="right"))
+    inner = tracked.inner_cells
+    rows = slice(0, max(n - 1, 0))
+    ok = {name: np.isfinite(values[rows][:, inner]) for name, values in
+          (("measured_area", tracked.areas), ("measured_perimeter", tracked.perimeters))}
+    if int((ok["measured_area"].all(axis=1) & ok["measured_perimeter"].all(axis=1)).sum()) >= 2:
+        return None
+    for name, fin in ok.items():
+        never = np.flatnonzero(~fin.any(axis=0)) if fin.size else np.array([], dtype=int)
+        if never.size:
+            return (f"{name} is missing (NaN) in every frame to t_final for inner cell "
+                    f"{int(inner[never[0]])}" + (f" and {never.size - 1} more" if never.size > 1
+                                                 else ""))
+    return ("fewer than two frames to t_final have a measured area and perimeter for every "
+            "inner cell")
+
+
 def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = ReplayParameters(), *,
                  t_final: float = 11.0, only_cell: int | None = None, free: str = "inner",
                  pulse_table=None, pulses=None, pulse_handling: str = "paper",
@@ -426,6 +450,9 @@ def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = ReplayPa
     if not t0 < t_final <= t_last + 1e-9:
         raise ReplayError(f"t_final = {t_final} {tu} outside the tracked frames "
                           f"({t0}..{t_last} {tu})")
+    unscored = _unscorable(tracked, t_final)
+    if unscored:
+        warnings.warn(f"{unscored}: E1 and E2 will be NaN", SceneWarning, stacklevel=2)
     n_v = tracked.n_vertices
     p = parameters
     if pulses is None:

@@ -35,6 +35,7 @@ from vertexpulse.errors import TissueError
 from vertexpulse.mesh.topology import Topology
 from vertexpulse.space.polygon import polygon_geometry
 from vertexpulse.space.sphere import fan_vector_areas, sphere_geometry
+from vertexpulse.tissue.validation import check_no_overlap, check_simple
 
 __all__ = [
     "TrackedTissue", "validate_tracks", "goodness_of_fit", "fan_areas_perimeters",
@@ -353,6 +354,26 @@ def _check_cycles(cells, n_v, fail, at=""):
     return out
 
 
+def _check_planar_frame(r, cells, n_v: int, frame: int, fail) -> None:
+    """Cells of a planar frame must be simple polygons that do not overlap (the rule the tissue
+    files obey, :func:`~vertexpulse.tissue.validation.check_no_overlap`): a cell folded over its
+    neighbour, in a movie, is a segmentation or tracking error the model would integrate."""
+    cycles = [np.asarray(c, dtype=np.int64) for c in cells]
+    used = np.zeros(n_v, dtype=bool)
+    used[np.concatenate(cycles)] = True
+    r = np.array(np.asarray(r, dtype=float)[:, :2])
+    # a vertex no cycle uses at this frame (absent, NaN) is set far outside every cell, so that
+    # the checks' vertex ids stay the file's
+    lo, hi = r[used].min(axis=0), r[used].max(axis=0)
+    r[~used] = hi + 10.0 * (hi - lo).max() + 1.0
+    try:
+        topo = Topology.from_cells(n_v, cycles)
+        check_simple(r[topo.corner_vertex], topo)             # corner positions
+        check_no_overlap(r, topo)
+    except TissueError as exc:
+        fail(f"at frame {frame}: {exc}")
+
+
 def validate_tracks(times, positions, cells, prescribed, *, border_cells=None, areas=None,
                     perimeters=None, pulses=None, source="", radius_rtol=RADIUS_RTOL,
                     where="", space="sphere", frame_cells=None, data_t1=None,
@@ -471,6 +492,8 @@ def validate_tracks(times, positions, cells, prescribed, *, border_cells=None, a
     if cw.size:
         fail(f"cell {int(cw[0])} is not counter-clockwise {side} at frame 0 "
              f"(area {signed[cw[0]]:.6g}); clockwise cells: {cw.tolist()}")
+    if space == "plane":
+        _check_planar_frame(positions[0], cells, n_v, 0, fail)
     if frame_cells is not None and space == "plane":
         for f in range(1, n_f):
             a, _ = polygon_areas_perimeters(positions[f], frame_cells[f])
