@@ -110,7 +110,8 @@ CASES = {
                              "not a replay (no variable 'area'; it is a run"),
     "replay --rtol 0": (["killifish", "replay", "--data", "{tracks}", "--rtol", "0", "-o",
                          "{out}/k.nc"], "--rtol must be in [1e-15, 1): below 1e-15 is finer "
-                                        "than double precision resolves, got 0.0"),
+                                        "than double precision resolves, 1 or more asks for "
+                                        "no accuracy, got 0.0"),
     "replay euler --dt 0": (["killifish", "replay", "--data", "{tracks}", "--method", "euler",
                              "--dt", "0", "-o", "{out}/k.nc"], "--dt must be > 0, got 0.0"),
     "replay -o its data": (["killifish", "replay", "--data", "{tracks}", "-o", "{tracks}"],

@@ -105,3 +105,112 @@ def test_overlapping_cells_in_planar_tracks_are_refused(plane_tracks, tmp_path, 
     assert code == 2 and not out.exists()
     assert "tracks.nc: at frame 0: " in err and ("self-intersecting" in err or "overlap" in err
                                                  or "counter-clockwise" in err)
+
+
+SMALL = """
+[tissue]
+kind = "hexagonal"
+cells = 48
+seed = 2
+[protocol]
+t_relax = 1.0
+t_final = 2.0
+output_dt = 0.25
+[activity]
+cells = [5]
+alpha_P = 0.5
+"""
+
+
+def _bad_run(tmp_path, capsys, text, *sets):
+    scene = tmp_path / "s.toml"
+    scene.write_text(text)
+    out = tmp_path / "r.nc"
+    code = main(["run", str(scene), "-o", str(out), *[a for k in sets for a in ("--set", k)]])
+    err = capsys.readouterr().err
+    assert code == 2 and not out.exists(), err
+    assert len(err.strip().splitlines()) == 1 and err.startswith("vertexpulse: error: ")
+    return err
+
+
+def test_scene_values_that_mean_nothing_are_refused_before_any_work(tmp_path, capsys):
+    """A t_final of 1e-300 (CVODE's 'invalid input' at t = 0), an absolute tolerance of 1e300
+    (the tissue broke, 'inverted'), a pulse whose |C1| dT is 5e307 (P0 overflowed, CVODE
+    failed), plasticity at 1e13 per unit time on the default non-stiff Adams (it ran for
+    minutes): each is now one line naming the key."""
+    err = _bad_run(tmp_path, capsys, SMALL, "protocol.t_final=1e-300", "protocol.t_relax=0",
+                   "protocol.output_dt=1e-301")
+    assert "protocol.t_final = 1e-300 is below 1e-09" in err
+    err = _bad_run(tmp_path, capsys, SMALL, "solver.atol=1e300")
+    assert "solver.atol must be in [1e-15, 1)" in err and "1 or more asks for no accuracy" in err
+    pulse = SMALL + "[[pulses]]\ncell = 3\nt0 = 1.0\nduration = 0.5\namplitude = 1e308\n"
+    err = _bad_run(tmp_path, capsys, pulse)
+    assert "pulses[0]: amplitude 1e+308 over duration 0.5 changes the reference P0 by up to " \
+        "5e+307 times its size" in err
+    err = _bad_run(tmp_path, capsys, SMALL, "plasticity.nu_A=1e13")
+    assert "the plasticity rate nu_A from t_relax = 1 is 1e+13, so it would take at least " \
+        "5e+12 steps" in err and "solver.method = 'cvode-bdf'" in err
+    # the same plasticity on the stiff method is a legal run (checked, not run, here)
+    from vertexpulse.app.scene import build, load_scene, set_keys
+    scene = tmp_path / "ok.toml"
+    scene.write_text(SMALL)
+    build(set_keys(load_scene(scene), {"plasticity.nu_A": 1e13, "solver.method": "cvode-bdf"}))
+
+
+def test_fit_checks_t_final_workers_and_gradient_before_its_folder(plane_tracks, tmp_path,
+                                                                    capsys):
+    """fit --t-final 1e6 made --out before it failed; --workers 100000 started dask workers
+    until the memory ran out; --gradient sensitivity on the plane was an internal error."""
+    base = ["fit", "--data", str(plane_tracks), "--param", "l0=10", "--global", "K_P",
+            "--out", str(tmp_path / "fo")]
+    for extra, said in ((["--t-final", "1e6"], "--t-final 1e+06 h outside the tracked frames"),
+                        (["--workers", "100000"], "--workers 100000: more than 8 local worker "
+                                                  "processes per core"),
+                        (["--gradient", "sensitivity"], "--gradient sensitivity integrates the "
+                                                        "sensitivities of the sphere's DAE")):
+        assert main([*base, *extra]) == 2
+        err = capsys.readouterr().err
+        assert said in err and "internal" not in err, err
+        assert not (tmp_path / "fo").exists()
+
+
+def test_a_one_frame_movie_is_not_replayed_and_says_why(tmp_path, capsys):
+    one = synthetic_tracks(n_cells=30, t_final=1.0, n_pulses=0, seed=3, space="plane")
+    from dataclasses import replace
+    single = write_tracks(replace(one, times=one.times[:1], positions=one.positions[:1],
+                                  areas=one.areas[:1], perimeters=one.perimeters[:1],
+                                  frame_cells=None if one.frame_cells is None
+                                  else one.frame_cells[:1]), tmp_path / "one.nc")
+    code, err, _, out = _replay(single, tmp_path, capsys)
+    assert code == 2 and not out.exists()
+    assert "the tracks hold one frame (t = 0 h): nothing to replay" in err
+
+
+def test_a_failed_sweep_point_says_why_on_the_summary_line(tmp_path, capsys):
+    """Every point failing printed only 'N of N points failed (see the status and message
+    variables)'."""
+    (tmp_path / "small.toml").write_text(SMALL)
+    sweep = tmp_path / "sw.toml"
+    sweep.write_text('scene = "small.toml"\n[product]\n"activity.cells" = [[1000000]]\n')
+    assert main(["sweep", str(sweep), "--workers", "1"]) == 1
+    err = capsys.readouterr().err
+    assert "1 of 1 points failed (see the status and message variables); the first, point 0 " \
+        "(activity.cells=[1000000]): SceneError: activity.cells: cell 1000000 is out of range" \
+        in err
+
+
+def test_a_truncated_tiff_is_one_line_with_what_tifffile_said(tmp_path, capsys):
+    """tifffile logs a corrupt page on its logger: that was a stray line before ours."""
+    import tifffile
+    labels = np.zeros((3, 80, 80), dtype=np.uint16)
+    for k in range(3):
+        labels[k, :, :40], labels[k, :, 40:] = 1, 2
+    tifffile.imwrite(tmp_path / "m.tif", labels, photometric="minisblack")
+    data = (tmp_path / "m.tif").read_bytes()
+    (tmp_path / "cut.tif").write_bytes(data[: len(data) // 2])
+    out = tmp_path / "t.nc"
+    code = main(["tracks", "import", str(tmp_path / "cut.tif"), "-o", str(out),
+                 "--pixel-size", "0.5", "--frame-interval", "10min"])
+    err = capsys.readouterr().err
+    assert code == 2 and not out.exists()
+    assert err.count("\n") == 1 and err.startswith("vertexpulse: error: ") and "cut.tif" in err

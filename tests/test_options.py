@@ -145,8 +145,9 @@ def test_every_solver_enum_names_the_key_and_the_choices(name):
 @pytest.mark.parametrize("kw, match", [
     (dict(rtol=-1e-8), r"solver\.rtol must be in \[1e-15, 1\): .* got -1e-08"),
     (dict(rtol=1e-300), r"solver\.rtol must be in \[1e-15, 1\): below 1e-15 is finer than "
-                        r"double precision resolves, got 1e-300"),
-    (dict(atol=0.0), r"solver\.atol must be > 0"),
+                        r"double precision resolves, 1 or more asks for no accuracy, got 1e-300"),
+    (dict(atol=0.0), r"solver\.atol must be in \[1e-15, 1\)"),
+    (dict(atol=1e300), r"solver\.atol must be in \[1e-15, 1\): .* got 1e\+300"),
     (dict(dt=float("nan")), r"solver\.dt must be finite"),
     (dict(rtol="1e-6"), r"solver\.rtol must be a number"),
     (dict(max_steps=1.5), r"solver\.max_steps must be an integer"),

@@ -176,6 +176,16 @@ def test_expand_grid_rejects_bad_axes():
         expand_grid({"a": [1]}, {"a": [1]})
     with pytest.raises(TypeError, match="sweep values"):
         expand_grid({"a": [object()]})
+    # fifth audit: both were internal errors at the combine, after every point had run
+    with pytest.raises(ValueError, match=r"axis 'tissue.seed' has the value 1 twice"):
+        expand_grid({"tissue.seed": [1, 2, 1]})
+    with pytest.raises(ValueError, match=r"the zipped axes have the row \{'a': 1, 'b': 3\} "
+                                         r"twice"):
+        expand_grid({}, {"a": [1, 1], "b": [3, 3]})
+    with pytest.raises(ValueError, match=r"axis 'activity.cells' mixes list and number values "
+                                         r"\(\[3, \[3, 4\]\]\).*e\.g\. \[3\] for 3"):
+        expand_grid({}, {"activity.cells": [3, [3, 4]]})
+    assert len(expand_grid({"a": [1, 1.5]}, {"b": [1, 2], "c": [3, 3]})) == 4   # distinct rows
 
 
 # ------------------------------------------------------------------------------------------------

@@ -134,6 +134,22 @@ def _integer(flag: str, value, bound: str = "positive") -> None:
         check_integer(flag, value, bound, ParameterError)
 
 
+#: Local worker processes a command may start, per core of this machine: each is a Python
+#: process with the model loaded (~150 MB); more only share the cores and the memory.
+MAX_WORKERS_PER_CORE = 8
+
+
+def _workers(flag: str, value) -> None:
+    """``--workers``: a positive integer, at most :data:`MAX_WORKERS_PER_CORE` per core."""
+    import os
+    _integer(flag, value)
+    cores = os.cpu_count() or 1
+    if value is not None and value > MAX_WORKERS_PER_CORE * cores:
+        raise ParameterError(f"{flag} {value}: more than {MAX_WORKERS_PER_CORE} local worker "
+                             f"processes per core ({cores} core(s) here); each is a process of "
+                             "~150 MB, and more than the cores only share them")
+
+
 def _input_file(flag: str, path, *, folder_ok: bool = False) -> Path:
     """An input given on the command line: it exists (a file, or with ``folder_ok`` a folder)."""
     import stat
@@ -1031,7 +1047,7 @@ def cmd_fit(args) -> int:
         fit_dataset,
     )
     from vertexpulse.tracking.replay import default_t_final, replay_options
-    _integer("--workers", args.workers)
+    _workers("--workers", args.workers)
     _integer("--max-nfev", args.max_nfev)
     _number("--t-final", args.t_final)
     _number("--rtol", args.rtol, "tolerance")
@@ -1081,6 +1097,14 @@ def cmd_fit(args) -> int:
             raise TissueError(f"--data {args.data}: no variable {missing[0]!r}: a fit compares "
                               "the replay with the measured areas and perimeters")
         t_final = default_t_final(tracked) if args.t_final is None else args.t_final
+        t0, t_last, tu = float(tracked.times[0]), float(tracked.times[-1]), tracked.time_units
+        if not t0 < t_final <= t_last + 1e-9:                  # before --out is made
+            raise ReplayError(f"--t-final {t_final:g} {tu} outside the tracked frames "
+                              f"({t0:g}..{t_last:g} {tu})")
+        if names and args.gradient == "sensitivity" and tracked.space != "sphere":
+            raise FitError(f"--gradient sensitivity integrates the sensitivities of the "
+                           f"sphere's DAE (IDA); --data {args.data} is on the "
+                           f"{tracked.space}: use --gradient fd")
         with _flags(REPLAY_FLAGS):
             options = replay_options(None, args.rtol, space=tracked.space)
         table = tracked.pulses.get("perimeter")
@@ -1233,6 +1257,7 @@ def cmd_sweep(args) -> int:
                          "cluster is yours")
     if args.workers is not None and args.workers < 1:
         raise SceneError(f"--workers must be >= 1, got {args.workers}")
+    _workers("--workers", args.workers)
     if args.scheduler:
         check_scheduler(args.scheduler, where="--scheduler")
     inputs = _sweep_inputs(args.sweep)
@@ -1266,10 +1291,15 @@ def cmd_sweep(args) -> int:
             return 0
         ds = combine(sweep.points, sweep.output)
         write_dataset(ds, sweep.combined)
-    failed = int((ds["status"] != "success").sum())
+    import numpy as np
+    bad = np.flatnonzero(np.asarray(ds["status"].values != "success").ravel())
+    failed = int(bad.size)
     if failed:
+        p = sweep.points[int(bad[0])]           # the combined grid's order is the points'
+        why = str(np.asarray(ds["message"].values).ravel()[bad[0]])
         print(f"vertexpulse: {failed} of {n} points failed (see the status and message "
-              "variables)", file=sys.stderr)
+              f"variables); the first, point {p.index} ({p.describe()}): {_one_line(why)}",
+              file=sys.stderr)
     print(f"wrote {sweep.combined.resolve()}")
     return 1 if failed else 0
 

@@ -116,7 +116,7 @@ BOUNDS = {
     # a relative tolerance: below 1e-15 it asks for more than double precision resolves
     # (machine epsilon 2.2e-16), and SUNDIALS would quietly work to its own floor instead
     "tolerance": (lambda v: not 1e-15 <= v < 1, "in [1e-15, 1): below 1e-15 is finer than "
-                  "double precision resolves"),
+                  "double precision resolves, 1 or more asks for no accuracy"),
     "seed": (lambda v: not 0 <= v < 2 ** 63, "in [0, 2**63)"),
 }
 

@@ -59,6 +59,11 @@ MAX_MONTE_CARLO_MOVES = 100_000_000
 NOTICE_MONTE_CARLO_MOVES = 5_000_000
 #: Seconds a Monte Carlo move takes on the project's 2-core machine (see above).
 MONTE_CARLO_MOVE_S = 6.5e-6
+#: The largest ``|amplitude| x duration`` of a pulse: the relative change of the reference
+#: it can make: 1e3 times the reference's own size.
+MAX_PULSE_CHANGE = 1e3
+#: The shortest ``protocol.t_final`` (model time units): 1e-9 of the relaxation time.
+MIN_T_FINAL = 1e-9
 #: Tissue builders of ``tissue.kind``.
 TISSUE_KINDS = ("voronoi", "hexagonal", "hexagon", "file")
 _SCENE_TYPES = {float: _NUM, int: int, str: str, bool: bool}
@@ -244,6 +249,13 @@ def resolve(data: dict) -> dict:
                 continue
             _check_value(f"pulses[{i}].{key}", p[key], spec)
             res[key] = float(p[key]) if spec[0] == _NUM else p[key]
+        change = abs(res["amplitude"]) * res["duration"]
+        if change > MAX_PULSE_CHANGE:
+            raise SceneError(
+                f"pulses[{i}]: amplitude {res['amplitude']:g} over duration "
+                f"{res['duration']:g} changes the reference {res['quantity']}0 by up to "
+                f"{change:.3g} times its size (|C1| dT; Eq. 6: dX0/dt = C1 X0(0) s(t)), more "
+                f"than {MAX_PULSE_CHANGE:g}: no cell means that")
         out["pulses"].append(res)
     t = out["tissue"]
     if t["kind"] == "file" and not t["file"]:
@@ -253,6 +265,10 @@ def resolve(data: dict) -> dict:
         if t[key] and t["kind"] != "hexagonal":
             raise SceneError(f"tissue.{key} applies to kind = 'hexagonal', not {t['kind']!r}")
     pr = out["protocol"]
+    if pr["t_final"] < MIN_T_FINAL:
+        raise SceneError(f"protocol.t_final = {pr['t_final']:g} is below {MIN_T_FINAL:g}: the "
+                         "model's time unit is the relaxation time (tau = 1), and a run of less "
+                         "than a billionth of it changes nothing the solvers resolve")
     if pr["t_relax"] > pr["t_final"]:
         raise SceneError(f"protocol.t_relax ({pr['t_relax']}) is after protocol.t_final "
                          f"({pr['t_final']})")
@@ -576,20 +592,31 @@ def _check_stiffness(model, options, t_final: float) -> None:
     if c is None and math.isfinite(lam):
         return                                  # a stiff method: only an overflow is hopeless
     n = lam * t_final / (c or 1.0)
+    # plasticity relaxes A0 and P0 at the rates nu_A, nu_P (eigenvalues -nu of their block,
+    # model.py's Jacobian) from t_relax on: a bound of its own on a non-stiff method's step
+    pr = model.protocol
+    nu = max(abs(pr.nu_A), abs(pr.nu_P))
+    n_plastic = nu * max(t_final - pr.t_relax, 0.0) / (c or 1.0)
+    what, fix = "the Hessian's largest eigenvalue at t = 0", "moduli in the model's units " \
+        "(mechanics.K_A = 1)"
+    if n_plastic > n:
+        n, lam = n_plastic, nu
+        what, fix = (f"the plasticity rate {'nu_A' if abs(pr.nu_A) >= abs(pr.nu_P) else 'nu_P'} "
+                     f"from t_relax = {pr.t_relax:g}"), "a smaller plasticity rate"
     default_budget = options.max_steps == SCHEMA["solver"]["max_steps"][1]
     # (a budget below the default is the user's own: the run stops at it, as asked)
     limit = max(options.max_steps, SCHEMA["solver"]["max_steps"][1])
     if c is not None and default_budget:
         limit = NON_STIFF_REFUSE_STEPS
     if c is not None and STIFF_NOTICE_STEPS < n <= limit:
-        warnings.warn(f"solver.method = {options.method!r} is a non-stiff method and the "
-                      f"Hessian's largest eigenvalue at t = 0 is {lam:.3g}: at least {n:.3g} "
+        warnings.warn(f"solver.method = {options.method!r} is a non-stiff method and "
+                      f"{what} is {lam:.3g}: at least {n:.3g} "
                       f"steps to t_final = {t_final:g} (a stiff method, solver.method = "
                       "'cvode-bdf', takes far fewer)", SceneWarning, stacklevel=3)
     if n > limit:
         why = ("the Hessian's largest eigenvalue at t = 0 overflows (moduli too large for "
                "double precision)" if not math.isfinite(n) else
-               f"the Hessian's largest eigenvalue at t = 0 is {lam:.3g}, so it would take at "
+               f"{what} is {lam:.3g}, so it would take at "
                f"least {n:.3g} steps to t_final = {t_final:g}, more than "
                + (f"{NON_STIFF_REFUSE_STEPS:.0e} (a non-stiff run's limit with the default "
                   "solver.max_steps; one set above the estimate runs it anyway)"
@@ -600,8 +627,7 @@ def _check_stiffness(model, options, t_final: float) -> None:
                              "(mechanics.K_A = 1)")
         raise SceneError(
             f"solver.method = {options.method!r} is a non-stiff method and this tissue is stiff: "
-            f"{why}; use solver.method = 'cvode-bdf' (stiff), or moduli in the model's units "
-            "(mechanics.K_A = 1)")
+            f"{why}; use solver.method = 'cvode-bdf' (stiff), or {fix}")
 
 
 def build(scene: dict, tissue=None) -> BuiltScene:

@@ -155,6 +155,17 @@ class Point:
         return ", ".join(f"{k}={v!r}" for k, v in self.params.items()) or "(no parameters)"
 
 
+def _value_kind(value) -> str:
+    """The kind of a swept value, as the combined dataset stores it."""
+    if isinstance(value, bool):
+        return "boolean"
+    if isinstance(value, (int, float)):
+        return "number"
+    if isinstance(value, str):
+        return "string"
+    return "list" if isinstance(value, (list, tuple)) else type(value).__name__
+
+
 def expand_grid(product: dict[str, list], zipped: dict[str, list] | None = None) -> list[Point]:
     """The points of a grid: the Cartesian product of ``product`` times the ``zipped`` axes.
 
@@ -173,8 +184,9 @@ def expand_grid(product: dict[str, list], zipped: dict[str, list] | None = None)
     Raises
     ------
     ValueError
-        An axis without values, a name on both sides, or zipped axes of different lengths
-        (naming the axes and their lengths).
+        An axis without values, a name on both sides, zipped axes of different lengths
+        (naming the axes and their lengths), an axis that mixes kinds of values (numbers,
+        strings, booleans, lists), or a product axis with a value twice.
     """
     product = dict(product or {})
     zipped = dict(zipped or {})
@@ -196,6 +208,26 @@ def expand_grid(product: dict[str, list], zipped: dict[str, list] | None = None)
         for row in zip_rows:
             points.append(Point(len(points), {**dict(zip(product, combo)), **row},
                                 tuple(zipped)))
+    # (after the points: a value Point refuses gets its own error first)
+    for name, values in {**product, **zipped}.items():
+        kinds = {_value_kind(v) for v in values}
+        if len(kinds) > 1:
+            hint = ("; write a single value as a one-element list, e.g. [3] for 3"
+                    if kinds == {"list", "number"} else "")
+            raise ValueError(f"axis {name!r} mixes {' and '.join(sorted(kinds))} values "
+                             f"({list(values)!r}): the combined dataset holds one kind per "
+                             f"axis{hint}")
+    for name, values in product.items():
+        seen = [_canonical(v) for v in values]
+        twice = next((v for k, v in enumerate(values) if seen[k] in seen[:k]), None)
+        if twice is not None:
+            raise ValueError(f"axis {name!r} has the value {twice!r} twice: the grid would "
+                             "hold two points at one place")
+    texts = [_canonical(list(row.values())) for row in zip_rows]
+    twice = next((k for k, t in enumerate(texts) if t in texts[:k]), None)
+    if twice is not None:
+        raise ValueError(f"the zipped axes have the row {zip_rows[twice]!r} twice: the grid "
+                         "would hold two points at one place")
     return points
 
 

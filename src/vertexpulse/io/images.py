@@ -46,14 +46,16 @@ image, frames of different shapes.
 from __future__ import annotations
 
 import glob
+import logging
 import re
+import warnings
 from pathlib import Path
 
 import imageio.v3 as iio
 import numpy as np
 import tifffile
 
-from vertexpulse.errors import TissueError
+from vertexpulse.errors import SceneWarning, TissueError
 
 __all__ = ["read_frames", "expand_frames", "natural_key", "IMAGE_SUFFIXES"]
 
@@ -173,8 +175,24 @@ def _tiff_frames(data: np.ndarray, axes: str, path: str) -> list[tuple[np.ndarra
                       f"(axes {axes!r})")
 
 
+class _Records(logging.Handler):
+    """Collects what a library logs (tifffile reports a corrupt page on its logger, which
+    Python's last-resort handler would print as a stray line)."""
+
+    def __init__(self):
+        super().__init__(logging.WARNING)
+        self.messages: list[str] = []
+
+    def emit(self, record):
+        self.messages.append(record.getMessage())
+
+
 def _read_tiff(path: str) -> list[tuple[np.ndarray, str]]:
     frames: list[tuple[np.ndarray, bool]] = []
+    log = logging.getLogger("tifffile")
+    records = _Records()
+    log.addHandler(records)
+    propagate, log.propagate = log.propagate, False
     try:
         with tifffile.TiffFile(path) as tif:
             # pages written one by one form one series each: read every series, in order
@@ -183,9 +201,17 @@ def _read_tiff(path: str) -> list[tuple[np.ndarray, str]]:
     except TissueError:
         raise
     except Exception as exc:  # tifffile raises many kinds on corrupt files
-        raise TissueError(f"{path}: cannot be read as a TIFF image: {exc}") from exc
+        said = f" (tifffile: {records.messages[0]})" if records.messages else ""
+        raise TissueError(f"{path}: cannot be read as a TIFF image: {exc}{said}") from exc
+    finally:
+        log.removeHandler(records)
+        log.propagate = propagate
     if not frames:
         raise TissueError(f"{path}: TIFF file without images")
+    if records.messages:
+        warnings.warn(f"{path}: tifffile: {records.messages[0]}"
+                      + (f" (and {len(records.messages) - 1} more)"
+                         if len(records.messages) > 1 else ""), SceneWarning, stacklevel=3)
     if len(frames) == 1:
         return [(_single_channel(frames[0][0], path, frames[0][1]), path)]
     out = []

@@ -113,7 +113,8 @@ OPTIONS: tuple[SolverOption, ...] = (
                  "than double precision resolves).", bound="tolerance"),
     SolverOption(
         "atol", float, 1e-6, "Absolute tolerance on positions (``A0``/``P0`` get ``atol`` "
-        "scaled by their size).", bound="positive"),
+        "scaled by their size); below 1 (an error of a cell's size or more asks for nothing: "
+        "cells are of unit size in the model's units) and at least 1e-15.", bound="tolerance"),
     SolverOption("dt", float, 0.01, "Euler step.", bound="positive"),
     SolverOption("max_steps", int, 1_000_000,
                  "Total internal steps allowed before the run stops with \"too much work\".",

@@ -366,6 +366,13 @@ def _unscorable(tracked: TrackedTissue, t_final: float) -> str | None:
     if tracked.areas is None or tracked.perimeters is None:
         return None
     n = int(np.searchsorted(tracked.times, t_final + 1e-9, side="right"))
+    if n < 3:
+        return (f"t_final = {t_final:g} {tracked.time_units} reaches {n} frame(s) and E1/E2 "
+                "score the frames before the last one reached, at least two of them: give a "
+                f"t_final at or after the third frame ({tracked.times[2]:g} "
+                f"{tracked.time_units})" if tracked.n_frames >= 3 else
+                f"the tracks hold {tracked.n_frames} frames and E1/E2 score the frames before "
+                "the last one, at least two of them: a movie of three frames or more is scored")
     inner = tracked.inner_cells
     rows = slice(0, max(n - 1, 0))
     ok = {name: np.isfinite(values[rows][:, inner]) for name, values in
@@ -447,6 +454,9 @@ def build_replay(tracked: TrackedTissue, parameters: ReplayParameters = ReplayPa
     tu = tracked.time_units
     check_choice("border", border, BORDERS, ReplayError)
     check_choice("pulse_kinks", pulse_kinks, PULSE_KINKS, ReplayError)
+    if tracked.n_frames < 2:
+        raise ReplayError(f"the tracks hold one frame (t = {t0:g} {tu}): nothing to replay "
+                          "(a replay follows the data from the first frame to a later one)")
     if not t0 < t_final <= t_last + 1e-9:
         raise ReplayError(f"t_final = {t_final} {tu} outside the tracked frames "
                           f"({t0}..{t_last} {tu})")

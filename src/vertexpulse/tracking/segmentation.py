@@ -438,7 +438,10 @@ def _validated_stack(labels):
         if lo < 0:
             raise TissueError(f"frame {k}: negative label {lo} (0 = background, cells > 0)")
         if hi > _INT32_MAX:
-            raise TissueError(f"frame {k}: label {hi} exceeds the int32 range")
+            raise TissueError(f"frame {k}: label {hi} exceeds the int32 range the tracks "
+                              f"file stores labels in ({_INT32_MAX}); renumber the labels "
+                              "consistently over the movie (e.g. with numpy.unique(..., "
+                              "return_inverse=True) over all frames)")
         cells = x[x > 0]                  # (no sort of every pixel: one frame is 36 M of them)
         if len(cells) == 0:
             raise TissueError(f"frame {k}: no cell (every pixel is background 0)")
