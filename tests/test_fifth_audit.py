@@ -214,3 +214,82 @@ def test_a_truncated_tiff_is_one_line_with_what_tifffile_said(tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2 and not out.exists()
     assert err.count("\n") == 1 and err.startswith("vertexpulse: error: ") and "cut.tif" in err
+
+
+def _quick_run(tmp_path, out_arg, capsys):
+    scene = tmp_path / "s.toml"
+    scene.write_text(SMALL.replace("t_final = 2.0", "t_final = 1.5"))
+    code = main(["run", str(scene), "-o", out_arg])
+    return code, capsys.readouterr().err
+
+
+def test_output_names_checked_before_the_run(tmp_path, capsys):
+    """A symbolic link is written through (the link stays, its target gets the run), a link into
+    a missing folder, a name too long for the file system (it failed at the write, losing the
+    run) and 'out.nc/.' (a directory, which pathlib reads as out.nc) are refused first."""
+    (tmp_path / "keep").mkdir()
+    real = tmp_path / "keep" / "real.nc"
+    real.write_bytes(b"old")
+    link = tmp_path / "link.nc"
+    link.symlink_to(real)
+    code, err = _quick_run(tmp_path, str(link), capsys)
+    assert code == 0 and link.is_symlink() and real.stat().st_size > 3
+    with xr.open_dataset(link) as ds:
+        assert ds.sizes["cell"] == 48
+    dangling = tmp_path / "dangling.nc"
+    dangling.symlink_to(tmp_path / "nowhere" / "x.nc")
+    code, err = _quick_run(tmp_path, str(dangling), capsys)
+    assert code == 2 and dangling.is_symlink() and not (tmp_path / "nowhere").exists()
+    assert f"the folder {tmp_path / 'nowhere'} (the target of the symbolic link" in err
+    for bad, said in (("n" * 300 + ".nc", "the file name is 303 bytes long; this file system "
+                                          "allows 255"),
+                      ("d" * 300 + "/x.nc", "the folder name dddddddddddddddddddd... is 300 "
+                                            "bytes long"),
+                      ("out.nc/.", "names a directory ('.')")):
+        code, err = _quick_run(tmp_path, f"{tmp_path}/{bad}", capsys)      # (as typed)
+        assert code == 2 and said in err and err.count("\n") == 1, err
+    assert not (tmp_path / "out.nc").exists()
+
+
+def test_the_lock_removes_what_its_own_interrupted_write_left(tmp_path):
+    """An interrupted sweep's workers, terminated mid-write, left their temporary files until
+    the next sweep: the output lock now removes them when it is released too."""
+    from vertexpulse.io.locks import output_lock
+    folder = tmp_path / "points"
+    folder.mkdir()
+    with output_lock(folder, folder=True):
+        stray = folder / ".point-00000-abc.nc.k3j4h5g6.tmp.nc"
+        stray.write_bytes(b"half")
+        (folder / "point-00001.nc").write_bytes(b"kept")
+    assert not stray.exists() and (folder / "point-00001.nc").exists()
+
+
+def test_two_labels_without_background_are_labels_not_a_skeleton():
+    """Frames of the two values 1 and 2 were read as a boundary skeleton ('every pixel is
+    background 0'); a skeleton is 0 and one other value."""
+    from vertexpulse.tracking.movie import detect_kind
+    two = np.ones((20, 20), dtype=np.uint8)
+    two[:, 10:] = 2
+    assert detect_kind([two, two]) == "labels"
+    assert detect_kind([(two == 2).astype(np.uint8) * 255]) == "skeleton"
+    assert detect_kind([two == 2]) == "skeleton"
+
+
+def test_drawing_and_exporting_a_foreign_dataset_is_one_line(tmp_path, capsys):
+    """A netCDF of another program with only position(time, vertex, spatial), and a run whose
+    position lacks its spatial dimension, were internal errors (KeyError, ValueError)."""
+    foreign = tmp_path / "foreign.nc"
+    xr.Dataset({"position": (("time", "vertex", "spatial"), np.zeros((2, 4, 2)))},
+               coords={"time": [0.0, 1.0]}).to_netcdf(foreign)
+    assert main(["export", str(foreign), "--to", "vtk", "-o", str(tmp_path / "f.pvd")]) == 2
+    err = capsys.readouterr().err
+    assert "foreign.nc: no variable 'cell_vertices'" in err and not (tmp_path / "f.pvd").exists()
+    run = tmp_path / "r.nc"
+    assert _quick_run(tmp_path, str(run), capsys)[0] == 0
+    with xr.open_dataset(run) as ds:
+        bad = ds.load().assign(position=ds.position.isel(spatial=0))
+    bad.to_netcdf(tmp_path / "bad.nc")
+    assert main(["plot", str(tmp_path / "bad.nc"), "-o", str(tmp_path / "p.png")]) == 2
+    err = capsys.readouterr().err
+    assert "bad.nc: the positions have dimensions ('time', 'vertex')" in err
+    assert not (tmp_path / "p.png").exists()

@@ -88,14 +88,14 @@ def main() -> int:
             raise
         code, word = interrupt_exit(exc)
         print(f"vertexpulse: {word}", file=sys.stderr)
-        _quiet_shutdown()
+        _quiet_shutdown(silence=True)
         return code
     code = cli_main(own_process=True)
-    _quiet_shutdown()
+    _quiet_shutdown(silence=code in (130, 143))
     return code
 
 
-def _quiet_shutdown() -> None:
+def _quiet_shutdown(silence: bool = False) -> None:
     """The work is done and its output written (or the command was interrupted and cleaned
     up): Ctrl-C and SIGTERM are ignored during the interpreter's shutdown (atexit handlers,
     module teardown). A Python-level handler would not do: the interpreter resets those to the
@@ -106,10 +106,24 @@ def _quiet_shutdown() -> None:
     finalisation then skips its collections over, and the freeing of, the objects numba, scipy
     and xarray leave (some 200 000: 0.4-0.5 s of a 2 s ``vertexpulse run``). Nothing is lost: the outputs are closed by
     now, atexit handlers (temporary folders, the HDF5 library's) still run, and Python never
-    promised to finalise the objects left at exit."""
+    promised to finalise the objects left at exit.
+
+    ``silence`` (an interrupted command, whose one line is printed): standard error goes to
+    ``os.devnull`` for the shutdown, so that what libraries' atexit handlers say about the work
+    cut short (dask's cluster closing while its workers were still starting, a traceback) does
+    not follow our line."""
     import gc
     import signal
     gc.freeze()
+    if silence:
+        import os
+        try:
+            sys.stderr.flush()
+            null = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(null, 2)
+            os.close(null)
+        except (OSError, ValueError, AttributeError):
+            pass
     try:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, signal.SIG_IGN)

@@ -279,6 +279,11 @@ def _drawable(ds, path, what: str) -> None:
         raise SceneError(f"{path}: the positions have the dimension {extra[0]!r}: a combined "
                          "sweep, not one run; draw one of its point files (the sweep's output "
                          "folder)")
+    if "position" in ds and (ds["position"].dims[:2] != ("time", "vertex")
+                             or ds["position"].ndim != 3 or ds.sizes.get("spatial") not in (2, 3)):
+        raise SceneError(f"{path}: the positions have dimensions {ds['position'].dims} "
+                         f"{ds['position'].shape}; a {what} has (time, vertex, spatial) with 2 or "
+                         "3 spatial coordinates")
     if what == "replay" and ds.sizes.get("spatial") != 3:
         raise SceneError(f"{path}: a replay on the plane ({ds.sizes.get('spatial')} spatial "
                          "dimensions); 'killifish plot' draws replays on the sphere (export a "
@@ -967,6 +972,12 @@ def cmd_export(args) -> int:
         if ds.attrs.get("title") == "vertexpulse tracked tissue":
             series = series_of_tracks(read_tracks(src))
         elif "position" in ds.variables and "time" in ds.variables:
+            if "cell_vertices" not in ds.variables and not {
+                    "topology_cell_vertices", "time_topology"} <= set(ds.variables):
+                raise SceneError(f"{src}: no variable 'cell_vertices' (nor "
+                                 "'topology_cell_vertices' over 'time_topology'): not a run or "
+                                 "replay this package wrote, whose cells could be drawn")
+            _drawable(ds, src, "run or replay")
             series = series_of_dataset(ds)
         else:
             raise SceneError(f"{src}: not a run, replay or tracked-tissue file (no 'position' "

@@ -381,7 +381,15 @@ def open_client(n_workers: int = 2, scheduler: str | None = None):
     with LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
                       silence_logs=logging.ERROR, dashboard_address=None) as cluster:
         with Client(cluster) as client:
-            yield client
+            try:
+                yield client
+            except BaseException:
+                # cut short (a Ctrl-C, an error): the cluster's closing errors ("removing
+                # worker ... lose scattered data") follow from it and say nothing new
+                for name in ("distributed", "distributed.scheduler", "distributed.nanny",
+                             "distributed.worker", "distributed.core"):
+                    logging.getLogger(name).setLevel(logging.CRITICAL)
+                raise
 
 
 def want_progress() -> bool:
@@ -568,10 +576,14 @@ def _pool_worker(conn, alive) -> None:
     follow) and ``(point, out_dir)``, runs :func:`run_point` on each point, one at a time, and
     answers ``("done", result)`` or ``("error", message)`` (the file write raised), until it is
     sent None or the pool is gone."""
+    import signal
     import threading
 
     from threadpoolctl import threadpool_limits
 
+    # a Ctrl-C at a terminal reaches the whole process group: the pool's process handles it
+    # (it ends the workers), and a worker's own KeyboardInterrupt would only print a traceback
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     threading.Thread(target=_exit_with_parent, args=(alive,), daemon=True).start()
     # one thread per BLAS and OpenMP runtime, as dask's workers run (OMP_NUM_THREADS = 1 and the
     # like): a worker is one core's work, and n workers with a threaded BLAS each oversubscribe

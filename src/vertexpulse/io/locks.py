@@ -83,13 +83,24 @@ def check_output(path, *, inputs=(), folder: bool = False, where: str = "-o",
     text = os.fspath(path)
     out = Path(text)
     name = f"{where} {text}"
-    if not folder and (text.endswith(("/", os.sep)) or out.is_dir()):
+    last = os.path.basename(text.rstrip("/" + os.sep)) if text.rstrip("/" + os.sep) else text
+    if last not in (".", ".."):
+        _check_name_lengths(out, name, folder)      # (a stat of a longer name raises)
+    if not folder and (text.endswith(("/", os.sep)) or last in (".", "..") or out.is_dir()):
         hint = f" (e.g. {where} {out / default_name})" if default_name else ""
-        exists = "an existing directory" if out.is_dir() else "a directory (trailing slash)"
+        exists = ("an existing directory" if out.is_dir() else
+                  "a directory (trailing slash)" if text.endswith(("/", os.sep)) else
+                  f"a directory ('{last}')")
         raise OutputError(f"{name}: names {exists}; give the output file's name{hint}")
+    via = ""
+    if os.path.islink(text):
+        # the output is the link's target (written in place of it, as cp does); the link stays
+        out = Path(os.path.realpath(text))
+        via = f" (the target of the symbolic link {text})"
+        _check_name_lengths(out, name, folder)
     parent = out.parent
     if not parent.is_dir():
-        raise OutputError(f"{name}: the folder {parent} does not exist")
+        raise OutputError(f"{name}: the folder {parent}{via} does not exist")
     try:
         st = out.stat()
     except FileNotFoundError:
@@ -112,6 +123,41 @@ def check_output(path, *, inputs=(), folder: bool = False, where: str = "-o",
                 raise OutputError(f"{name}: is the input {os.fspath(inp)} itself; refusing to "
                                   "replace it (choose another output)")
     return out
+
+
+#: Characters the write adds to an output's name: the temporary file it goes through
+#: (``.NAME.XXXXXXXX.tmp.SUFFIX``, :func:`~vertexpulse.io.formats.atomic_path`) and the lock
+#: (``.NAME.lock``), beside the suffix itself.
+_NAME_OVERHEAD = len(".") + len(".XXXXXXXX") + len(".tmp")
+
+
+def _check_name_lengths(out: Path, name: str, folder: bool) -> None:
+    """Every component of ``out`` within the file system's NAME_MAX, the file name with room
+    for the temporary file and the lock the write makes beside it (a name that only fails at
+    the write would lose a finished run)."""
+    probe = out.parent
+    while probe != probe.parent:
+        try:
+            if probe.is_dir():
+                break
+        except OSError:                          # a component too long to stat
+            pass
+        probe = probe.parent
+    try:
+        name_max = os.pathconf(probe, "PC_NAME_MAX")
+    except (OSError, ValueError):
+        name_max = 255
+    for part in out.parts[:-1]:
+        if len(os.fsencode(part)) > name_max:
+            raise OutputError(f"{name}: the folder name {part[:20]}... is "
+                              f"{len(os.fsencode(part))} bytes long, more than the "
+                              f"{name_max} this file system allows")
+    n = len(os.fsencode(out.name))
+    room = name_max - _NAME_OVERHEAD - (0 if folder else len(os.fsencode(out.suffix)))
+    if n > room:
+        raise OutputError(f"{name}: the file name is {n} bytes long; this file system allows "
+                          f"{name_max}, and the write needs {name_max - room} of them for its "
+                          f"temporary file: at most {room}")
 
 
 def lock_path(path) -> Path:
@@ -258,6 +304,12 @@ def output_lock(path, *, folder: bool = False, where: str = "-o"):
     finally:
         del _HELD[key]
         try:
+            # what this writer's own work left (an interrupted sweep's workers, terminated in
+            # the middle of a point's write): still under the lock, so no live writer's
+            try:
+                remove_stale_temporaries(path, folder=folder)
+            except OSError:
+                pass
             lock.unlink(missing_ok=True)       # unlink while held: a waiter sees a dead inode
         finally:
             fl.release()

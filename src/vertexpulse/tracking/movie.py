@@ -88,8 +88,9 @@ def parse_interval(text) -> float:
 
 
 def detect_kind(frames) -> str:
-    """``"skeleton"`` if the frames hold two values only (boundaries and the rest), else
-    ``"labels"`` (also for frames of a single value).
+    """``"skeleton"`` if the frames hold two values only, one of them 0 (the boundaries and
+    the rest: 0/1, 0/255, booleans), else ``"labels"`` (also for frames of a single value, and
+    for two values without a 0: two cells' labels).
 
     Parameters
     ----------
@@ -103,7 +104,7 @@ def detect_kind(frames) -> str:
             return "labels"
     # one value everywhere is no boundary drawing: read as labels, whose checks name it (one
     # label filling the image, or no cell)
-    return "skeleton" if len(values) == 2 else "labels"
+    return "skeleton" if len(values) == 2 and 0 in values else "labels"
 
 
 def tracks_from_segmentation(movie, *, pixel_size=None, frame_interval=None, t0=0.0,
@@ -208,7 +209,8 @@ def import_movie(sources, *, kind="auto", pixel_size=None, frame_interval=None,
     from vertexpulse.tracking.segmentation import labels_from_skeleton, segment_movie
 
     frames, names = read_frames(sources)
-    if kind == "auto":
+    detected = kind == "auto"
+    if detected:
         kind = detect_kind(frames)
     try:
         if kind == "skeleton":
@@ -228,7 +230,10 @@ def import_movie(sources, *, kind="auto", pixel_size=None, frame_interval=None,
             labels = frames
         movie = segment_movie(labels, match=match)
     except TissueError as err:
-        raise TissueError(_name_frame(str(err), names)) from None
+        said = (" (read as boundary skeletons: every frame holds the two values 0 and one "
+                "other; give kind = 'labels' for label images)"
+                if detected and kind == "skeleton" else "")
+        raise TissueError(_name_frame(str(err), names) + said) from None
     source = names[0] if len(names) == 1 else f"{names[0]} .. {names[-1]}"
     tracked = tracks_from_segmentation(movie, pixel_size=pixel_size,
                                        frame_interval=frame_interval, t0=t0,
