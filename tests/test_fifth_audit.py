@@ -293,3 +293,40 @@ def test_drawing_and_exporting_a_foreign_dataset_is_one_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "bad.nc: the positions have dimensions ('time', 'vertex')" in err
     assert not (tmp_path / "p.png").exists()
+
+
+@pytest.mark.parametrize("change, said", [
+    (lambda ds: ds.assign(cell_area=ds.cell_area * np.nan),
+     "variable 'cell_area' is not finite everywhere"),
+    (lambda ds: ds.drop_vars("target"), "no variable 'target'"),
+])
+def test_plot_refuses_a_run_it_cannot_draw(tmp_path, capsys, change, said):
+    """All-NaN areas drew an empty figure and exit 0; no 'target' drew no R(t), Q(t)."""
+    run = tmp_path / "r.nc"
+    assert _quick_run(tmp_path, str(run), capsys)[0] == 0
+    with xr.open_dataset(run) as ds:
+        change(ds.load()).to_netcdf(tmp_path / "bad.nc")
+    assert main(["plot", str(tmp_path / "bad.nc"), "-o", str(tmp_path / "p.png")]) == 2
+    err = capsys.readouterr().err
+    assert said in err and not (tmp_path / "p.png").exists()
+
+
+def test_a_zero_periodic_box_is_refused_by_plot(tmp_path, capsys):
+    scene = tmp_path / "box.toml"
+    scene.write_text(SMALL.replace('kind = "hexagonal"\ncells = 48', 'kind = "voronoi"\ncells = 30')
+                     .replace("seed = 2", "seed = 2\nsweeps = 20").replace("cells = [5]",
+                                                                            "cells = [3]"))
+    run = tmp_path / "r.nc"
+    assert main(["run", str(scene), "-o", str(run)]) == 0
+    with xr.open_dataset(run) as ds:
+        assert "box_size" in ds
+        ds.load().assign(box_size=ds.box_size * 0).to_netcdf(tmp_path / "bad.nc")
+    capsys.readouterr()
+    assert main(["plot", str(tmp_path / "bad.nc"), "-o", str(tmp_path / "p.png")]) == 2
+    assert "variable 'box_size' is [0.0, 0.0]" in capsys.readouterr().err
+
+
+def test_one_value_written_as_int_and_float_is_one_sweep_point():
+    from vertexpulse.app.sweep import expand_grid
+    with pytest.raises(ValueError, match=r"axis 'mechanics.K_P' has the value 1.0 twice"):
+        expand_grid({"mechanics.K_P": [1, 1.0]})

@@ -67,7 +67,7 @@ BAD_INPUT = (SceneError, TissueError, ParameterError, ReplayError, FitError, Out
 DEBUG_ENV = "VERTEXPULSE_DEBUG"
 FALSE_WORDS = ("", "0", "false", "f", "no", "n", "off", "none")
 #: Variables ``plot``/``animate`` need in a run dataset, and ``killifish plot`` in a replay.
-RUN_VARIABLES = ("time", "position", "cell_vertices", "cell_area", "cell_anisotropy")
+RUN_VARIABLES = ("time", "position", "cell_vertices", "cell_area", "cell_anisotropy", "target")
 REPLAY_VARIABLES = ("time", "area", "perimeter", "position", "cell_vertices")
 #: Library parameter names -> the flags of ``killifish replay`` and ``fit`` that set them.
 REPLAY_FLAGS = {"only_cell": "--only-cell", "t_final": "--t-final", "free": "--free",
@@ -308,6 +308,14 @@ def _drawable(ds, path, what: str) -> None:
         if name in ds and ds[name].dtype.kind not in "fiu":
             raise SceneError(f"{path}: variable {name!r} holds {ds[name].dtype} values, not "
                              "numbers")
+        if name in ds and what == "run dataset" and not np.isfinite(ds[name].values).all():
+            raise SceneError(f"{path}: variable {name!r} is not finite everywhere (NaN or "
+                             "infinite): a run this package wrote has finite cell measures")
+    if "box_size" in ds:
+        box = np.asarray(ds["box_size"].values)
+        if box.dtype.kind not in "fiu" or not (np.isfinite(box).all() and (box > 0).all()):
+            raise SceneError(f"{path}: variable 'box_size' is {box.tolist()}: a periodic box's "
+                             "lengths are finite and positive")
     if "cell_vertices" in ds and "vertex" in ds.sizes:
         cv = np.asarray(ds["cell_vertices"].values)
         if cv.dtype.kind not in "fiu":

@@ -155,6 +155,15 @@ class Point:
         return ", ".join(f"{k}={v!r}" for k, v in self.params.items()) or "(no parameters)"
 
 
+def _same_value_key(value) -> str:
+    """A key equal for values the model takes as the same (1 and 1.0, [3] and [3.0])."""
+    def norm(v):
+        if isinstance(v, bool) or not isinstance(v, (int, float, list, tuple)):
+            return v
+        return [norm(x) for x in v] if isinstance(v, (list, tuple)) else float(v)
+    return _canonical(norm(value))
+
+
 def _value_kind(value) -> str:
     """The kind of a swept value, as the combined dataset stores it."""
     if isinstance(value, bool):
@@ -218,12 +227,12 @@ def expand_grid(product: dict[str, list], zipped: dict[str, list] | None = None)
                              f"({list(values)!r}): the combined dataset holds one kind per "
                              f"axis{hint}")
     for name, values in product.items():
-        seen = [_canonical(v) for v in values]
+        seen = [_same_value_key(v) for v in values]
         twice = next((v for k, v in enumerate(values) if seen[k] in seen[:k]), None)
         if twice is not None:
             raise ValueError(f"axis {name!r} has the value {twice!r} twice: the grid would "
                              "hold two points at one place")
-    texts = [_canonical(list(row.values())) for row in zip_rows]
+    texts = [_same_value_key(list(row.values())) for row in zip_rows]
     twice = next((k for k, t in enumerate(texts) if t in texts[:k]), None)
     if twice is not None:
         raise ValueError(f"the zipped axes have the row {zip_rows[twice]!r} twice: the grid "
