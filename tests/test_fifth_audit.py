@@ -330,3 +330,27 @@ def test_one_value_written_as_int_and_float_is_one_sweep_point():
     from vertexpulse.app.sweep import expand_grid
     with pytest.raises(ValueError, match=r"axis 'mechanics.K_P' has the value 1.0 twice"):
         expand_grid({"mechanics.K_P": [1, 1.0]})
+
+
+def test_a_failure_after_a_signal_is_reported_as_the_signal(tmp_path, capsys, monkeypatch):
+    """SIGTERM to the process group reached fit's dask workers first: their futures were
+    cancelled and the command ended 'internal error: FutureCancelledError' (exit 1). An error
+    after a signal (errors.RECEIVED_SIGNALS, filled by the console script's handler) is now the
+    signal's line and code; a bad input (exit 2) stays what it is."""
+    import vertexpulse.errors as errors
+    scene = tmp_path / "s.toml"
+    scene.write_text(SMALL)
+    out = tmp_path / "r.nc"
+
+    def cancelled(*a, **k):
+        raise RuntimeError("evaluate_residuals cancelled for reason: lost dependencies")
+    import vertexpulse.app.runner as runner     # cmd_run imports run_built from it
+    monkeypatch.setattr(runner, "run_built", cancelled)
+    code = main(["run", str(scene), "-o", str(out)])
+    err = capsys.readouterr().err
+    assert code == 1 and "internal error: RuntimeError: evaluate_residuals cancelled" in err
+    monkeypatch.setattr(errors, "RECEIVED_SIGNALS", [15])
+    assert main(["run", str(scene), "-o", str(out)]) == 143
+    assert capsys.readouterr().err.splitlines()[-1] == "vertexpulse: terminated"
+    assert main(["run", str(scene), "-o", str(out), "--set", "solver.atol=2"]) == 2
+    assert not out.exists()

@@ -32,6 +32,8 @@ def _install_signal_handlers(signal) -> None:
 
     def handler(signum, frame):
         received.append(signum)
+        from vertexpulse.errors import RECEIVED_SIGNALS
+        RECEIVED_SIGNALS.append(int(signum))
         if len(received) == 1:
             if signum == signal.SIGTERM:
                 from vertexpulse.errors import Terminated

@@ -51,6 +51,7 @@ from vertexpulse.errors import (
     check_integer,
     check_number,
     interrupt_exit,
+    signal_exit,
     interrupted,
     undecodable,
 )
@@ -1519,6 +1520,11 @@ def _run(args) -> int:
     def fail(code: int, text: str) -> int:
         if debug:
             traceback.print_exc()
+        after = signal_exit()
+        if after is not None and code == 1:
+            # an error that follows a Ctrl-C or SIGTERM (dask's workers got it too, and their
+            # futures were cancelled before our handler's exception arrived): the interrupt
+            code, text = after
         print(f"vertexpulse: {text}", file=sys.stderr)
         return code
 

@@ -173,6 +173,19 @@ class Terminated(KeyboardInterrupt):
     and ``vertexpulse: terminated``."""
 
 
+#: The signals (SIGINT 2, SIGTERM 15) the console script's handler has received, in order
+#: (:mod:`vertexpulse._entry`): an error raised after one (dask's futures cancelled because the
+#: workers got the same signal) is reported as the interrupt it follows from.
+RECEIVED_SIGNALS: list[int] = []
+
+
+def signal_exit() -> tuple[int, str] | None:
+    """``(exit code, word)`` of the first signal received (:data:`RECEIVED_SIGNALS`), or None."""
+    if not RECEIVED_SIGNALS:
+        return None
+    return (143, "terminated") if RECEIVED_SIGNALS[0] == 15 else (130, "interrupted")
+
+
 def interrupt_exit(exc: BaseException) -> tuple[int, str]:
     """``(exit code, word)`` of an interrupt: ``(143, "terminated")`` for SIGTERM, else
     ``(130, "interrupted")``."""

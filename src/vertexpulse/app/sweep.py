@@ -371,6 +371,25 @@ def check_scheduler(address: str, *, where: str = "scheduler",
 
 
 @contextmanager
+def _workers_ignore_sigint():
+    """SIGINT ignored while the cluster starts its processes, which inherit that: a Ctrl-C at a
+    terminal reaches the whole process group, and this process (which closes the cluster)
+    handles it; each dask worker would print its own KeyboardInterrupt traceback (Python and
+    asyncio install no handler for a signal ignored at start-up). A Ctrl-C during those
+    seconds of start-up is lost; the next one acts."""
+    import signal
+    import threading
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    before = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, before)
+
+
+@contextmanager
 def open_client(n_workers: int = 2, scheduler: str | None = None):
     """A dask client: connected to ``scheduler`` if given, else to a new LocalCluster of
     ``n_workers`` single-threaded worker processes. Closes what it opened."""
@@ -383,12 +402,16 @@ def open_client(n_workers: int = 2, scheduler: str | None = None):
         finally:
             client.close()
         return
-    # dask's own warnings (a cancelled task, a worker killed at shutdown after a Ctrl-C) are not
-    # the user's business: the sweep reports its points' failures itself; nor is asyncio's
-    # "Task exception was never retrieved" (distributed's AllExit) after a Ctrl-C
+    # dask's own warnings and errors (a cancelled task, a worker killed at shutdown after a
+    # Ctrl-C, "removing worker ... lose scattered data" when a terminal's Ctrl-C or a SIGTERM
+    # to the process group reaches the workers first) are not the user's business: the sweep
+    # reports its points' failures itself, a fit's failure is raised; nor is asyncio's "Task
+    # exception was never retrieved" (distributed's AllExit) after a Ctrl-C
     logging.getLogger("asyncio").setLevel(logging.CRITICAL)
-    with LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                      silence_logs=logging.ERROR, dashboard_address=None) as cluster:
+    with _workers_ignore_sigint():
+        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+                               silence_logs=logging.CRITICAL, dashboard_address=None)
+    with cluster:
         with Client(cluster) as client:
             try:
                 yield client
