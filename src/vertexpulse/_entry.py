@@ -22,18 +22,21 @@ def _redeliver_interrupt(unraisable, default=sys.unraisablehook) -> None:
         default(unraisable)
 
 
+#: The signals the handler received, in order; once the command line is imported, the same
+#: list is :data:`vertexpulse.errors.RECEIVED_SIGNALS` (no import inside the handler).
+_RECEIVED: list = []
+
+
 def _install_signal_handlers(signal) -> None:
     """SIGINT raises ``KeyboardInterrupt`` and SIGTERM :class:`~vertexpulse.errors.Terminated`
     (a ``KeyboardInterrupt``: the same cleanup, exit 143). Once one has arrived, the cleanup it
     starts (locks released, temporary files removed, a dask cluster closed) is not cut short by
     a second signal: a second one is ignored, a third ends the process at once (exit 130 or
     143), for a cleanup that hangs."""
-    received = []
+    received = _RECEIVED
 
     def handler(signum, frame):
         received.append(signum)
-        from vertexpulse.errors import RECEIVED_SIGNALS
-        RECEIVED_SIGNALS.append(int(signum))
         if len(received) == 1:
             if signum == signal.SIGTERM:
                 from vertexpulse.errors import Terminated
@@ -84,6 +87,8 @@ def main() -> int:
         sys.unraisablehook = _redeliver_interrupt
         _install_signal_handlers(signal)
         from vertexpulse.cli import main as cli_main
+        import vertexpulse.errors as errors
+        errors.RECEIVED_SIGNALS = _RECEIVED
     except BaseException as exc:            # noqa: BLE001 - only an interrupt is handled
         from vertexpulse.errors import interrupt_exit, interrupted
         if not interrupted(exc):
