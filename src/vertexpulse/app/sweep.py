@@ -371,22 +371,21 @@ def check_scheduler(address: str, *, where: str = "scheduler",
 
 
 @contextmanager
-def _workers_ignore_sigint():
-    """SIGINT ignored while the cluster starts its processes, which inherit that: a Ctrl-C at a
-    terminal reaches the whole process group, and this process (which closes the cluster)
-    handles it; each dask worker would print its own KeyboardInterrupt traceback (Python and
-    asyncio install no handler for a signal ignored at start-up). A Ctrl-C during those
-    seconds of start-up is lost; the next one acts."""
+def _sigint_held():
+    """SIGINT blocked in this thread while processes are started (a dask cluster's, the local
+    pool's fork server and workers): they inherit the blocked signal, so a Ctrl-C at a terminal,
+    which reaches the whole process group, is handled by this process alone (it closes the
+    cluster or the pool) instead of printing each child's KeyboardInterrupt traceback. Blocked,
+    not ignored: a Ctrl-C in those moments stays pending and is raised here when they end."""
     import signal
-    import threading
-    if threading.current_thread() is not threading.main_thread():
+    if not hasattr(signal, "pthread_sigmask"):
         yield
         return
-    before = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    before = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, before)
+        signal.pthread_sigmask(signal.SIG_SETMASK, before)
 
 
 @contextmanager
@@ -408,7 +407,7 @@ def open_client(n_workers: int = 2, scheduler: str | None = None):
     # reports its points' failures itself, a fit's failure is raised; nor is asyncio's "Task
     # exception was never retrieved" (distributed's AllExit) after a Ctrl-C
     logging.getLogger("asyncio").setLevel(logging.CRITICAL)
-    with _workers_ignore_sigint():
+    with _sigint_held():
         cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
                                silence_logs=logging.CRITICAL, dashboard_address=None)
     with cluster:
@@ -746,8 +745,9 @@ class LocalPool:
             if self._ctx.get_start_method() == "forkserver":
                 self._ctx.set_forkserver_preload(_task_modules(task))
             self._alive = self._ctx.Pipe(duplex=False)
-        while len(self._workers) < min(n, self.n_workers):
-            self._new_worker()
+        with _sigint_held():             # (the fork server starts with the first worker)
+            while len(self._workers) < min(n, self.n_workers):
+                self._new_worker()
 
     def run(self, todo: list[Point], task, out_dir, retries: int = 1, bar=None) -> None:
         """Run :func:`run_point` for ``todo``, in this order, on the workers (see
