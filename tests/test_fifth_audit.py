@@ -354,3 +354,20 @@ def test_a_failure_after_a_signal_is_reported_as_the_signal(tmp_path, capsys, mo
     assert capsys.readouterr().err.splitlines()[-1] == "vertexpulse: terminated"
     assert main(["run", str(scene), "-o", str(out), "--set", "solver.atol=2"]) == 2
     assert not out.exists()
+
+
+def test_an_unwritable_stderr_keeps_the_exit_code(tmp_path, monkeypatch):
+    """Sixth audit: with 2>/dev/full the error line cannot be written, and the OSError of the
+    print made a bad input exit 1 instead of 2."""
+    import io
+    import sys
+
+    class Full(io.StringIO):
+        def write(self, text):
+            raise OSError(28, "No space left on device")
+    monkeypatch.setattr(sys, "stderr", Full())
+    scene = tmp_path / "s.toml"
+    scene.write_text(SMALL)
+    assert main(["run", str(scene), "-o", str(tmp_path / "r.nc"), "--set",
+                 "mechanics.K_A=-1"]) == 2
+    assert not (tmp_path / "r.nc").exists()

@@ -1525,7 +1525,10 @@ def _run(args) -> int:
             # an error that follows a Ctrl-C or SIGTERM (dask's workers got it too, and their
             # futures were cancelled before our handler's exception arrived): the interrupt
             code, text = after
-        print(f"vertexpulse: {text}", file=sys.stderr)
+        try:
+            print(f"vertexpulse: {text}", file=sys.stderr, flush=True)
+        except (OSError, ValueError):
+            pass    # stderr is full or closed (2>/dev/full): the exit code still says it
         return code
 
     try:
