@@ -372,11 +372,12 @@ def check_scheduler(address: str, *, where: str = "scheduler",
 
 @contextmanager
 def _sigint_held():
-    """SIGINT blocked in this thread while processes are started (a dask cluster's, the local
-    pool's fork server and workers): they inherit the blocked signal, so a Ctrl-C at a terminal,
-    which reaches the whole process group, is handled by this process alone (it closes the
-    cluster or the pool) instead of printing each child's KeyboardInterrupt traceback. Blocked,
-    not ignored: a Ctrl-C in those moments stays pending and is raised here when they end."""
+    """SIGINT blocked in this thread while a dask cluster starts (seconds: its workers are
+    waited for). Blocked, not ignored: a Ctrl-C in those seconds stays pending and is raised
+    here when they end, instead of being lost. What the cluster's processes inherit of it does
+    not keep their own KeyboardInterrupt tracebacks away (a terminal's Ctrl-C reaches the
+    whole process group): dask's worker processes, spawned by their nannies, start with the
+    signal unblocked."""
     import signal
     if not hasattr(signal, "pthread_sigmask"):
         yield
@@ -386,6 +387,28 @@ def _sigint_held():
         yield
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, before)
+
+
+@contextmanager
+def _sigint_ignored():
+    """SIGINT ignored while the local pool starts its fork server and workers (a few
+    milliseconds: the processes are started, not waited for). A process started with SIGINT
+    ignored keeps it ignored (Python, and the fork server's children, install no handler for
+    it), so a terminal's Ctrl-C, which reaches the whole process group, is handled by this
+    process alone, which ends the pool; the fork server printed a KeyboardInterrupt traceback
+    when one landed in its preload imports. (Blocking the signal, as for dask, is not
+    inherited here: multiprocessing starts the fork server through ``fork_exec``, which resets
+    the child's signal mask.)"""
+    import signal
+    import threading
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    before = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, before)
 
 
 @contextmanager
@@ -745,7 +768,7 @@ class LocalPool:
             if self._ctx.get_start_method() == "forkserver":
                 self._ctx.set_forkserver_preload(_task_modules(task))
             self._alive = self._ctx.Pipe(duplex=False)
-        with _sigint_held():             # (the fork server starts with the first worker)
+        with _sigint_ignored():          # (the fork server starts with the first worker)
             while len(self._workers) < min(n, self.n_workers):
                 self._new_worker()
 
