@@ -270,35 +270,58 @@ class Trajectory:
                                                            "axis": "T"}))
         if "spatial" not in ds.coords:
             ds = ds.assign_coords(spatial=("spatial", spatial))
-        ds["position"] = (("time", "vertex", "spatial"), self.positions,
-                          {"units": "a_hex", "long_name": "vertex position (unwrapped)"})
-        ds["cell_area"] = (dims_c, meas["area"], {"units": "a_hex^2", "long_name": "cell area",
-                                                  **cell_attrs})
-        ds["cell_perimeter"] = (dims_c, meas["perimeter"], {"units": "a_hex",
-                                                            "long_name": "cell perimeter",
-                                                            **cell_attrs})
-        ds["cell_anisotropy"] = (dims_c, meas["anisotropy"], {
+        # collected, then added in one merge (an assignment each aligned the whole dataset:
+        # ~40 ms a run of 41 outputs, more than its integration)
+        var = {}
+        var["position"] = (("time", "vertex", "spatial"), self.positions,
+                           {"units": "a_hex", "long_name": "vertex position (unwrapped)"})
+        var["cell_area"] = (dims_c, meas["area"], {"units": "a_hex^2", "long_name": "cell area",
+                                                   **cell_attrs})
+        var["cell_perimeter"] = (dims_c, meas["perimeter"], {"units": "a_hex",
+                                                             "long_name": "cell perimeter",
+                                                             **cell_attrs})
+        var["cell_anisotropy"] = (dims_c, meas["anisotropy"], {
             "units": "1", "long_name": f"cell anisotropy b/a (ellipse fit: {shape_method})",
             **cell_attrs})
-        ds["A0"] = (dims_c, A0, {"units": "a_hex^2", "long_name": "reference area",
-                                 **cell_attrs})
-        ds["P0"] = (dims_c, P0, {"units": "a_hex", "long_name": "reference perimeter",
-                                 **cell_attrs})
-        ds["energy"] = (("time",), meas["energy"], {"units": "E_hex",
-                                                    "long_name": "vertex-model energy (Eq. 1)"})
-        ds["segment_start"] = (("segment",), [s.t_start for s in self.segments],
-                               {"units": "tau", "long_name": "segment start time"})
-        ds["segment_end"] = (("segment",), [s.t_end for s in self.segments],
-                             {"units": "tau", "long_name": "segment end time"})
-        ds["segment_steps"] = (("segment",), np.array([s.steps for s in self.segments],
-                                                      dtype=np.int64),
-                               {"long_name": "internal steps in the segment"})
+        var["A0"] = (dims_c, A0, {"units": "a_hex^2", "long_name": "reference area",
+                                  **cell_attrs})
+        var["P0"] = (dims_c, P0, {"units": "a_hex", "long_name": "reference perimeter",
+                                  **cell_attrs})
+        var["energy"] = (("time",), meas["energy"], {"units": "E_hex",
+                                                     "long_name": "vertex-model energy (Eq. 1)"})
+        var["segment_start"] = (("segment",), [s.t_start for s in self.segments],
+                                {"units": "tau", "long_name": "segment start time"})
+        var["segment_end"] = (("segment",), [s.t_end for s in self.segments],
+                              {"units": "tau", "long_name": "segment end time"})
+        var["segment_steps"] = (("segment",), np.array([s.steps for s in self.segments],
+                                                       dtype=np.int64),
+                                {"long_name": "internal steps in the segment"})
         targets = np.zeros(tissue.n_cells, dtype=np.int8)
         targets[list(m.protocol.target_cells)] = 1
-        ds["target"] = (("cell",), targets, {"long_name": "target of the step "
-                                             "activity", "flag_values": np.array([0, 1], "i1"),
-                                             "flag_meanings": "passive target", **cell_attrs})
-        opt = self.options
+        var["target"] = (("cell",), targets, {"long_name": "target of the step "
+                                              "activity", "flag_values": np.array([0, 1], "i1"),
+                                              "flag_meanings": "passive target", **cell_attrs})
+        attrs = self.run_attributes()
+        if m.constrained:
+            var["constraint_drift"] = (("time",), np.array(
+                [m.drift(y) for y in self.states]).reshape(len(self.times)), {
+                "units": "1", "long_name": "largest | |r_i| - R | / R of a free vertex at the "
+                                           "output (after any projection)"})
+        var.update(self._t1_variables(attrs))
+        ds = model_units(ds.assign(var))
+        if seed is not None:
+            attrs["seed"] = int(seed)
+        if scene_toml is not None:
+            attrs["scene"] = scene_toml
+        ds.attrs.update(attrs)
+        return ds
+
+    def run_attributes(self) -> dict:
+        """The run's dataset attributes: title, conventions, units, versions, solver settings,
+        status and message, wall time, state layout, the counters as ``n_<name>`` and, on the
+        sphere, the drift control and the largest drift (no T1 counts: :meth:`to_xarray` adds
+        them with the T1 variables)."""
+        m, opt = self.model, self.options
         attrs = {
             "title": "vertexpulse run",
             "Conventions": "CF-1.8 UGRID-1.0",
@@ -327,25 +350,14 @@ class Trajectory:
             attrs["max_constraint_drift"] = float(self.max_drift)
             if opt.drift_control == "stabilise":
                 attrs["stabilisation"] = float(opt.stabilisation)
-            ds["constraint_drift"] = (("time",), np.array(
-                [m.drift(y) for y in self.states]).reshape(len(self.times)), {
-                "units": "1", "long_name": "largest | |r_i| - R | / R of a free vertex at the "
-                                           "output (after any projection)"})
-        self._add_t1(ds, attrs)
-        model_units(ds)
-        if seed is not None:
-            attrs["seed"] = int(seed)
-        if scene_toml is not None:
-            attrs["scene"] = scene_toml
-        ds.attrs.update(attrs)
-        return ds
+        return attrs
 
-    def _add_t1(self, ds, attrs) -> None:
-        """The T1s (dimension ``t1``) and the topologies over time (dimension ``topology``)."""
+    def _t1_variables(self, attrs) -> dict:
+        """The T1s (dimension ``t1``) and the topologies over time (dimension ``topology``), as
+        ``name -> (dims, values, attrs)``; their counts go into ``attrs``."""
         ev = self.t1_events
         n = len(ev)
-        for name, var in t1_variables(ev).items():
-            ds[name] = var
+        var = t1_variables(ev)
         topos = [m.topology for _, m in self.topologies]
         kmax = max(int(tp.cell_sizes.max()) for tp in topos)
         C = topos[0].n_cells
@@ -356,20 +368,21 @@ class Trajectory:
             col = np.arange(tp.n_corners) - tp.corner_first
             verts[i, tp.corner_cell, col] = tp.corner_vertex
             shifts[i, tp.corner_cell, col] = tp.corner_shift
-        ds["topology_time"] = (("topology",), np.array([t for t, _ in self.topologies],
-                                                       dtype=float),
-                               {"units": "tau", "long_name": "time from which the topology holds"})
-        ds["topology_cell_vertices"] = (("topology", "cell", "corner"), verts, index_attrs(
+        var["topology_time"] = (("topology",), np.array([t for t, _ in self.topologies],
+                                                        dtype=float),
+                                {"units": "tau", "long_name": "time from which the topology holds"})
+        var["topology_cell_vertices"] = (("topology", "cell", "corner"), verts, index_attrs(
             "counter-clockwise vertices of each cell, padded with -1", mesh="mesh",
             location="face"))
         if periodic:
-            ds["topology_cell_shifts"] = (("topology", "cell", "corner", "spatial"), shifts, {
+            var["topology_cell_shifts"] = (("topology", "cell", "corner", "spatial"), shifts, {
                 "long_name": "periodic image shift of each corner, padded with 0"})
-        ds["time_topology"] = (("time",), np.asarray(self.time_topology, dtype=INDEX_DTYPE),
-                               index_attrs("index of the topology in force at the output"))
+        var["time_topology"] = (("time",), np.asarray(self.time_topology, dtype=INDEX_DTYPE),
+                                index_attrs("index of the topology in force at the output"))
         attrs["n_t1"] = n
         attrs["n_flip_flops"] = int(self.n_flip_flops)
         attrs["warnings"] = "\n".join(self.warnings)
+        return var
 
 
 #: What a length of 1 is in a run dataset (model note, "Units").

@@ -582,23 +582,23 @@ def _add_t1(ds: xr.Dataset, rep: Replay, traj, nt: int, t1: T1Options) -> None:
     ``topology``) of :func:`replay`, in tracked ids."""
     ev = [e.named(rep.vertices, rep.cells) for e in traj.t1_events]
     n = len(ev)
-    for name, var in t1_variables(ev, time_units=rep.tracked.time_units, ids="tracked ").items():
-        ds[name] = var
+    var = t1_variables(ev, time_units=rep.tracked.time_units, ids="tracked ")
     cycles = [_tracked_cycles(rep, m) for _, m in traj.topologies]
     kmax = max(len(c) for cyc in cycles for c in cyc)
     verts = -np.ones((len(cycles), rep.tracked.n_cells, kmax), dtype=INDEX_DTYPE)
     for i, cyc in enumerate(cycles):
         for c, cv in enumerate(cyc):
             verts[i, c, :len(cv)] = cv
-    ds["topology_time"] = ("topology", np.array([t for t, _ in traj.topologies], dtype=float),
-                           {"units": rep.tracked.time_units,
-                            "long_name": "time from which the topology holds"})
-    ds["topology_cell_vertices"] = (("topology", "cell", "corner"), verts, index_attrs(
+    var["topology_time"] = ("topology", np.array([t for t, _ in traj.topologies], dtype=float),
+                            {"units": rep.tracked.time_units,
+                             "long_name": "time from which the topology holds"})
+    var["topology_cell_vertices"] = (("topology", "cell", "corner"), verts, index_attrs(
         "counter-clockwise tracked vertices of each cell, padded with -1", mesh="mesh",
         location="face"))
-    ds["time_topology"] = ("time", np.asarray(traj.time_topology[:nt], dtype=INDEX_DTYPE),
-                           index_attrs("index of the topology in force at the frame (the one "
-                                       "before the T1 at a frame that coincides with one)"))
+    var["time_topology"] = ("time", np.asarray(traj.time_topology[:nt], dtype=INDEX_DTYPE),
+                            index_attrs("index of the topology in force at the frame (the one "
+                                        "before the T1 at a frame that coincides with one)"))
+    ds.update(var)
     scale = rep.model.mean_edge_length()
     # the counts are those of the rows written (the flagged rows for the flip-flops)
     ds.attrs.update({"n_t1": n, "n_flip_flops": int(ds["t1_flip_flop"].values.sum()),
@@ -722,24 +722,28 @@ def replay(rep: Replay, options: SolverOptions = REPLAY_OPTIONS, *, progress: bo
     ds = mesh_dataset(full, length_units=lu)
     cell = {"mesh": "mesh", "location": "face"}
     ds = ds.assign_coords(time=("time", times[:nt], time_attrs(tu, "time")))
-    ds["position"] = (("time", "vertex", "spatial"), pos,
-                      {"units": lu, "long_name": "vertex position (simulated where free)"})
+    # collected, then added in two merges (one before the area flag, which reads them)
+    var = {}
+    var["position"] = (("time", "vertex", "spatial"), pos,
+                       {"units": lu, "long_name": "vertex position (simulated where free)"})
     how = "fan projected on the centroid normal" if sphere else "polygon"
-    ds["area"] = (("time", "cell"), areas, {"units": f"{lu}^2", "long_name": "simulated cell "
-                                            f"area ({how})", **cell})
-    ds["perimeter"] = (("time", "cell"), perims, {"units": lu, "long_name": "simulated cell "
-                                                  "perimeter (straight edges)", **cell})
+    var["area"] = (("time", "cell"), areas, {"units": f"{lu}^2", "long_name": "simulated cell "
+                                             f"area ({how})", **cell})
+    var["perimeter"] = (("time", "cell"), perims, {"units": lu, "long_name": "simulated cell "
+                                                   "perimeter (straight edges)", **cell})
     for name, arr, unit in (("measured_area", tracked.areas, f"{lu}^2"),
                             ("measured_perimeter", tracked.perimeters, lu)):
         if arr is not None:
-            ds[name] = (("time", "cell"), np.asarray(arr[:nt], float),
-                        {"units": unit, "long_name": name.replace("_", " "), **cell})
+            var[name] = (("time", "cell"), np.asarray(arr[:nt], float),
+                         {"units": unit, "long_name": name.replace("_", " "), **cell})
+    ds = ds.assign(var)
     if tracked.areas is not None:
         add_area_flag(ds)
-    ds["A0"] = (("time", "cell"), A0, {"units": f"{lu}^2", "long_name": "reference area",
-                                       **cell})
-    ds["P0"] = (("time", "cell"), P0, {"units": lu, "long_name": "reference perimeter",
-                                       **cell})
+    var = {}
+    var["A0"] = (("time", "cell"), A0, {"units": f"{lu}^2", "long_name": "reference area",
+                                        **cell})
+    var["P0"] = (("time", "cell"), P0, {"units": lu, "long_name": "reference perimeter",
+                                        **cell})
     flags = {"flag_values": np.array([0, 1], dtype=np.int8)}
 
     def flag(n, idx):
@@ -748,32 +752,33 @@ def replay(rep: Replay, options: SolverOptions = REPLAY_OPTIONS, *, progress: bo
         return f
 
     pulse_cells = sorted({pl.cell for pl in rep.pulses})
-    ds["modelled"] = ("cell", flag(tracked.n_cells, rep.cells),
-                      {**flags, **cell, "flag_meanings": "data modelled",
-                       "long_name": "cell held by the model"})
-    ds["border"] = ("cell", flag(tracked.n_cells, tracked.border_cells),
-                    {**flags, **cell, "flag_meanings": "inner border",
-                     "long_name": "border cell (vertices follow the data)"})
-    ds["pulsing"] = ("cell", flag(tracked.n_cells, pulse_cells),
-                     {**flags, **cell, "flag_meanings": "no_pulse pulsing",
-                      "long_name": "cell with a contraction pulse"})
-    ds["free"] = ("vertex", flag(tracked.n_vertices, rep.free),
-                  {**flags, "mesh": "mesh", "location": "node", "flag_meanings": "data free",
-                   "long_name": "vertex moved by the model"})
+    var["modelled"] = ("cell", flag(tracked.n_cells, rep.cells),
+                       {**flags, **cell, "flag_meanings": "data modelled",
+                        "long_name": "cell held by the model"})
+    var["border"] = ("cell", flag(tracked.n_cells, tracked.border_cells),
+                     {**flags, **cell, "flag_meanings": "inner border",
+                      "long_name": "border cell (vertices follow the data)"})
+    var["pulsing"] = ("cell", flag(tracked.n_cells, pulse_cells),
+                      {**flags, **cell, "flag_meanings": "no_pulse pulsing",
+                       "long_name": "cell with a contraction pulse"})
+    var["free"] = ("vertex", flag(tracked.n_vertices, rep.free),
+                   {**flags, "mesh": "mesh", "location": "node", "flag_meanings": "data free",
+                    "long_name": "vertex moved by the model"})
     if rep.pulses:
-        ds["pulse_cell"] = ("pulse", np.array([pl.cell for pl in rep.pulses],
-                                              dtype=INDEX_DTYPE),
-                            index_attrs("cell of the pulse"))
-        ds["pulse_t0"] = ("pulse", [pl.t0 for pl in rep.pulses], {"units": tu,
-                                                                  "long_name": "pulse start"})
-        ds["pulse_duration"] = ("pulse", [pl.duration for pl in rep.pulses],
-                                {"units": tu, "long_name": "pulse duration dT"})
-        ds["pulse_amplitude"] = ("pulse", [pl.amplitude for pl in rep.pulses],
-                                 {"units": f"1/{tu}", "long_name": "pulse amplitude C1"})
-        ds["pulse_fraction"] = ("pulse", [pl.fraction for pl in rep.pulses],
-                                {"units": "1", "long_name": "contracting fraction of dT"})
+        var["pulse_cell"] = ("pulse", np.array([pl.cell for pl in rep.pulses],
+                                               dtype=INDEX_DTYPE),
+                             index_attrs("cell of the pulse"))
+        var["pulse_t0"] = ("pulse", [pl.t0 for pl in rep.pulses], {"units": tu,
+                                                                   "long_name": "pulse start"})
+        var["pulse_duration"] = ("pulse", [pl.duration for pl in rep.pulses],
+                                 {"units": tu, "long_name": "pulse duration dT"})
+        var["pulse_amplitude"] = ("pulse", [pl.amplitude for pl in rep.pulses],
+                                  {"units": f"1/{tu}", "long_name": "pulse amplitude C1"})
+        var["pulse_fraction"] = ("pulse", [pl.fraction for pl in rep.pulses],
+                                 {"units": "1", "long_name": "contracting fraction of dT"})
+    ds = ds.assign(var)
     declare_units(ds, lu, tu)
-    run_attrs = traj.to_xarray().attrs
+    run_attrs = traj.run_attributes()
     keep = ("vertexpulse_version", "sksundae_version", "sundials_version", "solver", "rtol",
             "atol", "dt", "status", "message", "wall_time_s", "state_layout", "drift_control",
             "max_constraint_drift", "stabilisation")
