@@ -94,6 +94,44 @@ def test_the_entry_point_imports_almost_nothing():
 
 
 
+#: A Ctrl-C whose KeyboardInterrupt lands in a weak-reference callback (as in the import system's
+#: module locks): Python reports it to sys.unraisablehook instead of raising it.
+LOST_IN_A_CALLBACK = """
+import signal, sys, weakref
+import vertexpulse._entry as entry
+sys.unraisablehook = entry._redeliver_interrupt
+entry._install_signal_handlers(signal)
+class A:
+    pass
+a = A()
+def callback(ref):
+    signal.raise_signal(signal.{sig})
+    for _ in range(10):
+        pass
+ref = weakref.ref(a, callback)
+try:
+    del a
+    for _ in range(10 ** 8):
+        pass
+    print("lost", entry._RECEIVED)
+except KeyboardInterrupt as exc:
+    print("raised", type(exc).__name__, entry._RECEIVED)
+"""
+
+
+@pytest.mark.parametrize("sig, name", [("SIGINT", "KeyboardInterrupt"),
+                                       ("SIGTERM", "Terminated")])
+def test_a_ctrl_c_lost_in_a_callback_is_raised_again_once(sig, name):
+    """Delivered again once the hook has returned, and counted once: before, the redelivery
+    was raised inside the hook (ignored again) and counted as a second signal, so a run under
+    load that took two quick Ctrl-Cs (coalesced into one) ran on to its end with exit 0."""
+    proc = subprocess.run([sys.executable, "-c", LOST_IN_A_CALLBACK.format(sig=sig)],
+                          capture_output=True, text=True, timeout=120)
+    num = int(getattr(signal, sig))
+    assert proc.stdout.split() == ["raised", name, f"[{num}]"], proc.stdout + proc.stderr
+    assert "Exception ignored" not in proc.stderr, proc.stderr
+
+
 LONG_RUN = ["run", "--set", "solver.method='euler'", "--set", "solver.dt=0.001", "--set",
             "protocol.t_final=20",
             "--set", "protocol.t_relax=10", "--set", "protocol.output_dt=1"]

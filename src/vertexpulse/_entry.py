@@ -13,13 +13,28 @@ import sys                  # (loaded with the interpreter: free; the rest is im
 
 def _redeliver_interrupt(unraisable, default=sys.unraisablehook) -> None:
     """A Ctrl-C that lands in a callback Python cannot raise from (the import system's module
-    locks use weak-reference callbacks) would be printed as "Exception ignored" and lost: it is
-    delivered again, to be raised at the next ordinary line."""
+    locks use weak-reference callbacks, finalizers, the garbage collector's callbacks) would be
+    printed as "Exception ignored" and lost: the same signal is delivered again a few
+    milliseconds later from a helper thread, once this hook has returned (raised in the hook,
+    it would be ignored again), to be raised at the next ordinary line. The handler counts
+    signals and ignores a second one: the lost one is taken off that count first."""
     if isinstance(unraisable.exc_value, KeyboardInterrupt):
         import signal
-        signal.raise_signal(signal.SIGINT)
+        import threading
+        import _thread
+        sig = _RECEIVED.pop() if _RECEIVED else signal.SIGINT
+        timer = threading.Timer(REDELIVERY_DELAY, _thread.interrupt_main, args=(sig,))
+        timer.daemon = True
+        try:
+            timer.start()
+        except RuntimeError:            # the interpreter is shutting down: nothing to cut short
+            pass
     else:
         default(unraisable)
+
+
+#: Seconds after a lost Ctrl-C at which it is delivered again (:func:`_redeliver_interrupt`).
+REDELIVERY_DELAY = 0.005
 
 
 #: The signals the handler received, in order; once the command line is imported, the same
