@@ -345,10 +345,16 @@ def test_disjoint_pieces_and_a_touching_patch_pass():
 
 
 # -- performance ----------------------------------------------------------------------------------
-def test_fifty_thousand_cell_open_patch_validates():
-    """The overlap check stays vectorised: the 49 551 cells of the 50 000-cell lattice that do
-    not cross its seam, as an open patch, pass; one cell moved onto its neighbour is found."""
-    big = builders.regular_tissue(250, 200, seed=3)
+#: (columns, rows) of the lattices: 5 000 cells in the default run, the paper-scale 50 000 (about
+#: 25 s here) with --run-slow
+SIZES = [(100, 50), pytest.param((250, 200), marks=pytest.mark.slow)]
+
+
+@pytest.mark.parametrize("size", SIZES)
+def test_large_open_patch_validates(size):
+    """The overlap check stays vectorised: the cells of the lattice that do not cross its seam
+    (49 551 of 50 000), as an open patch, pass; one cell moved onto its neighbour is found."""
+    big = builders.regular_tissue(*size, seed=3)
     topo = big.topology
     inside = np.flatnonzero([not s.any() for s in np.split(topo.corner_shift,
                                                            topo.cell_offsets[1:-1])])
@@ -358,7 +364,7 @@ def test_fifty_thousand_cell_open_patch_validates():
     offsets = np.cumsum([0] + [len(c) for c in cells])
     patch = unchecked(big.vertices[used], [remap[offsets[i]:offsets[i + 1]].tolist()
                                            for i in range(len(cells))])
-    assert patch.n_cells > 49_000
+    assert patch.n_cells > 0.95 * big.n_cells
     check_tissue(patch)
     c0 = patch.topology.cells()[1000]
     n = patch.n_vertices
@@ -368,10 +374,12 @@ def test_fifty_thousand_cell_open_patch_validates():
         check_tissue(extra)                    # a copy of cell 1000 slid over it
 
 
-def test_fifty_thousand_cells_validate():
-    """The vectorised checks run on a 50 000-cell tissue (speed: benchmarks, not a test)."""
-    big = builders.regular_tissue(250, 200, seed=3)
-    assert big.n_cells == 50_000
+@pytest.mark.parametrize("size", SIZES)
+def test_large_tissues_validate(size):
+    """The vectorised checks run on a 5 000- and a 50 000-cell tissue (speed: benchmarks, not a
+    test)."""
+    big = builders.regular_tissue(*size, seed=3)
+    assert big.n_cells == size[0] * size[1]
     check_tissue(fresh(big), require_threefold=True)
     broken = big.vertices.copy()
     broken[7] += (0.0, 3.0)                   # folds the cells around vertex 7
