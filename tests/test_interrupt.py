@@ -71,7 +71,7 @@ def test_ctrl_c_during_shutdown_keeps_the_exit_code(tmp_path):
               "os.kill(os.getpid(), signal.SIGINT)\n"
               "os.kill(os.getpid(), signal.SIGTERM)\n"
               "sys.exit(code)\n")
-    proc = subprocess.run([sys.executable, "-c", script, "run", "--set", "tissue.cells=40",
+    proc = subprocess.run([sys.executable, "-c", script, "run", "--set", "tissue.cells=48",
                            "--set", "protocol.t_final=2", "--set", "protocol.t_relax=1",
                            "-o", str(tmp_path / "o.nc")], capture_output=True, text=True,
                           timeout=120, cwd=tmp_path)

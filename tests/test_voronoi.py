@@ -88,6 +88,23 @@ def test_centres_are_reproducible():
     assert np.abs(a - c).max() > 0.1
 
 
+@pytest.mark.parametrize("n, box", [(9, (5.0, 6.0)), (40, BOX48), (100, regular_box(10, 10))])
+def test_compiled_moves_give_the_numpy_paths_centres(n, box, monkeypatch):
+    """The compiled checkerboard moves (tissue/_disk_kernels.py) give the numpy path's centres
+    bit for bit, growth and push passes included (a grid of 1 x 2 cells to 8 x 8)."""
+    from vertexpulse.tissue import voronoi
+    pytest.importorskip("numba")
+    got = {}
+    for mode in ("numpy", "numba"):
+        monkeypatch.setenv("VERTEXPULSE_KERNELS", mode)
+        monkeypatch.setattr(voronoi, "_KERNELS", [])
+        got[mode] = hard_disk_centres(n, box, rng=5, sweeps=50, return_info=True)
+        assert (voronoi._KERNELS[0] is None) == (mode == "numpy")
+    np.testing.assert_array_equal(got["numba"][0], got["numpy"][0])
+    assert got["numba"][1] == got["numpy"][1]
+    assert got["numpy"][1]["growth_sweeps"] > 0
+
+
 def test_int_seed_is_a_generator_seed():
     a = hard_disk_centres(48, BOX48, rng=3, sweeps=20)
     b = hard_disk_centres(48, BOX48, rng=np.random.default_rng(3), sweeps=20)

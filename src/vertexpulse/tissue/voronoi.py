@@ -18,6 +18,8 @@ tissue exactly.
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 from scipy.spatial import Voronoi, cKDTree
 
@@ -103,6 +105,36 @@ def min_pair_distance(points, box) -> float:
     return float(np.sqrt(np.min(np.einsum("ij,ij->i", d, d))))
 
 
+#: The compiled moves (:mod:`vertexpulse.tissue._disk_kernels`) once looked up; False where
+#: numba is missing or fails, or ``VERTEXPULSE_KERNELS=numpy`` (the variable of
+#: :data:`vertexpulse.physics.energy.KERNELS_ENV`) chose the numpy path.
+_KERNELS: list = []
+
+
+def _compiled():
+    """The compiled move kernels module, or None (the numpy path: the same centres)."""
+    if not _KERNELS:
+        mod = None
+        if os.environ.get("VERTEXPULSE_KERNELS", "").strip().lower() != "numpy":
+            try:
+                from vertexpulse.tissue import _disk_kernels as mod
+                _warm_up(mod)           # compiles (or loads the disk cache) here, not mid-run
+            except Exception:           # noqa: BLE001 - numba missing or broken: numpy path
+                mod = None
+        _KERNELS.append(mod)
+    return _KERNELS[0]
+
+
+def _warm_up(mod) -> None:
+    """One move of one disk in a 2 x 2 grid through the compiled kernels."""
+    grid = _Grid(np.array([4.0, 4.0]), 2.0)
+    pos = np.array([[0.5, 0.5]])
+    cell = grid.cell_of(pos)
+    table, _ = mod.members(cell, grid.n_cells)
+    mod.try_moves(pos, cell, table, np.array([0]), np.array([[0.1, 0.1]]), 1.0, True, grid.box,
+                  grid.width, grid.dims, grid.neighbours)
+
+
 class _Grid:
     """Cell list on a ``nx x ny`` grid of the periodic box, with a 2 x 2 checkerboard.
 
@@ -140,6 +172,9 @@ class _Grid:
 
     def members(self, cell: np.ndarray):
         """Padded member table (n_cells, max_occupancy) filled with -1, and counts (n_cells,)."""
+        kern = _compiled()
+        if kern is not None:
+            return kern.members(cell, self.n_cells)
         counts = np.bincount(cell, minlength=self.n_cells)
         order = np.argsort(cell, kind="stable")
         starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
@@ -161,6 +196,10 @@ def _try_moves(pos, cell, grid, table, pick, disp, sigma, monotone):
     """
     if len(pick) == 0:                  # an empty sub-lattice (a grid of few cells)
         return 0
+    kern = _compiled()
+    if kern is not None:
+        return int(kern.try_moves(pos, cell, table, pick, disp, float(sigma), bool(monotone),
+                                  grid.box, grid.width, grid.dims, grid.neighbours))
     box = grid.box
     old = pos[pick]
     new = _wrap(old + disp, box)
@@ -403,8 +442,11 @@ def hard_disk_centres(n: int, box, phi: float = 0.71, rng=None, sweeps: int = 10
     the acceptance leaves the 40-50 % window; it never exceeds ``(w - sigma) / 2``.
 
     All random numbers come from ``rng`` and the algorithm is deterministic otherwise, so a
-    seed reproduces the centres bit for bit. The cost is ``O(n)`` per sweep; the 494-disk fluid
-    (growth plus 1000 sweeps) takes about 2 s on a 2-core machine.
+    seed reproduces the centres bit for bit. The cost is ``O(n)`` per sweep. The moves run
+    compiled where numba imports (:mod:`vertexpulse.tissue._disk_kernels`: the same centres bit
+    for bit; ``VERTEXPULSE_KERNELS=numpy`` chooses the numpy path): the 494-disk fluid (growth
+    plus 1000 sweeps) takes 2.2 s against 6.2 s, 40 disks 1.3 s against 2.9 s, on a slow 2-core
+    machine (``benchmarks/bench_voronoi.py``).
     """
     if int(n) != n or n < 1:
         raise ValueError(f"n must be a positive integer, got {n!r}")
