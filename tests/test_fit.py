@@ -183,6 +183,9 @@ def test_medial_pulses_choose_medial():
 
 
 # ---------------------------------------------------------------------- resume
+# ~7 s; quick equivalent: the one-parameter profile of test_per_pulse_amplitude_is_recovered
+# (the refit of the other parameters at each profile point runs with --run-slow only)
+@pytest.mark.slow
 def test_profile_refits_the_others_and_returns_them(twin):
     """A profile point of three globals at the optimum gives back the optimum's cost and
     parameters; one 10 % off holds that value, refits the other two (they move) and costs

@@ -1,4 +1,5 @@
-"""Every study's --quick variant runs from its README command and writes what it says."""
+"""Every study's --quick variant runs from its README command and writes what it says (all with
+--run-slow: ~10-30 s each; each names its quick equivalent)."""
 
 import subprocess
 import sys
@@ -18,6 +19,9 @@ def _run(script, *args):
     return res.stdout
 
 
+# ~15 s; quick equivalents: tests/test_dynamics.py (Euler converges at order one, CVODE lies
+# within the Euler error, BDF agrees with Adams: the accuracy this study charts)
+@pytest.mark.slow
 def test_work_precision_quick(tmp_path):
     _run("work_precision/run.py", "--quick", "--out", tmp_path)
     _run("work_precision/plot.py", tmp_path / "results_quick.nc")
@@ -32,6 +36,9 @@ def test_work_precision_quick(tmp_path):
         assert (tmp_path / name).stat().st_size > 0
 
 
+# ~9 s; quick equivalents: tests/test_euler_guard.py (the step limit 2/lambda_max and the warning
+# in force during the run)
+@pytest.mark.slow
 def test_stability_quick(tmp_path):
     _run("stability/run.py", "--quick", "--out", tmp_path)
     _run("stability/plot.py", tmp_path / "results_quick.nc")
@@ -99,6 +106,9 @@ def test_sphere_quick(tmp_path):
         assert (tmp_path / name).stat().st_size > 0
 
 
+# ~12 s; quick equivalents: tests/test_t1_events.py (the located T1 time converges with rtol,
+# Euler's is first order in dt: the claims of this study, on the same kind of scene)
+@pytest.mark.slow
 def test_t1_quick(tmp_path):
     """The T1 study's planar scene (studies/examples/t1.toml) makes its three T1s at every
     tolerance of the quick ladder; the located first T1 time is closer to the rtol-1e-10

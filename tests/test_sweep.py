@@ -334,6 +334,9 @@ def test_resume_after_killing_the_process(client, points, reference, tmp_path):
     xr.testing.assert_identical(_strip(combine(points, out)), _strip(reference[1]))
 
 
+# ~7 s (a dask nanny restarts the worker); quick equivalent: the local pool's
+# test_pool_worker_death_mid_task_is_retried, the same dying task
+@pytest.mark.slow
 def test_worker_death_mid_task_is_retried(client, points, reference, tmp_path):
     out, calls, marker = tmp_path / "points", tmp_path / "calls", tmp_path / "died"
     calls.mkdir()
