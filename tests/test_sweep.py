@@ -359,6 +359,9 @@ def test_worker_death_mid_task_is_retried(client, points, reference, tmp_path):
 # ------------------------------------------------------------------------------------------------
 # sweeps on the local pool (the default without a client or a scheduler)
 # ------------------------------------------------------------------------------------------------
+# ~7 s (a pool of its own, every point file compared); quick equivalent: the pool tests below
+# (test_pool_resume_after_a_partial_run: the pool's combined output identical to the cluster's)
+@pytest.mark.slow
 def test_pool_gives_what_the_cluster_gives(points, reference, tmp_path):
     """Without a client or a scheduler, a pool of its own (started and closed here)."""
     out = tmp_path / "points"

@@ -55,8 +55,8 @@ def test_crossing(study):
     assert study.crossing(lv, np.array([0.0, 0.01, 0.01, 0.02]))[1] == "not reached"
 
 
-# ~10 s; quick equivalents: tests/test_fit.py (the noisy three-global twin within 8 %, the CLI
-# fit recovering a noise-free K_P to 1e-4)
+# ~10 s; quick equivalents: the noisy three-global twin within 8 % (tests/test_fit.py) and the
+# CLI fit recovering a noise-free K_P to 1e-4 (tests/test_fit_pulses.py)
 @pytest.mark.slow
 def test_noise_free_twin_of_the_four_globals_is_exact(study, clean):
     """Noise-free, 0..2 h, started 10 % off: every global to 1e-4 relative (measured < 2e-5
