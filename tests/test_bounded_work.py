@@ -47,8 +47,12 @@ def test_a_long_voronoi_build_says_how_long_before_it_starts(monkeypatch):
     monkeypatch.setattr(scene_module, "voronoi_tissue", lambda *a, **k: built.append(a) or "T")
     spec = {"kind": "voronoi", "cells": 20000, "box": [], "phi": 0.71, "seed": 1, "sweeps": 1000}
     with pytest.warns(SceneWarning, match=r"20000 cells: 2e\+07 Monte Carlo moves .* at least "
-                      r"2\.2 min here; build it once"):
+                      r"0\.2 min here; build it once"):       # the compiled moves, 0.6 us each
         assert scene_module.build_tissue(spec) == "T"
+    monkeypatch.setenv("VERTEXPULSE_KERNELS", "numpy")        # the numpy moves, 6.5 us each
+    with pytest.warns(SceneWarning, match=r"at least 2\.2 min here"):
+        scene_module.build_tissue(spec)
+    monkeypatch.delenv("VERTEXPULSE_KERNELS")
     assert 20000 * 1000 > scene_module.NOTICE_MONTE_CARLO_MOVES >= 494 * 1000 and built
     with warnings.catch_warnings():
         warnings.simplefilter("error")

@@ -44,6 +44,7 @@ from vertexpulse.physics.shape import METHODS as SHAPE_METHODS
 from vertexpulse.solve.options import (OPTIONS, T1_OPTIONS, SolverOptions, T1Options,
                                        check_fixed_steps)
 from vertexpulse.tissue.builders import hexagon, lattice_shape, regular_tissue, voronoi_tissue
+from vertexpulse.tissue.voronoi import monte_carlo_move_seconds
 
 __all__ = ["SCHEMA", "PULSE_SCHEMA", "TISSUE_KINDS", "DEFAULT_SCENE", "load_scene", "parse_scene",
            "resolve", "to_toml", "BuiltScene", "build", "build_tissue", "set_key", "set_keys",
@@ -51,14 +52,12 @@ __all__ = ["SCHEMA", "PULSE_SCHEMA", "TISSUE_KINDS", "DEFAULT_SCENE", "load_scen
 
 _NUM = (int, float)
 #: The most Monte Carlo moves (``tissue.sweeps`` x ``tissue.cells``) a Voronoi tissue is given:
-#: 1e8, about 11 minutes on the project's 2-core machine (6.5 us a move: 494 cells x 1000
-#: sweeps, the default, in 3.2 s).
+#: 1e8, about 11 minutes on the project's 2-core machine with the numpy moves, 1 minute with the
+#: compiled ones (:data:`vertexpulse.tissue.voronoi.MOVE_SECONDS`).
 MAX_MONTE_CARLO_MOVES = 100_000_000
 #: Monte Carlo moves above which building a Voronoi tissue first says how long it will take
-#: (5e6: about 30 s here), so that a long build is not taken for a hang.
+#: (5e6: 3-30 s here, plus the disks' growth), so that a long build is not taken for a hang.
 NOTICE_MONTE_CARLO_MOVES = 5_000_000
-#: Seconds a Monte Carlo move takes on the project's 2-core machine (see above).
-MONTE_CARLO_MOVE_S = 6.5e-6
 #: The largest ``|amplitude| x duration`` of a pulse: the relative change of the reference
 #: it can make: 1e3 times the reference's own size.
 MAX_PULSE_CHANGE = 1e3
@@ -284,7 +283,7 @@ def resolve(data: dict) -> dict:
         moves = t["sweeps"] * t["cells"]
         raise SceneError(
             f"tissue.sweeps = {t['sweeps']}: {moves:.3g} Monte Carlo moves for {t['cells']} "
-            f"cells (about {moves * MONTE_CARLO_MOVE_S / 60:.3g} min here), more than the "
+            f"cells (about {moves * monte_carlo_move_seconds() / 60:.3g} min here), more than the "
             f"{MAX_MONTE_CARLO_MOVES:.0e} a tissue is given; the default 1000 sweeps equilibrate "
             "the hard disks (model note), or build the tissue once and give it as "
             "tissue.kind = 'file'")
@@ -445,10 +444,11 @@ def build_tissue(spec: dict):
     if kind == "voronoi":
         moves = spec["sweeps"] * spec["cells"]
         if moves > NOTICE_MONTE_CARLO_MOVES:
+            minutes = moves * monte_carlo_move_seconds() / 60
             warnings.warn(
                 f"building a Voronoi tissue of {spec['cells']} cells: {moves:.3g} Monte Carlo "
-                f"moves after the disks' growth, at least {moves * MONTE_CARLO_MOVE_S / 60:.2g} "
-                "min here; build it once and give it as tissue.kind = 'file' to skip this",
+                f"moves after the disks' growth, at least {minutes:.2g} min here;"
+                " build it once and give it as tissue.kind = 'file' to skip this",
                 SceneWarning, stacklevel=2)
         return voronoi_tissue(spec["cells"], box=spec["box"] or None, phi=spec["phi"],
                               seed=spec["seed"], sweeps=spec["sweeps"])

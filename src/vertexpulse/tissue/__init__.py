@@ -21,6 +21,7 @@ from vertexpulse.tissue.validation import check_tissue, check_simple
 from vertexpulse.tissue.voronoi import (
     disk_diameter,
     hard_disk_centres,
+    monte_carlo_move_seconds,
     periodic_voronoi_polygons,
     min_pair_distance,
 )
@@ -50,6 +51,7 @@ __all__ = [
     "check_simple",
     "disk_diameter",
     "hard_disk_centres",
+    "monte_carlo_move_seconds",
     "periodic_voronoi_polygons",
     "min_pair_distance",
 ]

@@ -20,8 +20,8 @@ from numba import njit
 
 @njit(cache=True)
 def _wrap1(x, length):
-    """``numpy.mod(x, length)`` (C's fmod, then the sign of ``length``, as numpy does), then ``length`` itself mapped to 0, as
-    :func:`~vertexpulse.tissue.voronoi._wrap`."""
+    """``numpy.mod(x, length)`` (C's fmod, then the sign of ``length``, as numpy does), then
+    ``length`` itself mapped to 0, as :func:`~vertexpulse.tissue.voronoi._wrap`."""
     w = np.fmod(x, length)
     if w != 0.0:
         if (length < 0.0) != (w < 0.0):

@@ -24,7 +24,7 @@ import numpy as np
 from scipy.spatial import Voronoi, cKDTree
 
 __all__ = ["disk_diameter", "hard_disk_centres", "periodic_voronoi_polygons",
-           "min_pair_distance"]
+           "min_pair_distance", "monte_carlo_move_seconds"]
 
 #: Area fraction of the close-packed triangular lattice of disks, ``pi / (2 sqrt 3)``.
 PHI_CLOSE_PACKED = np.pi / (2.0 * np.sqrt(3.0))
@@ -123,6 +123,24 @@ def _compiled():
                 mod = None
         _KERNELS.append(mod)
     return _KERNELS[0]
+
+
+#: Seconds one Monte Carlo move at fixed ``phi`` takes, by path: the numpy moves (494 cells x 1000
+#: sweeps in 3.2 s on the earlier rounds' machine) and the compiled ones (0.6 us a move on 5 000
+#: disks on this round's slower machine, against 4.9 us for numpy; ``benchmarks/bench_voronoi.py``).
+MOVE_SECONDS = {"numpy": 6.5e-6, "numba": 0.6e-6}
+
+
+def monte_carlo_move_seconds() -> float:
+    """Seconds a Monte Carlo move takes on the path a build in this process will take
+    (:data:`MOVE_SECONDS`): the compiled moves where numba is installed and
+    ``VERTEXPULSE_KERNELS`` is not ``numpy``. A cheap check (numba is not imported), for the
+    estimates said before a long build; the build itself falls back to numpy if numba fails."""
+    import importlib.util
+    if os.environ.get("VERTEXPULSE_KERNELS", "").strip().lower() == "numpy" or \
+            importlib.util.find_spec("numba") is None:
+        return MOVE_SECONDS["numpy"]
+    return MOVE_SECONDS["numba"]
 
 
 def _warm_up(mod) -> None:
