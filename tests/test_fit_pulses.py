@@ -125,14 +125,17 @@ def test_sensitivities_refuse_a_replay_that_makes_a_t1():
 
 
 # ---------------------------------------------------------------------- command line
-def test_cli_fit_and_resume(tmp_path, capsys):
+def test_cli_fit_and_resume(tmp_path, capsys, monkeypatch):
     """vertexpulse fit on tracks made with K_P = 5.5 (the others at the paper's values, no
-    noise), starting from the paper's K_P = 4.82: K_P is recovered; a rerun replays nothing."""
+    noise), starting from the paper's K_P = 4.82, on a local cluster of two dask workers: K_P is
+    recovered; a rerun with --workers 1 replays nothing and starts no cluster (one worker runs
+    the replays in the command's own process: the same evaluations, the same fit, measured
+    bit for bit)."""
     truth = dataclasses.replace(PAPER_PARAMETERS, K_P=5.5)
     data = write_tracks(synthetic_tracks(truth, t_final=T_FINAL, seed=5), tmp_path / "synth.nc")
     out = tmp_path / "out"
     argv = ["fit", "--data", str(data), "--global", "K_P", "--t-final", "3", "--out", str(out),
-            "--workers", "1"]
+            "--workers", "2"]
     assert main(argv) == 0
     text = capsys.readouterr().out
     assert "E1 + E2" in text and (out / "fit.nc").is_file() and (out / "global.json").is_file()
@@ -144,6 +147,13 @@ def test_cli_fit_and_resume(tmp_path, capsys):
     assert back["fit"].values[0] == pytest.approx(5.5, rel=1e-4)
     assert back["start"].values[0] == pytest.approx(PAPER_PARAMETERS.K_P)
     stamp = (out / "global_cache.npz").stat().st_mtime_ns
+
+    def no_cluster(*args, **kwargs):
+        raise AssertionError("--workers 1 started a dask cluster")
+
+    import vertexpulse.app.sweep as sweep_module
+    monkeypatch.setattr(sweep_module, "open_client", no_cluster)
+    argv[-1] = "1"
     assert main(argv) == 0
     text2 = capsys.readouterr().out
     assert "(0 replays" in text2

@@ -1133,7 +1133,10 @@ def cmd_fit(args) -> int:
                            f"({args.pulses or 'the data'}'s) has no pulse switched on: no cell to "
                            "fit cell by cell")
         out.mkdir(exist_ok=True)            # only once the data and the options are good
-        client = _client(stack, args.workers, args.scheduler)
+        # one local worker: the replays run in this process (a cluster of one only adds its
+        # start, ~3 s, and its processes); the same evaluations, so the same fit
+        client = (_client(stack, args.workers, args.scheduler)
+                  if args.scheduler or args.workers != 1 else None)
         with _flags(REPLAY_FLAGS):
             if names:
                 prob = FitProblem(tracked, base, global_names=names, free=args.free,
@@ -1232,7 +1235,9 @@ def _build_fit(f):
                    help="Jacobian of the global fit: forward differences on the workers "
                         "(default, faster here: benchmarks/bench_gradients.py) or forward "
                         "sensitivities through the exact Jacobian")
-    f.add_argument("--workers", type=int, default=2, help="local dask workers (>= 1)")
+    f.add_argument("--workers", type=int, default=2,
+                   help="local dask workers (>= 1; 1 runs the replays in this process, no "
+                   "cluster)")
     f.add_argument("--scheduler", help="address of a running dask scheduler (checked to answer "
                    "before anything runs)")
     f.add_argument("--out", default="fit_out",

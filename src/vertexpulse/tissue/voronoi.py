@@ -105,9 +105,9 @@ def min_pair_distance(points, box) -> float:
     return float(np.sqrt(np.min(np.einsum("ij,ij->i", d, d))))
 
 
-#: The compiled moves (:mod:`vertexpulse.tissue._disk_kernels`) once looked up; False where
-#: numba is missing or fails, or ``VERTEXPULSE_KERNELS=numpy`` (the variable of
-#: :data:`vertexpulse.physics.energy.KERNELS_ENV`) chose the numpy path.
+#: The compiled moves (:mod:`vertexpulse.tissue._disk_kernels`), looked up once per process: a
+#: list holding the module, or None where numba is missing or fails or ``VERTEXPULSE_KERNELS=numpy``
+#: (the variable of :data:`vertexpulse.physics.energy.KERNELS_ENV`) chose the numpy path.
 _KERNELS: list = []
 
 
