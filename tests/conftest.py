@@ -110,9 +110,42 @@ def pytest_addoption(parser):
                      help="also run tests marked slow")
 
 
+#: Warms numba's disk cache (:func:`_warm_numba_cache`): one part per process, the two parts of
+#: about equal cold compile time here (trust-exact alone 14 s; the eleven force, Hessian, DAE and
+#: geometry kernels and the hard-disk moves 17 s).
+_WARM_PARTS = (
+    "from vertexpulse.paper import trust_exact; trust_exact.compiled()",
+    "from vertexpulse.physics import kernels; [kernels.compiled(n) for n in kernels.SIGNATURES]; "
+    "from vertexpulse.tissue import voronoi; voronoi._compiled()",
+)
+
+
+def _warm_numba_cache() -> None:
+    """Compile (or load) every kernel once, before the test workers start, in two processes at
+    once. In a fresh clone (``.ci/run``) the cache is empty, and both xdist workers and the
+    command-line subprocesses of the tests compiled the same kernels, each until the first
+    cache was written: ~55 s of the run's wall time on the 2-core machine, against ~17 s here.
+    With a warm cache each process only loads (~2 s, side by side). Failures are left to the
+    tests (numba missing: the kernels' own tests say so)."""
+    import importlib.util
+    import subprocess
+    import sys
+    if importlib.util.find_spec("numba") is None:
+        return
+    procs = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL) for code in _WARM_PARTS]
+    for proc in procs:
+        try:
+            proc.wait(timeout=300)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
 def pytest_configure(config):
     # the lookup runs once, at start: a wrong VERTEXPULSE_KILLIFISH_DATA stops the run here
     config.stash[LOOKUP] = killifish_lookup()
+    if not hasattr(config, "workerinput"):          # the controller, before any worker starts
+        _warm_numba_cache()
 
 
 def pytest_collection_modifyitems(config, items):
