@@ -124,7 +124,7 @@ def _warm_numba_cache() -> None:
     """Compile (or load) every kernel once, before the test workers start, in two processes at
     once. In a fresh clone (``.ci/run``) the cache is empty, and both xdist workers and the
     command-line subprocesses of the tests compiled the same kernels, each until the first
-    cache was written: ~55 s of the run's wall time on the 2-core machine, against ~17 s here.
+    cache was written: ~50 s of the run's wall time on the 2-core machine, against 26 s here.
     With a warm cache each process only loads (~2 s, side by side). Failures are left to the
     tests (numba missing: the kernels' own tests say so)."""
     import importlib.util

@@ -46,6 +46,7 @@ def test_a_long_voronoi_build_says_how_long_before_it_starts(monkeypatch):
     built = []
     monkeypatch.setattr(scene_module, "voronoi_tissue", lambda *a, **k: built.append(a) or "T")
     spec = {"kind": "voronoi", "cells": 20000, "box": [], "phi": 0.71, "seed": 1, "sweeps": 1000}
+    monkeypatch.delenv("VERTEXPULSE_KERNELS", raising=False)
     with pytest.warns(SceneWarning, match=r"20000 cells: 2e\+07 Monte Carlo moves .* at least "
                       r"0\.2 min here; build it once"):       # the compiled moves, 0.6 us each
         assert scene_module.build_tissue(spec) == "T"
