@@ -13,6 +13,8 @@ from vertexpulse.errors import SceneWarning
 from vertexpulse.tracking.format import write_tracks
 from vertexpulse.tracking.replay import synthetic_tracks
 
+from test_cli import SMALL
+
 
 @pytest.fixture(scope="module")
 def plane_tracks(tmp_path_factory):
@@ -107,19 +109,6 @@ def test_overlapping_cells_in_planar_tracks_are_refused(plane_tracks, tmp_path, 
                                                  or "counter-clockwise" in err)
 
 
-SMALL = """
-[tissue]
-kind = "hexagonal"
-cells = 48
-seed = 2
-[protocol]
-t_relax = 1.0
-t_final = 2.0
-output_dt = 0.25
-[activity]
-cells = [5]
-alpha_P = 0.5
-"""
 
 
 def _bad_run(tmp_path, capsys, text, *sets):
