@@ -126,9 +126,9 @@ def _quiet_shutdown(silence: bool = False) -> None:
 
     The garbage collector's objects are frozen (:func:`gc.freeze`): the interpreter's
     finalisation then skips its collections over, and the freeing of, the objects numba, scipy
-    and xarray leave (some 200 000: 0.4-0.5 s of a 2 s ``vertexpulse run``). Nothing is lost: the outputs are closed by
-    now, atexit handlers (temporary folders, the HDF5 library's) still run, and Python never
-    promised to finalise the objects left at exit.
+    and xarray leave (some 200 000: 0.4-0.5 s of a 2 s ``vertexpulse run``). Nothing is lost:
+    the outputs are closed by now, atexit handlers (temporary folders, the HDF5 library's)
+    still run, and Python never promised to finalise the objects left at exit.
 
     ``silence`` (an interrupted command, whose one line is printed): standard error goes to
     ``os.devnull`` for the shutdown, so that what libraries' atexit handlers say about the work
